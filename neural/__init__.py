@@ -1,0 +1,1 @@
+"""Neural encoder-decoder controllers; see the neural issue."""

@@ -1,0 +1,1 @@
+"""Optimization oracle (CasADi NLP + MILP relaxation); see the oracle issue."""

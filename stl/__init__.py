@@ -1,0 +1,20 @@
+"""The STL language core: syntax, parser, printer and semantics.
+
+Backends: exact numpy (``stl.robustness``), smooth torch (``stl.smooth_torch``)
+and smooth CasADi (``stl.smooth_casadi``); the last two are imported on demand.
+"""
+
+from stl.exact import robustness, robustness_batch, robustness_signal
+from stl.parser import ParseError, parse
+from stl.printer import to_text
+from stl.syntax import (
+    MAX_DEPTH, Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or,
+    TrueF, Until, check_box, check_regions, depth, max_state_index, region_names,
+)
+
+__all__ = [
+    "Always", "And", "Compare", "Eventually", "FalseF", "Formula", "InBox", "InRegion", "MAX_DEPTH",
+    "Not", "Or", "ParseError", "TrueF", "Until", "check_box", "check_regions", "depth",
+    "max_state_index", "parse", "region_names", "robustness", "robustness_batch",
+    "robustness_signal", "to_text",
+]

@@ -1,0 +1,293 @@
+"""STL quantitative semantics, written once and run by every backend.
+
+A backend is an :class:`Ops` instance: exact numpy (:mod:`stl.exact`), smooth
+torch (:mod:`stl.smooth_torch`) and smooth CasADi (:mod:`stl.smooth_casadi`).
+The operator rules below (:func:`apply_operator`, :func:`predicate_signal`) are
+the only place that says what each STL operator means; two drivers apply them:
+
+* :func:`evaluate_tree` walks one formula recursively; a *signal* is whatever the
+  backend uses for "robustness at every time step" (numpy/torch ``(B, L)`` for B
+  trajectories, CasADi a ``1 x L`` row).
+* :func:`compile_plan` + :func:`evaluate_plan` evaluate many *different* formulas
+  at once, level by level: nodes of the same kind at the same height are stacked
+  as the rows of one ``(R, L)`` array, with per-row interval bounds.
+
+``L = T + 1`` is the number of time steps. All windows are cut at ``T``; an empty
+window gives ``ops.neg_inf`` for F and U and ``ops.pos_inf`` for G.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Mapping, Protocol, Sequence
+
+import numpy as np
+
+from stl.syntax import (
+    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF,
+    Until, check_depth,
+)
+
+Signal = Any  # backend array, rows x L
+
+
+class Ops(Protocol):
+    """What a backend provides. ``a``/``b`` are ints or per-row integer arrays."""
+
+    neg_inf: float
+    pos_inf: float
+
+    def const(self, like: Signal, value: float) -> Signal: ...
+    def neg(self, x: Signal) -> Signal: ...
+    def max2(self, x: Signal, y: Signal) -> Signal: ...
+    def min2(self, x: Signal, y: Signal) -> Signal: ...
+    def window(self, x: Signal, a: Any, b: Any, mode: str) -> Signal:
+        """``y[t] = max|min over s in [t+a, t+b] cut at T of x[s]``; empty -> neg_inf|pos_inf."""
+    def keep_rows(self, x: Signal, keep: Any, fill: float) -> Signal:
+        """Rows where ``keep`` is false become ``fill`` (``keep`` bool or per-row bools)."""
+
+
+# ------------------------------------------------------------ the rules ----
+
+#: Kinds of node, as the drivers name them.
+KINDS = ("true", "false", "box", "cmp", "not", "and", "or", "F", "G", "U")
+
+
+def kind_of(node: Formula) -> str:
+    if isinstance(node, TrueF):
+        return "true"
+    if isinstance(node, FalseF):
+        return "false"
+    if isinstance(node, (InBox, InRegion)):
+        return "box"
+    if isinstance(node, Compare):
+        return "cmp"
+    if isinstance(node, Not):
+        return "not"
+    if isinstance(node, And):
+        return "and"
+    if isinstance(node, Or):
+        return "or"
+    if isinstance(node, Eventually):
+        return "F"
+    if isinstance(node, Always):
+        return "G"
+    if isinstance(node, Until):
+        return "U"
+    raise TypeError(f"not an STL formula node: {type(node).__name__}")
+
+
+def halfspaces(node: Formula, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
+    """A predicate as affine terms ``sign * x[index] + offset``; its value is their min."""
+    if isinstance(node, InRegion):
+        if node.name not in regions:
+            known = ", ".join(sorted(regions)) or "none given"
+            raise ValueError(f"unknown region {node.name!r} (regions: {known})")
+        x0, x1, y0, y1 = regions[node.name]
+    elif isinstance(node, InBox):
+        x0, x1, y0, y1 = node.box
+    elif isinstance(node, Compare):
+        if node.op in (">", ">="):
+            return [(node.index, 1.0, -node.value)]
+        return [(node.index, -1.0, node.value)]
+    else:
+        raise TypeError(f"not a predicate: {type(node).__name__}")
+    return [(0, 1.0, -x0), (0, -1.0, x1), (1, 1.0, -y0), (1, -1.0, y1)]
+
+
+def predicate_signal(terms: Sequence[Signal], ops: Ops) -> Signal:
+    """A predicate's robustness: the min of its affine terms."""
+    out = terms[0]
+    for term in terms[1:]:
+        out = ops.min2(out, term)
+    return out
+
+
+def apply_operator(kind: str, kids: Sequence[Signal], a: Any, b: Any, ops: Ops, length: int) -> Signal:
+    """The meaning of each operator, given its operands' signals."""
+    if kind == "not":
+        return ops.neg(kids[0])
+    if kind == "and":
+        return ops.min2(kids[0], kids[1])
+    if kind == "or":
+        return ops.max2(kids[0], kids[1])
+    if kind == "F":
+        return ops.window(kids[0], a, b, "max")
+    if kind == "G":
+        return ops.window(kids[0], a, b, "min")
+    if kind == "U":
+        # max over t1 = t + k, k in [a, b], of min(q(t1), min over [t, t1] of p).
+        p, q = kids
+        acc = ops.const(q, ops.neg_inf)
+        for k in range(length):
+            keep = (a <= k) & (k <= b)
+            if keep is False or (isinstance(keep, np.bool_) and not keep):
+                continue
+            term = ops.min2(ops.window(q, k, k, "max"), ops.window(p, 0, k, "min"))
+            acc = ops.max2(acc, ops.keep_rows(term, keep, ops.neg_inf))
+        return acc
+    raise TypeError(f"no rule for operator kind {kind!r}")
+
+
+def _interval(node: Formula) -> tuple[int, int]:
+    if isinstance(node, (Eventually, Always, Until)):
+        return node.a, node.b
+    return 0, 0
+
+
+# ------------------------------------------------- recursive driver ----
+
+
+class TreeBackend(Ops, Protocol):
+    def length(self, states: Any) -> int: ...
+    def component(self, states: Any, index: int) -> Signal:
+        """State component ``index`` over time, as a signal."""
+
+
+def evaluate_tree(phi: Formula, states: Any, ops: TreeBackend, regions: Mapping[str, Box]) -> Signal:
+    """Robustness signal of one formula at every time step."""
+    check_depth(phi)
+    length = ops.length(states)
+
+    def rec(node: Formula) -> Signal:
+        kind = kind_of(node)
+        if kind in ("box", "cmp"):
+            terms = [sign * ops.component(states, i) + off for i, sign, off in halfspaces(node, regions)]
+            return predicate_signal(terms, ops)
+        if kind == "true":
+            return ops.const(ops.component(states, 0), ops.pos_inf)
+        if kind == "false":
+            return ops.const(ops.component(states, 0), ops.neg_inf)
+        a, b = _interval(node)
+        return apply_operator(kind, [rec(c) for c in node.children], a, b, ops, length)
+
+    return rec(phi)
+
+
+# --------------------------------------------- level-batched driver ----
+
+
+@dataclass(frozen=True)
+class Group:
+    """Nodes of one kind at one height; node ids ``start .. start + rows - 1``."""
+
+    kind: str
+    start: int
+    children: np.ndarray  # (R, arity) int64 node ids
+    a: np.ndarray  # (R,) int64
+    b: np.ndarray  # (R,) int64
+    traj: np.ndarray  # (R,) int64 formula (= trajectory) index, for predicates
+    hs_index: np.ndarray  # (R, K) int64, predicates only
+    hs_sign: np.ndarray  # (R, K) float64
+    hs_offset: np.ndarray  # (R, K) float64
+
+    @property
+    def rows(self) -> int:
+        return len(self.a)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Index arrays that evaluate ``m`` formulas, formula j on trajectory j."""
+
+    groups: tuple[Group, ...]
+    roots: np.ndarray  # (m,) node ids
+    max_index: int  # largest state component read; -1 if none
+
+
+def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box]] | Mapping[str, Box] | None) -> Plan:
+    """Lay out the nodes of many formulas by (height, kind) for :func:`evaluate_plan`.
+
+    ``regions`` is one map shared by all formulas, or one map per formula.
+    """
+    if isinstance(regions, Mapping) or regions is None:
+        region_list: Sequence[Mapping[str, Box]] = [regions or {}] * len(formulas)
+    else:
+        region_list = regions
+        if len(region_list) != len(formulas):
+            raise ValueError(f"{len(formulas)} formulas but {len(region_list)} region maps")
+    # (height, kind) -> list of (formula idx, node, child keys); keys are (fidx, local id)
+    buckets: dict[tuple[int, str], list[tuple[int, int, Formula, tuple[int, ...]]]] = {}
+    roots_local: list[tuple[int, int]] = []
+    for f, phi in enumerate(formulas):
+        check_depth(phi)
+        # iterative pre-order; each occurrence of a subformula is its own node
+        nodes: list[Formula] = []
+        kids_of: list[list[int]] = []
+        work: list[tuple[Formula, int]] = [(phi, -1)]
+        while work:
+            node, parent = work.pop()
+            my = len(nodes)
+            nodes.append(node)
+            kids_of.append([])
+            if parent >= 0:
+                kids_of[parent].append(my)
+            work.extend((c, my) for c in reversed(node.children))
+        heights = [0] * len(nodes)
+        for my in reversed(range(len(nodes))):  # children come after their parent
+            if kids_of[my]:
+                heights[my] = 1 + max(heights[k] for k in kids_of[my])
+        for my, node in enumerate(nodes):
+            buckets.setdefault((heights[my], kind_of(node)), []).append((f, my, node, tuple(kids_of[my])))
+        roots_local.append((f, 0))
+    # assign global ids group by group; children always have smaller heights
+    global_id: dict[tuple[int, int], int] = {}
+    groups: list[Group] = []
+    next_id = 0
+    max_index = -1
+    for (height, kind) in sorted(buckets, key=lambda hk: (hk[0], KINDS.index(hk[1]))):
+        entries = buckets[(height, kind)]
+        start = next_id
+        for f, my, _, _ in entries:
+            global_id[(f, my)] = next_id
+            next_id += 1
+        arity = 2 if kind in ("and", "or", "U") else (1 if kind in ("not", "F", "G") else 0)
+        children = np.array([[global_id[(f, k)] for k in kids] for f, _, _, kids in entries], dtype=np.int64).reshape(len(entries), arity)
+        ab = np.array([_interval(node) for _, _, node, _ in entries], dtype=np.int64).reshape(len(entries), 2)
+        traj = np.array([f for f, _, _, _ in entries], dtype=np.int64)
+        if kind in ("box", "cmp"):
+            hs = [halfspaces(node, region_list[f]) for f, _, node, _ in entries]
+            hs_index = np.array([[h[0] for h in row] for row in hs], dtype=np.int64)
+            hs_sign = np.array([[h[1] for h in row] for row in hs], dtype=np.float64)
+            hs_offset = np.array([[h[2] for h in row] for row in hs], dtype=np.float64)
+            max_index = max(max_index, int(hs_index.max()))
+        else:
+            hs_index = np.zeros((len(entries), 0), dtype=np.int64)
+            hs_sign = hs_offset = np.zeros((len(entries), 0), dtype=np.float64)
+        groups.append(Group(kind, start, children, ab[:, 0], ab[:, 1], traj, hs_index, hs_sign, hs_offset))
+    roots = np.array([global_id[r] for r in roots_local], dtype=np.int64)
+    return Plan(tuple(groups), roots, max_index)
+
+
+class PlanBackend(Ops, Protocol):
+    def index(self, arr: np.ndarray, like: Any) -> Any:
+        """Convert an index / bound array to the backend (device of ``like``)."""
+    def values(self, arr: np.ndarray, like: Any) -> Any:
+        """Convert a float array to the backend (dtype and device of ``like``)."""
+    def take(self, x: Any, idx: Any) -> Any: ...
+    def cat(self, xs: Sequence[Any]) -> Any: ...
+    def gather_components(self, states: Any, traj: Any, index: Any) -> Any:
+        """``states[traj[:, None], :, index]``: (R, K, L)."""
+
+
+def evaluate_plan(plan: Plan, states: Any, ops: PlanBackend) -> Signal:
+    """Robustness signals of all roots: states (m, L, n) -> (m, L)."""
+    length = states.shape[1]
+    table = None
+    for g in plan.groups:
+        if g.kind in ("box", "cmp"):
+            comps = ops.gather_components(states, ops.index(g.traj, states), ops.index(g.hs_index, states))
+            sign = ops.values(g.hs_sign, states)
+            off = ops.values(g.hs_offset, states)
+            terms = [sign[:, k, None] * comps[:, k, :] + off[:, k, None] for k in range(g.hs_index.shape[1])]
+            out = predicate_signal(terms, ops)
+        elif g.kind in ("true", "false"):
+            like = states[ops.index(g.traj, states), :, 0]
+            out = ops.const(like, ops.pos_inf if g.kind == "true" else ops.neg_inf)
+        else:
+            assert table is not None
+            kids = [ops.take(table, ops.index(g.children[:, j], states)) for j in range(g.children.shape[1])]
+            out = apply_operator(g.kind, kids, ops.index(g.a, states), ops.index(g.b, states), ops, length)
+        table = ops.cat([table, out]) if table is not None else out
+    assert table is not None
+    return ops.take(table, ops.index(plan.roots, states))

@@ -1,0 +1,79 @@
+"""Smooth robustness as a CasADi expression (SX or MX), for the NLP oracle.
+
+Same rules and the same finite stand-ins for infinity (``+-big``) as
+:mod:`stl.smooth_torch`; a signal is a ``1 x L`` row.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import casadi as ca
+import numpy as np
+
+from stl.semantics import evaluate_tree
+from stl.smooth_torch import BIG
+from stl.syntax import Formula, check_regions, max_state_index, region_names
+
+
+class SmoothCasadi:
+    """Smooth semantics on CasADi rows (1, L); interval bounds are Python ints."""
+
+    def __init__(self, beta: float, big: float = BIG) -> None:
+        if not beta > 0:
+            raise ValueError(f"beta must be positive, got {beta!r}")
+        self.beta = float(beta)
+        self.neg_inf = -float(big)
+        self.pos_inf = float(big)
+
+    def _lse(self, v: Any, sign: float) -> Any:
+        """sign * (1/beta) log sum exp(sign * beta * v) over a row, stabilised by its max."""
+        w = sign * v
+        m = ca.mmax(w)
+        return sign * (m + ca.log(ca.sum2(ca.exp(self.beta * (w - m)))) / self.beta)
+
+    def const(self, like: Any, value: float) -> Any:
+        return ca.DM(np.full((1, like.shape[1]), min(max(value, self.neg_inf), self.pos_inf)))
+
+    def neg(self, x: Any) -> Any:
+        return -x
+
+    def max2(self, x: Any, y: Any) -> Any:
+        m = ca.fmax(x, y)
+        return m + ca.log(ca.exp(self.beta * (x - m)) + ca.exp(self.beta * (y - m))) / self.beta
+
+    def min2(self, x: Any, y: Any) -> Any:
+        return -self.max2(-x, -y)
+
+    def window(self, x: Any, a: int, b: int, mode: str) -> Any:
+        if mode not in ("max", "min"):
+            raise ValueError(f"unknown window mode {mode!r}")
+        sign, fill = (1.0, self.neg_inf) if mode == "max" else (-1.0, self.pos_inf)
+        last = x.shape[1] - 1
+        cols = []
+        for t in range(last + 1):
+            lo, hi = t + int(a), min(t + int(b), last)
+            cols.append(ca.DM(fill) if lo > last else self._lse(x[0, lo : hi + 1], sign))
+        return ca.horzcat(*cols)
+
+    def keep_rows(self, x: Any, keep: Any, fill: float) -> Any:
+        return x if bool(keep) else self.const(x, fill)
+
+    def length(self, states: Any) -> int:
+        return states.shape[0]
+
+    def component(self, states: Any, index: int) -> Any:
+        return states[:, index].T
+
+
+def robustness(phi: Formula, states: Any, regions: Mapping[str, Any] | None, beta: float, t: int = 0) -> Any:
+    """Smooth robustness expression: states (T+1, n) CasADi matrix (or array) -> scalar."""
+    regs = check_regions(regions)
+    missing = [n for n in region_names(phi) if n not in regs]
+    if missing:
+        raise ValueError(f"unknown region {missing[0]!r} (regions: {', '.join(sorted(regs)) or 'none given'})")
+    if isinstance(states, np.ndarray):
+        states = ca.DM(states)
+    if states.shape[1] < max_state_index(phi) + 1:
+        raise ValueError(f"the formula reads state component {max_state_index(phi)} but states have {states.shape[1]} column(s)")
+    return evaluate_tree(phi, states, SmoothCasadi(beta), regs)[0, t]

@@ -1,0 +1,164 @@
+"""Smooth robustness in torch: log-sum-exp with temperature ``beta``, batched, differentiable.
+
+``max ~ (1/beta) log sum exp(beta a_i)``, ``min ~ -(1/beta) log sum exp(-beta a_i)``.
+Infinities are replaced by ``+-big`` (finite), so gradients never see NaN; an empty
+window gives exactly ``-big`` (F, U) or ``+big`` (G). The log-sum-exp max over-estimates
+the true max by up to ``ln(n)/beta``: judge satisfaction with :func:`stl.robustness`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree
+from stl.syntax import Formula, check_regions, max_state_index, region_names
+
+#: Stand-in for infinity inside log-sum-exp and torch.where.
+BIG = 1e6
+
+
+class SmoothTorch:
+    """Smooth semantics on torch signals (rows, L); ``a``/``b`` ints or (rows,) long tensors."""
+
+    def __init__(self, beta: float, big: float = BIG) -> None:
+        if not beta > 0:
+            raise ValueError(f"beta must be positive, got {beta!r}")
+        self.beta = float(beta)
+        self.neg_inf = -float(big)
+        self.pos_inf = float(big)
+        self._offsets: dict[tuple[int, torch.device], torch.Tensor] = {}
+
+    def _clip(self, value: float) -> float:
+        return min(max(value, self.neg_inf), self.pos_inf)
+
+    # ---- signal algebra ----
+    def const(self, like: torch.Tensor, value: float) -> torch.Tensor:
+        return torch.full_like(like, self._clip(value))
+
+    def neg(self, x: torch.Tensor) -> torch.Tensor:
+        return -x
+
+    def max2(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return torch.logaddexp(self.beta * x, self.beta * y) / self.beta
+
+    def min2(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return -torch.logaddexp(-self.beta * x, -self.beta * y) / self.beta
+
+    def _offset(self, length: int, device: torch.device) -> torch.Tensor:
+        key = (length, device)
+        if key not in self._offsets:
+            steps = torch.arange(length, device=device)
+            self._offsets[key] = steps[None, :] - steps[:, None]  # [t, s] -> s - t
+        return self._offsets[key]
+
+    def window(self, x: torch.Tensor, a: Any, b: Any, mode: str) -> torch.Tensor:
+        offset = self._offset(x.shape[-1], x.device)
+        if isinstance(a, int):
+            mask = (offset >= a) & (offset <= b)  # (L, L)
+        else:
+            mask = (offset >= a[:, None, None]) & (offset <= b[:, None, None])  # (R, L, L)
+        if mode == "max":
+            sign, fill = 1.0, self.neg_inf
+        elif mode == "min":
+            sign, fill = -1.0, self.pos_inf
+        else:
+            raise ValueError(f"unknown window mode {mode!r}")
+        vals = torch.where(mask, x.unsqueeze(-2), fill)
+        out = sign * torch.logsumexp((sign * self.beta) * vals, dim=-1) / self.beta
+        return torch.where(mask.any(dim=-1), out, fill)
+
+    def keep_rows(self, x: torch.Tensor, keep: Any, fill: float) -> torch.Tensor:
+        if isinstance(keep, bool):
+            return x if keep else self.const(x, fill)
+        return torch.where(keep[:, None], x, fill)
+
+    # ---- tree driver ----
+    def length(self, states: torch.Tensor) -> int:
+        return states.shape[-2]
+
+    def component(self, states: torch.Tensor, index: int) -> torch.Tensor:
+        return states[..., index]
+
+    # ---- plan driver ----
+    def index(self, arr: Any, like: torch.Tensor) -> torch.Tensor:
+        if isinstance(arr, torch.Tensor):
+            return arr
+        return torch.as_tensor(arr, device=like.device)
+
+    def values(self, arr: Any, like: torch.Tensor) -> torch.Tensor:
+        if isinstance(arr, torch.Tensor):
+            return arr
+        return torch.as_tensor(arr, dtype=like.dtype, device=like.device)
+
+    def take(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
+        return x.index_select(0, idx)
+
+    def cat(self, xs: Sequence[torch.Tensor]) -> torch.Tensor:
+        return torch.cat(list(xs), dim=0)
+
+    def gather_components(self, states: torch.Tensor, traj: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        return states[traj[:, None], :, index]
+
+
+def plan_to_torch(plan: Plan, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32) -> Plan:
+    """Move a plan's index arrays to ``device`` once, for repeated evaluation."""
+    dev = torch.device(device)
+
+    def conv(v: Any) -> Any:
+        if isinstance(v, np.ndarray):
+            return torch.as_tensor(v, dtype=dtype if v.dtype.kind == "f" else None, device=dev)
+        return v
+
+    groups = tuple(dataclasses.replace(g, **{f.name: conv(getattr(g, f.name)) for f in dataclasses.fields(g)}) for g in plan.groups)
+    return Plan(groups, conv(plan.roots), plan.max_index)
+
+
+def _check_tensor(states: torch.Tensor, width: int) -> None:
+    if not isinstance(states, torch.Tensor):
+        raise ValueError(f"states must be a torch tensor, got {type(states).__name__}")
+    if states.ndim not in (2, 3) or not states.is_floating_point():
+        raise ValueError(f"states must be a float tensor (T+1, n) or (B, T+1, n), got {tuple(states.shape)} {states.dtype}")
+    if states.shape[-1] < width:
+        raise ValueError(f"the formula reads state component {width - 1} but states have only {states.shape[-1]} column(s)")
+
+
+def robustness(
+    phi: Formula, states: torch.Tensor, regions: Mapping[str, Any] | None, beta: float, t: int = 0
+) -> torch.Tensor:
+    """Smooth robustness of one formula: states (T+1, n) -> scalar, (B, T+1, n) -> (B,)."""
+    regs = check_regions(regions)
+    missing = [n for n in region_names(phi) if n not in regs]
+    if missing:
+        raise ValueError(f"unknown region {missing[0]!r} (regions: {', '.join(sorted(regs)) or 'none given'})")
+    _check_tensor(states, max_state_index(phi) + 1)
+    return evaluate_tree(phi, states, SmoothTorch(beta), regs)[..., t]
+
+
+def robustness_batch(
+    formulas: Sequence[Formula] | Plan,
+    states: torch.Tensor,
+    regions: Sequence[Mapping[str, Any]] | Mapping[str, Any] | None = None,
+    beta: float = 10.0,
+    t: int = 0,
+) -> torch.Tensor:
+    """Smooth robustness of many different formulas at once, formula j on trajectory j.
+
+    states (m, T+1, n) -> (m,). Pass a :class:`Plan` (see :func:`plan_to_torch`) to
+    skip compiling when the same formulas are evaluated repeatedly.
+    """
+    if isinstance(formulas, Plan):
+        plan = formulas
+    else:
+        if isinstance(regions, Mapping) or regions is None:
+            regs: Any = check_regions(regions)
+        else:
+            regs = [check_regions(r) for r in regions]
+        plan = compile_plan(formulas, regs)
+    _check_tensor(states, plan.max_index + 1)
+    if states.ndim != 3 or states.shape[0] != len(plan.roots):
+        raise ValueError(f"states must have shape ({len(plan.roots)}, T+1, n), got {tuple(states.shape)}")
+    return evaluate_plan(plan, states, SmoothTorch(beta))[:, t]

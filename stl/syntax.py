@@ -1,0 +1,311 @@
+"""The STL abstract syntax: frozen, hashable nodes that are pure data.
+
+Semantics live in :mod:`stl.semantics`; this module only knows how a formula is
+built, printed and measured (``horizon``, ``depth``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterator, Mapping, Sequence, Union
+
+#: Deepest nesting any entry point accepts; keeps every recursive walk far from
+#: Python's recursion limit (the parser reports deeper input as a ParseError).
+MAX_DEPTH = 100
+
+Box = tuple[float, float, float, float]
+
+
+class Formula:
+    """Base of every STL node. Subclasses are frozen dataclasses."""
+
+    __slots__ = ()
+
+    @property
+    def children(self) -> tuple["Formula", ...]:
+        return ()
+
+    @property
+    def horizon(self) -> int:
+        """Steps after ``t`` the formula needs to be decided."""
+        raise NotImplementedError(type(self).__name__)
+
+    def __str__(self) -> str:
+        from stl.printer import to_text
+
+        return to_text(self)
+
+    def walk(self) -> Iterator["Formula"]:
+        """Pre-order traversal, iterative (safe for deep formulas)."""
+        stack: list[Formula] = [self]
+        while stack:
+            node = stack.pop()
+            yield node
+            stack.extend(reversed(node.children))
+
+    # Python's dataclass-generated __eq__/__hash__ recurse; keep them but make
+    # sure no formula deeper than MAX_DEPTH is ever built by our own code paths.
+
+
+# ---------------------------------------------------------------- atoms ----
+
+
+@dataclass(frozen=True, slots=True)
+class TrueF(Formula):
+    """The constant ``true`` (robustness +inf)."""
+
+    @property
+    def horizon(self) -> int:
+        return 0
+
+
+@dataclass(frozen=True, slots=True)
+class FalseF(Formula):
+    """The constant ``false`` (robustness -inf)."""
+
+    @property
+    def horizon(self) -> int:
+        return 0
+
+
+@dataclass(frozen=True, slots=True)
+class InRegion(Formula):
+    """``in(NAME)``: the position (state 0, 1) lies in the named box."""
+
+    name: str
+
+    @property
+    def horizon(self) -> int:
+        return 0
+
+
+@dataclass(frozen=True, slots=True)
+class InBox(Formula):
+    """``in(x0, x1, y0, y1)``: the position lies in this literal box."""
+
+    x0: float
+    x1: float
+    y0: float
+    y1: float
+
+    def __post_init__(self) -> None:
+        check_box(self.box, "box")
+
+    @property
+    def box(self) -> Box:
+        return (self.x0, self.x1, self.y0, self.y1)
+
+    @property
+    def horizon(self) -> int:
+        return 0
+
+
+COMPARISONS = (">", ">=", "<", "<=")
+
+
+@dataclass(frozen=True, slots=True)
+class Compare(Formula):
+    """``x[index] op value``; ``>``/``>=`` give ``x_i - c``, ``<``/``<=`` give ``c - x_i``."""
+
+    index: int
+    op: str
+    value: float
+
+    def __post_init__(self) -> None:
+        if self.op not in COMPARISONS:
+            raise ValueError(f"unknown comparison {self.op!r}; expected one of {COMPARISONS}")
+        if not isinstance(self.index, int) or self.index < 0:
+            raise ValueError(f"state index must be a non-negative integer, got {self.index!r}")
+        if not math.isfinite(self.value):
+            raise ValueError(f"comparison constant must be finite, got {self.value!r}")
+
+    @property
+    def horizon(self) -> int:
+        return 0
+
+
+Predicate = Union[InRegion, InBox, Compare]
+ATOMS = (TrueF, FalseF, InRegion, InBox, Compare)
+
+# ------------------------------------------------------------ operators ----
+
+
+@dataclass(frozen=True, slots=True)
+class Not(Formula):
+    arg: Formula
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+    @property
+    def horizon(self) -> int:
+        return self.arg.horizon
+
+
+@dataclass(frozen=True, slots=True)
+class And(Formula):
+    left: Formula
+    right: Formula
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.left, self.right)
+
+    @property
+    def horizon(self) -> int:
+        return max(self.left.horizon, self.right.horizon)
+
+
+@dataclass(frozen=True, slots=True)
+class Or(Formula):
+    left: Formula
+    right: Formula
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.left, self.right)
+
+    @property
+    def horizon(self) -> int:
+        return max(self.left.horizon, self.right.horizon)
+
+
+def _check_interval(a: int, b: int) -> None:
+    if not (isinstance(a, int) and isinstance(b, int)) or isinstance(a, bool) or isinstance(b, bool):
+        raise ValueError(f"interval bounds must be integers, got [{a!r}, {b!r}]")
+    if a < 0 or b < a:
+        raise ValueError(f"interval [{a}, {b}] must satisfy 0 <= a <= b")
+
+
+@dataclass(frozen=True, slots=True)
+class Eventually(Formula):
+    """``F[a,b] arg``: max over t+a..t+b."""
+
+    a: int
+    b: int
+    arg: Formula
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b)
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+    @property
+    def horizon(self) -> int:
+        return self.b + self.arg.horizon
+
+
+@dataclass(frozen=True, slots=True)
+class Always(Formula):
+    """``G[a,b] arg``: min over t+a..t+b."""
+
+    a: int
+    b: int
+    arg: Formula
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b)
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+    @property
+    def horizon(self) -> int:
+        return self.b + self.arg.horizon
+
+
+@dataclass(frozen=True, slots=True)
+class Until(Formula):
+    """``left U[a,b] right``: max over t1 in t+[a,b] of min(right(t1), min over [t, t1] of left).
+
+    The left operand must hold at t1 too (the paper's and stlcg's inclusive until).
+    """
+
+    a: int
+    b: int
+    left: Formula
+    right: Formula
+
+    def __post_init__(self) -> None:
+        _check_interval(self.a, self.b)
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.left, self.right)
+
+    @property
+    def horizon(self) -> int:
+        return self.b + max(self.left.horizon, self.right.horizon)
+
+
+TEMPORAL = (Eventually, Always, Until)
+
+
+# ------------------------------------------------------------- helpers ----
+
+
+def check_box(box: Sequence[float], what: str) -> Box:
+    """Validate a box ``(x0, x1, y0, y1)``: four finite numbers with x0 <= x1, y0 <= y1."""
+    try:
+        vals = tuple(float(v) for v in box)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what} must be four numbers [x0, x1, y0, y1], got {box!r}") from None
+    if len(vals) != 4:
+        raise ValueError(f"{what} must be four numbers [x0, x1, y0, y1], got {len(vals)}")
+    if not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{what} has a non-finite bound: {list(vals)}")
+    x0, x1, y0, y1 = vals
+    if x0 > x1 or y0 > y1:
+        raise ValueError(f"{what} {list(vals)} is empty: need x0 <= x1 and y0 <= y1")
+    return vals  # type: ignore[return-value]
+
+
+def check_regions(regions: Mapping[str, Sequence[float]] | None) -> dict[str, Box]:
+    """Validate a regions map ``{name: (x0, x1, y0, y1)}``."""
+    if regions is None:
+        return {}
+    if not isinstance(regions, Mapping):
+        raise ValueError(f"regions must be a mapping name -> [x0, x1, y0, y1], got {type(regions).__name__}")
+    return {str(k): check_box(v, f"region {k!r}") for k, v in regions.items()}
+
+
+def depth(phi: Formula) -> int:
+    """Nesting depth (an atom has depth 1), computed without recursion."""
+    best = 0
+    stack = [(phi, 1)]
+    while stack:
+        node, d = stack.pop()
+        best = max(best, d)
+        stack.extend((c, d + 1) for c in node.children)
+    return best
+
+
+def check_depth(phi: Formula) -> None:
+    d = depth(phi)
+    if d > MAX_DEPTH:
+        raise ValueError(f"formula nests {d} levels deep; at most {MAX_DEPTH} are supported")
+
+
+def region_names(phi: Formula) -> list[str]:
+    """Region names in order of first appearance."""
+    seen: dict[str, None] = {}
+    for node in phi.walk():
+        if isinstance(node, InRegion):
+            seen.setdefault(node.name, None)
+    return list(seen)
+
+
+def max_state_index(phi: Formula) -> int:
+    """Largest state component the formula reads (positions are 0 and 1); -1 if none."""
+    best = -1
+    for node in phi.walk():
+        if isinstance(node, (InRegion, InBox)):
+            best = max(best, 1)
+        elif isinstance(node, Compare):
+            best = max(best, node.index)
+    return best

@@ -1,0 +1,1 @@
+"""The study: command-line interface and pipeline."""
