@@ -30,18 +30,23 @@ class ExactNumpy:
         return np.minimum(x, y)
 
     def window(self, x: np.ndarray, a: Any, b: Any, mode: str) -> np.ndarray:
+        if mode not in ("max", "min"):
+            raise ValueError(f"unknown window mode {mode!r}")
         length = x.shape[-1]
+        fill = -np.inf if mode == "max" else np.inf
+        if np.ndim(a) == 0:
+            # shared bounds: fold the shifted signals in place (no (rows, L, L) temporary)
+            out = np.full(x.shape, fill)
+            reduce = np.maximum if mode == "max" else np.minimum
+            for k in range(int(a), min(int(b), length - 1) + 1):
+                view = out[..., : length - k]
+                reduce(view, x[..., k:], out=view)
+            return out
         steps = np.arange(length)
         offset = steps[None, :] - steps[:, None]  # [t, s] -> s - t
-        if np.ndim(a) == 0:
-            mask = (offset >= a) & (offset <= b)  # (L, L)
-        else:
-            mask = (offset[None] >= np.asarray(a)[:, None, None]) & (offset[None] <= np.asarray(b)[:, None, None])
-        if mode == "max":
-            return np.where(mask, x[..., None, :], -np.inf).max(axis=-1)
-        if mode == "min":
-            return np.where(mask, x[..., None, :], np.inf).min(axis=-1)
-        raise ValueError(f"unknown window mode {mode!r}")
+        mask = (offset[None] >= np.asarray(a)[:, None, None]) & (offset[None] <= np.asarray(b)[:, None, None])
+        vals = np.where(mask, x[..., None, :], fill)
+        return vals.max(axis=-1) if mode == "max" else vals.min(axis=-1)
 
     def keep_rows(self, x: np.ndarray, keep: Any, fill: float) -> np.ndarray:
         if np.ndim(keep) == 0:
@@ -84,7 +89,9 @@ def check_states(states: Any, min_width: int, what: str = "states") -> np.ndarra
     if arr.ndim not in (2, 3):
         raise ValueError(f"{what} must have shape (T+1, n) or (B, T+1, n), got shape {arr.shape}")
     if arr.shape[-2] < 1:
-        raise ValueError(f"{what} has no time steps")
+        raise ValueError(f"{what} have no time steps")
+    if arr.shape[-1] < 1:
+        raise ValueError(f"{what} have no columns (state components)")
     if arr.shape[-1] < min_width:
         raise ValueError(
             f"the formula reads state component {min_width - 1} but {what} have only {arr.shape[-1]} column(s)"
@@ -93,6 +100,12 @@ def check_states(states: Any, min_width: int, what: str = "states") -> np.ndarra
         bad = "NaN" if np.isnan(arr).any() else "infinite values"
         raise ValueError(f"{what} contain {bad}")
     return arr
+
+
+def check_step(t: object, length: int) -> None:
+    """``t`` must be an integer step of a trajectory with ``length`` steps."""
+    if not isinstance(t, (int, np.integer)) or isinstance(t, bool) or not 0 <= t < length:
+        raise ValueError(f"t must be an integer step in [0, {length - 1}], got {t!r}")
 
 
 def _regions_for(phi: Formula, regions: Mapping[str, Any] | None) -> dict[str, Box]:
@@ -116,9 +129,7 @@ def robustness_signal(phi: Formula, states: Any, regions: Mapping[str, Any] | No
 def robustness(phi: Formula, states: Any, regions: Mapping[str, Any] | None = None, t: int = 0) -> float | np.ndarray:
     """Exact robustness at step ``t``: states (T+1, n) -> float, (B, T+1, n) -> (B,)."""
     sig = robustness_signal(phi, states, regions)
-    length = sig.shape[-1]
-    if not isinstance(t, (int, np.integer)) or isinstance(t, bool) or not 0 <= t < length:
-        raise ValueError(f"t must be an integer step in [0, {length - 1}], got {t!r}")
+    check_step(t, sig.shape[-1])
     out = sig[..., t]
     return float(out) if np.ndim(out) == 0 else out
 
@@ -141,6 +152,5 @@ def robustness_batch(
     arr = check_states(states, plan.max_index + 1)
     if arr.ndim != 3 or arr.shape[0] != len(plan.roots):
         raise ValueError(f"states must have shape ({len(plan.roots)}, T+1, n), got {arr.shape}")
-    if not 0 <= t < arr.shape[1]:
-        raise ValueError(f"t must be an integer step in [0, {arr.shape[1] - 1}], got {t!r}")
+    check_step(t, arr.shape[1])
     return evaluate_plan(plan, arr, EXACT)[:, t]

@@ -194,9 +194,10 @@ class _Parser:
         tok = self.tok
         if tok.kind != "num" or not tok.text.isdigit():
             raise self.error(f"a non-negative integer ({what})")
-        value = int(tok.text)
+        value = int(tok.text) if len(tok.text) <= 12 else MAX_BOUND + 1  # int() refuses >4300 digits
         if value > MAX_BOUND:
-            raise ParseError(f"{what} {value} exceeds the limit {MAX_BOUND}", tok.pos, self.text)
+            shown = tok.text if len(tok.text) <= 20 else tok.text[:12] + "..."
+            raise ParseError(f"{what} {shown} exceeds the limit {MAX_BOUND}", tok.pos, self.text)
         self.i += 1
         return value
 

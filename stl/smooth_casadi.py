@@ -11,6 +11,7 @@ from typing import Any, Mapping
 import casadi as ca
 import numpy as np
 
+from stl.exact import check_step
 from stl.semantics import evaluate_tree
 from stl.smooth_torch import BIG
 from stl.syntax import Formula, check_regions, max_state_index, region_names
@@ -30,7 +31,8 @@ class SmoothCasadi:
         """sign * (1/beta) log sum exp(sign * beta * v) over a row, stabilised by its max."""
         w = sign * v
         m = ca.mmax(w)
-        return sign * (m + ca.log(ca.sum2(ca.exp(self.beta * (w - m)))) / self.beta)
+        out = m + ca.log(ca.sum2(ca.exp(self.beta * (w - m)))) / self.beta
+        return sign * ca.if_else(m <= self.neg_inf, self.neg_inf, out)  # only stand-ins: exactly it
 
     def const(self, like: Any, value: float) -> Any:
         return ca.DM(np.full((1, like.shape[1]), min(max(value, self.neg_inf), self.pos_inf)))
@@ -40,7 +42,8 @@ class SmoothCasadi:
 
     def max2(self, x: Any, y: Any) -> Any:
         m = ca.fmax(x, y)
-        return m + ca.log(ca.exp(self.beta * (x - m)) + ca.exp(self.beta * (y - m))) / self.beta
+        out = m + ca.log(ca.exp(self.beta * (x - m)) + ca.exp(self.beta * (y - m))) / self.beta
+        return ca.if_else(m <= self.neg_inf, self.neg_inf, out)  # -big is the identity
 
     def min2(self, x: Any, y: Any) -> Any:
         return -self.max2(-x, -y)
@@ -76,4 +79,5 @@ def robustness(phi: Formula, states: Any, regions: Mapping[str, Any] | None, bet
         states = ca.DM(states)
     if states.shape[1] < max_state_index(phi) + 1:
         raise ValueError(f"the formula reads state component {max_state_index(phi)} but states have {states.shape[1]} column(s)")
+    check_step(t, states.shape[0])
     return evaluate_tree(phi, states, SmoothCasadi(beta), regs)[0, t]

@@ -14,6 +14,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
+from stl.exact import check_step
 from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree
 from stl.syntax import Formula, check_regions, max_state_index, region_names
 
@@ -43,10 +44,12 @@ class SmoothTorch:
         return -x
 
     def max2(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        return torch.logaddexp(self.beta * x, self.beta * y) / self.beta
+        out = torch.logaddexp(self.beta * x, self.beta * y) / self.beta
+        # -big is the identity: max2(-big, -big) is exactly -big, not -big + ln(2)/beta
+        return torch.where(torch.maximum(x, y) <= self.neg_inf, self.neg_inf, out)
 
     def min2(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        return -torch.logaddexp(-self.beta * x, -self.beta * y) / self.beta
+        return -self.max2(-x, -y)
 
     def _offset(self, length: int, device: torch.device) -> torch.Tensor:
         key = (length, device)
@@ -67,9 +70,10 @@ class SmoothTorch:
             sign, fill = -1.0, self.pos_inf
         else:
             raise ValueError(f"unknown window mode {mode!r}")
-        vals = torch.where(mask, x.unsqueeze(-2), fill)
-        out = sign * torch.logsumexp((sign * self.beta) * vals, dim=-1) / self.beta
-        return torch.where(mask.any(dim=-1), out, fill)
+        vals = sign * torch.where(mask, x.unsqueeze(-2), fill)
+        out = sign * torch.logsumexp(self.beta * vals, dim=-1) / self.beta
+        # an empty window, or one holding only the stand-in, gives exactly the stand-in
+        return torch.where(vals.amax(dim=-1) <= -self.pos_inf, fill, out)
 
     def keep_rows(self, x: torch.Tensor, keep: Any, fill: float) -> torch.Tensor:
         if isinstance(keep, bool):
@@ -122,6 +126,8 @@ def _check_tensor(states: torch.Tensor, width: int) -> None:
         raise ValueError(f"states must be a torch tensor, got {type(states).__name__}")
     if states.ndim not in (2, 3) or not states.is_floating_point():
         raise ValueError(f"states must be a float tensor (T+1, n) or (B, T+1, n), got {tuple(states.shape)} {states.dtype}")
+    if states.shape[-1] < 1 or states.shape[-2] < 1:
+        raise ValueError(f"states must have at least one time step and one column, got {tuple(states.shape)}")
     if states.shape[-1] < width:
         raise ValueError(f"the formula reads state component {width - 1} but states have only {states.shape[-1]} column(s)")
 
@@ -135,6 +141,7 @@ def robustness(
     if missing:
         raise ValueError(f"unknown region {missing[0]!r} (regions: {', '.join(sorted(regs)) or 'none given'})")
     _check_tensor(states, max_state_index(phi) + 1)
+    check_step(t, states.shape[-2])
     return evaluate_tree(phi, states, SmoothTorch(beta), regs)[..., t]
 
 
@@ -161,4 +168,5 @@ def robustness_batch(
     _check_tensor(states, plan.max_index + 1)
     if states.ndim != 3 or states.shape[0] != len(plan.roots):
         raise ValueError(f"states must have shape ({len(plan.roots)}, T+1, n), got {tuple(states.shape)}")
+    check_step(t, states.shape[1])
     return evaluate_plan(plan, states, SmoothTorch(beta))[:, t]

@@ -1,0 +1,123 @@
+"""Robustness speed: ours vs rtamt (exact), and batched vs per-formula smooth torch.
+
+    .venv/bin/python benchmarks/bench_robustness.py [--trajectories 10000] [--rtamt-samples 20]
+
+Prints a table; nothing here is a test. Ratios are measured in the same process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests" / "stl"))  # the rtamt translation used by the tests
+
+import rtamt  # noqa: E402
+from test_exact_vs_rtamt import to_rtamt  # noqa: E402
+
+import stl  # noqa: E402
+from stl import smooth_torch, templates  # noqa: E402
+from stl.semantics import compile_plan  # noqa: E402
+from stl.systems import Unicycle, rollout  # noqa: E402
+
+
+def timed(fn, repeat: int) -> float:
+    """Median seconds of ``repeat`` calls after one warm-up."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def random_states(rng: np.random.Generator, count: int) -> np.ndarray:
+    sys_ = Unicycle()
+    controls = rng.uniform(sys_.u_min, sys_.u_max, size=(count, 16, 2))
+    return rollout(sys_, controls)
+
+
+def bench_exact(n_traj: int, rtamt_samples: int, rng: np.random.Generator) -> list[tuple[str, str]]:
+    specs = templates.sample_batch(None, rng)[:50]
+    states = random_states(rng, n_traj)
+    t0 = time.perf_counter()
+    for s in specs:
+        stl.robustness(s.formula, states, s.regions_dict)
+    ours = time.perf_counter() - t0
+    # rtamt: parse each formula once, evaluate a subset of trajectories, extrapolate per evaluation
+    sub = states[:rtamt_samples]
+    elapsed = 0.0
+    for s in specs:
+        spec = rtamt.StlDiscreteTimeOfflineSpecification()
+        for i in range(3):
+            spec.declare_var(f"x{i}", "float")
+        spec.spec = to_rtamt(s.formula, s.regions_dict, states.shape[1])
+        spec.parse()
+        for x in sub:
+            data = {"time": list(range(x.shape[0])), **{f"x{i}": x[:, i].tolist() for i in range(3)}}
+            t0 = time.perf_counter()
+            spec.evaluate(data)
+            elapsed += time.perf_counter() - t0
+    per_eval_rtamt = elapsed / (len(specs) * len(sub))
+    per_eval_ours = ours / (len(specs) * n_traj)
+    return [
+        ("exact: ours, 50 formulas x %d trajectories" % n_traj, f"{ours:.3f} s ({per_eval_ours * 1e6:.2f} us / eval)"),
+        ("exact: rtamt, per evaluation (%d x 50 measured)" % len(sub), f"{per_eval_rtamt * 1e6:.0f} us / eval"),
+        ("exact: rtamt extrapolated to the same work", f"{per_eval_rtamt * len(specs) * n_traj:.0f} s"),
+        ("exact: speed-up ours / rtamt", f"{per_eval_rtamt / per_eval_ours:.0f}x"),
+    ]
+
+
+def bench_smooth(rng: np.random.Generator, beta: float = 10.0) -> list[tuple[str, str]]:
+    specs = templates.sample_batch(None, rng)  # one per variant: 54
+    formulas = [s.formula for s in specs]
+    regions = [s.regions_dict for s in specs]
+    x = torch.tensor(random_states(rng, len(specs)), dtype=torch.float32, requires_grad=True)
+
+    def loop() -> None:
+        total = sum(smooth_torch.robustness(f, x[j], r, beta) for j, (f, r) in enumerate(zip(formulas, regions)))
+        (-total / len(formulas)).backward()
+
+    def batched() -> None:
+        (-smooth_torch.robustness_batch(formulas, x, regions, beta).mean()).backward()
+
+    plan = smooth_torch.plan_to_torch(compile_plan(formulas, regions))
+
+    def batched_plan() -> None:
+        (-smooth_torch.robustness_batch(plan, x, beta=beta).mean()).backward()
+
+    t_loop, t_batch, t_plan = timed(loop, 20), timed(batched, 50), timed(batched_plan, 50)
+    n = len(formulas)
+    return [
+        (f"smooth torch fwd+bwd, {n} formulas: per-formula loop", f"{t_loop * 1e3:.1f} ms"),
+        (f"smooth torch fwd+bwd, {n} formulas: batched (compile included)", f"{t_batch * 1e3:.2f} ms  ({t_loop / t_batch:.1f}x)"),
+        (f"smooth torch fwd+bwd, {n} formulas: batched, plan reused", f"{t_plan * 1e3:.2f} ms  ({t_loop / t_plan:.1f}x)"),
+    ]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--trajectories", type=int, default=10000)
+    ap.add_argument("--rtamt-samples", type=int, default=20, help="trajectories per formula timed with rtamt")
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(args.seed)
+    rows = bench_exact(args.trajectories, args.rtamt_samples, rng) + bench_smooth(rng)
+    print(f"machine: {platform.machine()} {platform.processor() or ''}, torch {torch.__version__}, 1 thread")
+    width = max(len(k) for k, _ in rows)
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,429 @@
+"""What the neural encoders read: formulas as token sequences, trees and graphs (numpy only).
+
+Every element gets the paper's Table I vector of 14 numbers::
+
+    0..7   one-hot over  !  &  |  F  G  U  (  )
+    8, 9   interval [tau, tau'] / time_scale
+    10..13 box [a, b, c, d] (x0, x1, y0, y1) / space_scale   for  x_t in [a,b] x [c,d]
+
+Scaling (:class:`EncodingConfig`): times are divided by T = 16 and coordinates by the
+workspace size 5, so every entry lies in [0, 1] for the paper's specifications; use
+scales of 1.0 for the raw numbers of Table I. Predicates other than boxes (``x[i] > c``,
+``true``, ``false``) are outside the paper's vocabulary and raise ValueError.
+
+Three views, each batched into a frozen dataclass of numpy arrays:
+
+* sequence (:func:`encode_sequences`): the tokens of the canonical text (``stl.printer``),
+  brackets included, with each interval its own token after ``F``/``G``/``U``;
+* tree (:func:`encode_trees`): one node per operator and predicate, the interval in its
+  temporal operator's vector, levels for a bottom-up Tree-LSTM;
+* graph (:func:`encode_graphs`): operator, interval and predicate nodes, edges from each
+  child into its operator.
+
+Relation types shared by trees and graphs: :data:`REL_PLAIN` (0), :data:`REL_INTERVAL`
+(1, interval -> temporal operator, graphs only), :data:`REL_UNTIL_LEFT` (2),
+:data:`REL_UNTIL_RIGHT` (3). Nodes are numbered in pre-order (a formula's root first,
+left before right), so ``root == offsets``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence, Union
+
+import numpy as np
+
+from stl.syntax import (
+    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF,
+    Until, check_regions,
+)
+from stl.templates import Specification
+
+VECTOR_DIM = 14
+COL_NOT, COL_AND, COL_OR, COL_F, COL_G, COL_U, COL_LPAREN, COL_RPAREN = range(8)
+COL_TAU, COL_TAU_END = 8, 9
+COL_BOX = slice(10, 14)
+
+#: Sequence token codes: 0..7 as the one-hot columns, then interval and predicate.
+TOK_NOT, TOK_AND, TOK_OR, TOK_F, TOK_G, TOK_U, TOK_LPAREN, TOK_RPAREN = range(8)
+TOK_INTERVAL, TOK_PREDICATE, TOK_PAD = 8, 9, -1
+TOKEN_TEXT = ("!", "&", "|", "F", "G", "U", "(", ")")
+
+REL_PLAIN, REL_INTERVAL, REL_UNTIL_LEFT, REL_UNTIL_RIGHT = 0, 1, 2, 3
+NUM_RELATIONS = 4
+
+#: Node kinds of trees and graphs: the operator's one-hot column, or these.
+NODE_INTERVAL, NODE_PREDICATE = TOK_INTERVAL, TOK_PREDICATE
+
+Item = Union[Specification, Formula, str]
+RegionsArg = Union[Mapping[str, Sequence[float]], Sequence[Mapping[str, Sequence[float]]], None]
+
+
+@dataclass(frozen=True)
+class EncodingConfig:
+    """Scaling of the Table I vectors."""
+
+    time_scale: float = 16.0
+    """Interval bounds are divided by this (the horizon T)."""
+    space_scale: float = 5.0
+    """Box coordinates are divided by this (the workspace side)."""
+
+    def __post_init__(self) -> None:
+        if not (self.time_scale > 0 and self.space_scale > 0):
+            raise ValueError(f"scales must be positive, got {self.time_scale}, {self.space_scale}")
+
+
+DEFAULT_CONFIG = EncodingConfig()
+
+
+# ------------------------------------------------------------- batches ----
+
+
+@dataclass(frozen=True)
+class SequenceBatch:
+    """Padded token sequences.
+
+    Shapes: ``features`` (B, N_max, 14) float32; ``lengths`` (B,) int64; ``mask``
+    (B, N_max) bool, True on real tokens; ``kinds`` (B, N_max) int64 token codes
+    (``TOK_*``), ``TOK_PAD`` on padding. Padding rows are zero.
+    """
+
+    features: np.ndarray
+    lengths: np.ndarray
+    mask: np.ndarray
+    kinds: np.ndarray
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.lengths.shape[0])
+
+
+@dataclass(frozen=True)
+class TreeBatch:
+    """Formula trees flattened over the batch (N nodes, E = N - B edges).
+
+    Shapes: ``features`` (N, 14) float32; ``kinds`` (N,) int64 (one-hot column or
+    ``NODE_PREDICATE``); ``child``, ``parent``, ``relation`` (E,) int64; ``batch`` (N,)
+    formula index; ``height`` (N,) (leaves 0, a node one above its highest child);
+    ``levels[h]`` node indices of height h (leaves first) and ``level_edges[h]`` the edge
+    indices whose parent has height h, so a Tree-LSTM can run level by level over the
+    whole batch; ``root`` and ``offsets`` (B,) (equal: pre-order); ``sizes`` (B,);
+    ``node_index`` (B, N_max) int64, a formula's nodes in order, padded with 0 where
+    ``node_mask`` (B, N_max) is False.
+    """
+
+    features: np.ndarray
+    kinds: np.ndarray
+    child: np.ndarray
+    parent: np.ndarray
+    relation: np.ndarray
+    batch: np.ndarray
+    height: np.ndarray
+    levels: tuple[np.ndarray, ...]
+    level_edges: tuple[np.ndarray, ...]
+    root: np.ndarray
+    offsets: np.ndarray
+    sizes: np.ndarray
+    node_index: np.ndarray
+    node_mask: np.ndarray
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.root.shape[0])
+
+
+@dataclass(frozen=True)
+class GraphBatch:
+    """Formula graphs in PyTorch Geometric layout (N nodes, E = N - B edges).
+
+    Shapes: ``features`` (N, 14) float32; ``kinds`` (N,) int64 (one-hot column,
+    ``NODE_INTERVAL`` or ``NODE_PREDICATE``); ``edge_index`` (2, E) int64, row 0 the
+    child (source), row 1 its operator (target); ``edge_type`` (E,) ``REL_*``; ``batch``
+    (N,); ``root``, ``offsets``, ``sizes`` (B,); ``node_index`` (B, N_max) padded with 0
+    where ``node_mask`` (B, N_max) is False. Edges run child -> parent only; a layer
+    that wants messages both ways adds the reverse edges itself.
+    """
+
+    features: np.ndarray
+    kinds: np.ndarray
+    edge_index: np.ndarray
+    edge_type: np.ndarray
+    batch: np.ndarray
+    root: np.ndarray
+    offsets: np.ndarray
+    sizes: np.ndarray
+    node_index: np.ndarray
+    node_mask: np.ndarray
+
+    @property
+    def batch_size(self) -> int:
+        return int(self.root.shape[0])
+
+
+# ---------------------------------------------------------------- input ----
+
+
+def _resolve(items: Item | Sequence[Item], regions: RegionsArg) -> list[tuple[Formula, Mapping[str, Box]]]:
+    """Pairs (formula, regions). A Specification brings its own regions; ``regions`` is
+    one map for every bare formula, or one map per item."""
+    from stl.parser import parse
+
+    if isinstance(items, (Specification, Formula, str)):
+        items = [items]
+    items = list(items)
+    if regions is None or isinstance(regions, Mapping):
+        shared = check_regions(regions)  # type: ignore[arg-type]
+        per_item: list[Mapping[str, Box]] = [shared] * len(items)
+    else:
+        regions = list(regions)
+        if len(regions) != len(items):
+            raise ValueError(f"got {len(regions)} regions maps for {len(items)} formulas")
+        per_item = [check_regions(r) for r in regions]
+    out: list[tuple[Formula, Mapping[str, Box]]] = []
+    for item, regs in zip(items, per_item):
+        if isinstance(item, Specification):
+            out.append((item.formula, item.regions_dict))
+        elif isinstance(item, Formula):
+            out.append((item, regs))
+        elif isinstance(item, str):
+            out.append((parse(item), regs))
+        else:
+            raise ValueError(f"cannot encode a {type(item).__name__}; expected a Specification, Formula or text")
+    return out  # every walk below is iterative, so any depth is fine
+
+
+def _box(phi: Formula, regions: Mapping[str, Box]) -> Box:
+    if isinstance(phi, InRegion):
+        box = regions.get(phi.name)
+        if box is None:
+            raise ValueError(f"region {phi.name!r} is not in the regions map (known: {sorted(regions)})")
+        return box
+    if isinstance(phi, InBox):
+        return phi.box
+    if isinstance(phi, (Compare, TrueF, FalseF)):
+        raise ValueError(f"predicate {phi} is outside the paper's vocabulary (Table I): only boxes "
+                         f"in(NAME) and in(x0, x1, y0, y1) can be encoded")
+    raise TypeError(f"not an STL formula node: {type(phi).__name__}")
+
+
+_UNARY = {Not: TOK_NOT, Eventually: TOK_F, Always: TOK_G}
+_BINARY = {And: TOK_AND, Or: TOK_OR, Until: TOK_U}
+_ZERO2 = (0.0, 0.0)
+_ZERO4 = (0.0, 0.0, 0.0, 0.0)
+
+
+def _operand(phi: Formula, unary: bool) -> list:
+    """The printer's bracket rule: atoms bare; a unary operand also bare when unary."""
+    if isinstance(phi, (InRegion, InBox, TrueF, FalseF)) or (unary and isinstance(phi, (Not, Eventually, Always))):
+        return [phi]
+    return [TOK_LPAREN, phi, TOK_RPAREN]
+
+
+def _tokens(phi: Formula) -> list[tuple[int, object]]:
+    """Tokens of ``str(phi)`` in order: (code, None | (a, b) | predicate node). Iterative."""
+    out: list[tuple[int, object]] = []
+    stack: list = [phi]
+    while stack:
+        x = stack.pop()
+        if isinstance(x, int):
+            out.append((x, None))
+            continue
+        if isinstance(x, tuple):
+            out.append((TOK_INTERVAL, x))
+            continue
+        t = type(x)
+        if t in _UNARY:
+            seq = [_UNARY[t]]
+            if t is not Not:
+                seq.append((x.a, x.b))
+            seq += _operand(x.arg, True)
+        elif t in _BINARY:
+            seq = _operand(x.left, False) + [_BINARY[t]]
+            if t is Until:
+                seq.append((x.a, x.b))
+            seq += _operand(x.right, False)
+        else:
+            out.append((TOK_PREDICATE, x))
+            continue
+        stack.extend(reversed(seq))
+    return out
+
+
+def token_texts(phi: Formula) -> list[str]:
+    """Text of each sequence token (for plots of attention weights): ``['F', '[0,2]', 'in(A)']``."""
+    texts = []
+    for code, payload in _tokens(phi):
+        if code == TOK_INTERVAL:
+            texts.append(f"[{payload[0]},{payload[1]}]")  # type: ignore[index]
+        elif code == TOK_PREDICATE:
+            texts.append(str(payload))
+        else:
+            texts.append(TOKEN_TEXT[code])
+    return texts
+
+
+def _features(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np.ndarray:
+    """(n, 14) float32 from one-hot columns (-1: none), intervals (n, 2) and boxes (n, 4)."""
+    n = len(onehot)
+    feats = np.zeros((n, VECTOR_DIM), dtype=np.float32)
+    if n == 0:
+        return feats
+    oh = np.asarray(onehot, dtype=np.int64)
+    rows = np.flatnonzero(oh >= 0)
+    feats[rows, oh[rows]] = 1.0
+    feats[:, COL_TAU:COL_TAU_END + 1] = np.asarray(iv, dtype=np.float64) / cfg.time_scale
+    feats[:, COL_BOX] = np.asarray(box, dtype=np.float64) / cfg.space_scale
+    return feats
+
+
+def _padded_layout(sizes: np.ndarray, offsets: np.ndarray, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    n_max = int(sizes.max()) if sizes.size else 0
+    index = np.zeros((sizes.size, n_max), dtype=np.int64)
+    mask = np.zeros((sizes.size, n_max), dtype=bool)
+    nodes = np.arange(batch.size, dtype=np.int64)
+    pos = nodes - offsets[batch]
+    index[batch, pos] = nodes
+    mask[batch, pos] = True
+    return index, mask
+
+
+# ------------------------------------------------------------ sequences ----
+
+
+def encode_sequences(items: Item | Sequence[Item], regions: RegionsArg = None,
+                     config: EncodingConfig = DEFAULT_CONFIG) -> SequenceBatch:
+    """Token sequences of the canonical texts, padded to the longest: see :class:`SequenceBatch`."""
+    pairs = _resolve(items, regions)
+    kinds: list[int] = []
+    onehot: list[int] = []
+    iv: list = []
+    box: list = []
+    lengths = np.zeros(len(pairs), dtype=np.int64)
+    for b, (phi, regs) in enumerate(pairs):
+        toks = _tokens(phi)
+        lengths[b] = len(toks)
+        for code, payload in toks:
+            kinds.append(code)
+            if code == TOK_INTERVAL:
+                onehot.append(-1)
+                iv.append(payload)
+                box.append(_ZERO4)
+            elif code == TOK_PREDICATE:
+                onehot.append(-1)
+                iv.append(_ZERO2)
+                box.append(_box(payload, regs))  # type: ignore[arg-type]
+            else:
+                onehot.append(code)
+                iv.append(_ZERO2)
+                box.append(_ZERO4)
+    flat = _features(onehot, iv, box, config)
+    n_b = lengths.size
+    n_max = int(lengths.max()) if n_b else 0
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]) if n_b else lengths
+    row = np.repeat(np.arange(n_b), lengths)
+    col = np.arange(flat.shape[0]) - np.repeat(starts, lengths)
+    features = np.zeros((n_b, n_max, VECTOR_DIM), dtype=np.float32)
+    features[row, col] = flat
+    mask = np.zeros((n_b, n_max), dtype=bool)
+    mask[row, col] = True
+    kind_arr = np.full((n_b, n_max), TOK_PAD, dtype=np.int64)
+    kind_arr[row, col] = kinds
+    return SequenceBatch(features, lengths, mask, kind_arr)
+
+
+# ---------------------------------------------------------- trees, graphs ----
+
+
+def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool):
+    """Pre-order nodes of every formula: (kinds, onehot, iv, box, child, parent, rel, sizes)."""
+    kinds: list[int] = []
+    iv: list = []
+    box: list = []
+    child: list[int] = []
+    parent: list[int] = []
+    rel: list[int] = []
+    sizes = np.zeros(len(pairs), dtype=np.int64)
+    for b, (phi, regs) in enumerate(pairs):
+        start = len(kinds)
+        stack: list[tuple[Formula, int, int]] = [(phi, -1, REL_PLAIN)]
+        while stack:
+            node, par, r = stack.pop()
+            idx = len(kinds)
+            if par >= 0:
+                child.append(idx)
+                parent.append(par)
+                rel.append(r)
+            t = type(node)
+            if t in _UNARY or t in _BINARY:
+                code = _UNARY.get(t, _BINARY.get(t))
+                kinds.append(code)  # type: ignore[arg-type]
+                box.append(_ZERO4)
+                temporal = t is not Not and t is not And and t is not Or
+                if temporal and interval_nodes:
+                    iv.append(_ZERO2)
+                    child.append(idx + 1)
+                    parent.append(idx)
+                    rel.append(REL_INTERVAL)
+                    kinds.append(NODE_INTERVAL)
+                    iv.append((node.a, node.b))  # type: ignore[attr-defined]
+                    box.append(_ZERO4)
+                else:
+                    iv.append((node.a, node.b) if temporal else _ZERO2)  # type: ignore[attr-defined]
+                if t is Until:
+                    stack.append((node.right, idx, REL_UNTIL_RIGHT))  # type: ignore[attr-defined]
+                    stack.append((node.left, idx, REL_UNTIL_LEFT))  # type: ignore[attr-defined]
+                else:
+                    for c in reversed(node.children):
+                        stack.append((c, idx, REL_PLAIN))
+            else:
+                box.append(_box(node, regs))
+                kinds.append(NODE_PREDICATE)
+                iv.append(_ZERO2)
+        sizes[b] = len(kinds) - start
+    onehot = [k if k < 8 else -1 for k in kinds]
+    return kinds, onehot, iv, box, child, parent, rel, sizes
+
+
+def _common(pairs, interval_nodes: bool, config: EncodingConfig):
+    kinds, onehot, iv, box, child, parent, rel, sizes = _nodes(pairs, interval_nodes)
+    features = _features(onehot, iv, box, config)
+    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if sizes.size else sizes
+    batch = np.repeat(np.arange(sizes.size, dtype=np.int64), sizes)
+    node_index, node_mask = _padded_layout(sizes, offsets, batch)
+    return (features, np.asarray(kinds, dtype=np.int64), np.asarray(child, dtype=np.int64),
+            np.asarray(parent, dtype=np.int64), np.asarray(rel, dtype=np.int64), batch, offsets, sizes,
+            node_index, node_mask)
+
+
+def encode_trees(items: Item | Sequence[Item], regions: RegionsArg = None,
+                 config: EncodingConfig = DEFAULT_CONFIG) -> TreeBatch:
+    """Formula trees (intervals inside their operators' vectors): see :class:`TreeBatch`."""
+    pairs = _resolve(items, regions)
+    (features, kinds, child, parent, rel, batch, offsets, sizes,
+     node_index, node_mask) = _common(pairs, False, config)
+    n = features.shape[0]
+    height = np.zeros(n, dtype=np.int64)
+    # Pre-order puts every child after its parent, so one reverse sweep over the edges
+    # (sorted by child, i.e. edge order) settles heights bottom-up.
+    h = height.tolist()
+    for c, p in zip(reversed(child.tolist()), reversed(parent.tolist())):
+        if h[c] + 1 > h[p]:
+            h[p] = h[c] + 1
+    height = np.asarray(h, dtype=np.int64)
+    n_levels = int(height.max()) + 1 if n else 0
+    levels = tuple(np.flatnonzero(height == lv) for lv in range(n_levels))
+    edge_h = height[parent] if parent.size else parent
+    level_edges = tuple(np.flatnonzero(edge_h == lv) for lv in range(n_levels))
+    return TreeBatch(features, kinds, child, parent, rel, batch, height, levels, level_edges,
+                     offsets.copy(), offsets, sizes, node_index, node_mask)
+
+
+def encode_graphs(items: Item | Sequence[Item], regions: RegionsArg = None,
+                  config: EncodingConfig = DEFAULT_CONFIG) -> GraphBatch:
+    """Formula graphs (intervals as their own nodes): see :class:`GraphBatch`."""
+    pairs = _resolve(items, regions)
+    (features, kinds, child, parent, rel, batch, offsets, sizes,
+     node_index, node_mask) = _common(pairs, True, config)
+    edge_index = np.stack([child, parent]) if child.size else np.zeros((2, 0), dtype=np.int64)
+    return GraphBatch(features, kinds, edge_index, rel, batch, offsets.copy(), offsets, sizes,
+                      node_index, node_mask)

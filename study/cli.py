@@ -1,0 +1,96 @@
+"""The ``study`` command line. Bad input exits 2 with one line on stderr."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any, Callable, Sequence
+
+import stl
+from study import io
+
+
+class UsageError(Exception):
+    """Bad command-line input (exit code 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2, no usage dump
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
+    if args.json:
+        print(json.dumps(payload))
+    else:
+        print(text)
+
+
+def _regions(args: argparse.Namespace) -> dict[str, Any]:
+    return io.read_regions(args.regions) if args.regions else {}
+
+
+# ------------------------------------------------------------- commands ----
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    phi = stl.parse(args.formula)
+    regions = _regions(args)
+    states = io.read_trajectory(args.trajectory)
+    rho = stl.robustness(phi, states, regions)
+    verdict = "satisfied" if rho > 0 else "violated"
+    _emit(args, {"robustness": rho}, f"robustness: {rho:.6g} ({verdict})")
+    return 0
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from study.pipeline import run_study
+
+    run_study(preset=args.preset, out=args.out, seed=args.seed, json_output=args.json)
+    return 0
+
+
+# --------------------------------------------------------------- parser ----
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="study", description="Neural STL controllers measured against an optimization oracle.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("check", help="exact robustness of a trajectory", description="Exact robustness of a trajectory (CSV: one row per time step, columns = state components; header optional).")
+    p.add_argument("formula", help="STL formula text, e.g. 'F[0,5] in(A) & G[3,8] in(B)'")
+    p.add_argument("--trajectory", required=True, metavar="FILE", help="CSV trajectory file")
+    p.add_argument("--regions", metavar="FILE", help='JSON regions file {"A": [x0, x1, y0, y1], ...}')
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("run", help="the whole study", description="Run the study: dataset, training, evaluation, report.")
+    p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="budget preset (default: quick)")
+    p.add_argument("--out", metavar="DIR", default=None, help="output directory (default: results/PRESET)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+        code = args.func(args)
+    except UsageError as e:
+        print(str(e), file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as e:  # ParseError is a ValueError
+        msg = " ".join(str(e).split())
+        print(f"study: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("study: interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

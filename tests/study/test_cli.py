@@ -1,0 +1,89 @@
+"""The `study` CLI: exit codes, one-line errors, JSON output (run as a real subprocess)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import stl
+
+STUDY = [sys.executable, "-m", "study.cli"]
+
+
+def run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([*STUDY, *args], capture_output=True, text=True, timeout=120)
+
+
+@pytest.fixture()
+def files(tmp_path: Path) -> dict[str, Path]:
+    states = np.array([[0, 0, 0], [1, 1, 0.3], [2, 2.2, 0.1], [2.5, 3.0, 0.0]])
+    traj = tmp_path / "traj.csv"
+    traj.write_text("qx,qy,theta\n" + "\n".join(",".join(map(str, r)) for r in states) + "\n")
+    bare = tmp_path / "bare.csv"
+    bare.write_text("\n".join(",".join(map(str, r)) for r in states) + "\n")
+    regions = tmp_path / "regions.json"
+    regions.write_text(json.dumps({"A": [0.5, 1.5, 0.5, 1.5], "B": [2, 3, 2.5, 3.5]}))
+    return {"traj": traj, "bare": bare, "regions": regions, "states": states}  # type: ignore[dict-item]
+
+
+def test_check_json_matches_library(files: dict) -> None:
+    formula = "F[0,3] in(A) & F[2,3] in(B)"
+    out = run("check", formula, "--trajectory", str(files["traj"]), "--regions", str(files["regions"]), "--json")
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    want = stl.robustness(stl.parse(formula), files["states"], json.loads(files["regions"].read_text()))
+    assert set(got) == {"robustness"}
+    assert got["robustness"] == pytest.approx(want)
+    assert out.stdout.count("\n") == 1
+
+
+def test_check_header_optional(files: dict) -> None:
+    a = run("check", "G[0,3] x[0] >= 0", "--trajectory", str(files["traj"]), "--json")
+    b = run("check", "G[0,3] x[0] >= 0", "--trajectory", str(files["bare"]), "--json")
+    assert a.returncode == b.returncode == 0
+    assert json.loads(a.stdout) == json.loads(b.stdout) == {"robustness": 0.0}
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["check", "F[0,2 in(A)", "--trajectory", "{traj}"], "position"),
+        (["check", "F[0,2] in(Z)", "--trajectory", "{traj}", "--regions", "{regions}"], "unknown region 'Z'"),
+        (["check", "x[7] > 0", "--trajectory", "{traj}"], "state component 7"),
+        (["check", "x[0] > 0", "--trajectory", "/nonexistent/t.csv"], "cannot read trajectory"),
+        (["check", "x[0] > 0", "--trajectory", "{regions}"], "trajectory"),
+        (["check", "x[0] > 0"], "--trajectory"),
+        (["nonsense"], "invalid choice"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line(files: dict, args: list[str], needle: str) -> None:
+    args = [a.format(**{k: str(v) for k, v in files.items() if isinstance(v, Path)}) for a in args]
+    out = run(*args)
+    assert out.returncode == 2
+    assert out.stdout == ""
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1, out.stderr
+    assert needle in lines[0]
+    assert "Traceback" not in out.stderr
+
+
+def test_bad_trajectory_values(tmp_path: Path) -> None:
+    traj = tmp_path / "nan.csv"
+    traj.write_text("0,0,0\n1,nan,0\n")
+    out = run("check", "x[0] > 0", "--trajectory", str(traj))
+    assert out.returncode == 2 and "NaN" in out.stderr
+    ragged = tmp_path / "ragged.csv"
+    ragged.write_text("0,0,0\n1,1\n")
+    out = run("check", "x[0] > 0", "--trajectory", str(ragged))
+    assert out.returncode == 2 and "columns" in out.stderr
+
+
+def test_help_for_every_command() -> None:
+    for cmd in ([], ["check"], ["run"]):
+        out = run(*cmd, "--help")
+        assert out.returncode == 0 and "usage" in out.stdout.lower()
