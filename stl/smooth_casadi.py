@@ -17,13 +17,24 @@ from stl.smooth_torch import BIG
 from stl.syntax import Formula, check_regions, max_state_index, region_names
 
 
-class SmoothCasadi:
-    """Smooth semantics on CasADi rows (1, L); interval bounds are Python ints."""
+def _is_symbolic(v: Any) -> bool:
+    return isinstance(v, (ca.SX, ca.MX))
 
-    def __init__(self, beta: float, big: float = BIG) -> None:
-        if not beta > 0:
-            raise ValueError(f"beta must be positive, got {beta!r}")
-        self.beta = float(beta)
+
+class SmoothCasadi:
+    """Smooth semantics on CasADi rows (1, L).
+
+    Interval bounds are Python ints, or CasADi scalars (a parametric NLP's windows);
+    ``beta`` is a positive float or a CasADi scalar parameter (taken on trust).
+    """
+
+    def __init__(self, beta: Any, big: float = BIG) -> None:
+        if _is_symbolic(beta):
+            self.beta: Any = beta
+        else:
+            if not beta > 0:
+                raise ValueError(f"beta must be positive, got {beta!r}")
+            self.beta = float(beta)
         self.neg_inf = -float(big)
         self.pos_inf = float(big)
 
@@ -48,18 +59,38 @@ class SmoothCasadi:
     def min2(self, x: Any, y: Any) -> Any:
         return -self.max2(-x, -y)
 
-    def window(self, x: Any, a: int, b: int, mode: str) -> Any:
+    def window(self, x: Any, a: Any, b: Any, mode: str) -> Any:
         if mode not in ("max", "min"):
             raise ValueError(f"unknown window mode {mode!r}")
         sign, fill = (1.0, self.neg_inf) if mode == "max" else (-1.0, self.pos_inf)
         last = x.shape[1] - 1
+        if _is_symbolic(a) or _is_symbolic(b):
+            return self._symbolic_window(x, a, b, sign, fill)
         cols = []
         for t in range(last + 1):
             lo, hi = t + int(a), min(t + int(b), last)
             cols.append(ca.DM(fill) if lo > last else self._lse(x[0, lo : hi + 1], sign))
         return ca.horzcat(*cols)
 
+    def _symbolic_window(self, x: Any, a: Any, b: Any, sign: float, fill: float) -> Any:
+        """Window with symbolic bounds: every s >= t enters, masked by a <= s - t <= b.
+
+        Masked entries become the stand-in ``fill``; their exp underflows to exactly 0,
+        so for integer-valued bounds the value equals the int-bound window's.
+        """
+        last = x.shape[1] - 1
+        cols = []
+        for t in range(last + 1):
+            row = []
+            for s in range(t, last + 1):
+                inside = ca.logic_and(s - t >= a, s - t <= b)
+                row.append(ca.if_else(inside, x[0, s], fill))
+            cols.append(self._lse(ca.horzcat(*row), sign))
+        return ca.horzcat(*cols)
+
     def keep_rows(self, x: Any, keep: Any, fill: float) -> Any:
+        if _is_symbolic(keep):
+            return ca.if_else(keep, x, self.const(x, fill))
         return x if bool(keep) else self.const(x, fill)
 
     def length(self, states: Any) -> int:

@@ -1,0 +1,357 @@
+"""The NLP oracle: maximise smooth robustness over the controls with IPOPT, then certify exactly.
+
+One parametric NLP is built per formula *structure* (the formula with its F/G interval
+bounds abstracted; region names kept) and reused: the windows, the region boxes and the
+temperature beta are NLP parameters. Multiple shooting: the variables are the controls
+U (T, m) and the states X_1..X_T (T, n), tied by X_{k+1} = step(X_k, U_k) with the
+system's own ``step`` (CasADi math). A solve is a beta continuation (default 5 then 50,
+each warm-started from the previous solution and multipliers); after every IPOPT solve
+the controls are clipped to the bounds, re-simulated in numpy and judged with the exact
+semantics. ``feasible`` only with that witness; this oracle never says ``infeasible``
+(that needs the relaxation's proof); everything else, crashes included, is ``unknown``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import casadi as ca
+import numpy as np
+
+import stl
+from oracle.result import OracleResult, OracleStatus
+from stl.semantics import evaluate_tree
+from stl.smooth_casadi import SmoothCasadi
+from stl.syntax import (
+    Always, And, Box, Eventually, Formula, Not, Or, Until, check_regions, region_names,
+)
+from stl.systems import ControlProblem, math_for, rollout
+
+#: F/G bounds at or above this are slot markers of a structure skeleton, not real steps.
+SLOT_MARK = 1_000_000
+
+
+@dataclass(frozen=True)
+class NLPConfig:
+    """How the NLP oracle solves (defaults: the prototype's measured choices)."""
+
+    betas: tuple[float, ...] = (5.0, 50.0)
+    """Temperature continuation; each solve warm-starts the next."""
+    tol: float = 1e-4
+    """IPOPT ``tol``."""
+    max_iter: int = 300
+    """IPOPT iterations per solve."""
+    restarts: int = 4
+    """Random restarts tried (uniform within the control bounds) when a start fails to certify."""
+    time_limit_s: float = 5.0
+    """IPOPT wall-time limit per solve."""
+    call_time_limit_s: float = 30.0
+    """No new solve starts once a call has run this long."""
+    seed: int = 0
+    """Seed of the restarts' Generator when ``solve`` is given none."""
+    parametric: bool = True
+    """Reuse one NLP per structure (windows as parameters); False builds per literal formula."""
+    max_cached: int = 256
+    """Built NLPs kept (least recently used dropped)."""
+
+    def __post_init__(self) -> None:
+        if not self.betas or any(not b > 0 for b in self.betas):
+            raise ValueError(f"betas must be positive, got {self.betas!r}")
+        if self.restarts < 0 or self.max_iter < 0:
+            raise ValueError("restarts and max_iter must be >= 0")
+
+
+# ------------------------------------------------------------ structure ----
+
+
+def skeleton(phi: Formula) -> tuple[Formula, list[tuple[int, int]]]:
+    """The formula with every F/G interval replaced by slot markers, and the bounds by slot.
+
+    Until keeps its literal interval: its rule unrolls over the interval's steps, so it
+    belongs to the structure. Region names stay (their boxes are parameters by name).
+    """
+    bounds: list[tuple[int, int]] = []
+
+    def rec(node: Formula) -> Formula:
+        if isinstance(node, (Eventually, Always)):
+            slot = SLOT_MARK + len(bounds)
+            bounds.append((node.a, node.b))
+            return type(node)(slot, slot, rec(node.arg))
+        if isinstance(node, Not):
+            return Not(rec(node.arg))
+        if isinstance(node, (And, Or)):
+            return type(node)(rec(node.left), rec(node.right))
+        if isinstance(node, Until):
+            return Until(node.a, node.b, rec(node.left), rec(node.right))
+        return node
+
+    return rec(phi), bounds
+
+
+def structure_key(phi: Formula) -> str:
+    """Canonical text with F/G intervals abstracted: ``(F[_,_] in(A)) & (G[_,_] in(B))``."""
+    skel, _ = skeleton(phi)
+    return re.sub(r"\[1\d{6},1\d{6}\]", "[_,_]", str(skel))  # markers are 1_000_000 + slot
+
+
+class _SlotOps(SmoothCasadi):
+    """SmoothCasadi whose marker windows read their bounds from symbolic slots."""
+
+    def __init__(self, beta: Any, slots: Sequence[tuple[Any, Any]]) -> None:
+        super().__init__(beta)
+        self.slots = list(slots)
+
+    def window(self, x: Any, a: Any, b: Any, mode: str) -> Any:
+        if isinstance(a, int) and a >= SLOT_MARK:
+            sa, sb = self.slots[a - SLOT_MARK]
+            return super().window(x, sa, sb, mode)
+        return super().window(x, a, b, mode)
+
+
+@dataclass(frozen=True)
+class _BuiltNLP:
+    """One IPOPT solver and how to fill its parameters p = [beta, (a_j, b_j)..., boxes...]."""
+
+    solver: ca.Function
+    parametric: bool
+    n_slots: int
+    regions: tuple[str, ...]
+    lbx: np.ndarray
+    ubx: np.ndarray
+    n_g: int
+    build_time_s: float
+
+
+def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNLP:
+    t0 = time.perf_counter()
+    system, T = problem.system, problem.T
+    n, m = system.state_dim, system.control_dim
+    if config.parametric:
+        form, bounds = skeleton(phi)
+    else:
+        form, bounds = phi, []
+    names = tuple(region_names(phi))
+    P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names))
+    beta = P[0]
+    slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
+    off = 1 + 2 * len(bounds)
+    boxes: dict[str, Box] = {
+        name: tuple(P[off + 4 * i + k] for k in range(4)) for i, name in enumerate(names)  # type: ignore[misc]
+    }
+
+    # ---- decision variables: controls and states after x_0 (multiple shooting) ----
+    U = ca.SX.sym("U", T, m)
+    Xf = ca.SX.sym("X", T, n)
+    X = ca.vertcat(ca.DM(np.asarray(system.x0, dtype=float)).T, Xf)  # (T+1, n), x_0 fixed
+
+    # ---- dynamic constraints ----
+    cm = math_for("casadi")
+    defects = []
+    for k in range(T):
+        nxt = system.step(tuple(X[k, i] for i in range(n)), tuple(U[k, j] for j in range(m)), cm)
+        defects.append(ca.horzcat(*nxt) - X[k + 1, :])
+    g = ca.vec(ca.vertcat(*defects))
+
+    # ---- objective: smooth robustness at t = 0 ----
+    rho = evaluate_tree(form, X, _SlotOps(beta, slots), boxes)[0, 0]
+    w = ca.vertcat(ca.vec(U), ca.vec(Xf))
+
+    # ---- bounds: controls from the system config, states free ----
+    lo = np.repeat(np.asarray(system.u_min, dtype=float), T)  # column-major vec(U)
+    hi = np.repeat(np.asarray(system.u_max, dtype=float), T)
+    lbx = np.concatenate([lo, np.full(T * n, -np.inf)])
+    ubx = np.concatenate([hi, np.full(T * n, np.inf)])
+
+    opts = {
+        "print_time": False,
+        "ipopt.print_level": 0,
+        "ipopt.sb": "yes",
+        "ipopt.tol": config.tol,
+        "ipopt.max_iter": config.max_iter,
+        "ipopt.max_wall_time": config.time_limit_s,
+        # the continuation hands each solve the previous primal-dual point
+        "ipopt.warm_start_init_point": "yes",
+        "error_on_fail": False,
+    }
+    solver = ca.nlpsol("stl_nlp", "ipopt", {"x": w, "p": P, "f": -rho, "g": g}, opts)
+    return _BuiltNLP(solver, config.parametric, len(bounds), names, lbx, ubx, int(g.shape[0]),
+                     time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------- oracle ----
+
+
+class NLPOracle:
+    """Solves one specification at a time, caching built NLPs per structure."""
+
+    def __init__(self, config: NLPConfig = NLPConfig()) -> None:
+        self.config = config
+        self._cache: OrderedDict[tuple[str, ControlProblem], _BuiltNLP] = OrderedDict()
+        self.builds = 0
+        """NLPs built so far (cache misses)."""
+
+    def clear_cache(self) -> None:
+        self._cache.clear()
+
+    def _get(self, phi: Formula, problem: ControlProblem) -> _BuiltNLP:
+        key = (structure_key(phi) if self.config.parametric else str(phi), problem)
+        built = self._cache.get(key)
+        if built is None:
+            built = _build(phi, problem, self.config)
+            self.builds += 1
+            self._cache[key] = built
+            while len(self._cache) > self.config.max_cached:
+                self._cache.popitem(last=False)
+        else:
+            self._cache.move_to_end(key)
+        return built
+
+    def default_guess(self, phi: Formula, regions: Mapping[str, Box], problem: ControlProblem) -> np.ndarray:
+        """A deterministic (T, m) guess: turn once towards the centroid of the named regions, then
+        drive at the speed that reaches it by T/2 (zero controls sit on a saddle: no gradient in omega)."""
+        system, T = problem.system, problem.T
+        u = np.zeros((T, system.control_dim))
+        names = region_names(phi)
+        if names and hasattr(system, "v_max"):
+            c = np.mean([[(r[0] + r[1]) / 2, (r[2] + r[3]) / 2] for r in (regions[k] for k in names)], axis=0)
+            d = c - np.asarray(system.x0[:2])
+            heading = math.atan2(d[1], d[0]) - system.x0[2]
+            u[0, 1] = float(np.clip(heading / system.dt, -system.omega_max, system.omega_max))
+            u[:, 0] = float(np.clip(np.hypot(*d) / (system.dt * max(T / 2, 1)), 0.1 * system.v_max, system.v_max))
+        else:
+            u[:, 0] = 0.5 * np.asarray(system.u_max)[0]
+        return u
+
+    def solve(
+        self,
+        formula: Formula | str,
+        regions: Mapping[str, Sequence[float]] | None,
+        problem: ControlProblem = ControlProblem(),
+        init_controls: np.ndarray | None = None,
+        best: bool = False,
+        starts: int | None = None,
+        rng: np.random.Generator | int | None = None,
+    ) -> OracleResult:
+        """Search for a witness of ``formula`` (regions by name) on ``problem``.
+
+        ``init_controls`` (T, m): the first guess (default :meth:`default_guess`). Random
+        restarts follow while no witness is found. ``best``: run every beta of every start
+        and keep the best exact robustness instead of stopping at the first witness.
+        ``starts``: the number of starts (default 1 + config.restarts). Usage errors (a
+        horizon beyond T, an unknown region, a bad guess shape) raise ValueError; solver
+        trouble never raises: it gives ``unknown`` with the reason.
+        """
+        t0 = time.perf_counter()
+        phi = stl.parse(formula) if isinstance(formula, str) else formula
+        problem.check_horizon(phi)
+        regs = check_regions(regions)
+        missing = [k for k in region_names(phi) if k not in regs]
+        if missing:
+            raise ValueError(f"unknown region {missing[0]!r} (regions: {', '.join(sorted(regs)) or 'none given'})")
+        shape = (problem.T, problem.system.control_dim)
+        if init_controls is not None:
+            init_controls = np.asarray(init_controls, dtype=float)
+            if init_controls.shape != shape:
+                raise ValueError(f"init_controls must have shape {shape}, got {init_controls.shape}")
+        n_starts = 1 + self.config.restarts if starts is None else int(starts)
+        if n_starts < 1:
+            raise ValueError(f"starts must be >= 1, got {starts}")
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
+            self.config.seed if rng is None else rng)  # never global random state
+        try:
+            return self._solve(phi, regs, problem, init_controls, best, n_starts, gen, t0)
+        except Exception as exc:  # a crash must not kill a batch
+            return OracleResult(OracleStatus.UNKNOWN, solve_time_s=time.perf_counter() - t0,
+                                reason=f"solver crashed: {type(exc).__name__}: {exc}")
+
+    def _solve(self, phi: Formula, regs: dict[str, Box], problem: ControlProblem,
+               init: np.ndarray | None, best: bool, n_starts: int, gen: np.random.Generator,
+               t0: float) -> OracleResult:
+        cfg = self.config
+        system, T = problem.system, problem.T
+        n, m = system.state_dim, system.control_dim
+        built = self._get(phi, problem)
+        _, bounds = skeleton(phi) if built.parametric else (None, [])
+        p_tail = [v for ab in bounds for v in ab] + [v for k in built.regions for v in regs[k]]
+        u_lo, u_hi = np.asarray(system.u_min, dtype=float), np.asarray(system.u_max, dtype=float)
+        zeros_g = np.zeros(built.n_g)
+
+        best_res: dict[str, Any] | None = None
+        iterations, used, errors = 0, 0, []
+        for i in range(n_starts):
+            if time.perf_counter() - t0 > cfg.call_time_limit_s:
+                errors.append(f"time-out: call ran past {cfg.call_time_limit_s} s")
+                break
+            used += 1
+            if i == 0:
+                u0 = self.default_guess(phi, regs, problem) if init is None else np.clip(init, u_lo, u_hi)
+            else:
+                u0 = gen.uniform(u_lo, u_hi, size=(T, m))
+            x0 = rollout(system, u0)[1:]
+            w0 = np.concatenate([u0.T.ravel(), x0.T.ravel()])
+            lam_x, lam_g = np.zeros_like(w0), zeros_g
+            for beta in cfg.betas:
+                try:
+                    sol = built.solver(x0=w0, p=np.array([beta, *p_tail]), lbx=built.lbx, ubx=built.ubx,
+                                       lbg=zeros_g, ubg=zeros_g, lam_x0=lam_x, lam_g0=lam_g)
+                    stats = built.solver.stats()
+                except Exception as exc:  # IPOPT or CasADi raising mid-solve
+                    errors.append(f"{type(exc).__name__}: {exc}")
+                    break
+                iterations += int(stats.get("iter_count", 0))
+                status = str(stats.get("return_status", "unknown"))
+                w = np.asarray(sol["x"], dtype=float).ravel()
+                f = float(sol["f"])
+                if not (np.isfinite(w).all() and math.isfinite(f)):
+                    errors.append(f"NaN in the solution at beta={beta} ({status})")
+                    break
+                controls = np.clip(w[: T * m].reshape(m, T).T, u_lo, u_hi)
+                states = rollout(system, controls)
+                rob = float(stl.robustness(phi, states, regs))
+                if not math.isfinite(rob) and not np.isinf(rob):
+                    errors.append(f"exact robustness is NaN at beta={beta}")
+                    break
+                if best_res is None or rob > best_res["robustness"]:
+                    best_res = {"robustness": rob, "smooth_robustness": -f, "controls": controls,
+                                "states": states, "solver_status": status, "beta": beta, "start": i}
+                if rob > 0 and not best:
+                    break
+                if status in ("Maximum_WallTime_Exceeded", "Invalid_Number_Detected"):
+                    errors.append(f"{status} at beta={beta}")
+                    break
+                w0 = w
+                lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
+                lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
+            if best_res is not None and best_res["robustness"] > 0 and not best:
+                break
+
+        elapsed = time.perf_counter() - t0
+        extras: dict[str, Any] = {"build_time_s": built.build_time_s, "structure": structure_key(phi)}
+        if best_res is None:
+            return OracleResult(OracleStatus.UNKNOWN, solve_time_s=elapsed, iterations=iterations, starts=used,
+                                solver_status="", reason="; ".join(errors) or "no solve finished",
+                                extras=extras)
+        extras.update(beta=best_res["beta"], best_start=best_res["start"])
+        feasible = best_res["robustness"] > 0
+        reason = "" if feasible else "no witness: best exact robustness " \
+            f"{best_res['robustness']:.4g} <= 0 after {used} start(s) (IPOPT: {best_res['solver_status']})"
+        if errors and not feasible:
+            reason += "; " + "; ".join(errors)
+        return OracleResult(
+            OracleStatus.FEASIBLE if feasible else OracleStatus.UNKNOWN,
+            robustness=best_res["robustness"], smooth_robustness=best_res["smooth_robustness"],
+            controls=best_res["controls"], states=best_res["states"], solve_time_s=elapsed,
+            iterations=iterations, starts=used, solver_status=best_res["solver_status"],
+            reason=reason, extras=extras,
+        )
+
+
+def certify_feasible(formula: Formula | str, regions: Mapping[str, Sequence[float]] | None,
+                     problem: ControlProblem = ControlProblem(), config: NLPConfig = NLPConfig()) -> OracleResult:
+    """One-off convenience: a fresh oracle's :meth:`NLPOracle.solve` (no NLP reuse)."""
+    return NLPOracle(config).solve(formula, regions, problem)

@@ -1,0 +1,467 @@
+"""Infeasibility proofs: a mixed-integer linear relaxation of the unicycle with STL as big-M.
+
+The relaxation keeps what is linear about the unicycle and drops the rest:
+
+* positions ``p_t`` in R^2, ``p_0`` the start; each step ``p_{t+1} - p_t`` lies in the
+  regular ``N``-gon *circumscribing* the disk of radius ``r = v_max * dt``
+  (``n_k . d <= r`` for the ``N`` unit normals ``n_k``). A unicycle step moves the
+  position by the chord ``v dt sinc(omega dt / 2) [cos, sin](...)``, of length
+  ``<= |v| dt <= r``, so it lies in the disk and hence in the polygon;
+* headings ``theta_t`` with ``|theta_{t+1} - theta_t| <= omega_max * dt`` (exact for the
+  unicycle: ``theta`` is linear in ``omega``), decoupled from the positions.
+
+Every unicycle trajectory is therefore a trajectory of the relaxation, and
+
+    max over the relaxation of rho(phi, p, theta, 0)  >=  max over unicycle controls of rho.
+
+The program maximises the root's robustness; its optimum (plus :data:`BOUND_MARGIN`) is
+:attr:`RelaxationResult.upper_bound`. When that bound is ``<= 0`` no unicycle trajectory
+has robustness ``> 0``: the specification is infeasible, with this program as the proof.
+
+STL encoding (the exact semantics of CONTRACT.md, written as MILP constraints):
+
+* every value is either a constant (``+-inf`` from ``true``/``false`` and empty windows,
+  folded away exactly: ``max(-inf, a) = a``, ``max(+inf, a) = +inf``, ...) or an affine
+  expression with a known finite interval ``[lo, hi]``; so no variable ever holds an
+  infinity and no ``+-M`` stands in for one;
+* ``r = max_i a_i``: ``r >= a_i`` (lower side) and, with binaries ``z_i``, ``sum z_i = 1``,
+  ``r <= a_i + M_i (1 - z_i)`` (upper side); ``min`` is ``-max(-a)``; ``!`` negates;
+  predicates are the min of their affine terms (:func:`stl.semantics.halfspaces`);
+  ``F``/``G`` are window max/min cut at ``T``; ``p U[a,b] q`` is the max over ``t1`` of
+  ``min(q(t1), min over [t, t1] of p)`` (inclusive), the inner min built as a running chain.
+* ``encoding="exact"`` writes both sides everywhere, pinning every variable to the exact
+  robustness of the trajectory. ``encoding="monotone"`` (the default) writes only the side
+  the objective pushes against: maximising the root, a node under an even number of
+  negations needs only ``r <= max/min(...)``, one under an odd number only ``r >= ...``.
+  The optimum is the same (the exact values stay feasible and nothing above them is), but
+  ``min`` under even polarity and ``max`` under odd polarity need no binaries.
+
+Big-M. Every expression carries an interval enclosure computed by interval arithmetic
+from the variable bounds: ``p_t`` within ``p_0 +- t R`` per coordinate, ``R = r / cos(pi/N)``
+the polygon's circumradius (the largest step the polygon allows, so these bounds are
+implied by the step constraints and cut nothing off); ``theta_t`` within
+``theta_0 +- t omega_max dt``. A predicate term ``sign * x_i + c`` then lies in
+``[sign * lo_i + c, sign * hi_i + c]`` (sorted), ``max`` has ``[max lo_i, max hi_i]``,
+negation flips. For ``r <= a_i + M_i (1 - z_i)`` to be slack when ``z_i = 0`` we need
+``M_i >= hi(r) - lo(a_i)``; we use exactly that, per constraint. Each ``M_i`` is thus the
+width of a true enclosure of the values involved, never a magic constant, and it is small
+(tens of units for the paper's problem), which keeps HiGHS's integrality tolerance harmless.
+
+Tolerances. HiGHS is run with ``mip_rel_gap = 0`` and a tiny absolute gap, and the bound
+read from HiGHS's dual (best-bound) value, so an early stop cannot understate it; then
+:data:`BOUND_MARGIN` is added for feasibility tolerances. A proof needs ``upper_bound <= 0``,
+i.e. a solver optimum ``<= -BOUND_MARGIN``: rounding cannot turn a spec that the
+relaxation satisfies with robustness ``>= 0`` into a "proof".
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from stl.semantics import halfspaces
+from stl.syntax import (
+    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF,
+    Until, check_depth, check_regions, region_names,
+)
+from stl.systems import ControlProblem, Unicycle
+
+#: Added to the solver's bound on the optimum (covers feasibility/integrality tolerances).
+BOUND_MARGIN = 1e-5
+#: Absolute MIP gap asked of HiGHS (the bound used is the dual bound anyway).
+MIP_ABS_GAP = 1e-7
+ENCODINGS = ("monotone", "exact")
+STATUSES = ("infeasible", "feasible", "error")
+
+
+@dataclass(frozen=True)
+class RelaxationResult:
+    """Outcome of :func:`relaxation_bound`.
+
+    ``status``: ``'infeasible'`` (proved: no unicycle trajectory has robustness > 0),
+    ``'feasible'`` (the relaxation reaches robustness > 0: *not* a proof of anything), or
+    ``'error'`` (solver trouble or a time limit before the bound fell to 0; see ``reason``).
+    ``upper_bound``: an upper bound on the robustness any unicycle controller can reach
+    (the relaxation's optimum plus :data:`BOUND_MARGIN`; ``+-inf`` when the formula's value
+    is a constant), or None when the solver gave none.
+    """
+
+    status: str
+    upper_bound: float | None
+    solve_time_s: float
+    solver_status: str
+    reason: str
+    n_binaries: int = 0
+    n_constraints: int = 0
+
+    @property
+    def proved_infeasible(self) -> bool:
+        return self.status == "infeasible"
+
+
+# ------------------------------------------------------------ model ----
+
+
+class _Expr:
+    """An affine expression over the continuous variables with an interval enclosure."""
+
+    __slots__ = ("coeffs", "const", "lo", "hi")
+
+    def __init__(self, coeffs: dict[int, float], const: float, lo: float, hi: float) -> None:
+        self.coeffs, self.const, self.lo, self.hi = coeffs, const, lo, hi
+
+    def neg(self) -> "_Expr":
+        return _Expr({k: -v for k, v in self.coeffs.items()}, -self.const, -self.hi, -self.lo)
+
+
+Value = Any  # float (a constant, possibly +-inf) or _Expr
+
+
+def _neg(v: Value) -> Value:
+    return -v if isinstance(v, float) else v.neg()
+
+
+class _Model:
+    """Variables with bounds, and rows ``sum coeffs * vars <= rhs`` (or ``== rhs``)."""
+
+    def __init__(self, encoding: str) -> None:
+        self.encoding = encoding
+        self.lo: list[float] = []
+        self.hi: list[float] = []
+        self.binary: list[bool] = []
+        self.rows: list[tuple[dict[int, float], float, bool]] = []  # (coeffs, rhs, is_eq)
+
+    def var(self, lo: float, hi: float, binary: bool = False) -> int:
+        self.lo.append(lo)
+        self.hi.append(hi)
+        self.binary.append(binary)
+        return len(self.lo) - 1
+
+    def expr_of(self, i: int) -> _Expr:
+        return _Expr({i: 1.0}, 0.0, self.lo[i], self.hi[i])
+
+    def row(self, terms: Sequence[tuple[_Expr | None, float]], extra: dict[int, float], rhs: float,
+            eq: bool = False) -> None:
+        """``sum scale * expr + sum extra + ... <= rhs`` (constants move to the right)."""
+        coeffs: dict[int, float] = dict(extra)
+        for e, scale in terms:
+            for k, v in e.coeffs.items():
+                coeffs[k] = coeffs.get(k, 0.0) + scale * v
+            rhs -= scale * e.const
+        self.rows.append((coeffs, rhs, eq))
+
+    # ---- max / min, with constant folding ----
+    def max_of(self, items: Sequence[Value], pol: int) -> Value:
+        """``max`` of values; ``pol`` +1 needs ``r <= max``, -1 ``r >= max``, 0 both."""
+        exprs: list[_Expr] = []
+        best_const = -math.inf
+        for v in items:
+            if isinstance(v, float):
+                if v == math.inf:
+                    return math.inf
+                best_const = max(best_const, v)
+            else:
+                exprs.append(v)
+        if not exprs:
+            return best_const
+        if best_const > -math.inf:
+            exprs.append(_Expr({}, best_const, best_const, best_const))
+        # an item that can never exceed the largest lower end never decides the max
+        best = max(exprs, key=lambda e: e.lo)
+        exprs = [e for e in exprs if e is best or e.hi > best.lo]
+        if len(exprs) == 1:
+            return exprs[0]
+        lo, hi = max(e.lo for e in exprs), max(e.hi for e in exprs)
+        r = self.var(lo, hi)
+        re = self.expr_of(r)
+        if self.encoding == "exact":
+            pol = 0
+        if pol <= 0:  # r >= a_i
+            for e in exprs:
+                self.row([(e, 1.0), (re, -1.0)], {}, 0.0)
+        if pol >= 0:  # r <= a_i + M_i (1 - z_i), sum z_i = 1, M_i = hi(r) - lo(a_i)
+            zs = [self.var(0.0, 1.0, binary=True) for _ in exprs]
+            for e, z in zip(exprs, zs):
+                big_m = max(hi - e.lo, 0.0)
+                self.row([(re, 1.0), (e, -1.0)], {z: big_m}, big_m)
+            self.row([], {z: 1.0 for z in zs}, 1.0, eq=True)
+        return re
+
+    def min_of(self, items: Sequence[Value], pol: int) -> Value:
+        return _neg(self.max_of([_neg(v) for v in items], -pol))
+
+
+# ------------------------------------------------------- the encoding ----
+
+
+@dataclass(frozen=True)
+class _Encoded:
+    model: _Model
+    root: Value
+    state_vars: np.ndarray  # (T+1, 3) variable ids
+
+
+def _check_system(problem: ControlProblem) -> Unicycle:
+    if not isinstance(problem.system, Unicycle):
+        raise ValueError(f"the relaxation supports the Unicycle only, got {type(problem.system).__name__}")
+    return problem.system
+
+
+def _check_formula(phi: Formula, regions: Mapping[str, Sequence[float]] | None) -> dict[str, Box]:
+    if not isinstance(phi, Formula):
+        raise ValueError(f"expected an stl.Formula, got {type(phi).__name__}")
+    check_depth(phi)
+    regs = check_regions(regions)
+    missing = [n for n in region_names(phi) if n not in regs]
+    if missing:
+        known = ", ".join(sorted(regs)) or "none given"
+        raise ValueError(f"unknown region {missing[0]!r} (regions: {known})")
+    for node in phi.walk():
+        if isinstance(node, Compare) and node.index > 2:
+            raise ValueError(f"predicate {node} reads state component {node.index}; "
+                             f"the unicycle has components 0, 1, 2 only")
+    return regs
+
+
+def _encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_hi: np.ndarray,
+            encoding: str) -> _Encoded:
+    """Variables for the states (bounds given, shape (T+1, 3)) and the formula's robustness."""
+    model = _Model(encoding)
+    length = state_lo.shape[0]
+    T = length - 1
+    svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(3)]
+                      for t in range(length)], dtype=np.int64)
+    memo: dict[tuple[Formula, int, int], Value] = {}
+
+    def rec(node: Formula, t: int, pol: int) -> Value:
+        key = (node, t, pol)
+        if key in memo:
+            return memo[key]
+        if isinstance(node, TrueF):
+            out: Value = math.inf
+        elif isinstance(node, FalseF):
+            out = -math.inf
+        elif isinstance(node, (InRegion, InBox, Compare)):
+            terms = []
+            for i, sign, off in halfspaces(node, regs):
+                e = model.expr_of(int(svars[t, i]))
+                lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
+                terms.append(_Expr({int(svars[t, i]): sign}, off, lo, hi))
+            out = model.min_of(terms, pol)
+        elif isinstance(node, Not):
+            out = _neg(rec(node.arg, t, -pol))
+        elif isinstance(node, And):
+            out = model.min_of([rec(node.left, t, pol), rec(node.right, t, pol)], pol)
+        elif isinstance(node, Or):
+            out = model.max_of([rec(node.left, t, pol), rec(node.right, t, pol)], pol)
+        elif isinstance(node, Eventually):
+            window = range(t + node.a, min(t + node.b, T) + 1)
+            out = model.max_of([rec(node.arg, s, pol) for s in window], pol)  # empty -> -inf
+        elif isinstance(node, Always):
+            window = range(t + node.a, min(t + node.b, T) + 1)
+            out = model.min_of([rec(node.arg, s, pol) for s in window], pol)  # empty -> +inf
+        elif isinstance(node, Until):
+            terms = []
+            running: Value = math.inf  # min over [t, t1] of left, as a chain
+            for t1 in range(t, min(t + node.b, T) + 1):
+                running = model.min_of([running, rec(node.left, t1, pol)], pol)
+                if t1 >= t + node.a:
+                    terms.append(model.min_of([rec(node.right, t1, pol), running], pol))
+            out = model.max_of(terms, pol)
+        else:
+            raise TypeError(f"no MILP encoding for {type(node).__name__}")
+        memo[key] = out
+        return out
+
+    root = rec(phi, 0, 1)
+    return _Encoded(model, root, svars)
+
+
+def _relaxed_bounds(system: Unicycle, T: int, polygon_sides: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step state bounds (T+1, 3) implied by the relaxed dynamics (the big-M source)."""
+    r = system.v_max * system.dt
+    circum = r / math.cos(math.pi / polygon_sides)
+    steps = np.arange(T + 1, dtype=np.float64)
+    x0 = np.asarray(system.x0, dtype=np.float64)
+    reach = np.stack([steps * circum, steps * circum, steps * system.omega_max * system.dt], axis=1)
+    return x0[None, :] - reach, x0[None, :] + reach
+
+
+def _add_dynamics(model: _Model, svars: np.ndarray, system: Unicycle, polygon_sides: int) -> None:
+    r = system.v_max * system.dt
+    w = system.omega_max * system.dt
+    angles = 2 * math.pi * np.arange(polygon_sides) / polygon_sides
+    normals = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    for t in range(svars.shape[0] - 1):
+        (x, y, th), (x1, y1, th1) = (int(v) for v in svars[t]), (int(v) for v in svars[t + 1])
+        for cx, cy in normals:
+            model.rows.append(({x1: cx, x: -cx, y1: cy, y: -cy}, r, False))
+        model.rows.append(({th1: 1.0, th: -1.0}, w, False))
+        model.rows.append(({th1: -1.0, th: 1.0}, w, False))
+
+
+def _solve(model: _Model, root: _Expr, time_limit_s: float) -> tuple[str, float | None, float]:
+    """Maximise ``root``: (cvxpy status, upper bound on its optimum or None, seconds)."""
+    import cvxpy as cp
+    import scipy.sparse as sp
+
+    if "HIGHS" not in cp.installed_solvers():
+        return "solver_error: HiGHS not installed", None, 0.0
+    n = len(model.lo)
+    binary = np.array(model.binary, dtype=bool)
+    cont_idx = np.flatnonzero(~binary)
+    bin_idx = np.flatnonzero(binary)
+    pos = np.empty(n, dtype=np.int64)
+    pos[cont_idx] = np.arange(cont_idx.size)
+    pos[bin_idx] = np.arange(bin_idx.size)
+
+    def matrices(rows: list[tuple[dict[int, float], float, bool]]):
+        ri, ci, vi, bi, rb, cb, vb, rhs = [], [], [], [], [], [], [], []
+        for k, (coeffs, b, _) in enumerate(rows):
+            rhs.append(b)
+            for j, v in coeffs.items():
+                if binary[j]:
+                    rb.append(k), cb.append(pos[j]), vb.append(v)
+                else:
+                    ri.append(k), ci.append(pos[j]), vi.append(v)
+        m = len(rows)
+        a_c = sp.csr_matrix((vi, (ri, ci)), shape=(m, cont_idx.size))
+        a_b = sp.csr_matrix((vb, (rb, cb)), shape=(m, max(bin_idx.size, 1)))
+        return a_c, a_b, np.array(rhs)
+
+    x = cp.Variable(cont_idx.size)
+    z = cp.Variable(max(bin_idx.size, 1), boolean=True) if bin_idx.size else None
+    lo = np.array(model.lo)[cont_idx]
+    hi = np.array(model.hi)[cont_idx]
+    cons = [x >= lo, x <= hi]
+    for is_eq in (False, True):
+        rows = [row for row in model.rows if row[2] == is_eq]
+        if not rows:
+            continue
+        a_c, a_b, rhs = matrices(rows)
+        lhs = a_c @ x + (a_b @ z if z is not None else 0)
+        cons.append(lhs == rhs if is_eq else lhs <= rhs)
+    c = np.zeros(cont_idx.size)
+    for j, v in root.coeffs.items():
+        c[pos[j]] += v
+    prob = cp.Problem(cp.Maximize(c @ x), cons)
+    start = time.perf_counter()
+    try:
+        with warnings.catch_warnings():  # an inaccurate or time-limited solve is reported in the status
+            warnings.simplefilter("ignore", UserWarning)
+            prob.solve(solver=cp.HIGHS, time_limit=float(time_limit_s), mip_rel_gap=0.0,
+                       mip_abs_gap=MIP_ABS_GAP)
+    except Exception as exc:  # solver trouble is a result, not a crash
+        return f"solver_error: {type(exc).__name__}: {exc}", None, time.perf_counter() - start
+    elapsed = time.perf_counter() - start
+    stats = prob.solver_stats
+    info = getattr(stats, "extra_stats", None) if stats is not None else None
+    bound: float | None = None
+    if prob.status in ("optimal", "optimal_inaccurate") and prob.value is not None:
+        bound = float(prob.value)
+    if z is not None and info is not None:
+        # HiGHS minimises -c.x; its dual bound is a lower bound on that, i.e. -bound >= c.x
+        dual = getattr(info, "mip_dual_bound", None)
+        if dual is not None and math.isfinite(dual):
+            bound = -float(dual) if bound is None else max(bound, -float(dual))
+    if bound is not None:
+        bound += root.const
+    if stats is not None and stats.solve_time is not None:
+        elapsed = float(stats.solve_time)
+    return prob.status, bound, elapsed
+
+
+# ------------------------------------------------------------ API ----
+
+
+def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
+                     problem: ControlProblem = ControlProblem(), polygon_sides: int = 16,
+                     time_limit_s: float = 60.0, encoding: str = "monotone") -> RelaxationResult:
+    """Upper-bound the best robustness a unicycle controller can reach on ``formula``.
+
+    ``'infeasible'`` only with a proof (the relaxation's bound is ``<= 0``). Usage errors
+    (unknown region, horizon > T, a predicate on state components >= 3, a system other
+    than the unicycle) raise ValueError; solver trouble gives status ``'error'``.
+    """
+    regs = _check_formula(formula, regions)
+    problem.check_horizon(formula)
+    system = _check_system(problem)
+    if encoding not in ENCODINGS:
+        raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+    if not isinstance(polygon_sides, int) or polygon_sides < 3:
+        raise ValueError(f"polygon_sides must be an integer >= 3, got {polygon_sides!r}")
+    if not time_limit_s > 0:
+        raise ValueError(f"time_limit_s must be positive, got {time_limit_s!r}")
+    lo, hi = _relaxed_bounds(system, problem.T, polygon_sides)
+    enc = _encode(formula, regs, lo, hi, encoding)
+    model = enc.model
+    n_bin, n_rows = sum(model.binary), len(model.rows)
+    if isinstance(enc.root, float):
+        status = "feasible" if enc.root > 0 else "infeasible"
+        return RelaxationResult(status, enc.root, 0.0, "constant",
+                                f"the formula's robustness is the constant {enc.root}", n_bin, n_rows)
+    _add_dynamics(model, enc.state_vars, system, polygon_sides)
+    for i, v in enumerate(system.x0):  # the start is fixed
+        model.rows.append(({int(enc.state_vars[0, i]): 1.0}, float(v), True))
+    cvx_status, bound, elapsed = _solve(model, enc.root, time_limit_s)
+    if bound is None:
+        return RelaxationResult("error", None, elapsed, cvx_status,
+                                f"the solver returned no bound (status {cvx_status})", n_bin, n_rows)
+    upper = bound + BOUND_MARGIN
+    if upper <= 0 and cvx_status == "optimal_inaccurate":
+        return RelaxationResult("error", upper, elapsed, cvx_status,
+                                f"bound {upper:.3g} <= 0 but the solve was inaccurate: no proof", n_bin, n_rows)
+    if upper <= 0:  # an optimum, or HiGHS's dual bound after a time limit: both are proofs
+        return RelaxationResult("infeasible", upper, elapsed, cvx_status,
+                                f"no relaxation trajectory has robustness above {upper:.3g}", n_bin, n_rows)
+    if cvx_status not in ("optimal", "optimal_inaccurate"):
+        return RelaxationResult("error", upper, elapsed, cvx_status,
+                                f"solver stopped ({cvx_status}) with bound {upper:.6g} > 0", n_bin, n_rows)
+    return RelaxationResult("feasible", upper, elapsed, cvx_status,
+                            f"the relaxation reaches robustness {bound:.6g} > 0 (not a proof)", n_bin, n_rows)
+
+
+def prove_infeasible(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
+                     problem: ControlProblem = ControlProblem(), **kwargs: Any) -> bool:
+    """True only when :func:`relaxation_bound` proves no unicycle controller reaches robustness > 0."""
+    return relaxation_bound(formula, regions, problem, **kwargs).status == "infeasible"
+
+
+def milp_robustness(formula: Formula, states: Any, regions: Mapping[str, Sequence[float]] | None = None,
+                    encoding: str = "exact", sense: str = "max", slack: float = 1.0,
+                    time_limit_s: float = 60.0) -> float:
+    """The MILP encoding's root robustness with the states fixed to ``states`` (T+1, 2 or 3).
+
+    For testing the encoding against :func:`stl.robustness`: no dynamics, no horizon check
+    (windows past the end are cut, as in the exact semantics). ``sense='min'`` minimises the
+    root instead (with ``encoding='exact'`` both must give the exact value). Variable bounds
+    are the given states ``+- slack``, so big-M constants are exercised, not degenerate.
+    Raises RuntimeError when the solver gives no optimum.
+    """
+    regs = _check_formula(formula, regions)
+    arr = np.asarray(states, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] not in (2, 3) or not np.isfinite(arr).all():
+        raise ValueError(f"states must be a finite array (T+1, 2 or 3), got shape {arr.shape}")
+    if arr.shape[1] == 2:
+        if any(isinstance(n, Compare) and n.index == 2 for n in formula.walk()):
+            raise ValueError("the formula reads state component 2 but states have 2 columns")
+        arr = np.concatenate([arr, np.zeros((arr.shape[0], 1))], axis=1)
+    if encoding not in ENCODINGS or sense not in ("max", "min"):
+        raise ValueError(f"bad encoding {encoding!r} or sense {sense!r}")
+    enc = _encode(formula, regs, arr - slack, arr + slack, encoding)
+    if isinstance(enc.root, float):
+        return enc.root
+    model = enc.model
+    for t in range(arr.shape[0]):
+        for i in range(3):
+            model.rows.append(({int(enc.state_vars[t, i]): 1.0}, float(arr[t, i]), True))
+    root = enc.root if sense == "max" else enc.root.neg()
+    status, bound, _ = _solve(model, root, time_limit_s)
+    if bound is None or status != "optimal":
+        raise RuntimeError(f"MILP solve failed: {status}")
+    return bound if sense == "max" else -bound
