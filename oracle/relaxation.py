@@ -355,7 +355,7 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float) -> tuple[str, float 
         with warnings.catch_warnings():  # an inaccurate or time-limited solve is reported in the status
             warnings.simplefilter("ignore", UserWarning)
             prob.solve(solver=cp.HIGHS, time_limit=float(time_limit_s), mip_rel_gap=0.0,
-                       mip_abs_gap=MIP_ABS_GAP)
+                       mip_abs_gap=MIP_ABS_GAP, output_flag=False, log_to_console=False)
     except Exception as exc:  # solver trouble is a result, not a crash
         return f"solver_error: {type(exc).__name__}: {exc}", None, time.perf_counter() - start
     elapsed = time.perf_counter() - start

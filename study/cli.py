@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
 import sys
 from typing import Any, Callable, Sequence
 
@@ -31,6 +33,20 @@ def _regions(args: argparse.Namespace) -> dict[str, Any]:
     return io.read_regions(args.regions) if args.regions else {}
 
 
+@contextlib.contextmanager
+def _chatter_to_stderr():
+    """Send solver banners (C/C++ writes to fd 1) to stderr, keeping stdout for our output."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 # ------------------------------------------------------------- commands ----
 
 
@@ -41,6 +57,27 @@ def cmd_check(args: argparse.Namespace) -> int:
     rho = stl.robustness(phi, states, regions)
     verdict = "satisfied" if rho > 0 else "violated"
     _emit(args, {"robustness": rho}, f"robustness: {rho:.6g} ({verdict})")
+    return 0
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    phi = stl.parse(args.formula)
+    regions = _regions(args)
+    with _chatter_to_stderr():
+        from oracle.certify import certify
+
+        result = certify(phi, regions, best=args.best)
+    payload = result.to_json()
+    rho = payload["robustness"]
+    lines = [f"status: {payload['status']}",
+             f"robustness: {rho:.6g}" if rho is not None else "robustness: none",
+             f"upper bound (relaxation): {result.upper_bound:.6g}" if result.upper_bound is not None else "upper bound: none",
+             f"solve time: {result.solve_time_s:.3f} s"]
+    if result.reason:
+        lines.append(f"reason: {result.reason}")
+    if result.controls is not None:
+        lines.append("controls [v, omega]: " + json.dumps(payload["controls"]))
+    _emit(args, payload, "\n".join(lines))
     return 0
 
 
@@ -64,6 +101,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--regions", metavar="FILE", help='JSON regions file {"A": [x0, x1, y0, y1], ...}')
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_check)
+
+    p = sub.add_parser("solve", help="the oracle on one specification", description="Certify one specification: an NLP looks for a witness (exact robustness > 0), a MILP relaxation for an infeasibility proof and an upper bound.")
+    p.add_argument("formula", help="STL formula text, regions by name")
+    p.add_argument("--regions", metavar="FILE", help='JSON regions file {"A": [x0, x1, y0, y1], ...}')
+    p.add_argument("--best", action="store_true", help="run the full beta continuation for near-optimal robustness")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("run", help="the whole study", description="Run the study: dataset, training, evaluation, report.")
     p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="budget preset (default: quick)")

@@ -84,6 +84,33 @@ def test_bad_trajectory_values(tmp_path: Path) -> None:
 
 
 def test_help_for_every_command() -> None:
-    for cmd in ([], ["check"], ["run"]):
+    for cmd in ([], ["check"], ["solve"], ["run"]):
         out = run(*cmd, "--help")
         assert out.returncode == 0 and "usage" in out.stdout.lower()
+
+
+def test_solve_json_is_only_json_and_matches_witness(tmp_path: Path) -> None:
+    regions = {"A": [3.0, 4.0, 3.0, 4.0], "B": [1.0, 2.0, 1.0, 2.0]}
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps(regions))
+    out = run("solve", "F[0,16] in(B) & F[5,16] in(A)", "--regions", str(path), "--json")
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)  # solver banners must not reach stdout
+    assert got["status"] == "feasible"
+    assert {"status", "robustness", "solve_time_s", "controls", "states"} <= set(got)
+    from stl.systems import Unicycle, rollout
+
+    states = rollout(Unicycle(), np.array(got["controls"]))
+    rho = stl.robustness(stl.parse("F[0,16] in(B) & F[5,16] in(A)"), states, regions)
+    assert rho > 0 and rho == pytest.approx(got["robustness"], abs=1e-9)
+
+
+def test_solve_proves_infeasible_and_rejects_long_horizon(tmp_path: Path) -> None:
+    path = tmp_path / "r.json"
+    path.write_text(json.dumps({"A": [3.0, 4.0, 3.0, 4.0]}))
+    out = run("solve", "G[0,2] in(A)", "--regions", str(path), "--json")
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["status"] == "infeasible" and got["upper_bound"] <= 0
+    out = run("solve", "F[0,17] in(A)", "--regions", str(path))
+    assert out.returncode == 2 and "horizon 17" in out.stderr and len(out.stderr.strip().splitlines()) == 1

@@ -1,0 +1,52 @@
+"""One oracle call: the NLP looks for a witness, the MILP relaxation for a proof and a bound."""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import stl
+from oracle.nlp import NLPOracle
+from oracle.relaxation import relaxation_bound
+from oracle.result import OracleResult, OracleStatus
+from stl.syntax import Formula
+from stl.systems import ControlProblem
+
+
+def certify(
+    formula: Formula | str,
+    regions: Mapping[str, Sequence[float]] | None,
+    problem: ControlProblem = ControlProblem(),
+    nlp: NLPOracle | None = None,
+    bound: bool = True,
+    best: bool = False,
+) -> OracleResult:
+    """Certify one specification.
+
+    ``feasible`` carries an exact witness (from the NLP); ``infeasible`` a proof (the
+    relaxation has no trajectory with robustness > 0); anything else is ``unknown``.
+    ``bound``: also record the relaxation's upper bound for certified specs (the
+    relaxation always runs when the NLP finds no witness). ``best``: run the NLP's
+    full beta continuation for near-optimal robustness. Usage errors raise ValueError.
+    """
+    phi = stl.parse(formula) if isinstance(formula, str) else formula
+    oracle = nlp if nlp is not None else NLPOracle()
+    result = oracle.solve(phi, regions, problem, best=best)
+    if result.certified and not bound:
+        return result
+    relax = relaxation_bound(phi, regions, problem)
+    extras = {**result.extras, "relaxation_status": relax.status, "relaxation_time_s": relax.solve_time_s,
+              "relaxation_reason": relax.reason}
+    if relax.status == "infeasible":
+        if result.certified:  # a sound relaxation cannot refute an exact witness
+            return OracleResult(OracleStatus.UNKNOWN, result.robustness, result.smooth_robustness, result.controls,
+                                result.states, result.solve_time_s + relax.solve_time_s, result.iterations,
+                                result.starts, result.solver_status,
+                                "witness and relaxation proof disagree (a bug): " + relax.reason,
+                                relax.upper_bound, extras)
+        status, reason = OracleStatus.INFEASIBLE, relax.reason
+    else:
+        status, reason = result.status, result.reason
+    out = result.with_upper_bound(relax.upper_bound if relax.status != "error" else None, status)
+    return OracleResult(out.status, out.robustness, out.smooth_robustness, out.controls, out.states,
+                        out.solve_time_s + relax.solve_time_s, out.iterations, out.starts, out.solver_status,
+                        reason, out.upper_bound, extras)
