@@ -28,7 +28,7 @@ from oracle.result import OracleResult, OracleStatus
 from stl.semantics import evaluate_tree
 from stl.smooth_casadi import SmoothCasadi
 from stl.syntax import (
-    Always, And, Box, Eventually, Formula, Not, Or, Until, check_regions, region_names,
+    Always, And, Box, Eventually, Formula, Not, Or, Until, region_names, regions_for,
 )
 from stl.systems import ControlProblem, math_for, rollout
 
@@ -249,10 +249,7 @@ class NLPOracle:
         t0 = time.perf_counter()
         phi = stl.parse(formula) if isinstance(formula, str) else formula
         problem.check_horizon(phi)
-        regs = check_regions(regions)
-        missing = [k for k in region_names(phi) if k not in regs]
-        if missing:
-            raise ValueError(f"unknown region {missing[0]!r} (regions: {', '.join(sorted(regs)) or 'none given'})")
+        regs = regions_for(phi, regions)
         shape = (problem.T, problem.system.control_dim)
         if init_controls is not None:
             init_controls = np.asarray(init_controls, dtype=float)

@@ -67,7 +67,7 @@ import numpy as np
 from stl.semantics import halfspaces
 from stl.syntax import (
     Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF,
-    Until, check_depth, check_regions, region_names,
+    Until, check_depth, regions_for,
 )
 from stl.systems import ControlProblem, Unicycle
 
@@ -216,11 +216,7 @@ def _check_formula(phi: Formula, regions: Mapping[str, Sequence[float]] | None) 
     if not isinstance(phi, Formula):
         raise ValueError(f"expected an stl.Formula, got {type(phi).__name__}")
     check_depth(phi)
-    regs = check_regions(regions)
-    missing = [n for n in region_names(phi) if n not in regs]
-    if missing:
-        known = ", ".join(sorted(regs)) or "none given"
-        raise ValueError(f"unknown region {missing[0]!r} (regions: {known})")
+    regs = regions_for(phi, regions)
     for node in phi.walk():
         if isinstance(node, Compare) and node.index > 2:
             raise ValueError(f"predicate {node} reads state component {node.index}; "

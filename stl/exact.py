@@ -7,7 +7,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree
-from stl.syntax import Box, Formula, check_regions, max_state_index, region_names
+from stl.syntax import Formula, check_regions, max_state_index, regions_for
 
 
 class ExactNumpy:
@@ -108,20 +108,11 @@ def check_step(t: object, length: int) -> None:
         raise ValueError(f"t must be an integer step in [0, {length - 1}], got {t!r}")
 
 
-def _regions_for(phi: Formula, regions: Mapping[str, Any] | None) -> dict[str, Box]:
-    checked = check_regions(regions)
-    missing = [n for n in region_names(phi) if n not in checked]
-    if missing:
-        known = ", ".join(sorted(checked)) or "none given"
-        raise ValueError(f"unknown region {missing[0]!r} (regions: {known})")
-    return checked
-
-
 def robustness_signal(phi: Formula, states: Any, regions: Mapping[str, Any] | None = None) -> np.ndarray:
     """Exact robustness at every step: states (T+1, n) -> (T+1,), (B, T+1, n) -> (B, T+1)."""
     if not isinstance(phi, Formula):
         raise ValueError(f"expected an stl.Formula, got {type(phi).__name__}")
-    regs = _regions_for(phi, regions)
+    regs = regions_for(phi, regions)
     arr = check_states(states, max_state_index(phi) + 1)
     return evaluate_tree(phi, arr, EXACT, regs)
 

@@ -14,7 +14,7 @@ import numpy as np
 from stl.exact import check_step
 from stl.semantics import evaluate_tree
 from stl.smooth_torch import BIG
-from stl.syntax import Formula, check_regions, max_state_index, region_names
+from stl.syntax import Formula, max_state_index, regions_for
 
 
 def _is_symbolic(v: Any) -> bool:
@@ -102,10 +102,7 @@ class SmoothCasadi:
 
 def robustness(phi: Formula, states: Any, regions: Mapping[str, Any] | None, beta: float, t: int = 0) -> Any:
     """Smooth robustness expression: states (T+1, n) CasADi matrix (or array) -> scalar."""
-    regs = check_regions(regions)
-    missing = [n for n in region_names(phi) if n not in regs]
-    if missing:
-        raise ValueError(f"unknown region {missing[0]!r} (regions: {', '.join(sorted(regs)) or 'none given'})")
+    regs = regions_for(phi, regions)
     if isinstance(states, np.ndarray):
         states = ca.DM(states)
     if states.shape[1] < max_state_index(phi) + 1:

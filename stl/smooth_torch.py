@@ -16,7 +16,7 @@ import torch
 
 from stl.exact import check_step
 from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree
-from stl.syntax import Formula, check_regions, max_state_index, region_names
+from stl.syntax import Formula, check_regions, max_state_index, regions_for
 
 #: Stand-in for infinity inside log-sum-exp and torch.where.
 BIG = 1e6
@@ -136,10 +136,7 @@ def robustness(
     phi: Formula, states: torch.Tensor, regions: Mapping[str, Any] | None, beta: float, t: int = 0
 ) -> torch.Tensor:
     """Smooth robustness of one formula: states (T+1, n) -> scalar, (B, T+1, n) -> (B,)."""
-    regs = check_regions(regions)
-    missing = [n for n in region_names(phi) if n not in regs]
-    if missing:
-        raise ValueError(f"unknown region {missing[0]!r} (regions: {', '.join(sorted(regs)) or 'none given'})")
+    regs = regions_for(phi, regions)
     _check_tensor(states, max_state_index(phi) + 1)
     check_step(t, states.shape[-2])
     return evaluate_tree(phi, states, SmoothTorch(beta), regs)[..., t]

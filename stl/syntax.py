@@ -274,6 +274,16 @@ def check_regions(regions: Mapping[str, Sequence[float]] | None) -> dict[str, Bo
     return {str(k): check_box(v, f"region {k!r}") for k, v in regions.items()}
 
 
+def regions_for(phi: Formula, regions: Mapping[str, Sequence[float]] | None) -> dict[str, Box]:
+    """Validate ``regions`` and check it names every region ``phi`` uses."""
+    checked = check_regions(regions)
+    missing = [n for n in region_names(phi) if n not in checked]
+    if missing:
+        known = ", ".join(sorted(checked)) or "none given"
+        raise ValueError(f"unknown region {missing[0]!r} (regions: {known})")
+    return checked
+
+
 def depth(phi: Formula) -> int:
     """Nesting depth (an atom has depth 1), computed without recursion."""
     best = 0
