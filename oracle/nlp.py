@@ -271,7 +271,7 @@ class NLPOracle:
                t0: float) -> OracleResult:
         cfg = self.config
         system, T = problem.system, problem.T
-        n, m = system.state_dim, system.control_dim
+        m = system.control_dim
         built = self._get(phi, problem)
         _, bounds = skeleton(phi) if built.parametric else (None, [])
         p_tail = [v for ab in bounds for v in ab] + [v for k in built.regions for v in regs[k]]

@@ -317,7 +317,7 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float) -> tuple[str, float 
     pos[bin_idx] = np.arange(bin_idx.size)
 
     def matrices(rows: list[tuple[dict[int, float], float, bool]]):
-        ri, ci, vi, bi, rb, cb, vb, rhs = [], [], [], [], [], [], [], []
+        ri, ci, vi, rb, cb, vb, rhs = [], [], [], [], [], [], []
         for k, (coeffs, b, _) in enumerate(rows):
             rhs.append(b)
             for j, v in coeffs.items():
