@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Mapping, Sequence
+
+import numpy as np
 
 import stl
 from oracle.nlp import NLPOracle
-from oracle.relaxation import relaxation_bound
+from oracle.relaxation import RelaxationResult, relaxation_bound
 from oracle.result import OracleResult, OracleStatus
 from stl.syntax import Formula
 from stl.systems import ControlProblem
@@ -19,6 +22,7 @@ def certify(
     nlp: NLPOracle | None = None,
     bound: bool = True,
     best: bool = False,
+    rng: np.random.Generator | int | None = None,
 ) -> OracleResult:
     """Certify one specification.
 
@@ -26,14 +30,28 @@ def certify(
     relaxation has no trajectory with robustness > 0); anything else is ``unknown``.
     ``bound``: also record the relaxation's upper bound for certified specs (the
     relaxation always runs when the NLP finds no witness). ``best``: run the NLP's
-    full beta continuation for near-optimal robustness. Usage errors raise ValueError.
+    full beta continuation of the first start for near-optimal robustness, falling back
+    to restarts that stop at a witness. ``rng`` seeds the restarts. Usage errors raise
+    ValueError.
     """
     phi = stl.parse(formula) if isinstance(formula, str) else formula
     oracle = nlp if nlp is not None else NLPOracle()
-    result = oracle.solve(phi, regions, problem, best=best)
+    gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
+        oracle.config.seed if rng is None else rng)
+    result = oracle.solve(phi, regions, problem, best=best, starts=1 if best else None, rng=gen)
+    if best and not result.certified:  # no witness from the first start: restarts, counting both calls
+        first = result
+        result = oracle.solve(phi, regions, problem, rng=gen)
+        result = replace(result, solve_time_s=first.solve_time_s + result.solve_time_s,
+                         iterations=first.iterations + result.iterations, starts=first.starts + result.starts)
     if result.certified and not bound:
         return result
     relax = relaxation_bound(phi, regions, problem)
+    return _combine(result, relax)
+
+
+def _combine(result: OracleResult, relax: RelaxationResult) -> OracleResult:
+    """The NLP's answer with the relaxation's verdict and bound."""
     extras = {**result.extras, "relaxation_status": relax.status, "relaxation_time_s": relax.solve_time_s,
               "relaxation_reason": relax.reason}
     if relax.status == "infeasible":

@@ -81,6 +81,34 @@ def cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+DATASET_SETS = {
+    # name: (groups, certified per group, default output)
+    "main": ("main", 200, "data/test_main"),
+    "extra": ("extra", 200, "data/test_extra"),
+    "dev": ("all", 5, "data/dev"),
+}
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    groups, per_group, default_out = DATASET_SETS[args.set]
+    if args.per_group is not None:
+        per_group = args.per_group
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"study dataset: --workers must be >= 1, got {args.workers}")
+    with _chatter_to_stderr():
+        from oracle.dataset import DatasetConfig, generate
+
+        cfg = DatasetConfig(groups=groups, per_group=per_group, seed=args.seed)
+        manifest = generate(cfg, args.out or default_out, workers=args.workers, progress=not args.json)
+    counts = manifest["counts"]
+    rates = {g: v["feasibility_rate"] for g, v in manifest["groups"].items()}
+    text = (f"{manifest['name']}: {counts['certified']} certified of {counts['attempts']} attempts "
+            f"in {counts['groups']} groups; {'complete' if manifest['complete'] else 'INCOMPLETE'}; "
+            f"{manifest['generation']['wall_time_s']:.1f} s on {manifest['generation']['workers']} worker(s)")
+    _emit(args, {"manifest": manifest, "feasibility_rates": rates}, text)
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from study.pipeline import run_study
 
@@ -108,6 +136,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--best", action="store_true", help="run the full beta continuation for near-optimal robustness")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("dataset", help="generate a certified test set",
+                       description="Sample specifications per group (the 19 types of T1-T4, or T'1-T'3), certify them with the oracle, and write Parquet plus a JSON manifest. Resumable: rerun the same command after an interruption.")
+    p.add_argument("--set", choices=sorted(DATASET_SETS), default="dev", help="main (19 types x 200), extra (T'1-T'3 x 200) or dev (all 22 groups x 5); default dev")
+    p.add_argument("--per-group", type=int, default=None, metavar="N", help="certified specifications per group (overrides the set's)")
+    p.add_argument("--out", metavar="PATH", default=None, help="output path without suffix (default data/test_main, data/test_extra or data/dev)")
+    p.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (default: all cores)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_dataset)
 
     p = sub.add_parser("run", help="the whole study", description="Run the study: dataset, training, evaluation, report.")
     p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="budget preset (default: quick)")

@@ -29,7 +29,7 @@ import pandas as pd
 import stl
 from stl import templates
 from stl.systems import ControlProblem, rollout
-from study.artifacts import atomic_write, git_revision, write_json, write_text
+from stl.provenance import atomic_write, git_revision, write_json, write_text
 
 
 @dataclass(frozen=True)

@@ -84,7 +84,7 @@ def test_bad_trajectory_values(tmp_path: Path) -> None:
 
 
 def test_help_for_every_command() -> None:
-    for cmd in ([], ["check"], ["solve"], ["run"]):
+    for cmd in ([], ["check"], ["solve"], ["dataset"], ["run"]):
         out = run(*cmd, "--help")
         assert out.returncode == 0 and "usage" in out.stdout.lower()
 
@@ -114,3 +114,19 @@ def test_solve_proves_infeasible_and_rejects_long_horizon(tmp_path: Path) -> Non
     assert got["status"] == "infeasible" and got["upper_bound"] <= 0
     out = run("solve", "F[0,17] in(A)", "--regions", str(path))
     assert out.returncode == 2 and "horizon 17" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+
+
+def test_dataset_command_writes_set_and_manifest(tmp_path: Path) -> None:
+    out = tmp_path / "dev"
+    proc = run("dataset", "--set", "dev", "--per-group", "1", "--workers", "1", "--out", str(out), "--json")
+    assert proc.returncode == 0, proc.stderr
+    got = json.loads(proc.stdout)
+    assert got["manifest"]["complete"] and got["manifest"]["counts"]["certified"] == 22
+    assert set(got["feasibility_rates"]) == {f"row{i:02d}" for i in range(1, 20)} | {"T'1", "T'2", "T'3"}
+    import pandas as pd
+
+    df = pd.read_parquet(out.with_suffix(".parquet"))
+    assert {"formula", "regions", "template", "variant", "type", "status", "robustness", "upper_bound",
+            "controls", "states", "solve_time_s", "seed"} <= set(df.columns)
+    bad = run("dataset", "--workers", "0", "--out", str(tmp_path / "x"))
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1

@@ -1,4 +1,4 @@
-"""Writing run outputs safely: atomic writes and the run's provenance."""
+"""Writing outputs safely (atomic writes) and recording where they came from (code revision)."""
 
 from __future__ import annotations
 

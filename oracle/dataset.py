@@ -1,0 +1,412 @@
+"""Certified test sets: sample specifications per group, run the oracle, keep the certified.
+
+A *group* is one of the 19 specification types of the paper's Table VII (T1-T4) or one
+of the templates T'1, T'2, T'3. Attempt ``i`` of group ``g`` draws its specification
+(and the oracle's restarts) from ``SeedSequence(seed, spawn_key=(g, i))``, so a result
+depends only on ``(seed, g, i)``: never on the number of workers or on the order in
+which workers finish. A group's set is the first ``per_group`` certified attempts in
+attempt order, and its attempt log is every attempt up to the last one kept; that
+prefix rule makes the output identical for serial, parallel and resumed runs.
+
+Every finished attempt is appended to a journal beside the output (one JSON line,
+flushed), so a killed run resumes where it stopped and loses at most the solves in
+flight. Outputs (written atomically): ``NAME.parquet`` (certified specifications),
+``NAME.attempts.parquet`` (every attempt of the prefix) and ``NAME.manifest.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from functools import lru_cache
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Callable, Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from oracle.certify import certify
+from oracle.nlp import NLPConfig, NLPOracle
+from oracle.result import OracleStatus
+from stl import templates
+from stl.provenance import atomic_write, git_revision
+from stl.systems import ControlProblem
+
+#: Bump when the meaning of an attempt changes, so old journals are not reused.
+FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class Group:
+    """A stratum of the test set: a name and the structure variants it samples from."""
+
+    name: str
+    variant_ids: tuple[str, ...]
+
+
+@lru_cache(maxsize=None)
+def paper_groups(which: str) -> tuple[Group, ...]:
+    """``'main'``: the 19 types of T1-T4 (Table VII rows); ``'extra'``: T'1-T'3; ``'all'``: both."""
+    if which not in ("main", "extra", "all"):
+        raise ValueError(f"unknown group set {which!r}; choose main, extra or all")
+    out: list[Group] = []
+    if which in ("main", "all"):
+        by_row: dict[int, list[str]] = {}
+        for v in templates.variants(templates.TRAIN_TEMPLATES):
+            by_row.setdefault(templates.paper_type(v.type_key).row, []).append(v.id)
+        out += [Group(f"row{row:02d}", tuple(ids)) for row, ids in sorted(by_row.items())]
+    if which in ("extra", "all"):
+        out += [Group(t, tuple(v.id for v in templates.variants((t,)))) for t in templates.EXTRA_TEMPLATES]
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What to generate."""
+
+    groups: str = "main"
+    """main (19 types of T1-T4), extra (T'1-T'3) or all"""
+    per_group: int = 200
+    """certified specifications kept per group"""
+    seed: int = 0
+    """base seed; attempt i of group g uses SeedSequence(seed, spawn_key=(g, i))"""
+    max_attempts_factor: int = 20
+    """give up on a group after per_group * this many attempts"""
+    best: bool = True
+    """near-optimal robustness (full beta continuation) rather than the first witness"""
+
+    def __post_init__(self) -> None:
+        paper_groups(self.groups)
+        if self.per_group < 1:
+            raise ValueError(f"per_group must be >= 1, got {self.per_group}")
+        if self.max_attempts_factor < 1:
+            raise ValueError(f"max_attempts_factor must be >= 1, got {self.max_attempts_factor}")
+
+
+# ---------------------------------------------------------------- attempts ----
+
+_ORACLE: NLPOracle | None = None
+
+
+def _oracle() -> NLPOracle:
+    global _ORACLE  # one oracle per worker process, so its parametric NLPs are reused
+    if _ORACLE is None:
+        _ORACLE = NLPOracle(NLPConfig())
+    return _ORACLE
+
+
+def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int) -> dict[str, Any]:
+    """Sample and certify attempt ``attempt`` of group ``group_index``: one JSON-able record."""
+    group = paper_groups(cfg.groups)[group_index]
+    ss = np.random.SeedSequence(cfg.seed, spawn_key=(group_index, attempt))
+    rng = np.random.default_rng(ss)
+    variant = group.variant_ids[int(rng.integers(len(group.variant_ids)))]
+    spec = templates.sample_spec(variant, rng)
+    record: dict[str, Any] = {"group": group.name, "group_index": group_index, "attempt": attempt,
+                              **spec.to_record(), "seed": cfg.seed}
+    t0 = time.perf_counter()
+    try:
+        res = certify(spec.formula, spec.regions_dict, ControlProblem(), nlp=_oracle(), bound=True,
+                      best=cfg.best, rng=rng)
+    except Exception as exc:  # never let one spec kill the batch
+        record.update(status=OracleStatus.UNKNOWN.value, reason=f"{type(exc).__name__}: {exc}",
+                      solve_time_s=time.perf_counter() - t0)
+        return record
+    record.update(
+        status=res.status.value,
+        robustness=res.robustness,
+        smooth_robustness=res.smooth_robustness,
+        upper_bound=res.upper_bound,
+        controls=None if res.controls is None else np.asarray(res.controls).tolist(),
+        states=None if res.states is None else np.asarray(res.states).tolist(),
+        solve_time_s=res.solve_time_s,
+        iterations=res.iterations,
+        starts=res.starts,
+        solver_status=res.solver_status,
+        relaxation_status=res.extras.get("relaxation_status", ""),
+        reason=res.reason,
+    )
+    return record
+
+
+def _run_task(task: tuple[DatasetConfig, int, int]) -> dict[str, Any]:
+    return run_attempt(*task)
+
+
+# ----------------------------------------------------------------- journal ----
+
+
+def _settings(cfg: DatasetConfig) -> dict[str, Any]:
+    """Everything an attempt's result depends on, in its JSON form (as journals store it)."""
+    raw = {"format": FORMAT_VERSION, "config": dataclasses.asdict(cfg),
+           "nlp": dataclasses.asdict(NLPConfig()), "problem": repr(ControlProblem())}
+    return json.loads(json.dumps(raw))
+
+
+def _read_journal(path: Path, settings: dict[str, Any]) -> dict[tuple[int, int], dict[str, Any]]:
+    done: dict[tuple[int, int], dict[str, Any]] = {}
+    if not path.exists():
+        return done
+    with path.open() as fh:
+        lines = fh.read().split("\n")
+    try:
+        header = json.loads(lines[0])
+    except json.JSONDecodeError:
+        raise ValueError(f"journal {path} is corrupt (bad header); delete it to start over") from None
+    if header.get("settings") != settings:
+        raise ValueError(f"journal {path} was written with other settings; delete it or use another --out")
+    for line in lines[1:]:
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            continue  # a line cut by a kill: that attempt is simply redone
+        done[(int(rec["group_index"]), int(rec["attempt"]))] = rec
+    return done
+
+
+class _Journal:
+    def __init__(self, path: Path, settings: dict[str, Any]) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        new = not path.exists()
+        self.fh = path.open("a")
+        if new:
+            self.write({"settings": settings})
+        else:
+            self.fh.write("\n")  # end a line a kill may have cut short
+
+    def write(self, obj: dict[str, Any]) -> None:
+        self.fh.write(json.dumps(obj) + "\n")
+        self.fh.flush()
+        os.fsync(self.fh.fileno())
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+# --------------------------------------------------------------- scheduling ----
+
+
+@dataclass
+class _GroupState:
+    kept: int = 0  # certified within the contiguous finished prefix
+    prefix: int = 0  # attempts 0..prefix-1 are finished
+    scheduled: int = 0  # attempts 0..scheduled-1 have been handed out
+
+    def advance(self, done: dict[tuple[int, int], dict[str, Any]], g: int, need: int) -> None:
+        while self.kept < need and (g, self.prefix) in done:
+            if done[(g, self.prefix)]["status"] == OracleStatus.FEASIBLE.value:
+                self.kept += 1
+            self.prefix += 1
+
+
+def generate(
+    cfg: DatasetConfig,
+    out: str | Path,
+    workers: int | None = None,
+    progress: bool = True,
+    on_record: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Generate (or resume) the set ``out`` (a path without suffix); returns the manifest."""
+    out = Path(out)
+    groups = paper_groups(cfg.groups)
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    settings = _settings(cfg)
+    journal_path = out.with_name(f".{out.name}.journal.jsonl")
+    existing = _finished(out, settings)
+    if existing is not None:
+        return existing
+    done = _read_journal(journal_path, settings)
+    states = [_GroupState() for _ in groups]
+    cap = cfg.per_group * cfg.max_attempts_factor
+    for g, st in enumerate(states):
+        st.advance(done, g, cfg.per_group)
+        st.scheduled = st.prefix
+    resumed = len(done)
+
+    def open_groups() -> list[int]:
+        return [g for g, st in enumerate(states) if st.kept < cfg.per_group and st.prefix < cap]
+
+    def next_tasks(limit: int) -> list[tuple[int, int]]:
+        """Hand out unfinished attempts round-robin over the groups still short."""
+        tasks: list[tuple[int, int]] = []
+        active = open_groups()
+        while active and len(tasks) < limit:
+            for g in list(active):
+                st = states[g]
+                while (g, st.scheduled) in done:
+                    st.scheduled += 1
+                # run ahead only by the attempts the group is expected to still need
+                rate = (st.kept + 1) / (st.prefix + 2)
+                allowed = math.ceil((cfg.per_group - st.kept) / rate)
+                if st.scheduled >= cap or st.scheduled - st.prefix >= allowed:
+                    active.remove(g)
+                    continue
+                tasks.append((g, st.scheduled))
+                st.scheduled += 1
+                if len(tasks) >= limit:
+                    break
+        return tasks
+
+    bar = _progress(progress, len(groups) * cfg.per_group, sum(st.kept for st in states))
+    journal = _Journal(journal_path, settings)
+    started = time.perf_counter()
+    ran = 0
+
+    def finish(rec: dict[str, Any]) -> None:
+        nonlocal ran
+        ran += 1
+        key = (int(rec["group_index"]), int(rec["attempt"]))
+        done[key] = rec
+        journal.write(rec)
+        before = sum(st.kept for st in states)
+        for g, st in enumerate(states):
+            st.advance(done, g, cfg.per_group)
+        if bar is not None:
+            bar.update(sum(st.kept for st in states) - before)
+            bar.set_postfix(attempts=len(done), workers=workers)
+        if on_record is not None:
+            on_record(rec)
+
+    try:
+        if workers == 1:
+            while True:
+                tasks = next_tasks(1)
+                if not tasks:
+                    break
+                finish(run_attempt(cfg, *tasks[0]))
+        else:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+                pending: dict[Future, tuple[int, int]] = {}
+                while True:
+                    for task in next_tasks(2 * workers - len(pending)):
+                        pending[pool.submit(_run_task, (cfg, *task))] = task
+                    if not pending:
+                        break
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in finished:
+                        del pending[fut]
+                        finish(fut.result())
+    finally:
+        journal.close()
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - started
+    return _write_outputs(cfg, groups, states, done, out, workers, wall, ran, resumed, journal_path)
+
+
+def _progress(enabled: bool, total: int, initial: int) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="spec", desc="certified", file=sys.stderr, dynamic_ncols=True)
+
+
+# ------------------------------------------------------------------ outputs ----
+
+SET_COLUMNS = ["formula", "regions", "template", "variant", "type", "group", "status", "robustness",
+               "smooth_robustness", "upper_bound", "controls", "states", "solve_time_s", "iterations",
+               "starts", "seed", "attempt"]
+ATTEMPT_COLUMNS = ["group", "attempt", "formula", "regions", "template", "variant", "type", "status",
+                   "robustness", "upper_bound", "relaxation_status", "solve_time_s", "reason", "seed"]
+
+
+def _frame(records: Iterable[dict[str, Any]], columns: Sequence[str]) -> pd.DataFrame:
+    df = pd.DataFrame(list(records))
+    for c in columns:
+        if c not in df:
+            df[c] = None
+    return df[list(columns)].reset_index(drop=True)
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _write_outputs(cfg: DatasetConfig, groups: Sequence[Group], states: Sequence[_GroupState],
+                   done: dict[tuple[int, int], dict[str, Any]], out: Path, workers: int, wall: float,
+                   ran: int, resumed: int, journal_path: Path) -> dict[str, Any]:
+    kept_rows, attempt_rows, per_group = [], [], {}
+    for g, (group, st) in enumerate(zip(groups, states)):
+        prefix = [done[(g, i)] for i in range(st.prefix)]
+        certified = [r for r in prefix if r["status"] == OracleStatus.FEASIBLE.value]
+        kept_rows += certified
+        attempt_rows += prefix
+        n = len(prefix)
+        infeasible = sum(r["status"] == OracleStatus.INFEASIBLE.value for r in prefix)
+        per_group[group.name] = {
+            "variants": list(group.variant_ids),
+            "certified": len(certified),
+            "attempts": n,
+            "proved_infeasible": infeasible,
+            "unknown": n - len(certified) - infeasible,
+            "feasibility_rate": len(certified) / n if n else None,
+            "complete": len(certified) >= cfg.per_group,
+            "median_solve_time_s": float(np.median([r["solve_time_s"] for r in prefix])) if prefix else None,
+        }
+    specs = _frame(kept_rows, SET_COLUMNS)
+    attempts = _frame(attempt_rows, ATTEMPT_COLUMNS)
+    paths = {"set": out.with_suffix(".parquet"), "attempts": out.with_name(out.name + ".attempts.parquet")}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(paths["set"], lambda p: specs.to_parquet(p, index=False))
+    atomic_write(paths["attempts"], lambda p: attempts.to_parquet(p, index=False))
+    manifest = {
+        "name": out.name,
+        "settings": _settings(cfg),
+        "counts": {"certified": len(specs), "attempts": len(attempts), "groups": len(groups)},
+        "complete": all(v["complete"] for v in per_group.values()),
+        "groups": per_group,
+        "generation": {"workers": workers, "wall_time_s": round(wall, 3), "attempts_run": ran,
+                       "attempts_resumed_from_journal": resumed,
+                       "solve_time_s_total": round(float(sum(r["solve_time_s"] for r in done.values())), 3)},
+        "revision": git_revision(),
+        "files": {k: {"path": p.name, "sha256": sha256(p), "rows": int(len(specs) if k == "set" else len(attempts))}
+                  for k, p in paths.items()},
+    }
+    manifest_path = out.with_name(out.name + ".manifest.json")
+    atomic_write(manifest_path, lambda p: p.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n"))
+    if manifest["complete"]:
+        journal_path.unlink(missing_ok=True)
+    return manifest
+
+
+def _finished(out: Path, settings: dict[str, Any]) -> dict[str, Any] | None:
+    """The manifest of a complete set made with these settings whose files check out, else None."""
+    if not out.with_name(out.name + ".manifest.json").exists():
+        return None
+    try:
+        manifest = load_manifest(out)
+    except ValueError:
+        return None
+    return manifest if manifest.get("complete") and manifest.get("settings") == settings else None
+
+
+def load_manifest(out: str | Path) -> dict[str, Any]:
+    """Read a set's manifest and check its files' hashes; refuses a mismatched or truncated file."""
+    out = Path(out)
+    path = out.with_name(out.name + ".manifest.json")
+    try:
+        manifest = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"cannot read manifest {path}: {e}") from None
+    for entry in manifest.get("files", {}).values():
+        f = path.with_name(entry["path"])
+        if not f.exists() or sha256(f) != entry["sha256"]:
+            raise ValueError(f"{f} does not match its manifest {path.name} (missing, changed or truncated)")
+    return manifest
