@@ -7,6 +7,7 @@ import contextlib
 import json
 import os
 import sys
+from pathlib import Path
 from typing import Any, Sequence
 
 import stl
@@ -109,6 +110,81 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demonstrations(per_group: int, workers: int | None, quiet: bool) -> str:
+    """Certified training specifications with the oracle's controls (seed 1, apart from the test sets)."""
+    from oracle.dataset import DatasetConfig, generate
+
+    out = Path("data") / f"train_demos_{per_group}"
+    with _chatter_to_stderr():
+        generate(DatasetConfig(groups="main", per_group=per_group, seed=1), out, workers=workers, progress=not quiet)
+    return str(out.with_suffix(".parquet"))
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from neural.model import PAPER_MODELS
+    from neural.train import TrainConfig, train
+
+    if args.model not in PAPER_MODELS:
+        raise UsageError(f"study train: unknown --model {args.model!r}; choose from {', '.join(PAPER_MODELS)}")
+    demos = args.demonstrations
+    if args.objective == "oracle" and demos is None:
+        demos = _demonstrations(args.demo_per_type, args.workers, args.json)
+    cfg = TrainConfig(objective=args.objective, iterations=args.iterations, lr=args.lr, lr_final=args.lr_final,
+                      clip=args.clip, beta_start=args.beta_start, beta_end=args.beta_end,
+                      eval_every=args.eval_every, eval_set=args.eval_set, seed=args.seed, device=args.device,
+                      demonstrations=demos, imitation_iterations=args.imitation_iterations,
+                      specs_per_variant=args.specs_per_variant)
+    out = args.out or f"runs/{args.model}_{args.objective}_s{args.seed}"
+    summary = train(PAPER_MODELS[args.model], cfg, out, progress=not args.json)
+    ev = summary.get("last_eval") or {}
+    _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
+          f"{summary['wall_s']:.0f} s; held-out success {ev.get('success_rate', float('nan')):.3f}, "
+          f"mean robustness {ev.get('mean_robustness', float('nan')):.3f})")
+    return 0
+
+
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from neural.train import evaluate, load_checkpoint, load_specs, summarize
+
+    model, _ = load_checkpoint(args.model)
+    specs = load_specs(args.dataset)
+    res = summarize(evaluate(model, specs))
+    lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
+    lines += [f"  {k}: {v['success_rate']:.3f} ({v['n']})" for k, v in res["per_template"].items()]
+    _emit(args, res, "\n".join(lines))
+    return 0
+
+
+def cmd_control(args: argparse.Namespace) -> int:
+    import torch
+
+    from neural.train import adapt, load_checkpoint
+
+    phi = stl.parse(args.formula)
+    regions = _regions(args)
+    stl.syntax.regions_for(phi, regions)
+    model, _ = load_checkpoint(args.model)
+    model.problem.check_horizon(phi)
+    steps = 0
+    if args.adapt:
+        steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)
+    with torch.no_grad():
+        roll = model(model.prepare([phi], [regions]))
+    controls = roll.controls[0].double().numpy()
+    states = roll.states[0].double().numpy()
+    rho = float(stl.robustness(phi, states, regions))
+    if args.plot:
+        from study.plots import plot_trajectory
+
+        plot_trajectory(states, regions, args.plot, title=f"{phi}  (rho = {rho:.3f})")
+    payload = {"robustness": rho, "satisfied": rho > 0, "controls": controls.tolist(), "states": states.tolist(),
+               "adaptation_steps": steps}
+    _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if rho > 0 else 'violated'})"
+          + (f", after {steps} adaptation steps" if args.adapt else "")
+          + "\ncontrols [v, omega]: " + json.dumps(controls.round(4).tolist()))
+    return 0
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from study.pipeline import run_study
 
@@ -146,6 +222,45 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_dataset)
+
+    p = sub.add_parser("train", help="train one controller", description="Train one encoder-decoder controller (the paper's Algorithm 1, or oracle-guided imitation first) and write a checkpoint. A rerun with the same options resumes.")
+    p.add_argument("--model", default="tree_attn", help="seq, seq_attn, gnn, gnn_attn, tree or tree_attn (default tree_attn)")
+    p.add_argument("--objective", choices=["paper", "oracle"], default="paper", help="paper: Algorithm 1; oracle: imitate oracle demonstrations, then Algorithm 1")
+    p.add_argument("--iterations", type=int, default=2000, help="robustness iterations (default 2000)")
+    p.add_argument("--specs-per-variant", type=int, default=1, help="specifications per variant per iteration (default 1: 54 per batch)")
+    p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (default 3e-4)")
+    p.add_argument("--lr-final", type=float, default=None, help="cosine-decay the learning rate to this")
+    p.add_argument("--clip", type=float, default=1.0, help="gradient-norm clipping, 0 for none (default 1.0)")
+    p.add_argument("--beta-start", type=float, default=10.0, help="smooth-robustness temperature at the start (default 10)")
+    p.add_argument("--beta-end", type=float, default=10.0, help="... and at the end (default 10)")
+    p.add_argument("--eval-every", type=int, default=100, help="iterations between held-out evaluations (default 100)")
+    p.add_argument("--eval-set", default="data/dev.parquet", help="held-out set (default data/dev.parquet)")
+    p.add_argument("--demonstrations", default=None, help="oracle objective: certified specs with controls (default: generate data/train_demos_N)")
+    p.add_argument("--demo-per-type", type=int, default=40, help="oracle objective: demonstrations per type when generated (default 40)")
+    p.add_argument("--imitation-iterations", type=int, default=500, help="oracle objective: imitation steps (default 500)")
+    p.add_argument("--workers", type=int, default=None, help="oracle workers when generating demonstrations")
+    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
+    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="default cpu")
+    p.add_argument("--out", metavar="DIR", default=None, help="run directory (default runs/MODEL_OBJECTIVE_sSEED)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="score a controller on a dataset", description="Exact robustness of a controller's rollouts on every specification of a dataset (Parquet or CSV with formula and regions columns).")
+    p.add_argument("--model", required=True, metavar="CKPT", help="checkpoint file")
+    p.add_argument("--dataset", required=True, metavar="FILE", help="Parquet or CSV dataset")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("control", help="run a controller on one specification", description="Run a trained controller on one specification; optionally adapt its decoder first (Algorithm 1) and plot the trajectory.")
+    p.add_argument("formula", help="STL formula text, regions by name")
+    p.add_argument("--model", required=True, metavar="CKPT", help="checkpoint file")
+    p.add_argument("--regions", metavar="FILE", help='JSON regions file {"A": [x0, x1, y0, y1], ...}')
+    p.add_argument("--adapt", action="store_true", help="fine-tune the decoder until robustness >= c")
+    p.add_argument("--c", type=float, default=0.05, help="adaptation target robustness (default 0.05)")
+    p.add_argument("--max-steps", type=int, default=200, help="adaptation step limit (default 200)")
+    p.add_argument("--plot", metavar="FILE", help="write a PNG of the trajectory over the regions")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_control)
 
     p = sub.add_parser("run", help="the whole study", description="Run the study: dataset, training, evaluation, report.")
     p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="budget preset (default: quick)")

@@ -1,0 +1,46 @@
+"""What every formula encoder provides (the decoder only sees :class:`EncoderOutput`)."""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple, Sequence
+
+import torch
+from torch import nn
+
+from stl.encoding import EncodingConfig, RegionsArg
+
+
+class EncoderOutput(NamedTuple):
+    """Shapes: ``summary`` (B, H) the specification vector; ``memory`` (B, N, H) the
+    per-token / per-node states attention reads; ``mask`` (B, N) bool, True on real
+    entries (padding is False and must get zero attention)."""
+
+    summary: torch.Tensor
+    memory: torch.Tensor
+    mask: torch.Tensor
+
+
+class FormulaEncoder(nn.Module):
+    """A formula encoder: :meth:`prepare` turns formulas into tensors, :meth:`forward` encodes.
+
+    ``prepare`` does the (numpy) bookkeeping once per batch; ``forward`` must be a few
+    batched tensor operations over all formulas at once, never a Python loop over
+    formulas or nodes. ``out_dim`` is H.
+    """
+
+    out_dim: int
+
+    def prepare(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None,
+                device: torch.device | str = "cpu") -> Any:
+        raise NotImplementedError
+
+    def forward(self, batch: Any) -> EncoderOutput:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+
+def to_tensor(arr: Any, device: torch.device | str, dtype: torch.dtype | None = None) -> torch.Tensor:
+    """A numpy array as a tensor on ``device`` (float arrays as float32 unless ``dtype``)."""
+    t = torch.as_tensor(arr)
+    if dtype is None and t.is_floating_point():
+        dtype = torch.float32
+    return t.to(device=device, dtype=dtype) if dtype is not None else t.to(device)

@@ -1,0 +1,212 @@
+"""The encoder-decoder controller (paper Section IV-A), built from one config dataclass.
+
+Decoder, for t = 0..T-1 (a 2-layer LSTM with the specification vector fed at every step,
+as in the paper's experiment)::
+
+    h~_t = LSTM(h~_{t-1}, [phi(x_t), s])                     s: the encoder's summary
+    z_t  = sum_j alpha_tj h_j,  alpha_t = softmax_j(w^T tanh(W3 h~_{t-1} + W4 h_j))  (attention)
+    u_t  = u_min + (u_max - u_min) / 2 * (tanh(W2 [h~_t, z_t]) + 1)
+    x_{t+1} = f(x_t, u_t)                                    the system's own torch step
+
+``phi(x) = (q_x / 5, q_y / 5, sin theta, cos theta)`` for the unicycle (positions scaled
+by the workspace, heading as its sine and cosine); other systems get ``x`` itself.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, NamedTuple, Sequence
+
+import torch
+from torch import nn
+
+from neural.encoders.base import EncoderOutput, FormulaEncoder
+from stl.encoding import EncodingConfig, RegionsArg
+from stl.systems import ControlProblem, Unicycle, math_for
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """Sizes of the controller; every field is a constructor argument."""
+
+    encoder: str = "tree"
+    """formula encoder: seq (LSTM over tokens), gnn (relational GNN) or tree (child-sum Tree-LSTM)"""
+    attention: bool = True
+    """Bahdanau attention of the decoder over the encoder's per-token / per-node states"""
+    embed_dim: int = 32
+    """token / node embedding size (seq, tree; the GNN's initial embedding has the hidden size)"""
+    encoder_hidden: int = 128
+    """encoder state size H"""
+    gnn_steps: int = 3
+    """aggregation steps K of the GNN"""
+    decoder_hidden: int = 32
+    """decoder LSTM state size"""
+    decoder_layers: int = 2
+    """decoder LSTM layers"""
+    attention_dim: int = 32
+    """size of the attention's hidden layer (W3, W4 rows)"""
+    time_scale: float = 16.0
+    """interval bounds in the formula encoding are divided by this"""
+    space_scale: float = 5.0
+    """box coordinates in the formula encoding are divided by this"""
+
+    def __post_init__(self) -> None:
+        if self.encoder not in ("seq", "gnn", "tree"):
+            raise ValueError(f"encoder must be seq, gnn or tree, got {self.encoder!r}")
+        for name in ("embed_dim", "encoder_hidden", "gnn_steps", "decoder_hidden", "decoder_layers", "attention_dim"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+    @property
+    def name(self) -> str:
+        return f"{self.encoder}{'_attn' if self.attention else ''}"
+
+    @property
+    def encoding(self) -> EncodingConfig:
+        return EncodingConfig(self.time_scale, self.space_scale)
+
+
+#: The paper's six models, by the names of stl.templates.PAPER_MODEL_LABELS.
+PAPER_MODELS = {f"{e}{'_attn' if a else ''}": ModelConfig(encoder=e, attention=a)
+                for e in ("seq", "gnn", "tree") for a in (False, True)}
+
+
+def build_encoder(cfg: ModelConfig) -> FormulaEncoder:
+    """The config's encoder, with its sizes (see :func:`neural.encoders.build_encoder`)."""
+    from neural import encoders
+
+    sizes = {"seq": {"embed_dim": cfg.embed_dim, "hidden": cfg.encoder_hidden},
+             "gnn": {"hidden": cfg.encoder_hidden, "steps": cfg.gnn_steps},
+             "tree": {"embed_dim": cfg.embed_dim, "hidden": cfg.encoder_hidden}}[cfg.encoder]
+    return encoders.build_encoder(cfg.encoder, **sizes)
+
+
+class Rollout(NamedTuple):
+    """Shapes: controls (B, T, m), states (B, T+1, n), attention (B, T, N) or None."""
+
+    controls: torch.Tensor
+    states: torch.Tensor
+    attention: torch.Tensor | None
+
+
+class Attention(nn.Module):
+    """Additive attention: alpha_tj = softmax_j(w^T tanh(W3 q + W4 h_j)), padding masked.
+
+    Shapes: query (B, Dq), keys (B, N, Dk) projected once by :meth:`project`, mask (B, N)
+    -> weights (B, N) summing to 1 with zeros on padding, context (B, Dv).
+    """
+
+    def __init__(self, query_dim: int, key_dim: int, dim: int) -> None:
+        super().__init__()
+        self.w3 = nn.Linear(query_dim, dim, bias=False)
+        self.w4 = nn.Linear(key_dim, dim)
+        self.w = nn.Linear(dim, 1, bias=False)
+
+    def project(self, memory: torch.Tensor) -> torch.Tensor:
+        return self.w4(memory)
+
+    def forward(self, query: torch.Tensor, keys: torch.Tensor, memory: torch.Tensor,
+                mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        scores = self.w(torch.tanh(self.w3(query).unsqueeze(1) + keys)).squeeze(-1)
+        scores = scores.masked_fill(~mask, -1e9)  # large finite, not -inf (no NaN rows)
+        weights = torch.softmax(scores, dim=-1) * mask
+        weights = weights / weights.sum(-1, keepdim=True).clamp_min(1e-12)
+        return weights, torch.bmm(weights.unsqueeze(1), memory).squeeze(1)
+
+
+class STLController(nn.Module):
+    """Encoder-decoder controller: formulas in, bounded controls and the rollout out."""
+
+    def __init__(self, cfg: ModelConfig, problem: ControlProblem = ControlProblem()) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.problem = problem
+        system = problem.system
+        self.encoder = build_encoder(cfg)
+        h = self.encoder.out_dim
+        self.feature_dim = 4 if isinstance(system, Unicycle) else system.state_dim
+        self.cells = nn.ModuleList(
+            nn.LSTMCell(self.feature_dim + h if i == 0 else cfg.decoder_hidden, cfg.decoder_hidden)
+            for i in range(cfg.decoder_layers)
+        )
+        self.attention = Attention(cfg.decoder_hidden, h, cfg.attention_dim) if cfg.attention else None
+        self.out = nn.Linear(cfg.decoder_hidden + (h if cfg.attention else 0), system.control_dim)
+        self.register_buffer("u_min", torch.tensor(system.u_min, dtype=torch.float32), persistent=False)
+        self.register_buffer("u_max", torch.tensor(system.u_max, dtype=torch.float32), persistent=False)
+        self.register_buffer("x0", torch.tensor(system.x0, dtype=torch.float32), persistent=False)
+        self._math = math_for("torch")
+
+    # ---- pieces ----
+    def prepare(self, items: Sequence[Any], regions: RegionsArg = None) -> Any:
+        """Formulas / Specifications -> the encoder's input on this model's device."""
+        return self.encoder.prepare(items, regions, self.cfg.encoding, device=self.u_min.device)
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        if self.feature_dim == 4:
+            s = self.problem.workspace[1] - self.problem.workspace[0]
+            return torch.stack([x[:, 0] / s, x[:, 1] / s, torch.sin(x[:, 2]), torch.cos(x[:, 2])], -1)
+        return x
+
+    def controls_from(self, pre: torch.Tensor) -> torch.Tensor:
+        return self.u_min + (self.u_max - self.u_min) / 2 * (torch.tanh(pre) + 1)
+
+    # ---- the rollout ----
+    def forward(self, batch: Any, teacher_states: torch.Tensor | None = None,
+                decoder_only_grad: bool = False) -> Rollout:
+        """Roll the controller out from x0 for T steps: see :class:`Rollout`.
+
+        ``teacher_states`` (B, T+1, n): feed these states to the decoder instead of its own
+        rollout (imitation with teacher forcing). ``decoder_only_grad``: encode without
+        gradient (adaptation fine-tunes the decoder only).
+        """
+        if decoder_only_grad:
+            with torch.no_grad():
+                enc: EncoderOutput = self.encoder(batch)
+        else:
+            enc = self.encoder(batch)
+        spec = enc.summary
+        bsz = spec.shape[0]
+        system, T = self.problem.system, self.problem.T
+        hs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
+        cs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
+        keys = self.attention.project(enc.memory) if self.attention is not None else None
+        x = self.x0.expand(bsz, -1)
+        comps = tuple(x[:, i] for i in range(system.state_dim))
+        states, controls, weights = [x], [], []
+        for t in range(T):
+            query = hs[-1]  # h~_{t-1}
+            inp = torch.cat([self.features(x if teacher_states is None else teacher_states[:, t]), spec], -1)
+            for i, cell in enumerate(self.cells):
+                hs[i], cs[i] = cell(inp, (hs[i], cs[i]))
+                inp = hs[i]
+            top = hs[-1]
+            if self.attention is not None:
+                alpha, context = self.attention(query, keys, enc.memory, enc.mask)
+                weights.append(alpha)
+                top = torch.cat([top, context], -1)
+            u = self.controls_from(self.out(top))
+            controls.append(u)
+            comps = system.step(comps, (u[:, 0], u[:, 1]), self._math)
+            x = torch.stack(comps, -1)
+            states.append(x)
+        return Rollout(torch.stack(controls, 1), torch.stack(states, 1),
+                       torch.stack(weights, 1) if weights else None)
+
+    def decoder_parameters(self) -> list[nn.Parameter]:
+        """Everything but the encoder (what adaptation fine-tunes)."""
+        return [p for n, p in self.named_parameters() if not n.startswith("encoder.")]
+
+
+def model_config_from_dict(d: dict[str, Any]) -> ModelConfig:
+    """Rebuild a ModelConfig from a checkpoint, refusing unknown fields clearly."""
+    names = {f.name for f in dataclasses.fields(ModelConfig)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"checkpoint model config has unknown fields {unknown}")
+    return ModelConfig(**d)
+
+
+def count_parameters(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())
+

@@ -1,0 +1,133 @@
+"""Training, checkpoints, resume and adaptation (small, deterministic budgets)."""
+
+from __future__ import annotations
+
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+import stl
+from neural.model import ModelConfig, STLController
+from neural.train import TrainConfig, adapt, evaluate, load_checkpoint, load_specs, save_checkpoint, train
+
+DEV = "data/dev.parquet"
+MODEL = ModelConfig(encoder="seq", attention=True, encoder_hidden=32, embed_dim=16)
+
+
+def _cfg(**kw) -> TrainConfig:
+    base = dict(iterations=30, eval_every=15, checkpoint_every=10, eval_set=DEV, lr=3e-3, seed=1)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_short_training_raises_mean_robustness(tmp_path: Path) -> None:
+    specs = load_specs(DEV)
+    torch.manual_seed(1)
+    before = evaluate(STLController(MODEL), specs).robustness.mean()
+    summary = train(MODEL, _cfg(), tmp_path, progress=False)
+    model, _ = load_checkpoint(summary["checkpoint"])
+    after = evaluate(model, specs).robustness.mean()
+    assert after > before + 0.05
+    log = pd.read_csv(tmp_path / "log.csv")
+    assert list(log.iteration) == [15, 30] and {"success_rate", "mean_robustness", "wall_s"} <= set(log.columns)
+
+
+def test_training_is_deterministic_and_resumes_exactly(tmp_path: Path) -> None:
+    a = train(MODEL, _cfg(), tmp_path / "a", progress=False)
+    part = train(MODEL, _cfg(), tmp_path / "b", progress=False, stop_after=13)  # "killed" after 13
+    assert not part["finished"]
+    b = train(MODEL, _cfg(), tmp_path / "b", progress=False)  # resumes from the last checkpoint
+    assert b["finished"]
+    wa = load_checkpoint(a["checkpoint"])[0].state_dict()
+    wb = load_checkpoint(b["checkpoint"])[0].state_dict()
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0)
+
+
+def test_resume_with_other_settings_is_refused(tmp_path: Path) -> None:
+    train(MODEL, _cfg(iterations=5), tmp_path, progress=False)
+    with pytest.raises(ValueError, match="other settings"):
+        train(MODEL, _cfg(iterations=5, lr=1e-4), tmp_path, progress=False)
+
+
+def test_oracle_objective_imitates_then_trains(tmp_path: Path) -> None:
+    cfg = _cfg(objective="oracle", demonstrations=DEV, imitation_iterations=40, imitation_batch=32, iterations=5)
+    summary = train(MODEL, cfg, tmp_path, progress=False)
+    log = pd.read_csv(tmp_path / "log.csv")
+    imit = log[log.phase == "imitation"]
+    assert summary["finished"] and len(imit) >= 2
+    assert imit.loss.iloc[-1] < imit.loss.iloc[0]
+
+
+def test_checkpoint_round_trip(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    m = STLController(MODEL)
+    save_checkpoint(tmp_path / "c.pt", m, None, {})
+    m2, payload = load_checkpoint(tmp_path / "c.pt")
+    assert m2.cfg == MODEL
+    spec = load_specs(DEV, limit=4)
+    pd.testing.assert_frame_equal(evaluate(m, spec), evaluate(m2, spec))
+
+
+def test_corrupt_and_mismatched_checkpoints_fail_clearly(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    m = STLController(MODEL)
+    good = tmp_path / "c.pt"
+    save_checkpoint(good, m, None, {})
+    cut = tmp_path / "cut.pt"
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(ValueError, match="not a readable controller checkpoint"):
+        load_checkpoint(cut)
+    payload = torch.load(good, weights_only=True)
+    payload["model_config"]["encoder_hidden"] = 64
+    bad = tmp_path / "bad.pt"
+    torch.save(payload, bad)
+    with pytest.raises(ValueError, match="does not match"):
+        load_checkpoint(bad)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": {}}, other)
+    with pytest.raises(ValueError, match="not a controller checkpoint"):
+        load_checkpoint(other)
+
+
+class _Evil:
+    def __reduce__(self):  # runs a command when unpickled by a trusting loader
+        return (os.system, (f"touch {os.environ['EVIL_MARKER']}",))
+
+
+def test_code_carrying_pickle_is_refused(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    marker = tmp_path / "pwned"
+    monkeypatch.setenv("EVIL_MARKER", str(marker))
+    path = tmp_path / "evil.pt"
+    with path.open("wb") as fh:
+        pickle.dump({"format": "stl-controller/1", "payload": _Evil()}, fh)
+    with pytest.raises(ValueError, match="not a readable controller checkpoint"):
+        load_checkpoint(path)
+    assert not marker.exists()
+
+
+def test_adaptation_reaches_target_on_an_easy_spec() -> None:
+    torch.manual_seed(0)
+    m = STLController(MODEL)
+    phi = stl.parse("F[0,16] in(A)")
+    regions = {"A": (2.0, 3.5, 0.5, 2.0)}
+    enc_before = [p.detach().clone() for p in m.encoder.parameters()]
+    steps, rho = adapt(m, phi, regions, c=0.05, max_steps=300, lr=3e-3)
+    assert rho >= 0.05 and 0 <= steps < 300
+    for p, q in zip(m.encoder.parameters(), enc_before):
+        assert torch.equal(p, q)  # only the decoder changes
+
+
+def test_load_specs_needs_the_two_columns(tmp_path: Path) -> None:
+    csv = tmp_path / "d.csv"
+    csv.write_text("formula\nF[0,2] in(A)\n")
+    with pytest.raises(ValueError, match="regions"):
+        load_specs(csv)
+    csv.write_text('formula,regions\nF[0,2] in(A),"{""B"": [0, 1, 0, 1]}"\n')
+    with pytest.raises(ValueError, match="row 1"):
+        load_specs(csv)
