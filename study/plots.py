@@ -41,3 +41,35 @@ def plot_trajectory(states: np.ndarray, regions: Mapping[str, Sequence[float]], 
     fig.tight_layout()
     atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=120))
     plt.close(fig)
+
+
+def plot_learning_curves(logs: Mapping[str, "object"], path: str | Path, title: str = "") -> None:
+    """Held-out success rate and mean robustness against wall-clock minutes.
+
+    ``logs``: name -> DataFrame of a training ``log.csv`` (columns wall_s, success_rate,
+    mean_robustness, phase).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for name, log in logs.items():
+        minutes = log["wall_s"] / 60
+        for ax, col in zip(axes, ("success_rate", "mean_robustness")):
+            ax.plot(minutes, log[col], marker=".", label=name)
+            if "phase" in log and (log["phase"] == "imitation").any():
+                end = minutes[log["phase"] == "imitation"].max()
+                ax.axvline(end, color="grey", lw=0.5, ls="--")
+    axes[0].set_ylabel("success rate (exact robustness > 0)")
+    axes[1].set_ylabel("mean exact robustness")
+    for ax in axes:
+        ax.set_xlabel("wall-clock minutes (1 thread)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
+    plt.close(fig)

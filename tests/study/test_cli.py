@@ -84,7 +84,7 @@ def test_bad_trajectory_values(tmp_path: Path) -> None:
 
 
 def test_help_for_every_command() -> None:
-    for cmd in ([], ["check"], ["solve"], ["dataset"], ["run"]):
+    for cmd in ([], ["check"], ["solve"], ["dataset"], ["train"], ["evaluate"], ["control"], ["run"]):
         out = run(*cmd, "--help")
         assert out.returncode == 0 and "usage" in out.stdout.lower()
 
@@ -130,3 +130,27 @@ def test_dataset_command_writes_set_and_manifest(tmp_path: Path) -> None:
             "controls", "states", "solve_time_s", "seed"} <= set(df.columns)
     bad = run("dataset", "--workers", "0", "--out", str(tmp_path / "x"))
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_train_evaluate_control_end_to_end(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    proc = run("train", "--model", "seq_attn", "--iterations", "4", "--eval-every", "2", "--out", str(run_dir), "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)
+    ckpt = summary["checkpoint"]
+    assert summary["finished"] and Path(ckpt).exists()
+    ev = run("evaluate", "--model", ckpt, "--dataset", "data/dev.parquet", "--json")
+    assert ev.returncode == 0, ev.stderr
+    got = json.loads(ev.stdout)
+    assert got["n"] == 110 and 0 <= got["success_rate"] <= 1 and got["per_template"]
+    regions = tmp_path / "r.json"
+    regions.write_text(json.dumps({"A": [2.0, 3.5, 0.5, 2.0]}))
+    png = tmp_path / "traj.png"
+    ctl = run("control", "F[0,16] in(A)", "--model", ckpt, "--regions", str(regions), "--adapt", "--plot", str(png), "--json")
+    assert ctl.returncode == 0, ctl.stderr
+    res = json.loads(ctl.stdout)
+    states = np.array(res["states"])
+    assert states.shape == (17, 3) and png.stat().st_size > 0
+    assert res["robustness"] == pytest.approx(stl.robustness(stl.parse("F[0,16] in(A)"), states, {"A": [2.0, 3.5, 0.5, 2.0]}))
+    bad = run("evaluate", "--model", str(regions), "--dataset", "data/dev.parquet")
+    assert bad.returncode == 2 and "checkpoint" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
