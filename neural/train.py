@@ -135,11 +135,14 @@ def load_specs(path: str | Path, limit: int | None = None) -> SpecSet:
 
 
 @torch.no_grad()
-def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512) -> pd.DataFrame:
-    """Exact robustness of the controller's rollouts: one row per spec (robustness, success)."""
+def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_states: bool = False) -> pd.DataFrame:
+    """Exact robustness of the controller's rollouts: one row per spec (robustness, success).
+
+    ``with_states``: add ``neural_states``, each rollout (T+1, n) as JSON text (rounded to 1e-4).
+    """
     was_training = model.training
     model.eval()
-    out = []
+    out, texts = [], []
     for lo in range(0, len(specs), batch_size):
         fs = list(specs.formulas[lo:lo + batch_size])
         rs = list(specs.regions[lo:lo + batch_size])
@@ -148,9 +151,12 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512) -> pd.
         roll = model(model.prepare(fs, rs))
         states = roll.states.double().cpu().numpy()
         out.append(stl.robustness_batch(fs, states, rs))
+        if with_states:
+            texts += [json.dumps(x.round(4).tolist()) for x in states]
     model.train(was_training)
     rho = np.concatenate(out) if out else np.zeros(0)
-    return specs.frame.assign(robustness=rho, success=rho > 0)
+    frame = specs.frame.assign(robustness=rho, success=rho > 0)
+    return frame.assign(neural_states=texts) if with_states else frame
 
 
 def summarize(frame: pd.DataFrame) -> dict[str, Any]:

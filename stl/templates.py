@@ -349,10 +349,10 @@ def paper_type(key_or_formula: str | Formula) -> PaperType:
 
 
 #: Model ids used for the paper's numbers, and the paper's names for them.
-PAPER_MODELS = ("seq", "graph", "tree", "seq_attn", "graph_attn", "tree_attn")
+PAPER_MODELS = ("seq", "gnn", "tree", "seq_attn", "gnn_attn", "tree_attn")
 PAPER_MODEL_LABELS = {
-    "seq": "(I) LSTM", "graph": "(II) GNN", "tree": "(III) Tree LSTM",
-    "seq_attn": "(I) Attention LSTM", "graph_attn": "(II) Attention GNN",
+    "seq": "(I) LSTM", "gnn": "(II) GNN", "tree": "(III) Tree LSTM",
+    "seq_attn": "(I) Attention LSTM", "gnn_attn": "(II) Attention GNN",
     "tree_attn": "(III) Attention Tree LSTM",
 }
 
@@ -402,8 +402,8 @@ PAPER_TABLE_VII: dict[str, tuple[PaperCell, ...]] = {
 
 #: Table II: model id -> (mean robustness, success rate) over the T1-T4 test set.
 PAPER_TABLE_II: dict[str, tuple[float, float]] = {
-    "seq": (0.23, 0.62), "graph": (0.46, 0.89), "tree": (0.50, 0.92),
-    "seq_attn": (0.51, 0.91), "graph_attn": (0.27, 0.70), "tree_attn": (0.52, 0.93),
+    "seq": (0.23, 0.62), "gnn": (0.46, 0.89), "tree": (0.50, 0.92),
+    "seq_attn": (0.51, 0.91), "gnn_attn": (0.27, 0.70), "tree_attn": (0.52, 0.93),
 }
 
 #: Table VI: model id -> template -> (mean robustness, success rate) on T'1-T'3

@@ -188,7 +188,10 @@ def cmd_control(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     from study.pipeline import run_study
 
-    run_study(preset=args.preset, out=args.out, seed=args.seed, json_output=args.json)
+    if args.seeds is not None and args.seeds < 1:
+        raise UsageError(f"study run: --seeds must be >= 1, got {args.seeds}")
+    run_study(preset=args.preset, out=args.out, seed=args.seed, json_output=args.json, force=args.force,
+              seeds=args.seeds)
     return 0
 
 
@@ -263,7 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_control)
 
     p = sub.add_parser("run", help="the whole study", description="Run the study: dataset, training, evaluation, report.")
-    p.add_argument("--preset", choices=["quick", "paper"], default="quick", help="budget preset (default: quick)")
+    p.add_argument("--preset", choices=["tiny", "quick", "paper"], default="quick", help="budget preset: tiny (smoke test), quick (<= 15 min, default) or paper")
+    p.add_argument("--seeds", type=int, default=None, help="training repetitions per model (default: the preset's)")
+    p.add_argument("--force", action="store_true", help="redo every stage even when its artifacts match")
     p.add_argument("--out", metavar="DIR", default=None, help="output directory (default: results/PRESET)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")

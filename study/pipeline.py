@@ -1,34 +1,37 @@
-"""``study run``: the study's stages, each writing its artifacts under the output directory.
+"""``study run``: dataset, training, evaluation, oracle comparison and report.
 
-Stages that exist so far:
+Stages, each writing its artifacts under the output directory and a ``STAGE.done.json``
+holding the hash of the settings it ran with; a stage whose marker matches is skipped
+(``--force`` redoes everything):
 
-1. ``specs`` - sample specifications from the paper's templates (deterministic from the
-   seed). They are *not yet certified*: the oracle that certifies them is a later stage.
-2. ``random_search`` - a reference controller that needs no training: the best of K
-   uniformly random control sequences, scored with exact robustness. It is a lower
-   bound on what is achievable for each specification and a sanity check for the
-   oracle and the neural controllers that will be compared against it.
-3. ``report`` - ``report.md`` with pandas tables (CSV beside it) and a trajectory figure.
+1. ``dataset``  - check the committed certified sets against their manifests (hashes),
+   or generate them with the oracle when they are missing;
+2. ``train``    - the paper's six models with the paper objective, plus the oracle-guided
+   variant of ``tree_attn``, for each seed; two trainings at once, one thread each;
+3. ``evaluate`` - exact robustness of every run's rollouts on the T1-T4 and T'1-T'3 sets;
+4. ``report``   - ``report.md`` with pandas tables (CSV beside it) and PNG figures.
 
-Oracle certification, training and neural evaluation are not implemented yet; the
-report says so instead of inventing numbers.
+Not yet in the report (later work): the neural warm start of the NLP, adaptation
+against training from scratch, and attention heat maps.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from multiprocessing import get_context
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-import stl
 from stl import templates
-from stl.systems import ControlProblem, rollout
 from stl.provenance import atomic_write, git_revision, write_json, write_text
 
 
@@ -37,16 +40,31 @@ class StudyConfig:
     """Budgets of one study run."""
 
     preset: str
-    #: specifications sampled per structure variant of T1-T4 and of T'1-T'3
-    specs_per_variant: int
-    #: random control sequences tried per specification by the random-search reference
-    random_search_samples: int
+    iterations: int
+    """robustness iterations per training run"""
+    imitation_iterations: int
+    """imitation steps of the oracle-guided run"""
+    eval_every: int
+    """iterations between held-out evaluations during training (training curves)"""
+    seeds: int = 1
+    """training repetitions per model (mean and 95% interval reported)"""
+    eval_per_group: int | None = None
+    """evaluate on the first N specs of each group of the test sets (None: all)"""
+    models: tuple[str, ...] = ("seq", "seq_attn", "gnn", "gnn_attn", "tree", "tree_attn")
+    oracle_guided: tuple[str, ...] = ("tree_attn",)
+    parallel: int = 2
+    """trainings at once (one torch thread each)"""
+    test_main: str = "data/test_main"
+    test_extra: str = "data/test_extra"
+    demonstrations: str = "data/train_demos_40"
     seed: int = 0
 
 
 PRESETS = {
-    "quick": StudyConfig("quick", specs_per_variant=4, random_search_samples=512),
-    "paper": StudyConfig("paper", specs_per_variant=40, random_search_samples=4096),
+    "tiny": StudyConfig("tiny", iterations=3, imitation_iterations=2, eval_every=3, eval_per_group=2,
+                        models=("seq_attn", "tree"), parallel=1),
+    "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50),
+    "paper": StudyConfig("paper", iterations=8000, imitation_iterations=1000, eval_every=250, seeds=3),
 }
 
 
@@ -55,135 +73,326 @@ def _log(msg: str, quiet: bool) -> None:
         print(msg, file=sys.stderr, flush=True)
 
 
-def sample_specs(cfg: StudyConfig) -> pd.DataFrame:
-    """One row per specification: the contract's columns plus template, variant, type."""
-    rng = np.random.default_rng(cfg.seed)
-    rows = []
-    for group in (templates.TRAIN_TEMPLATES, templates.EXTRA_TEMPLATES):
-        for v in templates.variants(group):
-            for _ in range(cfg.specs_per_variant):
-                rows.append(templates.sample_spec(v, rng).to_record())
-    return pd.DataFrame(rows)
+def _hash(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def random_search(specs: pd.DataFrame, cfg: StudyConfig, problem: ControlProblem, quiet: bool = True) -> pd.DataFrame:
-    """Best exact robustness of K random control sequences per specification."""
-    rng = np.random.default_rng(cfg.seed + 1)
-    sys_ = problem.system
-    lo, hi = np.array(sys_.u_min), np.array(sys_.u_max)
-    out = []
-    started = time.perf_counter()
-    for i, row in enumerate(specs.itertuples(index=False)):
-        phi = stl.parse(row.formula)
-        problem.check_horizon(phi)
-        controls = rng.uniform(lo, hi, size=(cfg.random_search_samples, problem.T, len(lo)))
-        rho = stl.robustness(phi, rollout(sys_, controls), json.loads(row.regions))
-        best = int(np.argmax(rho))
-        out.append({"robustness": float(rho[best]), "satisfied": bool(rho[best] > 0), "controls": json.dumps(controls[best].round(6).tolist())})
-        if not quiet and (i + 1) % 50 == 0:
-            _log(f"  random search {i + 1}/{len(specs)} ({time.perf_counter() - started:.1f} s)", quiet)
-    return pd.concat([specs.reset_index(drop=True), pd.DataFrame(out)], axis=1)
+class _Stages:
+    """Run-or-skip bookkeeping: a stage is done when its marker holds the same settings hash."""
+
+    def __init__(self, out: Path, force: bool) -> None:
+        self.out, self.force, self.skipped, self.ran = out, force, [], []
+
+    def done(self, name: str, key: Any) -> bool:
+        marker = self.out / f"{name}.done.json"
+        if self.force or not marker.exists():
+            return False
+        try:
+            ok = json.loads(marker.read_text()).get("key") == _hash(key)
+        except (OSError, json.JSONDecodeError):
+            ok = False
+        if ok:
+            self.skipped.append(name)
+        return ok
+
+    def mark(self, name: str, key: Any, info: dict[str, Any]) -> None:
+        write_json(self.out / f"{name}.done.json", {"key": _hash(key), **info})
+        self.ran.append(name)
 
 
-def _plot_gallery(results: pd.DataFrame, path: Path, problem: ControlProblem) -> None:
+# ------------------------------------------------------------------ runs ----
+
+
+def _runs(cfg: StudyConfig) -> list[dict[str, Any]]:
+    runs = []
+    for seed in range(cfg.seed, cfg.seed + cfg.seeds):
+        for m in cfg.models:
+            runs.append({"name": f"{m}_paper_s{seed}", "model": m, "objective": "paper", "seed": seed})
+        for m in cfg.oracle_guided:
+            runs.append({"name": f"{m}_oracle_s{seed}", "model": m, "objective": "oracle", "seed": seed})
+    return runs
+
+
+def _train_one(args: tuple[dict[str, Any], StudyConfig, str, str]) -> dict[str, Any]:
+    run, cfg, run_dir, eval_set = args
+    from neural.model import PAPER_MODELS
+    from neural.train import TrainConfig, train
+
+    tcfg = TrainConfig(objective=run["objective"], iterations=cfg.iterations, seed=run["seed"],
+                       eval_every=cfg.eval_every, checkpoint_every=max(cfg.eval_every, 50), eval_set=eval_set,
+                       demonstrations=cfg.demonstrations + ".parquet" if run["objective"] == "oracle" else None,
+                       imitation_iterations=cfg.imitation_iterations)
+    summary = train(PAPER_MODELS[run["model"]], tcfg, run_dir, progress=False)
+    return {**run, **summary}
+
+
+def _subset(path: str, per_group: int | None, out: Path) -> str:
+    """A per-group head of a certified set (for quick runs), written beside the results."""
+    df = pd.read_parquet(path + ".parquet")
+    if per_group is not None:
+        df = df.groupby("group", sort=False).head(per_group)
+    target = out / f"{Path(path).name}_eval.parquet"
+    atomic_write(target, lambda p: df.to_parquet(p, index=False))
+    return str(target)
+
+
+# ---------------------------------------------------------------- report ----
+
+
+def _ci95(x: pd.Series) -> float:
+    return float(1.96 * x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
+def _fmt(mean: float, ci: float) -> str:
+    return f"{mean:.3f}" if np.isnan(ci) else f"{mean:.3f} ± {ci:.3f}"
+
+
+def build_tables(evals: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """All report tables from the per-spec evaluation frame (one row per run x spec)."""
+    main = evals[evals.set == "main"].copy()
+    extra = evals[evals.set == "extra"]
+    main["row"] = main["type"].map(lambda k: templates.paper_type(k).row)
+    per_run = main.groupby(["model", "objective", "seed"], as_index=False).agg(
+        success=("success", "mean"), robustness=("robustness", "mean"))
+    t2 = per_run.groupby(["model", "objective"], as_index=False).agg(
+        success=("success", "mean"), success_ci=("success", _ci95), robustness=("robustness", "mean"),
+        robustness_ci=("robustness", _ci95), seeds=("seed", "nunique"))
+    t2["paper_success"] = t2.model.map(lambda m: templates.PAPER_TABLE_II[m][1])
+    t2["paper_robustness"] = t2.model.map(lambda m: templates.PAPER_TABLE_II[m][0])
+    t7 = main[main.objective == "paper"].groupby(["row", "model"], as_index=False).success.mean()
+    t7 = t7.pivot(index="row", columns="model", values="success")
+    t7.insert(0, "type", [templates.PAPER_TYPES[r - 1].label for r in t7.index])
+    for m in [c for c in t7.columns if c in templates.PAPER_TABLE_II]:
+        t7[f"{m} (paper)"] = [templates.PAPER_TABLE_VII[m][r - 1].success for r in t7.index]
+    t6 = extra.groupby(["template", "model", "objective"], as_index=False).agg(
+        success=("success", "mean"), robustness=("robustness", "mean"))
+    t6["paper_success"] = [templates.PAPER_TABLE_VI.get(m, {}).get(t, (np.nan, np.nan))[1]
+                           for m, t in zip(t6.model, t6.template)]
+    gap = main.assign(gap=main.robustness - main.oracle_robustness,
+                      within=(main.oracle_robustness - main.robustness) <= 0.1)
+    tg = gap.groupby(["model", "objective"], as_index=False).agg(
+        neural_robustness=("robustness", "mean"), oracle_robustness=("oracle_robustness", "mean"),
+        gap=("gap", "mean"), within_0_1=("within", "mean"), oracle_upper_bound=("upper_bound", "mean"))
+    tg_type = gap.groupby(["row", "model", "objective"], as_index=False).agg(
+        gap=("gap", "mean"), within_0_1=("within", "mean"), upper_bound=("upper_bound", "mean"))
+    return {"table_ii": t2, "table_vii": t7.reset_index(), "table_vi": t6, "oracle_gap": tg,
+            "oracle_gap_per_type": tg_type}
+
+
+def _runtime(cfg: StudyConfig, ckpt: str, main_set: str) -> pd.DataFrame:
+    """Oracle time per spec (from the set's generation) vs neural inference, same machine."""
+    import platform
+
+    import torch
+
+    from neural.train import load_checkpoint, load_specs
+
+    df = pd.read_parquet(main_set)
+    model, _ = load_checkpoint(ckpt)
+    model.eval()
+    specs = load_specs(main_set, limit=500)
+    torch.set_num_threads(1)
+
+    def timed(fn: Any, n: int) -> float:
+        fn()
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        return (time.perf_counter() - t0) / n
+
+    with torch.no_grad():
+        one = timed(lambda: model(model.prepare(list(specs.formulas[:1]), list(specs.regions[:1]))), 30)
+        many = timed(lambda: model(model.prepare(list(specs.formulas), list(specs.regions))), 3) / len(specs)
+    oracle = float(df.solve_time_s.median())
+    rows = [
+        ("oracle: certify + near-optimal robustness + relaxation bound (median, from dataset generation)", oracle, 1.0),
+        ("neural: one spec (batch 1)", one, oracle / one),
+        (f"neural: per spec at batch {len(specs)}", many, oracle / many),
+    ]
+    out = pd.DataFrame(rows, columns=["what", "seconds_per_spec", "speedup_vs_oracle"])
+    out.attrs["machine"] = f"{platform.machine()} {platform.processor()}".strip() + ", 1 torch thread"
+    return out
+
+
+def _figures(out: Path, runs: list[dict[str, Any]], evals: pd.DataFrame, best: str) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    picks = results.groupby("template", sort=False).head(1).head(6)
-    fig, axes = plt.subplots(2, 3, figsize=(12, 8))
-    for ax, row in zip(axes.ravel(), picks.itertuples(index=False)):
-        regions = json.loads(row.regions)
-        for (name, (x0, x1, y0, y1)), color in zip(regions.items(), ("tab:blue", "black", "tab:green")):
-            ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, alpha=0.3, color=color))
-            ax.text(x0 + 0.05, y1 - 0.25, name)
-        states = rollout(problem.system, np.array(json.loads(row.controls)))
-        ax.plot(states[:, 0], states[:, 1], "o-", ms=3, color="tab:red")
-        for t, (x, y) in enumerate(states[:, :2]):
-            ax.annotate(str(t), (x, y), fontsize=6, xytext=(2, 2), textcoords="offset points")
-        ax.set_xlim(-1, 6)
-        ax.set_ylim(-1, 6)
-        ax.set_aspect("equal")
-        ax.set_title(f"{row.template}: rho = {row.robustness:.2f}", fontsize=9)
-        ax.set_xlabel(row.formula, fontsize=5)
-    fig.suptitle("Random-search reference: best of K random control sequences")
-    fig.tight_layout()
-    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=110))
-    plt.close(fig)
+    from study.plots import draw_trajectory, plot_learning_curves
+
+    figs = []
+    logs = {}
+    for r in runs:
+        log = Path(r["run_dir"]) / "log.csv"
+        if log.exists():
+            logs[r["name"]] = pd.read_csv(log)
+    if logs:
+        plot_learning_curves(logs, out / "training_curves.png", "held-out success and robustness during training")
+        figs.append("training_curves.png")
+    rows = evals[(evals.run == best) & (evals.set == "main")].groupby("row_label", sort=False).head(1).head(6)
+    if len(rows):
+        fig, axes = plt.subplots(2, 3, figsize=(12, 8))
+        for ax, row in zip(axes.ravel(), rows.itertuples(index=False)):
+            draw_trajectory(ax, np.array(json.loads(row.neural_states)), json.loads(row.regions),
+                            f"{row.row_label}: rho = {row.robustness:.2f} (oracle {row.oracle_robustness:.2f})")
+            ax.set_xlabel(row.formula, fontsize=5)
+        fig.suptitle(f"Trajectories of {best} on test specifications")
+        fig.tight_layout()
+        atomic_write(out / "gallery.png", lambda p: fig.savefig(p, format="png", dpi=110))
+        plt.close(fig)
+        figs.append("gallery.png")
+    return figs
 
 
-def write_report(results: pd.DataFrame, cfg: StudyConfig, out: Path, problem: ControlProblem, seconds: float) -> None:
-    per_type = (
-        results[results.template.isin(templates.TRAIN_TEMPLATES)]
-        .assign(row=lambda d: d["type"].map(lambda k: templates.paper_type(k).row),
-                label=lambda d: d["type"].map(lambda k: templates.paper_type(k).label))
-        .groupby(["row", "label"], as_index=False)
-        .agg(n=("robustness", "size"), success=("satisfied", "mean"), mean_robustness=("robustness", "mean"))
-    )
-    per_template = results.groupby("template", as_index=False, sort=False).agg(
-        n=("robustness", "size"), success=("satisfied", "mean"), mean_robustness=("robustness", "mean"))
-    atomic_write(out / "random_search_per_type.csv", lambda p: per_type.to_csv(p, index=False))
-    atomic_write(out / "random_search_per_template.csv", lambda p: per_template.to_csv(p, index=False))
-    _plot_gallery(results, out / "random_search_gallery.png", problem)
-    quick = "**This is a quick run** (small budgets); its numbers are indicative only.\n\n" if cfg.preset == "quick" else ""
+def _md(df: pd.DataFrame) -> str:
+    return df.to_markdown(index=False, floatfmt=".3f")
+
+
+def write_report(out: Path, cfg: StudyConfig, tables: dict[str, pd.DataFrame], runtime: pd.DataFrame,
+                 figures: list[str], seconds: float) -> None:
+    for name, df in tables.items():
+        atomic_write(out / f"{name}.csv", lambda p, df=df: df.to_csv(p, index=False))
+    atomic_write(out / "runtime.csv", lambda p: runtime.to_csv(p, index=False))
+    t2 = tables["table_ii"].copy()
+    t2["success"] = [_fmt(m, c) for m, c in zip(t2.success, t2.success_ci)]
+    t2["robustness"] = [_fmt(m, c) for m, c in zip(t2.robustness, t2.robustness_ci)]
+    t2 = t2.drop(columns=["success_ci", "robustness_ci"])
+    note = {"tiny": "**This is a tiny smoke run**: its numbers mean nothing.\n\n",
+            "quick": "**This is a quick run** (small budgets, evaluation on a subset); its numbers are indicative only.\n\n"}.get(cfg.preset, "")
+    figs = "\n".join(f"![{f}]({f})" for f in figures)
     text = f"""# Study report ({cfg.preset} preset)
 
-{quick}Code revision `{git_revision()}`, seed {cfg.seed}, {seconds:.1f} s wall clock.
+{note}Code revision `{git_revision()}`; {seconds / 60:.1f} min wall clock; machine: {runtime.attrs.get('machine', '?')}.
 Config: `{json.dumps(dataclasses.asdict(cfg))}`.
 
-## What ran
+Success = exact robustness > 0 of the controller's rollout; the test sets hold only
+specifications the oracle certified (a witness with exact robustness > 0).
 
-| stage | status |
-|---|---|
-| specifications sampled from the paper's templates | done: {len(results)} specs |
-| oracle certification of the test set | **not implemented yet** - specs below are uncertified |
-| neural training (six models) and evaluation | **not implemented yet** |
-| random-search reference (best of {cfg.random_search_samples} random control sequences) | done |
+## Table II analog: T1-T4 test set, per model (mean ± 95% interval over seeds)
 
-## Random-search reference per template
+{_md(t2)}
 
-{per_template.to_markdown(index=False, floatfmt='.3f')}
+## Table VII analog: success per specification type (paper objective)
 
-## Random-search reference per specification type (rows of the paper's Table VII)
+{_md(tables['table_vii'])}
 
-{per_type.to_markdown(index=False, floatfmt='.3f')}
+## Table VI analog: T'1-T'3 (models trained on T1-T4)
 
-Success = exact robustness > 0. Random search gives a lower bound on what a controller
-can reach; a failure here does not mean a specification is infeasible.
+{_md(tables['table_vi'])}
 
-![gallery](random_search_gallery.png)
+## Oracle gap (T1-T4): neural minus oracle exact robustness
+
+{_md(tables['oracle_gap'])}
+
+`within_0_1`: share of specs where the controller is within 0.1 of the oracle's
+robustness. `oracle_upper_bound`: mean of the MILP relaxation's bound on the best
+robustness any controller can reach. Per type: `oracle_gap_per_type.csv`.
+
+## Runtime
+
+{_md(runtime)}
+
+## Not in this report yet
+
+Neural warm start of the NLP, adaptation steps against training from scratch, and
+attention heat maps.
+
+{figs}
 """
     write_text(out / "report.md", text)
 
 
-def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 0, json_output: bool = False) -> dict:
-    """Run every available stage; returns a summary (printed as JSON with ``--json``)."""
+# ------------------------------------------------------------------ main ----
+
+
+def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 0, json_output: bool = False,
+              force: bool = False, seeds: int | None = None) -> dict[str, Any]:
+    """Run (or resume) every stage; returns a summary (printed as JSON with ``--json``)."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-    cfg = dataclasses.replace(PRESETS[preset], seed=seed)
+    cfg = dataclasses.replace(PRESETS[preset], seed=seed, **({"seeds": seeds} if seeds else {}))
+    if cfg.seeds < 1:
+        raise ValueError(f"seeds must be >= 1, got {cfg.seeds}")
     out_dir = Path(out) if out is not None else Path("results") / preset
-    problem = ControlProblem()
+    out_dir.mkdir(parents=True, exist_ok=True)
     quiet = json_output
+    stages = _Stages(out_dir, force)
     started = time.perf_counter()
     _log(f"study run: preset {preset}, writing {out_dir}/", quiet)
     write_json(out_dir / "config.json", {"config": dataclasses.asdict(cfg), "revision": git_revision()})
 
-    specs = sample_specs(cfg)
-    atomic_write(out_dir / "specs.parquet", lambda p: specs.to_parquet(p, index=False))
-    _log(f"  sampled {len(specs)} specifications", quiet)
+    # ---- 1. dataset ----
+    from oracle.dataset import DatasetConfig, generate, load_manifest
 
-    results = random_search(specs, cfg, problem, quiet)
-    atomic_write(out_dir / "random_search.parquet", lambda p: results.to_parquet(p, index=False))
+    manifests = {}
+    for name, path, groups in (("main", cfg.test_main, "main"), ("extra", cfg.test_extra, "extra")):
+        try:
+            manifests[name] = load_manifest(path)
+        except ValueError:
+            _log(f"  dataset {path}: missing or changed, generating it with the oracle", quiet)
+            manifests[name] = generate(DatasetConfig(groups=groups), path, progress=not quiet)
+    if any(r["objective"] == "oracle" for r in _runs(cfg)):
+        try:
+            load_manifest(cfg.demonstrations)
+        except ValueError:
+            generate(DatasetConfig(groups="main", per_group=40, seed=1), cfg.demonstrations, progress=not quiet)
+    data_key = {k: m["files"] for k, m in manifests.items()}
+    eval_main = _subset(cfg.test_main, cfg.eval_per_group, out_dir)
+    eval_extra = _subset(cfg.test_extra, cfg.eval_per_group, out_dir)
+
+    # ---- 2. training ----
+    runs = _runs(cfg)
+    for r in runs:
+        r["run_dir"] = str(out_dir / "runs" / r["name"])
+    train_key = {"cfg": dataclasses.asdict(cfg), "data": data_key}
+    if not stages.done("train", train_key):
+        _log(f"  training {len(runs)} runs, {cfg.parallel} at once", quiet)
+        tasks = [(r, cfg, r["run_dir"], eval_main) for r in runs]
+        if cfg.parallel > 1:
+            with ProcessPoolExecutor(cfg.parallel, mp_context=get_context("spawn")) as pool:
+                results = list(pool.map(_train_one, tasks))
+        else:
+            results = [_train_one(t) for t in tasks]
+        for res in results:
+            _log(f"    {res['name']}: {res['wall_s']:.0f} s", quiet)
+        stages.mark("train", train_key, {"runs": [r["name"] for r in runs]})
+
+    # ---- 3. evaluation ----
+    eval_path = out_dir / "evaluations.parquet"
+    if not stages.done("evaluate", train_key) or not eval_path.exists():
+        from neural.train import evaluate, load_checkpoint, load_specs
+
+        frames = []
+        for set_name, path in (("main", eval_main), ("extra", eval_extra)):
+            specs = load_specs(path)
+            for r in runs:
+                model, _ = load_checkpoint(Path(r["run_dir"]) / "checkpoint.pt")
+                frame = evaluate(model, specs, with_states=True)
+                frames.append(frame.assign(  # the set's own robustness column is the oracle's
+                    set=set_name, run=r["name"], model=r["model"], objective=r["objective"], seed=r["seed"],
+                    oracle_robustness=specs.frame["robustness"].to_numpy()))
+        evals = pd.concat(frames, ignore_index=True)
+        evals = evals.drop(columns=[c for c in ("controls", "states") if c in evals])
+        atomic_write(eval_path, lambda p: evals.to_parquet(p, index=False))
+        stages.mark("evaluate", train_key, {"rows": int(len(evals))})
+    evals = pd.read_parquet(eval_path)
+    main_rows = evals.set == "main"
+    evals.loc[main_rows, "row_label"] = evals.loc[main_rows, "type"].map(lambda k: templates.paper_type(k).label)
+
+    # ---- 4. report ----
+    tables = build_tables(evals)
+    t2 = tables["table_ii"]
+    best_model = t2.sort_values("success", ascending=False).iloc[0]
+    best_run = f"{best_model.model}_{best_model.objective}_s{cfg.seed}"
+    runtime = _runtime(cfg, str(out_dir / "runs" / best_run / "checkpoint.pt"), eval_main)
+    figures = _figures(out_dir, runs, evals, best_run)
     seconds = time.perf_counter() - started
-    write_report(results, cfg, out_dir, problem, seconds)
-    summary = {
-        "out": str(out_dir),
-        "specs": int(len(results)),
-        "random_search_success": float(results.satisfied.mean()),
-        "seconds": round(seconds, 2),
-    }
-    _log(f"  report: {out_dir / 'report.md'} ({seconds:.1f} s)", quiet)
+    write_report(out_dir, cfg, tables, runtime, figures, seconds)
+    summary = {"out": str(out_dir), "runs": len(runs), "skipped": stages.skipped, "ran": stages.ran,
+               "best": best_run, "best_success": float(best_model.success), "seconds": round(seconds, 1)}
+    _log(f"  report: {out_dir / 'report.md'} ({seconds:.0f} s)", quiet)
     if json_output:
         print(json.dumps(summary))
     return summary

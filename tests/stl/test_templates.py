@@ -264,7 +264,7 @@ def test_paper_tables() -> None:
     assert PAPER_TABLE_VII["seq"][13].negative_robustness == 0.397373
     assert PAPER_TABLE_VII["seq"][13].robustness == -0.397373
     assert PAPER_TABLE_VII["tree_attn"][8].success == 0.56
-    assert PAPER_TABLE_VII["graph"][15].success == 0.882353
+    assert PAPER_TABLE_VII["gnn"][15].success == 0.882353
     assert PAPER_TABLE_II["tree_attn"] == (0.52, 0.93) and PAPER_TABLE_II["seq"] == (0.23, 0.62)
     assert PAPER_TABLE_VI["tree_attn"]["T'1"] == (-0.35, 0.32)
     # Row 2 ((F&F)|F) is easy: every model reaches success >= 0.995 there.

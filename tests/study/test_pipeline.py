@@ -1,4 +1,4 @@
-"""`study run`: the stages that exist write their artifacts, deterministically."""
+"""`study run --preset tiny`: every stage runs, every table and figure appears, reruns skip."""
 
 from __future__ import annotations
 
@@ -8,46 +8,54 @@ import sys
 from pathlib import Path
 
 import pandas as pd
+import pytest
 
-import stl
 from stl import templates
-from study.pipeline import PRESETS, random_search, sample_specs
-from stl.systems import ControlProblem, rollout
+from study.pipeline import build_tables
 
 
-def test_quick_run_writes_report_tables_and_figure(tmp_path: Path) -> None:
-    out = tmp_path / "quick"
-    proc = subprocess.run([sys.executable, "-m", "study.cli", "run", "--out", str(out), "--json"],
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    out = tmp_path_factory.mktemp("tiny")
+    proc = subprocess.run([sys.executable, "-m", "study.cli", "run", "--preset", "tiny", "--out", str(out), "--json"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
-    summary = json.loads(proc.stdout)
-    assert summary["specs"] == 4 * (54 + 2 + 8 + 12)
-    for name in ("report.md", "config.json", "specs.parquet", "random_search.parquet",
-                 "random_search_per_type.csv", "random_search_per_template.csv", "random_search_gallery.png"):
+    return out, json.loads(proc.stdout)
+
+
+def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None:
+    out, summary = tiny
+    assert summary["ran"] == ["train", "evaluate"] and summary["runs"] == 3
+    for name in ("report.md", "config.json", "table_ii.csv", "table_vii.csv", "table_vi.csv", "oracle_gap.csv",
+                 "oracle_gap_per_type.csv", "runtime.csv", "training_curves.png", "gallery.png",
+                 "evaluations.parquet"):
         assert (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
-    assert "quick run" in report and "not implemented yet" in report
-    per_type = pd.read_csv(out / "random_search_per_type.csv")
-    assert list(per_type["row"]) == list(range(1, 20))
+    assert "tiny smoke run" in report and "Table II analog" in report and "Oracle gap" in report
+    t7 = pd.read_csv(out / "table_vii.csv")
+    assert list(t7["row"]) == list(range(1, 20))
+    for run in ("seq_attn_paper_s0", "tree_paper_s0", "tree_attn_oracle_s0"):
+        assert (out / "runs" / run / "checkpoint.pt").exists()
 
 
-def test_specs_deterministic_and_valid() -> None:
-    cfg = PRESETS["quick"]
-    a, b = sample_specs(cfg), sample_specs(cfg)
-    pd.testing.assert_frame_equal(a, b)
-    assert set(a.variant) == {v.id for v in templates.variants(templates.TRAIN_TEMPLATES + templates.EXTRA_TEMPLATES)}
-    for text in a.formula:
-        assert stl.parse(text).horizon <= 16
+def test_second_run_skips_finished_stages(tiny: tuple[Path, dict]) -> None:
+    out, _ = tiny
+    proc = subprocess.run([sys.executable, "-m", "study.cli", "run", "--preset", "tiny", "--out", str(out), "--json"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    again = json.loads(proc.stdout)
+    assert again["skipped"] == ["train", "evaluate"] and again["ran"] == []
 
 
-def test_random_search_reports_exact_robustness_of_its_controls() -> None:
-    cfg = PRESETS["quick"]
-    specs = sample_specs(cfg).head(5)
-    res = random_search(specs, cfg, ControlProblem())
-    problem = ControlProblem()
-    for row in res.itertuples(index=False):
-        controls = json.loads(row.controls)
-        states = rollout(problem.system, controls)
-        rho = stl.robustness(stl.parse(row.formula), states, json.loads(row.regions))
-        assert abs(rho - row.robustness) < 1e-4  # controls are stored rounded to 1e-6
-        assert row.satisfied == (row.robustness > 0)
+def test_tables_compute_gap_and_paper_columns() -> None:
+    key = templates.variants()[0].type_key
+    rows = []
+    for seed, rho in ((0, 0.5), (1, -0.1)):
+        rows.append({"set": "main", "type": key, "template": "T1", "model": "tree_attn", "objective": "paper",
+                     "seed": seed, "robustness": rho, "success": rho > 0, "oracle_robustness": 0.6,
+                     "upper_bound": 0.75})
+    t = build_tables(pd.DataFrame(rows + [{**rows[0], "set": "extra", "template": "T'1"}]))
+    t2 = t["table_ii"].iloc[0]
+    assert t2.success == 0.5 and t2.seeds == 2 and t2.paper_success == templates.PAPER_TABLE_II["tree_attn"][1]
+    gap = t["oracle_gap"].iloc[0]
+    assert gap.gap == pytest.approx((0.5 - 0.6 + -0.1 - 0.6) / 2) and gap.within_0_1 == 0.5
