@@ -9,10 +9,9 @@ holding the hash of the settings it ran with; a stage whose marker matches is sk
 2. ``train``    - the paper's six models with the paper objective, plus the oracle-guided
    variant of ``tree_attn``, for each seed; two trainings at once, one thread each;
 3. ``evaluate`` - exact robustness of every run's rollouts on the T1-T4 and T'1-T'3 sets;
-4. ``report``   - ``report.md`` with pandas tables (CSV beside it) and PNG figures.
-
-Not yet in the report (later work): the neural warm start of the NLP, adaptation
-against training from scratch, and attention heat maps.
+4. ``extras``   - the neural warm start of the NLP, adaptation against training from
+   scratch, and the attention heat map (:mod:`study.extras`);
+5. ``report``   - ``report.md`` with pandas tables (CSV beside it) and PNG figures.
 """
 
 from __future__ import annotations
@@ -54,6 +53,12 @@ class StudyConfig:
     oracle_guided: tuple[str, ...] = ("tree_attn",)
     parallel: int = 2
     """trainings at once (one torch thread each)"""
+    warm_start_specs: int = 40
+    """test specifications for the neural-warm-start comparison"""
+    adaptation_specs: int = 10
+    """failed specifications for adaptation vs training from scratch"""
+    adaptation_steps: int = 150
+    """step limit of both (adaptation target c = 0.05)"""
     test_main: str = "data/test_main"
     test_extra: str = "data/test_extra"
     demonstrations: str = "data/train_demos_40"
@@ -62,7 +67,8 @@ class StudyConfig:
 
 PRESETS = {
     "tiny": StudyConfig("tiny", iterations=3, imitation_iterations=2, eval_every=3, eval_per_group=2,
-                        models=("seq_attn", "tree"), parallel=1),
+                        models=("seq_attn", "tree"), parallel=1, warm_start_specs=2, adaptation_specs=1,
+                        adaptation_steps=3),
     "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50),
     "paper": StudyConfig("paper", iterations=8000, imitation_iterations=1000, eval_every=250, seeds=3),
 }
@@ -246,12 +252,73 @@ def _figures(out: Path, runs: list[dict[str, Any]], evals: pd.DataFrame, best: s
     return figs
 
 
+def _extras(cfg: StudyConfig, out: Path, stages: _Stages, key: Any, best_ckpt: str, best_run: str,
+            evals: pd.DataFrame, eval_main: str, runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Warm start, adaptation and attention (stage ``extras``); returns tables and figures."""
+    from neural.train import load_checkpoint, load_specs
+    from study import extras
+
+    specs = load_specs(eval_main)
+    ws_path, ad_path = out / "warm_start_runs.csv", out / "adaptation.csv"
+    if not stages.done("extras", key) or not ws_path.exists() or not ad_path.exists():
+        model, _ = load_checkpoint(best_ckpt)
+        # spread the warm-start specs over the groups
+        order = specs.frame.reset_index().groupby("group", sort=False).cumcount().sort_values(kind="stable").index
+        sub = type(specs)(tuple(specs.formulas[i] for i in order), tuple(specs.regions[i] for i in order),
+                          specs.frame.iloc[order].reset_index(drop=True))
+        with _quiet_stdout():
+            ws = extras.warm_start(model, sub, cfg.warm_start_specs)
+        atomic_write(ws_path, lambda p: ws.to_csv(p, index=False))
+        mine = evals[(evals.run == best_run) & (evals.set == "main")].reset_index(drop=True)
+        ad = extras.adaptation(best_ckpt, load_checkpoint, specs, ~mine.success.to_numpy(), cfg.adaptation_specs,
+                               c=0.05, max_steps=cfg.adaptation_steps)
+        atomic_write(ad_path, lambda p: ad.to_csv(p, index=False))
+        stages.mark("extras", key, {})
+    ws, ad = pd.read_csv(ws_path), pd.read_csv(ad_path)
+    figures = []
+    attn_runs = [r for r in runs if r["model"] == "seq_attn"]
+    if attn_runs:
+        model, _ = load_checkpoint(Path(attn_runs[0]["run_dir"]) / "checkpoint.pt")
+        if extras.attention_heatmap(model, specs.formulas[0], specs.regions[0], out / "attention_seq_attn.png"):
+            figures.append("attention_seq_attn.png")
+    return {"warm_start": extras.summarize_warm_start(ws), "adaptation": ad, "figures": figures}
+
+
+class _quiet_stdout:
+    """Solver banners (C code writing to fd 1) go to stderr while the oracle runs."""
+
+    def __enter__(self) -> None:
+        import os
+
+        sys.stdout.flush()
+        self.saved = os.dup(1)
+        os.dup2(2, 1)
+
+    def __exit__(self, *exc: Any) -> None:
+        import os
+
+        sys.stdout.flush()
+        os.dup2(self.saved, 1)
+        os.close(self.saved)
+
+
+def adaptation_summary(ad: pd.DataFrame) -> pd.DataFrame:
+    if ad.empty:
+        return pd.DataFrame({"note": ["the best model failed no evaluated specification"]})
+    return pd.DataFrame([
+        {"method": "adapt decoder", "specs": len(ad), "reached": ad.adapt_reached.mean(),
+         "median_steps": ad.adapt_steps.median(), "median_s": ad.adapt_s.median()},
+        {"method": "from scratch", "specs": len(ad), "reached": ad.scratch_reached.mean(),
+         "median_steps": ad.scratch_steps.median(), "median_s": ad.scratch_s.median()},
+    ])
+
+
 def _md(df: pd.DataFrame) -> str:
     return df.to_markdown(index=False, floatfmt=".3f")
 
 
 def write_report(out: Path, cfg: StudyConfig, tables: dict[str, pd.DataFrame], runtime: pd.DataFrame,
-                 figures: list[str], seconds: float) -> None:
+                 figures: list[str], seconds: float, extras: dict[str, pd.DataFrame]) -> None:
     for name, df in tables.items():
         atomic_write(out / f"{name}.csv", lambda p, df=df: df.to_csv(p, index=False))
     atomic_write(out / "runtime.csv", lambda p: runtime.to_csv(p, index=False))
@@ -294,10 +361,18 @@ robustness any controller can reach. Per type: `oracle_gap_per_type.csv`.
 
 {_md(runtime)}
 
-## Not in this report yet
+## Neural warm start of the NLP (best model's controls vs the oracle's default guess)
 
-Neural warm start of the NLP, adaptation steps against training from scratch, and
-attention heat maps.
+{_md(extras['warm_start'])}
+
+One start each; `certify` stops at the first witness, `near-optimal` runs the full beta
+continuation. Per spec: `warm_start_runs.csv`.
+
+## Adaptation (decoder only) vs training from scratch, on specs the best model failed
+
+{_md(adaptation_summary(extras['adaptation']))}
+
+Steps to exact robustness >= 0.05, limit {cfg.adaptation_steps}; per spec: `adaptation.csv`.
 
 {figs}
 """
@@ -386,10 +461,13 @@ def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 
     t2 = tables["table_ii"]
     best_model = t2.sort_values("success", ascending=False).iloc[0]
     best_run = f"{best_model.model}_{best_model.objective}_s{cfg.seed}"
-    runtime = _runtime(cfg, str(out_dir / "runs" / best_run / "checkpoint.pt"), eval_main)
+    best_ckpt = str(out_dir / "runs" / best_run / "checkpoint.pt")
+    runtime = _runtime(cfg, best_ckpt, eval_main)
     figures = _figures(out_dir, runs, evals, best_run)
+    extras = _extras(cfg, out_dir, stages, train_key, best_ckpt, best_run, evals, eval_main, runs)
+    figures += extras.pop("figures")
     seconds = time.perf_counter() - started
-    write_report(out_dir, cfg, tables, runtime, figures, seconds)
+    write_report(out_dir, cfg, tables, runtime, figures, seconds, extras)
     summary = {"out": str(out_dir), "runs": len(runs), "skipped": stages.skipped, "ran": stages.ran,
                "best": best_run, "best_success": float(best_model.success), "seconds": round(seconds, 1)}
     _log(f"  report: {out_dir / 'report.md'} ({seconds:.0f} s)", quiet)

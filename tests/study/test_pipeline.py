@@ -25,10 +25,10 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 
 def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None:
     out, summary = tiny
-    assert summary["ran"] == ["train", "evaluate"] and summary["runs"] == 3
+    assert summary["ran"] == ["train", "evaluate", "extras"] and summary["runs"] == 3
     for name in ("report.md", "config.json", "table_ii.csv", "table_vii.csv", "table_vi.csv", "oracle_gap.csv",
                  "oracle_gap_per_type.csv", "runtime.csv", "training_curves.png", "gallery.png",
-                 "evaluations.parquet"):
+                 "evaluations.parquet", "warm_start_runs.csv", "adaptation.csv", "attention_seq_attn.png"):
         assert (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     assert "tiny smoke run" in report and "Table II analog" in report and "Oracle gap" in report
@@ -44,7 +44,7 @@ def test_second_run_skips_finished_stages(tiny: tuple[Path, dict]) -> None:
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     again = json.loads(proc.stdout)
-    assert again["skipped"] == ["train", "evaluate"] and again["ran"] == []
+    assert again["skipped"] == ["train", "evaluate", "extras"] and again["ran"] == []
 
 
 def test_tables_compute_gap_and_paper_columns() -> None:
