@@ -181,7 +181,8 @@ def cmd_control(args: argparse.Namespace) -> int:
                "adaptation_steps": steps}
     _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if rho > 0 else 'violated'})"
           + (f", after {steps} adaptation steps" if args.adapt else "")
-          + "\ncontrols [v, omega]: " + json.dumps(controls.round(4).tolist()))
+          + "\ncontrols [v, omega]: " + json.dumps(controls.round(4).tolist())
+          + "\nstates [qx, qy, theta]: " + json.dumps(states.round(4).tolist()))
     return 0
 
 
