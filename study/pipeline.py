@@ -359,7 +359,7 @@ robustness any controller can reach. Per type: `oracle_gap_per_type.csv`.
 
 ## Runtime
 
-{_md(runtime)}
+{runtime.to_markdown(index=False, floatfmt=".4g")}
 
 ## Neural warm start of the NLP (best model's controls vs the oracle's default guess)
 
