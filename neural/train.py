@@ -370,13 +370,15 @@ def _bar(enabled: bool, cfg: TrainConfig, phase: str, it: int) -> Any:
 
 
 def adapt(model: STLController, formula: stl.Formula, regions: dict, c: float = 0.05, max_steps: int = 200,
-          lr: float = 1e-3, beta: float = 10.0) -> tuple[int, float]:
-    """Algorithm 1's adaptation: fine-tune the decoder only until exact robustness >= c.
+          lr: float = 1e-3, beta: float = 10.0, decoder_only: bool = True) -> tuple[int, float]:
+    """Algorithm 1's adaptation: fine-tune the decoder until exact robustness >= c.
 
-    Returns (steps used, final exact robustness). The model is changed in place.
+    ``decoder_only=False`` trains every parameter (training on one spec from scratch,
+    given a fresh model). Returns (steps used, final exact robustness); the model is
+    changed in place.
     """
     model.problem.check_horizon(formula)
-    opt = torch.optim.Adam(model.decoder_parameters(), lr=lr)
+    opt = torch.optim.Adam(model.decoder_parameters() if decoder_only else model.parameters(), lr=lr)
     batch = model.prepare([formula], [regions])
 
     def exact() -> float:
@@ -387,7 +389,7 @@ def adapt(model: STLController, formula: stl.Formula, regions: dict, c: float = 
     rho = exact()
     steps = 0
     while rho < c and steps < max_steps:
-        roll = model(batch, decoder_only_grad=True)
+        roll = model(batch, decoder_only_grad=decoder_only)
         loss = -smooth_torch.robustness_batch([formula], roll.states, [regions], beta=beta).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
 
 import stl
+from stl.provenance import stdout_to_stderr
 from study import io
 
 
@@ -34,20 +33,6 @@ def _regions(args: argparse.Namespace) -> dict[str, Any]:
     return io.read_regions(args.regions) if args.regions else {}
 
 
-@contextlib.contextmanager
-def _chatter_to_stderr():
-    """Send solver banners (C/C++ writes to fd 1) to stderr, keeping stdout for our output."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    try:
-        os.dup2(2, 1)
-        yield
-    finally:
-        sys.stdout.flush()
-        os.dup2(saved, 1)
-        os.close(saved)
-
-
 # ------------------------------------------------------------- commands ----
 
 
@@ -64,7 +49,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 def cmd_solve(args: argparse.Namespace) -> int:
     phi = stl.parse(args.formula)
     regions = _regions(args)
-    with _chatter_to_stderr():
+    with stdout_to_stderr():
         from oracle.certify import certify
 
         result = certify(phi, regions, best=args.best)
@@ -96,7 +81,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         per_group = args.per_group
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"study dataset: --workers must be >= 1, got {args.workers}")
-    with _chatter_to_stderr():
+    with stdout_to_stderr():
         from oracle.dataset import DatasetConfig, generate
 
         cfg = DatasetConfig(groups=groups, per_group=per_group, seed=args.seed)
@@ -115,7 +100,7 @@ def _demonstrations(per_group: int, workers: int | None, quiet: bool) -> str:
     from oracle.dataset import DatasetConfig, generate
 
     out = Path("data") / f"train_demos_{per_group}"
-    with _chatter_to_stderr():
+    with stdout_to_stderr():
         generate(DatasetConfig(groups="main", per_group=per_group, seed=1), out, workers=workers, progress=not quiet)
     return str(out.with_suffix(".parquet"))
 

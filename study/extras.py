@@ -23,7 +23,6 @@ import stl
 from neural.model import STLController
 from neural.train import SpecSet, adapt
 from oracle.nlp import NLPOracle
-from stl import smooth_torch
 from stl.encoding import token_texts
 from stl.provenance import atomic_write
 
@@ -66,31 +65,11 @@ def adaptation(model_path: str, load: Any, specs: SpecSet, failed: np.ndarray, l
         torch.manual_seed(seed)
         fresh = STLController(model.cfg, model.problem)
         t0 = time.perf_counter()
-        s_steps, s_rho = _from_scratch(fresh, f, r, c, max_steps)
+        s_steps, s_rho = adapt(fresh, f, r, c=c, max_steps=max_steps, decoder_only=False)
         rows.append({"spec": int(i), "formula": str(f), "adapt_steps": steps, "adapt_reached": rho >= c,
                      "adapt_s": t_adapt, "scratch_steps": s_steps, "scratch_reached": s_rho >= c,
                      "scratch_s": time.perf_counter() - t0})
     return pd.DataFrame(rows)
-
-
-def _from_scratch(model: STLController, f: stl.Formula, r: dict, c: float, max_steps: int,
-                  lr: float = 1e-3, beta: float = 10.0) -> tuple[int, float]:
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    batch = model.prepare([f], [r])
-
-    def exact() -> float:
-        with torch.no_grad():
-            return float(stl.robustness(f, model(batch).states.double().numpy()[0], r))
-
-    rho, steps = exact(), 0
-    while rho < c and steps < max_steps:
-        loss = -smooth_torch.robustness_batch([f], model(batch).states, [r], beta=beta).mean()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        steps += 1
-        rho = exact()
-    return steps, rho
 
 
 def attention_heatmap(model: STLController, f: stl.Formula, r: dict, path: Path) -> bool:

@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 
 from stl import templates
-from stl.provenance import atomic_write, git_revision, write_json, write_text
+from stl.provenance import atomic_write, git_revision, stdout_to_stderr, write_json, write_text
 
 
 @dataclass(frozen=True)
@@ -266,7 +266,7 @@ def _extras(cfg: StudyConfig, out: Path, stages: _Stages, key: Any, best_ckpt: s
         order = specs.frame.reset_index().groupby("group", sort=False).cumcount().sort_values(kind="stable").index
         sub = type(specs)(tuple(specs.formulas[i] for i in order), tuple(specs.regions[i] for i in order),
                           specs.frame.iloc[order].reset_index(drop=True))
-        with _quiet_stdout():
+        with stdout_to_stderr():
             ws = extras.warm_start(model, sub, cfg.warm_start_specs)
         atomic_write(ws_path, lambda p: ws.to_csv(p, index=False))
         mine = evals[(evals.run == best_run) & (evals.set == "main")].reset_index(drop=True)
@@ -282,24 +282,6 @@ def _extras(cfg: StudyConfig, out: Path, stages: _Stages, key: Any, best_ckpt: s
         if extras.attention_heatmap(model, specs.formulas[0], specs.regions[0], out / "attention_seq_attn.png"):
             figures.append("attention_seq_attn.png")
     return {"warm_start": extras.summarize_warm_start(ws), "adaptation": ad, "figures": figures}
-
-
-class _quiet_stdout:
-    """Solver banners (C code writing to fd 1) go to stderr while the oracle runs."""
-
-    def __enter__(self) -> None:
-        import os
-
-        sys.stdout.flush()
-        self.saved = os.dup(1)
-        os.dup2(2, 1)
-
-    def __exit__(self, *exc: Any) -> None:
-        import os
-
-        sys.stdout.flush()
-        os.dup2(self.saved, 1)
-        os.close(self.saved)
 
 
 def adaptation_summary(ad: pd.DataFrame) -> pd.DataFrame:
