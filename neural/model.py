@@ -15,6 +15,7 @@ by the workspace, heading as its sine and cosine); other systems get ``x`` itsel
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
 
@@ -24,6 +25,10 @@ from torch import nn
 from neural.encoders.base import EncoderOutput, FormulaEncoder
 from stl.encoding import EncodingConfig, RegionsArg
 from stl.systems import ControlProblem, Unicycle, math_for
+
+
+#: GNN aggregation steps a config may ask for (the paper uses K = 3).
+MAX_GNN_STEPS = 100
 
 
 @dataclass(frozen=True)
@@ -55,8 +60,17 @@ class ModelConfig:
         if self.encoder not in ("seq", "gnn", "tree"):
             raise ValueError(f"encoder must be seq, gnn or tree, got {self.encoder!r}")
         for name in ("embed_dim", "encoder_hidden", "gnn_steps", "decoder_hidden", "decoder_layers", "attention_dim"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if self.gnn_steps > MAX_GNN_STEPS:  # a crafted checkpoint must not make every forward pass hang
+            raise ValueError(f"gnn_steps must be at most {MAX_GNN_STEPS}, got {self.gnn_steps}")
+        if not isinstance(self.attention, bool):
+            raise ValueError(f"attention must be true or false, got {self.attention!r}")
+        for name in ("time_scale", "space_scale"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < math.inf):
+                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
 
     @property
     def name(self) -> str:

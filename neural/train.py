@@ -24,9 +24,10 @@ import io
 import json
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 import pandas as pd
@@ -35,7 +36,7 @@ import torch
 import stl
 from neural.model import ModelConfig, STLController, model_config_from_dict
 from stl import smooth_torch, templates
-from stl.provenance import atomic_write, git_revision
+from stl.provenance import atomic_write, git_revision, remove_stale_temps
 from stl.systems import ControlProblem
 
 CHECKPOINT_FORMAT = "stl-controller/1"
@@ -81,6 +82,13 @@ class TrainConfig:
     """oracle objective: demonstrations per imitation step"""
     imitation_lr: float = 1e-3
     """oracle objective: learning rate of the imitation phase"""
+    imitation_mode: str = "teacher"
+    """oracle objective: teacher (demonstrated states fed to the decoder, controls matched) or
+    free (the controller's own rollout, its states matched to the demonstration's)"""
+    imitation_weight: float = 0.0
+    """oracle objective: weight of the imitation loss kept in the robustness phase (0: none)"""
+    rho_cap: float | None = None
+    """if set, the robustness loss is -mean(min(rho, rho_cap)): satisfied specs stop pulling"""
 
     def __post_init__(self) -> None:
         if self.objective not in ("paper", "oracle"):
@@ -91,8 +99,16 @@ class TrainConfig:
                      "imitation_iterations", "imitation_batch"):
             if getattr(self, name) < (0 if name in ("iterations", "imitation_iterations") else 1):
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.imitation_mode not in ("teacher", "free"):
+            raise ValueError(f"imitation_mode must be teacher or free, got {self.imitation_mode!r}")
+        if not (self.imitation_weight >= 0 and (self.rho_cap is None or self.rho_cap > 0)):
+            raise ValueError("imitation_weight must be non-negative and rho_cap positive")
         if not (self.lr > 0 and self.beta_start > 0 and self.beta_end > 0 and self.clip >= 0):
             raise ValueError("lr and beta must be positive and clip non-negative")
+        for name in ("lr", "lr_final", "clip", "beta_start", "beta_end", "imitation_lr", "imitation_weight", "rho_cap"):
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(value):  # inf would train to NaN weights
+                raise ValueError(f"{name} must be finite, got {value}")
 
 
 # ----------------------------------------------------------------- data ----
@@ -111,10 +127,15 @@ class SpecSet:
 
 
 def load_specs(path: str | Path, limit: int | None = None) -> SpecSet:
-    """A dataset file (Parquet, or CSV) with at least ``formula`` and ``regions`` columns."""
+    """A dataset file (Parquet, or CSV) with at least ``formula`` and ``regions`` columns.
+
+    Every row must hold formula text, a regions map (JSON text or a mapping) naming every
+    region its formula uses, and text in ``type`` when that column is present.
+    """
     p = Path(path)
     try:
-        df = pd.read_csv(p) if p.suffix.lower() == ".csv" else pd.read_parquet(p)
+        text_columns = {"formula": str, "regions": str, "type": str}  # CSV: no guessing 'true' -> True
+        df = pd.read_csv(p, dtype=text_columns) if p.suffix.lower() == ".csv" else pd.read_parquet(p)
     except FileNotFoundError:
         raise ValueError(f"dataset {p} does not exist") from None
     except Exception as e:  # pyarrow / pandas raise many kinds for a corrupt file
@@ -124,11 +145,23 @@ def load_specs(path: str | Path, limit: int | None = None) -> SpecSet:
         raise ValueError(f"dataset {p} lacks the column(s) {sorted(missing)}")
     if limit is not None:
         df = df.head(limit)
+    if len(df) == 0:
+        raise ValueError(f"dataset {p} has no specifications")
     formulas, regions = [], []
+    types = df["type"] if "type" in df else None
     for i, row in enumerate(df.itertuples(index=False), start=1):
         try:
-            formulas.append(stl.parse(str(row.formula)))
-            regions.append(stl.check_regions(json.loads(row.regions) if isinstance(row.regions, str) else row.regions))
+            phi = stl.parse(row.formula)
+            if isinstance(row.regions, str):
+                regs = stl.syntax.regions_from_json(row.regions)
+            elif isinstance(row.regions, Mapping):
+                regs = row.regions
+            else:
+                raise ValueError(f"regions must be a JSON object as text, got {type(row.regions).__name__}")
+            regions.append(stl.syntax.regions_for(phi, regs))
+            formulas.append(phi)
+            if types is not None and not isinstance(types.iloc[i - 1], str):
+                raise ValueError(f"type must be text, got {type(types.iloc[i - 1]).__name__}")
         except (ValueError, TypeError) as e:
             raise ValueError(f"dataset {p}, row {i}: {e}") from None
     return SpecSet(tuple(formulas), tuple(regions), df.reset_index(drop=True))
@@ -194,13 +227,24 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[STLControlle
     if not p.exists():
         raise ValueError(f"checkpoint {p} does not exist")
     try:
-        payload = torch.load(p, map_location=device, weights_only=True)
+        with warnings.catch_warnings():  # a foreign pickle draws torch warnings: the error below says it all
+            warnings.simplefilter("ignore")
+            payload = torch.load(p, map_location=device, weights_only=True)
     except Exception as e:  # a truncated, corrupt or code-carrying pickle
         raise ValueError(f"{p} is not a readable controller checkpoint: torch.load(weights_only=True) "
                          f"refused it ({type(e).__name__})") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise ValueError(f"{p} is not a controller checkpoint (format {payload.get('format') if isinstance(payload, dict) else type(payload).__name__!r})")
-    model = STLController(model_config_from_dict(dict(payload["model_config"])))
+    if not isinstance(payload.get("model_config"), dict):
+        raise ValueError(f"checkpoint {p} has no model config")
+    try:
+        cfg = model_config_from_dict(dict(payload["model_config"]))
+        with torch.device("meta"):  # the file's sizes, checked against its weights before anything is allocated
+            needed = STLController(cfg).state_dict()
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"checkpoint {p} has an invalid model config: {e}") from None
+    _check_weights(p, payload.get("weights"), needed)
+    model = STLController(cfg)
     try:
         model.load_state_dict(payload["weights"])
     except (RuntimeError, KeyError, TypeError) as e:
@@ -208,7 +252,43 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[STLControlle
     return model.to(device), payload
 
 
+def _check_weights(p: Path, weights: Any, needed: dict[str, torch.Tensor]) -> None:
+    """The checkpoint's weights have exactly the model's names and shapes, floating and finite."""
+    if not isinstance(weights, dict):
+        raise ValueError(f"checkpoint {p} does not match its model config: no weights dictionary")
+    names = set(weights) ^ set(needed)
+    if names:
+        name = sorted(map(str, names))[0]
+        raise ValueError(f"checkpoint {p} does not match its model config: weight {name!r} is "
+                         f"{'missing' if name in needed else 'unexpected'}")
+    for name, ref in needed.items():
+        w = weights[name]
+        if not isinstance(w, torch.Tensor) or w.shape != ref.shape:
+            shape = tuple(w.shape) if isinstance(w, torch.Tensor) else type(w).__name__
+            raise ValueError(f"checkpoint {p} does not match its model config: weight {name!r} is {shape}, "
+                             f"expected {tuple(ref.shape)}")
+        if ref.is_floating_point() and not (w.is_floating_point() and bool(torch.isfinite(w).all())):
+            raise ValueError(f"checkpoint {p} is corrupt: weight {name!r} is not finite floating point ({w.dtype})")
+
+
 # --------------------------------------------------------------- training ----
+
+
+def train_config_from_json(text: str) -> TrainConfig | None:
+    """The TrainConfig a checkpoint was trained with (fields added since get their defaults)."""
+    if not text:
+        return None
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError:
+        d = None
+    if not isinstance(d, dict):
+        raise ValueError("checkpoint training config is not a JSON object")
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"checkpoint training config has unknown fields {unknown}")
+    return TrainConfig(**d)
 
 
 def _beta(cfg: TrainConfig, it: int) -> float:
@@ -223,13 +303,51 @@ def _lr(cfg: TrainConfig, it: int) -> float:
     return cfg.lr_final + 0.5 * (cfg.lr - cfg.lr_final) * (1 + math.cos(math.pi * it / (cfg.iterations - 1)))
 
 
-def _imitation_data(cfg: TrainConfig, device: str) -> tuple[SpecSet, torch.Tensor, torch.Tensor]:
+def _imitation_data(cfg: TrainConfig, device: str,
+                    problem: ControlProblem = ControlProblem()) -> tuple[SpecSet, torch.Tensor, torch.Tensor]:
+    """Demonstrations: specs, controls (N, T, m) and states (N, T+1, n), each checked for shape and NaN."""
     specs = load_specs(cfg.demonstrations)  # type: ignore[arg-type]
     if "controls" not in specs.frame or "states" not in specs.frame:
         raise ValueError(f"demonstrations {cfg.demonstrations} need controls and states columns")
-    controls = torch.tensor(np.array([np.stack(c) for c in specs.frame.controls]), dtype=torch.float32, device=device)
-    states = torch.tensor(np.array([np.stack(s) for s in specs.frame.states]), dtype=torch.float32, device=device)
-    return specs, controls, states
+    shapes = {"controls": (problem.T, problem.system.control_dim),
+              "states": (problem.T + 1, problem.system.state_dim)}
+    out = {}
+    for column, shape in shapes.items():
+        rows = []
+        for i, value in enumerate(specs.frame[column], start=1):
+            try:
+                value = json.loads(value) if isinstance(value, str) else value  # CSV holds JSON text
+                arr = np.array([np.asarray(r) for r in value])
+            except (TypeError, ValueError):
+                arr = np.zeros(0)
+            if arr.shape != shape or arr.dtype.kind not in "iuf" or not np.isfinite(arr).all():
+                raise ValueError(f"demonstrations {cfg.demonstrations}, row {i}: {column} must be "
+                                 f"{shape[0]} x {shape[1]} finite numbers")
+            rows.append(arr.astype(np.float64))
+        out[column] = torch.tensor(np.stack(rows), dtype=torch.float32, device=device)
+    return specs, out["controls"], out["states"]
+
+
+def _imitation_loss(model: STLController, demo: tuple[SpecSet, torch.Tensor, torch.Tensor],
+                    rng: np.random.Generator, cfg: TrainConfig) -> torch.Tensor:
+    """Mean squared imitation error on a random batch of demonstrations (scalar).
+
+    teacher: the decoder is fed the demonstrated states (B, T+1, n) and its controls are
+    matched, scaled by the control range. free: the controller rolls out on its own and its
+    state features (positions / workspace, sin and cos of the heading) are matched.
+    """
+    specs, u_demo, x_demo = demo
+    idx = rng.choice(len(specs), size=min(cfg.imitation_batch, len(specs)), replace=False)
+    batch = model.prepare([specs.formulas[i] for i in idx], [specs.regions[i] for i in idx])
+    if cfg.imitation_mode == "teacher":
+        roll = model(batch, teacher_states=x_demo[idx])
+        scale = (model.u_max - model.u_min) / 2
+        return (((roll.controls - u_demo[idx]) / scale) ** 2).mean()
+    roll = model(batch)
+    n = roll.states.shape[-1]
+    mine = model.features(roll.states[:, 1:].reshape(-1, n))
+    theirs = model.features(x_demo[idx][:, 1:].reshape(-1, n))
+    return ((mine - theirs) ** 2).mean()
 
 
 def train(
@@ -251,6 +369,8 @@ def train(
         raise ValueError("device cuda was asked for but torch sees no CUDA device")
     torch.set_num_threads(cfg.threads)
     ckpt_path, log_path = out / "checkpoint.pt", out / "log.csv"
+    for path in (ckpt_path, log_path, out / "config.json"):  # left by a killed run
+        remove_stale_temps(path)
     config_blob = {"model": dataclasses.asdict(model_cfg), "train": dataclasses.asdict(cfg)}
 
     torch.manual_seed(cfg.seed)
@@ -261,7 +381,7 @@ def train(
     elapsed = 0.0
     if ckpt_path.exists():
         resumed, payload = load_checkpoint(ckpt_path, cfg.device)
-        if payload["train_config"] != json.dumps(dataclasses.asdict(cfg)) or resumed.cfg != model_cfg:
+        if train_config_from_json(payload["train_config"]) != cfg or resumed.cfg != model_cfg:
             raise ValueError(f"{ckpt_path} was trained with other settings; use another --out to start afresh")
         model = resumed
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
@@ -270,12 +390,17 @@ def train(
         rng.bit_generator.state = json.loads(st["numpy_rng"])
         torch.set_rng_state(st["torch_rng"])
         phase, it, elapsed = st["phase"], int(st["iteration"]), float(st["elapsed_s"])
-    atomic_write(out / "config.json", lambda p: p.write_text(json.dumps({**config_blob, "revision": git_revision()}, indent=2) + "\n"))
+        _trim_log(log_path, phase, it)
+    else:  # a run killed before its first checkpoint starts over, log included
+        log_path.unlink(missing_ok=True)
+    if not ckpt_path.exists() or not (out / "config.json").exists():  # a resumed run keeps its first revision
+        atomic_write(out / "config.json",
+                     lambda p: p.write_text(json.dumps({**config_blob, "revision": git_revision()}, indent=2) + "\n"))
 
     eval_specs = load_specs(cfg.eval_set)
     variants = templates.variants(templates.TRAIN_TEMPLATES)
-    demo = _imitation_data(cfg, cfg.device) if phase == "imitation" else None
-    lo, hi = model.u_min, model.u_max
+    demo = _imitation_data(cfg, cfg.device, model.problem) if phase == "imitation" or (
+        cfg.objective == "oracle" and cfg.imitation_weight > 0) else None
     bar = _bar(progress, cfg, phase, it)
     done_now = 0
     t_start = time.perf_counter() - elapsed
@@ -315,14 +440,9 @@ def train(
                 break
             if phase == "imitation":
                 assert demo is not None
-                specs, u_demo, x_demo = demo
-                idx = rng.choice(len(specs), size=min(cfg.imitation_batch, len(specs)), replace=False)
                 for g in opt.param_groups:
                     g["lr"] = cfg.imitation_lr
-                roll = model(model.prepare([specs.formulas[i] for i in idx], [specs.regions[i] for i in idx]),
-                             teacher_states=x_demo[idx])
-                scale = (hi - lo) / 2
-                loss = (((roll.controls - u_demo[idx]) / scale) ** 2).mean()
+                loss = _imitation_loss(model, demo, rng, cfg)
             else:
                 batch = [templates.sample_spec(v, rng) for v in variants for _ in range(cfg.specs_per_variant)]
                 for g in opt.param_groups:
@@ -330,7 +450,9 @@ def train(
                 roll = model(model.prepare(batch))
                 rho = smooth_torch.robustness_batch([s.formula for s in batch], roll.states,
                                                     [s.regions_dict for s in batch], beta=_beta(cfg, it))
-                loss = -rho.mean()
+                loss = -(rho if cfg.rho_cap is None else rho.clamp(max=cfg.rho_cap)).mean()
+                if demo is not None and cfg.imitation_weight > 0:
+                    loss = loss + cfg.imitation_weight * _imitation_loss(model, demo, rng, cfg)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg.clip > 0:
@@ -348,10 +470,45 @@ def train(
     finally:
         if bar is not None:
             bar.close()
-    save_checkpoint(ckpt_path, model, cfg, state())
+    if done_now or not ckpt_path.exists():  # a finished run, resumed, is left as it was
+        save_checkpoint(ckpt_path, model, cfg, state())
     finished = phase == "robustness" and it >= cfg.iterations
     return {"checkpoint": str(ckpt_path), "log": str(log_path), "finished": finished, "phase": phase,
             "iteration": it, "wall_s": round(time.perf_counter() - t_start, 2), "last_eval": last_row}
+
+
+_PHASES = ("imitation", "robustness")
+
+
+def _trim_log(path: Path, phase: str, it: int) -> None:
+    """Drop log rows written after the checkpoint (a kill between the two), and a cut-off row."""
+    if not path.exists():
+        return
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+        fields = list(rows[0]) if rows else []
+    mark = (_PHASES.index(phase), it)
+
+    def keep(r: dict[str, str]) -> bool:
+        try:
+            return None not in r.values() and (_PHASES.index(r["phase"]), int(r["iteration"])) <= mark
+        except (KeyError, ValueError):
+            return False
+
+    kept = [r for r in rows if keep(r)]
+    if len(kept) == len(rows) and path.read_bytes().endswith(b"\n"):
+        return
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=fields)
+            w.writeheader()
+            w.writerows(kept)
+
+    if kept:
+        atomic_write(path, write)
+    else:
+        path.unlink()
 
 
 def _bar(enabled: bool, cfg: TrainConfig, phase: str, it: int) -> Any:
@@ -393,6 +550,10 @@ def adapt(model: STLController, formula: stl.Formula, regions: dict, c: float = 
         loss = -smooth_torch.robustness_batch([formula], roll.states, [regions], beta=beta).mean()
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        grads = [q.grad for g in opt.param_groups for q in g["params"] if q.grad is not None]
+        if not (torch.isfinite(loss) and all(bool(torch.isfinite(q).all()) for q in grads)):
+            raise ValueError(f"adaptation stopped at step {steps}: the smooth robustness (beta {beta}) or its "
+                             f"gradient is not finite in float32; are the coordinates very large?")
         opt.step()
         steps += 1
         rho = exact()

@@ -23,7 +23,7 @@ import math
 import os
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from functools import lru_cache
 from multiprocessing import get_context
@@ -37,7 +37,7 @@ from oracle.certify import certify
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.result import OracleStatus
 from stl import templates
-from stl.provenance import atomic_write, git_revision
+from stl.provenance import atomic_write, git_revision, remove_stale_temps
 from stl.systems import ControlProblem
 
 #: Bump when the meaning of an attempt changes, so old journals are not reused.
@@ -215,9 +215,16 @@ def generate(
     workers: int | None = None,
     progress: bool = True,
     on_record: Callable[[dict[str, Any]], None] | None = None,
+    executor: Executor | None = None,
 ) -> dict[str, Any]:
-    """Generate (or resume) the set ``out`` (a path without suffix); returns the manifest."""
+    """Generate (or resume) the set ``out`` (a path without suffix); returns the manifest.
+
+    ``executor``: run the attempts there (e.g. :class:`study.executor.RayExecutor`), keeping
+    ``workers`` of them in flight; by default a local pool of ``workers`` processes.
+    """
     out = Path(out)
+    for suffix in (".parquet", ".attempts.parquet", ".manifest.json"):  # left by a killed run
+        remove_stale_temps(out.with_name(out.name + suffix))
     groups = paper_groups(cfg.groups)
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
@@ -280,14 +287,15 @@ def generate(
             on_record(rec)
 
     try:
-        if workers == 1:
+        if workers == 1 and executor is None:
             while True:
                 tasks = next_tasks(1)
                 if not tasks:
                     break
                 finish(run_attempt(cfg, *tasks[0]))
         else:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            pool = executor or ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+            try:
                 pending: dict[Future, tuple[int, int]] = {}
                 while True:
                     for task in next_tasks(2 * workers - len(pending)):
@@ -298,6 +306,9 @@ def generate(
                     for fut in finished:
                         del pending[fut]
                         finish(fut.result())
+            finally:
+                if executor is None:
+                    pool.shutdown(cancel_futures=True)
     finally:
         journal.close()
         if bar is not None:
@@ -403,10 +414,16 @@ def load_manifest(out: str | Path) -> dict[str, Any]:
     path = out.with_name(out.name + ".manifest.json")
     try:
         manifest = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as e:
+    except (OSError, ValueError) as e:  # ValueError: not JSON, or bytes that are not UTF-8
         raise ValueError(f"cannot read manifest {path}: {e}") from None
-    for entry in manifest.get("files", {}).values():
-        f = path.with_name(entry["path"])
-        if not f.exists() or sha256(f) != entry["sha256"]:
+    files = manifest.get("files") if isinstance(manifest, dict) else None
+    if not isinstance(files, dict) or "set" not in files:
+        raise ValueError(f"manifest {path} lists no set file; it is not a dataset manifest")
+    for key, entry in files.items():
+        name, digest = (entry.get("path"), entry.get("sha256")) if isinstance(entry, dict) else (None, None)
+        if not (isinstance(name, str) and isinstance(digest, str)) or name in ("", "..") or Path(name).name != name:
+            raise ValueError(f"manifest {path}: file entry {key!r} needs a plain file name and a sha256")
+        f = path.with_name(name)
+        if not f.is_file() or sha256(f) != digest:
             raise ValueError(f"{f} does not match its manifest {path.name} (missing, changed or truncated)")
     return manifest

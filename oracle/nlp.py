@@ -28,7 +28,7 @@ from oracle.result import OracleResult, OracleStatus
 from stl.semantics import evaluate_tree
 from stl.smooth_casadi import SmoothCasadi
 from stl.syntax import (
-    Always, And, Box, Eventually, Formula, Not, Or, Until, region_names, regions_for,
+    Always, And, Box, Eventually, Formula, Not, Or, Until, max_state_index, region_names, regions_for,
 )
 from stl.systems import ControlProblem, math_for, rollout
 
@@ -243,13 +243,16 @@ class NLPOracle:
         restarts follow while no witness is found. ``best``: run every beta of every start
         and keep the best exact robustness instead of stopping at the first witness.
         ``starts``: the number of starts (default 1 + config.restarts). Usage errors (a
-        horizon beyond T, an unknown region, a bad guess shape) raise ValueError; solver
-        trouble never raises: it gives ``unknown`` with the reason.
+        horizon beyond T, an unknown region, a state component the system lacks, a bad guess
+        shape) raise ValueError; solver trouble never raises: it gives ``unknown`` with the reason.
         """
         t0 = time.perf_counter()
         phi = stl.parse(formula) if isinstance(formula, str) else formula
         problem.check_horizon(phi)
         regs = regions_for(phi, regions)
+        if max_state_index(phi) >= problem.system.state_dim:  # a usage error, not a solver crash
+            raise ValueError(f"the formula reads state component {max_state_index(phi)}; the system has "
+                             f"components 0..{problem.system.state_dim - 1} only")
         shape = (problem.T, problem.system.control_dim)
         if init_controls is not None:
             init_controls = np.asarray(init_controls, dtype=float)

@@ -271,8 +271,14 @@ def _features(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np
     oh = np.asarray(onehot, dtype=np.int64)
     rows = np.flatnonzero(oh >= 0)
     feats[rows, oh[rows]] = 1.0
+    scaled = np.asarray(box, dtype=np.float64) / cfg.space_scale
+    limit = float(np.finfo(np.float32).max)
+    if not np.all(np.abs(scaled) <= limit):  # would overflow the float32 features to inf, then NaN
+        worst = float(np.abs(np.asarray(box, dtype=np.float64)).max())
+        raise ValueError(f"a box coordinate of magnitude {worst:.3g} is too large to encode "
+                         f"(at most {limit * cfg.space_scale:.3g})")
     feats[:, COL_TAU:COL_TAU_END + 1] = np.asarray(iv, dtype=np.float64) / cfg.time_scale
-    feats[:, COL_BOX] = np.asarray(box, dtype=np.float64) / cfg.space_scale
+    feats[:, COL_BOX] = scaled
     return feats
 
 

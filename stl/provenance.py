@@ -28,6 +28,15 @@ def atomic_write(path: Path, write: Callable[[Path], None]) -> None:
         raise
 
 
+def remove_stale_temps(path: Path) -> int:
+    """Delete what a killed :func:`atomic_write` of ``path`` left behind; returns how many."""
+    n = 0
+    for tmp in path.parent.glob(f".{path.name}.*.tmp"):
+        tmp.unlink(missing_ok=True)
+        n += 1
+    return n
+
+
 def write_text(path: Path, text: str) -> None:
     atomic_write(path, lambda p: p.write_text(text))
 

@@ -6,9 +6,11 @@ built, printed and measured (``horizon``, ``depth``).
 
 from __future__ import annotations
 
+import json
 import math
+import numbers
 from dataclasses import dataclass
-from typing import Iterator, Mapping, Sequence, Union
+from typing import Any, Iterator, Mapping, Sequence, Union
 
 #: Deepest nesting any entry point accepts; keeps every recursive walk far from
 #: Python's recursion limit (the parser reports deeper input as a ParseError).
@@ -249,14 +251,30 @@ TEMPORAL = (Eventually, Always, Until)
 # ------------------------------------------------------------- helpers ----
 
 
-def check_box(box: Sequence[float], what: str) -> Box:
-    """Validate a box ``(x0, x1, y0, y1)``: four finite numbers with x0 <= x1, y0 <= y1."""
+def _to_float(v: float) -> float:
+    """``float(v)``, with an int too large for a float (e.g. 10**400 from JSON) as infinity."""
     try:
-        vals = tuple(float(v) for v in box)
-    except (TypeError, ValueError):
-        raise ValueError(f"{what} must be four numbers [x0, x1, y0, y1], got {box!r}") from None
-    if len(vals) != 4:
-        raise ValueError(f"{what} must be four numbers [x0, x1, y0, y1], got {len(vals)}")
+        return float(v)
+    except OverflowError:
+        return math.inf if v > 0 else -math.inf
+
+
+def check_box(box: Sequence[float], what: str) -> Box:
+    """Validate a box ``(x0, x1, y0, y1)``: four finite numbers with x0 <= x1, y0 <= y1.
+
+    Text, booleans and mappings are refused rather than converted (``"1234"`` is not a box).
+    """
+    try:
+        items = None if isinstance(box, (str, bytes, Mapping)) else list(box)
+    except TypeError:
+        items = None
+    if items is None or not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in items):
+        shown = repr(box)
+        shown = shown if len(shown) <= 80 else shown[:77] + "..."
+        raise ValueError(f"{what} must be four numbers [x0, x1, y0, y1], got {shown}")
+    if len(items) != 4:
+        raise ValueError(f"{what} must be four numbers [x0, x1, y0, y1], got {len(items)}")
+    vals = tuple(_to_float(v) for v in items)
     if not all(math.isfinite(v) for v in vals):
         raise ValueError(f"{what} has a non-finite bound: {list(vals)}")
     x0, x1, y0, y1 = vals
@@ -272,6 +290,27 @@ def check_regions(regions: Mapping[str, Sequence[float]] | None) -> dict[str, Bo
     if not isinstance(regions, Mapping):
         raise ValueError(f"regions must be a mapping name -> [x0, x1, y0, y1], got {type(regions).__name__}")
     return {str(k): check_box(v, f"region {k!r}") for k, v in regions.items()}
+
+
+def regions_from_json(text: str) -> dict[str, Box]:
+    """A regions map from JSON text ``{"A": [x0, x1, y0, y1], ...}``; a name given twice is refused."""
+
+    def unique(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for key, value in pairs:
+            if key in out:
+                raise ValueError(f"region {key!r} is given twice")
+            out[key] = value
+        return out
+
+    try:
+        data = json.loads(text, object_pairs_hook=unique)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"regions are not valid JSON: {e.msg} at line {e.lineno}") from None
+    # other ValueErrors (a name twice, an integer of more than 4300 digits) pass through
+    if not isinstance(data, dict):
+        raise ValueError('regions must be a JSON object {"A": [x0, x1, y0, y1], ...}')
+    return check_regions(data)
 
 
 def regions_for(phi: Formula, regions: Mapping[str, Sequence[float]] | None) -> dict[str, Box]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -85,7 +86,14 @@ def cmd_dataset(args: argparse.Namespace) -> int:
         from oracle.dataset import DatasetConfig, generate
 
         cfg = DatasetConfig(groups=groups, per_group=per_group, seed=args.seed)
-        manifest = generate(cfg, args.out or default_out, workers=args.workers, progress=not args.json)
+        if args.executor == "local" and not args.address:
+            manifest = generate(cfg, args.out or default_out, workers=args.workers, progress=not args.json)
+        else:
+            from study.executor import executor_width, make_executor
+
+            with make_executor(args.executor, args.workers, args.address) as ex:
+                manifest = generate(cfg, args.out or default_out, workers=executor_width(ex, args.workers or 1),
+                                    progress=not args.json, executor=ex)
     counts = manifest["counts"]
     rates = {g: v["feasibility_rate"] for g, v in manifest["groups"].items()}
     text = (f"{manifest['name']}: {counts['certified']} certified of {counts['attempts']} attempts "
@@ -118,7 +126,9 @@ def cmd_train(args: argparse.Namespace) -> int:
                       clip=args.clip, beta_start=args.beta_start, beta_end=args.beta_end,
                       eval_every=args.eval_every, eval_set=args.eval_set, seed=args.seed, device=args.device,
                       demonstrations=demos, imitation_iterations=args.imitation_iterations,
-                      specs_per_variant=args.specs_per_variant)
+                      specs_per_variant=args.specs_per_variant, imitation_mode=args.imitation_mode,
+                      imitation_weight=args.imitation_weight, rho_cap=args.rho_cap,
+                      checkpoint_every=args.checkpoint_every)
     out = args.out or f"runs/{args.model}_{args.objective}_s{args.seed}"
     summary = train(PAPER_MODELS[args.model], cfg, out, progress=not args.json)
     ev = summary.get("last_eval") or {}
@@ -145,6 +155,8 @@ def cmd_control(args: argparse.Namespace) -> int:
 
     from neural.train import adapt, load_checkpoint
 
+    if not math.isfinite(args.c) or args.max_steps < 0:
+        raise UsageError(f"study control: --c must be finite and --max-steps >= 0, got {args.c} and {args.max_steps}")
     phi = stl.parse(args.formula)
     regions = _regions(args)
     stl.syntax.regions_for(phi, regions)
@@ -177,11 +189,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.seeds is not None and args.seeds < 1:
         raise UsageError(f"study run: --seeds must be >= 1, got {args.seeds}")
     run_study(preset=args.preset, out=args.out, seed=args.seed, json_output=args.json, force=args.force,
-              seeds=args.seeds)
+              seeds=args.seeds, executor=args.executor, address=args.address)
     return 0
 
 
 # --------------------------------------------------------------- parser ----
+
+
+def _executor_options(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help=f"where {what} run: local processes (default) or Ray")
+    p.add_argument("--address", metavar="ADDR", default=None,
+                   help="with --executor ray: a running Ray cluster (HOST:PORT or auto); default: start one here")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -210,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (default: all cores)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _executor_options(p, "the oracle's attempts")
     p.set_defaults(func=cmd_dataset)
 
     p = sub.add_parser("train", help="train one controller", description="Train one encoder-decoder controller (the paper's Algorithm 1, or oracle-guided imitation first) and write a checkpoint. A rerun with the same options resumes.")
@@ -224,9 +244,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--beta-end", type=float, default=10.0, help="... and at the end (default 10)")
     p.add_argument("--eval-every", type=int, default=100, help="iterations between held-out evaluations (default 100)")
     p.add_argument("--eval-set", default="data/dev.parquet", help="held-out set (default data/dev.parquet)")
+    p.add_argument("--checkpoint-every", type=int, default=100, help="iterations between checkpoints (default 100)")
     p.add_argument("--demonstrations", default=None, help="oracle objective: certified specs with controls (default: generate data/train_demos_N)")
     p.add_argument("--demo-per-type", type=int, default=40, help="oracle objective: demonstrations per type when generated (default 40)")
     p.add_argument("--imitation-iterations", type=int, default=500, help="oracle objective: imitation steps (default 500)")
+    p.add_argument("--imitation-mode", choices=["teacher", "free"], default="teacher", help="oracle objective: teacher-forced control matching or free-running state matching (default teacher)")
+    p.add_argument("--imitation-weight", type=float, default=0.0, help="oracle objective: imitation loss weight kept in the robustness phase (default 0)")
+    p.add_argument("--rho-cap", type=float, default=None, help="cap robustness in the loss at this value, so satisfied specs stop pulling (default none)")
     p.add_argument("--workers", type=int, default=None, help="oracle workers when generating demonstrations")
     p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
     p.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="default cpu")
@@ -258,6 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default=None, help="output directory (default: results/PRESET)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    _executor_options(p, "the dataset's attempts and the training runs")
     p.set_defaults(func=cmd_run)
     return parser
 

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import csv
-import json
 import math
 from pathlib import Path
 
 import numpy as np
 
-from stl.syntax import Box, check_regions
+from stl.syntax import Box, regions_from_json
 
 
 def read_regions(path: str | Path) -> dict[str, Box]:
@@ -17,31 +16,30 @@ def read_regions(path: str | Path) -> dict[str, Box]:
     p = Path(path)
     try:
         text = p.read_text()
-    except OSError as e:
-        raise ValueError(f"cannot read regions file {p}: {e.strerror or e}") from None
+    except (OSError, ValueError) as e:  # ValueError: a NUL in the path, or bytes that are not UTF-8
+        raise ValueError(f"cannot read regions file {p}: {getattr(e, 'strerror', None) or e}") from None
     try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"regions file {p} is not valid JSON: {e.msg} at line {e.lineno}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"regions file {p} must hold a JSON object {{\"A\": [x0, x1, y0, y1], ...}}")
-    return check_regions(data)
+        return regions_from_json(text)
+    except ValueError as e:
+        raise ValueError(f"regions file {p}: {e}") from None
 
 
 def read_trajectory(path: str | Path) -> np.ndarray:
     """A trajectory CSV: one row per time step, one column per state component.
 
-    A first row that is not all numbers is taken as a header. Returns (T+1, n) float64.
+    A first row with no number in it is taken as a header; a first row that mixes numbers
+    and text is an error, not a header (dropping it would shift the trajectory by one step).
+    Returns (T+1, n) float64.
     """
     p = Path(path)
     try:
         with p.open(newline="") as fh:
             rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-    except OSError as e:
-        raise ValueError(f"cannot read trajectory file {p}: {e.strerror or e}") from None
     except (csv.Error, UnicodeDecodeError) as e:
         raise ValueError(f"trajectory file {p} is not a readable CSV: {e}") from None
-    if rows and not _all_numbers(rows[0]):
+    except (OSError, ValueError) as e:  # ValueError: a NUL in the path
+        raise ValueError(f"cannot read trajectory file {p}: {getattr(e, 'strerror', None) or e}") from None
+    if rows and not any(_is_number(c) for c in rows[0]):
         rows = rows[1:]
     if not rows:
         raise ValueError(f"trajectory file {p} has no data rows")
@@ -60,9 +58,9 @@ def read_trajectory(path: str | Path) -> np.ndarray:
     return np.asarray(values, dtype=np.float64)
 
 
-def _all_numbers(row: list[str]) -> bool:
+def _is_number(cell: str) -> bool:
     try:
-        [float(c) for c in row]
+        float(cell)
     except ValueError:
         return False
     return True

@@ -74,6 +74,15 @@ PRESETS = {
 }
 
 
+def _pool_args(pool: Any) -> dict[str, Any]:
+    """generate()'s executor arguments: a Ray pool's width, or the default local pool."""
+    if pool is None:
+        return {}
+    from study.executor import executor_width
+
+    return {"executor": pool, "workers": executor_width(pool, 1)}
+
+
 def _log(msg: str, quiet: bool) -> None:
     if not quiet:
         print(msg, file=sys.stderr, flush=True)
@@ -365,15 +374,39 @@ Steps to exact robustness >= 0.05, limit {cfg.adaptation_steps}; per spec: `adap
 
 
 def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 0, json_output: bool = False,
-              force: bool = False, seeds: int | None = None) -> dict[str, Any]:
-    """Run (or resume) every stage; returns a summary (printed as JSON with ``--json``)."""
+              force: bool = False, seeds: int | None = None, executor: str = "local",
+              address: str | None = None) -> dict[str, Any]:
+    """Run (or resume) every stage; returns a summary (printed as JSON with ``--json``).
+
+    ``executor``: local (process pools) or ray (``address``: a running cluster; default a
+    private instance), for dataset generation and the training sweep. Results do not
+    depend on it, so it is not part of any stage's settings.
+    """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     cfg = dataclasses.replace(PRESETS[preset], seed=seed, **({"seeds": seeds} if seeds else {}))
     if cfg.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {cfg.seeds}")
+    from study.executor import EXECUTORS, make_executor
+
+    if executor not in EXECUTORS:
+        raise ValueError(f"unknown executor {executor!r}; choose from {', '.join(EXECUTORS)}")
+    if address and executor != "ray":
+        raise ValueError("--address needs --executor ray")
+    ray_pool = make_executor("ray", cfg.parallel, address) if executor == "ray" else None
+    try:
+        return _run_stages(cfg, preset, out, json_output, force, ray_pool)
+    finally:
+        if ray_pool is not None:
+            ray_pool.shutdown()
+
+
+def _run_stages(cfg: StudyConfig, preset: str, out: str | Path | None, json_output: bool, force: bool,
+                ray_pool: Any) -> dict[str, Any]:
     out_dir = Path(out) if out is not None else Path("results") / preset
     out_dir.mkdir(parents=True, exist_ok=True)
+    for tmp in out_dir.glob(".*.tmp"):  # half-written by a killed run (see stl.provenance.atomic_write)
+        tmp.unlink(missing_ok=True)
     quiet = json_output
     stages = _Stages(out_dir, force)
     started = time.perf_counter()
@@ -389,12 +422,14 @@ def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 
             manifests[name] = load_manifest(path)
         except ValueError:
             _log(f"  dataset {path}: missing or changed, generating it with the oracle", quiet)
-            manifests[name] = generate(DatasetConfig(groups=groups), path, progress=not quiet)
+            manifests[name] = generate(DatasetConfig(groups=groups), path, progress=not quiet,
+                                       **_pool_args(ray_pool))
     if any(r["objective"] == "oracle" for r in _runs(cfg)):
         try:
             load_manifest(cfg.demonstrations)
         except ValueError:
-            generate(DatasetConfig(groups="main", per_group=40, seed=1), cfg.demonstrations, progress=not quiet)
+            generate(DatasetConfig(groups="main", per_group=40, seed=1), cfg.demonstrations, progress=not quiet,
+                     **_pool_args(ray_pool))
     data_key = {k: m["files"] for k, m in manifests.items()}
     eval_main = _subset(cfg.test_main, cfg.eval_per_group, out_dir)
     eval_extra = _subset(cfg.test_extra, cfg.eval_per_group, out_dir)
@@ -407,7 +442,9 @@ def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 
     if not stages.done("train", train_key):
         _log(f"  training {len(runs)} runs, {cfg.parallel} at once", quiet)
         tasks = [(r, cfg, r["run_dir"], eval_main) for r in runs]
-        if cfg.parallel > 1:
+        if ray_pool is not None:
+            results = list(ray_pool.map(_train_one, tasks))
+        elif cfg.parallel > 1:
             with ProcessPoolExecutor(cfg.parallel, mp_context=get_context("spawn")) as pool:
                 results = list(pool.map(_train_one, tasks))
         else:
