@@ -274,6 +274,21 @@ def _check_weights(p: Path, weights: Any, needed: dict[str, torch.Tensor]) -> No
 # --------------------------------------------------------------- training ----
 
 
+_IMITATION_FIELDS = ("demonstrations", "imitation_iterations", "imitation_batch", "imitation_lr",
+                     "imitation_mode", "imitation_weight")
+
+
+def same_training(a: TrainConfig | None, b: TrainConfig) -> bool:
+    """Whether a checkpoint trained with ``a`` resumes under ``b``: equal in every field that
+    affects the paper objective's training (imitation settings count only for the oracle's)."""
+    if a is None:
+        return False
+    if a.objective == b.objective == "paper":
+        blank = {f: getattr(TrainConfig, f) for f in _IMITATION_FIELDS}
+        a, b = dataclasses.replace(a, **blank), dataclasses.replace(b, **blank)
+    return a == b
+
+
 def train_config_from_json(text: str) -> TrainConfig | None:
     """The TrainConfig a checkpoint was trained with (fields added since get their defaults)."""
     if not text:
@@ -381,7 +396,7 @@ def train(
     elapsed = 0.0
     if ckpt_path.exists():
         resumed, payload = load_checkpoint(ckpt_path, cfg.device)
-        if train_config_from_json(payload["train_config"]) != cfg or resumed.cfg != model_cfg:
+        if not same_training(train_config_from_json(payload["train_config"]), cfg) or resumed.cfg != model_cfg:
             raise ValueError(f"{ckpt_path} was trained with other settings; use another --out to start afresh")
         model = resumed
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)

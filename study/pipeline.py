@@ -47,6 +47,12 @@ class StudyConfig:
     """iterations between held-out evaluations during training (training curves)"""
     seeds: int = 1
     """training repetitions per model (mean and 95% interval reported)"""
+    oracle_iterations: int | None = None
+    """robustness iterations of the oracle-guided run, after imitation (None: ``iterations``)"""
+    oracle_lr: float = 3e-4
+    """its learning rate in the robustness phase ..."""
+    oracle_lr_final: float | None = None
+    """... cosine-decayed to this (None: constant)"""
     eval_per_group: int | None = None
     """evaluate on the first N specs of each group of the test sets (None: all)"""
     models: tuple[str, ...] = ("seq", "seq_attn", "gnn", "gnn_attn", "tree", "tree_attn")
@@ -61,7 +67,10 @@ class StudyConfig:
     """step limit of both (adaptation target c = 0.05)"""
     test_main: str = "data/test_main"
     test_extra: str = "data/test_extra"
-    demonstrations: str = "data/train_demos_40"
+    demonstrations: str = "data/train_demos_150"
+    """oracle demonstrations (seed 1, apart from the test sets' seed 0), generated if missing ..."""
+    demo_per_group: int = 150
+    """... with this many certified specifications per type"""
     seed: int = 0
 
 
@@ -70,7 +79,10 @@ PRESETS = {
                         models=("seq_attn", "tree"), parallel=1, warm_start_specs=2, adaptation_specs=1,
                         adaptation_steps=3),
     "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50),
-    "paper": StudyConfig("paper", iterations=8000, imitation_iterations=1000, eval_every=250, seeds=3),
+    # the oracle-guided budget comes from results/learning_curves (README there): 3000 imitation
+    # steps on 150 demonstrations per type, then 4000 robustness steps with lr 1e-3 cosine to 1e-4
+    "paper": StudyConfig("paper", iterations=8000, imitation_iterations=3000, eval_every=250, seeds=3,
+                         oracle_iterations=4000, oracle_lr=1e-3, oracle_lr_final=1e-4),
 }
 
 
@@ -133,10 +145,13 @@ def _train_one(args: tuple[dict[str, Any], StudyConfig, str, str]) -> dict[str, 
     from neural.model import PAPER_MODELS
     from neural.train import TrainConfig, train
 
-    tcfg = TrainConfig(objective=run["objective"], iterations=cfg.iterations, seed=run["seed"],
-                       eval_every=cfg.eval_every, checkpoint_every=max(cfg.eval_every, 50), eval_set=eval_set,
-                       demonstrations=cfg.demonstrations + ".parquet" if run["objective"] == "oracle" else None,
-                       imitation_iterations=cfg.imitation_iterations)
+    oracle = run["objective"] == "oracle"
+    schedule = ({"iterations": cfg.oracle_iterations or cfg.iterations, "lr": cfg.oracle_lr,
+                 "lr_final": cfg.oracle_lr_final, "demonstrations": cfg.demonstrations + ".parquet",
+                 "imitation_iterations": cfg.imitation_iterations}
+                if oracle else {"iterations": cfg.iterations})
+    tcfg = TrainConfig(objective=run["objective"], seed=run["seed"], eval_every=cfg.eval_every,
+                       checkpoint_every=max(cfg.eval_every, 50), eval_set=eval_set, **schedule)
     summary = train(PAPER_MODELS[run["model"]], tcfg, run_dir, progress=False)
     return {**run, **summary}
 
@@ -154,8 +169,74 @@ def _subset(path: str, per_group: int | None, out: Path) -> str:
 # ---------------------------------------------------------------- report ----
 
 
+def _t95(dof: float) -> float:
+    from scipy.stats import t
+
+    return float(t.ppf(0.975, dof))
+
+
 def _ci95(x: pd.Series) -> float:
-    return float(1.96 * x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+    """Half-width of the 95% interval of the mean (Student t: there are only a few seeds)."""
+    return float(_t95(len(x) - 1) * x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
+#: The paper's three findings, as differences of success rate (a minus b) that should be > 0,
+#: except where ``expect`` says the paper found no gain.
+FINDINGS = [
+    ("1. Tree-LSTM beats the sequential encoder", [("tree", "seq", "gain"), ("tree_attn", "seq_attn", "gain")]),
+    ("2. attention helps seq and Tree-LSTM, not the GNN",
+     [("seq_attn", "seq", "gain"), ("tree_attn", "tree", "gain"), ("gnn_attn", "gnn", "no gain")]),
+    ("3. Tree-LSTM beats the GNN", [("tree", "gnn", "gain"), ("tree_attn", "gnn_attn", "gain")]),
+]
+
+
+def findings(per_run: pd.DataFrame) -> pd.DataFrame:
+    """Each finding's comparisons of paper-objective success over seeds (Welch 95% interval).
+
+    ``per_run``: one row per (model, objective, seed) with its ``success``. A comparison
+    supports a gain when the interval of the difference lies above 0, contradicts it when
+    below, and is unresolved otherwise; a "no gain" comparison is supported unless the
+    interval lies above 0.
+    """
+    runs = per_run[per_run.objective == "paper"]
+    rows = []
+    for finding, comparisons in FINDINGS:
+        for a, b, expect in comparisons:
+            xa, xb = runs[runs.model == a].success, runs[runs.model == b].success
+            if xa.empty or xb.empty:
+                continue
+            diff = float(xa.mean() - xb.mean())
+            va, vb = (xa.var(ddof=1) / len(xa), xb.var(ddof=1) / len(xb)) if min(len(xa), len(xb)) > 1 else (np.nan, np.nan)
+            se = float(np.sqrt(va + vb))
+            if se > 0:
+                dof = (va + vb) ** 2 / (va ** 2 / (len(xa) - 1) + vb ** 2 / (len(xb) - 1))
+                ci = _t95(dof) * se
+            else:
+                ci = float("nan") if np.isnan(se) else 0.0
+            lo, hi = diff - ci, diff + ci
+            if np.isnan(ci):
+                verdict = "one seed: no interval"
+            elif expect == "gain":
+                verdict = "supported" if lo > 0 else "contradicted" if hi < 0 else "not resolved"
+            else:
+                verdict = "contradicted (attention helps)" if lo > 0 else "supported"
+            rows.append({"finding": finding, "comparison": f"{a} - {b}", "paper_expects": expect,
+                         "success_difference": diff, "ci95": ci, "seeds": f"{len(xa)}/{len(xb)}", "verdict": verdict})
+    return pd.DataFrame(rows)
+
+
+def best_of_seeds(main: pd.DataFrame) -> pd.DataFrame:
+    """Per model: run every seed's controller on a spec and keep the rollout with the highest
+    exact robustness (a check the dynamics make exact and cheap), against one seed's mean."""
+    main = main.assign(spec=main.groupby(["model", "objective", "seed"]).cumcount())
+    best = main.groupby(["model", "objective", "spec"], as_index=False).robustness.max()
+    out = best.groupby(["model", "objective"], as_index=False).agg(
+        best_of_seeds_success=("robustness", lambda r: float((r > 0).mean())),
+        best_of_seeds_robustness=("robustness", "mean"))
+    one = main.groupby(["model", "objective"], as_index=False).agg(
+        one_seed_success=("success", "mean"), seeds=("seed", "nunique"))
+    return one.merge(out, on=["model", "objective"])[
+        ["model", "objective", "seeds", "one_seed_success", "best_of_seeds_success", "best_of_seeds_robustness"]]
 
 
 def _fmt(mean: float, ci: float) -> str:
@@ -191,7 +272,7 @@ def build_tables(evals: pd.DataFrame) -> dict[str, pd.DataFrame]:
     tg_type = gap.groupby(["row", "model", "objective"], as_index=False).agg(
         gap=("gap", "mean"), within_0_1=("within", "mean"), upper_bound=("upper_bound", "mean"))
     return {"table_ii": t2, "table_vii": t7.reset_index(), "table_vi": t6, "oracle_gap": tg,
-            "oracle_gap_per_type": tg_type}
+            "oracle_gap_per_type": tg_type, "findings": findings(per_run), "best_of_seeds": best_of_seeds(main)}
 
 
 def _runtime(cfg: StudyConfig, ckpt: str, main_set: str) -> pd.DataFrame:
@@ -332,6 +413,21 @@ specifications the oracle certified (a witness with exact robustness > 0).
 
 {_md(t2)}
 
+## The paper's three findings (paper objective, success on T1-T4)
+
+{_md(tables['findings'])}
+
+Difference of mean success over seeds, with a Welch 95% interval (`ci95`, half-width).
+"supported": the interval lies on the side the paper reports; "not resolved": it covers 0.
+
+## Verified best of seeds
+
+{_md(tables['best_of_seeds'])}
+
+Run each seed's controller on a specification and keep the rollout whose exact robustness
+is highest: a way to use several trained controllers at a few times one's inference cost.
+`one_seed_success` is the mean over seeds of one controller alone (Table II).
+
 ## Table VII analog: success per specification type (paper objective)
 
 {_md(tables['table_vii'])}
@@ -428,7 +524,8 @@ def _run_stages(cfg: StudyConfig, preset: str, out: str | Path | None, json_outp
         try:
             load_manifest(cfg.demonstrations)
         except ValueError:
-            generate(DatasetConfig(groups="main", per_group=40, seed=1), cfg.demonstrations, progress=not quiet,
+            generate(DatasetConfig(groups="main", per_group=cfg.demo_per_group, seed=1), cfg.demonstrations,
+                     progress=not quiet,
                      **_pool_args(ray_pool))
     data_key = {k: m["files"] for k, m in manifests.items()}
     eval_main = _subset(cfg.test_main, cfg.eval_per_group, out_dir)

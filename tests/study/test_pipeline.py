@@ -59,3 +59,38 @@ def test_tables_compute_gap_and_paper_columns() -> None:
     assert t2.success == 0.5 and t2.seeds == 2 and t2.paper_success == templates.PAPER_TABLE_II["tree_attn"][1]
     gap = t["oracle_gap"].iloc[0]
     assert gap.gap == pytest.approx((0.5 - 0.6 + -0.1 - 0.6) / 2) and gap.within_0_1 == 0.5
+
+
+def test_findings_verdicts_follow_the_intervals() -> None:
+    import pandas as pd
+
+    from study.pipeline import findings
+
+    def runs(**success: list[float]) -> pd.DataFrame:
+        return pd.DataFrame([{"model": m, "objective": "paper", "seed": i, "success": v}
+                             for m, vs in success.items() for i, v in enumerate(vs)])
+
+    got = findings(runs(tree=[0.80, 0.82, 0.81], seq=[0.60, 0.62, 0.61], tree_attn=[0.5, 0.7, 0.6],
+                        seq_attn=[0.6, 0.5, 0.7], gnn=[0.5, 0.51, 0.52], gnn_attn=[0.9, 0.91, 0.92]))
+    verdict = dict(zip(got.comparison, got.verdict))
+    assert verdict["tree - seq"] == "supported"
+    assert verdict["tree_attn - seq_attn"] == "not resolved"
+    assert verdict["tree - gnn"] == "supported" and verdict["tree_attn - gnn_attn"] == "contradicted"
+    assert verdict["gnn_attn - gnn"] == "contradicted (attention helps)"
+    row = got.set_index("comparison").loc["tree - seq"]
+    assert row.success_difference == pytest.approx(0.2) and 0 < row.ci95 < 0.1
+    one = findings(runs(tree=[0.8], seq=[0.6]))
+    assert list(one.verdict) == ["one seed: no interval"]
+
+
+def test_best_of_seeds_keeps_each_specs_best_rollout() -> None:
+    import pandas as pd
+
+    from study.pipeline import best_of_seeds
+
+    rows = [{"run": f"tree_paper_s{s}", "model": "tree", "objective": "paper", "seed": s, "robustness": r,
+             "success": r > 0} for s, rs in ((0, [-1.0, 0.5, -0.2]), (1, [0.3, -0.4, -0.1])) for r in rs]
+    got = best_of_seeds(pd.DataFrame(rows)).iloc[0]
+    assert got.seeds == 2 and got.one_seed_success == pytest.approx(2 / 6)
+    assert got.best_of_seeds_success == pytest.approx(2 / 3)
+    assert got.best_of_seeds_robustness == pytest.approx((0.3 + 0.5 - 0.1) / 3)
