@@ -316,16 +316,18 @@ def _figures(out: Path, runs: list[dict[str, Any]], evals: pd.DataFrame, best: s
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from study.plots import draw_trajectory, plot_learning_curves
+    from study.plots import draw_trajectory, plot_training_curves
 
     figs = []
-    logs = {}
+    groups: dict[str, list[pd.DataFrame]] = {}
     for r in runs:
         log = Path(r["run_dir"]) / "log.csv"
         if log.exists():
-            logs[r["name"]] = pd.read_csv(log)
-    if logs:
-        plot_learning_curves(logs, out / "training_curves.png", "held-out success and robustness during training")
+            label = r["model"] + (", oracle-guided" if r["objective"] == "oracle" else "")
+            groups.setdefault(label, []).append(pd.read_csv(log))
+    if groups:
+        plot_training_curves(groups, out / "training_curves.png",
+                             "held-out success and robustness during training (mean over seeds, range shaded)")
         figs.append("training_curves.png")
     rows = evals[(evals.run == best) & (evals.set == "main")].groupby("row_label", sort=False).head(1).head(6)
     if len(rows):

@@ -73,3 +73,42 @@ def plot_learning_curves(logs: Mapping[str, "object"], path: str | Path, title: 
     fig.tight_layout()
     atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
     plt.close(fig)
+
+
+def plot_training_curves(groups: Mapping[str, Sequence["object"]], path: str | Path, title: str = "") -> None:
+    """Held-out success and robustness against training step, one line per model: the mean
+    over its seeds' logs, with their range shaded (the paper's Figures 2-3).
+
+    ``groups``: label -> the seeds' ``log.csv`` DataFrames (phase, iteration, success_rate,
+    mean_robustness). Imitation steps come first on the step axis.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import pandas as pd
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for label, logs in groups.items():
+        frames = []
+        for log in logs:
+            imitation = log[log.phase == "imitation"].iteration.max() if (log.phase == "imitation").any() else 0
+            step = log.iteration + (log.phase == "robustness") * imitation
+            frames.append(log.assign(step=step))
+        both = pd.concat(frames)
+        for ax, col in zip(axes, ("success_rate", "mean_robustness")):
+            g = both.groupby("step")[col]
+            mean, lo, hi = g.mean(), g.min(), g.max()
+            (line,) = ax.plot(mean.index, mean.values, label=f"{label} ({len(logs)} seeds)")
+            ax.fill_between(mean.index, lo.values, hi.values, color=line.get_color(), alpha=0.15, lw=0)
+    axes[0].set_ylabel("held-out success rate (exact robustness > 0)")
+    axes[1].set_ylabel("held-out mean exact robustness")
+    for ax in axes:
+        ax.set_xlabel("training step (oracle-guided: imitation steps first)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
+    plt.close(fig)
