@@ -55,6 +55,8 @@ class ModelConfig:
     """interval bounds in the formula encoding are divided by this"""
     space_scale: float = 5.0
     """box coordinates in the formula encoding are divided by this"""
+    time_input: bool = False
+    """feed the decoder the step t / T besides the state (not in the paper: our variant)"""
 
     def __post_init__(self) -> None:
         if self.encoder not in ("seq", "gnn", "tree"):
@@ -65,8 +67,9 @@ class ModelConfig:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         if self.gnn_steps > MAX_GNN_STEPS:  # a crafted checkpoint must not make every forward pass hang
             raise ValueError(f"gnn_steps must be at most {MAX_GNN_STEPS}, got {self.gnn_steps}")
-        if not isinstance(self.attention, bool):
-            raise ValueError(f"attention must be true or false, got {self.attention!r}")
+        if not isinstance(self.attention, bool) or not isinstance(self.time_input, bool):
+            raise ValueError(f"attention and time_input must be true or false, got {self.attention!r}, "
+                             f"{self.time_input!r}")
         for name in ("time_scale", "space_scale"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < math.inf):
@@ -141,7 +144,8 @@ class STLController(nn.Module):
         h = self.encoder.out_dim
         self.feature_dim = 4 if isinstance(system, Unicycle) else system.state_dim
         self.cells = nn.ModuleList(
-            nn.LSTMCell(self.feature_dim + h if i == 0 else cfg.decoder_hidden, cfg.decoder_hidden)
+            nn.LSTMCell(self.feature_dim + int(cfg.time_input) + h if i == 0 else cfg.decoder_hidden,
+                        cfg.decoder_hidden)
             for i in range(cfg.decoder_layers)
         )
         self.attention = Attention(cfg.decoder_hidden, h, cfg.attention_dim) if cfg.attention else None
@@ -190,7 +194,10 @@ class STLController(nn.Module):
         states, controls, weights = [x], [], []
         for t in range(T):
             query = hs[-1]  # h~_{t-1}
-            inp = torch.cat([self.features(x if teacher_states is None else teacher_states[:, t]), spec], -1)
+            inp = [self.features(x if teacher_states is None else teacher_states[:, t]), spec]
+            if self.cfg.time_input:
+                inp.append(spec.new_full((bsz, 1), t / T))
+            inp = torch.cat(inp, -1)
             for i, cell in enumerate(self.cells):
                 hs[i], cs[i] = cell(inp, (hs[i], cs[i]))
                 inp = hs[i]

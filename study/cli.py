@@ -130,7 +130,10 @@ def cmd_train(args: argparse.Namespace) -> int:
                       imitation_weight=args.imitation_weight, rho_cap=args.rho_cap,
                       checkpoint_every=args.checkpoint_every)
     out = args.out or f"runs/{args.model}_{args.objective}_s{args.seed}"
-    summary = train(PAPER_MODELS[args.model], cfg, out, progress=not args.json)
+    import dataclasses
+
+    model_cfg = dataclasses.replace(PAPER_MODELS[args.model], time_input=args.time_input)
+    summary = train(model_cfg, cfg, out, progress=not args.json)
     ev = summary.get("last_eval") or {}
     _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
           f"{summary['wall_s']:.0f} s; held-out success {ev.get('success_rate', float('nan')):.3f}, "
@@ -245,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int, default=100, help="iterations between held-out evaluations (default 100)")
     p.add_argument("--eval-set", default="data/dev.parquet", help="held-out set (default data/dev.parquet)")
     p.add_argument("--checkpoint-every", type=int, default=100, help="iterations between checkpoints (default 100)")
+    p.add_argument("--time-input", action="store_true", help="also feed the decoder the time step t/T (our variant, not the paper's)")
     p.add_argument("--demonstrations", default=None, help="oracle objective: certified specs with controls (default: generate data/train_demos_N)")
     p.add_argument("--demo-per-type", type=int, default=40, help="oracle objective: demonstrations per type when generated (default 40)")
     p.add_argument("--imitation-iterations", type=int, default=500, help="oracle objective: imitation steps (default 500)")

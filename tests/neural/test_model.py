@@ -66,3 +66,26 @@ def test_decoder_parameters_exclude_encoder() -> None:
     ids = {id(p) for p in m.decoder_parameters()}
     assert ids and not ids & {id(p) for p in m.encoder.parameters()}
     assert ids | {id(p) for p in m.encoder.parameters()} == {id(p) for p in m.parameters()}
+
+
+def test_time_input_reaches_the_decoder_and_old_configs_load() -> None:
+    import dataclasses
+
+    from neural.model import model_config_from_dict
+
+    cfg = dataclasses.replace(PAPER_MODELS["tree_attn"], time_input=True)
+    torch.manual_seed(0)
+    model = STLController(cfg)
+    first = model.cells[0]
+    assert first.input_size == STLController(PAPER_MODELS["tree_attn"]).cells[0].input_size + 1
+    # teacher-forced with the same state at every step, only t/T can change the decoder's input
+    batch = model.prepare(SPECS[:2])
+    same = model.x0.expand(2, 17, -1).clone()
+    with torch.no_grad():
+        first.weight_ih[:, -1].add_(5.0)  # make the time column matter
+        u = model(batch, teacher_states=same).controls
+        first.weight_ih[:, -1].zero_()
+        u0 = model(batch, teacher_states=same).controls
+    assert not torch.allclose(u, u0)
+    old = {k: v for k, v in dataclasses.asdict(PAPER_MODELS["seq"]).items() if k != "time_input"}
+    assert model_config_from_dict(old) == PAPER_MODELS["seq"]  # checkpoints from before the option
