@@ -80,9 +80,9 @@ PRESETS = {
                         adaptation_steps=3),
     "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50),
     # the oracle-guided budget comes from results/learning_curves (README there): 3000 imitation
-    # steps on 150 demonstrations per type, then 4000 robustness steps with lr 1e-3 cosine to 1e-4
+    # steps on 150 demonstrations per type, then 8000 robustness steps with lr 1e-3 cosine to 1e-4
     "paper": StudyConfig("paper", iterations=8000, imitation_iterations=3000, eval_every=250, seeds=3,
-                         oracle_iterations=4000, oracle_lr=1e-3, oracle_lr_final=1e-4),
+                         oracle_iterations=8000, oracle_lr=1e-3, oracle_lr_final=1e-4),
 }
 
 
