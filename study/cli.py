@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -130,8 +131,6 @@ def cmd_train(args: argparse.Namespace) -> int:
                       imitation_weight=args.imitation_weight, rho_cap=args.rho_cap,
                       checkpoint_every=args.checkpoint_every)
     out = args.out or f"runs/{args.model}_{args.objective}_s{args.seed}"
-    import dataclasses
-
     model_cfg = dataclasses.replace(PAPER_MODELS[args.model], time_input=args.time_input)
     summary = train(model_cfg, cfg, out, progress=not args.json)
     ev = summary.get("last_eval") or {}

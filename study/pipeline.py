@@ -485,13 +485,10 @@ def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 
     cfg = dataclasses.replace(PRESETS[preset], seed=seed, **({"seeds": seeds} if seeds else {}))
     if cfg.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {cfg.seeds}")
-    from study.executor import EXECUTORS, make_executor
+    from study.executor import make_executor
 
-    if executor not in EXECUTORS:
-        raise ValueError(f"unknown executor {executor!r}; choose from {', '.join(EXECUTORS)}")
-    if address and executor != "ray":
-        raise ValueError("--address needs --executor ray")
-    ray_pool = make_executor("ray", cfg.parallel, address) if executor == "ray" else None
+    # the local default keeps the stages' own process pools; make_executor checks the choice
+    ray_pool = None if executor == "local" and not address else make_executor(executor, cfg.parallel, address)
     try:
         return _run_stages(cfg, preset, out, json_output, force, ray_pool)
     finally:
