@@ -35,6 +35,8 @@ import torch
 
 import stl
 from neural.model import ModelConfig, STLController, model_config_from_dict
+from neural.refine import RefineConfig
+from neural.refine import refine as refine_batch
 from stl import smooth_torch, templates
 from stl.provenance import atomic_write, git_revision, remove_stale_temps
 from stl.systems import ControlProblem
@@ -167,28 +169,38 @@ def load_specs(path: str | Path, limit: int | None = None) -> SpecSet:
     return SpecSet(tuple(formulas), tuple(regions), df.reset_index(drop=True))
 
 
-@torch.no_grad()
-def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_states: bool = False) -> pd.DataFrame:
+def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_states: bool = False,
+             refine: RefineConfig | None = None) -> pd.DataFrame:
     """Exact robustness of the controller's rollouts: one row per spec (robustness, success).
 
     ``with_states``: add ``neural_states``, each rollout (T+1, n) as JSON text (rounded to 1e-4).
+    ``refine``: score the controls after test-time refinement (:mod:`neural.refine`) instead,
+    and add ``network_robustness``, the proposal's own.
     """
     was_training = model.training
     model.eval()
-    out, texts = [], []
+    out, first, texts = [], [], []
     for lo in range(0, len(specs), batch_size):
         fs = list(specs.formulas[lo:lo + batch_size])
         rs = list(specs.regions[lo:lo + batch_size])
         for f in fs:
             model.problem.check_horizon(f)
-        roll = model(model.prepare(fs, rs))
-        states = roll.states.double().cpu().numpy()
-        out.append(stl.robustness_batch(fs, states, rs))
+        if refine is not None:
+            res = refine_batch(model, fs, rs, refine, batch_size=batch_size)
+            states = res.states
+            out.append(res.robustness)
+            first.append(res.initial_robustness)
+        else:
+            with torch.no_grad():
+                states = model(model.prepare(fs, rs)).states.double().cpu().numpy()
+            out.append(stl.robustness_batch(fs, states, rs))
         if with_states:
             texts += [json.dumps(x.round(4).tolist()) for x in states]
     model.train(was_training)
     rho = np.concatenate(out) if out else np.zeros(0)
     frame = specs.frame.assign(robustness=rho, success=rho > 0)
+    if refine is not None:
+        frame = frame.assign(network_robustness=np.concatenate(first) if first else np.zeros(0))
     return frame.assign(neural_states=texts) if with_states else frame
 
 

@@ -140,13 +140,30 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _refine_config(args: argparse.Namespace, command: str) -> Any:
+    """--refine STEPS [--refine-lr LR] -> a RefineConfig, or None for no refinement."""
+    if args.refine is None or args.refine == 0:
+        return None
+    from neural.refine import RefineConfig
+
+    try:
+        return RefineConfig(steps=args.refine, lr=args.refine_lr)
+    except ValueError as e:
+        raise UsageError(f"study {command}: {e}") from None
+
+
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from neural.train import evaluate, load_checkpoint, load_specs, summarize
 
+    rcfg = _refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model)
     specs = load_specs(args.dataset)
-    res = summarize(evaluate(model, specs))
+    frame = evaluate(model, specs, refine=rcfg)
+    res = summarize(frame)
     lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
+    if rcfg is not None:
+        res.update(refine_steps=rcfg.steps, network_success_rate=float((frame.network_robustness > 0).mean()))
+        lines[0] += f" (after {rcfg.steps} refinement steps; the network alone: {res['network_success_rate']:.3f})"
     lines += [f"  {k}: {v['success_rate']:.3f} ({v['n']})" for k, v in res["per_template"].items()]
     _emit(args, res, "\n".join(lines))
     return 0
@@ -164,22 +181,30 @@ def cmd_control(args: argparse.Namespace) -> int:
     stl.syntax.regions_for(phi, regions)
     model, _ = load_checkpoint(args.model)
     model.problem.check_horizon(phi)
+    rcfg = _refine_config(args, "control")
     steps = 0
     if args.adapt:
         steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)
-    with torch.no_grad():
-        roll = model(model.prepare([phi], [regions]))
-    controls = roll.controls[0].double().numpy()
-    states = roll.states[0].double().numpy()
+    if rcfg is not None:
+        from neural.refine import refine
+
+        res = refine(model, [phi], [regions], rcfg)
+        controls, states = res.controls[0], res.states[0]
+    else:
+        with torch.no_grad():
+            roll = model(model.prepare([phi], [regions]))
+        controls = roll.controls[0].double().numpy()
+        states = roll.states[0].double().numpy()
     rho = float(stl.robustness(phi, states, regions))
     if args.plot:
         from study.plots import plot_trajectory
 
         plot_trajectory(states, regions, args.plot, title=f"{phi}  (rho = {rho:.3f})")
     payload = {"robustness": rho, "satisfied": rho > 0, "controls": controls.tolist(), "states": states.tolist(),
-               "adaptation_steps": steps}
+               "adaptation_steps": steps, "refine_steps": rcfg.steps if rcfg is not None else 0}
     _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if rho > 0 else 'violated'})"
           + (f", after {steps} adaptation steps" if args.adapt else "")
+          + (f", after {rcfg.steps} refinement steps" if rcfg is not None else "")
           + "\ncontrols [v, omega]: " + json.dumps(controls.round(4).tolist())
           + "\nstates [qx, qy, theta]: " + json.dumps(states.round(4).tolist()))
     return 0
@@ -196,6 +221,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 # --------------------------------------------------------------- parser ----
+
+
+def _refine_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--refine", type=int, default=0, metavar="STEPS",
+                   help="refine the network's controls by this many batched gradient steps on the robustness (default 0: none)")
+    p.add_argument("--refine-lr", type=float, default=0.05, metavar="LR", help="refinement learning rate (default 0.05)")
 
 
 def _executor_options(p: argparse.ArgumentParser, what: str) -> None:
@@ -264,6 +295,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="score a controller on a dataset", description="Exact robustness of a controller's rollouts on every specification of a dataset (Parquet or CSV with formula and regions columns).")
     p.add_argument("--model", required=True, metavar="CKPT", help="checkpoint file")
     p.add_argument("--dataset", required=True, metavar="FILE", help="Parquet or CSV dataset")
+    _refine_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_evaluate)
 
@@ -274,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adapt", action="store_true", help="fine-tune the decoder until robustness >= c")
     p.add_argument("--c", type=float, default=0.05, help="adaptation target robustness (default 0.05)")
     p.add_argument("--max-steps", type=int, default=200, help="adaptation step limit (default 200)")
+    _refine_options(p)
     p.add_argument("--plot", metavar="FILE", help="write a PNG of the trajectory over the regions")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_control)

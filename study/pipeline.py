@@ -9,9 +9,11 @@ holding the hash of the settings it ran with; a stage whose marker matches is sk
 2. ``train``    - the paper's six models with the paper objective, plus the oracle-guided
    variant of ``tree_attn``, for each seed; two trainings at once, one thread each;
 3. ``evaluate`` - exact robustness of every run's rollouts on the T1-T4 and T'1-T'3 sets;
-4. ``extras``   - the neural warm start of the NLP, adaptation against training from
+4. ``refine``   - every run's controls refined by a few batched gradient steps
+   (:mod:`neural.refine`), and the same refinement from zero controls (no network);
+5. ``extras``   - the neural warm start of the NLP, adaptation against training from
    scratch, and the attention heat map (:mod:`study.extras`);
-5. ``report``   - ``report.md`` with pandas tables (CSV beside it) and PNG figures.
+6. ``report``   - ``report.md`` with pandas tables (CSV beside it) and PNG figures.
 """
 
 from __future__ import annotations
@@ -71,13 +73,17 @@ class StudyConfig:
     """oracle demonstrations (seed 1, apart from the test sets' seed 0), generated if missing ..."""
     demo_per_group: int = 150
     """... with this many certified specifications per type"""
+    refine_steps: int = 50
+    """test-time refinement: Adam steps on each spec's controls (neural.refine)"""
+    refine_lr: float = 0.05
+    """... and their learning rate"""
     seed: int = 0
 
 
 PRESETS = {
     "tiny": StudyConfig("tiny", iterations=3, imitation_iterations=2, eval_every=3, eval_per_group=2,
                         models=("seq_attn", "tree"), parallel=1, warm_start_specs=2, adaptation_specs=1,
-                        adaptation_steps=3),
+                        adaptation_steps=3, refine_steps=3),
     "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50),
     # the oracle-guided budget comes from results/learning_curves (README there): 3000 imitation
     # steps on 150 demonstrations per type, then 8000 robustness steps with lr 1e-3 cosine to 1e-4
@@ -138,6 +144,29 @@ def _runs(cfg: StudyConfig) -> list[dict[str, Any]]:
         for m in cfg.oracle_guided:
             runs.append({"name": f"{m}_oracle_s{seed}", "model": m, "objective": "oracle", "seed": seed})
     return runs
+
+
+def _refine_one(args: tuple[str | None, str, StudyConfig]) -> dict[str, Any]:
+    """Refine one run's controls (or zero controls when ``ckpt`` is None) on one set."""
+    ckpt, path, cfg = args
+    import torch
+
+    from neural.refine import RefineConfig, refine, refine_controls
+    from neural.train import load_checkpoint, load_specs
+
+    torch.set_num_threads(1)
+    specs = load_specs(path)
+    rcfg = RefineConfig(steps=cfg.refine_steps, lr=cfg.refine_lr)
+    if ckpt is None:
+        from stl.systems import ControlProblem
+
+        problem = ControlProblem()
+        zeros = np.zeros((len(specs), problem.T, problem.system.control_dim))
+        res = refine_controls(problem, specs.formulas, specs.regions, zeros, rcfg)
+    else:
+        model, _ = load_checkpoint(ckpt)
+        res = refine(model, specs.formulas, specs.regions, rcfg)
+    return {"robustness": res.robustness, "initial": res.initial_robustness, "seconds": res.seconds}
 
 
 def _train_one(args: tuple[dict[str, Any], StudyConfig, str, str]) -> dict[str, Any]:
@@ -275,8 +304,8 @@ def build_tables(evals: pd.DataFrame) -> dict[str, pd.DataFrame]:
             "oracle_gap_per_type": tg_type, "findings": findings(per_run), "best_of_seeds": best_of_seeds(main)}
 
 
-def _runtime(cfg: StudyConfig, ckpt: str, main_set: str) -> pd.DataFrame:
-    """Oracle time per spec (from the set's generation) vs neural inference, same machine."""
+def _runtime(cfg: StudyConfig, ckpt: str, main_set: str, refined: pd.DataFrame | None = None) -> pd.DataFrame:
+    """Oracle time per spec (from the set's generation) vs neural inference (and refinement), same machine."""
     import platform
 
     import torch
@@ -305,9 +334,90 @@ def _runtime(cfg: StudyConfig, ckpt: str, main_set: str) -> pd.DataFrame:
         ("neural: one spec (batch 1)", one, oracle / one),
         (f"neural: per spec at batch {len(specs)}", many, oracle / many),
     ]
+    if refined is not None:  # network + refinement: batch 1 timed here, batched from the refine stage
+        from neural.refine import RefineConfig, refine
+
+        rcfg = RefineConfig(steps=cfg.refine_steps, lr=cfg.refine_lr)
+        n1 = min(5, len(specs))
+        t0 = time.perf_counter()
+        for i in range(n1):
+            refine(model, specs.formulas[i:i + 1], specs.regions[i:i + 1], rcfg)
+        ref_one = (time.perf_counter() - t0) / n1
+        mine = refined[(refined.run == Path(ckpt).parent.name) & (refined.set == "main")]
+        ref_many = float(mine.seconds_per_spec.iloc[0]) + many
+        rows += [(f"neural + {cfg.refine_steps} refinement steps: one spec (batch 1)", ref_one, oracle / ref_one),
+                 (f"neural + {cfg.refine_steps} refinement steps: per spec at batch {min(len(mine), 1024)} "
+                  "(refine stage, two at once)", ref_many, oracle / ref_many)]
     out = pd.DataFrame(rows, columns=["what", "seconds_per_spec", "speedup_vs_oracle"])
     out.attrs["machine"] = f"{platform.machine()} {platform.processor()}".strip() + ", 1 torch thread"
     return out
+
+
+#: The ``model`` label of refinement from zero controls (no network): the baseline.
+NO_NETWORK = "none (zero controls)"
+
+
+def _refine_stage(cfg: StudyConfig, out: Path, stages: _Stages, train_key: Any, runs: list[dict[str, Any]],
+                  evals: pd.DataFrame, sets: dict[str, str], quiet: bool) -> pd.DataFrame:
+    """Stage ``refine``: per run and set, the refined exact robustness per spec (refined.parquet)."""
+    key = {**train_key, "refine": [cfg.refine_steps, cfg.refine_lr]}
+    path = out / "refined.parquet"
+    if stages.done("refine", key) and path.exists():
+        return pd.read_parquet(path)
+    keep = [c for c in ("set", "run", "model", "objective", "seed", "type", "template", "group", "formula",
+                        "oracle_robustness", "upper_bound") if c in evals]
+    jobs: list[tuple[pd.DataFrame, tuple[str | None, str, StudyConfig]]] = []
+    for set_name, spec_path in sets.items():
+        for r in runs:
+            rows = evals[(evals.set == set_name) & (evals.run == r["name"])]
+            jobs.append((rows[keep], (str(Path(r["run_dir"]) / "checkpoint.pt"), spec_path, cfg)))
+        rows = evals[(evals.set == set_name) & (evals.run == runs[0]["name"])][keep]
+        rows = rows.assign(run="zero_controls", model=NO_NETWORK, objective="none", seed=0)
+        jobs.append((rows, (None, spec_path, cfg)))
+    _log(f"  refining {len(jobs)} (run, set) pairs, {cfg.refine_steps} steps each", quiet)
+    if cfg.parallel > 1:
+        with ProcessPoolExecutor(cfg.parallel, mp_context=get_context("spawn")) as pool:
+            results = list(pool.map(_refine_one, [a for _, a in jobs]))
+    else:
+        results = [_refine_one(a) for _, a in jobs]
+    frames = []
+    for (rows, _), res in zip(jobs, results):
+        if len(rows) != len(res["robustness"]):  # evaluations.parquet and the set disagree
+            raise ValueError(f"refinement of {rows.run.iloc[0]}: {len(res['robustness'])} specs, "
+                             f"{len(rows)} evaluation rows; rerun with --force")
+        frames.append(rows.assign(proposal_robustness=res["initial"], robustness=res["robustness"], success=res["robustness"] > 0,
+                                  seconds_per_spec=res["seconds"] / len(rows)))
+    refined = pd.concat(frames, ignore_index=True)
+    atomic_write(path, lambda p: refined.to_parquet(p, index=False))
+    stages.mark("refine", key, {"rows": int(len(refined))})
+    return refined
+
+
+def refined_tables(refined: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """Network + refinement against the network alone and refinement without a network (T1-T4)."""
+    main = refined[refined.set == "main"]
+    per_run = main.groupby(["model", "objective", "seed"], as_index=False).agg(
+        proposal_success=("proposal_robustness", lambda r: float((r > 0).mean())),
+        success=("success", "mean"), robustness=("robustness", "mean"),
+        oracle_robustness=("oracle_robustness", "mean"),
+        within_0_1=("robustness", lambda r: float(((main.loc[r.index, "oracle_robustness"] - r) <= 0.1).mean())),
+        seconds_per_spec=("seconds_per_spec", "first"))
+    t = per_run.groupby(["model", "objective"], as_index=False).agg(
+        proposal_success=("proposal_success", "mean"), success=("success", "mean"),
+        success_ci=("success", _ci95), robustness=("robustness", "mean"), robustness_ci=("robustness", _ci95),
+        oracle_robustness=("oracle_robustness", "mean"), within_0_1=("within_0_1", "mean"),
+        seconds_per_spec=("seconds_per_spec", "mean"), seeds=("seed", "nunique"))
+    t["gap"] = t.robustness - t.oracle_robustness
+    main = main.assign(row=main["type"].map(lambda k: templates.paper_type(k).row))
+    per_type = main.groupby(["row", "model", "objective"], as_index=False).agg(
+        proposal_success=("proposal_robustness", lambda r: float((r > 0).mean())), success=("success", "mean"),
+        gap=("robustness", lambda r: float((r - main.loc[r.index, "oracle_robustness"]).mean())))
+    per_type.insert(1, "type", [templates.PAPER_TYPES[r - 1].label for r in per_type.row])
+    extra = refined[refined.set == "extra"]
+    t_extra = extra.groupby(["template", "model", "objective"], as_index=False).agg(
+        proposal_success=("proposal_robustness", lambda r: float((r > 0).mean())), success=("success", "mean"),
+        robustness=("robustness", "mean"))
+    return {"refined": t, "refined_per_type": per_type, "refined_extra": t_extra}
 
 
 def _figures(out: Path, runs: list[dict[str, Any]], evals: pd.DataFrame, best: str) -> list[str]:
@@ -387,6 +497,26 @@ def adaptation_summary(ad: pd.DataFrame) -> pd.DataFrame:
     ])
 
 
+def _refined_md(t: pd.DataFrame) -> pd.DataFrame:
+    t = t.copy()
+    t["success"] = [_fmt(m, c) for m, c in zip(t.success, t.success_ci)]
+    t["robustness"] = [_fmt(m, c) for m, c in zip(t.robustness, t.robustness_ci)]
+    return t[["model", "objective", "seeds", "proposal_success", "success", "robustness", "oracle_robustness",
+              "gap", "within_0_1", "seconds_per_spec"]]
+
+
+def _refined_rows(per_type: pd.DataFrame) -> pd.DataFrame:
+    """Per type: success before / after refinement of the oracle-guided runs and the baseline."""
+    keep = per_type[(per_type.objective == "oracle") | (per_type.model == NO_NETWORK)]
+    if keep.empty:
+        return pd.DataFrame({"note": ["no oracle-guided run"]})
+    keep = keep.assign(name=keep.model + ", " + keep.objective)
+    wide = keep.pivot_table(index=["row", "type"], columns="name", values=["proposal_success", "success"])
+    wide.columns = [f"{n}: {'network' if v == 'proposal_success' else 'refined'}" for v, n in wide.columns]
+    wide = wide[[c for c in wide.columns if not (c.startswith(NO_NETWORK) and c.endswith("network"))]]
+    return wide.reset_index()
+
+
 def _md(df: pd.DataFrame) -> str:
     return df.to_markdown(index=False, floatfmt=".3f")
 
@@ -445,6 +575,20 @@ is highest: a way to use several trained controllers at a few times one's infere
 `within_0_1`: share of specs where the controller is within 0.1 of the oracle's
 robustness. `oracle_upper_bound`: mean of the MILP relaxation's bound on the best
 robustness any controller can reach. Per type: `oracle_gap_per_type.csv`.
+
+## Network + test-time refinement (T1-T4)
+
+{_md(_refined_md(tables['refined']))}
+
+Each spec's controls, as the network proposes them, refined by {cfg.refine_steps} Adam steps
+(lr {cfg.refine_lr}) on the smooth robustness through the dynamics, all specs of a batch
+at once; each spec keeps its best controls by exact robustness, so refinement never
+makes a spec worse. `proposal_success`: the network alone. The `{NO_NETWORK}` row runs the
+same refinement from zero controls: what the network's proposal is worth.
+`seconds_per_spec`: the refinement alone, batched. Per type: `refined_per_type.csv`; T'1-T'3:
+`refined_extra.csv`.
+
+{_md(_refined_rows(tables['refined_per_type']))}
 
 ## Runtime
 
@@ -534,7 +678,9 @@ def _run_stages(cfg: StudyConfig, preset: str, out: str | Path | None, json_outp
     runs = _runs(cfg)
     for r in runs:
         r["run_dir"] = str(out_dir / "runs" / r["name"])
-    train_key = {"cfg": dataclasses.asdict(cfg), "data": data_key}
+    refine_fields = ("refine_steps", "refine_lr")  # refinement redoes only its own stage
+    train_key = {"cfg": {k: v for k, v in dataclasses.asdict(cfg).items() if k not in refine_fields},
+                 "data": data_key}
     if not stages.done("train", train_key):
         _log(f"  training {len(runs)} runs, {cfg.parallel} at once", quiet)
         tasks = [(r, cfg, r["run_dir"], eval_main) for r in runs]
@@ -571,13 +717,18 @@ def _run_stages(cfg: StudyConfig, preset: str, out: str | Path | None, json_outp
     main_rows = evals.set == "main"
     evals.loc[main_rows, "row_label"] = evals.loc[main_rows, "type"].map(lambda k: templates.paper_type(k).label)
 
-    # ---- 4. report ----
+    # ---- 4. refinement ----
+    refined = _refine_stage(cfg, out_dir, stages, train_key, runs, evals,
+                            {"main": eval_main, "extra": eval_extra}, quiet)
+
+    # ---- 5. report ----
     tables = build_tables(evals)
+    tables.update(refined_tables(refined))
     t2 = tables["table_ii"]
     best_model = t2.sort_values("success", ascending=False).iloc[0]
     best_run = f"{best_model.model}_{best_model.objective}_s{cfg.seed}"
     best_ckpt = str(out_dir / "runs" / best_run / "checkpoint.pt")
-    runtime = _runtime(cfg, best_ckpt, eval_main)
+    runtime = _runtime(cfg, best_ckpt, eval_main, refined)
     figures = _figures(out_dir, runs, evals, best_run)
     extras = _extras(cfg, out_dir, stages, train_key, best_ckpt, best_run, evals, eval_main, runs)
     figures += extras.pop("figures")
@@ -585,6 +736,10 @@ def _run_stages(cfg: StudyConfig, preset: str, out: str | Path | None, json_outp
     write_report(out_dir, cfg, tables, runtime, figures, seconds, extras)
     summary = {"out": str(out_dir), "runs": len(runs), "skipped": stages.skipped, "ran": stages.ran,
                "best": best_run, "best_success": float(best_model.success), "seconds": round(seconds, 1)}
+    tr = tables["refined"][tables["refined"].model != NO_NETWORK].sort_values("success", ascending=False)
+    if len(tr):
+        summary.update(best_refined=f"{tr.iloc[0].model}_{tr.iloc[0].objective}",
+                       best_refined_success=float(tr.iloc[0].success))
     _log(f"  report: {out_dir / 'report.md'} ({seconds:.0f} s)", quiet)
     if json_output:
         print(json.dumps(summary))

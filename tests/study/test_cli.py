@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import stl
+from stl.systems import Unicycle, rollout
 
 STUDY = [sys.executable, "-m", "study.cli"]
 
@@ -98,8 +99,6 @@ def test_solve_json_is_only_json_and_matches_witness(tmp_path: Path) -> None:
     got = json.loads(out.stdout)  # solver banners must not reach stdout
     assert got["status"] == "feasible"
     assert {"status", "robustness", "solve_time_s", "controls", "states"} <= set(got)
-    from stl.systems import Unicycle, rollout
-
     states = rollout(Unicycle(), np.array(got["controls"]))
     rho = stl.robustness(stl.parse("F[0,16] in(B) & F[5,16] in(A)"), states, regions)
     assert rho > 0 and rho == pytest.approx(got["robustness"], abs=1e-9)
@@ -154,3 +153,16 @@ def test_train_evaluate_control_end_to_end(tmp_path: Path) -> None:
     assert res["robustness"] == pytest.approx(stl.robustness(stl.parse("F[0,16] in(A)"), states, {"A": [2.0, 3.5, 0.5, 2.0]}))
     bad = run("evaluate", "--model", str(regions), "--dataset", "data/dev.parquet")
     assert bad.returncode == 2 and "checkpoint" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    refined = run("evaluate", "--model", ckpt, "--dataset", "data/dev.parquet", "--refine", "5", "--json")
+    assert refined.returncode == 0, refined.stderr
+    ref = json.loads(refined.stdout)
+    assert ref["refine_steps"] == 5 and ref["network_success_rate"] == pytest.approx(got["success_rate"], abs=0.02)
+    assert ref["mean_robustness"] > got["mean_robustness"]
+    ctl = run("control", "F[0,16] in(A)", "--model", ckpt, "--regions", str(regions), "--refine", "40", "--json")
+    assert ctl.returncode == 0, ctl.stderr
+    res = json.loads(ctl.stdout)
+    assert res["refine_steps"] == 40 and res["satisfied"]
+    states = rollout(Unicycle(), np.array(res["controls"]))  # the reported controls give the reported rollout
+    np.testing.assert_allclose(states, np.array(res["states"]), atol=1e-9)
+    bad = run("control", "F[0,16] in(A)", "--model", ckpt, "--regions", str(regions), "--refine", "-1")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "refinement" in bad.stderr

@@ -25,13 +25,23 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 
 def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None:
     out, summary = tiny
-    assert summary["ran"] == ["train", "evaluate", "extras"] and summary["runs"] == 3
+    assert summary["ran"] == ["train", "evaluate", "refine", "extras"] and summary["runs"] == 3
     for name in ("report.md", "config.json", "table_ii.csv", "table_vii.csv", "table_vi.csv", "oracle_gap.csv",
                  "oracle_gap_per_type.csv", "runtime.csv", "training_curves.png", "gallery.png",
-                 "evaluations.parquet", "warm_start_runs.csv", "adaptation.csv", "attention_seq_attn.png"):
+                 "evaluations.parquet", "warm_start_runs.csv", "adaptation.csv", "attention_seq_attn.png",
+                 "refined.parquet", "refined.csv", "refined_per_type.csv", "refined_extra.csv"):
         assert (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     assert "tiny smoke run" in report and "Table II analog" in report and "Oracle gap" in report
+    assert "test-time refinement" in report and "refinement steps: one spec" in report
+    refined = pd.read_parquet(out / "refined.parquet")
+    evals = pd.read_parquet(out / "evaluations.parquet")
+    # every run and the no-network baseline, on both sets; refinement never ends below its start
+    assert len(refined) == len(evals) + len(evals[evals.run == "seq_attn_paper_s0"])
+    assert (refined.robustness >= refined.proposal_robustness).all()
+    mine = refined[refined.run == "tree_paper_s0"].reset_index(drop=True)
+    theirs = evals[evals.run == "tree_paper_s0"].reset_index(drop=True)
+    assert mine.proposal_robustness.to_numpy() == pytest.approx(theirs.robustness.to_numpy(), abs=1e-3)
     t7 = pd.read_csv(out / "table_vii.csv")
     assert list(t7["row"]) == list(range(1, 20))
     for run in ("seq_attn_paper_s0", "tree_paper_s0", "tree_attn_oracle_s0"):
@@ -44,7 +54,7 @@ def test_second_run_skips_finished_stages(tiny: tuple[Path, dict]) -> None:
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     again = json.loads(proc.stdout)
-    assert again["skipped"] == ["train", "evaluate", "extras"] and again["ran"] == []
+    assert again["skipped"] == ["train", "evaluate", "refine", "extras"] and again["ran"] == []
 
 
 def test_tables_compute_gap_and_paper_columns() -> None:

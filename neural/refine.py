@@ -1,0 +1,146 @@
+"""Test-time refinement: the network proposes controls, a few batched gradient steps improve them.
+
+Each specification's control sequence (T, m) is optimised on its own by Adam on the smooth
+robustness of its rollout through the torch dynamics, starting from the controller's
+controls (or any given ones). The controls stay within bounds through the same tanh map
+the decoder uses: ``u = u_min + (u_max - u_min) (tanh(z) + 1) / 2``. Every
+``check_every`` steps, and at the end, the rollouts are scored with *exact* robustness
+and each specification keeps its best controls so far, so refinement never returns
+worse controls than it started from.
+
+All specifications of a batch are refined at once (one smooth-robustness evaluation over
+the batch per step), which is why this is cheap next to one NLP per specification.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+import stl
+from stl import smooth_torch
+from neural.model import STLController
+from stl.semantics import compile_plan
+from stl.syntax import check_regions
+from stl.systems import ControlProblem, rollout
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """How to refine (``study evaluate|control --refine STEPS``)."""
+
+    steps: int = 50
+    """Adam steps on every specification's controls (0: the proposal as it is)"""
+    lr: float = 0.05
+    """Adam learning rate on the pre-tanh controls"""
+    beta: float = 10.0
+    """smooth-robustness temperature"""
+    check_every: int = 10
+    """steps between exact scorings (each spec keeps its best controls)"""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.steps, int) and self.steps >= 0):
+            raise ValueError(f"refinement steps must be a non-negative integer, got {self.steps!r}")
+        if not (isinstance(self.check_every, int) and self.check_every >= 1):
+            raise ValueError(f"check_every must be a positive integer, got {self.check_every!r}")
+        for name in ("lr", "beta"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"refinement {name} must be a positive finite number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Refined:
+    """Refined controls of B specifications, with their rollouts and exact robustness."""
+
+    controls: np.ndarray
+    """(B, T, m) the best controls found"""
+    states: np.ndarray
+    """(B, T+1, n) their rollouts from x0"""
+    robustness: np.ndarray
+    """(B,) exact robustness of those rollouts"""
+    initial_robustness: np.ndarray
+    """(B,) exact robustness of the proposed controls"""
+    seconds: float
+    """wall-clock time of the refinement (proposal excluded)"""
+
+
+def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
+                    controls: np.ndarray | torch.Tensor, cfg: RefineConfig = RefineConfig()) -> Refined:
+    """Refine proposed controls (B, T, m) for B specifications, all at once; see the module."""
+    system = problem.system
+    u0 = torch.as_tensor(np.asarray(controls, dtype=np.float64) if not isinstance(controls, torch.Tensor)
+                         else controls.detach().double())
+    if u0.ndim != 3 or u0.shape[0] != len(formulas) or u0.shape[1:] != (problem.T, system.control_dim):
+        raise ValueError(f"controls must have shape ({len(formulas)}, {problem.T}, {system.control_dim}), "
+                         f"got {tuple(u0.shape)}")
+    if len(regions) != len(formulas):
+        raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
+    if not bool(torch.isfinite(u0).all()):
+        raise ValueError("proposed controls must be finite")
+    for f in formulas:
+        problem.check_horizon(f)
+    lo = torch.tensor(system.u_min, dtype=torch.float32)
+    hi = torch.tensor(system.u_max, dtype=torch.float32)
+    scaled = ((u0.float() - lo) / (hi - lo) * 2 - 1).clamp(-1 + 1e-4, 1 - 1e-4)
+    z = torch.atanh(scaled).requires_grad_(True)
+
+    def bounded(zz: torch.Tensor) -> torch.Tensor:
+        return lo + (hi - lo) / 2 * (torch.tanh(zz) + 1)
+
+    # compile the batch's formulas once for the exact and the smooth semantics
+    plan = compile_plan(list(formulas), [check_regions(r) for r in regions])
+    smooth_plan = smooth_torch.plan_to_torch(plan)
+
+    def score(u: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        x = rollout(system, u.detach().double().numpy())
+        return stl.robustness_batch(plan, x), x
+
+    t0 = time.perf_counter()
+    best_u = bounded(z).detach().double().numpy()
+    best_rho, best_x = score(bounded(z))
+    first = best_rho.copy()
+    opt = torch.optim.Adam([z], lr=cfg.lr)
+    for k in range(1, cfg.steps + 1):
+        rho = smooth_torch.robustness_batch(smooth_plan, rollout(system, bounded(z)), beta=cfg.beta)
+        loss = -rho.sum()  # a sum: every spec's controls get their own gradient, unscaled by B
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if not bool(torch.isfinite(z.grad).all()):
+            raise ValueError(f"refinement stopped at step {k}: the smooth robustness gradient is not finite")
+        opt.step()
+        if k % cfg.check_every == 0 or k == cfg.steps:
+            u = bounded(z).detach()
+            r, x = score(u)
+            better = r > best_rho
+            best_rho = np.where(better, r, best_rho)
+            best_u[better], best_x[better] = u.double().numpy()[better], x[better]
+    return Refined(best_u, best_x, best_rho, first, time.perf_counter() - t0)
+
+
+def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
+           cfg: RefineConfig = RefineConfig(), batch_size: int = 1024) -> Refined:
+    """The controller proposes (no gradient), then :func:`refine_controls`, in batches."""
+    parts: list[Refined] = []
+    was_training = model.training
+    model.eval()
+    try:
+        for start in range(0, len(formulas), batch_size):
+            fs, rs = list(formulas[start:start + batch_size]), list(regions[start:start + batch_size])
+            for f in fs:
+                model.problem.check_horizon(f)
+            with torch.no_grad():
+                proposal = model(model.prepare(fs, rs)).controls
+            parts.append(refine_controls(model.problem, fs, rs, proposal, cfg))
+    finally:
+        model.train(was_training)
+    if not parts:
+        raise ValueError("nothing to refine: no specifications")
+    return Refined(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                     ("controls", "states", "robustness", "initial_robustness")),
+                   seconds=sum(p.seconds for p in parts))

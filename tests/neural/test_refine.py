@@ -1,0 +1,92 @@
+"""Test-time refinement of controls: bounds, keep-best, agreement with re-simulation, gains."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import stl
+from neural.model import ModelConfig, STLController
+from neural.refine import RefineConfig, refine, refine_controls
+from neural.train import evaluate, load_specs
+from stl import templates
+from stl.systems import ControlProblem, Unicycle, rollout
+
+PROBLEM = ControlProblem()
+
+
+def _specs(n: int, seed: int = 0) -> tuple[list, list]:
+    rng = np.random.default_rng(seed)
+    variants = templates.variants(templates.TRAIN_TEMPLATES)
+    specs = [templates.sample_spec(variants[i % len(variants)], rng) for i in range(n)]
+    return [s.formula for s in specs], [s.regions_dict for s in specs]
+
+
+def test_refined_controls_are_bounded_resimulate_and_never_worse() -> None:
+    fs, rs = _specs(40)
+    rng = np.random.default_rng(1)
+    u = np.stack([rng.uniform(Unicycle().u_min, Unicycle().u_max, size=(PROBLEM.T, 2)) for _ in fs])
+    res = refine_controls(PROBLEM, fs, rs, u, RefineConfig(steps=20, check_every=7))
+    assert res.controls.shape == (40, 16, 2) and res.states.shape == (40, 17, 3)
+    assert (res.controls >= np.array(Unicycle().u_min) - 1e-9).all()
+    assert (res.controls <= np.array(Unicycle().u_max) + 1e-9).all()
+    # independent references: the numpy simulator and the one-formula exact monitor
+    np.testing.assert_allclose(res.states, rollout(Unicycle(), res.controls), atol=1e-9)
+    want = [stl.robustness(f, x, r) for f, x, r in zip(fs, res.states, rs)]
+    np.testing.assert_allclose(res.robustness, want, atol=1e-9)
+    start = [stl.robustness(f, x, r) for f, x, r in zip(fs, rollout(Unicycle(), u), rs)]
+    np.testing.assert_allclose(res.initial_robustness, start, atol=1e-4)  # float32 round trip of u
+    assert (res.robustness >= res.initial_robustness).all()
+    assert res.robustness.mean() > res.initial_robustness.mean() + 0.1
+
+
+def test_refinement_satisfies_a_spec_that_zero_controls_violate() -> None:
+    phi = stl.parse("F[0,16] in(A) & G[0,16] !in(B)")
+    regions = {"A": [3.0, 4.5, 3.0, 4.5], "B": [1.0, 2.5, 1.0, 2.5]}
+    zeros = np.zeros((1, PROBLEM.T, 2))
+    res = refine_controls(PROBLEM, [phi], [regions], zeros, RefineConfig(steps=100))
+    assert res.initial_robustness[0] < 0 < res.robustness[0]
+
+
+def test_zero_steps_return_the_proposal() -> None:
+    fs, rs = _specs(6)
+    torch.manual_seed(0)
+    model = STLController(ModelConfig(encoder="tree", attention=True, encoder_hidden=16, embed_dim=8))
+    res = refine(model, fs, rs, RefineConfig(steps=0))
+    with torch.no_grad():
+        u = model(model.prepare(fs, rs)).controls.double().numpy()
+    np.testing.assert_allclose(res.controls, u, atol=1e-5)
+    np.testing.assert_array_equal(res.robustness, res.initial_robustness)
+
+
+def test_evaluate_with_refinement_reports_both() -> None:
+    specs = load_specs("data/dev.parquet", limit=12)
+    torch.manual_seed(0)
+    model = STLController(ModelConfig(encoder="seq", attention=False, encoder_hidden=16, embed_dim=8))
+    plain = evaluate(model, specs)
+    refined = evaluate(model, specs, refine=RefineConfig(steps=10), batch_size=5, with_states=True)
+    np.testing.assert_allclose(refined.network_robustness, plain.robustness, atol=1e-3)
+    assert (refined.robustness >= refined.network_robustness).all()
+    assert refined.robustness.mean() > plain.robustness.mean()
+    assert len(refined.neural_states) == 12
+
+
+@pytest.mark.parametrize("bad", [dict(steps=-1), dict(steps=2.5), dict(lr=0.0), dict(lr=float("nan")),
+                                 dict(beta=float("inf")), dict(check_every=0)])
+def test_bad_settings_are_refused(bad: dict) -> None:
+    with pytest.raises(ValueError):
+        RefineConfig(**bad)
+
+
+def test_bad_proposals_are_refused() -> None:
+    fs, rs = _specs(2)
+    with pytest.raises(ValueError, match="shape"):
+        refine_controls(PROBLEM, fs, rs, np.zeros((2, 15, 2)))
+    with pytest.raises(ValueError, match="finite"):
+        refine_controls(PROBLEM, fs, rs, np.full((2, 16, 2), np.nan))
+    with pytest.raises(ValueError, match="regions"):
+        refine_controls(PROBLEM, fs, rs[:1], np.zeros((2, 16, 2)))
+    long = stl.parse("F[0,20] in(A)")
+    with pytest.raises(ValueError, match="horizon"):
+        refine_controls(PROBLEM, [long], [rs[0]], np.zeros((1, 16, 2)))
