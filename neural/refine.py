@@ -68,6 +68,10 @@ class Refined:
     """(B,) exact robustness of the proposed controls"""
     seconds: float
     """wall-clock time of the refinement (proposal excluded)"""
+    trace_steps: tuple[int, ...] = ()
+    """the steps at which rollouts were scored: 0, check_every, 2 check_every, ..., steps"""
+    trace: np.ndarray | None = None
+    """(len(trace_steps), B) each spec's best exact robustness up to each of those steps"""
 
 
 def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -105,6 +109,7 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     best_u = bounded(z).detach().double().numpy()
     best_rho, best_x = score(bounded(z))
     first = best_rho.copy()
+    trace_steps, trace = [0], [first.copy()]
     opt = torch.optim.Adam([z], lr=cfg.lr)
     for k in range(1, cfg.steps + 1):
         rho = smooth_torch.robustness_batch(smooth_plan, rollout(system, bounded(z)), beta=cfg.beta)
@@ -120,7 +125,9 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
             better = r > best_rho
             best_rho = np.where(better, r, best_rho)
             best_u[better], best_x[better] = u.double().numpy()[better], x[better]
-    return Refined(best_u, best_x, best_rho, first, time.perf_counter() - t0)
+            trace_steps.append(k)
+            trace.append(best_rho.copy())
+    return Refined(best_u, best_x, best_rho, first, time.perf_counter() - t0, tuple(trace_steps), np.stack(trace))
 
 
 def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -143,4 +150,5 @@ def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Seque
         raise ValueError("nothing to refine: no specifications")
     return Refined(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                      ("controls", "states", "robustness", "initial_robustness")),
-                   seconds=sum(p.seconds for p in parts))
+                   seconds=sum(p.seconds for p in parts), trace_steps=parts[0].trace_steps,
+                   trace=np.concatenate([p.trace for p in parts], axis=1))

@@ -131,7 +131,12 @@ def cmd_train(args: argparse.Namespace) -> int:
                       imitation_weight=args.imitation_weight, rho_cap=args.rho_cap,
                       checkpoint_every=args.checkpoint_every)
     out = args.out or f"runs/{args.model}_{args.objective}_s{args.seed}"
-    model_cfg = dataclasses.replace(PAPER_MODELS[args.model], time_input=args.time_input)
+    sizes = {k: getattr(args, k) for k in ("encoder_hidden", "decoder_hidden", "attention_dim")
+             if getattr(args, k) is not None}
+    try:
+        model_cfg = dataclasses.replace(PAPER_MODELS[args.model], time_input=args.time_input, **sizes)
+    except ValueError as e:
+        raise UsageError(f"study train: {e}") from None
     summary = train(model_cfg, cfg, out, progress=not args.json)
     ev = summary.get("last_eval") or {}
     _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
@@ -278,6 +283,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--eval-every", type=int, default=100, help="iterations between held-out evaluations (default 100)")
     p.add_argument("--eval-set", default="data/dev.parquet", help="held-out set (default data/dev.parquet)")
     p.add_argument("--checkpoint-every", type=int, default=100, help="iterations between checkpoints (default 100)")
+    p.add_argument("--encoder-hidden", type=int, default=None, metavar="N", help="encoder state size (default 128)")
+    p.add_argument("--decoder-hidden", type=int, default=None, metavar="N", help="decoder LSTM state size (default 32)")
+    p.add_argument("--attention-dim", type=int, default=None, metavar="N", help="attention hidden size (default 32)")
     p.add_argument("--time-input", action="store_true", help="also feed the decoder the time step t/T (our variant, not the paper's)")
     p.add_argument("--demonstrations", default=None, help="oracle objective: certified specs with controls (default: generate data/train_demos_N)")
     p.add_argument("--demo-per-type", type=int, default=40, help="oracle objective: demonstrations per type when generated (default 40)")

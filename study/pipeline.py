@@ -166,7 +166,9 @@ def _refine_one(args: tuple[str | None, str, StudyConfig]) -> dict[str, Any]:
     else:
         model, _ = load_checkpoint(ckpt)
         res = refine(model, specs.formulas, specs.regions, rcfg)
-    return {"robustness": res.robustness, "initial": res.initial_robustness, "seconds": res.seconds}
+    return {"robustness": res.robustness, "initial": res.initial_robustness, "seconds": res.seconds,
+            "curve": [{"step": k, "success": float((r > 0).mean()), "mean_robustness": float(r.mean())}
+                      for k, r in zip(res.trace_steps, res.trace)]}
 
 
 def _train_one(args: tuple[dict[str, Any], StudyConfig, str, str]) -> dict[str, Any]:
@@ -362,7 +364,7 @@ def _refine_stage(cfg: StudyConfig, out: Path, stages: _Stages, train_key: Any, 
     """Stage ``refine``: per run and set, the refined exact robustness per spec (refined.parquet)."""
     key = {**train_key, "refine": [cfg.refine_steps, cfg.refine_lr]}
     path = out / "refined.parquet"
-    if stages.done("refine", key) and path.exists():
+    if stages.done("refine", key) and path.exists() and (out / "refine_curves.csv").exists():
         return pd.read_parquet(path)
     keep = [c for c in ("set", "run", "model", "objective", "seed", "type", "template", "group", "formula",
                         "oracle_robustness", "upper_bound") if c in evals]
@@ -388,6 +390,10 @@ def _refine_stage(cfg: StudyConfig, out: Path, stages: _Stages, train_key: Any, 
         frames.append(rows.assign(proposal_robustness=res["initial"], robustness=res["robustness"], success=res["robustness"] > 0,
                                   seconds_per_spec=res["seconds"] / len(rows)))
     refined = pd.concat(frames, ignore_index=True)
+    curves = pd.DataFrame([{"set": rows.set.iloc[0], "run": rows.run.iloc[0], "model": rows.model.iloc[0],
+                            "objective": rows.objective.iloc[0], "seed": rows.seed.iloc[0], **point}
+                           for (rows, _), res in zip(jobs, results) for point in res["curve"]])
+    atomic_write(out / "refine_curves.csv", lambda p: curves.to_csv(p, index=False))
     atomic_write(path, lambda p: refined.to_parquet(p, index=False))
     stages.mark("refine", key, {"rows": int(len(refined))})
     return refined
@@ -439,6 +445,15 @@ def _figures(out: Path, runs: list[dict[str, Any]], evals: pd.DataFrame, best: s
         plot_training_curves(groups, out / "training_curves.png",
                              "held-out success and robustness during training (mean over seeds, range shaded)")
         figs.append("training_curves.png")
+    curves_path = out / "refine_curves.csv"
+    if curves_path.exists():
+        from study.plots import plot_refinement_curves
+
+        curves = pd.read_csv(curves_path)
+        plot_refinement_curves(curves[curves.set == "main"], out / "refinement_curves.png",
+                               "T1-T4: test-time refinement of each model's controls (mean over seeds); "
+                               "dashed: from zero controls")
+        figs.append("refinement_curves.png")
     rows = evals[(evals.run == best) & (evals.set == "main")].groupby("row_label", sort=False).head(1).head(6)
     if len(rows):
         fig, axes = plt.subplots(2, 3, figsize=(12, 8))

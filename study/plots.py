@@ -112,3 +112,34 @@ def plot_training_curves(groups: Mapping[str, Sequence["object"]], path: str | P
     fig.tight_layout()
     atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
     plt.close(fig)
+
+
+def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") -> None:
+    """Success and mean robustness against refinement steps, one line per model (mean over seeds).
+
+    ``curves``: DataFrame with model, objective, seed, step, success, mean_robustness (one
+    set's rows; the study's ``refine_curves.csv``).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for (model, objective), g in curves.groupby(["model", "objective"], sort=True):
+        label = model if objective in ("paper", "none") else f"{model}, oracle-guided"
+        mean = g.groupby("step")[["success", "mean_robustness"]].mean()
+        style = {"color": "black", "ls": "--"} if objective == "none" else {}
+        for ax, col in zip(axes, ("success", "mean_robustness")):
+            ax.plot(mean.index, mean[col], marker=".", label=label, **style)
+    axes[0].set_ylabel("success rate (exact robustness > 0)")
+    axes[1].set_ylabel("mean exact robustness")
+    for ax in axes:
+        ax.set_xlabel("refinement steps (0: the proposal)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="lower right")
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
+    plt.close(fig)

@@ -39,6 +39,10 @@ def test_refined_controls_are_bounded_resimulate_and_never_worse() -> None:
     np.testing.assert_allclose(res.initial_robustness, start, atol=1e-4)  # float32 round trip of u
     assert (res.robustness >= res.initial_robustness).all()
     assert res.robustness.mean() > res.initial_robustness.mean() + 0.1
+    assert res.trace_steps == (0, 7, 14, 20) and res.trace.shape == (4, 40)
+    assert (np.diff(res.trace, axis=0) >= 0).all()  # best so far, per spec
+    np.testing.assert_array_equal(res.trace[0], res.initial_robustness)
+    np.testing.assert_array_equal(res.trace[-1], res.robustness)
 
 
 def test_refinement_satisfies_a_spec_that_zero_controls_violate() -> None:

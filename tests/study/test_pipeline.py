@@ -29,7 +29,8 @@ def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None
     for name in ("report.md", "config.json", "table_ii.csv", "table_vii.csv", "table_vi.csv", "oracle_gap.csv",
                  "oracle_gap_per_type.csv", "runtime.csv", "training_curves.png", "gallery.png",
                  "evaluations.parquet", "warm_start_runs.csv", "adaptation.csv", "attention_seq_attn.png",
-                 "refined.parquet", "refined.csv", "refined_per_type.csv", "refined_extra.csv"):
+                 "refined.parquet", "refined.csv", "refined_per_type.csv", "refined_extra.csv",
+                 "refine_curves.csv", "refinement_curves.png"):
         assert (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     assert "tiny smoke run" in report and "Table II analog" in report and "Oracle gap" in report
@@ -104,3 +105,25 @@ def test_best_of_seeds_keeps_each_specs_best_rollout() -> None:
     assert got.seeds == 2 and got.one_seed_success == pytest.approx(2 / 6)
     assert got.best_of_seeds_success == pytest.approx(2 / 3)
     assert got.best_of_seeds_robustness == pytest.approx((0.3 + 0.5 - 0.1) / 3)
+
+
+def test_refined_tables_compare_network_refined_and_oracle() -> None:
+    from study.pipeline import NO_NETWORK, refined_tables
+
+    key = templates.variants()[0].type_key
+    rows = []
+    # two seeds x two specs; oracle 0.7 on both; proposals fail one spec, refinement fixes it on seed 0
+    for model, objective, seed, props, refs in (("tree_attn", "oracle", 0, (0.2, -0.3), (0.65, 0.5)),
+                                                ("tree_attn", "oracle", 1, (0.2, -0.3), (0.65, -0.1)),
+                                                (NO_NETWORK, "none", 0, (-2.0, -2.0), (0.1, -0.5))):
+        for prop, ref in zip(props, refs):
+            rows.append({"set": "main", "run": f"{model}_{seed}", "type": key, "template": "T1", "model": model,
+                         "objective": objective, "seed": seed, "proposal_robustness": prop, "robustness": ref,
+                         "success": ref > 0, "oracle_robustness": 0.7, "seconds_per_spec": 0.01})
+    t = refined_tables(pd.DataFrame(rows))["refined"].set_index("model")
+    mine = t.loc["tree_attn"]
+    assert mine.proposal_success == pytest.approx(0.5) and mine.success == pytest.approx(0.75)
+    assert mine.robustness == pytest.approx((0.65 + 0.5 + 0.65 - 0.1) / 4)
+    assert mine.gap == pytest.approx(mine.robustness - 0.7)
+    assert mine.within_0_1 == pytest.approx(0.5)  # 0.65 on both seeds; 0.5 and -0.1 are further
+    assert mine.seeds == 2 and t.loc[NO_NETWORK].success == pytest.approx(0.5)
