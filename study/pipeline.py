@@ -341,6 +341,7 @@ def _runtime(cfg: StudyConfig, ckpt: str, main_set: str, refined: pd.DataFrame |
 
         rcfg = RefineConfig(steps=cfg.refine_steps, lr=cfg.refine_lr)
         n1 = min(5, len(specs))
+        refine(model, specs.formulas[:1], specs.regions[:1], rcfg)  # warm up, as timed() does
         t0 = time.perf_counter()
         for i in range(n1):
             refine(model, specs.formulas[i:i + 1], specs.regions[i:i + 1], rcfg)

@@ -137,6 +137,8 @@ def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") 
     for ax in axes:
         ax.set_xlabel("refinement steps (0: the proposal)")
         ax.grid(alpha=0.3)
+    low, high = axes[1].get_ylim()
+    axes[1].set_ylim(max(low, -1.0), high)  # zero controls start near -2: keep the models' range readable
     axes[0].legend(fontsize=8, loc="lower right")
     if title:
         fig.suptitle(title, fontsize=9)
