@@ -29,6 +29,17 @@ def draw_trajectory(ax, states: np.ndarray, regions: Mapping[str, Sequence[float
         ax.set_title(title, fontsize=7)
 
 
+def _save(fig, path: str | Path, title: str = "", dpi: int = 110) -> None:  # noqa: ANN001
+    """Title, lay out, write the PNG atomically and close the figure."""
+    import matplotlib.pyplot as plt
+
+    if title:
+        fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=dpi))
+    plt.close(fig)
+
+
 def plot_trajectory(states: np.ndarray, regions: Mapping[str, Sequence[float]], path: str | Path, title: str = "") -> None:
     """One trajectory as a PNG file."""
     import matplotlib
@@ -38,9 +49,7 @@ def plot_trajectory(states: np.ndarray, regions: Mapping[str, Sequence[float]], 
 
     fig, ax = plt.subplots(figsize=(5, 5))
     draw_trajectory(ax, np.asarray(states), regions, title)
-    fig.tight_layout()
-    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=120))
-    plt.close(fig)
+    _save(fig, path, dpi=120)  # the title is the axes' own
 
 
 def plot_learning_curves(logs: Mapping[str, "object"], path: str | Path, title: str = "") -> None:
@@ -68,11 +77,7 @@ def plot_learning_curves(logs: Mapping[str, "object"], path: str | Path, title: 
         ax.set_xlabel("wall-clock minutes (1 thread)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
-    plt.close(fig)
+    _save(fig, path, title)
 
 
 def plot_training_curves(groups: Mapping[str, Sequence["object"]], path: str | Path, title: str = "") -> None:
@@ -107,11 +112,7 @@ def plot_training_curves(groups: Mapping[str, Sequence["object"]], path: str | P
         ax.set_xlabel("training step (oracle-guided: imitation steps first)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="lower right")
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
-    plt.close(fig)
+    _save(fig, path, title)
 
 
 def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") -> None:
@@ -140,8 +141,4 @@ def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") 
     low, high = axes[1].get_ylim()
     axes[1].set_ylim(max(low, -1.0), high)  # zero controls start near -2: keep the models' range readable
     axes[0].legend(fontsize=8, loc="lower right")
-    if title:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=110))
-    plt.close(fig)
+    _save(fig, path, title)
