@@ -42,12 +42,17 @@ class RefineConfig:
     """smooth-robustness temperature"""
     check_every: int = 10
     """steps between exact scorings (each spec keeps its best controls)"""
+    until: float | None = None
+    """if set, stop at the first scoring where every spec of the batch has exact robustness
+    >= until (0 steps when the proposal already does): certify fast instead of maximising"""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.steps, int) and self.steps >= 0):
             raise ValueError(f"refinement steps must be a non-negative integer, got {self.steps!r}")
         if not (isinstance(self.check_every, int) and self.check_every >= 1):
             raise ValueError(f"check_every must be a positive integer, got {self.check_every!r}")
+        if self.until is not None and not (isinstance(self.until, (int, float)) and math.isfinite(self.until)):
+            raise ValueError(f"refinement until must be a finite number, got {self.until!r}")
         for name in ("lr", "beta"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
@@ -72,6 +77,8 @@ class Refined:
     """the steps at which rollouts were scored: 0, check_every, 2 check_every, ..., steps"""
     trace: np.ndarray | None = None
     """(len(trace_steps), B) each spec's best exact robustness up to each of those steps"""
+    steps: int = 0
+    """the steps taken (fewer than asked when ``until`` stopped them)"""
 
 
 def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -112,6 +119,8 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     trace_steps, trace = [0], [first.copy()]
     opt = torch.optim.Adam([z], lr=cfg.lr)
     for k in range(1, cfg.steps + 1):
+        if cfg.until is not None and bool((best_rho >= cfg.until).all()):
+            break
         rho = smooth_torch.robustness_batch(smooth_plan, rollout(system, bounded(z)), beta=cfg.beta)
         loss = -rho.sum()  # a sum: every spec's controls get their own gradient, unscaled by B
         opt.zero_grad(set_to_none=True)
@@ -127,7 +136,8 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
             best_u[better], best_x[better] = u.double().numpy()[better], x[better]
             trace_steps.append(k)
             trace.append(best_rho.copy())
-    return Refined(best_u, best_x, best_rho, first, time.perf_counter() - t0, tuple(trace_steps), np.stack(trace))
+    return Refined(best_u, best_x, best_rho, first, time.perf_counter() - t0, tuple(trace_steps), np.stack(trace),
+                   trace_steps[-1])
 
 
 def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -151,4 +161,5 @@ def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Seque
     return Refined(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                      ("controls", "states", "robustness", "initial_robustness")),
                    seconds=sum(p.seconds for p in parts), trace_steps=parts[0].trace_steps,
-                   trace=np.concatenate([p.trace for p in parts], axis=1))
+                   trace=np.concatenate([p.trace for p in parts], axis=1) if len(parts) == 1 or cfg.until is None
+                   else None, steps=max(p.steps for p in parts))

@@ -152,7 +152,7 @@ def _refine_config(args: argparse.Namespace, command: str) -> Any:
     from neural.refine import RefineConfig
 
     try:
-        return RefineConfig(steps=args.refine, lr=args.refine_lr)
+        return RefineConfig(steps=args.refine, lr=args.refine_lr, until=args.refine_until)
     except ValueError as e:
         raise UsageError(f"study {command}: {e}") from None
 
@@ -187,14 +187,14 @@ def cmd_control(args: argparse.Namespace) -> int:
     model, _ = load_checkpoint(args.model)
     model.problem.check_horizon(phi)
     rcfg = _refine_config(args, "control")
-    steps = 0
+    steps, refine_steps = 0, 0
     if args.adapt:
         steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)
     if rcfg is not None:
         from neural.refine import refine
 
         res = refine(model, [phi], [regions], rcfg)
-        controls, states = res.controls[0], res.states[0]
+        controls, states, refine_steps = res.controls[0], res.states[0], res.steps
     else:
         with torch.no_grad():
             roll = model(model.prepare([phi], [regions]))
@@ -206,10 +206,10 @@ def cmd_control(args: argparse.Namespace) -> int:
 
         plot_trajectory(states, regions, args.plot, title=f"{phi}  (rho = {rho:.3f})")
     payload = {"robustness": rho, "satisfied": rho > 0, "controls": controls.tolist(), "states": states.tolist(),
-               "adaptation_steps": steps, "refine_steps": rcfg.steps if rcfg is not None else 0}
+               "adaptation_steps": steps, "refine_steps": refine_steps}
     _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if rho > 0 else 'violated'})"
           + (f", after {steps} adaptation steps" if args.adapt else "")
-          + (f", after {rcfg.steps} refinement steps" if rcfg is not None else "")
+          + (f", after {refine_steps} refinement steps" if rcfg is not None else "")
           + "\ncontrols [v, omega]: " + json.dumps(controls.round(4).tolist())
           + "\nstates [qx, qy, theta]: " + json.dumps(states.round(4).tolist()))
     return 0
@@ -232,6 +232,8 @@ def _refine_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--refine", type=int, default=0, metavar="STEPS",
                    help="refine the network's controls by this many batched gradient steps on the robustness (default 0: none)")
     p.add_argument("--refine-lr", type=float, default=0.05, metavar="LR", help="refinement learning rate (default 0.05)")
+    p.add_argument("--refine-until", type=float, default=None, metavar="C",
+                   help="stop refining once every spec (of a batch) has robustness >= C (default: all STEPS)")
 
 
 def _executor_options(p: argparse.ArgumentParser, what: str) -> None:

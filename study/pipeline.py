@@ -346,11 +346,23 @@ def _runtime(cfg: StudyConfig, ckpt: str, main_set: str, refined: pd.DataFrame |
         for i in range(n1):
             refine(model, specs.formulas[i:i + 1], specs.regions[i:i + 1], rcfg)
         ref_one = (time.perf_counter() - t0) / n1
+        # until robustness >= 0.05, one spec at a time, on specs spread over the groups
+        full = load_specs(main_set)
+        spread = full.frame.groupby("group", sort=False).head(2).index if "group" in full.frame else range(len(full))
+        until = dataclasses.replace(rcfg, until=0.05)
+        t0 = time.perf_counter()
+        fast = [refine(model, full.formulas[i:i + 1], full.regions[i:i + 1], until) for i in spread]
+        fast_one = (time.perf_counter() - t0) / len(fast)
+        reached = float(np.mean([f.robustness[0] >= 0.05 for f in fast]))
+        median_steps = float(np.median([f.steps for f in fast]))
         mine = refined[(refined.run == Path(ckpt).parent.name) & (refined.set == "main")]
         ref_many = float(mine.seconds_per_spec.iloc[0]) + many
         rows += [(f"neural + {cfg.refine_steps} refinement steps: one spec (batch 1)", ref_one, oracle / ref_one),
                  (f"neural + {cfg.refine_steps} refinement steps: per spec at batch {min(len(mine), 1024)} "
-                  "(refine stage, two at once)", ref_many, oracle / ref_many)]
+                  "(refine stage, two at once)", ref_many, oracle / ref_many),
+                 (f"neural + refinement until robustness >= 0.05 (at most {cfg.refine_steps} steps): one spec "
+                  f"(batch 1; {len(fast)} specs over the groups, {reached:.0%} reached, median {median_steps:g} steps)",
+                  fast_one, oracle / fast_one)]
     out = pd.DataFrame(rows, columns=["what", "seconds_per_spec", "speedup_vs_oracle"])
     out.attrs["machine"] = f"{platform.machine()} {platform.processor()}".strip() + ", 1 torch thread"
     return out

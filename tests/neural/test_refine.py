@@ -53,6 +53,20 @@ def test_refinement_satisfies_a_spec_that_zero_controls_violate() -> None:
     assert res.initial_robustness[0] < 0 < res.robustness[0]
 
 
+def test_until_stops_once_every_spec_reaches_it() -> None:
+    phi = stl.parse("F[0,16] in(A) & G[0,16] !in(B)")
+    regions = {"A": [3.0, 4.5, 3.0, 4.5], "B": [1.0, 2.5, 1.0, 2.5]}
+    zeros = np.zeros((1, PROBLEM.T, 2))
+    full = refine_controls(PROBLEM, [phi], [regions], zeros, RefineConfig(steps=100, check_every=5))
+    fast = refine_controls(PROBLEM, [phi], [regions], zeros, RefineConfig(steps=100, check_every=5, until=0.05))
+    assert full.steps == 100 and 0 < fast.steps < 100 and fast.steps % 5 == 0
+    assert fast.robustness[0] >= 0.05 and fast.trace[-2, 0] < 0.05  # it stopped at the first scoring past 0.05
+    assert full.robustness[0] >= fast.robustness[0]
+    # a proposal that already satisfies takes no step and comes back as it was
+    again = refine_controls(PROBLEM, [phi], [regions], fast.controls, RefineConfig(steps=100, until=0.0))
+    assert again.steps == 0 and again.robustness[0] == pytest.approx(fast.robustness[0], abs=1e-4)
+
+
 def test_zero_steps_return_the_proposal() -> None:
     fs, rs = _specs(6)
     torch.manual_seed(0)
@@ -77,7 +91,7 @@ def test_evaluate_with_refinement_reports_both() -> None:
 
 
 @pytest.mark.parametrize("bad", [dict(steps=-1), dict(steps=2.5), dict(lr=0.0), dict(lr=float("nan")),
-                                 dict(beta=float("inf")), dict(check_every=0)])
+                                 dict(beta=float("inf")), dict(check_every=0), dict(until=float("nan"))])
 def test_bad_settings_are_refused(bad: dict) -> None:
     with pytest.raises(ValueError):
         RefineConfig(**bad)
