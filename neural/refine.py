@@ -76,7 +76,8 @@ class Refined:
     trace_steps: tuple[int, ...] = ()
     """the steps at which rollouts were scored: 0, check_every, 2 check_every, ..., steps"""
     trace: np.ndarray | None = None
-    """(len(trace_steps), B) each spec's best exact robustness up to each of those steps"""
+    """(len(trace_steps), B) each spec's best exact robustness up to each of those steps (None,
+    and no trace_steps, when ``until`` stopped batches of :func:`refine` at different steps)"""
     steps: int = 0
     """the steps taken (fewer than asked when ``until`` stopped them)"""
 
@@ -108,13 +109,14 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     plan = compile_plan(list(formulas), [check_regions(r) for r in regions])
     smooth_plan = smooth_torch.plan_to_torch(plan)
 
-    def score(u: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
-        x = rollout(system, u.detach().double().numpy())
-        return stl.robustness_batch(plan, x), x
+    def score() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The current controls (B, T, m), their rollouts and exact robustness (float64)."""
+        u = bounded(z).detach().double().numpy()
+        x = rollout(system, u)
+        return u, x, stl.robustness_batch(plan, x)
 
     t0 = time.perf_counter()
-    best_u = bounded(z).detach().double().numpy()
-    best_rho, best_x = score(bounded(z))
+    best_u, best_x, best_rho = score()
     first = best_rho.copy()
     trace_steps, trace = [0], [first.copy()]
     opt = torch.optim.Adam([z], lr=cfg.lr)
@@ -129,11 +131,10 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
             raise ValueError(f"refinement stopped at step {k}: the smooth robustness gradient is not finite")
         opt.step()
         if k % cfg.check_every == 0 or k == cfg.steps:
-            u = bounded(z).detach()
-            r, x = score(u)
+            u, x, r = score()
             better = r > best_rho
             best_rho = np.where(better, r, best_rho)
-            best_u[better], best_x[better] = u.double().numpy()[better], x[better]
+            best_u[better], best_x[better] = u[better], x[better]
             trace_steps.append(k)
             trace.append(best_rho.copy())
     return Refined(best_u, best_x, best_rho, first, time.perf_counter() - t0, tuple(trace_steps), np.stack(trace),
@@ -149,8 +150,6 @@ def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Seque
     try:
         for start in range(0, len(formulas), batch_size):
             fs, rs = list(formulas[start:start + batch_size]), list(regions[start:start + batch_size])
-            for f in fs:
-                model.problem.check_horizon(f)
             with torch.no_grad():
                 proposal = model(model.prepare(fs, rs)).controls
             parts.append(refine_controls(model.problem, fs, rs, proposal, cfg))
@@ -158,8 +157,9 @@ def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Seque
         model.train(was_training)
     if not parts:
         raise ValueError("nothing to refine: no specifications")
+    same_steps = len({p.trace_steps for p in parts}) == 1  # `until` may stop batches at different steps
     return Refined(*(np.concatenate([getattr(p, f) for p in parts]) for f in
                      ("controls", "states", "robustness", "initial_robustness")),
-                   seconds=sum(p.seconds for p in parts), trace_steps=parts[0].trace_steps,
-                   trace=np.concatenate([p.trace for p in parts], axis=1) if len(parts) == 1 or cfg.until is None
-                   else None, steps=max(p.steps for p in parts))
+                   seconds=sum(p.seconds for p in parts), trace_steps=parts[0].trace_steps if same_steps else (),
+                   trace=np.concatenate([p.trace for p in parts], axis=1) if same_steps else None,
+                   steps=max(p.steps for p in parts))

@@ -127,6 +127,12 @@ class SpecSet:
     def __len__(self) -> int:
         return len(self.formulas)
 
+    def take(self, indices: Any) -> "SpecSet":
+        """The specs at these positions, in this order."""
+        idx = [int(i) for i in indices]
+        return SpecSet(tuple(self.formulas[i] for i in idx), tuple(self.regions[i] for i in idx),
+                       self.frame.iloc[idx].reset_index(drop=True))
+
 
 def load_specs(path: str | Path, limit: int | None = None) -> SpecSet:
     """A dataset file (Parquet, or CSV) with at least ``formula`` and ``regions`` columns.

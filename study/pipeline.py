@@ -274,6 +274,11 @@ def _fmt(mean: float, ci: float) -> str:
     return f"{mean:.3f}" if np.isnan(ci) else f"{mean:.3f} ± {ci:.3f}"
 
 
+def _near_oracle(frame: pd.DataFrame) -> pd.Series:
+    """Per spec: exact robustness within 0.1 of the oracle's (the oracle gap tables' share)."""
+    return (frame.oracle_robustness - frame.robustness) <= 0.1
+
+
 def build_tables(evals: pd.DataFrame) -> dict[str, pd.DataFrame]:
     """All report tables from the per-spec evaluation frame (one row per run x spec)."""
     main = evals[evals.set == "main"].copy()
@@ -296,7 +301,7 @@ def build_tables(evals: pd.DataFrame) -> dict[str, pd.DataFrame]:
     t6["paper_success"] = [templates.PAPER_TABLE_VI.get(m, {}).get(t, (np.nan, np.nan))[1]
                            for m, t in zip(t6.model, t6.template)]
     gap = main.assign(gap=main.robustness - main.oracle_robustness,
-                      within=(main.oracle_robustness - main.robustness) <= 0.1)
+                      within=_near_oracle(main))
     tg = gap.groupby(["model", "objective"], as_index=False).agg(
         neural_robustness=("robustness", "mean"), oracle_robustness=("oracle_robustness", "mean"),
         gap=("gap", "mean"), within_0_1=("within", "mean"), oracle_upper_bound=("upper_bound", "mean"))
@@ -317,7 +322,8 @@ def _runtime(cfg: StudyConfig, ckpt: str, main_set: str, refined: pd.DataFrame |
     df = pd.read_parquet(main_set)
     model, _ = load_checkpoint(ckpt)
     model.eval()
-    specs = load_specs(main_set, limit=500)
+    full = load_specs(main_set)
+    specs = full.take(range(min(500, len(full))))
     torch.set_num_threads(1)
 
     def timed(fn: Any, n: int) -> float:
@@ -347,7 +353,6 @@ def _runtime(cfg: StudyConfig, ckpt: str, main_set: str, refined: pd.DataFrame |
             refine(model, specs.formulas[i:i + 1], specs.regions[i:i + 1], rcfg)
         ref_one = (time.perf_counter() - t0) / n1
         # until robustness >= 0.05, one spec at a time, on specs spread over the groups
-        full = load_specs(main_set)
         spread = full.frame.groupby("group", sort=False).head(2).index if "group" in full.frame else range(len(full))
         until = dataclasses.replace(rcfg, until=0.05)
         t0 = time.perf_counter()
@@ -414,12 +419,13 @@ def _refine_stage(cfg: StudyConfig, out: Path, stages: _Stages, train_key: Any, 
 
 def refined_tables(refined: pd.DataFrame) -> dict[str, pd.DataFrame]:
     """Network + refinement against the network alone and refinement without a network (T1-T4)."""
+    refined = refined.assign(proposal_ok=refined.proposal_robustness > 0,
+                             gap=refined.robustness - refined.oracle_robustness)
     main = refined[refined.set == "main"]
+    main = main.assign(within=_near_oracle(main), row=main["type"].map(lambda k: templates.paper_type(k).row))
     per_run = main.groupby(["model", "objective", "seed"], as_index=False).agg(
-        proposal_success=("proposal_robustness", lambda r: float((r > 0).mean())),
-        success=("success", "mean"), robustness=("robustness", "mean"),
-        oracle_robustness=("oracle_robustness", "mean"),
-        within_0_1=("robustness", lambda r: float(((main.loc[r.index, "oracle_robustness"] - r) <= 0.1).mean())),
+        proposal_success=("proposal_ok", "mean"), success=("success", "mean"), robustness=("robustness", "mean"),
+        oracle_robustness=("oracle_robustness", "mean"), within_0_1=("within", "mean"),
         seconds_per_spec=("seconds_per_spec", "first"))
     t = per_run.groupby(["model", "objective"], as_index=False).agg(
         proposal_success=("proposal_success", "mean"), success=("success", "mean"),
@@ -427,15 +433,12 @@ def refined_tables(refined: pd.DataFrame) -> dict[str, pd.DataFrame]:
         oracle_robustness=("oracle_robustness", "mean"), within_0_1=("within_0_1", "mean"),
         seconds_per_spec=("seconds_per_spec", "mean"), seeds=("seed", "nunique"))
     t["gap"] = t.robustness - t.oracle_robustness
-    main = main.assign(row=main["type"].map(lambda k: templates.paper_type(k).row))
     per_type = main.groupby(["row", "model", "objective"], as_index=False).agg(
-        proposal_success=("proposal_robustness", lambda r: float((r > 0).mean())), success=("success", "mean"),
-        gap=("robustness", lambda r: float((r - main.loc[r.index, "oracle_robustness"]).mean())))
+        proposal_success=("proposal_ok", "mean"), success=("success", "mean"), gap=("gap", "mean"))
     per_type.insert(1, "type", [templates.PAPER_TYPES[r - 1].label for r in per_type.row])
     extra = refined[refined.set == "extra"]
     t_extra = extra.groupby(["template", "model", "objective"], as_index=False).agg(
-        proposal_success=("proposal_robustness", lambda r: float((r > 0).mean())), success=("success", "mean"),
-        robustness=("robustness", "mean"))
+        proposal_success=("proposal_ok", "mean"), success=("success", "mean"), robustness=("robustness", "mean"))
     return {"refined": t, "refined_per_type": per_type, "refined_extra": t_extra}
 
 
@@ -494,8 +497,7 @@ def _extras(cfg: StudyConfig, out: Path, stages: _Stages, key: Any, best_ckpt: s
         model, _ = load_checkpoint(best_ckpt)
         # spread the warm-start specs over the groups
         order = specs.frame.reset_index().groupby("group", sort=False).cumcount().sort_values(kind="stable").index
-        sub = type(specs)(tuple(specs.formulas[i] for i in order), tuple(specs.regions[i] for i in order),
-                          specs.frame.iloc[order].reset_index(drop=True))
+        sub = specs.take(order)
         with stdout_to_stderr():
             ws = extras.warm_start(model, sub, cfg.warm_start_specs)
         atomic_write(ws_path, lambda p: ws.to_csv(p, index=False))
