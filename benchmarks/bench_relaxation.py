@@ -15,7 +15,7 @@ import numpy as np
 
 import stl
 from oracle.relaxation import relaxation_bound
-from stl.systems import Unicycle, rollout
+from stl.systems import HORIZON, Unicycle, rollout
 from stl.templates import TRAIN_TEMPLATES, EXTRA_TEMPLATES, sample_spec, variants
 
 
@@ -27,8 +27,8 @@ def main() -> None:
     rng = np.random.default_rng(args.seed)
     system = Unicycle()
     # random rollouts, half of them driving fast and turning gently, as cheap witnesses
-    u = rng.uniform(-1, 1, size=(1024, 16, 2)) * np.array(system.u_max)
-    u[:512, :, 0] = system.v_max * rng.uniform(0.5, 1, size=(512, 16))
+    u = rng.uniform(-1, 1, size=(1024, HORIZON, 2)) * np.array(system.u_max)
+    u[:512, :, 0] = system.v_max * rng.uniform(0.5, 1, size=(512, HORIZON))
     u[:512, :, 1] *= 0.3
     states = rollout(system, u)
     vs = variants(TRAIN_TEMPLATES + EXTRA_TEMPLATES)
@@ -40,9 +40,9 @@ def main() -> None:
         r = relaxation_bound(spec.formula, spec.regions_dict)
         wall.append(time.perf_counter() - t0)
         solver.append(r.solve_time_s)
-        statuses[r.status] += 1
+        statuses[r.status.value] += 1
         binaries.append(r.n_binaries)
-        if r.upper_bound is not None and (r.upper_bound < best or (best > 0 and r.status == "infeasible")):
+        if r.upper_bound is not None and (r.upper_bound < best or (best > 0 and r.proved_infeasible)):
             violations += 1
             print("VIOLATION", spec.text, spec.regions, r, best)
     print(f"{args.specs} sampled specs over T1-T4 and T'1-T'3 (seed {args.seed})")

@@ -10,23 +10,17 @@ from __future__ import annotations
 import argparse
 import platform
 import statistics
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
+import rtamt
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests" / "stl"))  # the rtamt translation used by the tests
-
-import rtamt  # noqa: E402
-from test_exact_vs_rtamt import to_rtamt  # noqa: E402
-
-import stl  # noqa: E402
-from stl import smooth_torch, templates  # noqa: E402
-from stl.semantics import compile_plan  # noqa: E402
-from stl.systems import Unicycle, rollout  # noqa: E402
+import stl
+from stl import smooth_torch, templates
+from stl.rtamt_syntax import to_rtamt
+from stl.semantics import compile_plan
+from stl.systems import HORIZON, Unicycle, rollout
 
 
 def timed(fn, repeat: int) -> float:
@@ -42,7 +36,7 @@ def timed(fn, repeat: int) -> float:
 
 def random_states(rng: np.random.Generator, count: int) -> np.ndarray:
     sys_ = Unicycle()
-    controls = rng.uniform(sys_.u_min, sys_.u_max, size=(count, 16, 2))
+    controls = rng.uniform(sys_.u_min, sys_.u_max, size=(count, HORIZON, 2))
     return rollout(sys_, controls)
 
 

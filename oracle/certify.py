@@ -52,19 +52,17 @@ def certify(
 
 def _combine(result: OracleResult, relax: RelaxationResult) -> OracleResult:
     """The NLP's answer with the relaxation's verdict and bound."""
-    extras = {**result.extras, "relaxation_status": relax.status, "relaxation_time_s": relax.solve_time_s,
+    extras = {**result.extras, "relaxation_status": relax.status.value, "relaxation_time_s": relax.solve_time_s,
               "relaxation_reason": relax.reason}
-    if relax.status == "infeasible":
+    solve_time_s = result.solve_time_s + relax.solve_time_s
+    if relax.proved_infeasible:
         if result.certified:  # a sound relaxation cannot refute an exact witness
-            return OracleResult(OracleStatus.UNKNOWN, result.robustness, result.smooth_robustness, result.controls,
-                                result.states, result.solve_time_s + relax.solve_time_s, result.iterations,
-                                result.starts, result.solver_status,
-                                "witness and relaxation proof disagree (a bug): " + relax.reason,
-                                relax.upper_bound, extras)
+            return replace(result, status=OracleStatus.UNKNOWN, solve_time_s=solve_time_s,
+                           reason="witness and relaxation proof disagree (a bug): " + relax.reason,
+                           upper_bound=relax.upper_bound, extras=extras)
         status, reason = OracleStatus.INFEASIBLE, relax.reason
     else:
         status, reason = result.status, result.reason
-    out = result.with_upper_bound(relax.upper_bound if relax.status != "error" else None, status)
-    return OracleResult(out.status, out.robustness, out.smooth_robustness, out.controls, out.states,
-                        out.solve_time_s + relax.solve_time_s, out.iterations, out.starts, out.solver_status,
-                        reason, out.upper_bound, extras)
+    bound = None if relax.status is OracleStatus.UNKNOWN else relax.upper_bound  # no bound from solver trouble
+    return replace(result, status=status, solve_time_s=solve_time_s, reason=reason, upper_bound=bound,
+                   extras=extras)

@@ -28,7 +28,7 @@ from oracle.result import OracleResult, OracleStatus
 from stl.semantics import evaluate_tree
 from stl.smooth_casadi import SmoothCasadi
 from stl.syntax import (
-    Always, And, Box, Eventually, Formula, Not, Or, Until, max_state_index, region_names, regions_for,
+    Always, And, Box, Eventually, Formula, Not, Or, Until, Visitor, max_state_index, region_names, regions_for,
 )
 from stl.systems import ControlProblem, math_for, rollout
 
@@ -69,28 +69,44 @@ class NLPConfig:
 # ------------------------------------------------------------ structure ----
 
 
+class _Skeleton(Visitor):
+    """Rebuilds a formula with slot markers for its F/G intervals, collecting the bounds."""
+
+    def __init__(self) -> None:
+        self.bounds: list[tuple[int, int]] = []
+
+    def visit_Eventually(self, node: Eventually | Always) -> Formula:
+        slot = SLOT_MARK + len(self.bounds)
+        self.bounds.append((node.a, node.b))
+        return type(node)(slot, slot, self.visit(node.arg))
+
+    visit_Always = visit_Eventually
+
+    def visit_Not(self, node: Not) -> Formula:
+        return Not(self.visit(node.arg))
+
+    def visit_And(self, node: And | Or) -> Formula:
+        return type(node)(self.visit(node.left), self.visit(node.right))
+
+    visit_Or = visit_And
+
+    def visit_Until(self, node: Until) -> Formula:
+        return Until(node.a, node.b, self.visit(node.left), self.visit(node.right))
+
+    def visit_TrueF(self, node: Formula) -> Formula:
+        return node
+
+    visit_FalseF = visit_InRegion = visit_InBox = visit_Compare = visit_TrueF
+
+
 def skeleton(phi: Formula) -> tuple[Formula, list[tuple[int, int]]]:
     """The formula with every F/G interval replaced by slot markers, and the bounds by slot.
 
     Until keeps its literal interval: its rule unrolls over the interval's steps, so it
     belongs to the structure. Region names stay (their boxes are parameters by name).
     """
-    bounds: list[tuple[int, int]] = []
-
-    def rec(node: Formula) -> Formula:
-        if isinstance(node, (Eventually, Always)):
-            slot = SLOT_MARK + len(bounds)
-            bounds.append((node.a, node.b))
-            return type(node)(slot, slot, rec(node.arg))
-        if isinstance(node, Not):
-            return Not(rec(node.arg))
-        if isinstance(node, (And, Or)):
-            return type(node)(rec(node.left), rec(node.right))
-        if isinstance(node, Until):
-            return Until(node.a, node.b, rec(node.left), rec(node.right))
-        return node
-
-    return rec(phi), bounds
+    rebuild = _Skeleton()
+    return rebuild.visit(phi), rebuild.bounds
 
 
 def structure_key(phi: Formula) -> str:
@@ -350,8 +366,3 @@ class NLPOracle:
             reason=reason, extras=extras,
         )
 
-
-def certify_feasible(formula: Formula | str, regions: Mapping[str, Sequence[float]] | None,
-                     problem: ControlProblem = ControlProblem(), config: NLPConfig = NLPConfig()) -> OracleResult:
-    """One-off convenience: a fresh oracle's :meth:`NLPOracle.solve` (no NLP reuse)."""
-    return NLPOracle(config).solve(formula, regions, problem)

@@ -18,7 +18,7 @@ The program maximises the root's robustness; its optimum (plus :data:`BOUND_MARG
 :attr:`RelaxationResult.upper_bound`. When that bound is ``<= 0`` no unicycle trajectory
 has robustness ``> 0``: the specification is infeasible, with this program as the proof.
 
-STL encoding (the exact semantics of CONTRACT.md, written as MILP constraints):
+STL encoding (the exact semantics of README, Formulas, written as MILP constraints):
 
 * every value is either a constant (``+-inf`` from ``true``/``false`` and empty windows,
   folded away exactly: ``max(-inf, a) = a``, ``max(+inf, a) = +inf``, ...) or an affine
@@ -64,10 +64,11 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from stl.semantics import halfspaces
+from oracle.result import OracleStatus
+from stl.semantics import halfspaces, window_steps
 from stl.syntax import (
-    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF,
-    Until, check_depth, regions_for,
+    Always, And, Box, Compare, Eventually, FalseF, Formula, Not, Or, TrueF, Until, Visitor, check_depth,
+    regions_for,
 )
 from stl.systems import ControlProblem, Unicycle
 
@@ -76,22 +77,22 @@ BOUND_MARGIN = 1e-5
 #: Absolute MIP gap asked of HiGHS (the bound used is the dual bound anyway).
 MIP_ABS_GAP = 1e-7
 ENCODINGS = ("monotone", "exact")
-STATUSES = ("infeasible", "feasible", "error")
 
 
 @dataclass(frozen=True)
 class RelaxationResult:
     """Outcome of :func:`relaxation_bound`.
 
-    ``status``: ``'infeasible'`` (proved: no unicycle trajectory has robustness > 0),
-    ``'feasible'`` (the relaxation reaches robustness > 0: *not* a proof of anything), or
-    ``'error'`` (solver trouble or a time limit before the bound fell to 0; see ``reason``).
+    ``status``: ``INFEASIBLE`` (proved: no unicycle trajectory has robustness > 0),
+    ``FEASIBLE`` (the *relaxation* reaches robustness > 0: a witness of the relaxation, not
+    of the unicycle, so not a proof of anything), or ``UNKNOWN`` (solver trouble or a time
+    limit before the bound fell to 0; see ``reason``).
     ``upper_bound``: an upper bound on the robustness any unicycle controller can reach
     (the relaxation's optimum plus :data:`BOUND_MARGIN`; ``+-inf`` when the formula's value
     is a constant), or None when the solver gave none.
     """
 
-    status: str
+    status: OracleStatus
     upper_bound: float | None
     solve_time_s: float
     solver_status: str
@@ -101,7 +102,7 @@ class RelaxationResult:
 
     @property
     def proved_infeasible(self) -> bool:
-        return self.status == "infeasible"
+        return self.status is OracleStatus.INFEASIBLE
 
 
 # ------------------------------------------------------------ model ----
@@ -224,57 +225,79 @@ def _check_formula(phi: Formula, regions: Mapping[str, Sequence[float]] | None) 
     return regs
 
 
+class _Encoder(Visitor):
+    """The robustness of a node at step ``t`` under polarity ``pol``, as a MILP value.
+
+    This restates the operator rules of :func:`stl.semantics.apply_operator` rather than
+    running them as a backend, because the MILP needs another form of them: a value is
+    built only at the steps the root reads (not a whole signal), each with the polarity
+    that decides which side of max/min is written, and until's inner min over
+    ``[t, t1]`` is one running chain shared by every ``t1``. Driving ``apply_operator``
+    would give a signal at every step and a fresh min per ``t1``: more binaries for the
+    same optimum. The windows are the semantics' (:func:`stl.semantics.window_steps`).
+    """
+
+    def __init__(self, model: _Model, regs: Mapping[str, Box], svars: np.ndarray) -> None:
+        self.model, self.regs, self.svars = model, regs, svars
+        self.last = svars.shape[0] - 1
+        self.memo: dict[tuple[Formula, int, int], Value] = {}
+
+    def value(self, node: Formula, t: int, pol: int) -> Value:
+        key = (node, t, pol)
+        if key not in self.memo:
+            self.memo[key] = self.visit(node, t, pol)
+        return self.memo[key]
+
+    def visit_TrueF(self, node: TrueF, t: int, pol: int) -> Value:
+        return math.inf
+
+    def visit_FalseF(self, node: FalseF, t: int, pol: int) -> Value:
+        return -math.inf
+
+    def _predicate(self, node: Formula, t: int, pol: int) -> Value:
+        terms = []
+        for i, sign, off in halfspaces(node, self.regs):
+            e = self.model.expr_of(int(self.svars[t, i]))
+            lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
+            terms.append(_Expr({int(self.svars[t, i]): sign}, off, lo, hi))
+        return self.model.min_of(terms, pol)
+
+    visit_InRegion = visit_InBox = visit_Compare = _predicate
+
+    def visit_Not(self, node: Not, t: int, pol: int) -> Value:
+        return _neg(self.value(node.arg, t, -pol))
+
+    def visit_And(self, node: And, t: int, pol: int) -> Value:
+        return self.model.min_of([self.value(node.left, t, pol), self.value(node.right, t, pol)], pol)
+
+    def visit_Or(self, node: Or, t: int, pol: int) -> Value:
+        return self.model.max_of([self.value(node.left, t, pol), self.value(node.right, t, pol)], pol)
+
+    def visit_Eventually(self, node: Eventually, t: int, pol: int) -> Value:
+        window = window_steps(t, node.a, node.b, self.last)
+        return self.model.max_of([self.value(node.arg, s, pol) for s in window], pol)  # empty -> -inf
+
+    def visit_Always(self, node: Always, t: int, pol: int) -> Value:
+        window = window_steps(t, node.a, node.b, self.last)
+        return self.model.min_of([self.value(node.arg, s, pol) for s in window], pol)  # empty -> +inf
+
+    def visit_Until(self, node: Until, t: int, pol: int) -> Value:
+        terms = []
+        running: Value = math.inf  # min over [t, t1] of left, as a chain
+        for t1 in window_steps(t, 0, node.b, self.last):
+            running = self.model.min_of([running, self.value(node.left, t1, pol)], pol)
+            if t1 >= t + node.a:
+                terms.append(self.model.min_of([self.value(node.right, t1, pol), running], pol))
+        return self.model.max_of(terms, pol)
+
+
 def _encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_hi: np.ndarray,
             encoding: str) -> _Encoded:
     """Variables for the states (bounds given, shape (T+1, 3)) and the formula's robustness."""
     model = _Model(encoding)
-    length = state_lo.shape[0]
-    T = length - 1
     svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(3)]
-                      for t in range(length)], dtype=np.int64)
-    memo: dict[tuple[Formula, int, int], Value] = {}
-
-    def rec(node: Formula, t: int, pol: int) -> Value:
-        key = (node, t, pol)
-        if key in memo:
-            return memo[key]
-        if isinstance(node, TrueF):
-            out: Value = math.inf
-        elif isinstance(node, FalseF):
-            out = -math.inf
-        elif isinstance(node, (InRegion, InBox, Compare)):
-            terms = []
-            for i, sign, off in halfspaces(node, regs):
-                e = model.expr_of(int(svars[t, i]))
-                lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
-                terms.append(_Expr({int(svars[t, i]): sign}, off, lo, hi))
-            out = model.min_of(terms, pol)
-        elif isinstance(node, Not):
-            out = _neg(rec(node.arg, t, -pol))
-        elif isinstance(node, And):
-            out = model.min_of([rec(node.left, t, pol), rec(node.right, t, pol)], pol)
-        elif isinstance(node, Or):
-            out = model.max_of([rec(node.left, t, pol), rec(node.right, t, pol)], pol)
-        elif isinstance(node, Eventually):
-            window = range(t + node.a, min(t + node.b, T) + 1)
-            out = model.max_of([rec(node.arg, s, pol) for s in window], pol)  # empty -> -inf
-        elif isinstance(node, Always):
-            window = range(t + node.a, min(t + node.b, T) + 1)
-            out = model.min_of([rec(node.arg, s, pol) for s in window], pol)  # empty -> +inf
-        elif isinstance(node, Until):
-            terms = []
-            running: Value = math.inf  # min over [t, t1] of left, as a chain
-            for t1 in range(t, min(t + node.b, T) + 1):
-                running = model.min_of([running, rec(node.left, t1, pol)], pol)
-                if t1 >= t + node.a:
-                    terms.append(model.min_of([rec(node.right, t1, pol), running], pol))
-            out = model.max_of(terms, pol)
-        else:
-            raise TypeError(f"no MILP encoding for {type(node).__name__}")
-        memo[key] = out
-        return out
-
-    root = rec(phi, 0, 1)
+                      for t in range(state_lo.shape[0])], dtype=np.int64)
+    root = _Encoder(model, regs, svars).value(phi, 0, 1)
     return _Encoded(model, root, svars)
 
 
@@ -380,9 +403,9 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
                      time_limit_s: float = 60.0, encoding: str = "monotone") -> RelaxationResult:
     """Upper-bound the best robustness a unicycle controller can reach on ``formula``.
 
-    ``'infeasible'`` only with a proof (the relaxation's bound is ``<= 0``). Usage errors
+    ``INFEASIBLE`` only with a proof (the relaxation's bound is ``<= 0``). Usage errors
     (unknown region, horizon > T, a predicate on state components >= 3, a system other
-    than the unicycle) raise ValueError; solver trouble gives status ``'error'``.
+    than the unicycle) raise ValueError; solver trouble gives status ``UNKNOWN``.
     """
     regs = _check_formula(formula, regions)
     problem.check_horizon(formula)
@@ -398,7 +421,7 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
     model = enc.model
     n_bin, n_rows = sum(model.binary), len(model.rows)
     if isinstance(enc.root, float):
-        status = "feasible" if enc.root > 0 else "infeasible"
+        status = OracleStatus.FEASIBLE if enc.root > 0 else OracleStatus.INFEASIBLE
         return RelaxationResult(status, enc.root, 0.0, "constant",
                                 f"the formula's robustness is the constant {enc.root}", n_bin, n_rows)
     _add_dynamics(model, enc.state_vars, system, polygon_sides)
@@ -406,26 +429,26 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
         model.rows.append(({int(enc.state_vars[0, i]): 1.0}, float(v), True))
     cvx_status, bound, elapsed = _solve(model, enc.root, time_limit_s)
     if bound is None:
-        return RelaxationResult("error", None, elapsed, cvx_status,
+        return RelaxationResult(OracleStatus.UNKNOWN, None, elapsed, cvx_status,
                                 f"the solver returned no bound (status {cvx_status})", n_bin, n_rows)
     upper = bound + BOUND_MARGIN
     if upper <= 0 and cvx_status == "optimal_inaccurate":
-        return RelaxationResult("error", upper, elapsed, cvx_status,
+        return RelaxationResult(OracleStatus.UNKNOWN, upper, elapsed, cvx_status,
                                 f"bound {upper:.3g} <= 0 but the solve was inaccurate: no proof", n_bin, n_rows)
     if upper <= 0:  # an optimum, or HiGHS's dual bound after a time limit: both are proofs
-        return RelaxationResult("infeasible", upper, elapsed, cvx_status,
+        return RelaxationResult(OracleStatus.INFEASIBLE, upper, elapsed, cvx_status,
                                 f"no relaxation trajectory has robustness above {upper:.3g}", n_bin, n_rows)
     if cvx_status not in ("optimal", "optimal_inaccurate"):
-        return RelaxationResult("error", upper, elapsed, cvx_status,
+        return RelaxationResult(OracleStatus.UNKNOWN, upper, elapsed, cvx_status,
                                 f"solver stopped ({cvx_status}) with bound {upper:.6g} > 0", n_bin, n_rows)
-    return RelaxationResult("feasible", upper, elapsed, cvx_status,
+    return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, cvx_status,
                             f"the relaxation reaches robustness {bound:.6g} > 0 (not a proof)", n_bin, n_rows)
 
 
 def prove_infeasible(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
                      problem: ControlProblem = ControlProblem(), **kwargs: Any) -> bool:
     """True only when :func:`relaxation_bound` proves no unicycle controller reaches robustness > 0."""
-    return relaxation_bound(formula, regions, problem, **kwargs).status == "infeasible"
+    return relaxation_bound(formula, regions, problem, **kwargs).proved_infeasible
 
 
 def milp_robustness(formula: Formula, states: Any, regions: Mapping[str, Sequence[float]] | None = None,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -56,12 +56,8 @@ class OracleResult:
     def certified(self) -> bool:
         return self.status is OracleStatus.FEASIBLE
 
-    def with_upper_bound(self, bound: float | None, status: OracleStatus | None = None) -> "OracleResult":
-        """A copy with the relaxation's bound (and its verdict, e.g. INFEASIBLE) filled in."""
-        return replace(self, upper_bound=bound, status=self.status if status is None else status)
-
     def to_json(self) -> dict[str, Any]:
-        """The contract's ``study solve`` object plus extras (non-finite numbers become null)."""
+        """The ``study solve --json`` object (README, CLI) plus extras (non-finite numbers become null)."""
         out: dict[str, Any] = {
             "status": self.status.value,
             "robustness": _finite_or_none(self.robustness),

@@ -6,10 +6,11 @@ Every element gets the paper's Table I vector of 14 numbers::
     8, 9   interval [tau, tau'] / time_scale
     10..13 box [a, b, c, d] (x0, x1, y0, y1) / space_scale   for  x_t in [a,b] x [c,d]
 
-Scaling (:class:`EncodingConfig`): times are divided by T = 16 and coordinates by the
-workspace size 5, so every entry lies in [0, 1] for the paper's specifications; use
-scales of 1.0 for the raw numbers of Table I. Predicates other than boxes (``x[i] > c``,
-``true``, ``false``) are outside the paper's vocabulary and raise ValueError.
+Scaling (:class:`EncodingConfig`): times are divided by T = 16 (``stl.systems.HORIZON``)
+and coordinates by the workspace size 5, so every entry lies in [0, 1] for the paper's
+specifications; use scales of 1.0 for the raw numbers of Table I. Predicates other than
+boxes (``x[i] > c``, ``true``, ``false``) are outside the paper's vocabulary and raise
+ValueError.
 
 Three views, each batched into a frozen dataclass of numpy arrays:
 
@@ -34,9 +35,9 @@ from typing import Mapping, Sequence, Union
 import numpy as np
 
 from stl.syntax import (
-    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF,
-    Until, check_regions,
+    Box, Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, bare_operand, check_regions, node_info,
 )
+from stl.systems import HORIZON
 from stl.templates import Specification
 
 VECTOR_DIM = 14
@@ -63,7 +64,7 @@ RegionsArg = Union[Mapping[str, Sequence[float]], Sequence[Mapping[str, Sequence
 class EncodingConfig:
     """Scaling of the Table I vectors."""
 
-    time_scale: float = 16.0
+    time_scale: float = float(HORIZON)
     """Interval bounds are divided by this (the horizon T)."""
     space_scale: float = 5.0
     """Box coordinates are divided by this (the workspace side)."""
@@ -192,31 +193,44 @@ def _resolve(items: Item | Sequence[Item], regions: RegionsArg) -> list[tuple[Fo
     return out  # every walk below is iterative, so any depth is fine
 
 
-def _box(phi: Formula, regions: Mapping[str, Box]) -> Box:
-    if isinstance(phi, InRegion):
+class _BoxOf(Visitor):
+    """A predicate's Table I box."""
+
+    def visit_InRegion(self, phi: InRegion, regions: Mapping[str, Box]) -> Box:
         box = regions.get(phi.name)
         if box is None:
             raise ValueError(f"region {phi.name!r} is not in the regions map (known: {sorted(regions)})")
         return box
-    if isinstance(phi, InBox):
+
+    def visit_InBox(self, phi: InBox, regions: Mapping[str, Box]) -> Box:
         return phi.box
-    if isinstance(phi, (Compare, TrueF, FalseF)):
+
+    def visit_Compare(self, phi: Compare | TrueF | FalseF, regions: Mapping[str, Box]) -> Box:
         raise ValueError(f"predicate {phi} is outside the paper's vocabulary (Table I): only boxes "
                          f"in(NAME) and in(x0, x1, y0, y1) can be encoded")
-    raise TypeError(f"not an STL formula node: {type(phi).__name__}")
+
+    visit_TrueF = visit_FalseF = visit_Compare
 
 
-_UNARY = {Not: TOK_NOT, Eventually: TOK_F, Always: TOK_G}
-_BINARY = {And: TOK_AND, Or: TOK_OR, Until: TOK_U}
+_BOX_OF = _BoxOf()
+#: Table I's operator columns, by the operator's symbol (:attr:`stl.syntax.NodeInfo.symbol`).
+_TOKEN_OF_SYMBOL = {text: code for code, text in enumerate(TOKEN_TEXT) if code < TOK_LPAREN}
+#: Relations from an operator to its operands, by kind; every other operator's are REL_PLAIN.
+_OPERAND_RELATIONS = {"U": (REL_UNTIL_LEFT, REL_UNTIL_RIGHT)}
 _ZERO2 = (0.0, 0.0)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 
 
-def _operand(phi: Formula, unary: bool) -> list:
-    """The printer's bracket rule: atoms bare; a unary operand also bare when unary."""
-    if isinstance(phi, (InRegion, InBox, TrueF, FalseF)) or (unary and isinstance(phi, (Not, Eventually, Always))):
-        return [phi]
-    return [TOK_LPAREN, phi, TOK_RPAREN]
+def _operator_token(phi: Formula) -> int:
+    symbol = node_info(phi).symbol
+    if symbol not in _TOKEN_OF_SYMBOL:
+        raise TypeError(f"no Table I token for {type(phi).__name__} nodes (symbol {symbol!r})")
+    return _TOKEN_OF_SYMBOL[symbol]
+
+
+def _operand(phi: Formula, parent: Formula) -> list:
+    """The printer's bracket rule (:func:`stl.syntax.bare_operand`) as tokens."""
+    return [phi] if bare_operand(phi, parent) else [TOK_LPAREN, phi, TOK_RPAREN]
 
 
 def _tokens(phi: Formula) -> list[tuple[int, object]]:
@@ -231,20 +245,16 @@ def _tokens(phi: Formula) -> list[tuple[int, object]]:
         if isinstance(x, tuple):
             out.append((TOK_INTERVAL, x))
             continue
-        t = type(x)
-        if t in _UNARY:
-            seq = [_UNARY[t]]
-            if t is not Not:
-                seq.append((x.a, x.b))
-            seq += _operand(x.arg, True)
-        elif t in _BINARY:
-            seq = _operand(x.left, False) + [_BINARY[t]]
-            if t is Until:
-                seq.append((x.a, x.b))
-            seq += _operand(x.right, False)
-        else:
+        info = node_info(x)
+        if info.arity == 0:
             out.append((TOK_PREDICATE, x))
             continue
+        head = [_operator_token(x)] + ([(x.a, x.b)] if info.temporal else [])
+        if info.arity == 1:
+            seq = head + _operand(x.children[0], x)
+        else:
+            left, right = x.children
+            seq = _operand(left, x) + head + _operand(right, x)
         stack.extend(reversed(seq))
     return out
 
@@ -317,7 +327,7 @@ def encode_sequences(items: Item | Sequence[Item], regions: RegionsArg = None,
             elif code == TOK_PREDICATE:
                 onehot.append(-1)
                 iv.append(_ZERO2)
-                box.append(_box(payload, regs))  # type: ignore[arg-type]
+                box.append(_BOX_OF.visit(payload, regs))
             else:
                 onehot.append(code)
                 iv.append(_ZERO2)
@@ -359,13 +369,11 @@ def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool)
                 child.append(idx)
                 parent.append(par)
                 rel.append(r)
-            t = type(node)
-            if t in _UNARY or t in _BINARY:
-                code = _UNARY.get(t, _BINARY.get(t))
-                kinds.append(code)  # type: ignore[arg-type]
+            info = node_info(node)
+            if info.arity:
+                kinds.append(_operator_token(node))
                 box.append(_ZERO4)
-                temporal = t is not Not and t is not And and t is not Or
-                if temporal and interval_nodes:
+                if info.temporal and interval_nodes:
                     iv.append(_ZERO2)
                     child.append(idx + 1)
                     parent.append(idx)
@@ -374,15 +382,12 @@ def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool)
                     iv.append((node.a, node.b))  # type: ignore[attr-defined]
                     box.append(_ZERO4)
                 else:
-                    iv.append((node.a, node.b) if temporal else _ZERO2)  # type: ignore[attr-defined]
-                if t is Until:
-                    stack.append((node.right, idx, REL_UNTIL_RIGHT))  # type: ignore[attr-defined]
-                    stack.append((node.left, idx, REL_UNTIL_LEFT))  # type: ignore[attr-defined]
-                else:
-                    for c in reversed(node.children):
-                        stack.append((c, idx, REL_PLAIN))
+                    iv.append((node.a, node.b) if info.temporal else _ZERO2)  # type: ignore[attr-defined]
+                rels = _OPERAND_RELATIONS.get(info.kind, (REL_PLAIN,) * info.arity)
+                for c, r in reversed(list(zip(node.children, rels))):
+                    stack.append((c, idx, r))
             else:
-                box.append(_box(node, regs))
+                box.append(_BOX_OF.visit(node, regs))
                 kinds.append(NODE_PREDICATE)
                 iv.append(_ZERO2)
         sizes[b] = len(kinds) - start

@@ -6,7 +6,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree
+from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree, window_steps
 from stl.syntax import Formula, check_regions, max_state_index, regions_for
 
 
@@ -38,7 +38,7 @@ class ExactNumpy:
             # shared bounds: fold the shifted signals in place (no (rows, L, L) temporary)
             out = np.full(x.shape, fill)
             reduce = np.maximum if mode == "max" else np.minimum
-            for k in range(int(a), min(int(b), length - 1) + 1):
+            for k in window_steps(0, int(a), int(b), length - 1):
                 view = out[..., : length - k]
                 reduce(view, x[..., k:], out=view)
             return out

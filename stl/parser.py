@@ -1,4 +1,4 @@
-"""Parser for the contract's formula syntax (hand-written recursive descent).
+"""Parser for the formula syntax of README, Formulas (hand-written recursive descent).
 
 Prefix operators are collected in a loop and bracket nesting is capped at
 ``MAX_DEPTH``, so arbitrarily deep input gives a ParseError, never a RecursionError.
@@ -242,7 +242,7 @@ class _Parser:
 
 
 def parse(text: str) -> Formula:
-    """Parse formula text (see CONTRACT.md for the grammar). Raises ParseError."""
+    """Parse formula text (the grammar: README, Formulas). Raises ParseError."""
     if not isinstance(text, str):
         raise ParseError(f"formula must be text, got {type(text).__name__}", 0, "")
     return _Parser(text).parse()

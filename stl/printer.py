@@ -1,10 +1,13 @@
-"""Canonical text of a formula: parses back to an equal formula."""
+"""Canonical text of a formula: parses back to an equal formula.
+
+Operators are written from their :class:`stl.syntax.NodeInfo` (prefix for arity 1, infix
+for arity 2, the interval right after the symbol, brackets by :func:`stl.syntax.bare_operand`);
+atoms each have their own case.
+"""
 
 from __future__ import annotations
 
-from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
-)
+from stl.syntax import Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, bare_operand, node_info
 
 
 def format_number(v: float) -> str:
@@ -12,50 +15,41 @@ def format_number(v: float) -> str:
     return repr(float(v))
 
 
-def _atom(phi: Formula) -> str | None:
-    if isinstance(phi, TrueF):
+class _AtomText(Visitor):
+    def visit_TrueF(self, phi: TrueF) -> str:
         return "true"
-    if isinstance(phi, FalseF):
+
+    def visit_FalseF(self, phi: FalseF) -> str:
         return "false"
-    if isinstance(phi, InRegion):
+
+    def visit_InRegion(self, phi: InRegion) -> str:
         return f"in({phi.name})"
-    if isinstance(phi, InBox):
+
+    def visit_InBox(self, phi: InBox) -> str:
         return "in(" + ", ".join(format_number(v) for v in phi.box) + ")"
-    if isinstance(phi, Compare):
+
+    def visit_Compare(self, phi: Compare) -> str:
         return f"x[{phi.index}] {phi.op} {format_number(phi.value)}"
-    return None
 
 
-def _bare(phi: Formula) -> bool:
-    """Atoms that never need brackets (comparisons get them, for readability)."""
-    return isinstance(phi, (TrueF, FalseF, InRegion, InBox))
+_ATOM_TEXT = _AtomText()
 
 
-def _unary_operand(phi: Formula) -> str:
-    if _bare(phi) or isinstance(phi, (Not, Eventually, Always)):
-        return to_text(phi)
-    return f"({to_text(phi)})"
-
-
-def _binary_operand(phi: Formula) -> str:
-    return to_text(phi) if _bare(phi) else f"({to_text(phi)})"
+def _operand(child: Formula, parent: Formula) -> str:
+    text = to_text(child)
+    return text if bare_operand(child, parent) else f"({text})"
 
 
 def to_text(phi: Formula) -> str:
     """Canonical text: operands of binary operators are bracketed unless they are atoms."""
-    atom = _atom(phi)
-    if atom is not None:
-        return atom
-    if isinstance(phi, Not):
-        return "!" + _unary_operand(phi.arg)
-    if isinstance(phi, Eventually):
-        return f"F[{phi.a},{phi.b}] " + _unary_operand(phi.arg)
-    if isinstance(phi, Always):
-        return f"G[{phi.a},{phi.b}] " + _unary_operand(phi.arg)
-    if isinstance(phi, And):
-        return f"{_binary_operand(phi.left)} & {_binary_operand(phi.right)}"
-    if isinstance(phi, Or):
-        return f"{_binary_operand(phi.left)} | {_binary_operand(phi.right)}"
-    if isinstance(phi, Until):
-        return f"{_binary_operand(phi.left)} U[{phi.a},{phi.b}] {_binary_operand(phi.right)}"
-    raise TypeError(f"not an STL formula node: {type(phi).__name__}")
+    info = node_info(phi)
+    if info.arity == 0:
+        return _ATOM_TEXT.visit(phi)
+    interval = f"[{phi.a},{phi.b}]" if info.temporal else ""  # type: ignore[attr-defined]
+    if info.arity == 1:
+        (arg,) = phi.children
+        return f"{info.symbol}{interval}{' ' if interval else ''}{_operand(arg, phi)}"
+    if info.arity == 2:
+        left, right = phi.children
+        return f"{_operand(left, phi)} {info.symbol}{interval} {_operand(right, phi)}"
+    raise TypeError(f"no text form for {type(phi).__name__} (arity {info.arity})")

@@ -3,7 +3,9 @@
 A backend is an :class:`Ops` instance: exact numpy (:mod:`stl.exact`), smooth
 torch (:mod:`stl.smooth_torch`) and smooth CasADi (:mod:`stl.smooth_casadi`).
 The operator rules below (:func:`apply_operator`, :func:`predicate_signal`) are
-the only place that says what each STL operator means; two drivers apply them:
+the only place that says what each STL operator means to a backend (the MILP
+relaxation in :mod:`oracle.relaxation` writes them as constraints, step by step, with
+the same :func:`window_steps`; it says there why); two drivers apply them:
 
 * :func:`evaluate_tree` walks one formula recursively; a *signal* is whatever the
   backend uses for "robustness at every time step" (numpy/torch ``(B, L)`` for B
@@ -12,8 +14,9 @@ the only place that says what each STL operator means; two drivers apply them:
   at once, level by level: nodes of the same kind at the same height are stacked
   as the rows of one ``(R, L)`` array, with per-row interval bounds.
 
-``L = T + 1`` is the number of time steps. All windows are cut at ``T``; an empty
-window gives ``ops.neg_inf`` for F and U and ``ops.pos_inf`` for G.
+``L = T + 1`` is the number of time steps. All windows are cut at ``T``
+(:func:`window_steps`); an empty window gives ``ops.neg_inf`` for F and U and
+``ops.pos_inf`` for G.
 """
 
 from __future__ import annotations
@@ -23,10 +26,7 @@ from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from stl.syntax import (
-    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF,
-    Until, check_depth,
-)
+from stl.syntax import Box, Compare, Formula, InBox, InRegion, Visitor, check_depth, node_info
 
 Signal = Any  # backend array, rows x L
 
@@ -42,7 +42,7 @@ class Ops(Protocol):
     def max2(self, x: Signal, y: Signal) -> Signal: ...
     def min2(self, x: Signal, y: Signal) -> Signal: ...
     def window(self, x: Signal, a: Any, b: Any, mode: str) -> Signal:
-        """``y[t] = max|min over s in [t+a, t+b] cut at T of x[s]``; empty -> neg_inf|pos_inf."""
+        """``y[t] = max|min of x[s]`` over :func:`window_steps`; empty -> neg_inf|pos_inf."""
     def keep_rows(self, x: Signal, keep: Any, fill: float) -> Signal:
         """Rows where ``keep`` is false become ``fill`` (``keep`` bool or per-row bools)."""
 
@@ -54,45 +54,45 @@ KINDS = ("true", "false", "box", "cmp", "not", "and", "or", "F", "G", "U")
 
 
 def kind_of(node: Formula) -> str:
-    if isinstance(node, TrueF):
-        return "true"
-    if isinstance(node, FalseF):
-        return "false"
-    if isinstance(node, (InBox, InRegion)):
-        return "box"
-    if isinstance(node, Compare):
-        return "cmp"
-    if isinstance(node, Not):
-        return "not"
-    if isinstance(node, And):
-        return "and"
-    if isinstance(node, Or):
-        return "or"
-    if isinstance(node, Eventually):
-        return "F"
-    if isinstance(node, Always):
-        return "G"
-    if isinstance(node, Until):
-        return "U"
-    raise TypeError(f"not an STL formula node: {type(node).__name__}")
+    """The rule a node follows, from its class's :class:`stl.syntax.NodeInfo`."""
+    kind = node_info(node).kind
+    if kind not in KINDS:
+        raise TypeError(f"no semantic rule for {type(node).__name__} nodes (kind {kind!r})")
+    return kind
+
+
+def window_steps(t: int, a: int, b: int, last: int) -> range:
+    """The window of ``F``/``G``/``U`` at step ``t``: ``s in [t + a, t + b]`` cut at ``last`` (= T)."""
+    return range(t + a, min(t + b, last) + 1)
+
+
+class _Halfspaces(Visitor):
+    def visit_InRegion(self, node: InRegion, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
+        if node.name not in regions:
+            known = ", ".join(sorted(regions)) or "none given"
+            raise ValueError(f"unknown region {node.name!r} (regions: {known})")
+        return self._box(regions[node.name])
+
+    def visit_InBox(self, node: InBox, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
+        return self._box(node.box)
+
+    def visit_Compare(self, node: Compare, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
+        if node.op in (">", ">="):
+            return [(node.index, 1.0, -node.value)]
+        return [(node.index, -1.0, node.value)]
+
+    @staticmethod
+    def _box(box: Box) -> list[tuple[int, float, float]]:
+        x0, x1, y0, y1 = box
+        return [(0, 1.0, -x0), (0, -1.0, x1), (1, 1.0, -y0), (1, -1.0, y1)]
+
+
+_HALFSPACES = _Halfspaces()
 
 
 def halfspaces(node: Formula, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
     """A predicate as affine terms ``sign * x[index] + offset``; its value is their min."""
-    if isinstance(node, InRegion):
-        if node.name not in regions:
-            known = ", ".join(sorted(regions)) or "none given"
-            raise ValueError(f"unknown region {node.name!r} (regions: {known})")
-        x0, x1, y0, y1 = regions[node.name]
-    elif isinstance(node, InBox):
-        x0, x1, y0, y1 = node.box
-    elif isinstance(node, Compare):
-        if node.op in (">", ">="):
-            return [(node.index, 1.0, -node.value)]
-        return [(node.index, -1.0, node.value)]
-    else:
-        raise TypeError(f"not a predicate: {type(node).__name__}")
-    return [(0, 1.0, -x0), (0, -1.0, x1), (1, 1.0, -y0), (1, -1.0, y1)]
+    return _HALFSPACES.visit(node, regions)
 
 
 def predicate_signal(terms: Sequence[Signal], ops: Ops) -> Signal:
@@ -130,8 +130,8 @@ def apply_operator(kind: str, kids: Sequence[Signal], a: Any, b: Any, ops: Ops, 
 
 
 def _interval(node: Formula) -> tuple[int, int]:
-    if isinstance(node, (Eventually, Always, Until)):
-        return node.a, node.b
+    if node_info(node).temporal:
+        return node.a, node.b  # type: ignore[attr-defined]
     return 0, 0
 
 
@@ -241,7 +241,7 @@ def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box
         for f, my, _, _ in entries:
             global_id[(f, my)] = next_id
             next_id += 1
-        arity = 2 if kind in ("and", "or", "U") else (1 if kind in ("not", "F", "G") else 0)
+        arity = node_info(entries[0][2]).arity  # one kind, one arity
         children = np.array([[global_id[(f, k)] for k in kids] for f, _, _, kids in entries], dtype=np.int64).reshape(len(entries), arity)
         ab = np.array([_interval(node) for _, _, node, _ in entries], dtype=np.int64).reshape(len(entries), 2)
         traj = np.array([f for f, _, _, _ in entries], dtype=np.int64)
@@ -291,3 +291,32 @@ def evaluate_plan(plan: Plan, states: Any, ops: PlanBackend) -> Signal:
         table = ops.cat([table, out]) if table is not None else out
     assert table is not None
     return ops.take(table, ops.index(plan.roots, states))
+
+
+def repeat_plan(plan: Plan, k: int) -> Plan:
+    """The plan evaluating each formula on ``k`` trajectories: formula j on rows j*k .. j*k + k-1.
+
+    For m formulas, states (m * k, L, n) -> (m * k, L); the same as compiling every formula
+    ``k`` times in a row, without compiling again.
+    """
+    if not isinstance(k, int) or k < 1:
+        raise ValueError(f"repeat count must be a positive integer, got {k!r}")
+    if k == 1:
+        return plan
+    r = np.arange(k, dtype=np.int64)
+    starts = np.array([g.start for g in plan.groups] + [1 << 62], dtype=np.int64)
+
+    def new_id(ids: np.ndarray) -> np.ndarray:
+        """Old node ids (...) -> new ids (..., k): group start * k + offset in group * k + replica."""
+        gi = np.searchsorted(starts, ids, side="right") - 1
+        return (starts[gi] * k + (ids - starts[gi]) * k)[..., None] + r
+
+    groups = []
+    for g in plan.groups:
+        rep = lambda a: np.repeat(a, k, axis=0)  # noqa: E731 - rows (row, replica), replica fastest
+        children = new_id(g.children).transpose(0, 2, 1).reshape(-1, g.children.shape[1]) if g.children.size \
+            else np.zeros((g.rows * k, g.children.shape[1]), dtype=np.int64)
+        groups.append(Group(g.kind, g.start * k, children, rep(g.a), rep(g.b),
+                            (g.traj[:, None] * k + r).reshape(-1), rep(g.hs_index), rep(g.hs_sign),
+                            rep(g.hs_offset)))
+    return Plan(tuple(groups), new_id(plan.roots).reshape(-1), plan.max_index)

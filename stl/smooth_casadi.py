@@ -12,7 +12,7 @@ import casadi as ca
 import numpy as np
 
 from stl.exact import check_step
-from stl.semantics import evaluate_tree
+from stl.semantics import evaluate_tree, window_steps
 from stl.smooth_torch import BIG
 from stl.syntax import Formula, max_state_index, regions_for
 
@@ -68,8 +68,8 @@ class SmoothCasadi:
             return self._symbolic_window(x, a, b, sign, fill)
         cols = []
         for t in range(last + 1):
-            lo, hi = t + int(a), min(t + int(b), last)
-            cols.append(ca.DM(fill) if lo > last else self._lse(x[0, lo : hi + 1], sign))
+            steps = window_steps(t, int(a), int(b), last)
+            cols.append(self._lse(x[0, steps.start : steps.stop], sign) if steps else ca.DM(fill))
         return ca.horzcat(*cols)
 
     def _symbolic_window(self, x: Any, a: Any, b: Any, sign: float, fill: float) -> Any:

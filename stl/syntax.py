@@ -2,6 +2,12 @@
 
 Semantics live in :mod:`stl.semantics`; this module only knows how a formula is
 built, printed and measured (``horizon``, ``depth``).
+
+What the code elsewhere needs to know about an operator is said once, here: each node
+class carries a :class:`NodeInfo` (``info``: arity, symbol, bracket rule, temporal or
+not, the semantics' kind), and code with a case per node class subclasses
+:class:`Visitor`, which raises for a class it has no case for. A new node class
+therefore fails loudly in every place not yet taught about it.
 """
 
 from __future__ import annotations
@@ -10,7 +16,7 @@ import json
 import math
 import numbers
 from dataclasses import dataclass
-from typing import Any, Iterator, Mapping, Sequence, Union
+from typing import Any, ClassVar, Iterator, Mapping, Sequence, Union
 
 #: Deepest nesting any entry point accepts; keeps every recursive walk far from
 #: Python's recursion limit (the parser reports deeper input as a ParseError).
@@ -50,12 +56,86 @@ class Formula:
     # sure no formula deeper than MAX_DEPTH is ever built by our own code paths.
 
 
+# ------------------------------------------------------------ metadata ----
+
+#: How tightly a node's text binds, for the bracket rule (:func:`bare_operand`):
+#: ``TIGHT`` is never bracketed as an operand, ``PREFIX`` only as an operand of an
+#: infix operator, ``LOOSE`` always.
+LOOSE, PREFIX, TIGHT = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class NodeInfo:
+    """What the printer, the semantics and the encoders read about a node class.
+
+    ``kind``: the name of its rule in :data:`stl.semantics.KINDS`; ``arity``: its number of
+    operands (0 for atoms), in the order of ``children``; ``symbol``: the operator's text
+    (None for atoms, which print themselves); ``temporal``: it has an interval ``a``, ``b``
+    (printed right after the symbol); ``binding``: ``TIGHT``, ``PREFIX`` or ``LOOSE``.
+    An operator of arity 1 is written prefix, one of arity 2 infix.
+    """
+
+    kind: str
+    arity: int
+    symbol: str | None = None
+    temporal: bool = False
+    binding: int = LOOSE
+
+
+def node_info(node: Formula) -> NodeInfo:
+    """The metadata of ``node``'s own class (not inherited: a subclass is a new node class)."""
+    cls = type(node)
+    info = _INFO.get(cls)
+    if info is None:
+        info = cls.__dict__.get("info")
+        if not isinstance(info, NodeInfo):
+            raise TypeError(f"not an STL formula node: {cls.__name__} "
+                            f"(a node class declares its NodeInfo as `info`)")
+        _INFO[cls] = info
+    return info
+
+
+_INFO: dict[type, NodeInfo] = {}  # node_info's lookups, by class (encoders call it per node)
+
+
+def bare_operand(child: Formula, parent: Formula) -> bool:
+    """The bracket rule: ``child`` is written without brackets as an operand of ``parent``.
+
+    A prefix operator (arity 1) takes ``TIGHT`` and ``PREFIX`` operands bare, an infix
+    operator only ``TIGHT`` ones.
+    """
+    need = PREFIX if node_info(parent).arity == 1 else TIGHT
+    return node_info(child).binding >= need
+
+
+class Visitor:
+    """One case per node class: ``visit(node, *args)`` calls ``visit_<ClassName>(node, *args)``.
+
+    There is no default case: a node class without a method raises TypeError (rtamt's
+    visitor returns a child's value instead, so a missing case gives a wrong number).
+    Dispatch is on the name of the node's own class (a subclass of a node class has no
+    case until it gets one); a visitor shares one case between classes by aliasing it,
+    ``visit_InBox = visit_InRegion``.
+    """
+
+    def visit(self, node: Formula, *args: Any) -> Any:
+        method = getattr(self, "visit_" + type(node).__name__, None)
+        if method is None:
+            if not isinstance(node, Formula):
+                raise TypeError(f"not an STL formula node: {type(node).__name__}")
+            raise TypeError(f"no case for {type(node).__name__} nodes in "
+                            f"{type(self).__module__}.{type(self).__qualname__}")
+        return method(node, *args)
+
+
 # ---------------------------------------------------------------- atoms ----
 
 
 @dataclass(frozen=True, slots=True)
 class TrueF(Formula):
     """The constant ``true`` (robustness +inf)."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("true", 0, binding=TIGHT)
 
     @property
     def horizon(self) -> int:
@@ -66,6 +146,8 @@ class TrueF(Formula):
 class FalseF(Formula):
     """The constant ``false`` (robustness -inf)."""
 
+    info: ClassVar[NodeInfo] = NodeInfo("false", 0, binding=TIGHT)
+
     @property
     def horizon(self) -> int:
         return 0
@@ -74,6 +156,8 @@ class FalseF(Formula):
 @dataclass(frozen=True, slots=True)
 class InRegion(Formula):
     """``in(NAME)``: the position (state 0, 1) lies in the named box."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("box", 0, binding=TIGHT)
 
     name: str
 
@@ -85,6 +169,8 @@ class InRegion(Formula):
 @dataclass(frozen=True, slots=True)
 class InBox(Formula):
     """``in(x0, x1, y0, y1)``: the position lies in this literal box."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("box", 0, binding=TIGHT)
 
     x0: float
     x1: float
@@ -110,6 +196,8 @@ COMPARISONS = (">", ">=", "<", "<=")
 class Compare(Formula):
     """``x[index] op value``; ``>``/``>=`` give ``x_i - c``, ``<``/``<=`` give ``c - x_i``."""
 
+    info: ClassVar[NodeInfo] = NodeInfo("cmp", 0)  # bracketed as an operand, for readability
+
     index: int
     op: str
     value: float
@@ -128,13 +216,16 @@ class Compare(Formula):
 
 
 Predicate = Union[InRegion, InBox, Compare]
-ATOMS = (TrueF, FalseF, InRegion, InBox, Compare)
 
 # ------------------------------------------------------------ operators ----
 
 
 @dataclass(frozen=True, slots=True)
 class Not(Formula):
+    """``!arg``: the negation."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("not", 1, "!", binding=PREFIX)
+
     arg: Formula
 
     @property
@@ -148,6 +239,10 @@ class Not(Formula):
 
 @dataclass(frozen=True, slots=True)
 class And(Formula):
+    """``left & right``: min."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("and", 2, "&")
+
     left: Formula
     right: Formula
 
@@ -162,6 +257,10 @@ class And(Formula):
 
 @dataclass(frozen=True, slots=True)
 class Or(Formula):
+    """``left | right``: max."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("or", 2, "|")
+
     left: Formula
     right: Formula
 
@@ -185,6 +284,8 @@ def _check_interval(a: int, b: int) -> None:
 class Eventually(Formula):
     """``F[a,b] arg``: max over t+a..t+b."""
 
+    info: ClassVar[NodeInfo] = NodeInfo("F", 1, "F", temporal=True, binding=PREFIX)
+
     a: int
     b: int
     arg: Formula
@@ -204,6 +305,8 @@ class Eventually(Formula):
 @dataclass(frozen=True, slots=True)
 class Always(Formula):
     """``G[a,b] arg``: min over t+a..t+b."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("G", 1, "G", temporal=True, binding=PREFIX)
 
     a: int
     b: int
@@ -228,6 +331,8 @@ class Until(Formula):
     The left operand must hold at t1 too (the paper's and stlcg's inclusive until).
     """
 
+    info: ClassVar[NodeInfo] = NodeInfo("U", 2, "U", temporal=True)
+
     a: int
     b: int
     left: Formula
@@ -245,7 +350,10 @@ class Until(Formula):
         return self.b + max(self.left.horizon, self.right.horizon)
 
 
-TEMPORAL = (Eventually, Always, Until)
+#: Every node class, atoms first; each declares its :class:`NodeInfo`.
+NODE_CLASSES = (TrueF, FalseF, InRegion, InBox, Compare, Not, And, Or, Eventually, Always, Until)
+ATOMS = tuple(c for c in NODE_CLASSES if c.info.arity == 0)
+TEMPORAL = tuple(c for c in NODE_CLASSES if c.info.temporal)
 
 
 # ------------------------------------------------------------- helpers ----

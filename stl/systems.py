@@ -16,6 +16,9 @@ import numpy as np
 
 from stl.syntax import Formula
 
+#: The paper's horizon T: 16 controls, 17 states. The one source of T = 16.
+HORIZON = 16
+
 # ------------------------------------------------------------- math ----
 
 
@@ -161,7 +164,7 @@ class ControlProblem:
     """The paper's synthesis problem: a system, a horizon T (T controls, T+1 states)."""
 
     system: System = field(default_factory=Unicycle)
-    T: int = 16
+    T: int = HORIZON
     workspace: tuple[float, float, float, float] = (0.0, 5.0, 0.0, 5.0)
 
     def check_horizon(self, phi: Formula) -> None:

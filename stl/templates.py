@@ -39,12 +39,10 @@ from typing import Iterable, Mapping, Sequence, Union
 import numpy as np
 
 from stl.syntax import (
-    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF,
-    Until, check_depth, region_names,
+    Always, And, Box, Compare, Eventually, FalseF, Formula, InRegion, Not, Or, TrueF, Until, Visitor,
+    check_depth, node_info, region_names,
 )
-
-#: The paper's horizon (16 controls, 17 states).
-DEFAULT_HORIZON = 16
+from stl.systems import HORIZON
 
 LEAF_KINDS = ("F", "G", "FG")
 #: ``(op1, op2)`` pairs of the three-leaf templates, in the order we enumerate them.
@@ -124,7 +122,7 @@ class Variant:
         return _variant_key(self)
 
     def instantiate(self, bounds: Sequence[LeafBound], names: Sequence[str] | None = None,
-                    horizon: int = DEFAULT_HORIZON) -> Formula:
+                    horizon: int = HORIZON) -> Formula:
         """The formula with these leaf bounds (``(tau, tau')`` for F/G, ``tau`` for FG).
 
         ``names`` defaults to A, B, C; ``horizon`` is the T of ``F[0,T-tau] G[0,tau]``.
@@ -197,26 +195,36 @@ def variant_by_id(variant_id: str) -> Variant:
 # ------------------------------------------------------------ type keys ----
 
 
-def _key(phi: Formula) -> str:
-    if isinstance(phi, (InRegion, InBox)):
+class _TypeKey(Visitor):
+    def visit_InRegion(self, phi: Formula) -> str:
         return "in"
-    if isinstance(phi, TrueF):
+
+    visit_InBox = visit_InRegion
+
+    def visit_TrueF(self, phi: TrueF) -> str:
         return "true"
-    if isinstance(phi, FalseF):
+
+    def visit_FalseF(self, phi: FalseF) -> str:
         return "false"
-    if isinstance(phi, Compare):
+
+    def visit_Compare(self, phi: Compare) -> str:
         return f"x[{phi.index}]{phi.op}"
-    if isinstance(phi, Not):
-        return f"!({_key(phi.arg)})"
-    if isinstance(phi, Eventually):
+
+    def visit_Not(self, phi: Not) -> str:
+        return f"!({self.visit(phi.arg)})"
+
+    def visit_Eventually(self, phi: Eventually) -> str:
         if isinstance(phi.arg, Always):  # the paper's "FG" leaf (stay tau steps within [0, T])
-            return f"FG({_key(phi.arg.arg)})"
-        return f"F({_key(phi.arg)})"
-    if isinstance(phi, Always):
-        return f"G({_key(phi.arg)})"
-    if isinstance(phi, Until):
-        return f"U({_key(phi.left)},{_key(phi.right)})"
-    if isinstance(phi, (And, Or)):
+            return f"FG({self.visit(phi.arg.arg)})"
+        return f"F({self.visit(phi.arg)})"
+
+    def visit_Always(self, phi: Always) -> str:
+        return f"G({self.visit(phi.arg)})"
+
+    def visit_Until(self, phi: Until) -> str:
+        return f"U({self.visit(phi.left)},{self.visit(phi.right)})"
+
+    def visit_And(self, phi: And | Or) -> str:
         op = type(phi)
         parts: list[str] = []
         stack: list[Formula] = [phi]
@@ -225,10 +233,13 @@ def _key(phi: Formula) -> str:
             if type(node) is op:
                 stack.extend((node.right, node.left))  # type: ignore[attr-defined]
             else:
-                parts.append(_key(node))
-        sym = "&" if op is And else "|"
-        return f"{sym}({','.join(sorted(parts))})"  # sorted: commutativity
-    raise TypeError(f"not an STL formula node: {type(phi).__name__}")
+                parts.append(self.visit(node))
+        return f"{node_info(phi).symbol}({','.join(sorted(parts))})"  # sorted: commutativity
+
+    visit_Or = visit_And
+
+
+_TYPE_KEY = _TypeKey()
 
 
 def type_key(phi: Formula) -> str:
@@ -240,7 +251,7 @@ def type_key(phi: Formula) -> str:
     ``&(F(in),|(F(in),G(in)))``. Recursion is bounded by ``MAX_DEPTH``.
     """
     check_depth(phi)
-    return _key(phi)
+    return _TYPE_KEY.visit(phi)
 
 
 @lru_cache(maxsize=None)
@@ -421,7 +432,7 @@ PAPER_TABLE_VI: dict[str, dict[str, tuple[float, float]]] = {
 class SamplerConfig:
     """How bounds and regions are drawn (defaults: the paper's experiment)."""
 
-    horizon: int = DEFAULT_HORIZON
+    horizon: int = HORIZON
     """T: F/G leaves draw integers 0 <= tau < tau' <= T; FG leaves F[0,T-tau] G[0,tau]."""
     fg_tau_min: int = 1
     """Smallest tau of an FG leaf."""
@@ -465,7 +476,7 @@ class Specification:
 
     @property
     def text(self) -> str:
-        """Canonical contract text of the formula."""
+        """Canonical text of the formula (README, Formulas)."""
         return str(self.formula)
 
     def to_record(self) -> dict[str, str]:
@@ -488,7 +499,7 @@ def as_generator(rng: np.random.Generator | int) -> np.random.Generator:
     raise ValueError(f"pass a numpy.random.Generator or an integer seed, got {rng!r}")
 
 
-def interval_pairs(horizon: int = DEFAULT_HORIZON) -> np.ndarray:
+def interval_pairs(horizon: int = HORIZON) -> np.ndarray:
     """All integer pairs 0 <= tau < tau' <= horizon, shape (P, 2) (P = 136 for T = 16)."""
     return np.array([(a, b) for a in range(horizon + 1) for b in range(a + 1, horizon + 1)], dtype=np.int64)
 

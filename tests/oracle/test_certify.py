@@ -24,6 +24,7 @@ def test_feasible_has_witness_and_bound_above_it(nlp: NLPOracle) -> None:
     rho = stl.robustness(stl.parse("F[0,8] in(A) & F[9,16] in(B)"), rollout(Unicycle(), res.controls), regions)
     assert rho == pytest.approx(res.robustness) and rho > 0
     assert res.upper_bound is not None and res.upper_bound >= res.robustness
+    assert type(res.extras["relaxation_status"]) is str  # plain text for JSON and parquet
 
 
 @pytest.mark.parametrize(

@@ -12,6 +12,7 @@ import stl
 from oracle.relaxation import (
     BOUND_MARGIN, RelaxationResult, milp_robustness, prove_infeasible, relaxation_bound,
 )
+from oracle.result import OracleStatus
 from stl.syntax import (
     Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
 )
@@ -234,8 +235,8 @@ def test_a_time_limit_without_a_bound_is_an_error_not_a_proof() -> None:
     spec = sample_spec(variants(("T3",))[0], np.random.default_rng(0))
     res = relaxation_bound(spec.formula, spec.regions_dict, time_limit_s=1e-4)
     # the unicycle satisfies it (drive into C, park): a stopped solve must never claim a proof
-    assert res.status in ("error", "feasible"), res
-    if res.status == "error":
+    assert res.status in (OracleStatus.UNKNOWN, OracleStatus.FEASIBLE), res
+    if res.status is OracleStatus.UNKNOWN:
         assert res.reason
 
 
@@ -245,3 +246,4 @@ def test_result_is_a_frozen_record() -> None:
     with pytest.raises(AttributeError):
         res.status = "infeasible"  # type: ignore[misc]
     assert res.solve_time_s >= 0 and res.solver_status == "optimal"
+    assert res.status is OracleStatus.FEASIBLE  # the enum every oracle answer uses

@@ -14,8 +14,8 @@ redundant brackets, random whitespace and other spellings of numbers, sharing no
 with :mod:`stl.printer`.
 
 :func:`naive_signal` is the reference: plain loops over ``t`` written straight from
-CONTRACT.md (windows cut at T, empty windows -inf for F/U, +inf for G). It shares no
-code with :mod:`stl.semantics`.
+README, Formulas (windows cut at T, empty windows -inf for F/U, +inf for G). It shares no
+code with :mod:`stl.semantics` (only the case-per-node dispatch, :class:`stl.syntax.Visitor`).
 """
 
 from __future__ import annotations
@@ -27,10 +27,9 @@ import numpy as np
 from hypothesis import strategies as st
 
 from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
+    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
 )
-
-T = 16
+from stl.systems import HORIZON as T
 STATE_DIM = 3
 REGION_NAMES = ("A", "B", "C")
 #: Largest lower interval bound drawn; nested windows often run past the end of a T = 16 trace.
@@ -190,99 +189,140 @@ def _alt_number(v: float, rng: np.random.Generator) -> str:
     return text
 
 
+class _AltText(Visitor):
+    """Text that shares no code with stl.printer: every operand bracketed."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+
+    def sp(self) -> str:
+        return " " * int(self.rng.integers(0, 3))
+
+    def par(self, node: Formula) -> str:
+        inner = self.visit(node)  # before the brackets' spaces (the draws' order)
+        return f"({self.sp()}{inner}{self.sp()})"
+
+    def visit_TrueF(self, node: TrueF) -> str:
+        return "true"
+
+    def visit_FalseF(self, node: FalseF) -> str:
+        return "false"
+
+    def visit_InRegion(self, node: InRegion) -> str:
+        sp = self.sp
+        return f"in({sp()}{node.name}{sp()})"
+
+    def visit_InBox(self, node: InBox) -> str:
+        sp = self.sp
+        return "in(" + ",".join(sp() + _alt_number(v, self.rng) + sp() for v in node.box) + ")"
+
+    def visit_Compare(self, node: Compare) -> str:
+        sp = self.sp
+        return f"x{sp()}[{sp()}{node.index}{sp()}]{sp()}{node.op}{sp()}{_alt_number(node.value, self.rng)}"
+
+    def visit_Not(self, node: Not) -> str:
+        return "!" + self.sp() + self.par(node.arg)
+
+    def visit_Eventually(self, node: Eventually | Always) -> str:
+        sp = self.sp
+        op = "F" if isinstance(node, Eventually) else "G"
+        return f"{op}{sp()}[{sp()}{node.a}{sp()},{sp()}{node.b}{sp()}]{sp()}{self.par(node.arg)}"
+
+    visit_Always = visit_Eventually
+
+    def visit_And(self, node: And) -> str:
+        return self.par(node.left) + self.sp() + "&" + self.sp() + self.par(node.right)
+
+    def visit_Or(self, node: Or) -> str:
+        if isinstance(node.left, Not) and self.rng.random() < 0.5:
+            return self.par(node.left.arg) + self.sp() + "->" + self.sp() + self.par(node.right)
+        return self.par(node.left) + self.sp() + "|" + self.sp() + self.par(node.right)
+
+    def visit_Until(self, node: Until) -> str:
+        sp = self.sp
+        return f"{self.par(node.left)}{sp()}U{sp()}[{node.a},{sp()}{node.b}]{sp()}{self.par(node.right)}"
+
+
 def alt_text(phi: Formula, rng: np.random.Generator) -> str:
     """Text for ``phi`` that shares no code with stl.printer: every operand bracketed."""
-    sp = lambda: " " * int(rng.integers(0, 3))  # noqa: E731
-
-    def par(s: str) -> str:
-        return f"({sp()}{s}{sp()})"
-
-    def rec(node: Formula) -> str:
-        if isinstance(node, TrueF):
-            return "true"
-        if isinstance(node, FalseF):
-            return "false"
-        if isinstance(node, InRegion):
-            return f"in({sp()}{node.name}{sp()})"
-        if isinstance(node, InBox):
-            return "in(" + ",".join(sp() + _alt_number(v, rng) + sp() for v in node.box) + ")"
-        if isinstance(node, Compare):
-            return f"x{sp()}[{sp()}{node.index}{sp()}]{sp()}{node.op}{sp()}{_alt_number(node.value, rng)}"
-        if isinstance(node, Not):
-            return "!" + sp() + par(rec(node.arg))
-        if isinstance(node, (Eventually, Always)):
-            op = "F" if isinstance(node, Eventually) else "G"
-            return f"{op}{sp()}[{sp()}{node.a}{sp()},{sp()}{node.b}{sp()}]{sp()}{par(rec(node.arg))}"
-        if isinstance(node, Or) and isinstance(node.left, Not) and rng.random() < 0.5:
-            return par(rec(node.left.arg)) + sp() + "->" + sp() + par(rec(node.right))
-        if isinstance(node, And):
-            return par(rec(node.left)) + sp() + "&" + sp() + par(rec(node.right))
-        if isinstance(node, Or):
-            return par(rec(node.left)) + sp() + "|" + sp() + par(rec(node.right))
-        if isinstance(node, Until):
-            return f"{par(rec(node.left))}{sp()}U{sp()}[{node.a},{sp()}{node.b}]{sp()}{par(rec(node.right))}"
-        raise TypeError(type(node).__name__)
-
-    return sp() + rec(phi) + sp()
+    text = _AltText(rng)
+    return text.sp() + text.visit(phi) + text.sp()
 
 
 # -------------------------------------------------- naive reference ----
 
 
-def naive_signal(phi: Formula, states: np.ndarray, regions: Mapping[str, Sequence[float]] | None = None) -> list[float]:
-    """Exact robustness at every t = 0..T of one (T+1, n) trajectory, by plain loops."""
-    regions = regions or {}
-    rows = [[float(v) for v in row] for row in np.asarray(states)]
-    last = len(rows) - 1
-    memo: dict[tuple[int, int], float] = {}
+class _Naive(Visitor):
+    """Robustness of a node at step t by plain loops (README, Formulas), memoised per (node, t)."""
 
-    def box(b: Sequence[float], t: int) -> float:
+    def __init__(self, states: np.ndarray, regions: Mapping[str, Sequence[float]]) -> None:
+        self.rows = [[float(v) for v in row] for row in np.asarray(states)]
+        self.last = len(self.rows) - 1
+        self.regions = regions
+        self.memo: dict[tuple[int, int], float] = {}
+
+    def at(self, node: Formula, t: int) -> float:
+        key = (id(node), t)
+        if key not in self.memo:
+            self.memo[key] = self.visit(node, t)
+        return self.memo[key]
+
+    def box(self, b: Sequence[float], t: int) -> float:
         x0, x1, y0, y1 = b
-        qx, qy = rows[t][0], rows[t][1]
+        qx, qy = self.rows[t][0], self.rows[t][1]
         return min(qx - x0, x1 - qx, qy - y0, y1 - qy)
 
-    def at(node: Formula, t: int) -> float:
-        key = (id(node), t)
-        if key in memo:
-            return memo[key]
-        if isinstance(node, TrueF):
-            val = math.inf
-        elif isinstance(node, FalseF):
-            val = -math.inf
-        elif isinstance(node, InRegion):
-            val = box(regions[node.name], t)
-        elif isinstance(node, InBox):
-            val = box((node.x0, node.x1, node.y0, node.y1), t)
-        elif isinstance(node, Compare):
-            x = rows[t][node.index]
-            val = x - node.value if node.op in (">", ">=") else node.value - x
-        elif isinstance(node, Not):
-            val = -at(node.arg, t)
-        elif isinstance(node, And):
-            val = min(at(node.left, t), at(node.right, t))
-        elif isinstance(node, Or):
-            val = max(at(node.left, t), at(node.right, t))
-        elif isinstance(node, Eventually):
-            val = -math.inf
-            for s in range(t + node.a, min(t + node.b, last) + 1):
-                val = max(val, at(node.arg, s))
-        elif isinstance(node, Always):
-            val = math.inf
-            for s in range(t + node.a, min(t + node.b, last) + 1):
-                val = min(val, at(node.arg, s))
-        elif isinstance(node, Until):
-            val = -math.inf
-            for t1 in range(t + node.a, min(t + node.b, last) + 1):
-                term = at(node.right, t1)
-                for t2 in range(t, t1 + 1):
-                    term = min(term, at(node.left, t2))
-                val = max(val, term)
-        else:
-            raise TypeError(f"naive_signal: unknown node {type(node).__name__}")
-        memo[key] = val
+    def visit_TrueF(self, node: TrueF, t: int) -> float:
+        return math.inf
+
+    def visit_FalseF(self, node: FalseF, t: int) -> float:
+        return -math.inf
+
+    def visit_InRegion(self, node: InRegion, t: int) -> float:
+        return self.box(self.regions[node.name], t)
+
+    def visit_InBox(self, node: InBox, t: int) -> float:
+        return self.box((node.x0, node.x1, node.y0, node.y1), t)
+
+    def visit_Compare(self, node: Compare, t: int) -> float:
+        x = self.rows[t][node.index]
+        return x - node.value if node.op in (">", ">=") else node.value - x
+
+    def visit_Not(self, node: Not, t: int) -> float:
+        return -self.at(node.arg, t)
+
+    def visit_And(self, node: And, t: int) -> float:
+        return min(self.at(node.left, t), self.at(node.right, t))
+
+    def visit_Or(self, node: Or, t: int) -> float:
+        return max(self.at(node.left, t), self.at(node.right, t))
+
+    def visit_Eventually(self, node: Eventually, t: int) -> float:
+        val = -math.inf
+        for s in range(t + node.a, min(t + node.b, self.last) + 1):
+            val = max(val, self.at(node.arg, s))
         return val
 
-    return [at(phi, t) for t in range(last + 1)]
+    def visit_Always(self, node: Always, t: int) -> float:
+        val = math.inf
+        for s in range(t + node.a, min(t + node.b, self.last) + 1):
+            val = min(val, self.at(node.arg, s))
+        return val
+
+    def visit_Until(self, node: Until, t: int) -> float:
+        val = -math.inf
+        for t1 in range(t + node.a, min(t + node.b, self.last) + 1):
+            term = self.at(node.right, t1)
+            for t2 in range(t, t1 + 1):
+                term = min(term, self.at(node.left, t2))
+            val = max(val, term)
+        return val
+
+
+def naive_signal(phi: Formula, states: np.ndarray, regions: Mapping[str, Sequence[float]] | None = None) -> list[float]:
+    """Exact robustness at every t = 0..T of one (T+1, n) trajectory, by plain loops."""
+    naive = _Naive(states, regions or {})
+    return [naive.at(phi, t) for t in range(naive.last + 1)]
 
 
 def node_count(phi: Formula) -> int:

@@ -17,9 +17,7 @@ from hypothesis import strategies as st
 
 import stl
 from stl import smooth_torch
-from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
-)
+from stl.syntax import Always, And, Eventually, Formula, Not, Or, Until, Visitor
 from strategies import (
     STATE_DIM, T, formulas, random_formula, random_regions, random_trajectories, regions_strategy,
     trajectories,
@@ -32,6 +30,39 @@ BIG = smooth_torch.BIG
 L = T + 1
 
 
+class _SmoothErrorBound(Visitor):
+    def __init__(self, beta: float, length: int) -> None:
+        self.lb, self.length = 1.0 / beta, length
+
+    def visit_TrueF(self, node: Formula) -> float:
+        return 0.0
+
+    visit_FalseF = visit_Compare = visit_TrueF
+
+    def visit_InBox(self, node: Formula) -> float:
+        return math.log(4) * self.lb
+
+    visit_InRegion = visit_InBox
+
+    def visit_Not(self, node: Not) -> float:
+        return self.visit(node.arg)
+
+    def visit_And(self, node: And | Or) -> float:
+        return math.log(2) * self.lb + max(self.visit(node.left), self.visit(node.right))
+
+    visit_Or = visit_And
+
+    def visit_Eventually(self, node: Eventually | Always) -> float:
+        return math.log(self.length) * self.lb + self.visit(node.arg)
+
+    visit_Always = visit_Eventually
+
+    def visit_Until(self, node: Until) -> float:
+        # max over k of min(q(t+k) [a window], min over [t, t+k] of p [a window])
+        term = (math.log(2) + math.log(self.length)) * self.lb + max(self.visit(node.left), self.visit(node.right))
+        return math.log(self.length + 1) * self.lb + term
+
+
 def smooth_error_bound(phi: Formula, beta: float, length: int) -> float:
     """A safe bound on |smooth - exact| for a formula whose exact robustness is finite.
 
@@ -40,26 +71,7 @@ def smooth_error_bound(phi: Formula, beta: float, length: int) -> float:
     adds at most ln(k)/beta (chains of logaddexp are one log-sum-exp). Torch windows
     sum over all ``length`` steps (masked ones at -+BIG), so a window adds ln(length)/beta.
     """
-    lb = 1.0 / beta
-
-    def rec(node: Formula) -> float:
-        if isinstance(node, (TrueF, FalseF, Compare)):
-            return 0.0
-        if isinstance(node, (InBox, InRegion)):
-            return math.log(4) * lb
-        if isinstance(node, Not):
-            return rec(node.arg)
-        if isinstance(node, (And, Or)):
-            return math.log(2) * lb + max(rec(node.left), rec(node.right))
-        if isinstance(node, (Eventually, Always)):
-            return math.log(length) * lb + rec(node.arg)
-        if isinstance(node, Until):
-            # max over k of min(q(t+k) [a window], min over [t, t+k] of p [a window])
-            term = (math.log(2) + math.log(length)) * lb + max(rec(node.left), rec(node.right))
-            return math.log(length + 1) * lb + term
-        raise TypeError(type(node).__name__)
-
-    return rec(phi)
+    return _SmoothErrorBound(beta, length).visit(phi)
 
 
 def torch_value(phi, x: np.ndarray, regions, beta: float) -> float:

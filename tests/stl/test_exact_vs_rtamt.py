@@ -25,10 +25,10 @@ ast_visitor.py``, and pinned by :func:`test_rtamt_end_of_trace_behaviour` below)
   between consecutive samples: UnboundLocalError), so rtamt comparisons use L >= 2;
   the naive-loop comparisons cover L = 1.
 
-Since rtamt's end-of-trace handling matches the contract, the rtamt comparison covers
-formulas with horizon > T as well as <= T (tested separately). The end-of-trace
+Since rtamt's end-of-trace handling matches ours (README, Formulas), the rtamt comparison
+covers formulas with horizon > T as well as <= T (tested separately). The end-of-trace
 rule is also checked against :func:`strategies.naive_signal`, a plain-loop reading of
-the contract that shares nothing with either implementation.
+README, Formulas that shares nothing with either implementation.
 """
 
 from __future__ import annotations
@@ -42,9 +42,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import stl
-from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
-)
+from stl.rtamt_syntax import to_rtamt
+from stl.syntax import Formula
 from strategies import (
     STATE_DIM, T, formulas, naive_signal, random_formula, random_regions, random_trajectories,
     regions_strategy, trajectories,
@@ -54,47 +53,7 @@ rtamt = pytest.importorskip("rtamt")
 
 
 # ---------------------------------------------------------- translation ----
-
-
-def _num(v: float) -> str:
-    return repr(float(v))
-
-
-def to_rtamt(phi: Formula, regions: dict, length: int) -> str:
-    """rtamt specification text over variables x0..x{n-1}, fully bracketed."""
-
-    def box(x0: float, x1: float, y0: float, y1: float) -> str:
-        return (f"((x0 >= {_num(x0)}) and (x0 <= {_num(x1)}) and "
-                f"(x1 >= {_num(y0)}) and (x1 <= {_num(y1)}))")
-
-    def rec(node: Formula) -> str:
-        if isinstance(node, TrueF):
-            return f"(always[{length},{length}](x0 >= 0.0))"
-        if isinstance(node, FalseF):
-            return f"(eventually[{length},{length}](x0 >= 0.0))"
-        if isinstance(node, InRegion):
-            return box(*regions[node.name])
-        if isinstance(node, InBox):
-            return box(*node.box)
-        if isinstance(node, Compare):
-            return f"(x{node.index} {node.op} {_num(node.value)})"
-        if isinstance(node, Not):
-            return f"(not {rec(node.arg)})"
-        if isinstance(node, And):
-            return f"({rec(node.left)} and {rec(node.right)})"
-        if isinstance(node, Or):
-            return f"({rec(node.left)} or {rec(node.right)})"
-        if isinstance(node, Eventually):
-            return f"(eventually[{node.a},{node.b}] {rec(node.arg)})"
-        if isinstance(node, Always):
-            return f"(always[{node.a},{node.b}] {rec(node.arg)})"
-        if isinstance(node, Until):
-            p, q = rec(node.left), rec(node.right)
-            # ours requires p at t1 too; rtamt's until only on [t, t1)
-            return f"({p} until[{node.a},{node.b}] ({p} and {q}))"
-        raise TypeError(type(node).__name__)
-
-    return rec(phi)
+# ``stl.rtamt_syntax.to_rtamt`` writes formulas in rtamt's syntax (the benchmark uses it too).
 
 
 def rtamt_signal_text(text: str, states: np.ndarray) -> np.ndarray:
