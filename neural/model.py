@@ -10,6 +10,12 @@ as in the paper's experiment)::
 
 ``phi(x) = (q_x / 5, q_y / 5, sin theta, cos theta)`` for the unicycle (positions scaled
 by the workspace, heading as its sine and cosine); other systems get ``x`` itself.
+
+Multi-hypothesis controllers (``hypotheses = K > 1``, our extension): one encoding, K
+rollouts. Hypothesis k has a learned embedding e_k fed to the decoder at every step beside
+``[phi(x_t), s]``; the K rollouts run as one batch of B*K rows (row b*K + k is spec b's
+hypothesis k). :mod:`neural.propose` picks the best by exact robustness. With K = 1 the
+model has no embedding and is the paper's controller, parameter for parameter.
 """
 
 from __future__ import annotations
@@ -24,11 +30,13 @@ from torch import nn
 
 from neural.encoders.base import EncoderOutput, FormulaEncoder
 from stl.encoding import EncodingConfig, RegionsArg
-from stl.systems import ControlProblem, Unicycle, math_for
+from stl.systems import HORIZON, ControlProblem, Unicycle, math_for
 
 
 #: GNN aggregation steps a config may ask for (the paper uses K = 3).
 MAX_GNN_STEPS = 100
+#: Hypotheses a config may ask for (each is one more decoder rollout per spec).
+MAX_HYPOTHESES = 64
 
 
 @dataclass(frozen=True)
@@ -51,22 +59,32 @@ class ModelConfig:
     """decoder LSTM layers"""
     attention_dim: int = 32
     """size of the attention's hidden layer (W3, W4 rows)"""
-    time_scale: float = 16.0
+    time_scale: float = float(HORIZON)
     """interval bounds in the formula encoding are divided by this"""
     space_scale: float = 5.0
     """box coordinates in the formula encoding are divided by this"""
     time_input: bool = False
     """feed the decoder the step t / T besides the state (not in the paper: our variant)"""
+    hypotheses: int = 1
+    """trajectories proposed per specification from one encoding, best kept by exact robustness
+    (1: the paper's controller)"""
+    hypothesis_dim: int = 16
+    """size of the learned per-hypothesis embedding fed to the decoder (only when hypotheses > 1)"""
 
     def __post_init__(self) -> None:
-        if self.encoder not in ("seq", "gnn", "tree"):
-            raise ValueError(f"encoder must be seq, gnn or tree, got {self.encoder!r}")
-        for name in ("embed_dim", "encoder_hidden", "gnn_steps", "decoder_hidden", "decoder_layers", "attention_dim"):
+        from neural.encoders import ENCODERS
+
+        if self.encoder not in ENCODERS:
+            raise ValueError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
+        for name in ("embed_dim", "encoder_hidden", "gnn_steps", "decoder_hidden", "decoder_layers", "attention_dim",
+                     "hypotheses", "hypothesis_dim"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
                 raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         if self.gnn_steps > MAX_GNN_STEPS:  # a crafted checkpoint must not make every forward pass hang
             raise ValueError(f"gnn_steps must be at most {MAX_GNN_STEPS}, got {self.gnn_steps}")
+        if self.hypotheses > MAX_HYPOTHESES:
+            raise ValueError(f"hypotheses must be at most {MAX_HYPOTHESES}, got {self.hypotheses}")
         if not isinstance(self.attention, bool) or not isinstance(self.time_input, bool):
             raise ValueError(f"attention and time_input must be true or false, got {self.attention!r}, "
                              f"{self.time_input!r}")
@@ -90,13 +108,12 @@ PAPER_MODELS = {f"{e}{'_attn' if a else ''}": ModelConfig(encoder=e, attention=a
 
 
 def build_encoder(cfg: ModelConfig) -> FormulaEncoder:
-    """The config's encoder, with its sizes (see :func:`neural.encoders.build_encoder`)."""
+    """The config's encoder, given the config's sizes it takes (see :data:`neural.encoders.ENCODERS`)."""
     from neural import encoders
 
-    sizes = {"seq": {"embed_dim": cfg.embed_dim, "hidden": cfg.encoder_hidden},
-             "gnn": {"hidden": cfg.encoder_hidden, "steps": cfg.gnn_steps},
-             "tree": {"embed_dim": cfg.embed_dim, "hidden": cfg.encoder_hidden}}[cfg.encoder]
-    return encoders.build_encoder(cfg.encoder, **sizes)
+    sizes = {"embed_dim": cfg.embed_dim, "hidden": cfg.encoder_hidden, "steps": cfg.gnn_steps}
+    allowed = encoders.ENCODERS[cfg.encoder][1]
+    return encoders.build_encoder(cfg.encoder, **{k: v for k, v in sizes.items() if k in allowed})
 
 
 class Rollout(NamedTuple):
@@ -143,13 +160,16 @@ class STLController(nn.Module):
         self.encoder = build_encoder(cfg)
         h = self.encoder.out_dim
         self.feature_dim = 4 if isinstance(system, Unicycle) else system.state_dim
+        extra = int(cfg.time_input) + (cfg.hypothesis_dim if cfg.hypotheses > 1 else 0)
         self.cells = nn.ModuleList(
-            nn.LSTMCell(self.feature_dim + int(cfg.time_input) + h if i == 0 else cfg.decoder_hidden,
-                        cfg.decoder_hidden)
+            nn.LSTMCell(self.feature_dim + extra + h if i == 0 else cfg.decoder_hidden, cfg.decoder_hidden)
             for i in range(cfg.decoder_layers)
         )
         self.attention = Attention(cfg.decoder_hidden, h, cfg.attention_dim) if cfg.attention else None
         self.out = nn.Linear(cfg.decoder_hidden + (h if cfg.attention else 0), system.control_dim)
+        # created last, so a K = 1 model draws exactly the paper controller's initial weights
+        self.hypothesis_embedding = (nn.Parameter(torch.randn(cfg.hypotheses, cfg.hypothesis_dim))
+                                     if cfg.hypotheses > 1 else None)
         self.register_buffer("u_min", torch.tensor(system.u_min, dtype=torch.float32), persistent=False)
         self.register_buffer("u_max", torch.tensor(system.u_max, dtype=torch.float32), persistent=False)
         self.register_buffer("x0", torch.tensor(system.x0, dtype=torch.float32), persistent=False)
@@ -170,25 +190,55 @@ class STLController(nn.Module):
         return self.u_min + (self.u_max - self.u_min) / 2 * (torch.tanh(pre) + 1)
 
     # ---- the rollout ----
+    def hypothesis_rows(self, bsz: int, hypotheses: int | None = None,
+                        pick: torch.Tensor | None = None) -> torch.Tensor:
+        """Which hypothesis each decoder row runs: (B * k,) for the first k, or ``pick`` (B,)."""
+        K = self.cfg.hypotheses
+        device = self.u_min.device
+        if pick is not None:
+            pick = torch.as_tensor(pick, dtype=torch.long, device=device)
+            if pick.shape != (bsz,) or bool(((pick < 0) | (pick >= K)).any()):
+                raise ValueError(f"pick must be ({bsz},) hypothesis indices in 0..{K - 1}")
+            return pick
+        k = K if hypotheses is None else hypotheses
+        if not (isinstance(k, int) and 1 <= k <= K):
+            raise ValueError(f"hypotheses must be an integer in 1..{K} for this model, got {k!r}")
+        return torch.arange(k, device=device).repeat(bsz)
+
     def forward(self, batch: Any, teacher_states: torch.Tensor | None = None,
-                decoder_only_grad: bool = False) -> Rollout:
+                decoder_only_grad: bool = False, hypotheses: int | None = None,
+                pick: torch.Tensor | None = None) -> Rollout:
         """Roll the controller out from x0 for T steps: see :class:`Rollout`.
 
-        ``teacher_states`` (B, T+1, n): feed these states to the decoder instead of its own
-        rollout (imitation with teacher forcing). ``decoder_only_grad``: encode without
-        gradient (adaptation fine-tunes the decoder only).
+        Rows: B for a single-hypothesis model; otherwise B * k, row b*k + j being spec b's
+        hypothesis j, for the first ``hypotheses`` = k (default all K), or B rows when
+        ``pick`` (B,) names one hypothesis per spec. ``teacher_states`` (B, T+1, n): feed
+        these states to the decoder instead of its own rollout (imitation with teacher
+        forcing). ``decoder_only_grad``: encode without gradient (adaptation fine-tunes
+        the decoder only).
         """
         if decoder_only_grad:
             with torch.no_grad():
                 enc: EncoderOutput = self.encoder(batch)
         else:
             enc = self.encoder(batch)
-        spec = enc.summary
+        spec, memory, mask = enc.summary, enc.memory, enc.mask
+        emb = None
+        if self.hypothesis_embedding is not None:
+            rows = self.hypothesis_rows(spec.shape[0], hypotheses, pick)
+            k = rows.shape[0] // spec.shape[0]
+            if k > 1:
+                spec, memory, mask = (v.repeat_interleave(k, 0) for v in (spec, memory, mask))
+                if teacher_states is not None:
+                    teacher_states = teacher_states.repeat_interleave(k, 0)
+            emb = self.hypothesis_embedding[rows]
+        elif (hypotheses not in (None, 1)) or (pick is not None and bool((torch.as_tensor(pick) != 0).any())):
+            raise ValueError("this controller has a single hypothesis")
         bsz = spec.shape[0]
         system, T = self.problem.system, self.problem.T
         hs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
         cs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
-        keys = self.attention.project(enc.memory) if self.attention is not None else None
+        keys = self.attention.project(memory) if self.attention is not None else None
         x = self.x0.expand(bsz, -1)
         comps = tuple(x[:, i] for i in range(system.state_dim))
         states, controls, weights = [x], [], []
@@ -197,13 +247,15 @@ class STLController(nn.Module):
             inp = [self.features(x if teacher_states is None else teacher_states[:, t]), spec]
             if self.cfg.time_input:
                 inp.append(spec.new_full((bsz, 1), t / T))
+            if emb is not None:
+                inp.append(emb)
             inp = torch.cat(inp, -1)
             for i, cell in enumerate(self.cells):
                 hs[i], cs[i] = cell(inp, (hs[i], cs[i]))
                 inp = hs[i]
             top = hs[-1]
             if self.attention is not None:
-                alpha, context = self.attention(query, keys, enc.memory, enc.mask)
+                alpha, context = self.attention(query, keys, memory, mask)
                 weights.append(alpha)
                 top = torch.cat([top, context], -1)
             u = self.controls_from(self.out(top))
@@ -227,7 +279,4 @@ def model_config_from_dict(d: dict[str, Any]) -> ModelConfig:
         raise ValueError(f"checkpoint model config has unknown fields {unknown}")
     return ModelConfig(**d)
 
-
-def count_parameters(model: nn.Module) -> int:
-    return sum(p.numel() for p in model.parameters())
 

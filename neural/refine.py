@@ -14,6 +14,7 @@ the batch per step), which is why this is cheap next to one NLP per specificatio
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -25,6 +26,7 @@ import torch
 import stl
 from stl import smooth_torch
 from neural.model import STLController
+from neural.propose import propose
 from stl.semantics import compile_plan
 from stl.syntax import check_regions
 from stl.systems import ControlProblem, rollout
@@ -80,6 +82,8 @@ class Refined:
     and no trace_steps, when ``until`` stopped batches of :func:`refine` at different steps)"""
     steps: int = 0
     """the steps taken (fewer than asked when ``until`` stopped them)"""
+    hypothesis: np.ndarray | None = None
+    """(B,) the hypothesis whose proposal was refined (:func:`refine` only)"""
 
 
 def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -142,17 +146,18 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
 
 
 def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-           cfg: RefineConfig = RefineConfig(), batch_size: int = 1024) -> Refined:
-    """The controller proposes (no gradient), then :func:`refine_controls`, in batches."""
+           cfg: RefineConfig = RefineConfig(), batch_size: int = 1024, hypotheses: int | None = None) -> Refined:
+    """The controller proposes (no gradient; the best of its first ``hypotheses``, default all,
+    by exact robustness), then :func:`refine_controls`, in batches."""
     parts: list[Refined] = []
     was_training = model.training
     model.eval()
     try:
         for start in range(0, len(formulas), batch_size):
             fs, rs = list(formulas[start:start + batch_size]), list(regions[start:start + batch_size])
-            with torch.no_grad():
-                proposal = model(model.prepare(fs, rs)).controls
-            parts.append(refine_controls(model.problem, fs, rs, proposal, cfg))
+            proposal = propose(model, fs, rs, hypotheses)
+            part = refine_controls(model.problem, fs, rs, proposal.controls, cfg)
+            parts.append(dataclasses.replace(part, hypothesis=proposal.chosen))
     finally:
         model.train(was_training)
     if not parts:
@@ -162,4 +167,5 @@ def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Seque
                      ("controls", "states", "robustness", "initial_robustness")),
                    seconds=sum(p.seconds for p in parts), trace_steps=parts[0].trace_steps if same_steps else (),
                    trace=np.concatenate([p.trace for p in parts], axis=1) if same_steps else None,
-                   steps=max(p.steps for p in parts))
+                   steps=max(p.steps for p in parts),
+                   hypothesis=np.concatenate([p.hypothesis for p in parts]))

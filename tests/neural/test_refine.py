@@ -9,7 +9,8 @@ import torch
 import stl
 from neural.model import ModelConfig, STLController
 from neural.refine import RefineConfig, refine, refine_controls
-from neural.train import evaluate, load_specs
+from neural.data import load_specs
+from neural.evaluation import evaluate
 from stl import templates
 from stl.systems import ControlProblem, Unicycle, rollout
 

@@ -13,7 +13,11 @@ import torch
 
 import stl
 from neural.model import ModelConfig, STLController
-from neural.train import TrainConfig, adapt, evaluate, load_checkpoint, load_specs, save_checkpoint, train
+from neural.adapt import adapt
+from neural.checkpoint import load_checkpoint, save_checkpoint
+from neural.data import load_specs
+from neural.evaluation import evaluate
+from neural.train import TrainConfig, train
 
 DEV = "data/dev.parquet"
 MODEL = ModelConfig(encoder="seq", attention=True, encoder_hidden=32, embed_dim=16)

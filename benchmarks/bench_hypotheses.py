@@ -1,0 +1,107 @@
+"""Multi-hypothesis controllers: success and latency against the number of hypotheses used.
+
+    .venv/bin/python benchmarks/bench_hypotheses.py --model RUN [RUN ...] [--out results/hypotheses]
+
+Each RUN is a checkpoint (or a run directory holding ``checkpoint.pt``) of a controller
+trained with K hypotheses; it is evaluated with its first k = 1, 2, 4, ... K hypotheses
+(the network alone: one forward pass + exact selection, no gradient steps) on the certified
+T1-T4 and T'1-T'3 sets. Latency is the wall time of :func:`neural.propose.propose` (encode,
+roll out k hypotheses, score them exactly, pick the best): one spec at a time (median over
+``--latency-specs`` specs, after a warm-up) and per spec in one batch of ``--batch`` specs.
+One torch thread; all models are timed in the same process, so ratios between rows are
+comparable. Writes ``sweep.csv``, ``per_type.csv`` (each model at its trained K) and
+``hypotheses_sweep.png`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import torch
+
+from neural.checkpoint import load_checkpoint
+from neural.data import load_specs
+from neural.evaluation import evaluate
+from neural.propose import propose, win_shares
+
+
+def _ks(trained: int) -> list[int]:
+    ks, k = [], 1
+    while k < trained:
+        ks.append(k)
+        k *= 2
+    return ks + [trained]
+
+
+def _latency(model, specs, k: int, n: int, batch: int) -> tuple[float, float]:  # noqa: ANN001
+    """(median seconds for one spec, seconds per spec in one batch)."""
+    fs, rs = specs.formulas, specs.regions
+    for i in range(5):  # warm-up
+        propose(model, [fs[i]], [rs[i]], k)
+    one = []
+    for i in range(n):
+        t0 = time.perf_counter()
+        propose(model, [fs[i]], [rs[i]], k)
+        one.append(time.perf_counter() - t0)
+    b = min(batch, len(fs))
+    t0 = time.perf_counter()
+    propose(model, list(fs[:b]), list(rs[:b]), k)
+    return statistics.median(one), (time.perf_counter() - t0) / b
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", nargs="+", required=True, help="checkpoints or run directories")
+    ap.add_argument("--set", default="data/test_main.parquet", help="certified T1-T4 set")
+    ap.add_argument("--extra", default="data/test_extra.parquet", help="certified T'1-T'3 set ('' to skip)")
+    ap.add_argument("--latency-specs", type=int, default=100)
+    ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--out", default="results/hypotheses")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    main_set = load_specs(args.set)
+    extra = load_specs(args.extra) if args.extra else None
+    rows, per_type = [], []
+    for path in args.model:
+        p = Path(path)
+        ckpt = p / "checkpoint.pt" if p.is_dir() else p
+        label = ckpt.parent.name
+        model, _ = load_checkpoint(ckpt)
+        model.eval()
+        trained = model.cfg.hypotheses
+        for k in _ks(trained):
+            frame = evaluate(model, main_set, hypotheses=k)
+            row = {"model": label, "trained_k": trained, "k": k, "success": frame.success.mean(),
+                   "mean_robustness": frame.robustness.mean()}
+            if trained > 1:
+                shares = win_shares(frame["hypothesis"].to_numpy(), trained)[:k]
+                row["live_hypotheses"] = int((shares >= 0.05).sum())
+            if extra is not None:
+                ex = evaluate(model, extra, hypotheses=k)
+                for g, grp in ex.groupby("group", sort=True):
+                    row[f"success_{g}"] = grp.success.mean()
+            row["latency_b1_ms"], row["per_spec_batched_ms"] = (1e3 * v for v in _latency(
+                model, main_set, k, args.latency_specs, args.batch))
+            rows.append(row)
+            print(pd.DataFrame([row]).to_string(index=False, header=len(rows) == 1), file=sys.stderr, flush=True)
+            if k == trained:
+                t = frame.groupby("type", sort=False).success.mean().rename("success").reset_index()
+                per_type.append(t.assign(model=label, k=k))
+    sweep = pd.DataFrame(rows)
+    sweep.to_csv(out / "sweep.csv", index=False, float_format="%.4f")
+    pd.concat(per_type).to_csv(out / "per_type.csv", index=False, float_format="%.4f")
+    from study.plots import plot_hypotheses_sweep
+
+    plot_hypotheses_sweep(sweep, out / "hypotheses_sweep.png")
+    print(sweep.to_string(index=False))
+
+
+if __name__ == "__main__":
+    main()

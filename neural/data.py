@@ -1,0 +1,110 @@
+"""Specifications from files: the sets controllers are evaluated on, and oracle demonstrations.
+
+A dataset is a Parquet (or CSV) file with at least ``formula`` and ``regions`` columns
+(README, "Datasets"); demonstrations add the oracle's ``controls`` and ``states``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, NamedTuple
+
+import numpy as np
+import pandas as pd
+import torch
+
+import stl
+from stl.systems import ControlProblem
+
+
+@dataclass(frozen=True)
+class SpecSet:
+    """Specifications to evaluate on: parallel lists, plus the optional type/group columns."""
+
+    formulas: tuple[stl.Formula, ...]
+    regions: tuple[dict[str, tuple[float, float, float, float]], ...]
+    frame: pd.DataFrame
+
+    def __len__(self) -> int:
+        return len(self.formulas)
+
+    def take(self, indices: Any) -> "SpecSet":
+        """The specs at these positions, in this order."""
+        idx = [int(i) for i in indices]
+        return SpecSet(tuple(self.formulas[i] for i in idx), tuple(self.regions[i] for i in idx),
+                       self.frame.iloc[idx].reset_index(drop=True))
+
+
+def load_specs(path: str | Path, limit: int | None = None) -> SpecSet:
+    """A dataset file (Parquet, or CSV) with at least ``formula`` and ``regions`` columns.
+
+    Every row must hold formula text, a regions map (JSON text or a mapping) naming every
+    region its formula uses, and text in ``type`` when that column is present.
+    """
+    p = Path(path)
+    try:
+        text_columns = {"formula": str, "regions": str, "type": str}  # CSV: no guessing 'true' -> True
+        df = pd.read_csv(p, dtype=text_columns) if p.suffix.lower() == ".csv" else pd.read_parquet(p)
+    except FileNotFoundError:
+        raise ValueError(f"dataset {p} does not exist") from None
+    except Exception as e:  # pyarrow / pandas raise many kinds for a corrupt file
+        raise ValueError(f"cannot read dataset {p}: {type(e).__name__}: {e}") from None
+    missing = {"formula", "regions"} - set(df.columns)
+    if missing:
+        raise ValueError(f"dataset {p} lacks the column(s) {sorted(missing)}")
+    if limit is not None:
+        df = df.head(limit)
+    if len(df) == 0:
+        raise ValueError(f"dataset {p} has no specifications")
+    formulas, regions = [], []
+    types = df["type"] if "type" in df else None
+    for i, row in enumerate(df.itertuples(index=False), start=1):
+        try:
+            phi = stl.parse(row.formula)
+            if isinstance(row.regions, str):
+                regs = stl.syntax.regions_from_json(row.regions)
+            elif isinstance(row.regions, Mapping):
+                regs = row.regions
+            else:
+                raise ValueError(f"regions must be a JSON object as text, got {type(row.regions).__name__}")
+            regions.append(stl.syntax.regions_for(phi, regs))
+            formulas.append(phi)
+            if types is not None and not isinstance(types.iloc[i - 1], str):
+                raise ValueError(f"type must be text, got {type(types.iloc[i - 1]).__name__}")
+        except (ValueError, TypeError) as e:
+            raise ValueError(f"dataset {p}, row {i}: {e}") from None
+    return SpecSet(tuple(formulas), tuple(regions), df.reset_index(drop=True))
+
+
+class Demonstrations(NamedTuple):
+    """Oracle demonstrations: specs, controls (N, T, m) and states (N, T+1, n), float32 tensors."""
+
+    specs: SpecSet
+    controls: torch.Tensor
+    states: torch.Tensor
+
+
+def load_demonstrations(path: str | Path, device: str = "cpu", problem: ControlProblem = ControlProblem()) -> Demonstrations:
+    """Certified specs with the oracle's controls and states, each checked for shape and NaN."""
+    specs = load_specs(path)
+    if "controls" not in specs.frame or "states" not in specs.frame:
+        raise ValueError(f"demonstrations {path} need controls and states columns")
+    shapes = {"controls": (problem.T, problem.system.control_dim),
+              "states": (problem.T + 1, problem.system.state_dim)}
+    out = {}
+    for column, shape in shapes.items():
+        rows = []
+        for i, value in enumerate(specs.frame[column], start=1):
+            try:
+                value = json.loads(value) if isinstance(value, str) else value  # CSV holds JSON text
+                arr = np.array([np.asarray(r) for r in value])
+            except (TypeError, ValueError):
+                arr = np.zeros(0)
+            if arr.shape != shape or arr.dtype.kind not in "iuf" or not np.isfinite(arr).all():
+                raise ValueError(f"demonstrations {path}, row {i}: {column} must be "
+                                 f"{shape[0]} x {shape[1]} finite numbers")
+            rows.append(arr.astype(np.float64))
+        out[column] = torch.tensor(np.stack(rows), dtype=torch.float32, device=device)
+    return Demonstrations(specs, out["controls"], out["states"])

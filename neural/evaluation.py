@@ -1,0 +1,71 @@
+"""Scoring controllers: exact robustness of their rollouts on a set of specifications."""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from neural.data import SpecSet
+from neural.model import STLController
+from neural.propose import propose
+from neural.refine import RefineConfig
+from neural.refine import refine as refine_batch
+
+
+def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_states: bool = False,
+             refine: RefineConfig | None = None, hypotheses: int | None = None) -> pd.DataFrame:
+    """Exact robustness of the controller's rollouts: one row per spec (robustness, success).
+
+    A multi-hypothesis controller rolls out its first ``hypotheses`` (default all) and keeps
+    each spec's best (:func:`neural.propose.propose`); the frame then gains ``hypothesis``,
+    the one chosen. ``with_states``: add ``neural_states``, each rollout (T+1, n) as JSON
+    text (rounded to 1e-4). ``refine``: score the controls after test-time refinement
+    (:mod:`neural.refine`) from that proposal instead, and add ``network_robustness``, the
+    proposal's own.
+    """
+    was_training = model.training
+    model.eval()
+    out, first, picked, texts = [], [], [], []
+    for lo in range(0, len(specs), batch_size):
+        fs = list(specs.formulas[lo:lo + batch_size])
+        rs = list(specs.regions[lo:lo + batch_size])
+        if refine is not None:
+            res = refine_batch(model, fs, rs, refine, batch_size=batch_size, hypotheses=hypotheses)
+            states = res.states
+            out.append(res.robustness)
+            first.append(res.initial_robustness)
+            picked.append(res.hypothesis)
+        else:
+            prop = propose(model, fs, rs, hypotheses)
+            states = prop.states
+            out.append(prop.robustness)
+            picked.append(prop.chosen)
+        if with_states:
+            texts += [json.dumps(x.round(4).tolist()) for x in states]
+    model.train(was_training)
+    rho = np.concatenate(out) if out else np.zeros(0)
+    frame = specs.frame.assign(robustness=rho, success=rho > 0)
+    if model.cfg.hypotheses > 1:
+        frame = frame.assign(hypothesis=np.concatenate(picked) if picked else np.zeros(0, dtype=int))
+    if refine is not None:
+        frame = frame.assign(network_robustness=np.concatenate(first) if first else np.zeros(0))
+    return frame.assign(neural_states=texts) if with_states else frame
+
+
+def summarize(frame: pd.DataFrame) -> dict[str, Any]:
+    """``study evaluate``'s object: success rate, mean robustness, n, per type (and hypothesis shares)."""
+    per = {}
+    if "type" in frame:
+        for key, g in frame.groupby("type", sort=True):
+            per[str(key)] = {"success_rate": float(g.success.mean()), "mean_robustness": float(g.robustness.mean()),
+                             "n": int(len(g))}
+    out = {"success_rate": float(frame.success.mean()) if len(frame) else float("nan"),
+           "mean_robustness": float(frame.robustness.mean()) if len(frame) else float("nan"),
+           "n": int(len(frame)), "per_template": per}
+    if "hypothesis" in frame:  # a multi-hypothesis controller: how often each hypothesis was chosen
+        counts = frame["hypothesis"].value_counts().sort_index()
+        out["hypothesis_shares"] = {str(int(k)): float(v / len(frame)) for k, v in counts.items()}
+    return out

@@ -1,0 +1,66 @@
+"""The network alone: one forward pass, K proposals per specification, the best by exact robustness.
+
+A multi-hypothesis controller (``ModelConfig.hypotheses = K``) rolls out K trajectories for
+each specification from one encoding; :func:`propose` scores every rollout with the exact
+robustness (:func:`stl.robustness_batch`, one compiled plan repeated K times) and returns
+each specification's best. There are no gradient steps: this is what "the network alone"
+means for such a controller. A single-hypothesis controller is scored the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+import stl
+from neural.model import STLController
+from stl.semantics import compile_plan, repeat_plan
+from stl.syntax import check_regions
+
+
+@dataclass(frozen=True)
+class Proposal:
+    """The chosen rollouts of B specifications."""
+
+    controls: np.ndarray
+    """(B, T, m) float64"""
+    states: np.ndarray
+    """(B, T+1, n) float64, the model's own torch rollout"""
+    robustness: np.ndarray
+    """(B,) exact robustness of the chosen rollouts"""
+    chosen: np.ndarray
+    """(B,) int, the hypothesis each spec keeps"""
+    all_robustness: np.ndarray
+    """(B, k) exact robustness of every hypothesis rolled out"""
+
+
+def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
+            hypotheses: int | None = None, batch: object | None = None) -> Proposal:
+    """Roll out the first ``hypotheses`` (default all) of each spec, keep the best; no gradient.
+
+    ``batch``: the already prepared encoder input of these formulas (skips :meth:`prepare`).
+    """
+    if len(formulas) != len(regions):
+        raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
+    if not formulas:
+        raise ValueError("nothing to propose for: no specifications")
+    k = model.cfg.hypotheses if hypotheses is None else hypotheses
+    for f in formulas:
+        model.problem.check_horizon(f)
+    with torch.no_grad():
+        roll = model(model.prepare(formulas, regions) if batch is None else batch, hypotheses=k)
+    states = roll.states.double().cpu().numpy()
+    controls = roll.controls.double().cpu().numpy()
+    plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
+    rho = stl.robustness_batch(plan, states).reshape(len(formulas), k)
+    chosen = rho.argmax(axis=1)  # ties -> the lowest index, so hypothesis 0 wins a tie
+    rows = np.arange(len(formulas)) * k + chosen
+    return Proposal(controls[rows], states[rows], rho[np.arange(len(formulas)), chosen], chosen, rho)
+
+
+def win_shares(chosen: np.ndarray, k: int) -> np.ndarray:
+    """(k,) fraction of specifications each hypothesis wins."""
+    return np.bincount(np.asarray(chosen, dtype=np.int64), minlength=k)[:k] / max(len(chosen), 1)
