@@ -1,10 +1,10 @@
-# Two entry points: `make run` (the study, quick preset) and `make test`.
+# Two entry points: `make run` (the study, quick preset) and `make test` (see its tiers below).
 # Each creates .venv with the pinned dependencies when it is missing.
 PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: run test bench clean-venv
+.PHONY: run test test-long test-all bench clean-venv
 
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -16,8 +16,19 @@ $(STAMP): requirements.lock pyproject.toml
 run: $(STAMP)
 	$(VENV)/bin/study run
 
+# Test tiers (markers in pyproject.toml): `make test` is the default tier (a few minutes);
+# `make test TIER=e2e` (or slow, crash, ray, or an expression) runs one other tier;
+# `make test-long` runs every tier the default leaves out; `make test-all` runs everything.
+LONG_TIERS := slow or e2e or crash or ray
+
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q
+	$(VENV)/bin/python -m pytest -q $(if $(TIER),-m '$(TIER)')
+
+test-long: $(STAMP)
+	$(VENV)/bin/python -m pytest -q -m '$(LONG_TIERS)'
+
+test-all: $(STAMP)
+	$(VENV)/bin/python -m pytest -q -m ''
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_robustness.py

@@ -52,6 +52,7 @@ def test_set_holds_certified_witnesses(serial: Path) -> None:
         assert info["feasibility_rate"] == pytest.approx(info["certified"] / info["attempts"])
 
 
+@pytest.mark.slow  # worker processes; the default tier keeps test_attempt_depends_only_on_seed_group_and_index
 def test_parallel_equals_serial(serial: Path, tmp_path: Path) -> None:
     out = tmp_path / "set"
     generate(CFG, out, workers=2, progress=False)

@@ -115,6 +115,7 @@ def test_solve_proves_infeasible_and_rejects_long_horizon(tmp_path: Path) -> Non
     assert out.returncode == 2 and "horizon 17" in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.e2e
 def test_dataset_command_writes_set_and_manifest(tmp_path: Path) -> None:
     out = tmp_path / "dev"
     proc = run("dataset", "--set", "dev", "--per-group", "1", "--workers", "1", "--out", str(out), "--json")
@@ -131,6 +132,7 @@ def test_dataset_command_writes_set_and_manifest(tmp_path: Path) -> None:
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.e2e
 def test_train_evaluate_control_end_to_end(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
     proc = run("train", "--model", "seq_attn", "--iterations", "4", "--eval-every", "2", "--out", str(run_dir), "--json")

@@ -22,6 +22,8 @@ import pandas as pd
 import pytest
 import torch
 
+pytestmark = pytest.mark.crash  # minutes of subprocesses: `make test-long` or `-m crash`
+
 STUDY = [sys.executable, "-m", "study.cli"]
 ROOT = Path(__file__).resolve().parents[2]
 KILLS = 2  # moments per command (random points of progress, plus a random delay)

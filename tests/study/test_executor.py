@@ -50,6 +50,7 @@ def pool():
     assert not ray.is_initialized()
 
 
+@pytest.mark.ray
 def test_ray_dataset_equals_local(pool: RayExecutor, tmp_path: Path) -> None:
     local, dist = tmp_path / "local", tmp_path / "ray"
     generate(CFG, local, workers=1, progress=False)
@@ -59,6 +60,7 @@ def test_ray_dataset_equals_local(pool: RayExecutor, tmp_path: Path) -> None:
         pd.testing.assert_frame_equal(a, b)
 
 
+@pytest.mark.ray
 def test_ray_training_sweep_equals_local(pool: RayExecutor, tmp_path: Path) -> None:
     cfg = dataclasses.replace(PRESETS["tiny"], iterations=4, eval_every=2, models=("seq", "gnn_attn"),
                               oracle_guided=())

@@ -23,6 +23,7 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return out, json.loads(proc.stdout)
 
 
+@pytest.mark.e2e
 def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None:
     out, summary = tiny
     assert summary["ran"] == ["train", "evaluate", "refine", "extras"] and summary["runs"] == 3
@@ -49,6 +50,7 @@ def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None
         assert (out / "runs" / run / "checkpoint.pt").exists()
 
 
+@pytest.mark.e2e
 def test_second_run_skips_finished_stages(tiny: tuple[Path, dict]) -> None:
     out, _ = tiny
     proc = subprocess.run([sys.executable, "-m", "study.cli", "run", "--preset", "tiny", "--out", str(out), "--json"],
