@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 import stl
 from stl.provenance import stdout_to_stderr
-from study import io
+from study import io, options
 
 
 class UsageError(Exception):
@@ -114,29 +114,35 @@ def _demonstrations(per_group: int, workers: int | None, quiet: bool) -> str:
     return str(out.with_suffix(".parquet"))
 
 
+#: study train's options: every TrainConfig field, and every ModelConfig field but the two --model sets
+TRAIN_FIELDS = ("neural.train", "TrainConfig")
+MODEL_FIELDS = ("neural.model", "ModelConfig")
+MODEL_FROM_NAME = ("encoder", "attention")
+TRAIN_CHOICES = {"objective": ("paper", "oracle"), "imitation_mode": ("teacher", "free"), "device": ("cpu", "cuda")}
+TRAIN_NOTES = {"demonstrations": "default: generate data/train_demos_N, N = --demo-per-type"}
+
+
+def _train_fields() -> tuple[list[options.FieldDoc], list[options.FieldDoc]]:
+    model = [f for f in options.field_docs(*MODEL_FIELDS) if f.name not in MODEL_FROM_NAME]
+    return list(options.field_docs(*TRAIN_FIELDS)), model
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from neural.model import PAPER_MODELS
     from neural.train import TrainConfig, train
 
     if args.model not in PAPER_MODELS:
         raise UsageError(f"study train: unknown --model {args.model!r}; choose from {', '.join(PAPER_MODELS)}")
-    demos = args.demonstrations
-    if args.objective == "oracle" and demos is None:
-        demos = _demonstrations(args.demo_per_type, args.workers, args.json)
-    cfg = TrainConfig(objective=args.objective, iterations=args.iterations, lr=args.lr, lr_final=args.lr_final,
-                      clip=args.clip, beta_start=args.beta_start, beta_end=args.beta_end,
-                      eval_every=args.eval_every, eval_set=args.eval_set, seed=args.seed, device=args.device,
-                      demonstrations=demos, imitation_iterations=args.imitation_iterations,
-                      specs_per_variant=args.specs_per_variant, imitation_mode=args.imitation_mode,
-                      imitation_weight=args.imitation_weight, rho_cap=args.rho_cap,
-                      checkpoint_every=args.checkpoint_every)
-    out = args.out or f"runs/{args.model}_{args.objective}_s{args.seed}"
-    sizes = {k: getattr(args, k) for k in ("encoder_hidden", "decoder_hidden", "attention_dim")
-             if getattr(args, k) is not None}
+    train_fields, model_fields = _train_fields()
+    train_kw, model_kw = options.given(args, train_fields), options.given(args, model_fields)
+    if train_kw.get("objective", TrainConfig.objective) == "oracle" and train_kw.get("demonstrations") is None:
+        train_kw["demonstrations"] = _demonstrations(args.demo_per_type, args.workers, args.json)
     try:
-        model_cfg = dataclasses.replace(PAPER_MODELS[args.model], time_input=args.time_input, **sizes)
+        cfg = TrainConfig(**train_kw)
+        model_cfg = dataclasses.replace(PAPER_MODELS[args.model], **model_kw)
     except ValueError as e:
         raise UsageError(f"study train: {e}") from None
+    out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
     summary = train(model_cfg, cfg, out, progress=not args.json)
     ev = summary.get("last_eval") or {}
     _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
@@ -158,7 +164,9 @@ def _refine_config(args: argparse.Namespace, command: str) -> Any:
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
-    from neural.train import evaluate, load_checkpoint, load_specs, summarize
+    from neural.checkpoint import load_checkpoint
+    from neural.data import load_specs
+    from neural.evaluation import evaluate, summarize
 
     rcfg = _refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model)
@@ -177,7 +185,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_control(args: argparse.Namespace) -> int:
     import torch
 
-    from neural.train import adapt, load_checkpoint
+    from neural.adapt import adapt
+    from neural.checkpoint import load_checkpoint
 
     if not math.isfinite(args.c) or args.max_steps < 0:
         raise UsageError(f"study control: --c must be finite and --max-steps >= 0, got {args.c} and {args.max_steps}")
@@ -225,6 +234,24 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_plot_learning_curves(args: argparse.Namespace) -> int:
+    import pandas as pd
+
+    from study.plots import plot_learning_curves
+
+    logs = {}
+    for path, label in args.log:
+        try:
+            logs[label] = pd.read_csv(path)
+        except (OSError, ValueError) as e:  # pandas' parser errors are ValueErrors
+            raise ValueError(f"cannot read training log {path}: {e}") from None
+        if missing := {"wall_s", "success_rate", "mean_robustness"} - set(logs[label].columns):
+            raise ValueError(f"training log {path} has no column {', '.join(sorted(missing))}")
+    plot_learning_curves(logs, args.out, args.title)
+    _emit(args, {"out": args.out, "curves": len(logs)}, f"wrote {args.out} ({len(logs)} curves)")
+    return 0
+
+
 # --------------------------------------------------------------- parser ----
 
 
@@ -241,6 +268,35 @@ def _executor_options(p: argparse.ArgumentParser, what: str) -> None:
                    help=f"where {what} run: local processes (default) or Ray")
     p.add_argument("--address", metavar="ADDR", default=None,
                    help="with --executor ray: a running Ray cluster (HOST:PORT or auto); default: start one here")
+
+
+def _add_train(sub: Any) -> None:
+    """study train: every TrainConfig field an option, and the ModelConfig fields --model leaves open."""
+    p = sub.add_parser("train", help="train one controller", description="Train one encoder-decoder controller (the paper's Algorithm 1, or oracle-guided imitation first) and write a checkpoint. A rerun with the same options resumes.")
+    p.add_argument("--model", default="tree_attn", metavar="NAME", help="seq, seq_attn, gnn, gnn_attn, tree or tree_attn (default tree_attn)")
+    train_fields, model_fields = _train_fields()
+    options.add_options(p, train_fields, choices=TRAIN_CHOICES, notes=TRAIN_NOTES)
+    options.add_options(p.add_argument_group("the model (ModelConfig; --model sets its encoder and attention)"),
+                        model_fields)
+    p.add_argument("--demo-per-type", type=int, default=40, metavar="N", help="oracle objective: demonstrations per type when generated (default 40)")
+    p.add_argument("--workers", type=int, default=None, metavar="N", help="oracle workers when generating demonstrations")
+    p.add_argument("--out", metavar="DIR", default=None, help="run directory (default runs/MODEL_OBJECTIVE_sSEED)")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_train)
+
+
+def _add_plot(sub: Any) -> None:
+    plot = sub.add_parser("plot", help="figures from saved results", description="Figures from saved results.")
+    kinds = plot.add_subparsers(dest="figure", required=True, parser_class=_Parser)
+    p = kinds.add_parser("learning-curves", help="held-out success and robustness against wall-clock minutes",
+                         description="Held-out success rate and mean exact robustness of training runs against "
+                                     "wall-clock minutes, from their log.csv (results/learning_curves/).")
+    p.add_argument("--log", nargs=2, action="append", required=True, metavar=("FILE", "LABEL"),
+                   help="a training log.csv and its legend label (repeat for each curve)")
+    p.add_argument("--out", required=True, metavar="FILE", help="PNG file to write")
+    p.add_argument("--title", default="", help="figure title")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.set_defaults(func=cmd_plot_learning_curves)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -272,35 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
     _executor_options(p, "the oracle's attempts")
     p.set_defaults(func=cmd_dataset)
 
-    p = sub.add_parser("train", help="train one controller", description="Train one encoder-decoder controller (the paper's Algorithm 1, or oracle-guided imitation first) and write a checkpoint. A rerun with the same options resumes.")
-    p.add_argument("--model", default="tree_attn", help="seq, seq_attn, gnn, gnn_attn, tree or tree_attn (default tree_attn)")
-    p.add_argument("--objective", choices=["paper", "oracle"], default="paper", help="paper: Algorithm 1; oracle: imitate oracle demonstrations, then Algorithm 1")
-    p.add_argument("--iterations", type=int, default=2000, help="robustness iterations (default 2000)")
-    p.add_argument("--specs-per-variant", type=int, default=1, help="specifications per variant per iteration (default 1: 54 per batch)")
-    p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (default 3e-4)")
-    p.add_argument("--lr-final", type=float, default=None, help="cosine-decay the learning rate to this")
-    p.add_argument("--clip", type=float, default=1.0, help="gradient-norm clipping, 0 for none (default 1.0)")
-    p.add_argument("--beta-start", type=float, default=10.0, help="smooth-robustness temperature at the start (default 10)")
-    p.add_argument("--beta-end", type=float, default=10.0, help="... and at the end (default 10)")
-    p.add_argument("--eval-every", type=int, default=100, help="iterations between held-out evaluations (default 100)")
-    p.add_argument("--eval-set", default="data/dev.parquet", help="held-out set (default data/dev.parquet)")
-    p.add_argument("--checkpoint-every", type=int, default=100, help="iterations between checkpoints (default 100)")
-    p.add_argument("--encoder-hidden", type=int, default=None, metavar="N", help="encoder state size (default 128)")
-    p.add_argument("--decoder-hidden", type=int, default=None, metavar="N", help="decoder LSTM state size (default 32)")
-    p.add_argument("--attention-dim", type=int, default=None, metavar="N", help="attention hidden size (default 32)")
-    p.add_argument("--time-input", action="store_true", help="also feed the decoder the time step t/T (our variant, not the paper's)")
-    p.add_argument("--demonstrations", default=None, help="oracle objective: certified specs with controls (default: generate data/train_demos_N)")
-    p.add_argument("--demo-per-type", type=int, default=40, help="oracle objective: demonstrations per type when generated (default 40)")
-    p.add_argument("--imitation-iterations", type=int, default=500, help="oracle objective: imitation steps (default 500)")
-    p.add_argument("--imitation-mode", choices=["teacher", "free"], default="teacher", help="oracle objective: teacher-forced control matching or free-running state matching (default teacher)")
-    p.add_argument("--imitation-weight", type=float, default=0.0, help="oracle objective: imitation loss weight kept in the robustness phase (default 0)")
-    p.add_argument("--rho-cap", type=float, default=None, help="cap robustness in the loss at this value, so satisfied specs stop pulling (default none)")
-    p.add_argument("--workers", type=int, default=None, help="oracle workers when generating demonstrations")
-    p.add_argument("--seed", type=int, default=0, help="seed (default 0)")
-    p.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="default cpu")
-    p.add_argument("--out", metavar="DIR", default=None, help="run directory (default runs/MODEL_OBJECTIVE_sSEED)")
-    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    p.set_defaults(func=cmd_train)
+    _add_train(sub)
 
     p = sub.add_parser("evaluate", help="score a controller on a dataset", description="Exact robustness of a controller's rollouts on every specification of a dataset (Parquet or CSV with formula and regions columns).")
     p.add_argument("--model", required=True, metavar="CKPT", help="checkpoint file")
@@ -330,6 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     _executor_options(p, "the dataset's attempts and the training runs")
     p.set_defaults(func=cmd_run)
+    _add_plot(sub)
     return parser
 
 

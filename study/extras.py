@@ -20,11 +20,12 @@ import pandas as pd
 import torch
 
 import stl
+from neural.adapt import adapt
+from neural.data import SpecSet
 from neural.model import STLController
-from neural.train import SpecSet, adapt
 from oracle.nlp import NLPOracle
 from stl.encoding import token_texts
-from stl.provenance import atomic_write
+from study.plots import save_figure
 
 
 def warm_start(model: STLController, specs: SpecSet, limit: int) -> pd.DataFrame:
@@ -90,7 +91,5 @@ def attention_heatmap(model: STLController, f: stl.Formula, r: dict, path: Path)
     ax.set_xlabel("time step t")
     ax.set_title(str(f), fontsize=7)
     fig.colorbar(im, ax=ax, label="attention weight")
-    fig.tight_layout()
-    atomic_write(path, lambda p: fig.savefig(p, format="png", dpi=110))
-    plt.close(fig)
+    save_figure(fig, path)
     return True

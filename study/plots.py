@@ -29,7 +29,7 @@ def draw_trajectory(ax, states: np.ndarray, regions: Mapping[str, Sequence[float
         ax.set_title(title, fontsize=7)
 
 
-def _save(fig, path: str | Path, title: str = "", dpi: int = 110) -> None:  # noqa: ANN001
+def save_figure(fig, path: str | Path, title: str = "", dpi: int = 110) -> None:  # noqa: ANN001
     """Title, lay out, write the PNG atomically and close the figure."""
     import matplotlib.pyplot as plt
 
@@ -49,7 +49,30 @@ def plot_trajectory(states: np.ndarray, regions: Mapping[str, Sequence[float]], 
 
     fig, ax = plt.subplots(figsize=(5, 5))
     draw_trajectory(ax, np.asarray(states), regions, title)
-    _save(fig, path, dpi=120)  # the title is the axes' own
+    save_figure(fig, path, dpi=120)  # the title is the axes' own
+
+
+def plot_gallery(rows: Sequence["object"], path: str | Path, title: str = "") -> None:
+    """Up to six trajectories over their regions, two rows of three, one per evaluation row.
+
+    ``rows``: records with row_label, neural_states and regions (JSON), robustness,
+    oracle_robustness and formula (the study's ``evaluations.parquet``).
+    """
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(2, 3, figsize=(12, 8))
+    for ax, row in zip(axes.ravel(), rows):
+        draw_trajectory(ax, np.array(json.loads(row.neural_states)), json.loads(row.regions),
+                        f"{row.row_label}: rho = {row.robustness:.2f} (oracle {row.oracle_robustness:.2f})")
+        ax.set_xlabel(row.formula, fontsize=5)
+    if title:
+        fig.suptitle(title)  # the default size, not save_figure's small one
+    save_figure(fig, path)
 
 
 def plot_learning_curves(logs: Mapping[str, "object"], path: str | Path, title: str = "") -> None:
@@ -77,7 +100,7 @@ def plot_learning_curves(logs: Mapping[str, "object"], path: str | Path, title: 
         ax.set_xlabel("wall-clock minutes (1 thread)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    _save(fig, path, title)
+    save_figure(fig, path, title)
 
 
 def plot_training_curves(groups: Mapping[str, Sequence["object"]], path: str | Path, title: str = "") -> None:
@@ -112,7 +135,7 @@ def plot_training_curves(groups: Mapping[str, Sequence["object"]], path: str | P
         ax.set_xlabel("training step (oracle-guided: imitation steps first)")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="lower right")
-    _save(fig, path, title)
+    save_figure(fig, path, title)
 
 
 def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") -> None:
@@ -141,4 +164,4 @@ def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") 
     low, high = axes[1].get_ylim()
     axes[1].set_ylim(max(low, -1.0), high)  # zero controls start near -2: keep the models' range readable
     axes[0].legend(fontsize=8, loc="lower right")
-    _save(fig, path, title)
+    save_figure(fig, path, title)

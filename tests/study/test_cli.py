@@ -168,3 +168,118 @@ def test_train_evaluate_control_end_to_end(tmp_path: Path) -> None:
     np.testing.assert_allclose(states, np.array(res["states"]), atol=1e-9)
     bad = run("control", "F[0,16] in(A)", "--model", ckpt, "--regions", str(regions), "--refine", "-1")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "refinement" in bad.stderr
+
+
+# ------------------------------------------------ study train's generated options ----
+
+
+def _train_fields() -> tuple[list, list]:
+    from study.cli import _train_fields
+
+    return _train_fields()
+
+
+def test_every_config_field_is_a_train_option_with_its_docstring_and_default(monkeypatch: pytest.MonkeyPatch) -> None:
+    import contextlib
+    import dataclasses
+    import io
+
+    from neural.model import ModelConfig
+    from neural.train import TrainConfig
+    from study import options
+    from study.cli import main
+
+    train_fields, model_fields = _train_fields()
+    assert [f.name for f in train_fields] == [f.name for f in dataclasses.fields(TrainConfig)]
+    assert [f.name for f in model_fields] == [f.name for f in dataclasses.fields(ModelConfig)
+                                              if f.name not in ("encoder", "attention")]
+    defaults = {f.name: f.default for c in (TrainConfig, ModelConfig) for f in dataclasses.fields(c)}
+    # the source read right (a default that is not a literal, e.g. float(HORIZON), is left to the dataclass)
+    assert all(f.default is options.NO_DEFAULT or f.default == defaults[f.name] for f in train_fields + model_fields)
+    monkeypatch.setenv("COLUMNS", "100000")  # one line per option: each help text whole
+    with contextlib.redirect_stdout(io.StringIO()) as out, pytest.raises(SystemExit):
+        main(["train", "--help"])
+    text = out.getvalue()
+    for f in train_fields + model_fields:
+        assert f"--{f.name.replace('_', '-')}" in text and f.doc and f.doc in text, f.name
+    for option in ("--imitation-lr", "--imitation-batch", "--threads", "--model NAME", "--encoder-hidden N",
+                   "--time-input", "--demo-per-type", "--workers", "--out", "--json"):
+        assert option in text
+
+
+def test_train_options_convert_by_annotation_and_only_given_ones_reach_the_config() -> None:
+    from study import options
+    from study.cli import build_parser
+
+    train_fields, model_fields = _train_fields()
+    args = build_parser().parse_args(["train", "--imitation-lr", "0.01", "--lr-final", "none", "--rho-cap", "0.5",
+                                      "--threads", "2", "--eval-set", "x.parquet", "--time-input",
+                                      "--decoder-hidden", "64"])
+    assert options.given(args, train_fields) == {"imitation_lr": 0.01, "lr_final": None, "rho_cap": 0.5,
+                                                 "threads": 2, "eval_set": "x.parquet"}
+    assert options.given(args, model_fields) == {"time_input": True, "decoder_hidden": 64}
+    assert args.model == "tree_attn" and args.demo_per_type == 40 and args.out is None
+
+
+def test_a_new_dataclass_field_becomes_an_option(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import argparse
+
+    from study import options
+
+    (tmp_path / "fresh_config.py").write_text('''from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class Fresh:
+    """A config."""
+
+    width: int = 3
+    """how wide"""
+    scale: float | None = None
+    """how much (None: as it is)"""
+    name: str = "a"
+    """what it is called"""
+    tags: list = field(default_factory=list)
+    flag: bool = True
+    """on or off"""
+''')
+    monkeypatch.syspath_prepend(str(tmp_path))
+    fields = options.field_docs("fresh_config", "Fresh")
+    assert [(f.name, f.annotation, f.doc) for f in fields][:2] == [("width", "int", "how wide"),
+                                                                  ("scale", "float | None", "how much (None: as it is)")]
+    with pytest.raises(TypeError, match="tags"):  # a type with no conversion is an error, not a silent str
+        options.add_options(argparse.ArgumentParser(), fields)
+    fields = [f for f in fields if f.name != "tags"]
+    parser = argparse.ArgumentParser()
+    options.add_options(parser, fields)
+    assert options.given(parser.parse_args([]), fields) == {}
+    got = options.given(parser.parse_args(["--width", "5", "--scale", "2.5", "--name", "b", "--no-flag"]), fields)
+    assert got == {"width": 5, "scale": 2.5, "name": "b", "flag": False}
+    assert "how wide (default 3)" in parser.format_help()
+
+
+@pytest.mark.parametrize("option, value", [("--imitation-batch", "0"), ("--threads", "0"), ("--imitation-lr", "inf"),
+                                           ("--imitation-mode", "other"), ("--decoder-layers", "0"),
+                                           ("--iterations", "1.5"), ("--time-scale", "-1")])
+def test_bad_train_values_exit_2_with_one_line(tmp_path: Path, option: str, value: str) -> None:
+    import contextlib
+    import io
+
+    from study.cli import main
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()) as out:
+        code = main(["train", "--model", "seq", option, value, "--out", str(tmp_path / "never")])
+    assert code == 2 and out.getvalue() == "" and len(err.getvalue().strip().splitlines()) == 1, err.getvalue()
+    assert not (tmp_path / "never").exists()
+
+
+def test_plot_learning_curves_redraws_a_figure(tmp_path: Path) -> None:
+    logs = Path(__file__).resolve().parents[2] / "results" / "learning_curves"
+    png = tmp_path / "curves.png"
+    proc = run("plot", "learning-curves", "--log", str(logs / "tree_attn_paper.log.csv"), "paper",
+               "--log", str(logs / "tree_attn_oracle.log.csv"), "oracle-guided", "--out", str(png), "--json")
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == {"out": str(png), "curves": 2} and png.stat().st_size > 0
+    bad = run("plot", "learning-curves", "--log", str(tmp_path / "none.csv"), "x", "--out", str(png))
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "none.csv" in bad.stderr

@@ -11,7 +11,8 @@ import torch
 
 from oracle.dataset import DatasetConfig, generate
 from study.executor import RayExecutor, executor_width, make_executor
-from study.pipeline import PRESETS, _runs, _train_one
+from study.presets import PRESETS
+from study.stages import train_one, training_runs
 
 ray = pytest.importorskip("ray")
 
@@ -65,9 +66,9 @@ def test_ray_training_sweep_equals_local(pool: RayExecutor, tmp_path: Path) -> N
     cfg = dataclasses.replace(PRESETS["tiny"], iterations=4, eval_every=2, models=("seq", "gnn_attn"),
                               oracle_guided=())
     eval_set = str(Path(__file__).resolve().parents[2] / "data" / "dev.parquet")
-    runs = _runs(cfg)
-    local = [_train_one((r, cfg, str(tmp_path / "local" / r["name"]), eval_set)) for r in runs]
-    dist = list(pool.map(_train_one, [(r, cfg, str(tmp_path / "ray" / r["name"]), eval_set) for r in runs]))
+    runs = training_runs(cfg)
+    local = [train_one((r, cfg, str(tmp_path / "local" / r["name"]), eval_set)) for r in runs]
+    dist = list(pool.map(train_one, [(r, cfg, str(tmp_path / "ray" / r["name"]), eval_set) for r in runs]))
     assert [d["name"] for d in dist] == [r["name"] for r in runs] and all(d["finished"] for d in dist)
     for a, b in zip(local, dist):
         wa = torch.load(a["checkpoint"], weights_only=True)["weights"]

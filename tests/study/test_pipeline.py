@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 
 from stl import templates
-from study.pipeline import build_tables
+from study.tables import build_tables
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +77,7 @@ def test_tables_compute_gap_and_paper_columns() -> None:
 def test_findings_verdicts_follow_the_intervals() -> None:
     import pandas as pd
 
-    from study.pipeline import findings
+    from study.stats import findings
 
     def runs(**success: list[float]) -> pd.DataFrame:
         return pd.DataFrame([{"model": m, "objective": "paper", "seed": i, "success": v}
@@ -99,7 +99,7 @@ def test_findings_verdicts_follow_the_intervals() -> None:
 def test_best_of_seeds_keeps_each_specs_best_rollout() -> None:
     import pandas as pd
 
-    from study.pipeline import best_of_seeds
+    from study.stats import best_of_seeds
 
     rows = [{"run": f"tree_paper_s{s}", "model": "tree", "objective": "paper", "seed": s, "robustness": r,
              "success": r > 0} for s, rs in ((0, [-1.0, 0.5, -0.2]), (1, [0.3, -0.4, -0.1])) for r in rs]
@@ -110,7 +110,7 @@ def test_best_of_seeds_keeps_each_specs_best_rollout() -> None:
 
 
 def test_refined_tables_compare_network_refined_and_oracle() -> None:
-    from study.pipeline import NO_NETWORK, refined_tables
+    from study.tables import NO_NETWORK, refined_tables
 
     key = templates.variants()[0].type_key
     rows = []

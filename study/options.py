@@ -1,0 +1,118 @@
+"""Command-line options generated from a config dataclass: one option per field, its docstring the help.
+
+The fields are read from the dataclass's source (:mod:`ast`), so building the parser imports
+neither the module nor torch; the string literal under a field is its docstring, its
+annotation gives the conversion (``int``, ``float``, ``str``, ``bool`` and ``X | None``,
+where ``none`` means None). Options are left out of the namespace unless given, so the
+dataclass keeps its own defaults and its ``__post_init__`` checks every value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import functools
+import importlib.util
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+_SCALARS: dict[str, Callable[[str], Any]] = {"int": int, "float": float, "str": str}
+_METAVARS = {"int": "N", "float": "X"}
+NO_DEFAULT = object()
+
+
+@dataclass(frozen=True)
+class FieldDoc:
+    """One dataclass field as its source states it."""
+
+    name: str
+    annotation: str
+    default: Any
+    """the literal default, or NO_DEFAULT"""
+    doc: str
+
+
+@functools.lru_cache(maxsize=None)
+def field_docs(module: str, cls: str) -> tuple[FieldDoc, ...]:
+    """The fields of dataclass ``cls`` in ``module``, in order, read from the module's source."""
+    spec = importlib.util.find_spec(module)
+    if spec is None or spec.origin is None:
+        raise ImportError(f"no source for module {module}")
+    tree = ast.parse(Path(spec.origin).read_text(encoding="utf-8"))
+    node = next((n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == cls), None)
+    if node is None:
+        raise ImportError(f"{module} defines no class {cls}")
+    fields = []
+    for i, item in enumerate(node.body):
+        if not (isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name)):
+            continue
+        annotation = ast.unparse(item.annotation)
+        if annotation.startswith(("ClassVar", "typing.ClassVar")):  # not a field
+            continue
+        after = node.body[i + 1] if i + 1 < len(node.body) else None
+        doc = (after.value.value if isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+               and isinstance(after.value.value, str) else "")
+        fields.append(FieldDoc(item.target.id, annotation, _literal(item.value), " ".join(doc.split())))
+    return tuple(fields)
+
+
+def _literal(value: ast.expr | None) -> Any:
+    if value is None:
+        return NO_DEFAULT
+    try:
+        return ast.literal_eval(value)
+    except ValueError:  # field(default_factory=...) and the like: the dataclass knows
+        return NO_DEFAULT
+
+
+def converter(f: FieldDoc) -> Callable[[str], Any] | None:
+    """Text -> value for the field's annotation; None for a bool (a flag)."""
+    parts = [p.strip() for p in f.annotation.split("|")]
+    optional = "None" in parts
+    rest = [p for p in parts if p != "None"]
+    if rest == ["bool"] and not optional:
+        return None
+    if len(rest) != 1 or rest[0] not in _SCALARS:
+        raise TypeError(f"field {f.name}: no command-line conversion for {f.annotation!r}")
+    base = _SCALARS[rest[0]]
+    if not optional:
+        return base
+
+    def convert(text: str) -> Any:
+        return None if text.strip().lower() == "none" else base(text)
+
+    convert.__name__ = base.__name__  # argparse names it in "invalid float value"
+    return convert
+
+
+def _show(value: Any) -> str:
+    return "none" if value is None else ("on" if value else "off") if isinstance(value, bool) else str(value)
+
+
+def add_options(parser: argparse.ArgumentParser, fields: Sequence[FieldDoc], *,
+                choices: Mapping[str, Sequence[str]] | None = None, notes: Mapping[str, str] | None = None) -> None:
+    """One ``--field-name`` option per field (bools: ``--name/--no-name``), absent unless given.
+
+    ``choices``: allowed values per field; ``notes``: help text per field in place of its default.
+    """
+    choices, notes = choices or {}, notes or {}
+    for f in fields:
+        convert = converter(f)
+        if f.name in notes:
+            help_text = f"{f.doc} ({notes[f.name]})"
+        else:
+            help_text = f.doc + ("" if f.default is NO_DEFAULT else f" (default {_show(f.default)})")
+        kwargs: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text.replace("%", "%%")}
+        if convert is None:
+            kwargs["action"] = argparse.BooleanOptionalAction
+        else:
+            kwargs.update(type=convert, metavar=_METAVARS.get(convert.__name__))
+            if f.name in choices:
+                kwargs.update(choices=choices[f.name], metavar=None)
+        parser.add_argument("--" + f.name.replace("_", "-"), **kwargs)
+
+
+def given(args: argparse.Namespace, fields: Sequence[FieldDoc]) -> dict[str, Any]:
+    """The fields' values the command line gave (the keyword arguments for the dataclass)."""
+    return {f.name: getattr(args, f.name) for f in fields if hasattr(args, f.name)}

@@ -1,0 +1,90 @@
+"""Runtime: the oracle's time per spec (from the set's generation) against neural inference and
+refinement on this machine, one torch thread."""
+
+from __future__ import annotations
+
+import dataclasses
+import platform
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+
+COLUMNS = ["what", "seconds_per_spec", "speedup_vs_oracle"]
+
+
+def machine() -> str:
+    """The label the report gives the machine the timings ran on."""
+    return f"{platform.machine()} {platform.processor()}".strip() + ", 1 torch thread"
+
+
+def _timed(fn: Callable[[], Any], n: int) -> float:
+    """Seconds per call of ``fn`` over ``n`` calls, after one warm-up call."""
+    fn()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - t0) / n
+
+
+def measure_runtime(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | None = None) -> pd.DataFrame:
+    """One row per way of answering a spec: seconds per spec and speed-up over the oracle.
+
+    ``cfg``: the refinement settings (``refine_steps``, ``refine_lr``); ``refined``: the
+    refine stage's frame, whose batched time per spec the network + refinement row uses.
+    """
+    import torch
+
+    from neural.checkpoint import load_checkpoint
+    from neural.data import load_specs
+
+    df = pd.read_parquet(main_set)
+    model, _ = load_checkpoint(ckpt)
+    model.eval()
+    full = load_specs(main_set)
+    specs = full.take(range(min(500, len(full))))
+    torch.set_num_threads(1)
+    with torch.no_grad():
+        one = _timed(lambda: model(model.prepare(list(specs.formulas[:1]), list(specs.regions[:1]))), 30)
+        many = _timed(lambda: model(model.prepare(list(specs.formulas), list(specs.regions))), 3) / len(specs)
+    oracle = float(df.solve_time_s.median())
+    rows = [
+        ("oracle: certify + near-optimal robustness + relaxation bound (median, from dataset generation)", oracle, 1.0),
+        ("neural: one spec (batch 1)", one, oracle / one),
+        (f"neural: per spec at batch {len(specs)}", many, oracle / many),
+    ]
+    if refined is not None:
+        rows += _refine_rows(cfg, model, full, specs, refined, Path(ckpt).parent.name, many, oracle)
+    return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def _refine_rows(cfg: Any, model: Any, full: Any, specs: Any, refined: pd.DataFrame, run: str, many: float,
+                 oracle: float) -> list[tuple[str, float, float]]:
+    """Network + refinement: batch 1 timed here, batched from the refine stage, and refinement until
+    robustness >= 0.05 one spec at a time on specs spread over the groups."""
+    from neural.refine import RefineConfig, refine
+
+    rcfg = RefineConfig(steps=cfg.refine_steps, lr=cfg.refine_lr)
+    n1 = min(5, len(specs))
+    refine(model, specs.formulas[:1], specs.regions[:1], rcfg)  # warm up, as _timed() does
+    t0 = time.perf_counter()
+    for i in range(n1):
+        refine(model, specs.formulas[i:i + 1], specs.regions[i:i + 1], rcfg)
+    ref_one = (time.perf_counter() - t0) / n1
+    spread = full.frame.groupby("group", sort=False).head(2).index if "group" in full.frame else range(len(full))
+    until = dataclasses.replace(rcfg, until=0.05)
+    t0 = time.perf_counter()
+    fast = [refine(model, full.formulas[i:i + 1], full.regions[i:i + 1], until) for i in spread]
+    fast_one = (time.perf_counter() - t0) / len(fast)
+    reached = float(np.mean([f.robustness[0] >= 0.05 for f in fast]))
+    median_steps = float(np.median([f.steps for f in fast]))
+    mine = refined[(refined.run == run) & (refined.set == "main")]
+    ref_many = float(mine.seconds_per_spec.iloc[0]) + many
+    return [(f"neural + {cfg.refine_steps} refinement steps: one spec (batch 1)", ref_one, oracle / ref_one),
+            (f"neural + {cfg.refine_steps} refinement steps: per spec at batch {min(len(mine), 1024)} "
+             "(refine stage, two at once)", ref_many, oracle / ref_many),
+            (f"neural + refinement until robustness >= 0.05 (at most {cfg.refine_steps} steps): one spec "
+             f"(batch 1; {len(fast)} specs over the groups, {reached:.0%} reached, median {median_steps:g} steps)",
+             fast_one, oracle / fast_one)]
