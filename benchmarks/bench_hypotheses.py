@@ -9,7 +9,9 @@ T1-T4 and T'1-T'3 sets. Latency is the wall time of :func:`neural.propose.propos
 roll out k hypotheses, score them exactly, pick the best): one spec at a time (median over
 ``--latency-specs`` specs, after a warm-up) and per spec in one batch of ``--batch`` specs.
 One torch thread; all models are timed in the same process, so ratios between rows are
-comparable. Writes ``sweep.csv``, ``per_type.csv`` (each model at its trained K) and
+comparable. With ``--refine STEPS``, each model's proposals (all its hypotheses) are also
+refined by STEPS batched Adam steps (:mod:`neural.refine`) on both sets. Writes
+``sweep.csv``, ``per_type.csv`` (each model at its trained K), ``refined.csv`` and
 ``hypotheses_sweep.png`` to ``--out``.
 """
 
@@ -61,6 +63,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--extra", default="data/test_extra.parquet", help="certified T'1-T'3 set ('' to skip)")
     ap.add_argument("--latency-specs", type=int, default=100)
     ap.add_argument("--batch", type=int, default=1024)
+    ap.add_argument("--refine", type=int, default=0, metavar="STEPS", help="also refine the proposals (0: no)")
     ap.add_argument("--out", default="results/hypotheses")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -68,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     main_set = load_specs(args.set)
     extra = load_specs(args.extra) if args.extra else None
-    rows, per_type = [], []
+    rows, per_type, refined = [], [], []
     for path in args.model:
         p = Path(path)
         ckpt = p / "checkpoint.pt" if p.is_dir() else p
@@ -92,11 +95,27 @@ def main(argv: list[str] | None = None) -> None:
             rows.append(row)
             print(pd.DataFrame([row]).to_string(index=False, header=len(rows) == 1), file=sys.stderr, flush=True)
             if k == trained:
-                t = frame.groupby("type", sort=False).success.mean().rename("success").reset_index()
+                t = frame.groupby(["group", "type"], sort=True).success.mean().rename("success").reset_index()
                 per_type.append(t.assign(model=label, k=k))
+        if args.refine:
+            from neural.refine import RefineConfig
+
+            for set_name, specs in (("T1-T4", main_set), ("T'1-T'3", extra)):
+                if specs is None:
+                    continue
+                fr = evaluate(model, specs, refine=RefineConfig(steps=args.refine), batch_size=1024)
+                parts = [(set_name, fr)] if set_name == "T1-T4" else list(fr.groupby("group", sort=True))
+                for g, grp in parts:
+                    refined.append({"model": label, "trained_k": trained, "set": g, "steps": args.refine,
+                                    "network_success": float((grp.network_robustness > 0).mean()),
+                                    "refined_success": float(grp.success.mean()),
+                                    "refined_mean_robustness": float(grp.robustness.mean())})
+                print(pd.DataFrame(refined[-1:]).to_string(index=False), file=sys.stderr, flush=True)
     sweep = pd.DataFrame(rows)
     sweep.to_csv(out / "sweep.csv", index=False, float_format="%.4f")
     pd.concat(per_type).to_csv(out / "per_type.csv", index=False, float_format="%.4f")
+    if refined:
+        pd.DataFrame(refined).to_csv(out / "refined.csv", index=False, float_format="%.4f")
     from study.plots import plot_hypotheses_sweep
 
     plot_hypotheses_sweep(sweep, out / "hypotheses_sweep.png")

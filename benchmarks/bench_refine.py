@@ -20,7 +20,8 @@ import pandas as pd
 import torch
 
 from neural.refine import RefineConfig, refine, refine_controls
-from neural.train import load_checkpoint, load_specs
+from neural.checkpoint import load_checkpoint
+from neural.data import load_specs
 
 
 def main() -> None:

@@ -107,6 +107,17 @@ PAPER_MODELS = {f"{e}{'_attn' if a else ''}": ModelConfig(encoder=e, attention=a
                 for e in ("seq", "gnn", "tree") for a in (False, True)}
 
 
+def model_config_for(name: str) -> ModelConfig:
+    """``ENCODER`` or ``ENCODER_attn`` for any registered encoder (the paper's six among them)."""
+    from neural.encoders import ENCODERS
+
+    encoder, attention = (name[:-5], True) if name.endswith("_attn") else (name, False)
+    if encoder not in ENCODERS:
+        names = ", ".join(f"{e}, {e}_attn" for e in ENCODERS)
+        raise ValueError(f"unknown model {name!r}; choose from {names}")
+    return ModelConfig(encoder=encoder, attention=attention)
+
+
 def build_encoder(cfg: ModelConfig) -> FormulaEncoder:
     """The config's encoder, given the config's sizes it takes (see :data:`neural.encoders.ENCODERS`)."""
     from neural import encoders

@@ -380,9 +380,3 @@ def _bar(enabled: bool, cfg: TrainConfig, phase: str, it: int) -> Any:
     total = cfg.iterations + (cfg.imitation_iterations if cfg.objective == "oracle" else 0)
     done = it + (cfg.imitation_iterations if phase == "robustness" and cfg.objective == "oracle" else 0)
     return tqdm(total=total, initial=done, unit="it", desc="training", file=sys.stderr, dynamic_ncols=True)
-
-
-# Transitional re-exports while study/ moves to the new modules (removed once it has).
-from neural.adapt import adapt  # noqa: E402,F401
-from neural.checkpoint import CHECKPOINT_FORMAT  # noqa: E402,F401
-from neural.data import SpecSet  # noqa: E402,F401

@@ -128,18 +128,20 @@ def _train_fields() -> tuple[list[options.FieldDoc], list[options.FieldDoc]]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from neural.model import PAPER_MODELS
+    from neural.model import model_config_for
     from neural.train import TrainConfig, train
 
-    if args.model not in PAPER_MODELS:
-        raise UsageError(f"study train: unknown --model {args.model!r}; choose from {', '.join(PAPER_MODELS)}")
+    try:
+        base = model_config_for(args.model)
+    except ValueError as e:
+        raise UsageError(f"study train: --model: {e}") from None
     train_fields, model_fields = _train_fields()
     train_kw, model_kw = options.given(args, train_fields), options.given(args, model_fields)
     if train_kw.get("objective", TrainConfig.objective) == "oracle" and train_kw.get("demonstrations") is None:
         train_kw["demonstrations"] = _demonstrations(args.demo_per_type, args.workers, args.json)
     try:
         cfg = TrainConfig(**train_kw)
-        model_cfg = dataclasses.replace(PAPER_MODELS[args.model], **model_kw)
+        model_cfg = dataclasses.replace(base, **model_kw)
     except ValueError as e:
         raise UsageError(f"study train: {e}") from None
     out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
@@ -170,10 +172,15 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     rcfg = _refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model)
+    k = _hypotheses(args, model, "evaluate")
     specs = load_specs(args.dataset)
-    frame = evaluate(model, specs, refine=rcfg)
+    frame = evaluate(model, specs, refine=rcfg, hypotheses=k)
     res = summarize(frame)
     lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
+    if model.cfg.hypotheses > 1:
+        res["hypotheses"] = k
+        lines[0] += " (hypothesis 0 alone)" if k == 1 else f" (best of {k} hypotheses; chosen: " + ", ".join(
+            f"#{h} {share:.0%}" for h, share in res["hypothesis_shares"].items()) + ")"
     if rcfg is not None:
         res.update(refine_steps=rcfg.steps, network_success_rate=float((frame.network_robustness > 0).mean()))
         lines[0] += f" (after {rcfg.steps} refinement steps; the network alone: {res['network_success_rate']:.3f})"
@@ -183,10 +190,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def cmd_control(args: argparse.Namespace) -> int:
-    import torch
-
     from neural.adapt import adapt
     from neural.checkpoint import load_checkpoint
+    from neural.propose import propose
 
     if not math.isfinite(args.c) or args.max_steps < 0:
         raise UsageError(f"study control: --c must be finite and --max-steps >= 0, got {args.c} and {args.max_steps}")
@@ -195,20 +201,20 @@ def cmd_control(args: argparse.Namespace) -> int:
     stl.syntax.regions_for(phi, regions)
     model, _ = load_checkpoint(args.model)
     model.problem.check_horizon(phi)
+    k = _hypotheses(args, model, "control")
     rcfg = _refine_config(args, "control")
     steps, refine_steps = 0, 0
     if args.adapt:
         steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)
+    prop = propose(model, [phi], [regions], k)
+    chosen = int(prop.chosen[0])
     if rcfg is not None:
-        from neural.refine import refine
+        from neural.refine import refine_controls
 
-        res = refine(model, [phi], [regions], rcfg)
+        res = refine_controls(model.problem, [phi], [regions], prop.controls, rcfg)
         controls, states, refine_steps = res.controls[0], res.states[0], res.steps
     else:
-        with torch.no_grad():
-            roll = model(model.prepare([phi], [regions]))
-        controls = roll.controls[0].double().numpy()
-        states = roll.states[0].double().numpy()
+        controls, states = prop.controls[0], prop.states[0]
     rho = float(stl.robustness(phi, states, regions))
     if args.plot:
         from study.plots import plot_trajectory
@@ -216,7 +222,10 @@ def cmd_control(args: argparse.Namespace) -> int:
         plot_trajectory(states, regions, args.plot, title=f"{phi}  (rho = {rho:.3f})")
     payload = {"robustness": rho, "satisfied": rho > 0, "controls": controls.tolist(), "states": states.tolist(),
                "adaptation_steps": steps, "refine_steps": refine_steps}
+    if model.cfg.hypotheses > 1:
+        payload.update(hypothesis=chosen, hypotheses=k, hypothesis_robustness=prop.all_robustness[0].tolist())
     _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if rho > 0 else 'violated'})"
+          + (f", hypothesis {chosen} of {k}" if model.cfg.hypotheses > 1 else "")
           + (f", after {steps} adaptation steps" if args.adapt else "")
           + (f", after {refine_steps} refinement steps" if rcfg is not None else "")
           + "\ncontrols [v, omega]: " + json.dumps(controls.round(4).tolist())
@@ -263,6 +272,22 @@ def _refine_options(p: argparse.ArgumentParser) -> None:
                    help="stop refining once every spec (of a batch) has robustness >= C (default: all STEPS)")
 
 
+def _hypotheses_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--hypotheses", type=int, default=None, metavar="K",
+                   help="a multi-hypothesis controller: use its first K hypotheses, the best kept by exact "
+                        "robustness (default: all; 1: hypothesis 0 alone)")
+
+
+def _hypotheses(args: argparse.Namespace, model: Any, command: str) -> int:
+    """--hypotheses K, checked against the checkpoint's own number of hypotheses."""
+    trained = model.cfg.hypotheses
+    k = trained if args.hypotheses is None else args.hypotheses
+    if not 1 <= k <= trained:
+        raise UsageError(f"study {command}: --hypotheses must be an integer in 1..{trained} for this "
+                         f"controller (trained with {trained}), got {k}")
+    return k
+
+
 def _executor_options(p: argparse.ArgumentParser, what: str) -> None:
     p.add_argument("--executor", choices=["local", "ray"], default="local",
                    help=f"where {what} run: local processes (default) or Ray")
@@ -273,7 +298,7 @@ def _executor_options(p: argparse.ArgumentParser, what: str) -> None:
 def _add_train(sub: Any) -> None:
     """study train: every TrainConfig field an option, and the ModelConfig fields --model leaves open."""
     p = sub.add_parser("train", help="train one controller", description="Train one encoder-decoder controller (the paper's Algorithm 1, or oracle-guided imitation first) and write a checkpoint. A rerun with the same options resumes.")
-    p.add_argument("--model", default="tree_attn", metavar="NAME", help="seq, seq_attn, gnn, gnn_attn, tree or tree_attn (default tree_attn)")
+    p.add_argument("--model", default="tree_attn", metavar="NAME", help="an encoder of neural.encoders.ENCODERS, with _attn for attention: the paper's seq, seq_attn, gnn, gnn_attn, tree or tree_attn (default tree_attn)")
     train_fields, model_fields = _train_fields()
     options.add_options(p, train_fields, choices=TRAIN_CHOICES, notes=TRAIN_NOTES)
     options.add_options(p.add_argument_group("the model (ModelConfig; --model sets its encoder and attention)"),
@@ -333,6 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="score a controller on a dataset", description="Exact robustness of a controller's rollouts on every specification of a dataset (Parquet or CSV with formula and regions columns).")
     p.add_argument("--model", required=True, metavar="CKPT", help="checkpoint file")
     p.add_argument("--dataset", required=True, metavar="FILE", help="Parquet or CSV dataset")
+    _hypotheses_option(p)
     _refine_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_evaluate)
@@ -344,6 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adapt", action="store_true", help="fine-tune the decoder until robustness >= c")
     p.add_argument("--c", type=float, default=0.05, help="adaptation target robustness (default 0.05)")
     p.add_argument("--max-steps", type=int, default=200, help="adaptation step limit (default 200)")
+    _hypotheses_option(p)
     _refine_options(p)
     p.add_argument("--plot", metavar="FILE", help="write a PNG of the trajectory over the regions")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")

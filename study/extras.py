@@ -23,6 +23,7 @@ import stl
 from neural.adapt import adapt
 from neural.data import SpecSet
 from neural.model import STLController
+from neural.propose import propose
 from oracle.nlp import NLPOracle
 from stl.encoding import token_texts
 from study.plots import save_figure
@@ -33,8 +34,7 @@ def warm_start(model: STLController, specs: SpecSet, limit: int) -> pd.DataFrame
     oracle = NLPOracle()
     n = min(limit, len(specs))
     fs, rs = list(specs.formulas[:n]), list(specs.regions[:n])
-    with torch.no_grad():
-        guesses = model(model.prepare(fs, rs)).controls.double().numpy()
+    guesses = propose(model, fs, rs).controls  # a multi-hypothesis controller: its best hypothesis
     for f, r in zip(fs, rs):  # build every structure's NLP first: time solves, not builds
         oracle.solve(f, r, starts=1)
     rows = []

@@ -165,3 +165,34 @@ def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") 
     axes[1].set_ylim(max(low, -1.0), high)  # zero controls start near -2: keep the models' range readable
     axes[0].legend(fontsize=8, loc="lower right")
     save_figure(fig, path, title)
+
+
+def plot_hypotheses_sweep(sweep: "object", path: str | Path, title: str = "") -> None:
+    """Success (T1-T4) and batch-1 latency against the hypotheses used, one line per trained model.
+
+    ``sweep``: benchmarks/bench_hypotheses.py's frame (model, trained_k, k, success, latency_b1_ms,
+    per_spec_batched_ms). Models trained with the same K share a colour (mean over them, range
+    shaded when there are several seeds).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    cols = (("success", "success (T1-T4, network alone)"), ("latency_b1_ms", "ms, one spec (batch 1)"),
+            ("per_spec_batched_ms", "ms per spec, batched"))
+    for i, (trained, g) in enumerate(sweep.groupby("trained_k", sort=True)):  # type: ignore[attr-defined]
+        stats = g.groupby("k").agg(["mean", "min", "max"])
+        seeds = g.model.nunique()
+        for ax, (col, label) in zip(axes, cols):
+            ax.plot(stats.index, stats[col]["mean"], marker="o", color=COLORS[i % len(COLORS)],
+                    label=f"trained with K = {trained}" + (f" ({seeds} seeds)" if seeds > 1 else ""))
+            if seeds > 1:
+                ax.fill_between(stats.index, stats[col]["min"], stats[col]["max"], alpha=0.2,
+                                color=COLORS[i % len(COLORS)])
+            ax.set_xscale("log", base=2)
+            ax.set_xlabel("hypotheses used (k)")
+            ax.set_ylabel(label)
+    axes[0].legend(fontsize=7)
+    save_figure(fig, path, title or "multi-hypothesis controllers: exact selection among the first k hypotheses")

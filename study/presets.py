@@ -29,6 +29,15 @@ class StudyConfig:
     """evaluate on the first N specs of each group of the test sets (None: all)"""
     models: tuple[str, ...] = ("seq", "seq_attn", "gnn", "gnn_attn", "tree", "tree_attn")
     oracle_guided: tuple[str, ...] = ("tree_attn",)
+    multi_hypothesis: tuple[str, ...] = ()
+    """models also trained oracle-guided as multi-hypothesis controllers (our extension; reported
+    as MODEL_hK beside the paper's single-hypothesis controllers, which stay as they are)"""
+    hypotheses: int = 4
+    """... with this many hypotheses (ModelConfig.hypotheses)"""
+    multi_iterations: int | None = None
+    """... robustness iterations after imitation (None: the oracle-guided runs')"""
+    multi_eval_every: int | None = None
+    """... iterations between their held-out evaluations (None: ``eval_every``)"""
     parallel: int = 2
     """trainings at once (one torch thread each)"""
     warm_start_specs: int = 40
@@ -52,13 +61,16 @@ class StudyConfig:
 
 PRESETS = {
     "tiny": StudyConfig("tiny", iterations=3, imitation_iterations=2, eval_every=3, eval_per_group=2,
-                        models=("seq_attn", "tree"), parallel=1, warm_start_specs=2, adaptation_specs=1,
-                        adaptation_steps=3, refine_steps=3),
+                        models=("seq_attn", "tree"), multi_hypothesis=("tree",), hypotheses=2, parallel=1,
+                        warm_start_specs=2, adaptation_specs=1, adaptation_steps=3, refine_steps=3),
     "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50),
     # the oracle-guided budget comes from results/learning_curves (README there): 3000 imitation
-    # steps on 150 demonstrations per type, then 8000 robustness steps with lr 1e-3 cosine to 1e-4
+    # steps on 150 demonstrations per type, then 8000 robustness steps with lr 1e-3 cosine to 1e-4;
+    # the 4-hypothesis tree_attn has the same recipe with 4000 robustness steps (a K = 1 run with
+    # 4000 reached 0.760 +- 0.009: results/paper/README.md), evaluated every 500
     "paper": StudyConfig("paper", iterations=8000, imitation_iterations=3000, eval_every=250, seeds=3,
-                         oracle_iterations=8000, oracle_lr=1e-3, oracle_lr_final=1e-4),
+                         oracle_iterations=8000, oracle_lr=1e-3, oracle_lr_final=1e-4,
+                         multi_hypothesis=("tree_attn",), hypotheses=4, multi_iterations=4000, multi_eval_every=500),
 }
 
 

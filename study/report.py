@@ -63,7 +63,7 @@ def write_report(out: Path, cfg: Any, tables: dict[str, pd.DataFrame], runtime: 
         preset=cfg.preset, note=NOTES.get(cfg.preset, ""), revision=git_revision(), minutes=f"{seconds / 60:.1f}",
         machine=machine, config=json.dumps(dataclasses.asdict(cfg)), table_ii=_md(t2),
         findings=_md(tables["findings"]), best_of_seeds=_md(tables["best_of_seeds"]),
-        table_vii=_md(tables["table_vii"]), table_vi=_md(tables["table_vi"]), oracle_gap=_md(tables["oracle_gap"]),
+        table_vii=_md(tables["table_vii"]), table_vii_oracle=_md(tables["table_vii_oracle"]), table_vi=_md(tables["table_vi"]), oracle_gap=_md(tables["oracle_gap"]),
         refined=_md(_refined_md(tables["refined"])), refine_steps=cfg.refine_steps, refine_lr=cfg.refine_lr,
         no_network=NO_NETWORK, refined_per_type=_md(_refined_rows(tables["refined_per_type"])),
         runtime=runtime.to_markdown(index=False, floatfmt=".4g"), warm_start=_md(extras["warm_start"]),

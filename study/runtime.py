@@ -29,11 +29,15 @@ def _timed(fn: Callable[[], Any], n: int) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def measure_runtime(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | None = None) -> pd.DataFrame:
+def measure_runtime(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | None = None,
+                    compare: dict[str, str] | None = None) -> pd.DataFrame:
     """One row per way of answering a spec: seconds per spec and speed-up over the oracle.
 
-    ``cfg``: the refinement settings (``refine_steps``, ``refine_lr``); ``refined``: the
-    refine stage's frame, whose batched time per spec the network + refinement row uses.
+    The network's time is one forward pass plus the exact check that picks its best hypothesis
+    (:func:`neural.propose.propose`). ``cfg``: the refinement settings (``refine_steps``,
+    ``refine_lr``); ``refined``: the refine stage's frame, whose batched time per spec the
+    network + refinement row uses; ``compare``: more controllers (label -> checkpoint) timed
+    the same way in the same process, e.g. single- against multi-hypothesis.
     """
     import torch
 
@@ -41,23 +45,35 @@ def measure_runtime(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | 
     from neural.data import load_specs
 
     df = pd.read_parquet(main_set)
-    model, _ = load_checkpoint(ckpt)
-    model.eval()
     full = load_specs(main_set)
     specs = full.take(range(min(500, len(full))))
     torch.set_num_threads(1)
-    with torch.no_grad():
-        one = _timed(lambda: model(model.prepare(list(specs.formulas[:1]), list(specs.regions[:1]))), 30)
-        many = _timed(lambda: model(model.prepare(list(specs.formulas), list(specs.regions))), 3) / len(specs)
     oracle = float(df.solve_time_s.median())
-    rows = [
-        ("oracle: certify + near-optimal robustness + relaxation bound (median, from dataset generation)", oracle, 1.0),
-        ("neural: one spec (batch 1)", one, oracle / one),
-        (f"neural: per spec at batch {len(specs)}", many, oracle / many),
-    ]
+    rows = [("oracle: certify + near-optimal robustness + relaxation bound (median, from dataset generation)",
+             oracle, 1.0)]
+    model = None
+    for label, path in {"": ckpt, **(compare or {})}.items():
+        m, _ = load_checkpoint(path)
+        m.eval()
+        one, many = _network_times(m, specs)
+        name = f"neural{f' {label}' if label else ''} ({m.cfg.hypotheses} hypothes{'is' if m.cfg.hypotheses == 1 else 'es'})"
+        rows += [(f"{name}: one spec (batch 1)", one, oracle / one),
+                 (f"{name}: per spec at batch {len(specs)}", many, oracle / many)]
+        if model is None:
+            model, many_best = m, many
     if refined is not None:
-        rows += _refine_rows(cfg, model, full, specs, refined, Path(ckpt).parent.name, many, oracle)
+        rows += _refine_rows(cfg, model, full, specs, refined, Path(ckpt).parent.name, many_best, oracle)
     return pd.DataFrame(rows, columns=COLUMNS)
+
+
+def _network_times(model: Any, specs: Any) -> tuple[float, float]:
+    """(seconds for one spec, seconds per spec in one batch) of propose: forward + exact check."""
+    from neural.propose import propose
+
+    fs, rs = list(specs.formulas), list(specs.regions)
+    one = _timed(lambda: propose(model, fs[:1], rs[:1]), 30)
+    many = _timed(lambda: propose(model, fs, rs), 3) / len(fs)
+    return one, many
 
 
 def _refine_rows(cfg: Any, model: Any, full: Any, specs: Any, refined: pd.DataFrame, run: str, many: float,

@@ -34,6 +34,10 @@ def training_runs(cfg: Any) -> list[dict[str, Any]]:
             runs.append({"name": f"{m}_paper_s{seed}", "model": m, "objective": "paper", "seed": seed})
         for m in cfg.oracle_guided:
             runs.append({"name": f"{m}_oracle_s{seed}", "model": m, "objective": "oracle", "seed": seed})
+        for m in cfg.multi_hypothesis:
+            k = cfg.hypotheses
+            runs.append({"name": f"{m}_h{k}_oracle_s{seed}", "model": f"{m}_h{k}", "base": m, "hypotheses": k,
+                         "objective": "oracle", "seed": seed})
     return runs
 
 
@@ -43,24 +47,33 @@ def training_runs(cfg: Any) -> list[dict[str, Any]]:
 def train_one(args: tuple[dict[str, Any], Any, str, str]) -> dict[str, Any]:
     """One training run (a task for the executor): ``(run, cfg, run_dir, eval_set)`` -> its summary."""
     run, cfg, run_dir, eval_set = args
+    import dataclasses
+
     from neural.model import PAPER_MODELS
     from neural.train import TrainConfig, train
 
     oracle = run["objective"] == "oracle"
-    schedule = ({"iterations": cfg.oracle_iterations or cfg.iterations, "lr": cfg.oracle_lr,
-                 "lr_final": cfg.oracle_lr_final, "demonstrations": cfg.demonstrations + ".parquet",
-                 "imitation_iterations": cfg.imitation_iterations}
-                if oracle else {"iterations": cfg.iterations})
-    tcfg = TrainConfig(objective=run["objective"], seed=run["seed"], eval_every=cfg.eval_every,
-                       checkpoint_every=max(cfg.eval_every, 50), eval_set=eval_set, **schedule)
-    summary = train(PAPER_MODELS[run["model"]], tcfg, run_dir, progress=False)
+    multi = "hypotheses" in run
+    iterations = (cfg.multi_iterations if multi and cfg.multi_iterations else None) or (
+        cfg.oracle_iterations if oracle else None) or cfg.iterations
+    schedule = ({"iterations": iterations, "lr": cfg.oracle_lr, "lr_final": cfg.oracle_lr_final,
+                 "demonstrations": cfg.demonstrations + ".parquet", "imitation_iterations": cfg.imitation_iterations}
+                if oracle else {"iterations": iterations})
+    every = (cfg.multi_eval_every if multi else None) or cfg.eval_every
+    tcfg = TrainConfig(objective=run["objective"], seed=run["seed"], eval_every=every,
+                       checkpoint_every=max(every, 50), eval_set=eval_set, **schedule)
+    model_cfg = PAPER_MODELS[run.get("base", run["model"])]
+    if multi:
+        model_cfg = dataclasses.replace(model_cfg, hypotheses=run["hypotheses"])
+    summary = train(model_cfg, tcfg, run_dir, progress=False)
     return {**run, **summary}
 
 
 @stage("train", after=(DATASET,),
        fields=("seed", "seeds", "models", "oracle_guided", "iterations", "imitation_iterations", "eval_every",
                "oracle_iterations", "oracle_lr", "oracle_lr_final", "demonstrations", "demo_per_group",
-               "test_main", "eval_per_group"))
+               "test_main", "eval_per_group", "multi_hypothesis", "hypotheses", "multi_iterations",
+               "multi_eval_every"))
 def train_all(ctx: StageContext) -> dict[str, Any]:
     """Every training run; each writes its checkpoint and log under ``runs/NAME``."""
     ctx.log(f"  training {len(ctx.runs)} runs, {ctx.parallel} at once")
@@ -173,7 +186,10 @@ def time_runtime(ctx: StageContext) -> dict[str, Any]:
     """``runtime.csv``: the oracle against the best model, alone and with refinement."""
     from study.runtime import machine, measure_runtime
 
-    table = measure_runtime(ctx.cfg, ctx.best_ckpt, ctx.sets["main"], ctx.refined)
+    first = min(r["seed"] for r in ctx.runs)
+    compare = {r["name"]: str(Path(r["run_dir"]) / "checkpoint.pt") for r in ctx.runs
+               if r["objective"] == "oracle" and r["seed"] == first and r["name"] != ctx.best_run}
+    table = measure_runtime(ctx.cfg, ctx.best_ckpt, ctx.sets["main"], ctx.refined, compare)
     atomic_write(ctx.out / "runtime.csv", lambda p: table.to_csv(p, index=False))
     return {"machine": machine()}
 

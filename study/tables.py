@@ -22,8 +22,9 @@ def build_tables(evals: pd.DataFrame) -> dict[str, pd.DataFrame]:
     t2 = per_run.groupby(["model", "objective"], as_index=False).agg(
         success=("success", "mean"), success_ci=("success", ci95), robustness=("robustness", "mean"),
         robustness_ci=("robustness", ci95), seeds=("seed", "nunique"))
-    t2["paper_success"] = t2.model.map(lambda m: templates.PAPER_TABLE_II[m][1])
-    t2["paper_robustness"] = t2.model.map(lambda m: templates.PAPER_TABLE_II[m][0])
+    none = (np.nan, np.nan)  # our multi-hypothesis models have no paper row
+    t2["paper_success"] = t2.model.map(lambda m: templates.PAPER_TABLE_II.get(m, none)[1])
+    t2["paper_robustness"] = t2.model.map(lambda m: templates.PAPER_TABLE_II.get(m, none)[0])
     t7 = main[main.objective == "paper"].groupby(["row", "model"], as_index=False).success.mean()
     t7 = t7.pivot(index="row", columns="model", values="success")
     t7.insert(0, "type", [templates.PAPER_TYPES[r - 1].label for r in t7.index])
@@ -40,7 +41,10 @@ def build_tables(evals: pd.DataFrame) -> dict[str, pd.DataFrame]:
         gap=("gap", "mean"), within_0_1=("within", "mean"), oracle_upper_bound=("upper_bound", "mean"))
     tg_type = gap.groupby(["row", "model", "objective"], as_index=False).agg(
         gap=("gap", "mean"), within_0_1=("within", "mean"), upper_bound=("upper_bound", "mean"))
-    return {"table_ii": t2, "table_vii": t7.reset_index(), "table_vi": t6, "oracle_gap": tg,
+    t7o = main[main.objective == "oracle"].groupby(["row", "model"], as_index=False).success.mean()
+    t7o = t7o.pivot(index="row", columns="model", values="success") if len(t7o) else pd.DataFrame(index=t7.index)
+    t7o.insert(0, "type", [templates.PAPER_TYPES[r - 1].label for r in t7o.index])
+    return {"table_ii": t2, "table_vii": t7.reset_index(), "table_vii_oracle": t7o.reset_index(), "table_vi": t6, "oracle_gap": tg,
             "oracle_gap_per_type": tg_type, "findings": findings(per_run), "best_of_seeds": best_of_seeds(main)}
 
 

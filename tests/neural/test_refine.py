@@ -109,3 +109,17 @@ def test_bad_proposals_are_refused() -> None:
     long = stl.parse("F[0,20] in(A)")
     with pytest.raises(ValueError, match="horizon"):
         refine_controls(PROBLEM, [long], [rs[0]], np.zeros((1, 16, 2)))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_refine_and_propose_from_a_model_on_cuda() -> None:
+    """The proposal runs on the model's device; refinement (numpy bounds, exact scoring) on the CPU."""
+    fs, rs = _specs(6)
+    torch.manual_seed(0)
+    cpu = STLController(ModelConfig(encoder="tree", attention=True, encoder_hidden=32, hypotheses=2))
+    gpu = STLController(cpu.cfg).to("cuda")
+    gpu.load_state_dict(cpu.state_dict())
+    a = refine(cpu, fs, rs, RefineConfig(steps=10))
+    b = refine(gpu, fs, rs, RefineConfig(steps=10))
+    np.testing.assert_allclose(b.initial_robustness, a.initial_robustness, atol=1e-3)
+    assert (b.robustness >= b.initial_robustness - 1e-9).all()

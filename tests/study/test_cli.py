@@ -283,3 +283,44 @@ def test_plot_learning_curves_redraws_a_figure(tmp_path: Path) -> None:
     assert json.loads(proc.stdout) == {"out": str(png), "curves": 2} and png.stat().st_size > 0
     bad = run("plot", "learning-curves", "--log", str(tmp_path / "none.csv"), "x", "--out", str(png))
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "none.csv" in bad.stderr
+
+
+@pytest.mark.e2e
+def test_evaluate_and_control_use_every_hypothesis_or_the_first_k(tmp_path: Path) -> None:
+    """A multi-hypothesis checkpoint: all K by default, the chosen one reported; --hypotheses 1 is hypothesis 0."""
+    import torch
+
+    from neural.checkpoint import save_checkpoint
+    from neural.data import load_specs
+    from neural.model import ModelConfig, STLController
+    from neural.propose import propose
+
+    torch.manual_seed(0)
+    model = STLController(ModelConfig(encoder="tree", encoder_hidden=16, embed_dim=8, hypotheses=3))
+    ckpt = tmp_path / "k3.pt"
+    save_checkpoint(ckpt, model, None, {})
+    data = tmp_path / "dev.csv"
+    import pandas as pd
+
+    pd.read_parquet("data/dev.parquet")[["formula", "regions", "type"]].head(12).to_csv(data, index=False)
+    specs = load_specs(data)
+    expect = propose(model, list(specs.formulas), list(specs.regions))
+    out = run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json")
+    assert out.returncode == 0, out.stderr
+    got = json.loads(out.stdout)
+    assert got["hypotheses"] == 3 and got["n"] == 12
+    assert got["mean_robustness"] == pytest.approx(float(expect.robustness.mean()), abs=1e-5)
+    assert sum(got["hypothesis_shares"].values()) == pytest.approx(1.0)
+    zero = json.loads(run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json", "--hypotheses", "1").stdout)
+    assert zero["hypothesis_shares"] == {"0": 1.0}
+    assert zero["mean_robustness"] == pytest.approx(float(expect.all_robustness[:, 0].mean()), abs=1e-5)
+    regions = tmp_path / "r.json"
+    regions.write_text(json.dumps(specs.regions[0]))
+    ctl = run("control", str(specs.formulas[0]), "--model", str(ckpt), "--regions", str(regions), "--json")
+    assert ctl.returncode == 0, ctl.stderr
+    c = json.loads(ctl.stdout)
+    assert c["hypothesis"] == int(expect.chosen[0]) and len(c["hypothesis_robustness"]) == 3
+    assert c["robustness"] == pytest.approx(max(c["hypothesis_robustness"]))
+    for bad in ("0", "4", "x"):
+        res = run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--hypotheses", bad)
+        assert res.returncode == 2 and res.stderr.count("\n") == 1 and "hypotheses" in res.stderr

@@ -36,7 +36,7 @@ from hypothesis import strategies as st
 
 import stl
 from neural.model import ModelConfig
-from neural.train import load_checkpoint, save_checkpoint
+from neural.checkpoint import load_checkpoint, save_checkpoint
 from oracle.dataset import load_manifest
 from stl.syntax import Always, And, Eventually, InBox, InRegion, Not, Or, Until
 from stl.systems import Unicycle, rollout

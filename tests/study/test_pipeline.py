@@ -26,12 +26,12 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 @pytest.mark.e2e
 def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None:
     out, summary = tiny
-    assert summary["ran"] == ["train", "evaluate", "refine", "extras"] and summary["runs"] == 3
+    assert summary["ran"] == ["train", "evaluate", "refine", "extras"] and summary["runs"] == 4
     for name in ("report.md", "config.json", "table_ii.csv", "table_vii.csv", "table_vi.csv", "oracle_gap.csv",
                  "oracle_gap_per_type.csv", "runtime.csv", "training_curves.png", "gallery.png",
                  "evaluations.parquet", "warm_start_runs.csv", "adaptation.csv", "attention_seq_attn.png",
                  "refined.parquet", "refined.csv", "refined_per_type.csv", "refined_extra.csv",
-                 "refine_curves.csv", "refinement_curves.png"):
+                 "refine_curves.csv", "refinement_curves.png", "table_vii_oracle.csv"):
         assert (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     assert "tiny smoke run" in report and "Table II analog" in report and "Oracle gap" in report
@@ -46,8 +46,14 @@ def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None
     assert mine.proposal_robustness.to_numpy() == pytest.approx(theirs.robustness.to_numpy(), abs=1e-3)
     t7 = pd.read_csv(out / "table_vii.csv")
     assert list(t7["row"]) == list(range(1, 20))
-    for run in ("seq_attn_paper_s0", "tree_paper_s0", "tree_attn_oracle_s0"):
+    for run in ("seq_attn_paper_s0", "tree_paper_s0", "tree_attn_oracle_s0", "tree_h2_oracle_s0"):
         assert (out / "runs" / run / "checkpoint.pt").exists()
+    # the multi-hypothesis run: its own Table II row (no paper value), per-type column, chosen hypotheses
+    t2 = pd.read_csv(out / "table_ii.csv").set_index(["model", "objective"])
+    assert ("tree_h2", "oracle") in t2.index and pd.isna(t2.loc[("tree_h2", "oracle"), "paper_success"])
+    assert "tree_h2" in pd.read_csv(out / "table_vii_oracle.csv").columns
+    assert set(evals[evals.run == "tree_h2_oracle_s0"].hypothesis) <= {0, 1}
+    assert "tree_h2" in report and "2 hypotheses" in pd.read_csv(out / "runtime.csv").what.str.cat()
 
 
 @pytest.mark.e2e
