@@ -16,7 +16,7 @@ from typing import Any
 import torch
 
 from neural.model import STLController, model_config_from_dict
-from stl.provenance import atomic_write
+from infra.provenance import atomic_write
 
 CHECKPOINT_FORMAT = "stl-controller/1"
 

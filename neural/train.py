@@ -44,7 +44,7 @@ from neural.losses import imitation_loss, robustness_loss
 from neural.model import ModelConfig, STLController
 from neural.propose import win_shares
 from stl import templates
-from stl.provenance import atomic_write, git_revision, remove_stale_temps
+from infra.provenance import atomic_write, git_revision, remove_stale_temps
 from stl.systems import ControlProblem
 
 #: a hypothesis counts as live when it wins at least this share of the held-out specs

@@ -37,7 +37,7 @@ from oracle.certify import certify
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.result import OracleStatus
 from stl import templates
-from stl.provenance import atomic_write, git_revision, remove_stale_temps
+from infra.provenance import atomic_write, git_revision, remove_stale_temps
 from stl.systems import ControlProblem
 
 #: Bump when the meaning of an attempt changes, so old journals are not reused.

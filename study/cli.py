@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import stl
-from stl.provenance import stdout_to_stderr
+from infra.provenance import stdout_to_stderr
 from study import io, options
 
 

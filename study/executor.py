@@ -40,12 +40,13 @@ class RayExecutor(Executor):
                 _check_reachable(address)
             try:
                 if address:
+                    import infra
                     import neural
                     import oracle
                     import stl
                     import study
 
-                    ray.init(address=address, runtime_env={"py_modules": [stl, oracle, neural, study]}, **kwargs)
+                    ray.init(address=address, runtime_env={"py_modules": [stl, oracle, neural, study, infra]}, **kwargs)
                 else:
                     ray.init(num_cpus=num_cpus, **kwargs)
             except (ConnectionError, RuntimeError, ValueError) as e:

@@ -19,7 +19,7 @@ from typing import Any
 
 import pandas as pd
 
-from stl.provenance import atomic_write, git_revision, write_json
+from infra.provenance import atomic_write, git_revision, write_json
 from study import stages
 from study.presets import StudyConfig, preset_config
 from study.registry import Context, digest, run_stages
@@ -93,7 +93,7 @@ def _run(cfg: StudyConfig, preset: str, out: str | Path | None, json_output: boo
          ray_pool: Any) -> dict[str, Any]:
     out_dir = Path(out) if out is not None else Path("results") / preset
     out_dir.mkdir(parents=True, exist_ok=True)
-    for tmp in out_dir.glob(".*.tmp"):  # half-written by a killed run (see stl.provenance.atomic_write)
+    for tmp in out_dir.glob(".*.tmp"):  # half-written by a killed run (see infra.provenance.atomic_write)
         tmp.unlink(missing_ok=True)
     started = time.perf_counter()
     runs = [{**r, "run_dir": str(out_dir / "runs" / r["name"])} for r in stages.training_runs(cfg)]

@@ -7,7 +7,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from stl.provenance import atomic_write
+from infra.provenance import atomic_write
 
 COLORS = ("tab:blue", "black", "tab:green", "tab:orange", "tab:purple")
 

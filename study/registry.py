@@ -28,7 +28,7 @@ from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Callable, Iterable
 
-from stl.provenance import write_json
+from infra.provenance import write_json
 from study.presets import StudyConfig
 
 DATASET = "dataset"

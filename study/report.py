@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from stl.provenance import atomic_write, git_revision, write_text
+from infra.provenance import atomic_write, git_revision, write_text
 from study.plots import plot_gallery, plot_refinement_curves, plot_training_curves
 from study.tables import NO_NETWORK, adaptation_summary
 

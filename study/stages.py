@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from stl.provenance import atomic_write, stdout_to_stderr
+from infra.provenance import atomic_write, stdout_to_stderr
 from study.registry import DATASET, StageContext, stage
 from study.tables import NO_NETWORK
 

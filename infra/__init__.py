@@ -1,0 +1,1 @@
+"""Infrastructure shared by the packages: atomic writes, provenance (git revision), output redirects."""
