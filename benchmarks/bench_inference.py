@@ -1,0 +1,344 @@
+"""Inference without gradients: the present rollout path against neural.fast, with the oracle for scale.
+
+    .venv/bin/python benchmarks/bench_inference.py [--specs 200] [--oracle-specs 20] [--candidates]
+
+One process, one thread (torch.set_num_threads(1); OpenBLAS limited to one thread before numpy
+loads), CPU, untrained weights (time does not depend on their values). Paths:
+
+* present: ``model(model.prepare(specs))`` under ``torch.no_grad()``;
+* fast: ``fast(fast.prepare(specs))`` with ``fast = neural.fast.fast_rollout(model)``.
+
+Batch 1: median over ``--specs`` different specifications (both paths on the same spec, one
+after the other, after a warm-up); batch 1000: the best of 3 calls on one batch, per spec.
+The oracle's time to certify (``NLPOracle``, warm cache, its ``solve_time_s`` to the first
+witness) is sampled between the network's calls, and each row's ratio to it uses the solves
+taken beside that row, so both sides of every ratio see the same machine load.
+``--candidates`` adds the alternatives measured for the fast decoder, end to end (fast.prepare
+and the numpy encoder in front of each): the fused decoder in eager torch (what the fast path
+runs above ``neural.fast.NUMPY_ROWS`` rows), a functional form of it (no in-place writes) in
+eager torch, ``torch.jit.trace`` of that, ``torch.compile`` of the fused one (minutes to
+compile) and, when installed, onnxruntime on the functional form's ONNX export; compile /
+export time is its own column. Ratios compare paths timed in this process; absolute times depend on the machine's load.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: one thread for both libraries
+
+import argparse  # noqa: E402
+import dataclasses  # noqa: E402
+import statistics  # noqa: E402
+import shutil  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from types import SimpleNamespace  # noqa: E402
+from typing import Any, Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from neural import fast as nf  # noqa: E402
+from neural.model import PAPER_MODELS, STLController  # noqa: E402
+from stl import templates  # noqa: E402
+
+
+class _Oracle:
+    """The oracle's time to certify (its own solve_time_s, warm cache), sampled between the
+    network's calls so that every ratio to it is taken under the same machine load."""
+
+    def __init__(self, warm: list, specs: list) -> None:
+        from oracle.nlp import NLPOracle
+
+        self.oracle, self.specs, self.next = NLPOracle(), specs, 0
+        for s in warm:  # build the parametric NLPs first: their cache is warm in use
+            self.oracle.solve(s.formula, s.regions_dict)
+        self.times: list[float] = []
+
+    def start(self) -> int:
+        """Begin a sample: from the first spec again (every sample covers the same specs)."""
+        self.next = 0
+        return len(self.times)
+
+    def solve(self) -> None:
+        s = self.specs[self.next % len(self.specs)]
+        self.next += 1
+        self.times.append(self.oracle.solve(s.formula, s.regions_dict).solve_time_s)
+
+    def median_ms(self, since: int) -> float:
+        return statistics.median(self.times[since:]) * 1e3
+
+
+def _paired_ms(fns: dict[str, Callable[[Any], Any]], items: list, oracle: _Oracle | None = None,
+               oracle_every: int = 10, warm: int = 10) -> tuple[dict[str, float], float | None]:
+    """Median ms of each fn, every item run by all fns back to back (same load for each), and
+    the oracle's median over solves taken every ``oracle_every`` items."""
+    for s in items[:warm]:
+        for fn in fns.values():
+            fn(s)
+    ts: dict[str, list[float]] = {k: [] for k in fns}
+    since = oracle.start() if oracle else 0
+    for i, s in enumerate(items):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn(s)
+            ts[k].append(time.perf_counter() - t0)
+        if oracle and i % oracle_every == 0:
+            oracle.solve()
+    return {k: statistics.median(v) * 1e3 for k, v in ts.items()}, oracle.median_ms(since) if oracle else None
+
+
+def _paired_best_ms(fns: dict[str, Callable[[], Any]], repeat: int = 3,
+                    oracle: _Oracle | None = None) -> tuple[dict[str, float], float | None]:
+    """Best of ``repeat`` ms of each fn, the fns taking turns in every round, and the oracle's
+    median over its specs, solved a share after each round."""
+    for fn in fns.values():
+        fn()
+    ts: dict[str, list[float]] = {k: [] for k in fns}
+    since = oracle.start() if oracle else 0
+    for _ in range(repeat):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            ts[k].append(time.perf_counter() - t0)
+        for _ in range(-(-len(oracle.specs) // repeat) if oracle else 0):
+            oracle.solve()
+    return {k: min(v) * 1e3 for k, v in ts.items()}, oracle.median_ms(since) if oracle else None
+
+
+def _model(cfg: Any) -> STLController:
+    torch.manual_seed(0)
+    return STLController(cfg).eval()
+
+
+def _paths(model: STLController) -> dict[str, Callable[[list], Any]]:
+    fast = nf.fast_rollout(model)
+
+    def present(specs: list) -> Any:
+        with torch.no_grad():
+            return model(model.prepare(specs))
+
+    return {"present": present, "fast": lambda specs: fast(fast.prepare(specs))}
+
+
+# ---- candidates for the fast decoder (the numpy encoder in front of each) ----
+
+def _sinc_export(z: torch.Tensor) -> torch.Tensor:
+    small = z.abs() < 1e-4  # ONNX has no sinc
+    return torch.where(small, 1 - z * z / 6, torch.sin(z) / torch.where(small, torch.ones_like(z), z))
+
+
+def _functional_decoder(w: Any, tw: Any, system: Any) -> Callable[..., Any]:
+    """neural.fast's fused decoder without in-place writes into views (what tracing and ONNX
+    export need); K = 1, attention, the unicycle, no time input (tree_attn)."""
+    assert w.time_col is None and w.attention and w.unicycle
+    H, T, m, A, L = w.H, w.T, w.m, w.A, w.L
+    math_ns = SimpleNamespace(sin=torch.sin, cos=torch.cos, sinc=_sinc_export)
+
+    def dec(summary: torch.Tensor, nodes: torch.Tensor, index: torch.Tensor, mask: torch.Tensor) -> Any:
+        base = torch.addmm(tw.b0, summary, tw.w_spec)
+        ones = torch.ones_like(base[:, :1])
+        proj = torch.addmm(tw.b_mem, nodes, tw.w_mem)
+        keys = proj[:, :A][index]
+        maskf = mask.to(proj.dtype)
+        memaug = torch.cat([proj[:, A:][index] * maskf[..., None], maskf[..., None]], -1)
+        x = tw.x0.expand(base.shape[0], w.n)
+        hs = [torch.zeros_like(base[:, :H]) for _ in range(L)]
+        cs = [torch.zeros_like(base[:, :H]) for _ in range(L)]
+        hq = torch.zeros_like(base[:, :tw.w_top.shape[1]])
+        controls, states = [], [x]
+        for _ in range(T):
+            phi = torch.cat([x[:, :2], torch.sin(x[:, 2:3]), torch.cos(x[:, 2:3])], 1)
+            for i, (_, _, wmat, add) in enumerate(tw.layers):
+                if i == 0:
+                    g = torch.addmm(base, torch.cat([ones, phi, hs[0]], 1), wmat)
+                elif i == L - 1:
+                    g = torch.cat([hs[i - 1], hs[i], ones], 1) @ wmat
+                else:
+                    g = torch.addmm(add, torch.cat([hs[i - 1], hs[i]], 1), wmat)
+                g = torch.tanh(g)
+                sig = g[:, :3 * H] * 0.5 + 0.5
+                cs[i] = sig[:, 2 * H:] * cs[i] + sig[:, H:2 * H] * g[:, 3 * H:]
+                hs[i] = sig[:, :H] * torch.tanh(cs[i])
+            e = torch.exp(torch.tanh(keys + hq[:, None, m:]) @ tw.w_score)
+            nd = torch.bmm(e[:, None, :], memaug)[:, 0]
+            hq = torch.cat([hs[-1], ones], 1) @ tw.w_top
+            u = tw.u_mid + tw.u_scale * torch.tanh(hq[:, :m] + nd[:, :m] / nd[:, m:])
+            x = torch.stack(system.step(tuple(x[:, j] for j in range(w.n)), (u[:, 0], u[:, 1]), math_ns), -1)
+            controls.append(u)
+            states.append(x)
+        return torch.stack(controls, 1), torch.stack(states, 1)
+
+    return dec
+
+
+def _candidates(model: STLController, one: list, big: list) -> dict[str, tuple[Callable[[list], Any], float]]:
+    """name -> (specs -> rollout, compile/export seconds) for each decoder candidate, end to end
+    (fast.prepare and the numpy encoder in front of each), checked against model.forward."""
+    fast = nf.fast_rollout(model)
+    w, system = fast._w, model.problem.system
+    tw = nf._TorchWeights(w, torch.device("cpu"))
+    tmath = nf.math_for("torch")
+
+    def encoded(specs: list) -> tuple[torch.Tensor, ...]:
+        enc = nf._ENCODERS[w.encoder](w, fast.prepare(specs))
+        return tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in enc)
+
+    def fused(*enc: torch.Tensor) -> Any:
+        return nf._decode_torch(w, tw, system, tmath, *enc, 1)
+
+    functional = _functional_decoder(w, tw, system)
+    with torch.no_grad():
+        ref = model(model.prepare(one[:7])).states.numpy()
+    out: dict[str, tuple[Callable[[list], Any], float]] = {}
+
+    def add(name: str, dec: Callable[..., Any], build: float) -> None:
+        def call(specs: list) -> Any:
+            with torch.no_grad():
+                return dec(*encoded(specs))
+
+        err = float(np.abs(np.asarray(call(one[:7])[1]) - ref).max())
+        if err > 1e-5:
+            print(f"{name}: differs from model.forward by {err:.1e}")
+        out[name] = (call, build)
+
+    add("cand: fused decoder in eager torch", fused, 0.0)
+    add("cand: functional decoder in eager torch", functional, 0.0)
+    try:
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            traced = torch.jit.trace(functional, encoded(one[:7]), check_trace=False)
+            traced(*encoded(one[:7]))
+        add("cand: torch.jit.trace (functional)", traced, time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001 - a benchmark reports what fails
+        print(f"torch.jit.trace failed: {type(exc).__name__}: {str(exc).splitlines()[-1][:160]}")
+    # a fresh inductor cache: the compile time a first use pays (one for batch 1, one for larger)
+    os.environ["TORCHINDUCTOR_CACHE_DIR"] = tempfile.mkdtemp(prefix="bench_inference_inductor_")
+    try:
+        compiled = torch.compile(fused, dynamic=True)
+        t0 = time.perf_counter()
+        with torch.no_grad():
+            compiled(*encoded(one[:1]))
+            compiled(*encoded(one[:7]))
+        add("cand: torch.compile (fused, dynamic)", compiled, time.perf_counter() - t0)
+    except Exception as exc:  # noqa: BLE001
+        print(f"torch.compile failed: {type(exc).__name__}: {str(exc).splitlines()[-1][:160]}")
+    try:
+        import onnxruntime as ort  # optional: measured when installed
+    except ImportError:
+        print("onnxruntime not installed: its candidate skipped")
+        return out
+    import io
+    import warnings
+
+    class Decoder(torch.nn.Module):
+        def forward(self, *enc: torch.Tensor) -> Any:
+            return functional(*enc)
+
+    names = ["summary", "nodes", "index", "mask"]
+    t0 = time.perf_counter()
+    buf = io.BytesIO()
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(Decoder(), encoded(one[:1]), buf, dynamo=False, input_names=names,
+                          dynamic_axes={"summary": {0: "B"}, "nodes": {0: "M"}, "index": {0: "B", 1: "N"},
+                                        "mask": {0: "B", 1: "N"}})
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+    build = time.perf_counter() - t0
+    feeds = [i.name for i in sess.get_inputs()]
+    add("cand: onnxruntime (functional export)", lambda *enc: sess.run(
+        None, {n: t.numpy() for n, t in zip(names, enc) if n in feeds}), build)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--specs", type=int, default=200, help="specs timed one at a time (median)")
+    ap.add_argument("--big", type=int, default=1000, help="specs in the batched call")
+    ap.add_argument("--oracle-specs", type=int, default=20, help="specs timed with the oracle (0 to skip)")
+    ap.add_argument("--candidates", action="store_true", help="also time the fast decoder's alternatives")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    variants = templates.variants()
+    one = [templates.sample_spec(variants[i % len(variants)], rng) for i in range(args.specs)]
+    big = [templates.sample_spec(variants[i % len(variants)], rng) for i in range(args.big)]
+    # the oracle's specs: its own draws, after 54 that warm its parametric NLPs
+    oracle = None
+    if args.oracle_specs:
+        warm = [templates.sample_spec(v, rng) for v in variants]
+        oracle = _Oracle(warm, [templates.sample_spec(variants[i % len(variants)], rng)
+                                for i in range(args.oracle_specs)])
+    every = max(1, len(one) // max(args.oracle_specs, 1))
+    # path, batch, ms per spec, ratio to present, ratio to the oracle, compile s
+    rows: list[tuple[str, int, float, float, float | None, float]] = []
+
+    def add(model_name: str, paths: dict[str, Callable[[list], Any]], batches: tuple[int, ...],
+            build: dict[str, float] | None = None) -> None:
+        build = build or {}
+        if 1 in batches:
+            ms, o = _paired_ms({k: (lambda s, f=f: f([s])) for k, f in paths.items()}, one, oracle, every)
+            for k, v in ms.items():
+                rows.append((f"{model_name}: {k}", 1, v, ms["present"] / v, o / v if o else None, build.get(k, 0.0)))
+        if args.big in batches:
+            total, o = _paired_best_ms({k: (lambda f=f: f(big)) for k, f in paths.items()}, oracle=oracle)
+            ms = {k: v / len(big) for k, v in total.items()}
+            for k, v in ms.items():
+                rows.append((f"{model_name}: {k}", args.big, v, ms["present"] / v, o / v if o else None,
+                             build.get(k, 0.0)))
+
+    # ---- tree_attn: batch 1 and batched (with the candidates, timed side by side) ----
+    model = _model(PAPER_MODELS["tree_attn"])
+    t0 = time.perf_counter()
+    fast = nf.fast_rollout(model)
+    build_s = time.perf_counter() - t0
+    paths = _paths(model)
+    cand = _candidates(model, one, big) if args.candidates else {}
+    add("tree_attn", {**paths, **{k: f for k, (f, _) in cand.items()}}, (1, args.big),
+        {k: b for k, (_, b) in cand.items()})
+    with torch.no_grad():
+        pieces, _ = _paired_ms({"prepare": lambda s: model.prepare([s]),
+                             "prepare+encoder": lambda s: model.encoder(model.prepare([s])),
+                             "present": lambda s: model(model.prepare([s])),
+                             "fast.prepare": lambda s: fast.prepare([s]),
+                             "fast": lambda s: fast(fast.prepare([s]))}, one)
+        big_pieces = {k: v / len(big) for k, v in _paired_best_ms({
+            "prepare": lambda: model.prepare(big), "present": lambda: model(model.prepare(big)),
+            "fast.prepare": lambda: fast.prepare(big), "fast": lambda: fast(fast.prepare(big))})[0].items()}
+    # ---- hypotheses K = 4 ----
+    k4 = _model(dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=4))
+    add("tree_attn K=4", _paths(k4), (1, args.big))
+    # ---- the other five, batch 1 ----
+    for name, cfg in PAPER_MODELS.items():
+        if name != "tree_attn":
+            add(name, _paths(_model(cfg)), (1,))
+    oracle_ms = oracle.median_ms(0) if oracle else None
+    print(f"inference without gradients, CPU, 1 thread; batch 1: median over {len(one)} specs, "
+          f"batch {args.big}: best of 3, per spec; rows of one model and batch timed side by side")
+    print(f"{'path':<50} {'batch':>5} {'ms/spec':>9} {'vs present':>10} {'vs oracle':>9} {'compile s':>9}")
+    for path, b, v, ratio, vs_oracle, build in rows:
+        vs = f"{vs_oracle:8.1f}x" if vs_oracle else f"{'-':>9}"
+        print(f"{path:<50} {b:>5} {v:>9.4f} {ratio:>9.1f}x {vs} {build:>9.2f}")
+    if oracle_ms:
+        print(f"{'oracle (NLP, warm cache, to first witness)':<50} {1:>5} {oracle_ms:>9.4f} {'':>10} "
+              f"{1.0:>8.1f}x {'':>9}")
+        print(f"(oracle: {len(oracle.times)} solves of {len(oracle.specs)} specs taken between the rows' calls; "
+              f"each row's 'vs oracle' uses the solves beside it)")
+    p, bp = pieces, big_pieces
+    print(f"\ntree_attn, batch 1 (ms): present {p['present']:.3f} = prepare {p['prepare']:.3f} + encoder "
+          f"{p['prepare+encoder'] - p['prepare']:.3f} + decoder (prepare + encoder "
+          f"{100 * p['prepare+encoder'] / p['present']:.0f}%); fast {p['fast']:.3f}, of which fast.prepare "
+          f"(stl.encoding) {p['fast.prepare']:.3f} ({100 * p['fast.prepare'] / p['fast']:.0f}%)")
+    forward = (bp['present'] - bp['prepare']) / (bp['fast'] - bp['fast.prepare'])
+    print(f"tree_attn, batch {args.big} (ms per spec): present {bp['present']:.4f} (prepare {bp['prepare']:.4f}), "
+          f"fast {bp['fast']:.4f} (fast.prepare {bp['fast.prepare']:.4f}); without the preparing {forward:.1f}x")
+    print(f"fast path build (weights rearranged once per model): {build_s * 1e3:.1f} ms")
+    if "TORCHINDUCTOR_CACHE_DIR" in os.environ and "bench_inference_inductor_" in os.environ["TORCHINDUCTOR_CACHE_DIR"]:
+        shutil.rmtree(os.environ["TORCHINDUCTOR_CACHE_DIR"], ignore_errors=True)  # the candidates' fresh cache
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,130 @@
+"""neural.fast: the no-grad fast rollout gives model.forward's numbers, for every model and input."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+import neural.fast as nf
+import stl
+from neural.fast import FastRollout, fast_rollout
+from neural.model import PAPER_MODELS, ModelConfig, STLController
+from stl import templates
+from stl.systems import ControlProblem, DoubleIntegrator
+
+SPECS = templates.sample_batch(None, np.random.default_rng(3))[:6]
+# an until formula, so the Tree-LSTM's until-operand relations are exercised too
+UNTIL = (stl.parse("!in(C) U[0,12] in(A) & F[2,9] in(B)"),
+         {"A": (3.0, 4.0, 3.0, 4.0), "B": (1.0, 2.0, 0.0, 1.5), "C": (1.5, 2.5, 1.5, 2.5)})
+FORMULAS = [s.formula for s in SPECS] + [UNTIL[0]]
+REGIONS = [s.regions_dict for s in SPECS] + [UNTIL[1]]
+TOL = dict(atol=1e-5, rtol=1e-5)
+SMALL = dict(encoder_hidden=32, embed_dim=16)  # the same algebra, cheaper, where the sizes do not matter
+
+
+def _model(cfg: ModelConfig, seed: int = 0, problem: ControlProblem = ControlProblem()) -> STLController:
+    torch.manual_seed(seed)
+    return STLController(cfg, problem).eval()
+
+
+def _check(model: STLController, n: int, hypotheses: int | None = None) -> None:
+    """Batch 1: a template spec and the until formula in turn; batch n > 1: the until formula last."""
+    for lo, hi in ([(0, 1), (len(FORMULAS) - 1, len(FORMULAS))] if n == 1 else [(len(FORMULAS) - n, len(FORMULAS))]):
+        _check_batch(model, FORMULAS[lo:hi], REGIONS[lo:hi], hypotheses)
+
+
+def _check_batch(model: STLController, fs: list, rs: list, hypotheses: int | None) -> None:
+    fast = fast_rollout(model)
+    with torch.no_grad():
+        ref = model(model.prepare(fs, rs), hypotheses=hypotheses)
+    for batch in (fast.prepare(fs, rs), model.prepare(fs, rs)):
+        got = fast(batch, hypotheses=hypotheses)
+        assert got.controls.shape == ref.controls.shape and got.states.shape == ref.states.shape
+        assert got.controls.dtype == torch.float32 and not got.states.requires_grad
+        torch.testing.assert_close(got.controls, ref.controls, **TOL)
+        torch.testing.assert_close(got.states, ref.states, **TOL)
+    arrays = fast(fast.prepare(fs, rs), hypotheses=hypotheses, numpy=True)
+    assert isinstance(arrays.states, np.ndarray)
+    np.testing.assert_allclose(arrays.states, ref.states.numpy(), **TOL)
+
+
+@pytest.mark.parametrize("name", list(PAPER_MODELS))
+@pytest.mark.parametrize("n", [1, 7])
+def test_fast_equals_forward_for_the_paper_models(name: str, n: int) -> None:
+    _check(_model(PAPER_MODELS[name]), n)
+
+
+@pytest.mark.parametrize("n", [1, 7])
+@pytest.mark.parametrize("k", [None, 1, 2])
+def test_fast_equals_forward_with_hypotheses(n: int, k: int | None) -> None:
+    _check(_model(dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=3)), n, k)
+
+
+@pytest.mark.parametrize("cfg", [
+    ModelConfig(encoder="gnn", attention=True, time_input=True, decoder_layers=3, hypotheses=2, **SMALL),
+    ModelConfig(encoder="seq", attention=False, decoder_layers=1, **SMALL),
+])
+def test_fast_equals_forward_for_other_configs_and_systems(cfg: ModelConfig) -> None:
+    _check(_model(cfg), 7)
+    _check(_model(cfg, problem=ControlProblem(system=DoubleIntegrator())), 7)
+
+
+@pytest.mark.parametrize("name", ["tree_attn", "gnn_attn", "seq"])
+def test_the_large_batch_paths_equal_forward(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
+    # thresholds down: the torch decoder, torch products and index_add_, the sparse GNN, nn.LSTM
+    for attr in ("NUMPY_ROWS", "BIG_ROWS", "DENSE_NODES", "SEQ_TORCH_SPECS"):
+        monkeypatch.setattr(nf, attr, 0)
+    monkeypatch.setattr(nf, "_SMALL_SCATTER", 0)
+    _check(_model(dataclasses.replace(PAPER_MODELS[name], hypotheses=2, **SMALL)), 7)
+
+
+def test_weights_changed_in_place_rebuild_the_cached_fast_path() -> None:
+    cfg = ModelConfig(**SMALL)
+    model = _model(cfg)
+    fast = fast_rollout(model)
+    assert fast_rollout(model) is fast
+    batch = fast.prepare(FORMULAS, REGIONS)
+    before = fast(batch).states
+    with torch.no_grad():
+        model.out.bias.add_(0.3)  # as an optimizer step would
+    with torch.no_grad():
+        ref = model(model.prepare(FORMULAS, REGIONS))
+    torch.testing.assert_close(fast(batch).states, ref.states, **TOL)
+    assert (before - ref.states).abs().max() > 1e-3
+    for assign in (False, True):  # copied in place, or new parameter objects
+        model.load_state_dict(_model(cfg, seed=2 + assign).state_dict(), assign=assign)
+        with torch.no_grad():
+            ref = model(model.prepare(FORMULAS, REGIONS))
+        torch.testing.assert_close(fast(batch).states, ref.states, **TOL)
+
+
+def test_training_mode_gives_the_same_numbers() -> None:
+    # no layer of the controller depends on the mode (a module that does is refused below)
+    model = _model(ModelConfig(encoder="gnn", **SMALL)).train()
+    _check(model, 7)
+
+
+def test_bad_inputs_and_unknown_models_are_refused() -> None:
+    single = _model(PAPER_MODELS["tree_attn"])
+    multi = _model(dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=3))
+    fs, rs = FORMULAS[:2], REGIONS[:2]
+    with pytest.raises(ValueError, match="single hypothesis"):
+        fast_rollout(single)(fast_rollout(single).prepare(fs, rs), hypotheses=2)
+    batch = fast_rollout(multi).prepare(fs, rs)
+    for bad in (0, 4, True, 1.0):
+        with pytest.raises(ValueError, match="hypotheses"):
+            fast_rollout(multi)(batch, hypotheses=bad)
+    gnn = _model(PAPER_MODELS["gnn"])
+    for wrong in (gnn.prepare(fs, rs), fast_rollout(gnn).prepare(fs, rs), fs):
+        with pytest.raises(ValueError, match="tree model takes"):
+            fast_rollout(single)(wrong)
+    odd = _model(PAPER_MODELS["tree"])
+    odd.encoder.dropout = nn.Dropout(0.1)
+    with pytest.raises(ValueError, match="does not know module"):
+        FastRollout(odd)
+    with pytest.raises(ValueError, match="STLController"):
+        FastRollout(nn.Linear(2, 2))  # type: ignore[arg-type]
