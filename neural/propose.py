@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 import stl
+from neural.fast import fast_rollout
 from neural.model import STLController
 from stl.semantics import compile_plan, repeat_plan
 from stl.syntax import check_regions
@@ -38,10 +39,12 @@ class Proposal:
 
 
 def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-            hypotheses: int | None = None, batch: object | None = None) -> Proposal:
+            hypotheses: int | None = None, batch: object | None = None, fast: bool = True) -> Proposal:
     """Roll out the first ``hypotheses`` (default all) of each spec, keep the best; no gradient.
 
     ``batch``: the already prepared encoder input of these formulas (skips :meth:`prepare`).
+    ``fast``: the rollout by :mod:`neural.fast` (the same numbers to 1e-5, several times
+    faster) where it knows the architecture; False: the model's own torch forward pass.
     """
     if len(formulas) != len(regions):
         raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
@@ -50,10 +53,20 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     k = model.cfg.hypotheses if hypotheses is None else hypotheses
     for f in formulas:
         model.problem.check_horizon(f)
-    with torch.no_grad():
-        roll = model(model.prepare(formulas, regions) if batch is None else batch, hypotheses=k)
-    states = roll.states.double().cpu().numpy()
-    controls = roll.controls.double().cpu().numpy()
+    runner = None
+    if fast:
+        try:
+            runner = fast_rollout(model)
+        except ValueError:  # an architecture the fast path does not know (a new encoder): the model's own pass
+            runner = None
+    if runner is not None:
+        roll = runner(runner.prepare(formulas, regions) if batch is None else batch, hypotheses=k, numpy=True)
+        states, controls = roll.states.astype(np.float64), roll.controls.astype(np.float64)
+    else:
+        with torch.no_grad():
+            roll = model(model.prepare(formulas, regions) if batch is None else batch, hypotheses=k)
+        states = roll.states.double().cpu().numpy()
+        controls = roll.controls.double().cpu().numpy()
     plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
     rho = stl.robustness_batch(plan, states).reshape(len(formulas), k)
     chosen = rho.argmax(axis=1)  # ties -> the lowest index, so hypothesis 0 wins a tie

@@ -60,7 +60,7 @@ def test_rows_are_per_spec_hypotheses_and_match_a_loop_over_pick() -> None:
 def test_propose_keeps_the_best_hypothesis_by_exact_robustness() -> None:
     m = _model()
     fs, rs = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
-    prop = propose(m, fs, rs)
+    prop = propose(m, fs, rs, fast=False)  # the torch pass, so states match the loop below exactly
     with torch.no_grad():
         states = m(m.prepare(fs, rs)).states.double().numpy().reshape(len(fs), 3, 17, 3)
     naive = np.array([[stl.robustness(f, states[b, j], r) for j in range(3)] for b, (f, r) in enumerate(zip(fs, rs))])
@@ -69,7 +69,7 @@ def test_propose_keeps_the_best_hypothesis_by_exact_robustness() -> None:
     np.testing.assert_allclose(prop.robustness, naive.max(1), atol=1e-9)
     np.testing.assert_allclose(prop.states, states[np.arange(len(fs)), naive.argmax(1)])
     # fewer hypotheses at evaluation: hypothesis 0 alone
-    zero = propose(m, fs, rs, hypotheses=1)
+    zero = propose(m, fs, rs, hypotheses=1, fast=False)
     np.testing.assert_allclose(zero.robustness, naive[:, 0], atol=1e-5)  # float32, another batch shape
     assert (zero.chosen == 0).all()
     np.testing.assert_allclose(win_shares(prop.chosen, 3).sum(), 1.0)
@@ -147,3 +147,11 @@ def test_a_checkpoint_whose_hypotheses_do_not_match_its_weights_is_refused(tmp_p
 def test_bad_hypotheses_are_refused(bad: object) -> None:
     with pytest.raises(ValueError, match="hypotheses"):
         ModelConfig(hypotheses=bad)  # type: ignore[arg-type]
+
+
+def test_propose_fast_path_equals_the_models_own_pass() -> None:
+    m = _model()
+    fs, rs = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
+    a, b = propose(m, fs, rs, fast=True), propose(m, fs, rs, fast=False)
+    np.testing.assert_allclose(a.all_robustness, b.all_robustness, atol=1e-5)
+    np.testing.assert_allclose(a.states, b.states, atol=1e-5)
