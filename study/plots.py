@@ -183,7 +183,7 @@ def plot_hypotheses_sweep(sweep: "object", path: str | Path, title: str = "") ->
     cols = (("success", "success (T1-T4, network alone)"), ("latency_b1_ms", "ms, one spec (batch 1)"),
             ("per_spec_batched_ms", "ms per spec, batched"))
     for i, (trained, g) in enumerate(sweep.groupby("trained_k", sort=True)):  # type: ignore[attr-defined]
-        stats = g.groupby("k").agg(["mean", "min", "max"])
+        stats = g.groupby("k")[[c for c, _ in cols]].agg(["mean", "min", "max"])
         seeds = g.model.nunique()
         for ax, (col, label) in zip(axes, cols):
             ax.plot(stats.index, stats[col]["mean"], marker="o", color=COLORS[i % len(COLORS)],
