@@ -264,20 +264,6 @@ def cmd_plot_learning_curves(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------- parser ----
 
 
-def _refine_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--refine", type=int, default=0, metavar="STEPS",
-                   help="refine the network's controls by this many batched gradient steps on the robustness (default 0: none)")
-    p.add_argument("--refine-lr", type=float, default=0.05, metavar="LR", help="refinement learning rate (default 0.05)")
-    p.add_argument("--refine-until", type=float, default=None, metavar="C",
-                   help="stop refining once every spec (of a batch) has robustness >= C (default: all STEPS)")
-
-
-def _hypotheses_option(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--hypotheses", type=int, default=None, metavar="K",
-                   help="a multi-hypothesis controller: use its first K hypotheses, the best kept by exact "
-                        "robustness (default: all; 1: hypothesis 0 alone)")
-
-
 def _hypotheses(args: argparse.Namespace, model: Any, command: str) -> int:
     """--hypotheses K, checked against the checkpoint's own number of hypotheses."""
     trained = model.cfg.hypotheses
@@ -286,13 +272,6 @@ def _hypotheses(args: argparse.Namespace, model: Any, command: str) -> int:
         raise UsageError(f"study {command}: --hypotheses must be an integer in 1..{trained} for this "
                          f"controller (trained with {trained}), got {k}")
     return k
-
-
-def _executor_options(p: argparse.ArgumentParser, what: str) -> None:
-    p.add_argument("--executor", choices=["local", "ray"], default="local",
-                   help=f"where {what} run: local processes (default) or Ray")
-    p.add_argument("--address", metavar="ADDR", default=None,
-                   help="with --executor ray: a running Ray cluster (HOST:PORT or auto); default: start one here")
 
 
 def _add_train(sub: Any) -> None:
@@ -350,7 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (default: all cores)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    _executor_options(p, "the oracle's attempts")
+    options.executor_options(p, "the oracle's attempts")
     p.set_defaults(func=cmd_dataset)
 
     _add_train(sub)
@@ -358,8 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="score a controller on a dataset", description="Exact robustness of a controller's rollouts on every specification of a dataset (Parquet or CSV with formula and regions columns).")
     p.add_argument("--model", required=True, metavar="CKPT", help="checkpoint file")
     p.add_argument("--dataset", required=True, metavar="FILE", help="Parquet or CSV dataset")
-    _hypotheses_option(p)
-    _refine_options(p)
+    options.hypotheses_option(p)
+    options.refine_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_evaluate)
 
@@ -370,8 +349,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adapt", action="store_true", help="fine-tune the decoder until robustness >= c")
     p.add_argument("--c", type=float, default=0.05, help="adaptation target robustness (default 0.05)")
     p.add_argument("--max-steps", type=int, default=200, help="adaptation step limit (default 200)")
-    _hypotheses_option(p)
-    _refine_options(p)
+    options.hypotheses_option(p)
+    options.refine_options(p)
     p.add_argument("--plot", metavar="FILE", help="write a PNG of the trajectory over the regions")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_control)
@@ -383,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="DIR", default=None, help="output directory (default: results/PRESET)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    _executor_options(p, "the dataset's attempts and the training runs")
+    options.executor_options(p, "the dataset's attempts and the training runs")
     p.set_defaults(func=cmd_run)
     _add_plot(sub)
     return parser

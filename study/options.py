@@ -116,3 +116,27 @@ def add_options(parser: argparse.ArgumentParser, fields: Sequence[FieldDoc], *,
 def given(args: argparse.Namespace, fields: Sequence[FieldDoc]) -> dict[str, Any]:
     """The fields' values the command line gave (the keyword arguments for the dataclass)."""
     return {f.name: getattr(args, f.name) for f in fields if hasattr(args, f.name)}
+
+
+# ---- options several commands share ----
+
+
+def refine_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--refine", type=int, default=0, metavar="STEPS",
+                   help="refine the network's controls by this many batched gradient steps on the robustness (default 0: none)")
+    p.add_argument("--refine-lr", type=float, default=0.05, metavar="LR", help="refinement learning rate (default 0.05)")
+    p.add_argument("--refine-until", type=float, default=None, metavar="C",
+                   help="stop refining once every spec (of a batch) has robustness >= C (default: all STEPS)")
+
+
+def hypotheses_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--hypotheses", type=int, default=None, metavar="K",
+                   help="a multi-hypothesis controller: use its first K hypotheses, the best kept by exact "
+                        "robustness (default: all; 1: hypothesis 0 alone)")
+
+
+def executor_options(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help=f"where {what} run: local processes (default) or Ray")
+    p.add_argument("--address", metavar="ADDR", default=None,
+                   help="with --executor ray: a running Ray cluster (HOST:PORT or auto); default: start one here")
