@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 from typing import Mapping, Sequence
 
@@ -23,6 +24,7 @@ def certify(
     bound: bool = True,
     best: bool = False,
     rng: np.random.Generator | int | None = None,
+    prove_before_restarts: bool = True,
 ) -> OracleResult:
     """Certify one specification.
 
@@ -31,23 +33,55 @@ def certify(
     ``bound``: also record the relaxation's upper bound for certified specs (the
     relaxation always runs when the NLP finds no witness). ``best``: run the NLP's
     full beta continuation of the first start for near-optimal robustness, falling back
-    to restarts that stop at a witness. ``rng`` seeds the restarts. Usage errors raise
-    ValueError.
+    to restarts that stop at a witness. ``rng`` seeds the restarts.
+    ``prove_before_restarts``: when the first start finds no witness, run the relaxation
+    before the random restarts and skip them once it proves the spec infeasible (no
+    restart can find a witness then); the same starts in the same order otherwise.
+    False: every start first, then the relaxation (the path before #14). Usage errors
+    raise ValueError.
     """
     phi = stl.parse(formula) if isinstance(formula, str) else formula
     oracle = nlp if nlp is not None else NLPOracle()
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
         oracle.config.seed if rng is None else rng)
-    result = oracle.solve(phi, regions, problem, best=best, starts=1 if best else None, rng=gen)
-    if best and not result.certified:  # no witness from the first start: restarts, counting both calls
-        first = result
-        result = oracle.solve(phi, regions, problem, rng=gen)
-        result = replace(result, solve_time_s=first.solve_time_s + result.solve_time_s,
-                         iterations=first.iterations + result.iterations, starts=first.starts + result.starts)
+    if not prove_before_restarts:
+        result = oracle.solve(phi, regions, problem, best=best, starts=1 if best else None, rng=gen)
+        if best and not result.certified:  # no witness from the first start: restarts, counting both calls
+            first = result
+            result = oracle.solve(phi, regions, problem, rng=gen)
+            result = replace(result, solve_time_s=first.solve_time_s + result.solve_time_s,
+                             iterations=first.iterations + result.iterations, starts=first.starts + result.starts)
+        if result.certified and not bound:
+            return result
+        return _combine(result, relaxation_bound(phi, regions, problem))
+
+    result = oracle.solve(phi, regions, problem, best=best, starts=1, rng=gen)
+    relax = None
+    if not result.certified:
+        relax = relaxation_bound(phi, regions, problem)
+        if not relax.proved_infeasible:
+            if best:  # every start again, stopping at a witness
+                result = _then(result, oracle.solve(phi, regions, problem, rng=gen))
+            elif oracle.config.restarts > 0:  # the random restarts one call would have drawn next
+                result = _then(result, oracle.solve(phi, regions, problem, starts=oracle.config.restarts, rng=gen,
+                                                    init_controls=oracle.random_guess(problem, gen)))
     if result.certified and not bound:
         return result
-    relax = relaxation_bound(phi, regions, problem)
-    return _combine(result, relax)
+    return _combine(result, relax if relax is not None else relaxation_bound(phi, regions, problem))
+
+
+def _then(first: OracleResult, more: OracleResult) -> OracleResult:
+    """Two NLP calls as one: the later one's answer if it certified or got closer, counts summed."""
+    rob = [-math.inf if r.robustness is None else r.robustness for r in (first, more)]
+    if not more.certified and rob[0] >= rob[1] and first.robustness is not None:
+        kept = first
+    else:
+        extras = dict(more.extras)
+        if isinstance(extras.get("best_start"), int):  # numbered across both calls
+            extras["best_start"] += first.starts
+        kept = replace(more, extras=extras)
+    return replace(kept, solve_time_s=first.solve_time_s + more.solve_time_s,
+                   iterations=first.iterations + more.iterations, starts=first.starts + more.starts)
 
 
 def _combine(result: OracleResult, relax: RelaxationResult) -> OracleResult:

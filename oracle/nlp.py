@@ -9,6 +9,16 @@ each warm-started from the previous solution and multipliers); after every IPOPT
 the controls are clipped to the bounds, re-simulated in numpy and judged with the exact
 semantics. ``feasible`` only with that witness; this oracle never says ``infeasible``
 (that needs the relaxation's proof); everything else, crashes included, is ``unknown``.
+
+Certifying (``best=False``) needs a witness, not an optimum: with
+``NLPConfig.stop_at_witness`` (the default) the first guess of every start is judged
+before any IPOPT solve, and an IPOPT iteration callback screens every iterate (the exact
+robustness of the clipped controls' rollout, one CasADi function per structure) and stops
+the solve at the first one above 0. The point the solve returns is then judged by the same
+numpy check as every other solution, so the screen only decides where to stop, never what
+is certified. IPOPT converges in a median of about 30 iterations; a witness shows up
+within the first few (`benchmarks/bench_oracle.py`). ``best=True`` runs every solve to
+convergence on both paths, with the same iterates.
 """
 
 from __future__ import annotations
@@ -18,7 +28,7 @@ import re
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -58,6 +68,11 @@ class NLPConfig:
     """Reuse one NLP per structure (windows as parameters); False builds per literal formula."""
     max_cached: int = 256
     """Built NLPs kept (least recently used dropped)."""
+    stop_at_witness: bool = True
+    """Certify mode (``best=False``) stops at the first verified witness: the first guess is
+    judged before IPOPT runs and every IPOPT iterate after (an iteration callback). Witnesses
+    come sooner and with less robustness. False: every solve runs to IPOPT's convergence (the
+    path before #14)."""
 
     def __post_init__(self) -> None:
         if not self.betas or any(not b > 0 for b in self.betas):
@@ -129,6 +144,54 @@ class _SlotOps(SmoothCasadi):
         return super().window(x, a, b, mode)
 
 
+class _IterateWatch(ca.Callback):
+    """IPOPT's iteration callback: hands every iterate's x to ``check`` while one is set; a True
+    answer stops the solve (IPOPT returns ``User_Requested_Stop`` with that iterate).
+
+    The solver keeps only a C++ reference, so the watch lives in its :class:`_BuiltNLP`. It
+    also holds the structure's screen (:func:`_build_screen`), built on the first solve that
+    stops at a witness (a process that only runs ``best`` solves never builds one).
+    """
+
+    def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
+        ca.Callback.__init__(self)
+        self._dims = {"x": n_x, "f": 1, "g": n_g, "lam_x": n_x, "lam_g": n_g, "lam_p": n_p}
+        self.check: Callable[[np.ndarray], bool] | None = None
+        self.screen: Callable[[np.ndarray, np.ndarray], Any] | None = None
+        self.screen_build_time_s = 0.0
+        self.construct("stl_nlp_watch", {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_name_in(self, i: int) -> str:
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i: int) -> str:
+        return "stop"
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(self._dims[ca.nlpsol_out(i)], 1)
+
+    def eval(self, arg: Sequence[Any]) -> list[float]:
+        check = self.check
+        return [1.0 if check is not None and check(np.asarray(arg[0], dtype=float).ravel()) else 0.0]
+
+
+class _ExactSlotOps(_SlotOps):
+    """The exact semantics (max and min, no temperature) on the same symbolic windows: the
+    iterate screen. The +-big stand-ins replace numpy's +-inf, which keeps every sign."""
+
+    def _lse(self, v: Any, sign: float) -> Any:
+        return sign * ca.mmax(sign * v)
+
+    def max2(self, x: Any, y: Any) -> Any:
+        return ca.fmax(x, y)
+
+
 @dataclass(frozen=True)
 class _BuiltNLP:
     """One IPOPT solver and how to fill its parameters p = [beta, (a_j, b_j)..., boxes...]."""
@@ -141,6 +204,8 @@ class _BuiltNLP:
     ubx: np.ndarray
     n_g: int
     build_time_s: float
+    watch: _IterateWatch | None = None
+    """The iteration callback (``stop_at_witness``), else None."""
 
 
 def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNLP:
@@ -194,9 +259,39 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNL
         "ipopt.warm_start_init_point": "yes",
         "error_on_fail": False,
     }
+    watch = None
+    if config.stop_at_witness:
+        watch = _IterateWatch(int(w.shape[0]), int(g.shape[0]), int(P.shape[0]))
+        opts["iteration_callback"] = watch
     solver = ca.nlpsol("stl_nlp", "ipopt", {"x": w, "p": P, "f": -rho, "g": g}, opts)
     return _BuiltNLP(solver, config.parametric, len(bounds), names, lbx, ubx, int(g.shape[0]),
-                     time.perf_counter() - t0)
+                     time.perf_counter() - t0, watch)
+
+
+def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool) -> ca.Function:
+    """(controls (T, m), p) -> exact robustness of the controls' single-shooting rollout, with the
+    system's own step (CasADi math) and the NLP's parameter layout p: the iteration callback's
+    screen. It only decides where a solve stops; a witness is still judged by the numpy rollout
+    and :func:`stl.robustness`."""
+    system, T = problem.system, problem.T
+    m = system.control_dim
+    form, bounds = skeleton(phi) if parametric else (phi, [])
+    names = tuple(region_names(phi))
+    P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names))
+    slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
+    off = 1 + 2 * len(bounds)
+    boxes: dict[str, Box] = {
+        name: tuple(P[off + 4 * i + k] for k in range(4)) for i, name in enumerate(names)  # type: ignore[misc]
+    }
+    U = ca.SX.sym("U", T, m)
+    cm = math_for("casadi")
+    x, rows = tuple(ca.SX(v) for v in system.x0), []
+    for k in range(T + 1):
+        rows.append(ca.horzcat(*x))
+        if k < T:
+            x = tuple(system.step(x, tuple(U[k, j] for j in range(m)), cm))
+    exact = evaluate_tree(form, ca.vertcat(*rows), _ExactSlotOps(P[0], slots), boxes)[0, 0]
+    return ca.Function("stl_screen", [U, P], [exact])
 
 
 # --------------------------------------------------------------- oracle ----
@@ -243,6 +338,12 @@ class NLPOracle:
             u[:, 0] = 0.5 * np.asarray(system.u_max)[0]
         return u
 
+    def random_guess(self, problem: ControlProblem, rng: np.random.Generator) -> np.ndarray:
+        """A restart's (T, m) guess: uniform within the control bounds."""
+        system = problem.system
+        return rng.uniform(np.asarray(system.u_min, dtype=float), np.asarray(system.u_max, dtype=float),
+                           size=(problem.T, system.control_dim))
+
     def solve(
         self,
         formula: Formula | str,
@@ -257,7 +358,8 @@ class NLPOracle:
 
         ``init_controls`` (T, m): the first guess (default :meth:`default_guess`). Random
         restarts follow while no witness is found. ``best``: run every beta of every start
-        and keep the best exact robustness instead of stopping at the first witness.
+        and keep the best exact robustness instead of stopping at the first witness (which,
+        with ``config.stop_at_witness``, may be the guess itself or an IPOPT iterate).
         ``starts``: the number of starts (default 1 + config.restarts). Usage errors (a
         horizon beyond T, an unknown region, a state component the system lacks, a bad guess
         shape) raise ValueError; solver trouble never raises: it gives ``unknown`` with the reason.
@@ -296,6 +398,22 @@ class NLPOracle:
         p_tail = [v for ab in bounds for v in ab] + [v for k in built.regions for v in regs[k]]
         u_lo, u_hi = np.asarray(system.u_min, dtype=float), np.asarray(system.u_max, dtype=float)
         zeros_g = np.zeros(built.n_g)
+        watch = built.watch
+        stop_early = cfg.stop_at_witness and not best and watch is not None
+        if stop_early and watch.screen is None:  # type: ignore[union-attr]
+            ts = time.perf_counter()
+            watch.screen = _build_screen(phi, problem, built.parametric)  # type: ignore[union-attr]
+            watch.screen_build_time_s = time.perf_counter() - ts  # type: ignore[union-attr]
+        p_screen = np.array([cfg.betas[0], *p_tail])  # beta is unused by the exact screen
+
+        def is_witness(w: np.ndarray) -> bool:
+            """The callback's screen of an iterate; an error here must neither stop nor crash the
+            solve (where it stops, the returned point is judged again below, by numpy)."""
+            try:
+                u = np.clip(w[: T * m].reshape(m, T).T, u_lo, u_hi)
+                return float(watch.screen(u, p_screen)) > 0  # type: ignore[union-attr,misc]
+            except Exception:
+                return False
 
         best_res: dict[str, Any] | None = None
         iterations, used, errors = 0, 0, []
@@ -307,11 +425,20 @@ class NLPOracle:
             if i == 0:
                 u0 = self.default_guess(phi, regs, problem) if init is None else np.clip(init, u_lo, u_hi)
             else:
-                u0 = gen.uniform(u_lo, u_hi, size=(T, m))
-            x0 = rollout(system, u0)[1:]
+                u0 = self.random_guess(problem, gen)
+            states0 = rollout(system, u0)
+            if stop_early:  # a guess that is already a witness needs no solve
+                rob0 = float(stl.robustness(phi, states0, regs))
+                if rob0 > 0:
+                    best_res = {"robustness": rob0, "smooth_robustness": None, "controls": u0, "states": states0,
+                                "solver_status": "", "beta": None, "start": i, "witness": "guess"}
+                    break
+            x0 = states0[1:]
             w0 = np.concatenate([u0.T.ravel(), x0.T.ravel()])
             lam_x, lam_g = np.zeros_like(w0), zeros_g
             for beta in cfg.betas:
+                if stop_early:
+                    watch.check = is_witness  # type: ignore[union-attr]
                 try:
                     sol = built.solver(x0=w0, p=np.array([beta, *p_tail]), lbx=built.lbx, ubx=built.ubx,
                                        lbg=zeros_g, ubg=zeros_g, lam_x0=lam_x, lam_g0=lam_g)
@@ -319,6 +446,9 @@ class NLPOracle:
                 except Exception as exc:  # IPOPT or CasADi raising mid-solve
                     errors.append(f"{type(exc).__name__}: {exc}")
                     break
+                finally:
+                    if watch is not None:
+                        watch.check = None
                 iterations += int(stats.get("iter_count", 0))
                 status = str(stats.get("return_status", "unknown"))
                 w = np.asarray(sol["x"], dtype=float).ravel()
@@ -334,7 +464,8 @@ class NLPOracle:
                     break
                 if best_res is None or rob > best_res["robustness"]:
                     best_res = {"robustness": rob, "smooth_robustness": -f, "controls": controls,
-                                "states": states, "solver_status": status, "beta": beta, "start": i}
+                                "states": states, "solver_status": status, "beta": beta, "start": i,
+                                "witness": "iterate" if status == "User_Requested_Stop" else "solution"}
                 if rob > 0 and not best:
                     break
                 if status in ("Maximum_WallTime_Exceeded", "Invalid_Number_Detected"):
@@ -348,12 +479,16 @@ class NLPOracle:
 
         elapsed = time.perf_counter() - t0
         extras: dict[str, Any] = {"build_time_s": built.build_time_s, "structure": structure_key(phi)}
+        if watch is not None and watch.screen is not None:
+            extras["screen_build_time_s"] = watch.screen_build_time_s
         if best_res is None:
             return OracleResult(OracleStatus.UNKNOWN, solve_time_s=elapsed, iterations=iterations, starts=used,
                                 solver_status="", reason="; ".join(errors) or "no solve finished",
                                 extras=extras)
         extras.update(beta=best_res["beta"], best_start=best_res["start"])
         feasible = best_res["robustness"] > 0
+        if feasible:  # where the witness came from: the guess, an iterate (stopped there), a solution
+            extras["witness_from"] = best_res["witness"]
         reason = "" if feasible else "no witness: best exact robustness " \
             f"{best_res['robustness']:.4g} <= 0 after {used} start(s) (IPOPT: {best_res['solver_status']})"
         if errors and not feasible:

@@ -42,9 +42,14 @@ def test_reachable_region_is_certified(oracle):
     regions = {"A": (2.0, 3.0, 2.0, 3.0)}
     r = oracle.solve("F[0,16] in(A)", regions)
     assert_witness(r, "F[0,16] in(A)", regions)
-    assert r.reason == "" and r.starts >= 1 and r.iterations > 0 and r.solver_status
+    assert r.reason == "" and r.starts >= 1
+    assert r.extras["witness_from"] == "guess" and r.iterations == 0  # the default guess reaches A
     # the robustness of F in(A) cannot exceed half the side
     assert r.robustness <= 0.5 + 1e-9
+    full = NLPOracle(NLPConfig(stop_at_witness=False)).solve("F[0,16] in(A)", regions)
+    assert_witness(full, "F[0,16] in(A)", regions)
+    assert full.iterations > 0 and full.solver_status == "Solve_Succeeded" and full.extras["witness_from"] == "solution"
+    assert r.robustness <= full.robustness <= 0.5 + 1e-9
 
 
 def test_sampled_template_specs_mostly_certified(oracle):
