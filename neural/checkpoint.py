@@ -17,6 +17,7 @@ import torch
 
 from neural.model import STLController, model_config_from_dict
 from infra.provenance import atomic_write
+from stl.systems import ControlProblem
 
 CHECKPOINT_FORMAT = "stl-controller/1"
 
@@ -35,8 +36,10 @@ def save_checkpoint(path: Path, model: STLController, train_cfg: Any | None, sta
     atomic_write(path, lambda p: p.write_bytes(buf.getvalue()))
 
 
-def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[STLController, dict[str, Any]]:
-    """A controller from a checkpoint (weights only: no code in the file ever runs)."""
+def load_checkpoint(path: str | Path, device: str = "cpu",
+                    problem: ControlProblem | None = None) -> tuple[STLController, dict[str, Any]]:
+    """A controller from a checkpoint (weights only: no code in the file ever runs), for
+    ``problem`` (default: the paper's; checkpoints do not record theirs yet)."""
     p = Path(path)
     if not p.exists():
         raise ValueError(f"checkpoint {p} does not exist")
@@ -58,7 +61,7 @@ def load_checkpoint(path: str | Path, device: str = "cpu") -> tuple[STLControlle
     except (TypeError, ValueError) as e:
         raise ValueError(f"checkpoint {p} has an invalid model config: {e}") from None
     _check_weights(p, payload.get("weights"), needed)
-    model = STLController(cfg)
+    model = STLController(cfg, problem if problem is not None else ControlProblem())
     try:
         model.load_state_dict(payload["weights"])
     except (RuntimeError, KeyError, TypeError) as e:

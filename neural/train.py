@@ -101,6 +101,10 @@ class TrainConfig:
     wta_epsilon: float = 0.05
     """multi-hypothesis controllers: relaxed winner-take-all, each spec's best hypothesis gets weight
     1 - eps in the loss and every other eps / (K - 1), so no hypothesis is left without gradient"""
+    train_pool: str | None = None
+    """robustness phase: draw each variant's specs from the feasible rows of this certified dataset
+    (it needs a variant column; e.g. ``study dataset`` with a seed apart from the test sets')
+    instead of sampling the templates afresh, so training sees only satisfiable specs"""
 
     def __post_init__(self) -> None:
         if self.objective not in ("paper", "oracle"):
@@ -201,7 +205,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.model = STLController(model_cfg, problem).to(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
-        self.phase, self.it, self.elapsed, opt_state = self._resume(model_cfg)
+        self.phase, self.it, self.elapsed, opt_state = self._resume(model_cfg, problem)
         if not self.ckpt_path.exists() or not (self.out / "config.json").exists():  # a resumed run keeps its revision
             blob = {"model": dataclasses.asdict(model_cfg), "train": dataclasses.asdict(cfg), "revision": git_revision()}
             atomic_write(self.out / "config.json", lambda p: p.write_text(json.dumps(blob, indent=2) + "\n"))
@@ -210,19 +214,20 @@ class Trainer:
             self.opt.load_state_dict(opt_state)
         self.eval_specs = load_specs(cfg.eval_set)
         self.variants = templates.variants(templates.TRAIN_TEMPLATES)
+        self.pool = _pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
         need_demo = self.phase == "imitation" or (cfg.objective == "oracle" and cfg.imitation_weight > 0)
         self.demo = load_demonstrations(cfg.demonstrations, cfg.device, self.model.problem) if need_demo else None  # type: ignore[arg-type]
         self.bar = _bar(progress, cfg, self.phase, self.it)
         self.t_start = time.perf_counter() - self.elapsed
 
-    def _resume(self, model_cfg: ModelConfig) -> tuple[str, int, float, dict[str, Any] | None]:
+    def _resume(self, model_cfg: ModelConfig, problem: ControlProblem) -> tuple[str, int, float, dict[str, Any] | None]:
         """(phase, iteration, elapsed seconds, optimizer state) of the checkpoint, or a fresh start."""
         cfg = self.cfg
         first = "imitation" if cfg.objective == "oracle" and cfg.imitation_iterations > 0 else "robustness"
         if not self.ckpt_path.exists():  # a run killed before its first checkpoint starts over, log included
             self.log_path.unlink(missing_ok=True)
             return first, 0, 0.0, None
-        resumed, payload = load_checkpoint(self.ckpt_path, cfg.device)
+        resumed, payload = load_checkpoint(self.ckpt_path, cfg.device, problem)
         if not same_training(train_config_from_json(payload["train_config"]), cfg) or resumed.cfg != model_cfg:
             raise ValueError(f"{self.ckpt_path} was trained with other settings; use another --out to start afresh")
         self.model = resumed
@@ -243,7 +248,7 @@ class Trainer:
             out.append(Phase("imitation", cfg.imitation_iterations, imitate))
 
         def robust(it: int) -> torch.Tensor:
-            batch = [templates.sample_spec(v, self.rng) for v in self.variants for _ in range(cfg.specs_per_variant)]
+            batch = [self._draw(v) for v in self.variants for _ in range(cfg.specs_per_variant)]
             self._set_lr(_lr(cfg, it))
             loss = robustness_loss(model, batch, _beta(cfg, it), cfg)
             if self.demo is not None and cfg.imitation_weight > 0:
@@ -251,6 +256,13 @@ class Trainer:
             return loss
         out.append(Phase("robustness", cfg.iterations, robust))
         return out
+
+    def _draw(self, v: templates.Variant) -> templates.Specification:
+        """One training spec of variant ``v``: sampled afresh, or drawn from the certified pool."""
+        if self.pool is None:
+            return templates.sample_spec(v, self.rng)
+        rows = self.pool[v.id]
+        return rows[int(self.rng.integers(len(rows)))]
 
     def _set_lr(self, lr: float) -> None:
         for g in self.opt.param_groups:
@@ -337,6 +349,24 @@ def train(model_cfg: ModelConfig, cfg: TrainConfig, out_dir: str | Path, progres
 
 
 _PHASES = ("imitation", "robustness")
+
+
+def _pool_by_variant(path: str, variants: list[templates.Variant]) -> dict[str, list[templates.Specification]]:
+    """The feasible rows of a certified dataset, grouped by variant id; every variant must appear."""
+    specs = load_specs(path)
+    frame = specs.frame
+    if "variant" not in frame:
+        raise ValueError(f"training pool {path} needs a variant column (a `study dataset` output)")
+    feasible = frame["status"] == "feasible" if "status" in frame else np.ones(len(frame), bool)
+    pool: dict[str, list[templates.Specification]] = {}
+    for i in np.flatnonzero(np.asarray(feasible)):
+        v = str(frame["variant"].iloc[i])
+        pool.setdefault(v, []).append(templates.specification(specs.formulas[i], specs.regions[i], variant=v))
+    missing = [v.id for v in variants if v.id not in pool]
+    if missing:
+        raise ValueError(f"training pool {path} has no feasible spec of {len(missing)} variant(s), "
+                         f"e.g. {', '.join(missing[:3])}")
+    return pool
 
 
 def _trim_log(path: Path, phase: str, it: int) -> None:

@@ -1,0 +1,238 @@
+"""The reproduction ablation (issue #12): one factor at a time from the paper preset.
+
+Every factor is the paper preset's paper-objective training of one model (``tree_attn``
+unless named) with one setting changed; the base seed is 0, the budget 8000 iterations.
+Each run is scored on the first ``--per-type`` certified specs of every type of both test
+sets. Commands (``python -m study.ablation --help``)::
+
+    python -m study.ablation list                    # the factors
+    python -m study.ablation train NAME [NAME ...]   # train (resumes a killed run)
+    python -m study.ablation evaluate                # per_type.csv, summary.csv, hard_rows.png
+    python -m study.ablation feasibility             # re-certify the test subset under each |omega| bound
+
+Runs live in ``results/ablation/runs/NAME`` (config.json, log.csv, checkpoint.pt).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+OUT = Path("results/ablation")
+HARD_ROWS = ("row06", "row09", "row11", "row14", "row17")
+"""Table VII rows where every paper-objective model is at about 0 (results/paper/table_vii.csv)."""
+
+
+@dataclass(frozen=True)
+class Factor:
+    """One ablation arm: what changes from the paper preset's paper-objective run."""
+
+    name: str
+    doc: str
+    train: dict[str, Any] = field(default_factory=dict)
+    """TrainConfig fields that differ from the preset's"""
+    model: str = "tree_attn"
+    omega_max: float | None = None
+    """the unicycle's |omega| bound during training and evaluation (None: the default pi/2)"""
+    seed: int = 0
+
+
+POOL = "data/train_demos_150.parquet"
+"""the certified training pool: 150 feasible specs per type, seed 1 (the test sets' seed is 0)"""
+
+FACTORS: dict[str, Factor] = {f.name: f for f in (
+    Factor("baseline", "the paper preset as it is (beta 10, |omega| <= pi/2, 8000 steps, clip 1, 1 spec/variant)"),
+    Factor("beta1", "beta = 1", {"beta_start": 1.0, "beta_end": 1.0}),
+    Factor("beta3", "beta = 3", {"beta_start": 3.0, "beta_end": 3.0}),
+    Factor("beta30", "beta = 30", {"beta_start": 30.0, "beta_end": 30.0}),
+    Factor("beta_anneal", "beta annealed linearly 1 -> 30", {"beta_start": 1.0, "beta_end": 30.0}),
+    Factor("omega_pi", "|omega| <= pi", omega_max=math.pi),
+    Factor("omega_2pi", "|omega| <= 2 pi", omega_max=2 * math.pi),
+    Factor("steps32k", "4x the budget: 32000 steps", {"iterations": 32000}),
+    Factor("batch4", "4 specs per variant per batch (216)", {"specs_per_variant": 4}),
+    Factor("no_clip", "no gradient clipping", {"clip": 0.0}),
+    Factor("feasible_pool", "training specs drawn from a certified pool (only satisfiable specs)",
+           {"train_pool": POOL}),
+)}
+
+
+def problem_for(f: Factor) -> Any:
+    """The factor's control problem (the paper's unless the |omega| bound changes)."""
+    from stl.systems import ControlProblem, Unicycle
+
+    if f.omega_max is None:
+        return ControlProblem()
+    return ControlProblem(system=Unicycle(omega_max=f.omega_max))
+
+
+def eval_subset(per_type: int, out: Path = OUT) -> dict[str, Path]:
+    """The first ``per_type`` specs of every group of both certified test sets, as files."""
+    from study.presets import PRESETS
+
+    cfg, paths = PRESETS["paper"], {}
+    out.mkdir(parents=True, exist_ok=True)
+    for name, src in (("main", cfg.test_main), ("extra", cfg.test_extra)):
+        frame = pd.read_parquet(src + ".parquet")
+        sub = frame.groupby("group", sort=False).head(per_type).reset_index(drop=True)
+        path = out / f"test_{name}_{per_type}.parquet"
+        if not path.exists() or len(pd.read_parquet(path)) != len(sub):
+            sub.to_parquet(path, index=False)
+        paths[name] = path
+    return paths
+
+
+def train_factor(name: str, per_type: int = 50, out: Path = OUT, progress: bool = True) -> dict[str, Any]:
+    """Train one factor's run into ``out/runs/NAME`` (resumes); its summary."""
+    from neural.model import PAPER_MODELS
+    from neural.train import TrainConfig, train
+
+    f = FACTORS[name]
+    sets = eval_subset(per_type, out)
+    base = {"objective": "paper", "seed": f.seed, "iterations": 8000, "eval_every": 500, "checkpoint_every": 250,
+            "eval_set": str(sets["main"])}
+    tcfg = TrainConfig(**{**base, **f.train})
+    return train(PAPER_MODELS[f.model], tcfg, out / "runs" / name, progress=progress, problem=problem_for(f))
+
+
+def evaluate_factors(per_type: int = 50, out: Path = OUT) -> pd.DataFrame:
+    """Score every finished run on the subsets; writes per_type.csv, summary.csv and hard_rows.png."""
+    from neural.checkpoint import load_checkpoint
+    from neural.data import load_specs
+    from neural.evaluation import evaluate
+
+    sets = {k: load_specs(p) for k, p in eval_subset(per_type, out).items()}
+    frames = []
+    for name, f in FACTORS.items():
+        ckpt = out / "runs" / name / "checkpoint.pt"
+        if not ckpt.exists():
+            continue
+        model, payload = load_checkpoint(ckpt, problem=problem_for(f))
+        state = payload.get("state", {})
+        cfg = json.loads((out / "runs" / name / "config.json").read_text())["train"]
+        if state.get("iteration", 0) < cfg["iterations"]:
+            print(f"  {name}: unfinished (iteration {state.get('iteration')}), skipped", file=sys.stderr)
+            continue
+        for set_name, specs in sets.items():
+            ev = evaluate(model, specs)
+            frames.append(ev.assign(set=set_name, factor=name, group=specs.frame["group"].to_numpy()))
+    if not frames:
+        raise SystemExit("no finished ablation run to evaluate")
+    evals = pd.concat(frames, ignore_index=True)
+    per = evals.pivot_table(index="group", columns="factor", values="success", aggfunc="mean")
+    per = per[[n for n in FACTORS if n in per.columns]]
+    types = evals.drop_duplicates("group").set_index("group")["type"]
+    per.insert(0, "type", types.reindex(per.index))
+    per.to_csv(out / "per_type.csv", float_format="%.3f")
+    rows = []
+    for name in per.columns[1:]:
+        e = evals[evals.factor == name]
+        main, extra = e[e.set == "main"], e[e.set == "extra"]
+        hard = main[main.group.isin(HARD_ROWS)]
+        rows.append({"factor": name, "doc": FACTORS[name].doc, "model": FACTORS[name].model,
+                     "T1-T4 success": main.success.mean(), "T1-T4 robustness": main.robustness.mean(),
+                     "T'1-T'3 success": extra.success.mean(), "hard rows success": hard.success.mean(),
+                     **{g: main[main.group == g].success.mean() for g in HARD_ROWS}})
+    summary = pd.DataFrame(rows)
+    summary.to_csv(out / "summary.csv", index=False, float_format="%.3f")
+    _plot_hard_rows(per, out / "hard_rows.png")
+    return summary
+
+
+def _plot_hard_rows(per: pd.DataFrame, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from study.plots import save_figure
+
+    factors = list(per.columns[1:])
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(factors)), 3.8))
+    width = 0.8 / len(HARD_ROWS)
+    for j, g in enumerate(HARD_ROWS):
+        if g not in per.index:
+            continue
+        vals = [per.loc[g, f] for f in factors]
+        ax.bar([i + (j - len(HARD_ROWS) / 2 + 0.5) * width for i in range(len(factors))], vals, width,
+               label=f"{g} {per.loc[g, 'type']}")
+    ax.set_xticks(range(len(factors)), factors, rotation=30, ha="right")
+    ax.set_ylabel("success rate")
+    ax.set_ylim(0, 1)
+    ax.set_title("Hard Table VII rows per ablation factor (paper objective)")
+    ax.legend(fontsize=7, ncol=2)
+    save_figure(fig, path)
+
+
+def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi / 2, math.pi, 2 * math.pi),
+                out: Path = OUT) -> pd.DataFrame:
+    """Re-certify the attempts behind the test subset under each |omega| bound: feasible share per type.
+
+    The attempts are those the dataset generator drew (feasible or not) until it had the first
+    ``per_type`` certified specs of each group of T1-T4; each is certified again under each bound.
+    """
+    from oracle.certify import certify
+    from stl.systems import ControlProblem, Unicycle
+    from study.presets import PRESETS
+
+    attempts = pd.read_parquet(PRESETS["paper"].test_main + ".attempts.parquet")
+    keep = []
+    for _, g in attempts.groupby("group", sort=True):
+        g = g.sort_values("attempt")
+        n_feasible = (g.status == "feasible").cumsum()
+        keep.append(g[n_feasible.shift(fill_value=0) < per_type])
+    sub = pd.concat(keep, ignore_index=True)
+    rows = []
+    t0 = time.perf_counter()
+    for b in bounds:
+        problem = ControlProblem(system=Unicycle(omega_max=b))
+        for i, r in enumerate(sub.itertuples(index=False)):
+            res = certify(r.formula, json.loads(r.regions), problem, bound=False, rng=0)
+            rows.append({"omega_max": b, "group": r.group, "type": r.type, "attempt": r.attempt,
+                         "status": res.status.value, "recorded_status": r.status})
+            if (i + 1) % 200 == 0:
+                print(f"  omega {b:.3f}: {i + 1}/{len(sub)} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
+    frame = pd.DataFrame(rows)
+    frame.to_csv(out / "feasibility_attempts.csv", index=False)
+    rate = frame.assign(feasible=frame.status == "feasible").pivot_table(
+        index=["group", "type"], columns="omega_max", values="feasible", aggfunc="mean")
+    rate.columns = [f"|omega|<={c:.4g}" for c in rate.columns]
+    rate.to_csv(out / "feasibility.csv", float_format="%.3f")
+    return rate
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m study.ablation", description=__doc__.split("\n\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("list", help="the factors")
+    t = sub.add_parser("train", help="train factors (resumes)")
+    t.add_argument("names", nargs="+", choices=list(FACTORS))
+    t.add_argument("--no-progress", action="store_true")
+    for name in ("evaluate", "feasibility"):
+        sub.add_parser(name)
+    for s in sub.choices.values():
+        s.add_argument("--per-type", type=int, default=50, help="specs per type of each test set (default 50)")
+    a = p.parse_args(argv)
+    if a.cmd == "list":
+        for f in FACTORS.values():
+            print(f"{f.name:14s} {f.model:10s} {f.doc}")
+    elif a.cmd == "train":
+        for name in a.names:
+            print(json.dumps({name: train_factor(name, a.per_type, progress=not a.no_progress)}, default=str))
+    elif a.cmd == "evaluate":
+        print(evaluate_factors(a.per_type).to_string(index=False))
+    else:
+        print(feasibility(a.per_type).to_string())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
