@@ -9,6 +9,7 @@ sets. Commands (``python -m study.ablation --help``)::
     python -m study.ablation train NAME [NAME ...]   # train (resumes a killed run)
     python -m study.ablation evaluate                # per_type.csv, summary.csv, hard_rows.png
     python -m study.ablation feasibility             # re-certify the test subset under each |omega| bound
+    python -m study.ablation diagnose --model CKPT   # does the smooth objective prefer the witness?
 
 Runs live in ``results/ablation/runs/NAME`` (config.json, log.csv, checkpoint.pt).
 """
@@ -47,10 +48,13 @@ class Factor:
 
 
 POOL = "data/train_demos_150.parquet"
+COMMITTED = {"paper_s2": Path("results/paper/runs/tree_attn_paper_s2")}
+"""factors whose run is the paper study's own (trained by ``study run --preset paper``), not retrained"""
 """the certified training pool: 150 feasible specs per type, seed 1 (the test sets' seed is 0)"""
 
 FACTORS: dict[str, Factor] = {f.name: f for f in (
     Factor("baseline", "the paper preset as it is (beta 10, |omega| <= pi/2, 8000 steps, clip 1, 1 spec/variant)"),
+    Factor("paper_s2", "the paper preset's committed tree_attn run, seed 2 (results/paper/runs)", seed=2),
     Factor("beta1", "beta = 1", {"beta_start": 1.0, "beta_end": 1.0}),
     Factor("beta3", "beta = 3", {"beta_start": 3.0, "beta_end": 3.0}),
     Factor("beta30", "beta = 30", {"beta_start": 30.0, "beta_end": 30.0}),
@@ -96,6 +100,8 @@ def train_factor(name: str, per_type: int = 50, out: Path = OUT, progress: bool 
     from neural.train import TrainConfig, train
 
     f = FACTORS[name]
+    if name in COMMITTED:
+        raise ValueError(f"{name} is the paper study's own run ({COMMITTED[name]}): nothing to train")
     sets = eval_subset(per_type, out)
     base = {"objective": "paper", "seed": f.seed, "iterations": 8000, "eval_every": 500, "checkpoint_every": 250,
             "eval_set": str(sets["main"])}
@@ -112,12 +118,13 @@ def evaluate_factors(per_type: int = 50, out: Path = OUT) -> pd.DataFrame:
     sets = {k: load_specs(p) for k, p in eval_subset(per_type, out).items()}
     frames = []
     for name, f in FACTORS.items():
-        ckpt = out / "runs" / name / "checkpoint.pt"
+        run_dir = COMMITTED.get(name, out / "runs" / name)
+        ckpt = run_dir / "checkpoint.pt"
         if not ckpt.exists():
             continue
         model, payload = load_checkpoint(ckpt, problem=problem_for(f))
         state = payload.get("state", {})
-        cfg = json.loads((out / "runs" / name / "config.json").read_text())["train"]
+        cfg = json.loads((run_dir / "config.json").read_text())["train"]
         if state.get("iteration", 0) < cfg["iterations"]:
             print(f"  {name}: unfinished (iteration {state.get('iteration')}), skipped", file=sys.stderr)
             continue
@@ -172,12 +179,14 @@ def _plot_hard_rows(per: pd.DataFrame, path: Path) -> None:
     save_figure(fig, path)
 
 
-def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi / 2, math.pi, 2 * math.pi),
+def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi, 2 * math.pi),
                 out: Path = OUT) -> pd.DataFrame:
     """Re-certify the attempts behind the test subset under each |omega| bound: feasible share per type.
 
     The attempts are those the dataset generator drew (feasible or not) until it had the first
-    ``per_type`` certified specs of each group of T1-T4; each is certified again under each bound.
+    ``per_type`` certified specs of each group of T1-T4; each is certified again under each bound
+    (the recorded status is the default bound's, pi/2). A spec feasible under pi/2 stays feasible
+    under a looser bound, so only the others can move.
     """
     from oracle.certify import certify
     from stl.systems import ControlProblem, Unicycle
@@ -202,11 +211,70 @@ def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi / 2, ma
                 print(f"  omega {b:.3f}: {i + 1}/{len(sub)} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     frame = pd.DataFrame(rows)
     frame.to_csv(out / "feasibility_attempts.csv", index=False)
-    rate = frame.assign(feasible=frame.status == "feasible").pivot_table(
+    recorded = sub.assign(omega_max=math.pi / 2, status=sub.status)[["omega_max", "group", "type", "status"]]
+    both = pd.concat([recorded, frame[["omega_max", "group", "type", "status"]]], ignore_index=True)
+    rate = both.assign(feasible=both.status == "feasible").pivot_table(
         index=["group", "type"], columns="omega_max", values="feasible", aggfunc="mean")
     rate.columns = [f"|omega|<={c:.4g}" for c in rate.columns]
+    rate["attempts"] = sub.groupby(["group", "type"]).size()
     rate.to_csv(out / "feasibility.csv", float_format="%.3f")
     return rate
+
+
+def diagnose(checkpoint: str | Path, per_type: int = 50, betas: tuple[float, ...] = (10.0, 30.0),
+             steps: int = 200, out: Path = OUT) -> pd.DataFrame:
+    """Why a paper-objective model fails a type: the smooth objective, not the optimiser?
+
+    On the first ``per_type`` certified specs of each T1-T4 type, with the oracle's witness:
+    ``prefers_witness``, the share of specs where the smooth robustness (beta) ranks the
+    witness above the network's rollout; ``smooth_witness`` / ``smooth_network``, the mean
+    smooth robustness of each; ``kept_from_witness``, the share still satisfied (exact
+    robustness > 0) after ``steps`` steps of gradient ascent on the smooth robustness that
+    *start at the witness* (Adam, lr 0.05, on the pre-tanh controls, as neural.refine, but
+    keeping the last controls, not the best) - a low share means the smooth objective's
+    ascent leads out of the satisfying set even from a solution.
+    """
+    import numpy as np
+    import torch
+
+    import stl
+    from neural.checkpoint import load_checkpoint
+    from neural.data import load_demonstrations
+    from stl import smooth_torch
+    from stl.semantics import compile_plan
+    from stl.syntax import check_regions
+    from stl.systems import rollout
+
+    model, _ = load_checkpoint(checkpoint)
+    demo = load_demonstrations(eval_subset(per_type, out)["main"], problem=model.problem)
+    specs, system = demo.specs, model.problem.system
+    plan = compile_plan(list(specs.formulas), [check_regions(r) for r in specs.regions])
+    splan = smooth_torch.plan_to_torch(plan)
+    with torch.no_grad():
+        net_states = model(model.prepare(list(specs.formulas), list(specs.regions))).states
+    frame = specs.frame[["group", "type"]].copy()
+    frame["network_success"] = stl.robustness_batch(plan, net_states.double().numpy()) > 0
+    lo, hi = torch.tensor(system.u_min), torch.tensor(system.u_max)
+    for beta in betas:
+        with torch.no_grad():
+            frame[f"smooth_network_b{beta:g}"] = smooth_torch.robustness_batch(splan, net_states, beta=beta).numpy()
+            frame[f"smooth_witness_b{beta:g}"] = smooth_torch.robustness_batch(splan, demo.states, beta=beta).numpy()
+        frame[f"prefers_witness_b{beta:g}"] = frame[f"smooth_witness_b{beta:g}"] > frame[f"smooth_network_b{beta:g}"]
+        scaled = ((demo.controls - lo) / (hi - lo) * 2 - 1).clamp(-1 + 1e-4, 1 - 1e-4)
+        z = torch.atanh(scaled).requires_grad_(True)
+        opt = torch.optim.Adam([z], lr=0.05)
+        for _ in range(steps):
+            rho = smooth_torch.robustness_batch(splan, rollout(system, lo + (hi - lo) / 2 * (torch.tanh(z) + 1)),
+                                                beta=beta)
+            opt.zero_grad(set_to_none=True)
+            (-rho.sum()).backward()
+            opt.step()
+        with torch.no_grad():
+            x = rollout(system, (lo + (hi - lo) / 2 * (torch.tanh(z) + 1)).double())
+        frame[f"kept_from_witness_b{beta:g}"] = stl.robustness_batch(plan, x.numpy()) > 0
+    table = frame.groupby(["group", "type"]).mean(numeric_only=True).reset_index()
+    table.to_csv(out / "diagnose.csv", index=False, float_format="%.3f")
+    return table
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -218,6 +286,9 @@ def main(argv: list[str] | None = None) -> int:
     t.add_argument("--no-progress", action="store_true")
     for name in ("evaluate", "feasibility"):
         sub.add_parser(name)
+    d = sub.add_parser("diagnose", help="smooth objective vs the oracle's witness, per type")
+    d.add_argument("--model", required=True, help="a paper-objective checkpoint")
+    d.add_argument("--steps", type=int, default=200)
     for s in sub.choices.values():
         s.add_argument("--per-type", type=int, default=50, help="specs per type of each test set (default 50)")
     a = p.parse_args(argv)
@@ -229,6 +300,8 @@ def main(argv: list[str] | None = None) -> int:
             print(json.dumps({name: train_factor(name, a.per_type, progress=not a.no_progress)}, default=str))
     elif a.cmd == "evaluate":
         print(evaluate_factors(a.per_type).to_string(index=False))
+    elif a.cmd == "diagnose":
+        print(diagnose(a.model, a.per_type, steps=a.steps).to_string(index=False))
     else:
         print(feasibility(a.per_type).to_string())
     return 0
