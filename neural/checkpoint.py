@@ -1,7 +1,10 @@
-"""Controller checkpoints: weights beside the model config, training config and resumable state.
+"""Controller checkpoints: weights beside the model config, training config, the problem and
+resumable state.
 
 Loaded with ``torch.load(weights_only=True)``, so a file that carries code is refused; the
-weights are checked against the config's shapes before anything is built from them.
+weights are checked against the config's shapes before anything is built from them. The
+problem is stored as its problem-file object (:func:`stl.problem.problem_to_dict`); a
+checkpoint written before problems were stored has none and is the paper's problem.
 """
 
 from __future__ import annotations
@@ -17,17 +20,20 @@ import torch
 
 from neural.model import STLController, model_config_from_dict
 from infra.provenance import atomic_write
+from stl.problem import describe, problem_from_dict, problem_to_dict
 from stl.systems import ControlProblem
 
 CHECKPOINT_FORMAT = "stl-controller/1"
 
 
 def save_checkpoint(path: Path, model: STLController, train_cfg: Any | None, state: dict[str, Any]) -> None:
-    """Weights, model config, training config (a dataclass, stored as JSON) and resumable state; atomic."""
+    """Weights, model config, training config (a dataclass, stored as JSON), the model's problem
+    (its problem-file object, as JSON text) and resumable state; atomic."""
     payload = {
         "format": CHECKPOINT_FORMAT,
         "model_config": dataclasses.asdict(model.cfg),
         "train_config": json.dumps(dataclasses.asdict(train_cfg)) if train_cfg is not None else "",
+        "problem": json.dumps(problem_to_dict(model.problem)),
         "weights": model.state_dict(),
         "state": state,
     }
@@ -38,8 +44,10 @@ def save_checkpoint(path: Path, model: STLController, train_cfg: Any | None, sta
 
 def load_checkpoint(path: str | Path, device: str = "cpu",
                     problem: ControlProblem | None = None) -> tuple[STLController, dict[str, Any]]:
-    """A controller from a checkpoint (weights only: no code in the file ever runs), for
-    ``problem`` (default: the paper's; checkpoints do not record theirs yet)."""
+    """A controller from a checkpoint (weights only: no code in the file ever runs), for the
+    problem it stores. ``problem``: the problem the caller expects; one that differs from the
+    stored one raises ValueError. A checkpoint written before problems were stored has none: it
+    gets ``problem``, or the paper's when that is None."""
     p = Path(path)
     if not p.exists():
         raise ValueError(f"checkpoint {p} does not exist")
@@ -54,19 +62,43 @@ def load_checkpoint(path: str | Path, device: str = "cpu",
         raise ValueError(f"{p} is not a controller checkpoint (format {payload.get('format') if isinstance(payload, dict) else type(payload).__name__!r})")
     if not isinstance(payload.get("model_config"), dict):
         raise ValueError(f"checkpoint {p} has no model config")
+    stored = stored_problem(p, payload)
+    if stored is None:  # an older checkpoint: the caller's word, or the paper's problem
+        stored = problem if problem is not None else ControlProblem()
+    check_problem(p, stored, problem)
     try:
         cfg = model_config_from_dict(dict(payload["model_config"]))
         with torch.device("meta"):  # the file's sizes, checked against its weights before anything is allocated
-            needed = STLController(cfg).state_dict()
+            needed = STLController(cfg, stored).state_dict()
     except (TypeError, ValueError) as e:
         raise ValueError(f"checkpoint {p} has an invalid model config: {e}") from None
     _check_weights(p, payload.get("weights"), needed)
-    model = STLController(cfg, problem if problem is not None else ControlProblem())
+    model = STLController(cfg, stored)
     try:
         model.load_state_dict(payload["weights"])
     except (RuntimeError, KeyError, TypeError) as e:
         raise ValueError(f"checkpoint {p} does not match its model config: {str(e).splitlines()[0]}") from None
     return model.to(device), payload
+
+
+def stored_problem(p: str | Path, payload: dict[str, Any]) -> ControlProblem | None:
+    """The problem a checkpoint's payload stores; None when it stores none (older files)."""
+    text = payload.get("problem")
+    if text is None:
+        return None
+    try:
+        return problem_from_dict(json.loads(text) if isinstance(text, str) else None)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"checkpoint {p} has an invalid problem: {e}") from None
+
+
+def check_problem(p: str | Path, stored: ControlProblem, expected: ControlProblem | None) -> None:
+    """ValueError unless ``expected`` (None: anything) is the problem the checkpoint stores."""
+    if expected is None or expected == stored:
+        return
+    same_line = describe(stored) == describe(expected)
+    raise ValueError(f"checkpoint {p} was trained for the problem {describe(stored)}, not for the one given, "
+                     f"{describe(expected)}" + (" (they differ in their parameters)" if same_line else ""))
 
 
 def _check_weights(p: Path, weights: Any, needed: dict[str, torch.Tensor]) -> None:

@@ -24,11 +24,12 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     the one chosen. ``with_states``: add ``neural_states``, each rollout (T+1, n) as JSON
     text (rounded to 1e-4). ``refine``: score the controls after test-time refinement
     (:mod:`neural.refine`) from that proposal instead, and add ``network_robustness``, the
-    proposal's own.
+    proposal's own. A problem with state bounds adds ``within_bounds``, and success needs it.
     """
     was_training = model.training
     model.eval()
-    out, first, picked, texts = [], [], [], []
+    bounded = model.problem.has_state_bounds
+    out, first, picked, texts, within = [], [], [], [], []
     for lo in range(0, len(specs), batch_size):
         fs = list(specs.formulas[lo:lo + batch_size])
         rs = list(specs.regions[lo:lo + batch_size])
@@ -45,9 +46,13 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
             picked.append(prop.chosen)
         if with_states:
             texts += [json.dumps(x.round(4).tolist()) for x in states]
+        if bounded:
+            within += [model.problem.admits(x) for x in states]
     model.train(was_training)
     rho = np.concatenate(out) if out else np.zeros(0)
     frame = specs.frame.assign(robustness=rho, success=rho > 0)
+    if bounded:
+        frame = frame.assign(within_bounds=np.array(within, dtype=bool), success=(rho > 0) & np.array(within, bool))
     if model.cfg.hypotheses > 1:
         frame = frame.assign(hypothesis=np.concatenate(picked) if picked else np.zeros(0, dtype=int))
     if refine is not None:

@@ -8,8 +8,10 @@ as in the paper's experiment)::
     u_t  = u_min + (u_max - u_min) / 2 * (tanh(W2 [h~_t, z_t]) + 1)
     x_{t+1} = f(x_t, u_t)                                    the system's own torch step
 
-``phi(x) = (q_x / 5, q_y / 5, sin theta, cos theta)`` for the unicycle (positions scaled
-by the workspace, heading as its sine and cosine); other systems get ``x`` itself.
+``phi(x)`` is the system's own feature map (``system.features``, :mod:`stl.systems`): for
+the unicycle the paper's ``(q_x / 5, q_y / 5, sin theta, cos theta)`` (positions scaled by
+the workspace, heading as its sine and cosine); the double integrator and linear systems
+map the positions (components 0, 1) to [0, 1] across the workspace and keep the rest.
 
 Multi-hypothesis controllers (``hypotheses = K > 1``, our extension): one encoding, K
 rollouts. Hypothesis k has a learned embedding e_k fed to the decoder at every step beside
@@ -30,7 +32,7 @@ from torch import nn
 
 from neural.encoders.base import EncoderOutput, FormulaEncoder
 from stl.encoding import EncodingConfig, RegionsArg
-from stl.systems import HORIZON, ControlProblem, Unicycle, math_for
+from stl.systems import HORIZON, ControlProblem, math_for
 
 
 #: GNN aggregation steps a config may ask for (the paper uses K = 3).
@@ -170,7 +172,7 @@ class STLController(nn.Module):
         system = problem.system
         self.encoder = build_encoder(cfg)
         h = self.encoder.out_dim
-        self.feature_dim = 4 if isinstance(system, Unicycle) else system.state_dim
+        self.feature_dim = system.feature_dim
         extra = int(cfg.time_input) + (cfg.hypothesis_dim if cfg.hypotheses > 1 else 0)
         self.cells = nn.ModuleList(
             nn.LSTMCell(self.feature_dim + extra + h if i == 0 else cfg.decoder_hidden, cfg.decoder_hidden)
@@ -192,10 +194,9 @@ class STLController(nn.Module):
         return self.encoder.prepare(items, regions, self.cfg.encoding, device=self.u_min.device)
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
-        if self.feature_dim == 4:
-            s = self.problem.workspace[1] - self.problem.workspace[0]
-            return torch.stack([x[:, 0] / s, x[:, 1] / s, torch.sin(x[:, 2]), torch.cos(x[:, 2])], -1)
-        return x
+        """States (B, n) -> the decoder's input phi(x) (B, feature_dim), by the system's map."""
+        comps = tuple(x[:, i] for i in range(x.shape[1]))
+        return torch.stack(self.problem.system.features(comps, self.problem.workspace, self._math), -1)
 
     def controls_from(self, pre: torch.Tensor) -> torch.Tensor:
         return self.u_min + (self.u_max - self.u_min) / 2 * (torch.tanh(pre) + 1)
@@ -271,7 +272,7 @@ class STLController(nn.Module):
                 top = torch.cat([top, context], -1)
             u = self.controls_from(self.out(top))
             controls.append(u)
-            comps = system.step(comps, (u[:, 0], u[:, 1]), self._math)
+            comps = system.step(comps, tuple(u[:, j] for j in range(system.control_dim)), self._math)
             x = torch.stack(comps, -1)
             states.append(x)
         return Rollout(torch.stack(controls, 1), torch.stack(states, 1),

@@ -20,6 +20,7 @@ from neural.fast import fast_rollout
 from neural.model import STLController
 from stl.semantics import compile_plan, repeat_plan
 from stl.syntax import check_regions
+from stl.systems import Unicycle
 
 
 @dataclass(frozen=True)
@@ -44,7 +45,8 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
 
     ``batch``: the already prepared encoder input of these formulas (skips :meth:`prepare`).
     ``fast``: the rollout by :mod:`neural.fast` (the same numbers to 1e-5, several times
-    faster) where it knows the architecture; False: the model's own torch forward pass.
+    faster) where it knows the architecture and the system (the unicycle only, see
+    :func:`fast_applies`); False: the model's own torch forward pass.
     """
     if len(formulas) != len(regions):
         raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
@@ -54,7 +56,7 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     for f in formulas:
         model.problem.check_horizon(f)
     runner = None
-    if fast:
+    if fast and fast_applies(model):
         try:
             runner = fast_rollout(model)
         except ValueError:  # an architecture the fast path does not know (a new encoder): the model's own pass
@@ -72,6 +74,13 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     chosen = rho.argmax(axis=1)  # ties -> the lowest index, so hypothesis 0 wins a tie
     rows = np.arange(len(formulas)) * k + chosen
     return Proposal(controls[rows], states[rows], rho[np.arange(len(formulas)), chosen], chosen, rho)
+
+
+def fast_applies(model: STLController) -> bool:
+    """Whether :mod:`neural.fast` may roll this model out: it writes the unicycle's feature map
+    (q_x / s, q_y / s, sin, cos) into its decoder for any 4-component state and reads no other
+    system's ``features``, so every other system takes the model's own torch pass."""
+    return isinstance(model.problem.system, Unicycle)
 
 
 def win_shares(chosen: np.ndarray, k: int) -> np.ndarray:

@@ -213,6 +213,13 @@ class Trainer:
         if opt_state is not None:
             self.opt.load_state_dict(opt_state)
         self.eval_specs = load_specs(cfg.eval_set)
+        try:
+            for f in self.eval_specs.formulas:
+                self.model.problem.check_horizon(f)
+        except ValueError as e:
+            raise ValueError(f"held-out set {cfg.eval_set} does not fit the problem: {e}; pass an eval set "
+                             f"made for it (study dataset --problem)") from None
+        self.sampler = self.model.problem.sampler()  # the templates at the problem's horizon and workspace
         self.variants = templates.variants(templates.TRAIN_TEMPLATES)
         self.pool = _pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
         need_demo = self.phase == "imitation" or (cfg.objective == "oracle" and cfg.imitation_weight > 0)
@@ -260,7 +267,7 @@ class Trainer:
     def _draw(self, v: templates.Variant) -> templates.Specification:
         """One training spec of variant ``v``: sampled afresh, or drawn from the certified pool."""
         if self.pool is None:
-            return templates.sample_spec(v, self.rng)
+            return templates.sample_spec(v, self.rng, self.sampler)
         rows = self.pool[v.id]
         return rows[int(self.rng.integers(len(rows)))]
 

@@ -1,4 +1,11 @@
-"""One oracle call: the NLP looks for a witness, the MILP relaxation for a proof and a bound."""
+"""One oracle call: the NLP looks for a witness, the MILP relaxation for a proof and a bound.
+
+For a linear system the MILP is exact (:mod:`oracle.relaxation`): besides the proof it gives
+the best robustness and, re-simulated, a witness of it. Such a witness is kept when the NLP
+found none or a weaker one (``extras["witness_from"] = "milp"``), and once the MILP has one
+the NLP's random restarts are skipped. The unicycle's relaxation never gives witnesses, so
+its path is the one below without those two steps.
+"""
 
 from __future__ import annotations
 
@@ -59,7 +66,7 @@ def certify(
     relax = None
     if not result.certified:
         relax = relaxation_bound(phi, regions, problem)
-        if not relax.proved_infeasible:
+        if not relax.proved_infeasible and not relax.has_witness:
             if best:  # every start again, stopping at a witness
                 result = _then(result, oracle.solve(phi, regions, problem, rng=gen))
             elif oracle.config.restarts > 0:  # the random restarts one call would have drawn next
@@ -85,10 +92,20 @@ def _then(first: OracleResult, more: OracleResult) -> OracleResult:
 
 
 def _combine(result: OracleResult, relax: RelaxationResult) -> OracleResult:
-    """The NLP's answer with the relaxation's verdict and bound."""
+    """The NLP's answer with the relaxation's verdict and bound (and an exact MILP's witness
+    where it beats the NLP's)."""
     extras = {**result.extras, "relaxation_status": relax.status.value, "relaxation_time_s": relax.solve_time_s,
               "relaxation_reason": relax.reason}
+    if relax.exact:
+        extras["relaxation_exact"] = True
     solve_time_s = result.solve_time_s + relax.solve_time_s
+    if relax.has_witness and not (result.certified and result.robustness is not None
+                                  and result.robustness >= relax.robustness):  # type: ignore[operator]
+        extras["witness_from"] = "milp"
+        bound = None if relax.status is OracleStatus.UNKNOWN else relax.upper_bound
+        return replace(result, status=OracleStatus.FEASIBLE, robustness=relax.robustness, smooth_robustness=None,
+                       controls=relax.controls, states=relax.states, solve_time_s=solve_time_s, reason="",
+                       solver_status=relax.solver_status, upper_bound=bound, extras=extras)
     if relax.proved_infeasible:
         if result.certified:  # a sound relaxation cannot refute an exact witness
             return replace(result, status=OracleStatus.UNKNOWN, solve_time_s=solve_time_s,

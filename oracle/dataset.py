@@ -12,6 +12,17 @@ Every finished attempt is appended to a journal beside the output (one JSON line
 flushed), so a killed run resumes where it stopped and loses at most the solves in
 flight. Outputs (written atomically): ``NAME.parquet`` (certified specifications),
 ``NAME.attempts.parquet`` (every attempt of the prefix) and ``NAME.manifest.json``.
+
+A set is made for one :class:`~stl.systems.ControlProblem` (default: the paper's); its
+specifications come from the templates sampled for that problem (its horizon and
+workspace, :meth:`~stl.systems.ControlProblem.sampler`), and the manifest records the
+problem (:func:`problem_record`).
+
+The oracle runs the path the committed sets in ``data/`` were made with
+(:data:`DATASET_NLP`, ``prove_before_restarts=False``): every solve to IPOPT's
+convergence and every restart before the relaxation. #14's stop-at-witness path gives the
+same statuses but, where the first start finds no witness, weaker witnesses from the
+restarts (measured on ``data/dev``), so it would not reproduce those sets.
 """
 
 from __future__ import annotations
@@ -38,10 +49,32 @@ from oracle.nlp import NLPConfig, NLPOracle
 from oracle.result import OracleStatus
 from stl import templates
 from infra.provenance import atomic_write, git_revision, remove_stale_temps
+from stl.problem import problem_to_dict
 from stl.systems import ControlProblem
 
 #: Bump when the meaning of an attempt changes, so old journals are not reused.
 FORMAT_VERSION = 1
+#: The NLP settings of every set: the path the committed sets in data/ were made with.
+DATASET_NLP = NLPConfig(stop_at_witness=False)
+#: NLPConfig fields added after the committed sets were made, with the value that reproduces
+#: them: left out of the recorded settings while they hold it (so those manifests stay current).
+LATER_NLP_FIELDS = {"stop_at_witness": False}
+#: How manifests record the paper's problem (its repr when the committed sets were made; kept
+#: verbatim, so fields added to ControlProblem since do not make those sets stale).
+PAPER_PROBLEM_RECORD = ("ControlProblem(system=Unicycle(dt=1.0, v_max=1.5, omega_max=1.5707963267948966, "
+                        "x0=(0.0, 0.0, 0.0), state_dim=3, control_dim=2), T=16, workspace=(0.0, 5.0, 0.0, 5.0))")
+
+
+def problem_record(problem: ControlProblem) -> str | dict[str, Any]:
+    """The manifest's record of a problem: :data:`PAPER_PROBLEM_RECORD` for the paper's, else its
+    problem-file object (:func:`stl.problem.problem_to_dict`)."""
+    return PAPER_PROBLEM_RECORD if problem == ControlProblem() else problem_to_dict(problem)
+
+
+def nlp_record(config: NLPConfig = DATASET_NLP) -> dict[str, Any]:
+    """The manifest's record of the NLP settings (see :data:`LATER_NLP_FIELDS`)."""
+    raw = dataclasses.asdict(config)
+    return {k: v for k, v in raw.items() if not (k in LATER_NLP_FIELDS and v == LATER_NLP_FIELDS[k])}
 
 
 @dataclass(frozen=True)
@@ -99,23 +132,24 @@ _ORACLE: NLPOracle | None = None
 def _oracle() -> NLPOracle:
     global _ORACLE  # one oracle per worker process, so its parametric NLPs are reused
     if _ORACLE is None:
-        _ORACLE = NLPOracle(NLPConfig())
+        _ORACLE = NLPOracle(DATASET_NLP)
     return _ORACLE
 
 
-def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int) -> dict[str, Any]:
+def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
+                problem: ControlProblem = ControlProblem()) -> dict[str, Any]:
     """Sample and certify attempt ``attempt`` of group ``group_index``: one JSON-able record."""
     group = paper_groups(cfg.groups)[group_index]
     ss = np.random.SeedSequence(cfg.seed, spawn_key=(group_index, attempt))
     rng = np.random.default_rng(ss)
     variant = group.variant_ids[int(rng.integers(len(group.variant_ids)))]
-    spec = templates.sample_spec(variant, rng)
+    spec = templates.sample_spec(variant, rng, problem.sampler())
     record: dict[str, Any] = {"group": group.name, "group_index": group_index, "attempt": attempt,
                               **spec.to_record(), "seed": cfg.seed}
     t0 = time.perf_counter()
     try:
-        res = certify(spec.formula, spec.regions_dict, ControlProblem(), nlp=_oracle(), bound=True,
-                      best=cfg.best, rng=rng)
+        res = certify(spec.formula, spec.regions_dict, problem, nlp=_oracle(), bound=True,
+                      best=cfg.best, rng=rng, prove_before_restarts=False)
     except Exception as exc:  # never let one spec kill the batch
         record.update(status=OracleStatus.UNKNOWN.value, reason=f"{type(exc).__name__}: {exc}",
                       solve_time_s=time.perf_counter() - t0)
@@ -137,18 +171,24 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int) -> dict[str,
     return record
 
 
-def _run_task(task: tuple[DatasetConfig, int, int]) -> dict[str, Any]:
+def _run_task(task: tuple[DatasetConfig, int, int, ControlProblem]) -> dict[str, Any]:
     return run_attempt(*task)
 
 
 # ----------------------------------------------------------------- journal ----
 
 
-def _settings(cfg: DatasetConfig) -> dict[str, Any]:
+def _settings(cfg: DatasetConfig, problem: ControlProblem = ControlProblem()) -> dict[str, Any]:
     """Everything an attempt's result depends on, in its JSON form (as journals store it)."""
     raw = {"format": FORMAT_VERSION, "config": dataclasses.asdict(cfg),
-           "nlp": dataclasses.asdict(NLPConfig()), "problem": repr(ControlProblem())}
+           "nlp": nlp_record(), "problem": problem_record(problem)}
     return json.loads(json.dumps(raw))
+
+
+def is_current(out: str | Path, cfg: DatasetConfig, problem: ControlProblem = ControlProblem()) -> bool:
+    """Whether the set ``out`` (a path without suffix) is complete, intact and made with these
+    settings, so :func:`generate` returns it as it is."""
+    return _finished(Path(out), _settings(cfg, problem)) is not None
 
 
 def _read_journal(path: Path, settings: dict[str, Any]) -> dict[tuple[int, int], dict[str, Any]]:
@@ -216,8 +256,10 @@ def generate(
     progress: bool = True,
     on_record: Callable[[dict[str, Any]], None] | None = None,
     executor: Executor | None = None,
+    problem: ControlProblem = ControlProblem(),
 ) -> dict[str, Any]:
-    """Generate (or resume) the set ``out`` (a path without suffix); returns the manifest.
+    """Generate (or resume) the set ``out`` (a path without suffix) for ``problem``; returns the
+    manifest.
 
     ``executor``: run the attempts there (e.g. :class:`study.executor.RayExecutor`), keeping
     ``workers`` of them in flight; by default a local pool of ``workers`` processes.
@@ -229,7 +271,7 @@ def generate(
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
-    settings = _settings(cfg)
+    settings = _settings(cfg, problem)
     journal_path = out.with_name(f".{out.name}.journal.jsonl")
     existing = _finished(out, settings)
     if existing is not None:
@@ -292,14 +334,14 @@ def generate(
                 tasks = next_tasks(1)
                 if not tasks:
                     break
-                finish(run_attempt(cfg, *tasks[0]))
+                finish(run_attempt(cfg, *tasks[0], problem))
         else:
             pool = executor or ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
             try:
                 pending: dict[Future, tuple[int, int]] = {}
                 while True:
                     for task in next_tasks(2 * workers - len(pending)):
-                        pending[pool.submit(_run_task, (cfg, *task))] = task
+                        pending[pool.submit(_run_task, (cfg, *task, problem))] = task
                     if not pending:
                         break
                     finished, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -314,7 +356,7 @@ def generate(
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - started
-    return _write_outputs(cfg, groups, states, done, out, workers, wall, ran, resumed, journal_path)
+    return _write_outputs(cfg, groups, states, done, out, workers, wall, ran, resumed, journal_path, settings)
 
 
 def _progress(enabled: bool, total: int, initial: int) -> Any:
@@ -352,7 +394,7 @@ def sha256(path: Path) -> str:
 
 def _write_outputs(cfg: DatasetConfig, groups: Sequence[Group], states: Sequence[_GroupState],
                    done: dict[tuple[int, int], dict[str, Any]], out: Path, workers: int, wall: float,
-                   ran: int, resumed: int, journal_path: Path) -> dict[str, Any]:
+                   ran: int, resumed: int, journal_path: Path, settings: dict[str, Any]) -> dict[str, Any]:
     kept_rows, attempt_rows, per_group = [], [], {}
     for g, (group, st) in enumerate(zip(groups, states)):
         prefix = [done[(g, i)] for i in range(st.prefix)]
@@ -379,7 +421,7 @@ def _write_outputs(cfg: DatasetConfig, groups: Sequence[Group], states: Sequence
     atomic_write(paths["attempts"], lambda p: attempts.to_parquet(p, index=False))
     manifest = {
         "name": out.name,
-        "settings": _settings(cfg),
+        "settings": settings,
         "counts": {"certified": len(specs), "attempts": len(attempts), "groups": len(groups)},
         "complete": all(v["complete"] for v in per_group.values()),
         "groups": per_group,

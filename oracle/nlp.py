@@ -40,10 +40,12 @@ from stl.smooth_casadi import SmoothCasadi
 from stl.syntax import (
     Always, And, Box, Eventually, Formula, Not, Or, Until, Visitor, max_state_index, region_names, regions_for,
 )
-from stl.systems import ControlProblem, math_for, rollout
+from stl.systems import ControlProblem, Unicycle, math_for, rollout
 
 #: F/G bounds at or above this are slot markers of a structure skeleton, not real steps.
 SLOT_MARK = 1_000_000
+#: Hard state bounds are imposed this far inside (relative to max(1, |bound|)) in the NLP.
+STATE_MARGIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -242,11 +244,16 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNL
     rho = evaluate_tree(form, X, _SlotOps(beta, slots), boxes)[0, 0]
     w = ca.vertcat(ca.vec(U), ca.vec(Xf))
 
-    # ---- bounds: controls from the system config, states free ----
+    # ---- bounds: controls from the system config, states free or within the problem's bounds ----
     lo = np.repeat(np.asarray(system.u_min, dtype=float), T)  # column-major vec(U)
     hi = np.repeat(np.asarray(system.u_max, dtype=float), T)
-    lbx = np.concatenate([lo, np.full(T * n, -np.inf)])
-    ubx = np.concatenate([hi, np.full(T * n, np.inf)])
+    if problem.has_state_bounds:  # kept a hair inside, so the re-simulated witness stays within them
+        x_lo, x_hi = problem.state_bounds(inside=STATE_MARGIN)
+        lbx = np.concatenate([lo, np.repeat(x_lo, T)])
+        ubx = np.concatenate([hi, np.repeat(x_hi, T)])
+    else:
+        lbx = np.concatenate([lo, np.full(T * n, -np.inf)])
+        ubx = np.concatenate([hi, np.full(T * n, np.inf)])
 
     opts = {
         "print_time": False,
@@ -291,6 +298,13 @@ def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool) -> ca
         if k < T:
             x = tuple(system.step(x, tuple(U[k, j] for j in range(m)), cm))
     exact = evaluate_tree(form, ca.vertcat(*rows), _ExactSlotOps(P[0], slots), boxes)[0, 0]
+    if problem.has_state_bounds:  # a rollout that leaves the bounds is no witness: screen it out
+        x_lo, x_hi = problem.state_bounds()
+        margins = [v for row in rows[1:] for i in range(system.state_dim)
+                   for v in ((row[i] - x_lo[i]) if np.isfinite(x_lo[i]) else None,
+                             (x_hi[i] - row[i]) if np.isfinite(x_hi[i]) else None) if v is not None]
+        if margins:
+            exact = ca.fmin(exact, ca.mmin(ca.vertcat(*margins)))  # on or past a bound: <= 0
     return ca.Function("stl_screen", [U, P], [exact])
 
 
@@ -328,7 +342,10 @@ class NLPOracle:
         system, T = problem.system, problem.T
         u = np.zeros((T, system.control_dim))
         names = region_names(phi)
-        if names and hasattr(system, "v_max"):
+        if not isinstance(system, Unicycle):  # no saddle at zero for these: the middle of the bounds
+            return np.broadcast_to((np.asarray(system.u_min, float) + np.asarray(system.u_max, float)) / 2,
+                                   (T, system.control_dim)).copy()
+        if names:
             c = np.mean([[(r[0] + r[1]) / 2, (r[2] + r[3]) / 2] for r in (regions[k] for k in names)], axis=0)
             d = c - np.asarray(system.x0[:2])
             heading = math.atan2(d[1], d[0]) - system.x0[2]
@@ -429,9 +446,9 @@ class NLPOracle:
             states0 = rollout(system, u0)
             if stop_early:  # a guess that is already a witness needs no solve
                 rob0 = float(stl.robustness(phi, states0, regs))
-                if rob0 > 0:
+                if rob0 > 0 and problem.admits(states0):
                     best_res = {"robustness": rob0, "smooth_robustness": None, "controls": u0, "states": states0,
-                                "solver_status": "", "beta": None, "start": i, "witness": "guess"}
+                                "solver_status": "", "beta": None, "start": i, "witness": "guess", "admitted": True}
                     break
             x0 = states0[1:]
             w0 = np.concatenate([u0.T.ravel(), x0.T.ravel()])
@@ -462,11 +479,13 @@ class NLPOracle:
                 if not math.isfinite(rob) and not np.isinf(rob):
                     errors.append(f"exact robustness is NaN at beta={beta}")
                     break
-                if best_res is None or rob > best_res["robustness"]:
+                admitted = problem.admits(states)  # within the state bounds (always, without any)
+                if best_res is None or (admitted, rob) > (best_res["admitted"], best_res["robustness"]):
                     best_res = {"robustness": rob, "smooth_robustness": -f, "controls": controls,
                                 "states": states, "solver_status": status, "beta": beta, "start": i,
-                                "witness": "iterate" if status == "User_Requested_Stop" else "solution"}
-                if rob > 0 and not best:
+                                "witness": "iterate" if status == "User_Requested_Stop" else "solution",
+                                "admitted": admitted}
+                if rob > 0 and admitted and not best:
                     break
                 if status in ("Maximum_WallTime_Exceeded", "Invalid_Number_Detected"):
                     errors.append(f"{status} at beta={beta}")
@@ -474,7 +493,7 @@ class NLPOracle:
                 w0 = w
                 lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
                 lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
-            if best_res is not None and best_res["robustness"] > 0 and not best:
+            if best_res is not None and best_res["robustness"] > 0 and best_res["admitted"] and not best:
                 break
 
         elapsed = time.perf_counter() - t0
@@ -486,11 +505,17 @@ class NLPOracle:
                                 solver_status="", reason="; ".join(errors) or "no solve finished",
                                 extras=extras)
         extras.update(beta=best_res["beta"], best_start=best_res["start"])
-        feasible = best_res["robustness"] > 0
+        feasible = best_res["robustness"] > 0 and best_res["admitted"]
         if feasible:  # where the witness came from: the guess, an iterate (stopped there), a solution
             extras["witness_from"] = best_res["witness"]
-        reason = "" if feasible else "no witness: best exact robustness " \
-            f"{best_res['robustness']:.4g} <= 0 after {used} start(s) (IPOPT: {best_res['solver_status']})"
+        if feasible:
+            reason = ""
+        elif not best_res["admitted"]:
+            reason = (f"no witness: every trajectory found leaves the state bounds (by up to "
+                      f"{problem.bound_violation(best_res['states']):.3g}) after {used} start(s)")
+        else:
+            reason = "no witness: best exact robustness " \
+                f"{best_res['robustness']:.4g} <= 0 after {used} start(s) (IPOPT: {best_res['solver_status']})"
         if errors and not feasible:
             reason += "; " + "; ".join(errors)
         return OracleResult(

@@ -1,4 +1,14 @@
-"""Infeasibility proofs: a mixed-integer linear relaxation of the unicycle with STL as big-M.
+"""Infeasibility proofs: a mixed-integer linear relaxation of the system with STL as big-M.
+
+Each kind of system enters the program through its entry in :data:`RELAXATIONS` (per-step
+state bounds and the step constraints); a system whose ``linear_dynamics()`` gives
+``(A, B)`` needs none: it is encoded *exactly* (``x_{t+1} = A x_t + B u_t`` as equalities,
+the controls as bounded variables). For a linear system the program's optimum is therefore
+the best robustness any controller reaches, and its controls are a candidate witness:
+re-simulated (numpy, the system's own step) and judged by the exact semantics and the state
+bounds, they are :attr:`RelaxationResult.controls` only when their robustness is > 0.
+
+The unicycle's relaxation (below) keeps what is linear about it and drops the rest.
 
 The relaxation keeps what is linear about the unicycle and drops the rest:
 
@@ -60,22 +70,25 @@ import math
 import time
 import warnings
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+import stl
 from oracle.result import OracleStatus
 from stl.semantics import halfspaces, window_steps
 from stl.syntax import (
     Always, And, Box, Compare, Eventually, FalseF, Formula, Not, Or, TrueF, Until, Visitor, check_depth,
     regions_for,
 )
-from stl.systems import ControlProblem, Unicycle
+from stl.systems import ControlProblem, Unicycle, rollout
 
 #: Added to the solver's bound on the optimum (covers feasibility/integrality tolerances).
 BOUND_MARGIN = 1e-5
 #: Absolute MIP gap asked of HiGHS (the bound used is the dual bound anyway).
 MIP_ABS_GAP = 1e-7
+#: An exact program's witness retry keeps the states this far inside their bounds (relative).
+WITNESS_MARGIN = 1e-6
 ENCODINGS = ("monotone", "exact")
 
 
@@ -99,10 +112,23 @@ class RelaxationResult:
     reason: str
     n_binaries: int = 0
     n_constraints: int = 0
+    exact: bool = False
+    """the program encodes the system exactly (a linear system): its optimum is the best robustness"""
+    controls: np.ndarray | None = None
+    """(T, m) an exact program's optimal controls when, re-simulated, they are a witness (exact
+    robustness > 0 within the state bounds); None otherwise"""
+    states: np.ndarray | None = None
+    """(T+1, n) their numpy re-simulation"""
+    robustness: float | None = None
+    """the exact robustness of ``states``"""
 
     @property
     def proved_infeasible(self) -> bool:
         return self.status is OracleStatus.INFEASIBLE
+
+    @property
+    def has_witness(self) -> bool:
+        return self.controls is not None
 
 
 # ------------------------------------------------------------ model ----
@@ -204,24 +230,19 @@ class _Model:
 class _Encoded:
     model: _Model
     root: Value
-    state_vars: np.ndarray  # (T+1, 3) variable ids
+    state_vars: np.ndarray  # (T+1, n) variable ids
 
 
-def _check_system(problem: ControlProblem) -> Unicycle:
-    if not isinstance(problem.system, Unicycle):
-        raise ValueError(f"the relaxation supports the Unicycle only, got {type(problem.system).__name__}")
-    return problem.system
-
-
-def _check_formula(phi: Formula, regions: Mapping[str, Sequence[float]] | None) -> dict[str, Box]:
+def _check_formula(phi: Formula, regions: Mapping[str, Sequence[float]] | None, state_dim: int = 3,
+                   kind: str = "unicycle") -> dict[str, Box]:
     if not isinstance(phi, Formula):
         raise ValueError(f"expected an stl.Formula, got {type(phi).__name__}")
     check_depth(phi)
     regs = regions_for(phi, regions)
     for node in phi.walk():
-        if isinstance(node, Compare) and node.index > 2:
+        if isinstance(node, Compare) and node.index >= state_dim:
             raise ValueError(f"predicate {node} reads state component {node.index}; "
-                             f"the unicycle has components 0, 1, 2 only")
+                             f"the {kind} has components {', '.join(map(str, range(state_dim)))} only")
     return regs
 
 
@@ -295,14 +316,17 @@ def _encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_h
             encoding: str) -> _Encoded:
     """Variables for the states (bounds given, shape (T+1, 3)) and the formula's robustness."""
     model = _Model(encoding)
-    svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(3)]
+    svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(state_lo.shape[1])]
                       for t in range(state_lo.shape[0])], dtype=np.int64)
     root = _Encoder(model, regs, svars).value(phi, 0, 1)
     return _Encoded(model, root, svars)
 
 
+# ------------------------------------------------------ the systems ----
+
+
 def _relaxed_bounds(system: Unicycle, T: int, polygon_sides: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-step state bounds (T+1, 3) implied by the relaxed dynamics (the big-M source)."""
+    """Per-step state bounds (T+1, 3) implied by the relaxed unicycle dynamics (the big-M source)."""
     r = system.v_max * system.dt
     circum = r / math.cos(math.pi / polygon_sides)
     steps = np.arange(T + 1, dtype=np.float64)
@@ -312,6 +336,7 @@ def _relaxed_bounds(system: Unicycle, T: int, polygon_sides: int) -> tuple[np.nd
 
 
 def _add_dynamics(model: _Model, svars: np.ndarray, system: Unicycle, polygon_sides: int) -> None:
+    """The unicycle's relaxed steps: the position step in the N-gon, the heading step bounded."""
     r = system.v_max * system.dt
     w = system.omega_max * system.dt
     angles = 2 * math.pi * np.arange(polygon_sides) / polygon_sides
@@ -324,8 +349,80 @@ def _add_dynamics(model: _Model, svars: np.ndarray, system: Unicycle, polygon_si
         model.rows.append(({th1: -1.0, th: 1.0}, w, False))
 
 
-def _solve(model: _Model, root: _Expr, time_limit_s: float) -> tuple[str, float | None, float]:
-    """Maximise ``root``: (cvxpy status, upper bound on its optimum or None, seconds)."""
+def _linear_bounds(problem: ControlProblem, polygon_sides: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-step state bounds (T+1, n) of a linear system: interval arithmetic through
+    ``x' = A x + B u`` from ``x_0`` with ``u`` in its box, cut by the state bounds at every step
+    (so they are implied by the constraints and cut off no admissible trajectory)."""
+    a, b = (np.asarray(m, dtype=np.float64) for m in problem.system.linear_dynamics())
+    u_lo, u_hi = (np.asarray(v, dtype=np.float64) for v in (problem.system.u_min, problem.system.u_max))
+    x_lo, x_hi = problem.state_bounds()
+    a_pos, a_neg, b_pos, b_neg = np.maximum(a, 0), np.minimum(a, 0), np.maximum(b, 0), np.minimum(b, 0)
+    lo = [np.asarray(problem.system.x0, dtype=np.float64)]
+    hi = [lo[0].copy()]
+    with np.errstate(over="ignore", invalid="ignore"):
+        for _ in range(problem.T):
+            nlo = a_pos @ lo[-1] + a_neg @ hi[-1] + b_pos @ u_lo + b_neg @ u_hi
+            nhi = a_pos @ hi[-1] + a_neg @ lo[-1] + b_pos @ u_hi + b_neg @ u_lo
+            lo.append(np.maximum(nlo, x_lo))
+            hi.append(np.minimum(nhi, x_hi))
+    return np.stack(lo), np.stack(hi)
+
+
+def _add_linear_dynamics(model: _Model, svars: np.ndarray, system: Any, polygon_sides: int) -> np.ndarray:
+    """``x_{t+1} = A x_t + B u_t`` as equalities, with bounded control variables: (T, m) their ids."""
+    a, b = system.linear_dynamics()
+    uvars = np.array([[model.var(float(lo), float(hi)) for lo, hi in zip(system.u_min, system.u_max)]
+                      for _ in range(svars.shape[0] - 1)], dtype=np.int64).reshape(svars.shape[0] - 1, -1)
+    for t in range(svars.shape[0] - 1):
+        for i in range(svars.shape[1]):
+            coeffs = {int(svars[t + 1, i]): 1.0}
+            for j, c in enumerate(a[i]):
+                if c != 0:
+                    coeffs[int(svars[t, j])] = coeffs.get(int(svars[t, j]), 0.0) - float(c)
+            for k, c in enumerate(b[i]):
+                if c != 0:
+                    coeffs[int(uvars[t, k])] = -float(c)
+            model.rows.append((coeffs, 0.0, True))
+    return uvars
+
+
+@dataclass(frozen=True)
+class SystemRelaxation:
+    """How one kind of system enters the program: a sound relaxation of its steps, or (``exact``)
+    the steps themselves."""
+
+    exact: bool
+    bounds: Callable[[ControlProblem, int], tuple[np.ndarray, np.ndarray]]
+    """(problem, polygon_sides) -> per-step state bounds (T+1, n) implied by the steps (big-M)"""
+    add_steps: Callable[[_Model, np.ndarray, Any, int], np.ndarray | None]
+    """(model, state var ids (T+1, n), system, polygon_sides) -> writes the step constraints;
+    the control var ids (T, m), or None when the program has no controls"""
+
+
+#: The relaxation of each system that is not linear, by class; linear systems need no entry.
+RELAXATIONS: dict[type, SystemRelaxation] = {
+    Unicycle: SystemRelaxation(False, lambda p, sides: _relaxed_bounds(p.system, p.T, sides), _add_dynamics),
+}
+LINEAR = SystemRelaxation(True, _linear_bounds, _add_linear_dynamics)
+
+
+def relaxation_for(system: Any) -> SystemRelaxation:
+    """The system's entry in :data:`RELAXATIONS`, the exact linear encoding, or ValueError."""
+    entry = RELAXATIONS.get(type(system))
+    if entry is not None:
+        return entry
+    if getattr(system, "linear_dynamics", lambda: None)() is not None:
+        return LINEAR
+    raise ValueError(f"no MILP relaxation for the system {type(system).__name__}: register one in "
+                     f"oracle.relaxation.RELAXATIONS, or give it linear_dynamics()")
+
+
+def _solve(model: _Model, root: _Expr, time_limit_s: float,
+           solution: list[np.ndarray] | None = None) -> tuple[str, float | None, float]:
+    """Maximise ``root``: (cvxpy status, upper bound on its optimum or None, seconds).
+
+    ``solution``: a list that receives the continuous variables' values (by model variable id,
+    NaN for binaries) when the solver returns a point."""
     import cvxpy as cp
     import scipy.sparse as sp
 
@@ -392,6 +489,10 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float) -> tuple[str, float 
         bound += root.const
     if stats is not None and stats.solve_time is not None:
         elapsed = float(stats.solve_time)
+    if solution is not None and x.value is not None:
+        values = np.full(n, np.nan)
+        values[cont_idx] = np.asarray(x.value, dtype=np.float64).ravel()
+        solution.append(values)
     return prob.status, bound, elapsed
 
 
@@ -401,53 +502,124 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float) -> tuple[str, float 
 def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
                      problem: ControlProblem = ControlProblem(), polygon_sides: int = 16,
                      time_limit_s: float = 60.0, encoding: str = "monotone") -> RelaxationResult:
-    """Upper-bound the best robustness a unicycle controller can reach on ``formula``.
+    """Upper-bound the best robustness a controller of ``problem`` can reach on ``formula``.
 
-    ``INFEASIBLE`` only with a proof (the relaxation's bound is ``<= 0``). Usage errors
-    (unknown region, horizon > T, a predicate on state components >= 3, a system other
-    than the unicycle) raise ValueError; solver trouble gives status ``UNKNOWN``.
+    ``INFEASIBLE`` only with a proof (the program's bound is ``<= 0``). For a linear system the
+    program is exact: its optimal controls, when re-simulated they have exact robustness > 0
+    within the state bounds, come back as a witness (``controls``, ``states``, ``robustness``;
+    where the optimum sits on a state bound and the re-simulation leaves it by a rounding
+    error, the program is solved once more with the bounds :data:`WITNESS_MARGIN` inside).
+    Usage errors (unknown region, horizon > T, a predicate on a state component the system
+    lacks, a system with no relaxation) raise ValueError; solver trouble gives status ``UNKNOWN``.
     """
-    regs = _check_formula(formula, regions)
+    system = problem.system
+    regs = _check_formula(formula, regions, system.state_dim, system.kind)
     problem.check_horizon(formula)
-    system = _check_system(problem)
+    dynamics = relaxation_for(system)
     if encoding not in ENCODINGS:
         raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
     if not isinstance(polygon_sides, int) or polygon_sides < 3:
         raise ValueError(f"polygon_sides must be an integer >= 3, got {polygon_sides!r}")
     if not time_limit_s > 0:
         raise ValueError(f"time_limit_s must be positive, got {time_limit_s!r}")
-    lo, hi = _relaxed_bounds(system, problem.T, polygon_sides)
-    enc = _encode(formula, regs, lo, hi, encoding)
-    model = enc.model
-    n_bin, n_rows = sum(model.binary), len(model.rows)
-    if isinstance(enc.root, float):
-        status = OracleStatus.FEASIBLE if enc.root > 0 else OracleStatus.INFEASIBLE
-        return RelaxationResult(status, enc.root, 0.0, "constant",
-                                f"the formula's robustness is the constant {enc.root}", n_bin, n_rows)
-    _add_dynamics(model, enc.state_vars, system, polygon_sides)
-    for i, v in enumerate(system.x0):  # the start is fixed
-        model.rows.append(({int(enc.state_vars[0, i]): 1.0}, float(v), True))
-    cvx_status, bound, elapsed = _solve(model, enc.root, time_limit_s)
+    exact = dynamics.exact
+    lo, hi = dynamics.bounds(problem, polygon_sides)
+    if problem.has_state_bounds:  # the hard bounds hold on every trajectory that counts
+        x_lo, x_hi = problem.state_bounds()
+        lo, hi = np.maximum(lo, x_lo[None, :]), np.minimum(hi, x_hi[None, :])
+        if bool((lo > hi).any()):
+            t = int(np.argwhere(lo > hi)[0, 0])
+            return RelaxationResult(OracleStatus.INFEASIBLE, -math.inf, 0.0, "bounds",
+                                    f"no trajectory stays within the state bounds up to step {t}", exact=exact)
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
+        return RelaxationResult(OracleStatus.UNKNOWN, None, 0.0, "bounds",
+                                "the reachable states overflow (no finite big-M); add state bounds", exact=exact)
+    prog = _program(formula, regs, problem, dynamics, lo, hi, polygon_sides, time_limit_s, encoding)
+    n_bin, n_rows = prog.n_binaries, prog.n_constraints
+    if isinstance(prog.root, float):
+        status = OracleStatus.FEASIBLE if prog.root > 0 else OracleStatus.INFEASIBLE
+        return RelaxationResult(status, prog.root, 0.0, "constant",
+                                f"the formula's robustness is the constant {prog.root}", n_bin, n_rows, exact)
+    cvx_status, bound, elapsed = prog.status, prog.bound, prog.seconds
     if bound is None:
         return RelaxationResult(OracleStatus.UNKNOWN, None, elapsed, cvx_status,
-                                f"the solver returned no bound (status {cvx_status})", n_bin, n_rows)
+                                f"the solver returned no bound (status {cvx_status})", n_bin, n_rows, exact)
     upper = bound + BOUND_MARGIN
     if upper <= 0 and cvx_status == "optimal_inaccurate":
         return RelaxationResult(OracleStatus.UNKNOWN, upper, elapsed, cvx_status,
-                                f"bound {upper:.3g} <= 0 but the solve was inaccurate: no proof", n_bin, n_rows)
+                                f"bound {upper:.3g} <= 0 but the solve was inaccurate: no proof", n_bin, n_rows, exact)
     if upper <= 0:  # an optimum, or HiGHS's dual bound after a time limit: both are proofs
         return RelaxationResult(OracleStatus.INFEASIBLE, upper, elapsed, cvx_status,
-                                f"no relaxation trajectory has robustness above {upper:.3g}", n_bin, n_rows)
+                                f"no relaxation trajectory has robustness above {upper:.3g}", n_bin, n_rows, exact)
+    witness = _witness(formula, regs, problem, prog.controls) if exact else {}
+    if exact and not witness and problem.has_state_bounds and prog.controls is not None:
+        x_lo, x_hi = problem.state_bounds(inside=WITNESS_MARGIN)  # the optimum on a bound: step inside
+        inner = _program(formula, regs, problem, dynamics, np.maximum(lo, x_lo), np.minimum(hi, x_hi),
+                         polygon_sides, time_limit_s, encoding)
+        elapsed += inner.seconds
+        witness = _witness(formula, regs, problem, inner.controls)
     if cvx_status not in ("optimal", "optimal_inaccurate"):
         return RelaxationResult(OracleStatus.UNKNOWN, upper, elapsed, cvx_status,
-                                f"solver stopped ({cvx_status}) with bound {upper:.6g} > 0", n_bin, n_rows)
+                                f"solver stopped ({cvx_status}) with bound {upper:.6g} > 0", n_bin, n_rows, exact,
+                                **witness)
+    if exact:
+        note = ("the exact program's optimum, re-simulated, is a witness" if witness else
+                "the exact program reaches it, but its controls re-simulated give no witness (tolerances)")
+        return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, cvx_status,
+                                f"best robustness {bound:.6g} > 0: {note}", n_bin, n_rows, exact, **witness)
     return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, cvx_status,
                             f"the relaxation reaches robustness {bound:.6g} > 0 (not a proof)", n_bin, n_rows)
 
 
+@dataclass(frozen=True)
+class _Program:
+    """One built and solved program (``root`` a float: a constant formula, nothing solved)."""
+
+    root: Value
+    n_binaries: int
+    n_constraints: int
+    status: str = "constant"
+    bound: float | None = None
+    seconds: float = 0.0
+    controls: np.ndarray | None = None
+    """(T, m) the solution's controls (exact programs), None when it has none"""
+
+
+def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dynamics: SystemRelaxation,
+             lo: np.ndarray, hi: np.ndarray, polygon_sides: int, time_limit_s: float, encoding: str) -> _Program:
+    """Encode the formula over states within ``lo``/``hi`` (T+1, n), add the steps and the start, solve."""
+    enc = _encode(phi, regs, lo, hi, encoding)
+    model = enc.model
+    n_bin, n_rows = sum(model.binary), len(model.rows)
+    if isinstance(enc.root, float):
+        return _Program(enc.root, n_bin, n_rows)
+    system = problem.system
+    uvars = dynamics.add_steps(model, enc.state_vars, system, polygon_sides)
+    for i, v in enumerate(system.x0):  # the start is fixed
+        model.rows.append(({int(enc.state_vars[0, i]): 1.0}, float(v), True))
+    solution: list[np.ndarray] = []
+    status, bound, elapsed = _solve(model, enc.root, time_limit_s, solution if uvars is not None else None)
+    controls = solution[0][uvars] if solution and uvars is not None else None
+    return _Program(enc.root, n_bin, n_rows, status, bound, elapsed, controls)
+
+
+def _witness(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, u: np.ndarray | None) -> dict[str, Any]:
+    """An exact program's controls (T, m), clipped to their bounds and re-simulated: the witness
+    fields of a RelaxationResult when exact robustness > 0 within the state bounds, else {}."""
+    system = problem.system
+    if u is None or not np.isfinite(u).all():
+        return {}
+    controls = np.clip(u, np.asarray(system.u_min, dtype=np.float64), np.asarray(system.u_max, dtype=np.float64))
+    states = rollout(system, controls)
+    rho = float(stl.robustness(phi, states, regs))
+    if not (rho > 0 and problem.admits(states)):
+        return {}
+    return {"controls": controls, "states": states, "robustness": rho}
+
+
 def prove_infeasible(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
                      problem: ControlProblem = ControlProblem(), **kwargs: Any) -> bool:
-    """True only when :func:`relaxation_bound` proves no unicycle controller reaches robustness > 0."""
+    """True only when :func:`relaxation_bound` proves no controller reaches robustness > 0."""
     return relaxation_bound(formula, regions, problem, **kwargs).proved_infeasible
 
 

@@ -3,6 +3,18 @@
 ``step`` works on tuples of state and control components and a math namespace
 (:data:`NUMPY`, :data:`TORCH`, :data:`CASADI`), so the same code builds the torch
 rollout, the numpy re-simulation and the CasADi dynamics constraints.
+
+A system is a plug-in: one frozen dataclass with
+
+* ``kind`` (its name in problem files, :mod:`stl.problem`), ``state_dim``, ``control_dim``,
+  ``x0``, ``u_min`` / ``u_max`` (per control component) and ``to_dict()``;
+* ``step(x, u, m)``: the dynamics (above);
+* ``state_labels`` / ``control_labels``: what the components are called in output;
+* ``feature_dim`` and ``features(x, workspace, m)``: what the controller's decoder reads of
+  a state (:class:`neural.model.STLController`);
+* ``linear_dynamics()``: ``(A, B)`` with ``x' = A x + B u`` for a linear system, else None.
+  The oracle's MILP (:mod:`oracle.relaxation`) encodes a linear system exactly; any other
+  system needs its own relaxation registered there (the unicycle's polygon).
 """
 
 from __future__ import annotations
@@ -10,7 +22,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from types import SimpleNamespace
-from typing import Any, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
@@ -76,6 +88,11 @@ class Unicycle:
     state_dim: int = field(default=3, init=False)
     control_dim: int = field(default=2, init=False)
 
+    kind: ClassVar[str] = "unicycle"
+    state_labels: ClassVar[tuple[str, ...]] = ("q_x", "q_y", "theta")
+    control_labels: ClassVar[tuple[str, ...]] = ("v", "omega")
+    feature_dim: ClassVar[int] = 4
+
     @property
     def u_max(self) -> tuple[float, ...]:
         return (self.v_max, self.omega_max)
@@ -91,6 +108,23 @@ class Unicycle:
         chord = v * self.dt * m.sinc(half)
         return (qx + chord * m.cos(th + half), qy + chord * m.sin(th + half), th + w * self.dt)
 
+    def features(self, x: Sequence[Any], workspace: Sequence[float], m: SimpleNamespace = NUMPY) -> tuple[Any, ...]:
+        """The paper's ``(q_x / s, q_y / s, sin theta, cos theta)``, s the workspace's x side."""
+        s = workspace[1] - workspace[0]
+        return (x[0] / s, x[1] / s, m.sin(x[2]), m.cos(x[2]))
+
+    def linear_dynamics(self) -> None:
+        return None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "v_max": self.v_max, "omega_max": self.omega_max, "dt": self.dt}
+
+
+def _position_features(x: Sequence[Any], workspace: Sequence[float]) -> tuple[Any, ...]:
+    """Positions (components 0, 1) mapped to [0, 1] across the workspace; the rest as they are."""
+    x0, x1, y0, y1 = workspace
+    return ((x[0] - x0) / (x1 - x0), (x[1] - y0) / (y1 - y0), *x[2:])
+
 
 @dataclass(frozen=True)
 class DoubleIntegrator:
@@ -101,6 +135,11 @@ class DoubleIntegrator:
     x0: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
     state_dim: int = field(default=4, init=False)
     control_dim: int = field(default=2, init=False)
+
+    kind: ClassVar[str] = "double_integrator"
+    state_labels: ClassVar[tuple[str, ...]] = ("q_x", "q_y", "v_x", "v_y")
+    control_labels: ClassVar[tuple[str, ...]] = ("a_x", "a_y")
+    feature_dim: ClassVar[int] = 4
 
     @property
     def u_max(self) -> tuple[float, ...]:
@@ -116,8 +155,88 @@ class DoubleIntegrator:
         h = self.dt
         return (qx + vx * h + ax * (h * h / 2), qy + vy * h + ay * (h * h / 2), vx + ax * h, vy + ay * h)
 
+    def features(self, x: Sequence[Any], workspace: Sequence[float], m: SimpleNamespace = NUMPY) -> tuple[Any, ...]:
+        """``((q_x - x0) / side_x, (q_y - y0) / side_y, v_x, v_y)``: positions across the workspace."""
+        return _position_features(x, workspace)
 
-System = Unicycle | DoubleIntegrator
+    def linear_dynamics(self) -> tuple[tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...]]:
+        """``(A, B)``: the exact discretisation ``step`` computes."""
+        h = self.dt
+        a = ((1.0, 0.0, h, 0.0), (0.0, 1.0, 0.0, h), (0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        b = ((h * h / 2, 0.0), (0.0, h * h / 2), (h, 0.0), (0.0, h))
+        return a, b
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "dt": self.dt, "u_max": self.a_max}
+
+
+@dataclass(frozen=True)
+class LinearSystem:
+    """A discrete-time linear system ``x' = A x + B u``, ``u_min <= u <= u_max`` per component.
+
+    Shapes: ``A`` (n, n), ``B`` (n, m), as tuples of rows (hashable); ``u_min``, ``u_max`` (m,);
+    ``x0`` (n,). :mod:`stl.problem` checks them; the constructor checks only the shapes.
+    """
+
+    A: tuple[tuple[float, ...], ...]
+    B: tuple[tuple[float, ...], ...]
+    u_min: tuple[float, ...]
+    u_max: tuple[float, ...]
+    x0: tuple[float, ...]
+
+    kind: ClassVar[str] = "linear"
+
+    def __post_init__(self) -> None:
+        n, m = len(self.A), len(self.u_min)
+        if not (n and all(len(r) == n for r in self.A) and len(self.B) == n and all(len(r) == m for r in self.B)
+                and len(self.u_max) == m and len(self.x0) == n and m):
+            raise ValueError("a linear system needs A (n x n), B (n x m), u_min and u_max (m) and x0 (n)")
+
+    @property
+    def state_dim(self) -> int:
+        return len(self.A)
+
+    @property
+    def control_dim(self) -> int:
+        return len(self.u_min)
+
+    @property
+    def state_labels(self) -> tuple[str, ...]:
+        return tuple(f"x{i}" for i in range(self.state_dim))
+
+    @property
+    def control_labels(self) -> tuple[str, ...]:
+        return tuple(f"u{j}" for j in range(self.control_dim))
+
+    @property
+    def feature_dim(self) -> int:
+        return self.state_dim
+
+    def step(self, x: Sequence[Any], u: Sequence[Any], m: SimpleNamespace = NUMPY) -> tuple[Any, ...]:
+        out = []
+        for a_row, b_row in zip(self.A, self.B):
+            terms = [c * v for c, v in zip(a_row, x) if c != 0] + [c * v for c, v in zip(b_row, u) if c != 0]
+            total = terms[0] if terms else 0.0 * x[0]  # a zero row: zero, of the backend's kind
+            for t in terms[1:]:
+                total = total + t
+            out.append(total)
+        return tuple(out)
+
+    def features(self, x: Sequence[Any], workspace: Sequence[float], m: SimpleNamespace = NUMPY) -> tuple[Any, ...]:
+        """Positions (components 0, 1) across the workspace, the other components as they are."""
+        return _position_features(x, workspace)
+
+    def linear_dynamics(self) -> tuple[tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...]]:
+        return self.A, self.B
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "A": [list(r) for r in self.A], "B": [list(r) for r in self.B],
+                "u_min": list(self.u_min), "u_max": list(self.u_max)}
+
+
+System = Unicycle | DoubleIntegrator | LinearSystem
+#: The systems problem files name, by ``kind``.
+SYSTEMS: dict[str, type] = {cls.kind: cls for cls in (Unicycle, DoubleIntegrator, LinearSystem)}
 
 
 # ---------------------------------------------------------- rollout ----
@@ -161,13 +280,55 @@ def rollout(system: System, controls: Any, x0: Any = None) -> Any:
 
 @dataclass(frozen=True)
 class ControlProblem:
-    """The paper's synthesis problem: a system, a horizon T (T controls, T+1 states)."""
+    """A synthesis problem: a system (with its start ``system.x0``), a horizon T (T controls,
+    T+1 states), the workspace the specifications' regions live in, and optional hard state
+    bounds. The defaults are the paper's problem; :mod:`stl.problem` reads one from a file.
+    """
 
     system: System = field(default_factory=Unicycle)
     T: int = HORIZON
     workspace: tuple[float, float, float, float] = (0.0, 5.0, 0.0, 5.0)
+    x_min: tuple[float, ...] | None = None
+    """per state component, -inf for none; None: no lower bounds at all"""
+    x_max: tuple[float, ...] | None = None
+    """per state component, +inf for none; None: no upper bounds at all"""
 
     def check_horizon(self, phi: Formula) -> None:
         """Synthesis needs the whole formula decided within T steps."""
         if phi.horizon > self.T:
             raise ValueError(f"formula horizon {phi.horizon} exceeds the problem horizon T = {self.T}: {phi}")
+
+    @property
+    def has_state_bounds(self) -> bool:
+        return self.x_min is not None or self.x_max is not None
+
+    def state_bounds(self, inside: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """(n,) lower and upper state bounds, +-inf where there are none; ``inside``: each finite
+        bound moved this far inwards, relative to max(1, |bound|) (a solver's tolerance margin)."""
+        n = self.system.state_dim
+        lo = np.full(n, -np.inf) if self.x_min is None else np.asarray(self.x_min, dtype=np.float64)
+        hi = np.full(n, np.inf) if self.x_max is None else np.asarray(self.x_max, dtype=np.float64)
+        if inside:
+            lo = lo + inside * np.maximum(1.0, np.abs(np.where(np.isfinite(lo), lo, 0.0)))
+            hi = hi - inside * np.maximum(1.0, np.abs(np.where(np.isfinite(hi), hi, 0.0)))
+        return lo, hi
+
+    def bound_violation(self, states: Any) -> float:
+        """How far states (..., n) leave the state bounds (0.0 inside them, or without bounds)."""
+        if not self.has_state_bounds:
+            return 0.0
+        x = np.asarray(states, dtype=np.float64)
+        lo, hi = self.state_bounds()
+        return float(max(np.max(lo - x, initial=0.0), np.max(x - hi, initial=0.0)))
+
+    def admits(self, states: Any) -> bool:
+        """Whether a trajectory respects the state bounds (always, without bounds)."""
+        return self.bound_violation(states) == 0.0
+
+    def sampler(self) -> Any:
+        """The template sampler for this problem: its horizon, regions inside its workspace (the
+        square both axes share). The paper's problem gives the paper's sampler."""
+        from stl.templates import SamplerConfig
+
+        x0, x1, y0, y1 = self.workspace
+        return SamplerConfig(horizon=self.T, workspace=(max(x0, y0), min(x1, y1)))

@@ -70,7 +70,18 @@ def test_fast_equals_forward_with_hypotheses(n: int, k: int | None) -> None:
 ])
 def test_fast_equals_forward_for_other_configs_and_systems(cfg: ModelConfig) -> None:
     _check(_model(cfg), 7)
-    _check(_model(cfg, problem=ControlProblem(system=DoubleIntegrator())), 7)
+    # neural.fast writes the unicycle's feature map for any 4-component state: propose() gives every
+    # other system the model's own torch pass (issue #13), so its proposals are forward's exactly
+    from neural.propose import fast_applies, propose
+
+    di = _model(cfg, problem=ControlProblem(system=DoubleIntegrator()))
+    assert not fast_applies(di) and fast_applies(_model(cfg))
+    with torch.no_grad():
+        ref = di(di.prepare(FORMULAS, REGIONS))
+    got = propose(di, FORMULAS, REGIONS)
+    k = cfg.hypotheses
+    rows = np.arange(len(FORMULAS)) * k + got.chosen
+    np.testing.assert_array_equal(got.states, ref.states.double().numpy()[rows])
 
 
 @pytest.mark.parametrize("name", ["tree_attn", "gnn_attn", "seq"])

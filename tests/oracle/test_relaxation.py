@@ -217,6 +217,10 @@ def test_monotone_and_exact_encodings_give_the_same_bound() -> None:
 # ------------------------------------------------------ usage errors ----
 
 
+class _OtherCar(Unicycle):
+    """A nonlinear system with no relaxation registered (a subclass is another kind)."""
+
+
 def test_usage_errors_raise_value_error() -> None:
     with pytest.raises(ValueError, match="unknown region"):
         relaxation_bound(stl.parse("F[0,3] in(Z)"), {"A": (0, 1, 0, 1)})
@@ -224,9 +228,8 @@ def test_usage_errors_raise_value_error() -> None:
         relaxation_bound(stl.parse("F[0,17] in(A)"), {"A": (0, 1, 0, 1)})
     with pytest.raises(ValueError, match="component 3"):
         relaxation_bound(stl.parse("F[0,3] x[3] > 1"), {})
-    with pytest.raises(ValueError, match="Unicycle"):
-        relaxation_bound(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)},
-                         ControlProblem(system=DoubleIntegrator()))
+    with pytest.raises(ValueError, match="no MILP relaxation for the system _OtherCar"):
+        relaxation_bound(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)}, ControlProblem(system=_OtherCar()))
     with pytest.raises(ValueError, match="polygon_sides"):
         relaxation_bound(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)}, polygon_sides=2)
 
