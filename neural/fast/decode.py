@@ -1,0 +1,284 @@
+"""The decoders of :mod:`neural.fast`: the fused rollout on :class:`_Weights` in numpy (up to
+``neural.fast.NUMPY_ROWS`` rows on the CPU) and in torch (more rows, other devices). Both take
+the encoders' (summary (B, He), nodes (M, He), index (B, Nmax), mask (B, Nmax)) and give
+controls (B*k, T, m) and states (B*k, T+1, n), row b*k + j spec b's hypothesis j."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import torch
+
+import neural.fast as nf  # the thresholds, read at call time: setting neural.fast.SCALAR_ROWS reaches here
+from neural.fast.weights import _HALF, _TorchWeights, _Weights
+from stl.systems import math_for
+
+
+def _scalar_sinc(z: float) -> float:
+    return math.sin(z) / z if z != 0.0 else 1.0
+
+
+#: ``stl.systems`` math on Python floats (the unnormalised sinc, as the other namespaces).
+SCALAR_MATH = SimpleNamespace(sin=math.sin, cos=math.cos, sinc=_scalar_sinc)
+_NUMPY_MATH = math_for("numpy")
+
+
+# ------------------------------------------------------------- numpy ----
+
+
+def _rows(w: _Weights, summary: np.ndarray, index: np.ndarray, mask: np.ndarray,
+          k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """base (B*k, 4H): s's part of layer 0's projection, both biases and hypothesis j's
+    embedding part; index and mask repeated to the B*k rows."""
+    base = summary @ w.w_spec
+    base += w.b0
+    if w.emb is not None:
+        bsz = base.shape[0]
+        base = np.repeat(base, k, 0)
+        base += np.tile(w.emb[:k], (bsz, 1))
+        index, mask = np.repeat(index, k, 0), np.repeat(mask, k, 0)
+    return base, index, mask
+
+
+def _buffer(w: _Weights, rows: int) -> np.ndarray:
+    """Z = [1, t/T?, phi(x_0), h_0 .. h_{L-1} (zeros), 1] per row (rows, width)."""
+    phi = w.phi
+    z = np.zeros((rows, w.width), np.float32)
+    z[:, 0] = 1.0
+    z[:, -1] = 1.0
+    x0 = w.x0
+    if w.unicycle:
+        z[:, phi:phi + 4] = (x0[0], x0[1], math.sin(x0[2]), math.cos(x0[2]))
+    else:
+        z[:, phi:phi + w.F] = x0
+    return z
+
+
+def _layer_views(w: _Weights, z: np.ndarray, base: np.ndarray, one: bool) -> tuple[list[tuple], np.ndarray | None]:
+    """Per decoder layer its input slice of Z, weights and gate buffers as views, in the order
+    the step loop unpacks them; and the many-row loop's scratch (rows, H) (None for one row)."""
+    H, rows = w.H, z.shape[0]
+    layers = []
+    if one:  # 1-d views; gates [o, i, f, g] with the cell state after them: one product gives [i g, f c]
+        prod = np.empty(2 * H, np.float32)
+        for i, (lo, hi, wmat, _) in enumerate(w.layers):
+            if i == 0:
+                wmat = wmat.copy()
+                wmat[0] = base[0]
+            g = np.zeros(5 * H, np.float32)
+            layers.append((z[0, lo:hi], wmat, g[:4 * H], g[:3 * H], g[H:3 * H], g[3 * H:], prod[:H], prod[H:],
+                           prod, g[4 * H:], g[:H], z[0, w.h_at[i]:w.h_at[i] + H]))
+        return layers, None
+    # contiguous (rows, 4H) gates, so np.dot can write them
+    for i, (lo, hi, wmat, add) in enumerate(w.layers):
+        g = np.zeros((rows, 4 * H), np.float32)
+        layers.append((z[:, lo:hi], wmat, base if i == 0 else add, g, g[:, :3 * H], g[:, :H], g[:, H:2 * H],
+                       g[:, 2 * H:3 * H], g[:, 3 * H:], np.zeros((rows, H), np.float32),
+                       z[:, w.h_at[i]:w.h_at[i] + H]))
+    return layers, np.empty((rows, H), np.float32)
+
+
+def _top_views(w: _Weights, z: np.ndarray, one: bool) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray]:
+    """(buf, hq, nd, top_in): hq = [pre-control h part (m), next query (A)], nd = sum_j e_j
+    [W2_z h_j (m), 1]; for one row side by side in buf, so the float tail reads both with one
+    tolist (buf None otherwise); top_in = Z's [h_{L-1}, 1]."""
+    nq, m = w.w_top.shape[1], w.m
+    if one:
+        buf = np.zeros(nq + m + 1, np.float32)
+        return buf, buf[:nq], buf[nq:], z[0, w.h_at[-1]:]
+    rows = z.shape[0]
+    return None, np.zeros((rows, nq), np.float32), np.zeros((rows, m + 1), np.float32), z[:, w.h_at[-1]:]
+
+
+def _attention_views(w: _Weights, nodes: np.ndarray, index: np.ndarray, mask: np.ndarray, hq: np.ndarray,
+                     nd: np.ndarray, one: bool) -> tuple[Any, ...]:
+    """(keys, kb, sc, memaug, query, sc3, nd3): keys W4 h_j + b4 (rows, N, A), the masked memory
+    [W2_z h_j, 1] (rows, N, m+1), scratch, and the query and 3-d views the loop writes through
+    (for one row 1-d / 2-d views, sc3 and nd3 None)."""
+    m, rows = w.m, index.shape[0]
+    proj = nodes @ w.w_mem
+    proj += w.b_mem  # (M, A + m)
+    A, nn_ = w.A, index.shape[1]
+    keys = proj[index, :A]  # (rows, N, A)
+    memaug = np.empty((rows, nn_, m + 1), np.float32)
+    np.multiply(proj[index, A:], mask[..., None], out=memaug[..., :m])
+    memaug[..., m] = mask
+    kb = np.empty_like(keys)
+    sc = np.empty((rows, nn_), np.float32)
+    if one:
+        return keys[0], kb[0], sc[0], memaug[0], hq[m:], None, None
+    return keys, kb, sc, memaug, hq[:, None, m:], sc[:, None, :], nd[:, None, :]
+
+
+def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarray, index: np.ndarray,
+                  mask: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The decoder rollout on B*k rows: controls (B*k, T, m), states (B*k, T+1, n) float32.
+
+    One function for the T steps: a call per step would cost more than some of its operations."""
+    T, m, F, phi = w.T, w.m, w.F, w.phi
+    base, index, mask = _rows(w, summary, index, mask, k)
+    rows = base.shape[0]
+    one = rows == 1  # one row: 1-d views, the base as a weight row
+    # np.dot throughout: a third of np.matmul's overhead
+    tanh, multiply = np.tanh, np.multiply
+    z = _buffer(w, rows)
+    x0 = w.x0
+    layers, tmp = _layer_views(w, z, base, one)
+    att = w.attention
+    nq = w.w_top.shape[1]
+    buf, hq, nd, top_in = _top_views(w, z, one)
+    if att:
+        keys, kb, sc, memaug, query, sc3, nd3 = _attention_views(w, nodes, index, mask, hq, nd, one)
+    scalar = rows <= nf.SCALAR_ROWS
+    if scalar:
+        x_rows = [tuple(float(v) for v in x0) for _ in range(rows)]
+        u_list: list[list[tuple[float, ...]]] = [[] for _ in range(rows)]
+        s_list = [[x] for x in x_rows]
+        scale, mid = w.u_scale.tolist(), w.u_mid.tolist()
+        step, ms, nqm = system.step, range(m), nq + m
+        zphi = z[:, phi:phi + F]
+    else:
+        controls = np.empty((rows, T, m), np.float32)
+        states = np.empty((rows, T + 1, w.n), np.float32)
+        states[:, 0] = x0
+        comps = tuple(states[:, 0, i] for i in range(w.n))
+    for t in range(T):
+        if w.time_col is not None:
+            z[:, w.time_col] = t / T
+        if one:
+            for zin, wmat, g4, sig, if_, gc, ig, fc, pr, c, o, hs in layers:
+                np.dot(zin, wmat, out=g4)
+                tanh(g4, out=g4)
+                multiply(sig, _HALF, out=sig)
+                np.add(sig, _HALF, out=sig)
+                multiply(if_, gc, out=pr)  # [i g, f c]
+                np.add(ig, fc, out=c)
+                tanh(c, out=hs)
+                hs *= o
+        else:
+            for zin, wmat, add, g, sig, o, ig, fg, gg, c, hs in layers:
+                np.dot(zin, wmat, out=g)
+                if add is not None:
+                    g += add
+                tanh(g, out=g)
+                multiply(sig, _HALF, out=sig)
+                np.add(sig, _HALF, out=sig)
+                c *= fg
+                multiply(ig, gg, out=tmp)
+                c += tmp
+                tanh(c, out=hs)
+                hs *= o
+        if att:  # with the query h~_{t-1}, still in hq
+            np.add(keys, query, out=kb)
+            tanh(kb, out=kb)
+            np.dot(kb, w.w_score, out=sc)
+            if w.shift:
+                sc -= sc.max(-1, keepdims=True)
+            np.exp(sc, out=sc)
+            if one:
+                np.dot(sc, memaug, out=nd)
+            else:
+                np.matmul(sc3, memaug, out=nd3)
+        np.dot(top_in, w.w_top, out=hq)
+        if scalar:
+            vals = [buf.tolist()] if one else [a + b for a, b in zip(hq.tolist(), nd.tolist())]
+            for r in range(rows):
+                v = vals[r]
+                if att:
+                    den = v[nqm]
+                    u = tuple([mid[j] + scale[j] * math.tanh(v[j] + v[nq + j] / den) for j in ms])
+                else:
+                    u = tuple([mid[j] + scale[j] * math.tanh(v[j]) for j in ms])
+                x = step(s_list[r][-1], u, SCALAR_MATH)
+                u_list[r].append(u)
+                s_list[r].append(x)
+                zphi[r] = (x[0], x[1], math.sin(x[2]), math.cos(x[2])) if w.unicycle else x
+        else:
+            if att:
+                pre = nd[:, :m] / nd[:, m:]
+                pre += hq[:, :m]
+            else:
+                pre = hq[:, :m].copy()
+            tanh(pre, out=pre)
+            ut = controls[:, t]
+            multiply(pre, w.u_scale, out=ut)
+            ut += w.u_mid
+            comps = system.step(comps, tuple(ut[:, j] for j in range(m)), _NUMPY_MATH)
+            st = states[:, t + 1]
+            for i in range(w.n):
+                st[:, i] = comps[i]
+            if w.unicycle:
+                z[:, phi:phi + 2] = st[:, :2]
+                np.sin(st[:, 2], out=z[:, phi + 2])
+                np.cos(st[:, 2], out=z[:, phi + 3])
+            else:
+                z[:, phi:phi + F] = st
+    if scalar:
+        return np.asarray(u_list, np.float32), np.asarray(s_list, np.float32)
+    return controls, states
+
+
+# ------------------------------------------------------------- torch ----
+
+
+def _decode_torch(w: _Weights, tw: _TorchWeights, system: Any, math_ns: Any, summary: torch.Tensor,
+                  nodes: torch.Tensor, index: torch.Tensor, mask: torch.Tensor,
+                  k: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`_decode_numpy` in torch (many rows, other devices); call under no_grad."""
+    H, T, m, F, phi = w.H, w.T, w.m, w.F, w.phi
+    base = torch.addmm(tw.b0, summary, tw.w_spec)
+    if tw.emb is not None:
+        bsz = base.shape[0]
+        base = base.repeat_interleave(k, 0) + tw.emb[:k].repeat(bsz, 1)
+        index, mask = index.repeat_interleave(k, 0), mask.repeat_interleave(k, 0)
+    rows = base.shape[0]
+    z = base.new_zeros(rows, w.width)
+    z[:, 0] = 1.0
+    z[:, -1] = 1.0
+    z[:, phi:phi + F] = tw.x0_phi
+    layers = [(z[:, lo:hi], wmat, base if i == 0 else add, base.new_zeros(rows, H), z[:, w.h_at[i]:w.h_at[i] + H])
+              for i, (lo, hi, wmat, add) in enumerate(tw.layers)]
+    top_in = z[:, w.h_at[-1]:]
+    hq = base.new_zeros(rows, tw.w_top.shape[1])
+    if w.attention:
+        proj = torch.addmm(tw.b_mem, nodes, tw.w_mem)
+        A = w.A
+        keys = proj[:, :A][index]
+        maskf = mask.to(proj.dtype)
+        memaug = torch.cat([proj[:, A:][index] * maskf[..., None], maskf[..., None]], -1)  # (R, N, m+1)
+    controls = base.new_empty(rows, T, m)
+    states = base.new_empty(rows, T + 1, w.n)
+    states[:, 0] = tw.x0
+    comps = tuple(states[:, 0, i] for i in range(w.n))
+    for t in range(T):
+        if w.time_col is not None:
+            z[:, w.time_col] = t / T
+        for zin, wmat, add, c, hs in layers:
+            g = zin @ wmat if add is None else torch.addmm(add, zin, wmat)
+            g.tanh_()
+            g[:, :3 * H].mul_(0.5).add_(0.5)
+            c.mul_(g[:, 2 * H:3 * H]).addcmul_(g[:, H:2 * H], g[:, 3 * H:])
+            torch.mul(torch.tanh(c), g[:, :H], out=hs)
+        if w.attention:
+            sc = (keys + hq[:, None, m:]).tanh_() @ tw.w_score
+            if w.shift:
+                sc = sc - sc.amax(1, keepdim=True)
+            nd = torch.bmm(sc.exp_()[:, None, :], memaug)[:, 0]
+        hq = top_in @ tw.w_top
+        pre = hq[:, :m] + nd[:, :m] / nd[:, m:] if w.attention else hq[:, :m]
+        ut = controls[:, t]
+        torch.addcmul(tw.u_mid, pre.tanh(), tw.u_scale, out=ut)
+        comps = system.step(comps, tuple(ut[:, j] for j in range(m)), math_ns)
+        st = states[:, t + 1]
+        for i in range(w.n):
+            st[:, i] = comps[i]
+        if w.unicycle:
+            z[:, phi:phi + 2] = st[:, :2]
+            z[:, phi + 2] = torch.sin(st[:, 2])
+            z[:, phi + 3] = torch.cos(st[:, 2])
+        else:
+            z[:, phi:phi + F] = st
+    return controls, states
