@@ -232,7 +232,9 @@ def diagnose(checkpoint: str | Path, per_type: int = 50, betas: tuple[float, ...
     robustness > 0) after ``steps`` steps of gradient ascent on the smooth robustness that
     *start at the witness* (Adam, lr 0.05, on the pre-tanh controls, as neural.refine, but
     keeping the last controls, not the best) - a low share means the smooth objective's
-    ascent leads out of the satisfying set even from a solution.
+    ascent leads out of the satisfying set even from a solution. For types of the form
+    ``X & (Y | Z)``: ``network_conjunct`` and ``network_disjunction``, the share of rollouts
+    that satisfy the lone conjunct X and the disjunction (Y | Z) on their own.
     """
     import numpy as np
     import torch
@@ -242,7 +244,7 @@ def diagnose(checkpoint: str | Path, per_type: int = 50, betas: tuple[float, ...
     from neural.data import load_demonstrations
     from stl import smooth_torch
     from stl.semantics import compile_plan
-    from stl.syntax import check_regions
+    from stl.syntax import And, Or, check_regions
     from stl.systems import rollout
 
     model, _ = load_checkpoint(checkpoint)
@@ -253,7 +255,13 @@ def diagnose(checkpoint: str | Path, per_type: int = 50, betas: tuple[float, ...
     with torch.no_grad():
         net_states = model(model.prepare(list(specs.formulas), list(specs.regions))).states
     frame = specs.frame[["group", "type"]].copy()
-    frame["network_success"] = stl.robustness_batch(plan, net_states.double().numpy()) > 0
+    x_net = net_states.double().numpy()
+    frame["network_success"] = stl.robustness_batch(plan, x_net) > 0
+    for i, (phi, regs) in enumerate(zip(specs.formulas, specs.regions)):
+        if isinstance(phi, And) and (isinstance(phi.left, Or) != isinstance(phi.right, Or)):
+            lone, disj = (phi.right, phi.left) if isinstance(phi.left, Or) else (phi.left, phi.right)
+            frame.loc[i, "network_conjunct"] = float(stl.robustness(lone, x_net[i], regs) > 0)
+            frame.loc[i, "network_disjunction"] = float(stl.robustness(disj, x_net[i], regs) > 0)
     lo, hi = torch.tensor(system.u_min), torch.tensor(system.u_max)
     for beta in betas:
         with torch.no_grad():
