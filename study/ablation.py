@@ -186,7 +186,7 @@ def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi, 2 * ma
     The attempts are those the dataset generator drew (feasible or not) until it had the first
     ``per_type`` certified specs of each group of T1-T4; each is certified again under each bound
     (the recorded status is the default bound's, pi/2). A spec feasible under pi/2 stays feasible
-    under a looser bound, so only the others can move.
+    under a looser bound (the same witness), so only the others are certified again.
     """
     from oracle.certify import certify
     from stl.systems import ControlProblem, Unicycle
@@ -204,10 +204,13 @@ def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi, 2 * ma
     for b in bounds:
         problem = ControlProblem(system=Unicycle(omega_max=b))
         for i, r in enumerate(sub.itertuples(index=False)):
-            res = certify(r.formula, json.loads(r.regions), problem, bound=False, rng=0)
+            if r.status == "feasible":  # a witness under pi/2 is one under any looser bound
+                status = "feasible"
+            else:
+                status = certify(r.formula, json.loads(r.regions), problem, bound=False, rng=0).status.value
             rows.append({"omega_max": b, "group": r.group, "type": r.type, "attempt": r.attempt,
-                         "status": res.status.value, "recorded_status": r.status})
-            if (i + 1) % 200 == 0:
+                         "status": status, "recorded_status": r.status})
+            if (i + 1) % 100 == 0:
                 print(f"  omega {b:.3f}: {i + 1}/{len(sub)} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr)
     frame = pd.DataFrame(rows)
     frame.to_csv(out / "feasibility_attempts.csv", index=False)
