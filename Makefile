@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-long test-all bench clean-venv
+.PHONY: run test test-long test-all bench stlpy-env clean-venv
 
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,18 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_robustness.py
+
+# stlpy 0.3.0 and its solvers in an environment of their own, for
+# `benchmarks/bench_scenarios.py --stlpy` (pins: benchmarks/scenarios/stlpy-requirements.txt).
+STLPY_VENV := .venv-stlpy
+
+stlpy-env: $(STLPY_VENV)/.installed
+
+$(STLPY_VENV)/.installed: benchmarks/scenarios/stlpy-requirements.txt
+	test -x $(STLPY_VENV)/bin/python || $(PYTHON) -m venv $(STLPY_VENV)
+	$(STLPY_VENV)/bin/python -m pip install -q --upgrade pip
+	$(STLPY_VENV)/bin/python -m pip install -q -r benchmarks/scenarios/stlpy-requirements.txt
+	touch $@
 
 clean-venv:
 	rm -rf $(VENV)
