@@ -10,6 +10,11 @@ worse controls than it started from.
 
 All specifications of a batch are refined at once (one smooth-robustness evaluation over
 the batch per step), which is why this is cheap next to one NLP per specification.
+
+A problem with state bounds adds them as one more smooth conjunct (the margins to every
+finite bound), and the controls kept are those of the best exact robustness capped by the
+margin (negative outside the bounds; the trace holds that score); the robustness reported
+is the formula's own.
 """
 
 from __future__ import annotations
@@ -113,21 +118,28 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     plan = compile_plan(list(formulas), [check_regions(r) for r in regions])
     smooth_plan = smooth_torch.plan_to_torch(plan)
 
+    margins = _BoundMargins(problem) if problem.has_state_bounds else None
+
     def score() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The current controls (B, T, m), their rollouts and exact robustness (float64)."""
+        """The current controls (B, T, m), their rollouts and exact robustness (float64); with state
+        bounds, the robustness is capped by the bound margin (< 0 outside them) for the choice."""
         u = bounded(z).detach().double().numpy()
         x = rollout(system, u)
-        return u, x, stl.robustness_batch(plan, x)
+        r = stl.robustness_batch(plan, x)
+        return u, x, r if margins is None else np.minimum(r, margins.exact(x))
 
     t0 = time.perf_counter()
     best_u, best_x, best_rho = score()
-    first = best_rho.copy()
-    trace_steps, trace = [0], [first.copy()]
+    first = best_rho.copy() if margins is None else stl.robustness_batch(plan, best_x)
+    trace_steps, trace = [0], [best_rho.copy()]
     opt = torch.optim.Adam([z], lr=cfg.lr)
     for k in range(1, cfg.steps + 1):
         if cfg.until is not None and bool((best_rho >= cfg.until).all()):
             break
-        rho = smooth_torch.robustness_batch(smooth_plan, rollout(system, bounded(z)), beta=cfg.beta)
+        states = rollout(system, bounded(z))
+        rho = smooth_torch.robustness_batch(smooth_plan, states, beta=cfg.beta)
+        if margins is not None:  # the state bounds as one more conjunct, smoothly
+            rho = margins.smooth(rho, states, cfg.beta)
         loss = -rho.sum()  # a sum: every spec's controls get their own gradient, unscaled by B
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -141,8 +153,32 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
             best_u[better], best_x[better] = u[better], x[better]
             trace_steps.append(k)
             trace.append(best_rho.copy())
-    return Refined(best_u, best_x, best_rho, first, time.perf_counter() - t0, tuple(trace_steps), np.stack(trace),
-                   trace_steps[-1])
+    seconds = time.perf_counter() - t0
+    if margins is not None:  # report the formula's own exact robustness of what was kept
+        best_rho = stl.robustness_batch(plan, best_x)
+    return Refined(best_u, best_x, best_rho, first, seconds, tuple(trace_steps), np.stack(trace), trace_steps[-1])
+
+
+class _BoundMargins:
+    """How far rollouts stay inside the problem's state bounds (steps 1..T; x_0 is given)."""
+
+    def __init__(self, problem: ControlProblem) -> None:
+        lo, hi = problem.state_bounds()
+        self.lo_idx, self.hi_idx = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
+        self.lo, self.hi = lo[self.lo_idx], hi[self.hi_idx]
+
+    def exact(self, x: np.ndarray) -> np.ndarray:
+        """(B,) each rollout's (B, T+1, n) smallest margin; negative outside the bounds."""
+        m = np.concatenate([(x[:, 1:, self.lo_idx] - self.lo).reshape(len(x), -1),
+                            (self.hi - x[:, 1:, self.hi_idx]).reshape(len(x), -1)], 1)
+        return m.min(1) if m.shape[1] else np.full(len(x), np.inf)
+
+    def smooth(self, rho: torch.Tensor, x: torch.Tensor, beta: float) -> torch.Tensor:
+        """(B,) the smooth min (log-sum-exp, temperature beta) of ``rho`` (B,) and every margin."""
+        lo, hi = (torch.as_tensor(v, dtype=x.dtype, device=x.device) for v in (self.lo, self.hi))
+        terms = torch.cat([rho[:, None], (x[:, 1:, self.lo_idx] - lo).reshape(len(x), -1),
+                           (hi - x[:, 1:, self.hi_idx]).reshape(len(x), -1)], 1)
+        return -torch.logsumexp(-beta * terms, 1) / beta
 
 
 def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],

@@ -35,6 +35,15 @@ def _regions(args: argparse.Namespace) -> dict[str, Any]:
     return io.read_regions(args.regions) if args.regions else {}
 
 
+def _problem(args: argparse.Namespace) -> Any:
+    """--problem FILE as a ControlProblem, or None when not given (the paper's, or the checkpoint's)."""
+    return io.read_problem(args.problem) if getattr(args, "problem", None) is not None else None
+
+
+def _labels(names: Sequence[str]) -> str:
+    return "[" + ", ".join(names) + "]"
+
+
 # ------------------------------------------------------------- commands ----
 
 
@@ -49,12 +58,15 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
+    from stl.systems import ControlProblem
+
+    problem = _problem(args) or ControlProblem()
     phi = stl.parse(args.formula)
     regions = _regions(args)
     with stdout_to_stderr():
         from oracle.certify import certify
 
-        result = certify(phi, regions, best=args.best)
+        result = certify(phi, regions, problem, best=args.best)
     payload = result.to_json()
     rho = payload["robustness"]
     lines = [f"status: {payload['status']}",
@@ -64,7 +76,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if result.reason:
         lines.append(f"reason: {result.reason}")
     if result.controls is not None:
-        lines.append("controls [v, omega]: " + json.dumps(payload["controls"]))
+        lines.append(f"controls {_labels(problem.system.control_labels)}: " + json.dumps(payload["controls"]))
     _emit(args, payload, "\n".join(lines))
     return 0
 
@@ -78,23 +90,27 @@ DATASET_SETS = {
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
+    from stl.systems import ControlProblem
+
     groups, per_group, default_out = DATASET_SETS[args.set]
     if args.per_group is not None:
         per_group = args.per_group
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"study dataset: --workers must be >= 1, got {args.workers}")
+    problem = _problem(args) or ControlProblem()
+    out = args.out or io.problem_data_path(args.problem, default_out)
     with stdout_to_stderr():
         from oracle.dataset import DatasetConfig, generate
 
         cfg = DatasetConfig(groups=groups, per_group=per_group, seed=args.seed)
         if args.executor == "local" and not args.address:
-            manifest = generate(cfg, args.out or default_out, workers=args.workers, progress=not args.json)
+            manifest = generate(cfg, out, workers=args.workers, progress=not args.json, problem=problem)
         else:
             from study.executor import executor_width, make_executor
 
             with make_executor(args.executor, args.workers, args.address) as ex:
-                manifest = generate(cfg, args.out or default_out, workers=executor_width(ex, args.workers or 1),
-                                    progress=not args.json, executor=ex)
+                manifest = generate(cfg, out, workers=executor_width(ex, args.workers or 1),
+                                    progress=not args.json, executor=ex, problem=problem)
     counts = manifest["counts"]
     rates = {g: v["feasibility_rate"] for g, v in manifest["groups"].items()}
     text = (f"{manifest['name']}: {counts['certified']} certified of {counts['attempts']} attempts "
@@ -104,13 +120,16 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
-def _demonstrations(per_group: int, workers: int | None, quiet: bool) -> str:
+def _demonstrations(per_group: int, workers: int | None, quiet: bool, problem: Any = None,
+                    folder: Path = Path("data")) -> str:
     """Certified training specifications with the oracle's controls (seed 1, apart from the test sets)."""
     from oracle.dataset import DatasetConfig, generate
+    from stl.systems import ControlProblem
 
-    out = Path("data") / f"train_demos_{per_group}"
+    out = folder / f"train_demos_{per_group}"
     with stdout_to_stderr():
-        generate(DatasetConfig(groups="main", per_group=per_group, seed=1), out, workers=workers, progress=not quiet)
+        generate(DatasetConfig(groups="main", per_group=per_group, seed=1), out, workers=workers, progress=not quiet,
+                 problem=problem or ControlProblem())
     return str(out.with_suffix(".parquet"))
 
 
@@ -131,21 +150,31 @@ def cmd_train(args: argparse.Namespace) -> int:
     from neural.model import model_config_for
     from neural.train import TrainConfig, train
 
+    from stl.systems import ControlProblem
+
     try:
         base = model_config_for(args.model)
     except ValueError as e:
         raise UsageError(f"study train: --model: {e}") from None
+    problem = _problem(args) or ControlProblem()
     train_fields, model_fields = _train_fields()
     train_kw, model_kw = options.given(args, train_fields), options.given(args, model_fields)
+    # the formula encoding's scales follow the problem unless given (the paper's: 16 and 5, the defaults)
+    model_kw.setdefault("time_scale", float(problem.T))
+    model_kw.setdefault("space_scale", float(problem.workspace[1] - problem.workspace[0]))
     if train_kw.get("objective", TrainConfig.objective) == "oracle" and train_kw.get("demonstrations") is None:
-        train_kw["demonstrations"] = _demonstrations(args.demo_per_type, args.workers, args.json)
+        folder = Path(io.problem_data_path(args.problem, "data/x")).parent
+        train_kw["demonstrations"] = _demonstrations(args.demo_per_type, args.workers, args.json, problem, folder)
     try:
         cfg = TrainConfig(**train_kw)
         model_cfg = dataclasses.replace(base, **model_kw)
     except ValueError as e:
         raise UsageError(f"study train: {e}") from None
+    if problem != ControlProblem() and "eval_set" not in train_kw:
+        print(f"study train: note: the held-out set is {cfg.eval_set}, made for the paper's problem; pass "
+              f"--eval-set with a set made for this one (study dataset --problem)", file=sys.stderr)
     out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
-    summary = train(model_cfg, cfg, out, progress=not args.json)
+    summary = train(model_cfg, cfg, out, progress=not args.json, problem=problem)
     ev = summary.get("last_eval") or {}
     _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
           f"{summary['wall_s']:.0f} s; held-out success {ev.get('success_rate', float('nan')):.3f}, "
@@ -171,8 +200,9 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from neural.evaluation import evaluate, summarize
 
     rcfg = _refine_config(args, "evaluate")
-    model, _ = load_checkpoint(args.model)
+    model, _ = load_checkpoint(args.model, problem=_problem(args))
     k = _hypotheses(args, model, "evaluate")
+    io.check_dataset_problem(args.dataset, model.problem)
     specs = load_specs(args.dataset)
     frame = evaluate(model, specs, refine=rcfg, hypotheses=k)
     res = summarize(frame)
@@ -196,11 +226,16 @@ def cmd_control(args: argparse.Namespace) -> int:
 
     if not math.isfinite(args.c) or args.max_steps < 0:
         raise UsageError(f"study control: --c must be finite and --max-steps >= 0, got {args.c} and {args.max_steps}")
+    problem = _problem(args)
     phi = stl.parse(args.formula)
     regions = _regions(args)
     stl.syntax.regions_for(phi, regions)
-    model, _ = load_checkpoint(args.model)
+    model, _ = load_checkpoint(args.model, problem=problem)
     model.problem.check_horizon(phi)
+    system = model.problem.system
+    if stl.syntax.max_state_index(phi) >= system.state_dim:
+        raise ValueError(f"the formula reads state component {stl.syntax.max_state_index(phi)}; the "
+                         f"controller's {system.kind} has components 0..{system.state_dim - 1} only")
     k = _hypotheses(args, model, "control")
     rcfg = _refine_config(args, "control")
     steps, refine_steps = 0, 0
@@ -220,17 +255,26 @@ def cmd_control(args: argparse.Namespace) -> int:
         from study.plots import plot_trajectory
 
         plot_trajectory(states, regions, args.plot, title=f"{phi}  (rho = {rho:.3f})")
-    payload = {"robustness": rho, "satisfied": rho > 0, "controls": controls.tolist(), "states": states.tolist(),
-               "adaptation_steps": steps, "refine_steps": refine_steps}
+    within = model.problem.admits(states)
+    payload = {"robustness": rho, "satisfied": rho > 0 and within, "controls": controls.tolist(),
+               "states": states.tolist(), "adaptation_steps": steps, "refine_steps": refine_steps}
+    if model.problem.has_state_bounds:
+        payload["within_bounds"] = within
     if model.cfg.hypotheses > 1:
         payload.update(hypothesis=chosen, hypotheses=k, hypothesis_robustness=prop.all_robustness[0].tolist())
-    _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if rho > 0 else 'violated'})"
+    _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if payload['satisfied'] else 'violated'})"
           + (f", hypothesis {chosen} of {k}" if model.cfg.hypotheses > 1 else "")
           + (f", after {steps} adaptation steps" if args.adapt else "")
           + (f", after {refine_steps} refinement steps" if rcfg is not None else "")
-          + "\ncontrols [v, omega]: " + json.dumps(controls.round(4).tolist())
-          + "\nstates [qx, qy, theta]: " + json.dumps(states.round(4).tolist()))
+          + ("" if within else ", leaves the state bounds")
+          + f"\ncontrols {_labels(system.control_labels)}: " + json.dumps(controls.round(4).tolist())
+          + f"\nstates {_labels(_STATE_TEXT.get(system.kind, system.state_labels))}: "
+          + json.dumps(states.round(4).tolist()))
     return 0
+
+
+#: the unicycle's state labels as study control has always printed them
+_STATE_TEXT = {"unicycle": ("qx", "qy", "theta")}
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -239,7 +283,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.seeds is not None and args.seeds < 1:
         raise UsageError(f"study run: --seeds must be >= 1, got {args.seeds}")
     run_study(preset=args.preset, out=args.out, seed=args.seed, json_output=args.json, force=args.force,
-              seeds=args.seeds, executor=args.executor, address=args.address)
+              seeds=args.seeds, executor=args.executor, address=args.address, problem=_problem(args),
+              problem_name=Path(args.problem).stem if args.problem else None)
     return 0
 
 
@@ -285,6 +330,8 @@ def _add_train(sub: Any) -> None:
     p.add_argument("--demo-per-type", type=int, default=40, metavar="N", help="oracle objective: demonstrations per type when generated (default 40)")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="oracle workers when generating demonstrations")
     p.add_argument("--out", metavar="DIR", default=None, help="run directory (default runs/MODEL_OBJECTIVE_sSEED)")
+    options.problem_option(p, "the checkpoint stores it; the formula encoding's --time-scale and --space-scale "
+                              "default to its T and workspace width")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_train)
 
@@ -318,6 +365,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("formula", help="STL formula text, regions by name")
     p.add_argument("--regions", metavar="FILE", help='JSON regions file {"A": [x0, x1, y0, y1], ...}')
     p.add_argument("--best", action="store_true", help="run the full beta continuation for near-optimal robustness")
+    options.problem_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_solve)
 
@@ -328,6 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="PATH", default=None, help="output path without suffix (default data/test_main, data/test_extra or data/dev)")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (default: all cores)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
+    options.problem_option(p, "its sets go under data/STEM/ unless --out says otherwise")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     options.executor_options(p, "the oracle's attempts")
     p.set_defaults(func=cmd_dataset)
@@ -337,6 +386,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="score a controller on a dataset", description="Exact robustness of a controller's rollouts on every specification of a dataset (Parquet or CSV with formula and regions columns).")
     p.add_argument("--model", required=True, metavar="CKPT", help="checkpoint file")
     p.add_argument("--dataset", required=True, metavar="FILE", help="Parquet or CSV dataset")
+    options.problem_option(p, "the checkpoint's own problem is used; a different one is refused")
     options.hypotheses_option(p)
     options.refine_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -349,6 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adapt", action="store_true", help="fine-tune the decoder until robustness >= c")
     p.add_argument("--c", type=float, default=0.05, help="adaptation target robustness (default 0.05)")
     p.add_argument("--max-steps", type=int, default=200, help="adaptation step limit (default 200)")
+    options.problem_option(p, "the checkpoint's own problem is used; a different one is refused")
     options.hypotheses_option(p)
     options.refine_options(p)
     p.add_argument("--plot", metavar="FILE", help="write a PNG of the trajectory over the regions")
@@ -361,6 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="redo every stage even when its artifacts match")
     p.add_argument("--out", metavar="DIR", default=None, help="output directory (default: results/PRESET)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    options.problem_option(p, "its certified sets are generated under OUT/data/")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     options.executor_options(p, "the dataset's attempts and the training runs")
     p.set_defaults(func=cmd_run)

@@ -36,12 +36,12 @@ def warm_start(model: STLController, specs: SpecSet, limit: int) -> pd.DataFrame
     fs, rs = list(specs.formulas[:n]), list(specs.regions[:n])
     guesses = propose(model, fs, rs).controls  # a multi-hypothesis controller: its best hypothesis
     for f, r in zip(fs, rs):  # build every structure's NLP first: time solves, not builds
-        oracle.solve(f, r, starts=1)
+        oracle.solve(f, r, model.problem, starts=1)
     rows = []
     for i, (f, r) in enumerate(zip(fs, rs)):
         for start, init in (("oracle default guess", None), ("neural controls", guesses[i])):
             for mode, best in (("certify", False), ("near-optimal", True)):
-                res = oracle.solve(f, r, init_controls=init, best=best, starts=1 if best else None)
+                res = oracle.solve(f, r, model.problem, init_controls=init, best=best, starts=1 if best else None)
                 rows.append({"spec": i, "start": start, "mode": mode, "certified": res.certified,
                              "robustness": res.robustness, "solve_time_s": res.solve_time_s})
     return pd.DataFrame(rows)

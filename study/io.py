@@ -1,10 +1,12 @@
-"""Reading user files: trajectories (CSV) and regions (JSON). Errors are ValueError."""
+"""Reading user files: trajectories (CSV), regions and problems (JSON). Errors are ValueError."""
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -64,3 +66,33 @@ def _is_number(cell: str) -> bool:
     except ValueError:
         return False
     return True
+
+
+def read_problem(path: str | Path) -> Any:
+    """A problem file (README, "Problem files") as a :class:`stl.systems.ControlProblem`."""
+    from stl.problem import load_problem
+
+    return load_problem(path)
+
+
+def problem_data_path(problem_file: str | None, path: str) -> str:
+    """Where a set goes by default: ``path`` for the paper's problem, ``data/STEM/NAME`` for a
+    problem file (so the paper's sets in data/ are never overwritten)."""
+    return str(Path("data") / Path(problem_file).stem / Path(path).name) if problem_file else path
+
+
+def check_dataset_problem(path: str | Path, problem: Any) -> None:
+    """A set made by ``study dataset`` records its problem in the manifest beside it: ValueError
+    unless it is ``problem``. (A set without a manifest is checked spec by spec: horizon, components.)"""
+    from oracle.dataset import problem_record
+    from stl.problem import describe
+
+    p = Path(path)
+    manifest = p.with_name(p.stem.removesuffix(".attempts") + ".manifest.json")
+    try:
+        recorded = json.loads(manifest.read_text())["settings"]["problem"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return
+    if recorded != json.loads(json.dumps(problem_record(problem))):
+        raise ValueError(f"dataset {p} was made for another problem than the controller's, {describe(problem)} "
+                         f"(see {manifest.name}); evaluate on a set made for it (study dataset --problem)")

@@ -140,3 +140,9 @@ def executor_options(p: argparse.ArgumentParser, what: str) -> None:
                    help=f"where {what} run: local processes (default) or Ray")
     p.add_argument("--address", metavar="ADDR", default=None,
                    help="with --executor ray: a running Ray cluster (HOST:PORT or auto); default: start one here")
+
+
+def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:
+    p.add_argument("--problem", metavar="FILE", default=None,
+                   help="a problem file (JSON: system, T, x0, workspace, optional x_min/x_max; README, "
+                        "Problem files); default: the paper's unicycle problem" + (f"; {note}" if note else ""))

@@ -19,7 +19,9 @@ from typing import Any
 
 import pandas as pd
 
-from infra.provenance import atomic_write, git_revision, write_json
+from infra.provenance import atomic_write, git_revision, stdout_to_stderr, write_json
+from stl.problem import problem_to_dict
+from stl.systems import ControlProblem
 from study import stages
 from study.presets import StudyConfig, preset_config
 from study.registry import Context, digest, run_stages
@@ -27,20 +29,31 @@ from study.registry import Context, digest, run_stages
 
 def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 0, json_output: bool = False,
               force: bool = False, seeds: int | None = None, executor: str = "local",
-              address: str | None = None) -> dict[str, Any]:
+              address: str | None = None, problem: ControlProblem | None = None,
+              problem_name: str | None = None) -> dict[str, Any]:
     """Run (or resume) every stage; returns a summary (printed as JSON with ``--json``).
 
     ``executor``: local (process pools) or ray (``address``: a running cluster; default a
     private instance), for dataset generation, the training sweep and refinement. Results do
-    not depend on it, so it is not part of any stage's key.
+    not depend on it, so it is not part of any stage's key. ``problem``: the synthesis problem
+    (default the paper's); any other gets its own certified sets under ``OUT/data/`` and its own
+    output directory by default (``results/PRESET_NAME``, ``problem_name`` its file's stem).
     """
     cfg = preset_config(preset, seed, seeds)
+    problem = problem if problem is not None else ControlProblem()
+    if problem != ControlProblem():  # its own sets, only as large as the evaluation reads
+        if out is None:
+            out = Path("results") / f"{preset}_{problem_name or 'problem'}"
+        data = Path(out) / "data"
+        demos = min(cfg.demo_per_group, cfg.eval_per_group or cfg.demo_per_group)
+        cfg = dataclasses.replace(cfg, test_main=str(data / "test_main"), test_extra=str(data / "test_extra"),
+                                  demonstrations=str(data / f"train_demos_{demos}"), demo_per_group=demos)
     from study.executor import make_executor
 
     # the local default keeps the stages' own process pools; make_executor checks the choice
     ray_pool = None if executor == "local" and not address else make_executor(executor, cfg.parallel, address)
     try:
-        return _run(cfg, preset, out, json_output, force, ray_pool)
+        return _run(cfg, preset, out, json_output, force, ray_pool, problem)
     finally:
         if ray_pool is not None:
             ray_pool.shutdown()
@@ -70,27 +83,35 @@ def _datasets(ctx: Context) -> tuple[str, dict[str, str]]:
     evaluation sets (the test sets' heads of ``eval_per_group`` per group)."""
     from oracle.dataset import DatasetConfig, generate, load_manifest
 
-    cfg, progress = ctx.cfg, not ctx.quiet
+    cfg, progress, problem = ctx.cfg, not ctx.quiet, ctx.problem
+    paper = problem == ControlProblem()
+    size = {} if paper else {"per_group": cfg.eval_per_group or DatasetConfig.per_group}
     manifests = {}
     for name, path, groups in (("main", cfg.test_main, "main"), ("extra", cfg.test_extra, "extra")):
         try:
+            if not paper:  # generate() returns a finished set of this problem as it is, else makes it
+                raise ValueError("another problem")
             manifests[name] = load_manifest(path)
         except ValueError:
             ctx.log(f"  dataset {path}: missing or changed, generating it with the oracle")
-            manifests[name] = generate(DatasetConfig(groups=groups), path, progress=progress, **_pool_args(ctx.pool))
+            manifests[name] = generate(DatasetConfig(groups=groups, **size), path, progress=progress,
+                                       problem=problem, **_pool_args(ctx.pool))
     if any(r["objective"] == "oracle" for r in ctx.runs):
         try:
+            if not paper:
+                raise ValueError("another problem")
             load_manifest(cfg.demonstrations)
         except ValueError:
             generate(DatasetConfig(groups="main", per_group=cfg.demo_per_group, seed=1), cfg.demonstrations,
-                     progress=progress, **_pool_args(ctx.pool))
+                     progress=progress, problem=problem, **_pool_args(ctx.pool))
     sets = {"main": _subset(cfg.test_main, cfg.eval_per_group, ctx.out),
             "extra": _subset(cfg.test_extra, cfg.eval_per_group, ctx.out)}
-    return digest({k: m["files"] for k, m in manifests.items()}), sets
+    files = {k: m["files"] for k, m in manifests.items()}
+    return digest(files if paper else {"files": files, "problem": problem_to_dict(problem)}), sets
 
 
 def _run(cfg: StudyConfig, preset: str, out: str | Path | None, json_output: bool, force: bool,
-         ray_pool: Any) -> dict[str, Any]:
+         ray_pool: Any, problem: ControlProblem) -> dict[str, Any]:
     out_dir = Path(out) if out is not None else Path("results") / preset
     out_dir.mkdir(parents=True, exist_ok=True)
     for tmp in out_dir.glob(".*.tmp"):  # half-written by a killed run (see infra.provenance.atomic_write)
@@ -98,9 +119,14 @@ def _run(cfg: StudyConfig, preset: str, out: str | Path | None, json_output: boo
     started = time.perf_counter()
     runs = [{**r, "run_dir": str(out_dir / "runs" / r["name"])} for r in stages.training_runs(cfg)]
     ctx = Context(cfg, out_dir, runs=runs, pool=ray_pool, quiet=json_output, force=force)
+    ctx.problem = problem
     ctx.log(f"study run: preset {preset}, writing {out_dir}/")
-    write_json(out_dir / "config.json", {"config": dataclasses.asdict(cfg), "revision": git_revision()})
-    ctx.data_key, ctx.sets = _datasets(ctx)
+    blob = {"config": dataclasses.asdict(cfg), "revision": git_revision()}
+    if problem != ControlProblem():  # the paper's run writes config.json as it always has
+        blob["problem"] = problem_to_dict(problem)
+    write_json(out_dir / "config.json", blob)
+    with stdout_to_stderr():  # the oracle's solver banners (its worker processes inherit fd 1)
+        ctx.data_key, ctx.sets = _datasets(ctx)
     ran, skipped = run_stages(ctx)
     return _report(ctx, started, ran, skipped, json_output)
 

@@ -125,6 +125,10 @@ class Context:
     def __init__(self, cfg: StudyConfig, out: Path, *, runs: list[dict[str, Any]], pool: Any = None,
                  quiet: bool = False, force: bool = False) -> None:
         self.cfg, self.out, self.runs, self.pool, self.quiet = cfg, out, runs, pool, quiet
+        from stl.systems import ControlProblem
+
+        self.problem = ControlProblem()
+        """the synthesis problem (``study run --problem``); part of ``data_key`` when not the paper's"""
         self.sets: dict[str, str] = {}
         self.data_key = ""
         self.markers = Markers(out, force)
@@ -194,7 +198,7 @@ class DeclaredConfig(SimpleNamespace):
 class StageContext:
     """What one stage sees of the run: its declared fields, and the outputs of the stages it follows."""
 
-    _NEEDS = {"sets": DATASET, "runs": "train", "evals": "evaluate", "tables": "evaluate", "best": "evaluate",
+    _NEEDS = {"sets": DATASET, "problem": DATASET, "runs": "train", "evals": "evaluate", "tables": "evaluate", "best": "evaluate",
               "best_run": "evaluate", "best_ckpt": "evaluate", "refined": "refine"}
 
     def __init__(self, ctx: Context, st: Stage, follows: set[str]) -> None:

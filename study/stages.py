@@ -44,13 +44,17 @@ def training_runs(cfg: Any) -> list[dict[str, Any]]:
 # ----------------------------------------------------------------- train ----
 
 
-def train_one(args: tuple[dict[str, Any], Any, str, str]) -> dict[str, Any]:
-    """One training run (a task for the executor): ``(run, cfg, run_dir, eval_set)`` -> its summary."""
-    run, cfg, run_dir, eval_set = args
+def train_one(args: tuple) -> dict[str, Any]:
+    """One training run (a task for the executor): ``(run, cfg, run_dir, eval_set[, problem])`` -> its
+    summary (without a problem: the paper's)."""
+    run, cfg, run_dir, eval_set = args[:4]
     import dataclasses
 
     from neural.model import PAPER_MODELS
     from neural.train import TrainConfig, train
+    from stl.systems import ControlProblem
+
+    problem = args[4] if len(args) > 4 else ControlProblem()
 
     oracle = run["objective"] == "oracle"
     multi = "hypotheses" in run
@@ -65,7 +69,10 @@ def train_one(args: tuple[dict[str, Any], Any, str, str]) -> dict[str, Any]:
     model_cfg = PAPER_MODELS[run.get("base", run["model"])]
     if multi:
         model_cfg = dataclasses.replace(model_cfg, hypotheses=run["hypotheses"])
-    summary = train(model_cfg, tcfg, run_dir, progress=False)
+    if problem != ControlProblem():  # the encoding's scales follow the problem (the paper's: the defaults)
+        model_cfg = dataclasses.replace(model_cfg, time_scale=float(problem.T),
+                                        space_scale=float(problem.workspace[1] - problem.workspace[0]))
+    summary = train(model_cfg, tcfg, run_dir, progress=False, problem=problem)
     return {**run, **summary}
 
 
@@ -77,7 +84,7 @@ def train_one(args: tuple[dict[str, Any], Any, str, str]) -> dict[str, Any]:
 def train_all(ctx: StageContext) -> dict[str, Any]:
     """Every training run; each writes its checkpoint and log under ``runs/NAME``."""
     ctx.log(f"  training {len(ctx.runs)} runs, {ctx.parallel} at once")
-    results = ctx.map(train_one, [(r, ctx.cfg, r["run_dir"], ctx.sets["main"]) for r in ctx.runs])
+    results = ctx.map(train_one, [(r, ctx.cfg, r["run_dir"], ctx.sets["main"], ctx.problem) for r in ctx.runs])
     for res in results:
         ctx.log(f"    {res['name']}: {res['wall_s']:.0f} s")
     return {"runs": [r["name"] for r in ctx.runs]}
@@ -112,9 +119,10 @@ def evaluate_all(ctx: StageContext) -> dict[str, Any]:
 # ---------------------------------------------------------------- refine ----
 
 
-def refine_one(args: tuple[str | None, str, Any]) -> dict[str, Any]:
-    """Refine one run's controls (or zero controls when ``ckpt`` is None) on one set (an executor task)."""
-    ckpt, path, cfg = args
+def refine_one(args: tuple) -> dict[str, Any]:
+    """Refine one run's controls (or zero controls when ``ckpt`` is None) on one set (an executor task):
+    ``(ckpt, set, cfg[, problem])``, the problem that of the zero-controls baseline (default the paper's)."""
+    ckpt, path, cfg = args[:3]
     import torch
 
     from neural.checkpoint import load_checkpoint
@@ -127,7 +135,7 @@ def refine_one(args: tuple[str | None, str, Any]) -> dict[str, Any]:
     if ckpt is None:
         from stl.systems import ControlProblem
 
-        problem = ControlProblem()
+        problem = args[3] if len(args) > 3 else ControlProblem()
         zeros = np.zeros((len(specs), problem.T, problem.system.control_dim))
         res = refine_controls(problem, specs.formulas, specs.regions, zeros, rcfg)
     else:
@@ -150,7 +158,7 @@ def _refine_jobs(ctx: StageContext) -> list[tuple[pd.DataFrame, tuple[str | None
             jobs.append((rows[keep], (str(Path(r["run_dir"]) / "checkpoint.pt"), spec_path, ctx.cfg)))
         rows = evals[(evals.set == set_name) & (evals.run == ctx.runs[0]["name"])][keep]
         rows = rows.assign(run="zero_controls", model=NO_NETWORK, objective="none", seed=0)
-        jobs.append((rows, (None, spec_path, ctx.cfg)))
+        jobs.append((rows, (None, spec_path, ctx.cfg, ctx.problem)))
     return jobs
 
 

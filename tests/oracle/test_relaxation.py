@@ -16,7 +16,7 @@ from oracle.result import OracleStatus
 from stl.syntax import (
     Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
 )
-from stl.systems import ControlProblem, DoubleIntegrator, Unicycle, rollout
+from stl.systems import ControlProblem, Unicycle, rollout
 from stl.templates import sample_spec, variants
 
 UNICYCLE = Unicycle()

@@ -1,0 +1,114 @@
+"""Controllers for any problem: the system's own features and any number of controls, the
+problem stored in the checkpoint (older files load as the paper's), refinement within state bounds."""
+
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import stl
+from neural.checkpoint import load_checkpoint, save_checkpoint
+from neural.model import ModelConfig, STLController
+from neural.propose import fast_applies, propose
+from neural.refine import RefineConfig, refine_controls
+from stl import templates
+from stl.problem import problem_from_dict
+from stl.systems import ControlProblem, DoubleIntegrator, LinearSystem, rollout
+
+SMALL = ModelConfig(encoder="seq", attention=True, encoder_hidden=16, embed_dim=8, decoder_hidden=8)
+SPECS = templates.sample_batch(None, np.random.default_rng(4))[:5]
+LINEAR = problem_from_dict({
+    "system": {"kind": "linear", "A": [[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]],
+               "B": [[0, 0, 0], [0, 0, 0.1], [1, 0, 0]], "u_min": [-0.5, -1, 0], "u_max": [0.5, 1, 2]},
+    "T": 16, "x0": [0.5, 0.5, 0], "x_min": [None, None, -1], "x_max": [None, None, 1]})
+PROBLEMS = {"unicycle": ControlProblem(), "double_integrator": ControlProblem(system=DoubleIntegrator()),
+            "linear": LINEAR}
+
+
+@pytest.mark.parametrize("kind", sorted(PROBLEMS))
+def test_the_rollout_is_the_systems_with_its_features(kind: str) -> None:
+    problem = PROBLEMS[kind]
+    system = problem.system
+    torch.manual_seed(0)
+    model = STLController(SMALL, problem)
+    assert model.feature_dim == system.feature_dim and model.cells[0].input_size == system.feature_dim + 16
+    with torch.no_grad():
+        roll = model(model.prepare(SPECS))
+    m = system.control_dim
+    assert roll.controls.shape == (len(SPECS), 16, m) and roll.states.shape == (len(SPECS), 17, system.state_dim)
+    u = roll.controls.double().numpy()
+    assert (u >= np.asarray(system.u_min) - 1e-6).all() and (u <= np.asarray(system.u_max) + 1e-6).all()
+    np.testing.assert_allclose(roll.states.numpy(), rollout(system, u), atol=1e-4)
+    # what the decoder reads is the system's own map, e.g. no heading for the double integrator
+    x = roll.states[:, 3]
+    want = torch.stack(system.features(tuple(x[:, i] for i in range(system.state_dim)), problem.workspace,
+                                       stl.systems.math_for("torch")), -1)
+    torch.testing.assert_close(model.features(x), want, rtol=0, atol=0)
+    assert fast_applies(model) == (kind == "unicycle")
+    prop = propose(model, [s.formula for s in SPECS], [s.regions_dict for s in SPECS])
+    np.testing.assert_allclose(prop.states, roll.states.double().numpy(), atol=1e-5)
+
+
+def test_the_double_integrators_velocity_is_not_read_as_a_heading() -> None:
+    model = STLController(SMALL, ControlProblem(system=DoubleIntegrator()))
+    x = torch.tensor([[1.0, 2.0, 0.5, -0.25]])
+    torch.testing.assert_close(model.features(x), torch.tensor([[0.2, 0.4, 0.5, -0.25]]))
+
+
+@pytest.mark.parametrize("kind", sorted(PROBLEMS))
+def test_a_checkpoint_carries_its_problem(tmp_path: Path, kind: str) -> None:
+    problem = PROBLEMS[kind]
+    model = STLController(SMALL, problem)
+    save_checkpoint(tmp_path / "c.pt", model, None, {})
+    loaded, payload = load_checkpoint(tmp_path / "c.pt")
+    assert loaded.problem == problem and isinstance(payload["problem"], str)
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(loaded.state_dict()[k], v, rtol=0, atol=0)
+    assert load_checkpoint(tmp_path / "c.pt", problem=problem)[0].problem == problem  # the same: fine
+    other = ControlProblem(T=20) if kind != "unicycle" else ControlProblem(system=DoubleIntegrator())
+    with pytest.raises(ValueError, match="was trained for the problem"):
+        load_checkpoint(tmp_path / "c.pt", problem=other)
+    with pytest.raises(ValueError, match="differ in their parameters"):
+        load_checkpoint(tmp_path / "c.pt", problem=ControlProblem(problem.system, problem.T, (0.0, 6.0, 0.0, 6.0)))
+
+
+def test_an_older_checkpoint_without_a_problem_is_the_papers_or_the_callers(tmp_path: Path) -> None:
+    model = STLController(SMALL)
+    save_checkpoint(tmp_path / "c.pt", model, None, {})
+    payload = torch.load(tmp_path / "c.pt", weights_only=True)
+    del payload["problem"]  # as written before checkpoints stored their problem
+    torch.save(payload, tmp_path / "old.pt")
+    assert load_checkpoint(tmp_path / "old.pt")[0].problem == ControlProblem()
+    wider = ControlProblem(system=stl.systems.Unicycle(omega_max=np.pi))  # the caller's word for it (resume)
+    assert load_checkpoint(tmp_path / "old.pt", problem=wider)[0].problem == wider
+    payload["problem"] = '{"system": {"kind": "boat"}}'
+    torch.save(payload, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="invalid problem: unknown system kind"):
+        load_checkpoint(tmp_path / "bad.pt")
+
+
+def test_the_committed_checkpoints_load_unchanged() -> None:
+    paths = subprocess.run(["git", "ls-files", "results/*checkpoint.pt"], capture_output=True, text=True,
+                           cwd=Path(__file__).parents[2]).stdout.split()
+    if not paths:
+        pytest.skip("no committed checkpoints in this checkout")
+    for path in paths:
+        model, payload = load_checkpoint(Path(__file__).parents[2] / path)
+        assert "problem" not in payload and model.problem == ControlProblem(), path
+
+
+def test_refinement_keeps_within_the_state_bounds() -> None:
+    spec = stl.parse("F[10,16] in(A)")
+    regions = {"A": (2.0, 3.0, 2.0, 3.0)}
+    zeros = np.zeros((1, 16, 3))
+    free = refine_controls(ControlProblem(LINEAR.system, LINEAR.T), [spec], [regions], zeros, RefineConfig(steps=40))
+    assert free.robustness[0] > 0 and not LINEAR.admits(free.states[0])  # unbounded, it speeds past 1
+    res = refine_controls(LINEAR, [spec], [regions], zeros, RefineConfig(steps=40))
+    assert LINEAR.admits(res.states[0]) and res.robustness[0] > 0
+    assert res.robustness[0] == stl.robustness(spec, res.states[0], regions)
+    np.testing.assert_allclose(rollout(LINEAR.system, res.controls[0]), res.states[0], atol=1e-12)
+    assert isinstance(LINEAR.system, LinearSystem)

@@ -1,0 +1,96 @@
+"""The oracle on every kind of system: for a linear one the MILP is exact, so it proves
+infeasibility, reaches the optimum of robustness and hands back a witness that re-simulates;
+state bounds hold on every witness; datasets record their problem, and the committed ones stay
+current."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import stl
+from oracle.certify import certify
+from oracle.dataset import DatasetConfig, is_current, paper_groups, problem_record, run_attempt
+from oracle.nlp import NLPConfig, NLPOracle
+from oracle.relaxation import relaxation_bound
+from oracle.result import OracleStatus
+from stl.problem import problem_from_dict
+from stl.systems import ControlProblem, DoubleIntegrator, rollout
+
+DI = ControlProblem(system=DoubleIntegrator(), T=12, workspace=(0.0, 10.0, 0.0, 10.0))
+#: a planar double integrator written out as a linear system, its speed bounded by 0.6 per axis
+BOUNDED = problem_from_dict({
+    "system": {"kind": "linear", "A": [[1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]],
+               "B": [[0.5, 0], [0, 0.5], [1, 0], [0, 1]], "u_min": [-1, -1], "u_max": [1, 1]},
+    "T": 12, "x0": [0, 0, 0, 0], "x_min": [None, None, -0.6, -0.6], "x_max": [None, None, 0.6, 0.6],
+    "workspace": [0, 10, 0, 10]})
+REGIONS = {"A": (3.0, 4.0, 3.0, 4.0), "B": (6.0, 7.0, 1.0, 2.0)}
+REACH = stl.parse("F[0,12] in(A) & F[0,12] in(B)")
+
+
+def _check_witness(problem: ControlProblem, phi: stl.Formula, res) -> None:
+    assert res.controls is not None and res.states is not None
+    lo, hi = np.asarray(problem.system.u_min), np.asarray(problem.system.u_max)
+    assert (res.controls >= lo).all() and (res.controls <= hi).all()
+    states = rollout(problem.system, res.controls)
+    np.testing.assert_array_equal(states, res.states)
+    rho = stl.robustness(phi, states, REGIONS)
+    assert rho > 0 and rho == res.robustness and problem.admits(states)
+
+
+@pytest.mark.parametrize("problem", [DI, BOUNDED], ids=["double_integrator", "linear_bounded"])
+def test_the_exact_milp_gives_the_optimum_and_a_witness(problem: ControlProblem) -> None:
+    relax = relaxation_bound(REACH, REGIONS, problem)
+    assert relax.exact and relax.status is OracleStatus.FEASIBLE and relax.has_witness, relax.reason
+    _check_witness(problem, REACH, relax)
+    # the optimum: the witness reaches the bound up to the solver's tolerances; 0.5 is the most a 1 x 1
+    # box allows, and both boxes can be visited within 12 steps (slowly enough for the speed bound)
+    assert relax.upper_bound - 1e-4 <= relax.robustness <= relax.upper_bound
+    assert relax.robustness == pytest.approx(0.5, abs=1e-6)
+    res = certify(REACH, REGIONS, problem)
+    assert res.status is OracleStatus.FEASIBLE and res.extras.get("relaxation_exact")
+    _check_witness(problem, REACH, res)
+    assert res.robustness >= relax.robustness - 1e-9  # the MILP's optimum replaces a weaker NLP witness
+    assert res.extras["witness_from"] == "milp"
+
+
+def test_the_exact_milp_proves_infeasibility_and_state_bounds_count() -> None:
+    far = stl.parse("F[0,4] in(A)")  # (3.5, 3.5) within 4 steps: the double integrator can (a = 1: 8 m)...
+    assert certify(far, REGIONS, DI).status is OracleStatus.FEASIBLE
+    res = certify(far, REGIONS, BOUNDED)  # ... but not at speed <= 0.6 (at most 0.3 + 0.6 * 3 = 2.1 m)
+    assert res.status is OracleStatus.INFEASIBLE and res.upper_bound <= 0
+    assert res.extras["relaxation_status"] == "infeasible"
+    # the NLP alone respects the bounds too: no witness of another kind can slip through
+    nlp = NLPOracle(NLPConfig(restarts=1)).solve(far, REGIONS, BOUNDED)
+    assert nlp.status is OracleStatus.UNKNOWN
+    assert relaxation_bound(stl.parse("G[0,2] in(A)"), REGIONS, DI).proved_infeasible
+
+
+@pytest.mark.parametrize("best", [False, True])
+def test_the_nlp_witness_stays_within_the_state_bounds(best: bool) -> None:
+    res = NLPOracle().solve(REACH, REGIONS, BOUNDED, best=best)  # the bounds are NLP variable bounds
+    assert res.certified, res.reason
+    _check_witness(BOUNDED, REACH, res)
+    free = NLPOracle().solve(REACH, REGIONS, ControlProblem(system=DoubleIntegrator(), T=12), best=best)
+    assert free.certified and np.abs(free.states[:, 2:]).max() > 0.6  # unbounded, it drives faster
+
+
+def test_an_attempt_on_another_problem_samples_for_it_and_records_it() -> None:
+    small = ControlProblem(system=DoubleIntegrator(), T=10, workspace=(0.0, 4.0, 0.0, 4.0))
+    rec = run_attempt(DatasetConfig(groups="extra", per_group=1), 0, 0, small)
+    phi = stl.parse(rec["formula"])
+    assert phi.horizon <= 10 and rec["status"] in ("feasible", "infeasible"), rec.get("reason")
+    if rec["status"] == "feasible":
+        assert np.asarray(rec["controls"]).shape == (10, 2) and np.asarray(rec["states"]).shape == (11, 4)
+    assert problem_record(small)["system"]["kind"] == "double_integrator"
+    assert isinstance(problem_record(ControlProblem()), str)  # the paper's: its old repr, verbatim
+
+
+def test_the_committed_sets_are_current() -> None:
+    """data/*.manifest.json record settings that generate() still takes as its own."""
+    sets = {"data/dev": ("all", 5, 0), "data/test_main": ("main", 200, 0), "data/test_extra": ("extra", 200, 0),
+            "data/train_demos_40": ("main", 40, 1), "data/train_demos_150": ("main", 150, 1)}
+    for path, (groups, per_group, seed) in sets.items():
+        assert is_current(path, DatasetConfig(groups=groups, per_group=per_group, seed=seed)), path
+    assert not is_current("data/dev", DatasetConfig(groups="all", per_group=5), DI)  # another problem
+    assert len(paper_groups("all")) == 22

@@ -1,0 +1,179 @@
+"""Problem files (README, "Problem files") and the systems they name: parsing, round trips,
+one clear error per bad field; the linear system's step against A x + B u in every backend."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from stl.problem import load_problem, problem_from_dict, problem_to_dict
+from stl.systems import (
+    NUMPY, SYSTEMS, ControlProblem, DoubleIntegrator, LinearSystem, Unicycle, math_for, rollout,
+)
+
+ca = pytest.importorskip("casadi")
+
+#: The CONTRACT's three examples, filled in.
+UNICYCLE = {"system": {"kind": "unicycle", "v_max": 1.5, "omega_max": 1.5708, "dt": 1.0},
+            "T": 16, "x0": [0, 0, 0], "workspace": [0, 5, 0, 5]}
+DOUBLE_INTEGRATOR = {"system": {"kind": "double_integrator", "dt": 1.0, "u_max": 1.0},
+                     "T": 20, "x0": [0, 0, 0, 0], "workspace": [0, 10, 0, 10]}
+LINEAR = {"system": {"kind": "linear", "A": [[1, 0, 1, 0], [0, 1, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]],
+                     "B": [[0.5, 0], [0, 0.5], [1, 0], [0, 1]], "u_min": [-1, -1], "u_max": [1, 1]},
+          "T": 25, "x0": [0, 0, 0, 0], "x_min": [None, None, -1, -1], "x_max": [None, None, 1, 1],
+          "workspace": [0, 10, 0, 10]}
+
+
+def test_the_contract_examples_parse_and_round_trip(tmp_path: Path) -> None:
+    for d, kind, system_type in ((UNICYCLE, "unicycle", Unicycle), (DOUBLE_INTEGRATOR, "double_integrator",
+                                                                     DoubleIntegrator), (LINEAR, "linear", LinearSystem)):
+        path = tmp_path / f"{kind}.json"
+        path.write_text(json.dumps(d))
+        problem = load_problem(path)
+        assert isinstance(problem.system, system_type) and problem.system.kind == kind and SYSTEMS[kind] is system_type
+        assert problem.T == d["T"] and problem.workspace == tuple(map(float, d["workspace"]))
+        assert problem.system.x0 == tuple(map(float, d["x0"]))
+        assert problem_from_dict(json.loads(json.dumps(problem_to_dict(problem)))) == problem
+    lin = problem_from_dict(LINEAR)
+    assert lin.x_min == (-math.inf, -math.inf, -1.0, -1.0) and lin.x_max == (math.inf, math.inf, 1.0, 1.0)
+    assert problem_to_dict(lin)["x_min"] == [None, None, -1.0, -1.0]
+    assert problem_from_dict(DOUBLE_INTEGRATOR).system == DoubleIntegrator(dt=1.0, a_max=1.0)
+
+
+def test_the_paper_problem_is_the_default_and_defaults_fill_in() -> None:
+    paper = ControlProblem()
+    assert problem_from_dict(problem_to_dict(paper)) == paper
+    assert problem_from_dict({"system": {"kind": "unicycle"}}) == paper  # T, x0, workspace, parameters
+    assert problem_from_dict({"system": {"kind": "linear", "A": [[1, 0], [0, 1]], "B": [[1], [0]], "u_min": [-1],
+                                         "u_max": [1]}, "x_min": [None, None]}).x_min is None  # all null: none
+    assert paper.sampler() == type(paper.sampler())()  # the paper's templates sampled as always
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"system": {"kind": "car"}}, 'unknown system kind "car"'),
+    ({"system": {"kind": "unicycle", "v_max": float("nan")}}, "system.v_max must be finite"),
+    ({"system": {"kind": "unicycle", "wheels": 3}}, "unknown field(s) wheels"),
+    ({"system": {"kind": "double_integrator", "u_max": -1}}, "system.u_max must be positive"),
+    ({"x0": [0, 0]}, "x0 must have 3 entries"),
+    ({"x0": [0, 0, float("inf")]}, "x0[2] must be finite"),
+    ({"T": 0}, "T must be an integer"),
+    ({"T": 16.5}, "T must be an integer"),
+    ({"T": True}, "T must be an integer"),
+    ({"workspace": [0, 5, 5, 0]}, "workspace must be"),
+    ({"colour": "red"}, "unknown field(s) colour"),
+    ({"x_min": [0, 0, 0], "x_max": [1, 1, 0]}, "x_min[2] = 0 must be below x_max[2] = 0"),
+    ({"x_min": [1, None, None]}, "x0[0] = 0 lies outside the state bounds"),
+    ({"system": "unicycle"}, "must be an object"),
+])
+def test_bad_unicycle_files_name_the_field(change: dict, needle: str) -> None:
+    with pytest.raises(ValueError) as err:
+        problem_from_dict({**UNICYCLE, **change})
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize("system, needle", [
+    ({"A": [[1, 0, 0], [0, 1, 0]]}, "system.A must be square"),
+    ({"A": [[1, 0], [0]]}, "row 1 has 1 entries"),
+    ({"B": [[1], [0], [0]]}, "system.B must have 2 rows"),
+    ({"B": [[1, 0], [0]]}, "row 1 has 1 entries"),
+    ({"B": [[float("nan")], [0]]}, "system.B[0][0] must be finite"),
+    ({"u_min": [-1, -1]}, "system.u_min must have 1 entries (one per control component)"),
+    ({"u_min": [2], "u_max": [1]}, "system.u_min[0] = 2 must be below system.u_max[0] = 1"),
+    ({"u_min": [1], "u_max": [1]}, "must be below"),
+    ({"A": [[1]], "B": [[1]]}, "2..64 state components"),
+    ({"A": "eye"}, "system.A must be a non-empty list of rows"),
+    ({"u_max": None}, "system.u_max must be a list of numbers"),
+])
+def test_bad_linear_systems_name_the_field(system: dict, needle: str) -> None:
+    base = {"kind": "linear", "A": [[1, 1], [0, 1]], "B": [[0], [1]], "u_min": [-1], "u_max": [1]}
+    with pytest.raises(ValueError) as err:
+        problem_from_dict({"system": {**base, **system}, "T": 5, "x0": [0, 0]})
+    assert needle in str(err.value)
+    with pytest.raises(ValueError, match="needs B"):
+        problem_from_dict({"system": {k: v for k, v in base.items() if k != "B"}})
+
+
+def test_unreadable_files_name_the_file(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="cannot read problem file"):
+        load_problem(tmp_path / "missing.json")
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match=f"problem file {bad} is not JSON"):
+        load_problem(bad)
+    bad.write_text("[1, 2]")
+    with pytest.raises(ValueError, match="holds one JSON object"):
+        load_problem(bad)
+    bad.write_text('{"system": {"kind": "unicycle"}, "T": NaN}')  # json reads NaN; we refuse it
+    with pytest.raises(ValueError, match="T must be an integer"):
+        load_problem(bad)
+
+
+# ---------------------------------------------------------------- systems ----
+
+
+def _casadi_step(system, x, u):
+    xs, us = ca.SX.sym("x", system.state_dim), ca.SX.sym("u", system.control_dim)
+    out = ca.vertcat(*system.step(tuple(xs[i] for i in range(system.state_dim)),
+                                  tuple(us[j] for j in range(system.control_dim)), math_for("casadi")))
+    return np.array(ca.Function("f", [xs, us], [out])(x, u)).ravel()
+
+
+@pytest.mark.parametrize("n, m", [(2, 1), (3, 2), (5, 3)])
+def test_linear_step_is_a_x_plus_b_u_in_every_backend(n: int, m: int) -> None:
+    rng = np.random.default_rng(n)
+    a, b = rng.normal(size=(n, n)), rng.normal(size=(n, m))
+    a[0, 1] = 0.0  # zero coefficients are skipped, not mis-added
+    b[-1] = 0.0  # a control-free row
+    system = LinearSystem(tuple(map(tuple, a)), tuple(map(tuple, b)), (-1.0,) * m, (1.0,) * m, (0.0,) * n)
+    assert (system.state_dim, system.control_dim, system.feature_dim) == (n, m, n)
+    assert len(system.control_labels) == m and system.linear_dynamics() == (system.A, system.B)
+    x, u = rng.normal(size=n), rng.uniform(-1, 1, size=m)
+    want = a @ x + b @ u
+    np.testing.assert_allclose(np.array(system.step(tuple(x), tuple(u), NUMPY)), want, rtol=1e-12, atol=1e-12)
+    got = system.step(tuple(torch.as_tensor(x)), tuple(torch.as_tensor(u)), math_for("torch"))
+    np.testing.assert_allclose(torch.stack(got).numpy(), want, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(_casadi_step(system, x, u), want, rtol=1e-12, atol=1e-12)
+    controls = rng.uniform(-1, 1, size=(7, m))
+    states = rollout(system, controls, x)
+    for k in range(7):
+        np.testing.assert_allclose(states[k + 1], a @ states[k] + b @ controls[k], rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="A \\(n x n\\), B \\(n x m\\)"):
+        LinearSystem(((1.0,),), ((1.0, 2.0),), (0.0,), (1.0,), (0.0,))
+
+
+def test_the_double_integrators_matrices_are_its_step() -> None:
+    rng = np.random.default_rng(1)
+    for h in (1.0, 0.3):
+        system = DoubleIntegrator(dt=h)
+        a, b = (np.array(m_) for m_ in system.linear_dynamics())
+        x, u = rng.normal(size=4), rng.uniform(-1, 1, size=2)
+        np.testing.assert_allclose(np.array(system.step(tuple(x), tuple(u))), a @ x + b @ u, rtol=1e-14, atol=1e-14)
+    assert Unicycle().linear_dynamics() is None
+
+
+def test_each_system_has_its_own_features() -> None:
+    x = np.array([[1.0, 2.0, 0.3, -0.4]])
+    comps = tuple(torch.as_tensor(x[:, i]) for i in range(4))
+    uni = Unicycle().features(comps[:3], (0.0, 5.0, 0.0, 5.0), math_for("torch"))
+    np.testing.assert_array_equal(torch.stack(uni, -1).numpy(), [[1.0 / 5, 2.0 / 5, math.sin(0.3), math.cos(0.3)]])
+    di = DoubleIntegrator().features(comps, (-1.0, 9.0, 0.0, 4.0), math_for("torch"))
+    # positions across the workspace, the velocities as they are: nothing is read as a heading
+    np.testing.assert_allclose(torch.stack(di, -1).numpy(), [[0.2, 0.5, 0.3, -0.4]])
+    assert Unicycle.feature_dim == DoubleIntegrator.feature_dim == 4
+
+
+def test_state_bounds_admit_and_measure_violations() -> None:
+    problem = problem_from_dict(LINEAR)
+    inside = np.zeros((3, 4))
+    assert problem.admits(inside) and problem.bound_violation(inside) == 0.0
+    outside = inside.copy()
+    outside[2, 3] = 1.25
+    assert not problem.admits(outside) and problem.bound_violation(outside) == pytest.approx(0.25)
+    assert ControlProblem().admits(np.full((2, 3), 1e9))  # no bounds: everything
+    lo, hi = problem.state_bounds(inside=1e-6)
+    assert lo[2] == pytest.approx(-1 + 1e-6) and hi[3] == pytest.approx(1 - 1e-6) and lo[0] == -math.inf
