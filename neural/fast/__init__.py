@@ -73,7 +73,7 @@ from neural.encoders.sequential import SequenceInput, SequentialEncoder
 from neural.encoders.treelstm import TreeInput, TreeLSTMEncoder
 from neural.model import Attention, STLController
 from stl.encoding import GraphBatch, SequenceBatch, TreeBatch, encode_graphs, encode_sequences, encode_trees
-from stl.systems import math_for
+from stl.systems import Unicycle, math_for
 
 #: Decoder rows (B * k) up to which the output map and dynamics run on Python floats.
 SCALAR_ROWS = 4
@@ -127,6 +127,8 @@ class FastRollout:
         for name, mod in model.named_modules():
             if type(mod) not in _KNOWN_MODULES:  # e.g. a dropout: the fast path would silently skip it
                 raise ValueError(f"the fast path does not know module {name or 'model'!r} ({type(mod).__name__})")
+        if not isinstance(model.problem.system, Unicycle):  # its feature map is written in for the unicycle only
+            raise ValueError(f"the fast path rolls out unicycle controllers only, not {type(model.problem.system).__name__}")
         self._model = weakref.ref(model)  # not a strong reference: fast_rollout's cache is keyed by the model
         self.cfg, self.problem = model.cfg, model.problem
         self._torch_math = math_for("torch")

@@ -47,8 +47,7 @@ class _Weights:
         cfg, system = model.cfg, model.problem.system
         self.H, self.L, self.T = cfg.decoder_hidden, cfg.decoder_layers, model.problem.T
         self.m, self.n, self.F = system.control_dim, system.state_dim, model.feature_dim
-        # phi = (q_x / s, q_y / s, sin x_2, cos x_2) exactly when STLController.features applies it
-        # (feature_dim 4: the unicycle, and any system with 4 state components)
+        # phi = (q_x / s, q_y / s, sin x_2, cos x_2): the unicycle's features (FastRollout takes no other system)
         self.unicycle = model.feature_dim == 4
         self._decoder_layers(model)
         self._top(model)

@@ -76,6 +76,8 @@ def test_fast_equals_forward_for_other_configs_and_systems(cfg: ModelConfig) -> 
 
     di = _model(cfg, problem=ControlProblem(system=DoubleIntegrator()))
     assert not fast_applies(di) and fast_applies(_model(cfg))
+    with pytest.raises(ValueError, match="unicycle controllers only"):
+        fast_rollout(di)
     with torch.no_grad():
         ref = di(di.prepare(FORMULAS, REGIONS))
     got = propose(di, FORMULAS, REGIONS)
