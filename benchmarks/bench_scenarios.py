@@ -1,14 +1,15 @@
 """stlpy's benchmark scenarios (benchmarks/scenarios/): our oracle on each, and stlpy's own solvers beside it.
 
     .venv/bin/python benchmarks/bench_scenarios.py [--scenarios EitherOr,MultiTarget] [--horizons default,25]
-        [--out results/scenarios] [--timeout 600] [--milp-time-limit 60] [--stlpy-timeout 120]
+        [--out results/scenarios] [--mode best|fast] [--timeout 600] [--milp-time-limit 60] [--stlpy-timeout 120]
         [--no-stlpy | --stlpy PYTHON] [--stlpy-solvers scipy,gurobi,drake_snopt,drake_ipopt,drake_bnb]
 
 Cases: every scenario at its default horizon, and EitherOr, NarrowPassage and MultiTarget at
 T = 25, 50 and 100 as well (``--horizons`` picks horizons for the chosen scenarios instead; one
 with no file is built by benchmarks/scenarios/stlpy_scenarios.py the way stlpy scales it).
 
-Ours: ``certify(formula, regions, problem, best=True, bound=True)``, one fresh process per case
+Ours: ``certify(formula, regions, problem, best=True, bound=True)`` (``--mode fast``: best=False,
+bound=False, the first witness), one fresh process per case
 (after a warm-up solve that loads the libraries), killed after ``--timeout`` s. For these linear
 systems the MILP is exact, so its optimum re-simulated is a witness; the NLP runs its first
 start to the end of its beta continuation. Recorded: status, exact robustness (re-checked here
@@ -27,6 +28,7 @@ bounds it never saw. Times are wall times of set-up plus solve, imports excluded
 
 Writes ``scenarios.csv``, ``scenarios.md`` (tables, targets), ``scaling.png`` (our time against T)
 and ``run.json`` (arguments, git revision, machine) under ``--out``; the CSV after every case.
+``bench_scenarios.py --render DIR`` writes the tables and the figure again from DIR's CSV.
 """
 
 from __future__ import annotations
@@ -87,8 +89,10 @@ def _finite(v: Any) -> float | None:
     return None if v is None or not math.isfinite(float(v)) else float(v)
 
 
-def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float) -> dict[str, Any]:
-    """One case in this process: certify with recording parts (see the module docstring)."""
+def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float, mode: str = "best") -> dict[str, Any]:
+    """One case in this process: certify with recording parts (see the module docstring).
+    ``mode``: ``best`` (best=True, bound=True) or ``fast`` (best=False, bound=False: the first witness,
+    the MILP only when the NLP has none)."""
     import functools
 
     import oracle.certify as certify_module
@@ -126,7 +130,8 @@ def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float) -
     certify_module.relaxation_bound = functools.partial(recording_relaxation)  # the MILP's time limit
     nlp = RecordingNLP(config)
     t0 = time.perf_counter()
-    res = certify_module.certify(phi, regions, problem, nlp=nlp, best=True, bound=True)
+    best = mode == "best"
+    res = certify_module.certify(phi, regions, problem, nlp=nlp, best=best, bound=best)
     wall = time.perf_counter() - t0
 
     out: dict[str, Any] = {"status": res.status.value, "robustness": _finite(res.robustness),
@@ -161,7 +166,8 @@ def _worker() -> None:
     real_stdout = sys.stdout
     sys.stdout = sys.stderr  # HiGHS and IPOPT banners
     try:
-        answer = run_ours(req["scenario"], int(req["T"]), float(req["milp_time_limit"]), float(req["nlp_time_limit"]))
+        answer = run_ours(req["scenario"], int(req["T"]), float(req["milp_time_limit"]), float(req["nlp_time_limit"]),
+                          req.get("mode", "best"))
     except Exception as exc:  # a usage error or a crash is a row, not the end of the benchmark
         answer = {"status": "error", "reason": f"{type(exc).__name__}: {exc}"}
     real_stdout.write(json.dumps(answer) + "\n")
@@ -261,7 +267,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
              f"`{meta['command']}`", "",
              f"{meta['machine']}; git {meta['git']}; {meta['date']}. Times: wall seconds of one call (set-up and "
              "solve, imports excluded). Robustness: exact, of the controls re-simulated with our dynamics.", "",
-             "## Our oracle", "",
+             f"## Our oracle (mode {meta.get('mode', 'best')})", "",
              "| scenario | T | status | robustness | MILP bound | time (s) | answered by | NLP: status, rob, s "
              "| MILP: status, rob, s, binaries |", "|---|---|---|---|---|---|---|---|---|"]
     for r in ours:
@@ -269,7 +275,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                      f"{_fmt(r.get('upper_bound'))} | {_fmt(r.get('time_s'), 1)} | {r.get('answered_by') or '-'} | "
                      f"{_fmt(r.get('nlp_status'))}, {_fmt(r.get('nlp_robustness'))}, {_fmt(r.get('nlp_time_s'), 1)} | "
                      f"{_fmt(r.get('milp_status'))}, {_fmt(r.get('milp_robustness'))}, "
-                     f"{_fmt(r.get('milp_time_s'), 1)}, {_fmt(r.get('milp_binaries'))} |")
+                     f"{_fmt(r.get('milp_time_s'), 1)}, {_fmt(None if r.get('milp_binaries') is None else int(r['milp_binaries']))} |")
     if solvers:
         lines += ["", "## stlpy's solvers beside ours", "",
                   "Each cell: robustness / wall s; `ok` where it succeeded (robustness > 0 within the bounds), "
@@ -291,7 +297,8 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
                     why = "out of bounds" if st.get("in_bounds") is False else "rob <= 0"
                     cells.append(f"{_fmt(st.get('robustness'))} / {_fmt(st.get('time_s'), 1)} ({why})")
                 else:
-                    cells.append(f"{st.get('status')}" + (f": {str(st.get('reason'))[:60]}" if st.get("reason") else ""))
+                    why = str(st.get("reason") or "").split(";")[0].split(": ")[-1][:48]
+                    cells.append(f"{st.get('status')}" + (f" ({why})" if why else ""))
             rob_ratio = speed = "-"
             if ok and r.get("robustness") is not None:
                 best = max(ok, key=lambda x: x["robustness"])
@@ -309,7 +316,7 @@ def markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
             lines.append(f"| {r['scenario']} | {r['T']} | {_fmt(r.get('nlp_status'))} | {_fmt(r.get('nlp_robustness'))} "
                          f"| {_fmt(r.get('nlp_time_s'), 1)} | {_fmt(r.get('milp_status'))} "
                          f"| {_fmt(r.get('milp_robustness'))} | {_fmt(r.get('milp_time_s'), 1)} "
-                         f"| {_fmt(r.get('milp_binaries'))} |")
+                         f"| {_fmt(None if r.get('milp_binaries') is None else int(r['milp_binaries']))} |")
     unknown = [f"{r['scenario']} T={r['T']}" for r in ours if r["status"] not in ("feasible", "infeasible")]
     lines += ["", f"Coverage: {len(ours) - len(unknown)}/{len(ours)} cases feasible with a witness or infeasible "
               f"with a proof" + (f"; not: {', '.join(unknown)}" if unknown else "") + ".", ""]
@@ -344,6 +351,24 @@ def _figure(out: Path, rows: list[dict[str, Any]]) -> None:
     plt.close(fig)
 
 
+def read_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of a scenarios.csv back with their types (for ``--render``)."""
+    def typed(k: str, v: str) -> Any:
+        if v == "":
+            return None
+        if v.lstrip("-").isdigit():
+            return int(v)
+        if v in ("True", "False"):
+            return v == "True"
+        try:
+            return float(v)
+        except ValueError:
+            return v
+
+    with path.open(newline="") as f:
+        return [{k: typed(k, v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
 def cases(scenario_arg: str | None, horizon_arg: str | None) -> list[Case]:
     from stlpy_scenarios import scenarios
 
@@ -366,6 +391,10 @@ def main() -> None:
     if "--worker" in sys.argv:
         _worker()
         return
+    if len(sys.argv) == 3 and sys.argv[1] == "--render":  # tables and figure again from a run's CSV
+        out = Path(sys.argv[2])
+        write_outputs(out, read_rows(out / "scenarios.csv"), json.loads((out / "run.json").read_text()))
+        return
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenarios", help="comma-separated names (default: all seven)")
     ap.add_argument("--horizons", help="comma-separated horizons, 'default' for each scenario's own "
@@ -374,6 +403,9 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=600.0, help="kill our oracle's case after this many s")
     ap.add_argument("--milp-time-limit", type=float, default=60.0, help="HiGHS's limit per MILP solve (s)")
     ap.add_argument("--nlp-time-limit", type=float, default=20.0, help="IPOPT's limit per solve (s)")
+    ap.add_argument("--mode", choices=("best", "fast"), default="best",
+                    help="best: certify(best=True, bound=True), the optimum; fast: certify(best=False, "
+                         "bound=False), the first witness (the MILP only without one)")
     ap.add_argument("--stlpy", metavar="PYTHON", help="stlpy environment's interpreter (default .venv-stlpy)")
     ap.add_argument("--no-stlpy", action="store_true", help="run our oracle only")
     ap.add_argument("--stlpy-solvers", default=",".join(STLPY_SOLVERS))
@@ -388,14 +420,14 @@ def main() -> None:
     meta = {"command": "benchmarks/bench_scenarios.py " + " ".join(sys.argv[1:]), "args": {k: str(v) for k, v in vars(args).items()},
             "git": _git_revision(), "machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
             f"Python {platform.python_version()}", "date": time.strftime("%Y-%m-%d %H:%M:%S"),
-            "stlpy_python": stlpy_python, "stlpy_solvers": solvers,
+            "stlpy_python": stlpy_python, "stlpy_solvers": solvers, "mode": args.mode,
             "cases": [f"{c.scenario} T={c.T}" for c in todo]}
     if not args.no_stlpy and stlpy_python is None:
         print("no stlpy environment (make stlpy-env, or --stlpy PYTHON): our oracle only", file=sys.stderr)
     rows: list[dict[str, Any]] = []
     for case in todo:
         req = {"scenario": case.scenario, "T": case.T, "milp_time_limit": args.milp_time_limit,
-               "nlp_time_limit": args.nlp_time_limit}
+               "nlp_time_limit": args.nlp_time_limit, "mode": args.mode}
         ans, _ = _subprocess_json([sys.executable, str(Path(__file__).resolve()), "--worker"], req, args.timeout)
         row = {"scenario": case.scenario, "T": case.T, "solver": "ours", **ans}
         row["succeeded"] = bool(ans.get("status") == "feasible" and ans.get("in_bounds")

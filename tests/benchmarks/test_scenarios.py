@@ -3,8 +3,9 @@ load and parse, fit their horizons; the translation of stlpy's until and outside
 agrees with a naive loop of stlpy's definitions; the random instances are stlpy's draws; the
 exact MILP's witness on the smallest scenario re-simulates to positive robustness.
 
-The slow tier adds the oracle on every scenario at its default horizon, the benchmark script
-end to end, and (with stlpy's environment, ``make stlpy-env``) stlpy's own robustness.
+The slow tier adds the exact MILP's witness, the oracle on the three quicker scenarios at their
+default horizon, the benchmark script end to end, and (with stlpy's environment, ``make
+stlpy-env``) stlpy's own robustness on random and region-visiting trajectories.
 """
 
 from __future__ import annotations
@@ -166,8 +167,9 @@ def test_the_exact_milps_witness_on_reach_avoid_resimulates() -> None:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", sorted(EXPECTED))
-def test_the_oracle_answers_every_scenario_at_its_default_horizon(name: str) -> None:
+@pytest.mark.parametrize("name", ["ReachAvoid", "EitherOr", "NarrowPassage"])
+def test_the_oracle_answers_the_quicker_scenarios_at_their_default_horizon(name: str) -> None:
+    """The other four take a minute or two each (the MILP runs to its time limit): the benchmark's."""
     from oracle.certify import certify
     from oracle.result import OracleStatus
 
