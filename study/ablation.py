@@ -162,6 +162,11 @@ def _plot_hard_rows(per: pd.DataFrame, path: Path) -> None:
 
     from study.plots import save_figure
 
+    paper = Path("results/paper/table_vii.csv")
+    if paper.exists():  # the paper's own tree_attn numbers, for scale
+        reported = pd.read_csv(paper).assign(group=lambda d: [f"row{r:02d}" for r in d["row"]])
+        per = per.assign(**{"paper (reported)": reported.set_index("group")["tree_attn (paper)"].reindex(per.index)})
+        per = per[["type", "paper (reported)", *[c for c in per.columns if c not in ("type", "paper (reported)")]]]
     factors = list(per.columns[1:])
     fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(factors)), 3.8))
     width = 0.8 / len(HARD_ROWS)
