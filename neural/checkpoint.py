@@ -9,12 +9,13 @@ checkpoint written before problems were stored has none and is the paper's probl
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import io
 import json
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import torch
 
@@ -118,3 +119,34 @@ def _check_weights(p: Path, weights: Any, needed: dict[str, torch.Tensor]) -> No
                              f"expected {tuple(ref.shape)}")
         if ref.is_floating_point() and not (w.is_floating_point() and bool(torch.isfinite(w).all())):
             raise ValueError(f"checkpoint {p} is corrupt: weight {name!r} is not finite floating point ({w.dtype})")
+
+
+def trim_log(path: Path, phases: Sequence[str], phase: str, it: int) -> None:
+    """Drop log rows written after the checkpoint (a kill between the two), and a cut-off row."""
+    if not path.exists():
+        return
+    with path.open(newline="") as fh:
+        rows = list(csv.DictReader(fh))
+        fields = list(rows[0]) if rows else []
+    mark = (phases.index(phase), it)
+
+    def keep(r: dict[str, str]) -> bool:
+        try:
+            return None not in r.values() and (phases.index(r["phase"]), int(r["iteration"])) <= mark
+        except (KeyError, ValueError):
+            return False
+
+    kept = [r for r in rows if keep(r)]
+    if len(kept) == len(rows) and path.read_bytes().endswith(b"\n"):
+        return
+
+    def write(tmp: Path) -> None:
+        with tmp.open("w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=fields)
+            w.writeheader()
+            w.writerows(kept)
+
+    if kept:
+        atomic_write(path, write)
+    else:
+        path.unlink()

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 import pandas as pd
@@ -108,3 +108,23 @@ def load_demonstrations(path: str | Path, device: str = "cpu", problem: ControlP
             rows.append(arr.astype(np.float64))
         out[column] = torch.tensor(np.stack(rows), dtype=torch.float32, device=device)
     return Demonstrations(specs, out["controls"], out["states"])
+
+
+def pool_by_variant(path: str | Path, variants: "Sequence[templates.Variant]") -> "dict[str, list[templates.Specification]]":
+    """The feasible rows of a certified dataset as Specifications, by variant id (TrainConfig.train_pool);
+    every variant of ``variants`` must have one."""
+    from stl import templates
+    specs = load_specs(path)
+    frame = specs.frame
+    if "variant" not in frame:
+        raise ValueError(f"training pool {path} needs a variant column (a `study dataset` output)")
+    feasible = frame["status"] == "feasible" if "status" in frame else np.ones(len(frame), bool)
+    pool: dict[str, list[templates.Specification]] = {}
+    for i in np.flatnonzero(np.asarray(feasible)):
+        v = str(frame["variant"].iloc[i])
+        pool.setdefault(v, []).append(templates.specification(specs.formulas[i], specs.regions[i], variant=v))
+    missing = [v.id for v in variants if v.id not in pool]
+    if missing:
+        raise ValueError(f"training pool {path} has no feasible spec of {len(missing)} variant(s), "
+                         f"e.g. {', '.join(missing[:3])}")
+    return pool

@@ -37,8 +37,8 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from neural.checkpoint import load_checkpoint, save_checkpoint
-from neural.data import load_demonstrations, load_specs
+from neural.checkpoint import load_checkpoint, save_checkpoint, trim_log
+from neural.data import load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
 from neural.losses import imitation_loss, robustness_loss
 from neural.model import ModelConfig, STLController
@@ -221,7 +221,7 @@ class Trainer:
                              f"made for it (study dataset --problem)") from None
         self.sampler = self.model.problem.sampler()  # the templates at the problem's horizon and workspace
         self.variants = templates.variants(templates.TRAIN_TEMPLATES)
-        self.pool = _pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
+        self.pool = pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
         need_demo = self.phase == "imitation" or (cfg.objective == "oracle" and cfg.imitation_weight > 0)
         self.demo = load_demonstrations(cfg.demonstrations, cfg.device, self.model.problem) if need_demo else None  # type: ignore[arg-type]
         self.bar = _bar(progress, cfg, self.phase, self.it)
@@ -241,7 +241,7 @@ class Trainer:
         st = payload["state"]
         self.rng.bit_generator.state = json.loads(st["numpy_rng"])
         torch.set_rng_state(st["torch_rng"])
-        _trim_log(self.log_path, st["phase"], int(st["iteration"]))
+        trim_log(self.log_path, _PHASES, st["phase"], int(st["iteration"]))
         return st["phase"], int(st["iteration"]), float(st["elapsed_s"]), st["optimizer"]
 
     # ---- the phases ----
@@ -356,55 +356,6 @@ def train(model_cfg: ModelConfig, cfg: TrainConfig, out_dir: str | Path, progres
 
 
 _PHASES = ("imitation", "robustness")
-
-
-def _pool_by_variant(path: str, variants: list[templates.Variant]) -> dict[str, list[templates.Specification]]:
-    """The feasible rows of a certified dataset, grouped by variant id; every variant must appear."""
-    specs = load_specs(path)
-    frame = specs.frame
-    if "variant" not in frame:
-        raise ValueError(f"training pool {path} needs a variant column (a `study dataset` output)")
-    feasible = frame["status"] == "feasible" if "status" in frame else np.ones(len(frame), bool)
-    pool: dict[str, list[templates.Specification]] = {}
-    for i in np.flatnonzero(np.asarray(feasible)):
-        v = str(frame["variant"].iloc[i])
-        pool.setdefault(v, []).append(templates.specification(specs.formulas[i], specs.regions[i], variant=v))
-    missing = [v.id for v in variants if v.id not in pool]
-    if missing:
-        raise ValueError(f"training pool {path} has no feasible spec of {len(missing)} variant(s), "
-                         f"e.g. {', '.join(missing[:3])}")
-    return pool
-
-
-def _trim_log(path: Path, phase: str, it: int) -> None:
-    """Drop log rows written after the checkpoint (a kill between the two), and a cut-off row."""
-    if not path.exists():
-        return
-    with path.open(newline="") as fh:
-        rows = list(csv.DictReader(fh))
-        fields = list(rows[0]) if rows else []
-    mark = (_PHASES.index(phase), it)
-
-    def keep(r: dict[str, str]) -> bool:
-        try:
-            return None not in r.values() and (_PHASES.index(r["phase"]), int(r["iteration"])) <= mark
-        except (KeyError, ValueError):
-            return False
-
-    kept = [r for r in rows if keep(r)]
-    if len(kept) == len(rows) and path.read_bytes().endswith(b"\n"):
-        return
-
-    def write(tmp: Path) -> None:
-        with tmp.open("w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=fields)
-            w.writeheader()
-            w.writerows(kept)
-
-    if kept:
-        atomic_write(path, write)
-    else:
-        path.unlink()
 
 
 def _bar(enabled: bool, cfg: TrainConfig, phase: str, it: int) -> Any:

@@ -13,10 +13,7 @@ from typing import Any, Sequence
 import stl
 from infra.provenance import stdout_to_stderr
 from study import io, options
-
-
-class UsageError(Exception):
-    """Bad command-line input (exit code 2)."""
+from study.options import UsageError
 
 
 class _Parser(argparse.ArgumentParser):
@@ -120,32 +117,6 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
-def _demonstrations(per_group: int, workers: int | None, quiet: bool, problem: Any = None,
-                    folder: Path = Path("data")) -> str:
-    """Certified training specifications with the oracle's controls (seed 1, apart from the test sets)."""
-    from oracle.dataset import DatasetConfig, generate
-    from stl.systems import ControlProblem
-
-    out = folder / f"train_demos_{per_group}"
-    with stdout_to_stderr():
-        generate(DatasetConfig(groups="main", per_group=per_group, seed=1), out, workers=workers, progress=not quiet,
-                 problem=problem or ControlProblem())
-    return str(out.with_suffix(".parquet"))
-
-
-#: study train's options: every TrainConfig field, and every ModelConfig field but the two --model sets
-TRAIN_FIELDS = ("neural.train", "TrainConfig")
-MODEL_FIELDS = ("neural.model", "ModelConfig")
-MODEL_FROM_NAME = ("encoder", "attention")
-TRAIN_CHOICES = {"objective": ("paper", "oracle"), "imitation_mode": ("teacher", "free"), "device": ("cpu", "cuda")}
-TRAIN_NOTES = {"demonstrations": "default: generate data/train_demos_N, N = --demo-per-type"}
-
-
-def _train_fields() -> tuple[list[options.FieldDoc], list[options.FieldDoc]]:
-    model = [f for f in options.field_docs(*MODEL_FIELDS) if f.name not in MODEL_FROM_NAME]
-    return list(options.field_docs(*TRAIN_FIELDS)), model
-
-
 def cmd_train(args: argparse.Namespace) -> int:
     from neural.model import model_config_for
     from neural.train import TrainConfig, train
@@ -157,14 +128,14 @@ def cmd_train(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise UsageError(f"study train: --model: {e}") from None
     problem = _problem(args) or ControlProblem()
-    train_fields, model_fields = _train_fields()
+    train_fields, model_fields = options.train_fields()
     train_kw, model_kw = options.given(args, train_fields), options.given(args, model_fields)
     # the formula encoding's scales follow the problem unless given (the paper's: 16 and 5, the defaults)
     model_kw.setdefault("time_scale", float(problem.T))
     model_kw.setdefault("space_scale", float(problem.workspace[1] - problem.workspace[0]))
     if train_kw.get("objective", TrainConfig.objective) == "oracle" and train_kw.get("demonstrations") is None:
         folder = Path(io.problem_data_path(args.problem, "data/x")).parent
-        train_kw["demonstrations"] = _demonstrations(args.demo_per_type, args.workers, args.json, problem, folder)
+        train_kw["demonstrations"] = io.demonstrations(args.demo_per_type, args.workers, args.json, problem, folder)
     try:
         cfg = TrainConfig(**train_kw)
         model_cfg = dataclasses.replace(base, **model_kw)
@@ -201,7 +172,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     rcfg = _refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model, problem=_problem(args))
-    k = _hypotheses(args, model, "evaluate")
+    k = options.checked_hypotheses(args, model, "evaluate")
     io.check_dataset_problem(args.dataset, model.problem)
     specs = load_specs(args.dataset)
     frame = evaluate(model, specs, refine=rcfg, hypotheses=k)
@@ -236,7 +207,7 @@ def cmd_control(args: argparse.Namespace) -> int:
     if stl.syntax.max_state_index(phi) >= system.state_dim:
         raise ValueError(f"the formula reads state component {stl.syntax.max_state_index(phi)}; the "
                          f"controller's {system.kind} has components 0..{system.state_dim - 1} only")
-    k = _hypotheses(args, model, "control")
+    k = options.checked_hypotheses(args, model, "control")
     rcfg = _refine_config(args, "control")
     steps, refine_steps = 0, 0
     if args.adapt:
@@ -289,18 +260,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_plot_learning_curves(args: argparse.Namespace) -> int:
-    import pandas as pd
+    from study.plots import plot_learning_curves, read_training_logs
 
-    from study.plots import plot_learning_curves
-
-    logs = {}
-    for path, label in args.log:
-        try:
-            logs[label] = pd.read_csv(path)
-        except (OSError, ValueError) as e:  # pandas' parser errors are ValueErrors
-            raise ValueError(f"cannot read training log {path}: {e}") from None
-        if missing := {"wall_s", "success_rate", "mean_robustness"} - set(logs[label].columns):
-            raise ValueError(f"training log {path} has no column {', '.join(sorted(missing))}")
+    logs = read_training_logs(args.log)
     plot_learning_curves(logs, args.out, args.title)
     _emit(args, {"out": args.out, "curves": len(logs)}, f"wrote {args.out} ({len(logs)} curves)")
     return 0
@@ -309,22 +271,12 @@ def cmd_plot_learning_curves(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------- parser ----
 
 
-def _hypotheses(args: argparse.Namespace, model: Any, command: str) -> int:
-    """--hypotheses K, checked against the checkpoint's own number of hypotheses."""
-    trained = model.cfg.hypotheses
-    k = trained if args.hypotheses is None else args.hypotheses
-    if not 1 <= k <= trained:
-        raise UsageError(f"study {command}: --hypotheses must be an integer in 1..{trained} for this "
-                         f"controller (trained with {trained}), got {k}")
-    return k
-
-
 def _add_train(sub: Any) -> None:
     """study train: every TrainConfig field an option, and the ModelConfig fields --model leaves open."""
     p = sub.add_parser("train", help="train one controller", description="Train one encoder-decoder controller (the paper's Algorithm 1, or oracle-guided imitation first) and write a checkpoint. A rerun with the same options resumes.")
     p.add_argument("--model", default="tree_attn", metavar="NAME", help="an encoder of neural.encoders.ENCODERS, with _attn for attention: the paper's seq, seq_attn, gnn, gnn_attn, tree or tree_attn (default tree_attn)")
-    train_fields, model_fields = _train_fields()
-    options.add_options(p, train_fields, choices=TRAIN_CHOICES, notes=TRAIN_NOTES)
+    train_fields, model_fields = options.train_fields()
+    options.add_options(p, train_fields, choices=options.TRAIN_CHOICES, notes=options.TRAIN_NOTES)
     options.add_options(p.add_argument_group("the model (ModelConfig; --model sets its encoder and attention)"),
                         model_fields)
     p.add_argument("--demo-per-type", type=int, default=40, metavar="N", help="oracle objective: demonstrations per type when generated (default 40)")

@@ -96,3 +96,17 @@ def check_dataset_problem(path: str | Path, problem: Any) -> None:
     if recorded != json.loads(json.dumps(problem_record(problem))):
         raise ValueError(f"dataset {p} was made for another problem than the controller's, {describe(problem)} "
                          f"(see {manifest.name}); evaluate on a set made for it (study dataset --problem)")
+
+
+def demonstrations(per_group: int, workers: int | None, quiet: bool, problem: Any = None,
+                    folder: Path = Path("data")) -> str:
+    """Certified training specifications with the oracle's controls (seed 1, apart from the test sets)."""
+    from infra.provenance import stdout_to_stderr
+    from oracle.dataset import DatasetConfig, generate
+    from stl.systems import ControlProblem
+
+    out = folder / f"train_demos_{per_group}"
+    with stdout_to_stderr():
+        generate(DatasetConfig(groups="main", per_group=per_group, seed=1), out, workers=workers, progress=not quiet,
+                 problem=problem or ControlProblem())
+    return str(out.with_suffix(".parquet"))

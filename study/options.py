@@ -22,6 +22,10 @@ _METAVARS = {"int": "N", "float": "X"}
 NO_DEFAULT = object()
 
 
+class UsageError(Exception):
+    """Bad command-line input (exit code 2)."""
+
+
 @dataclass(frozen=True)
 class FieldDoc:
     """One dataclass field as its source states it."""
@@ -146,3 +150,26 @@ def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:
     p.add_argument("--problem", metavar="FILE", default=None,
                    help="a problem file (JSON: system, T, x0, workspace, optional x_min/x_max; README, "
                         "Problem files); default: the paper's unicycle problem" + (f"; {note}" if note else ""))
+
+
+#: study train's options: every TrainConfig field, and every ModelConfig field but the two --model sets
+TRAIN_FIELDS = ("neural.train", "TrainConfig")
+MODEL_FIELDS = ("neural.model", "ModelConfig")
+MODEL_FROM_NAME = ("encoder", "attention")
+TRAIN_CHOICES = {"objective": ("paper", "oracle"), "imitation_mode": ("teacher", "free"), "device": ("cpu", "cuda")}
+TRAIN_NOTES = {"demonstrations": "default: generate data/train_demos_N, N = --demo-per-type"}
+
+
+def train_fields() -> tuple[list[FieldDoc], list[FieldDoc]]:
+    model = [f for f in field_docs(*MODEL_FIELDS) if f.name not in MODEL_FROM_NAME]
+    return list(field_docs(*TRAIN_FIELDS)), model
+
+
+def checked_hypotheses(args: argparse.Namespace, model: Any, command: str) -> int:
+    """--hypotheses K, checked against the checkpoint's own number of hypotheses."""
+    trained = model.cfg.hypotheses
+    k = trained if args.hypotheses is None else args.hypotheses
+    if not 1 <= k <= trained:
+        raise UsageError(f"study {command}: --hypotheses must be an integer in 1..{trained} for this "
+                         f"controller (trained with {trained}), got {k}")
+    return k

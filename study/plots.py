@@ -196,3 +196,18 @@ def plot_hypotheses_sweep(sweep: "object", path: str | Path, title: str = "") ->
             ax.set_ylabel(label)
     axes[0].legend(fontsize=7)
     save_figure(fig, path, title or "multi-hypothesis controllers: exact selection among the first k hypotheses")
+
+
+def read_training_logs(pairs: "list[tuple[str, str]]") -> "dict[str, object]":
+    """(log.csv path, legend label) pairs -> {label: frame}; ValueError names an unreadable log."""
+    import pandas as pd
+
+    logs = {}
+    for path, label in pairs:
+        try:
+            logs[label] = pd.read_csv(path)
+        except (OSError, ValueError) as e:  # pandas' parser errors are ValueErrors
+            raise ValueError(f"cannot read training log {path}: {e}") from None
+        if missing := {"wall_s", "success_rate", "mean_robustness"} - set(logs[label].columns):
+            raise ValueError(f"training log {path} has no column {', '.join(sorted(missing))}")
+    return logs

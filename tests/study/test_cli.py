@@ -174,9 +174,9 @@ def test_train_evaluate_control_end_to_end(tmp_path: Path) -> None:
 
 
 def _train_fields() -> tuple[list, list]:
-    from study.cli import _train_fields
+    from study.options import train_fields
 
-    return _train_fields()
+    return train_fields()
 
 
 def test_every_config_field_is_a_train_option_with_its_docstring_and_default(monkeypatch: pytest.MonkeyPatch) -> None:
