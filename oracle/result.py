@@ -26,8 +26,9 @@ def _finite_or_none(v: float | None) -> float | None:
 class OracleResult:
     """One oracle answer for one specification.
 
-    Shapes: ``controls`` (T, 2) ``[v, omega]``, ``states`` (T+1, 3) ``[q_x, q_y, theta]``,
-    the numpy re-simulation of ``controls`` from ``x_0`` (so they are always consistent).
+    Shapes: ``controls`` (T, m), ``states`` (T+1, n) for the problem's system (the unicycle:
+    ``[v, omega]`` and ``[q_x, q_y, theta]``), the numpy re-simulation of ``controls`` from
+    ``x_0`` (so they are always consistent).
     """
 
     status: OracleStatus
