@@ -17,7 +17,9 @@ by re-simulating the controls), the MILP's upper bound, wall time of the call, w
 answered (``NLP``: the NLP's witness was kept; ``MILP``: the MILP's witness beat it or stood
 alone; ``MILP proof``: infeasible), and each part's own status, robustness and time. The parts
 are seen through a recording NLPOracle and a recording stand-in for ``relaxation_bound`` in
-the worker, which also sets the MILP's time limit (``certify`` passes none; the default is 60 s).
+the worker; ``--milp-time-limit`` reaches HiGHS through ``certify(..., milp_time_limit_s=...)``
+(per solve: the exact program's witness retry is a second one). A time-limited MILP's bound is
+HiGHS's dual bound.
 
 stlpy (``make stlpy-env``, or ``--stlpy PYTHON``; skipped when neither is there): each solver of
 benchmarks/scenarios/stlpy_worker.py on the same problem (x0, bounds), one process per run,
@@ -105,7 +107,7 @@ def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float, m
 
     def recording_relaxation(*args: Any, **kwargs: Any) -> Any:
         t0 = time.perf_counter()
-        res = relaxation_bound(*args, **{"time_limit_s": milp_time_limit, **kwargs})
+        res = relaxation_bound(*args, **kwargs)
         milp_calls.append((res, time.perf_counter() - t0))
         return res
 
@@ -127,11 +129,12 @@ def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float, m
 
     small = replace(problem, T=2, x_min=None, x_max=None)
     certify_module.certify(warm, {}, small, nlp=NLPOracle(config), best=True)
-    certify_module.relaxation_bound = functools.partial(recording_relaxation)  # the MILP's time limit
+    certify_module.relaxation_bound = functools.partial(recording_relaxation)  # sees every MILP call
     nlp = RecordingNLP(config)
     t0 = time.perf_counter()
     best = mode == "best"
-    res = certify_module.certify(phi, regions, problem, nlp=nlp, best=best, bound=best)
+    res = certify_module.certify(phi, regions, problem, nlp=nlp, best=best, bound=best,
+                                 milp_time_limit_s=milp_time_limit)
     wall = time.perf_counter() - t0
 
     out: dict[str, Any] = {"status": res.status.value, "robustness": _finite(res.robustness),

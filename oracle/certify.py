@@ -17,7 +17,7 @@ import numpy as np
 
 import stl
 from oracle.nlp import NLPOracle
-from oracle.relaxation import RelaxationResult, relaxation_bound
+from oracle.relaxation import MILP_TIME_LIMIT_S, RelaxationResult, relaxation_bound
 from oracle.result import OracleResult, OracleStatus
 from stl.syntax import Formula
 from stl.systems import ControlProblem
@@ -32,6 +32,7 @@ def certify(
     best: bool = False,
     rng: np.random.Generator | int | None = None,
     prove_before_restarts: bool = True,
+    milp_time_limit_s: float = MILP_TIME_LIMIT_S,
 ) -> OracleResult:
     """Certify one specification.
 
@@ -44,9 +45,17 @@ def certify(
     ``prove_before_restarts``: when the first start finds no witness, run the relaxation
     before the random restarts and skip them once it proves the spec infeasible (no
     restart can find a witness then); the same starts in the same order otherwise.
-    False: every start first, then the relaxation (the path before #14). Usage errors
-    raise ValueError.
+    False: every start first, then the relaxation (the path before #14).
+    ``milp_time_limit_s``: HiGHS's wall-time limit per MILP solve (seconds, > 0; an exact
+    program's witness retry is a second solve, so the relaxation can take up to twice it).
+    A solve stopped there still gives its proven bound (``upper_bound``, HiGHS's dual bound),
+    a proof when that bound is <= 0, and a witness when its incumbent re-simulates to one.
+    Usage errors raise ValueError.
     """
+    if isinstance(milp_time_limit_s, bool) or not isinstance(milp_time_limit_s, (int, float)) \
+            or not milp_time_limit_s > 0:
+        raise ValueError(f"milp_time_limit_s must be a positive number of seconds, got {milp_time_limit_s!r}")
+    milp = {"time_limit_s": float(milp_time_limit_s)}
     phi = stl.parse(formula) if isinstance(formula, str) else formula
     oracle = nlp if nlp is not None else NLPOracle()
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
@@ -60,12 +69,12 @@ def certify(
                              iterations=first.iterations + result.iterations, starts=first.starts + result.starts)
         if result.certified and not bound:
             return result
-        return _combine(result, relaxation_bound(phi, regions, problem))
+        return _combine(result, relaxation_bound(phi, regions, problem, **milp))
 
     result = oracle.solve(phi, regions, problem, best=best, starts=1, rng=gen)
     relax = None
     if not result.certified:
-        relax = relaxation_bound(phi, regions, problem)
+        relax = relaxation_bound(phi, regions, problem, **milp)
         if not relax.proved_infeasible and not relax.has_witness:
             if best:  # every start again, stopping at a witness
                 result = _then(result, oracle.solve(phi, regions, problem, rng=gen))
@@ -74,7 +83,7 @@ def certify(
                                                     init_controls=oracle.random_guess(problem, gen)))
     if result.certified and not bound:
         return result
-    return _combine(result, relax if relax is not None else relaxation_bound(phi, regions, problem))
+    return _combine(result, relax if relax is not None else relaxation_bound(phi, regions, problem, **milp))
 
 
 def _then(first: OracleResult, more: OracleResult) -> OracleResult:
@@ -92,20 +101,19 @@ def _then(first: OracleResult, more: OracleResult) -> OracleResult:
 
 
 def _combine(result: OracleResult, relax: RelaxationResult) -> OracleResult:
-    """The NLP's answer with the relaxation's verdict and bound (and an exact MILP's witness
-    where it beats the NLP's)."""
+    """The NLP's answer with the relaxation's verdict and proven bound (and an exact MILP's witness
+    where it beats the NLP's). A time-limited MILP keeps its dual bound; solver trouble gives none."""
     extras = {**result.extras, "relaxation_status": relax.status.value, "relaxation_time_s": relax.solve_time_s,
-              "relaxation_reason": relax.reason}
+              "relaxation_reason": relax.reason, "relaxation_solver_status": relax.solver_status}
     if relax.exact:
         extras["relaxation_exact"] = True
     solve_time_s = result.solve_time_s + relax.solve_time_s
     if relax.has_witness and not (result.certified and result.robustness is not None
                                   and result.robustness >= relax.robustness):  # type: ignore[operator]
         extras["witness_from"] = "milp"
-        bound = None if relax.status is OracleStatus.UNKNOWN else relax.upper_bound
         return replace(result, status=OracleStatus.FEASIBLE, robustness=relax.robustness, smooth_robustness=None,
                        controls=relax.controls, states=relax.states, solve_time_s=solve_time_s, reason="",
-                       solver_status=relax.solver_status, upper_bound=bound, extras=extras)
+                       solver_status=relax.solver_status, upper_bound=relax.proven_bound, extras=extras)
     if relax.proved_infeasible:
         if result.certified:  # a sound relaxation cannot refute an exact witness
             return replace(result, status=OracleStatus.UNKNOWN, solve_time_s=solve_time_s,
@@ -114,6 +122,5 @@ def _combine(result: OracleResult, relax: RelaxationResult) -> OracleResult:
         status, reason = OracleStatus.INFEASIBLE, relax.reason
     else:
         status, reason = result.status, result.reason
-    bound = None if relax.status is OracleStatus.UNKNOWN else relax.upper_bound  # no bound from solver trouble
-    return replace(result, status=status, solve_time_s=solve_time_s, reason=reason, upper_bound=bound,
+    return replace(result, status=status, solve_time_s=solve_time_s, reason=reason, upper_bound=relax.proven_bound,
                    extras=extras)

@@ -89,6 +89,10 @@ BOUND_MARGIN = 1e-5
 MIP_ABS_GAP = 1e-7
 #: An exact program's witness retry keeps the states this far inside their bounds (relative).
 WITNESS_MARGIN = 1e-6
+#: HiGHS's default wall-time limit per solve (s); an exact program's witness retry is a second solve.
+MILP_TIME_LIMIT_S = 60.0
+#: cvxpy's status for a solve HiGHS stopped at a limit (time, nodes): its dual bound still holds.
+LIMIT_STATUS = "user_limit"
 ENCODINGS = ("monotone", "exact")
 
 
@@ -125,6 +129,15 @@ class RelaxationResult:
     @property
     def proved_infeasible(self) -> bool:
         return self.status is OracleStatus.INFEASIBLE
+
+    @property
+    def proven_bound(self) -> float | None:
+        """``upper_bound`` where it is a proof: a finished solve, or one HiGHS stopped at a limit
+        (its dual bound, a bound on every open node, holds there too); None after solver trouble
+        or an inaccurate solve."""
+        if self.status is not OracleStatus.UNKNOWN or self.solver_status == LIMIT_STATUS:
+            return self.upper_bound
+        return None
 
     @property
     def has_witness(self) -> bool:
@@ -501,7 +514,7 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float,
 
 def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
                      problem: ControlProblem = ControlProblem(), polygon_sides: int = 16,
-                     time_limit_s: float = 60.0, encoding: str = "monotone") -> RelaxationResult:
+                     time_limit_s: float = MILP_TIME_LIMIT_S, encoding: str = "monotone") -> RelaxationResult:
     """Upper-bound the best robustness a controller of ``problem`` can reach on ``formula``.
 
     ``INFEASIBLE`` only with a proof (the program's bound is ``<= 0``). For a linear system the
@@ -509,6 +522,9 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
     within the state bounds, come back as a witness (``controls``, ``states``, ``robustness``;
     where the optimum sits on a state bound and the re-simulation leaves it by a rounding
     error, the program is solved once more with the bounds :data:`WITNESS_MARGIN` inside).
+    ``time_limit_s`` is HiGHS's limit per solve, so with the witness retry a call can take up to
+    twice it; a solve stopped there gives ``UNKNOWN`` with HiGHS's dual bound as ``upper_bound``
+    (:attr:`RelaxationResult.proven_bound`), and with a witness where its incumbent is one.
     Usage errors (unknown region, horizon > T, a predicate on a state component the system
     lacks, a system with no relaxation) raise ValueError; solver trouble gives status ``UNKNOWN``.
     """

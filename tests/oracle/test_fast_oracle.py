@@ -158,8 +158,8 @@ def test_screen_equals_exact_robustness(text):
 
 def test_restarts_are_the_same_starts_when_no_proof(monkeypatch):
     """Without a proof the fast certify runs the starts the single call would have run, in order."""
-    def no_proof(phi, regions, problem):
-        return replace(relaxation_bound(phi, regions, problem), status=OracleStatus.UNKNOWN)
+    def no_proof(phi, regions, problem, **kwargs):
+        return replace(relaxation_bound(phi, regions, problem, **kwargs), status=OracleStatus.UNKNOWN)
 
     monkeypatch.setattr(certify_module, "relaxation_bound", no_proof)
     text, regions = INFEASIBLE[2]
