@@ -105,6 +105,9 @@ class TrainConfig:
     """robustness phase: draw each variant's specs from the feasible rows of this certified dataset
     (it needs a variant column; e.g. ``study dataset`` with a seed apart from the test sets')
     instead of sampling the templates afresh, so training sees only satisfiable specs"""
+    fg_window: str = "table"
+    """robustness phase: FG leaves of sampled training specs read F[0,T-tau] G[0,tau] (table, the
+    paper's Table III) or F[0,T] G[0,tau] (figure, the form of its Figure 3 caption)"""
 
     def __post_init__(self) -> None:
         if self.objective not in ("paper", "oracle"):
@@ -115,6 +118,8 @@ class TrainConfig:
                      "imitation_iterations", "imitation_batch"):
             if getattr(self, name) < (0 if name in ("iterations", "imitation_iterations") else 1):
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.fg_window not in templates.FG_WINDOWS:
+            raise ValueError(f"fg_window must be one of {', '.join(templates.FG_WINDOWS)}, got {self.fg_window!r}")
         if self.imitation_mode not in ("teacher", "free"):
             raise ValueError(f"imitation_mode must be teacher or free, got {self.imitation_mode!r}")
         if not (isinstance(self.wta_epsilon, (int, float)) and 0 <= self.wta_epsilon < 1):
@@ -219,7 +224,8 @@ class Trainer:
         except ValueError as e:
             raise ValueError(f"held-out set {cfg.eval_set} does not fit the problem: {e}; pass an eval set "
                              f"made for it (study dataset --problem)") from None
-        self.sampler = self.model.problem.sampler()  # the templates at the problem's horizon and workspace
+        # the templates at the problem's horizon and workspace
+        self.sampler = dataclasses.replace(self.model.problem.sampler(), fg_window=cfg.fg_window)
         self.variants = templates.variants(templates.TRAIN_TEMPLATES)
         self.pool = pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
         need_demo = self.phase == "imitation" or (cfg.objective == "oracle" and cfg.imitation_weight > 0)

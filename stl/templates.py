@@ -122,16 +122,17 @@ class Variant:
         return _variant_key(self)
 
     def instantiate(self, bounds: Sequence[LeafBound], names: Sequence[str] | None = None,
-                    horizon: int = HORIZON) -> Formula:
+                    horizon: int = HORIZON, fg_window: str = "table") -> Formula:
         """The formula with these leaf bounds (``(tau, tau')`` for F/G, ``tau`` for FG).
 
-        ``names`` defaults to A, B, C; ``horizon`` is the T of ``F[0,T-tau] G[0,tau]``.
+        ``names`` defaults to A, B, C; ``horizon`` is the T of ``F[0,T-tau] G[0,tau]``
+        (``fg_window="figure"``: ``F[0,T] G[0,tau]``, see :class:`SamplerConfig`).
         """
         names = tuple(names) if names is not None else self.region_names
         if len(bounds) != len(self.leaves) or len(names) != len(self.leaves):
             raise ValueError(f"{self.id} has {len(self.leaves)} leaves; got {len(bounds)} bounds "
                              f"and {len(names)} region names")
-        leaves = [_leaf(kind, b, name, horizon) for kind, b, name in zip(self.leaves, bounds, names)]
+        leaves = [_leaf(kind, b, name, horizon, fg_window) for kind, b, name in zip(self.leaves, bounds, names)]
         ops = [And if o == "and" else Or for o in self.ops]
         if self.shape == "single":
             return leaves[0]
@@ -145,15 +146,25 @@ class Variant:
         return self.id
 
 
-def _leaf(kind: str, bound: LeafBound, name: str, horizon: int) -> Formula:
+FG_WINDOWS = ("table", "figure")
+"""How an FG leaf's outer window is read: Table III's ``F[0,T-tau]`` or Figure 3's ``F[0,T]``."""
+
+
+def _leaf(kind: str, bound: LeafBound, name: str, horizon: int, fg_window: str = "table") -> Formula:
     region = InRegion(name)
     if kind == "FG":
+        if fg_window not in FG_WINDOWS:
+            raise ValueError(f"fg_window must be one of {', '.join(FG_WINDOWS)}, got {fg_window!r}")
         if not isinstance(bound, (int, np.integer)):
             raise ValueError(f"an FG leaf takes one integer tau, got {bound!r}")
         tau = int(bound)
         if not 0 <= tau <= horizon:
             raise ValueError(f"FG leaf needs 0 <= tau <= {horizon}, got {tau}")
-        return Eventually(0, horizon - tau, Always(0, tau, region))
+        stay = Eventually(0, horizon - tau, Always(0, tau, region))
+        # F[0,T] G[0,tau] with windows cut at T, written within the horizon T (CONTRACT: synthesis
+        # refuses horizon > T): a stay that starts after T - tau is cut to [t, T], and the
+        # weakest of those, in A at T, is the only one not already covered by the full stay
+        return Or(stay, Always(horizon, horizon, region)) if fg_window == "figure" else stay
     if isinstance(bound, (int, np.integer)) or len(bound) != 2:
         raise ValueError(f"an {kind} leaf takes a pair (tau, tau'), got {bound!r}")
     a, b = int(bound[0]), int(bound[1])
@@ -444,6 +455,14 @@ class SamplerConfig:
     """Side of the square regions."""
     max_tries: int = 10_000
     """Region configurations drawn before giving up (rejection sampling)."""
+    fg_window: str = "table"
+    """FG leaves: ``table`` is Table III's ``F[0,T-tau] G[0,tau]`` (the stay ends by T);
+    ``figure`` is ``F[0,T] G[0,tau]``, the form of the paper's Figure 3 caption (e.g.
+    ``F[0,16] G[0,2]`` at T = 16), whose stay may be cut short by the end of the trajectory
+    when windows are cut at T (as here, :func:`stl.semantics.window_steps`, and as stlcg's
+    last-value padding does). That formula's horizon is T + tau, which synthesis refuses, so
+    the leaf is written as its equal at t = 0 within the horizon, robustness included:
+    ``(F[0,T-tau] G[0,tau] in(A)) | (G[T,T] in(A))``."""
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -451,6 +470,8 @@ class SamplerConfig:
         if not 0 <= self.fg_tau_min <= self.fg_tau_hi <= self.horizon:
             raise ValueError(f"need 0 <= fg_tau_min <= fg_tau_max <= horizon, got "
                              f"{self.fg_tau_min}, {self.fg_tau_hi}, {self.horizon}")
+        if self.fg_window not in FG_WINDOWS:
+            raise ValueError(f"fg_window must be one of {', '.join(FG_WINDOWS)}, got {self.fg_window!r}")
         lo, hi = self.workspace
         if not (self.side > 0 and hi - lo >= self.side):
             raise ValueError(f"a square of side {self.side} does not fit in [{lo}, {hi}]")
@@ -555,7 +576,7 @@ def sample_spec(v: Variant | str, rng: np.random.Generator | int,
     v = variant_by_id(v) if isinstance(v, str) else v
     rng = as_generator(rng)
     bounds = sample_bounds(v, rng, config)
-    phi = v.instantiate(bounds, horizon=config.horizon)
+    phi = v.instantiate(bounds, horizon=config.horizon, fg_window=config.fg_window)
     regions = sample_regions(v.region_names, rng, config)
     return Specification(phi, regions, v.template, v.id, v.type_key)
 

@@ -48,9 +48,12 @@ class Factor:
 
 
 POOL = "data/train_demos_150.parquet"
-COMMITTED = {"paper_s2": Path("results/paper/runs/tree_attn_paper_s2")}
-"""factors whose run is the paper study's own (trained by ``study run --preset paper``), not retrained"""
 """the certified training pool: 150 feasible specs per type, seed 1 (the test sets' seed is 0)"""
+COMMITTED = {"paper_s2": Path("results/paper/runs/tree_attn_paper_s2"),
+             "gnn_s0": Path("results/paper/runs/gnn_paper_s0")}
+"""factors whose run is the paper study's own (trained by ``study run --preset paper``), not retrained"""
+FIG3_ROWS = ("row17", "row18", "row19")
+"""the T1-T4 types with FG leaves, whose windows Figure 3's caption writes F[0,T] G[0,tau]"""
 
 FACTORS: dict[str, Factor] = {f.name: f for f in (
     Factor("baseline", "the paper preset as it is (beta 10, |omega| <= pi/2, 8000 steps, clip 1, 1 spec/variant)"),
@@ -66,6 +69,10 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
     Factor("no_clip", "no gradient clipping", {"clip": 0.0}),
     Factor("feasible_pool", "training specs drawn from a certified pool (only satisfiable specs)",
            {"train_pool": POOL}),
+    Factor("fig3_fg", "FG leaves sampled as F[0,T] G[0,tau], the form of the paper's Figure 3 caption",
+           {"fg_window": "figure"}),
+    Factor("gnn_s0", "the gnn arm: the paper preset's committed gnn run, seed 0 (results/paper/runs)",
+           model="gnn"),
 )}
 
 
@@ -94,6 +101,45 @@ def eval_subset(per_type: int, out: Path = OUT) -> dict[str, Path]:
     return paths
 
 
+def fig3_subset(per_type: int, out: Path = OUT, seed: int = 0) -> Path:
+    """The first ``per_type`` certified specs of each FG type (rows 17-19) sampled in Figure 3's
+    form F[0,T] G[0,tau]; ``test_fig3_N.parquet`` and the attempts' statuses ``fig3_attempts.csv``.
+
+    Attempt i of a row draws its variant and spec from SeedSequence(seed, spawn_key=(row, i)), as
+    the dataset generator does, and is certified by the oracle (NLP, then the MILP relaxation).
+    """
+    import numpy as np
+
+    from oracle.certify import certify
+    from oracle.dataset import paper_groups
+    from stl import templates
+    from stl.systems import ControlProblem
+
+    path = out / f"test_fig3_{per_type}.parquet"
+    if path.exists():
+        return path
+    problem = ControlProblem()
+    sampler = dataclasses.replace(problem.sampler(), fg_window="figure")
+    groups = {g.name: g for g in paper_groups("main")}
+    kept, tried = [], []
+    for gi, name in enumerate(FIG3_ROWS):
+        group, n_ok, attempt = groups[name], 0, 0
+        while n_ok < per_type and attempt < 20 * per_type:
+            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(name[3:]), attempt)))
+            variant = group.variant_ids[int(rng.integers(len(group.variant_ids)))]
+            spec = templates.sample_spec(variant, rng, sampler)
+            res = certify(spec.formula, spec.regions_dict, problem, bound=True, rng=rng)
+            tried.append({"group": name, "attempt": attempt, "status": res.status.value})
+            if res.status.value == "feasible":
+                kept.append({**spec.to_record(), "group": name, "status": "feasible", "robustness": res.robustness})
+                n_ok += 1
+            attempt += 1
+        print(f"  {name} (Figure 3 form): {n_ok} certified of {attempt} attempts", file=sys.stderr)
+    pd.DataFrame(tried).to_csv(out / "fig3_attempts.csv", index=False)
+    pd.DataFrame(kept).to_parquet(path, index=False)
+    return path
+
+
 def train_factor(name: str, per_type: int = 50, out: Path = OUT, progress: bool = True) -> dict[str, Any]:
     """Train one factor's run into ``out/runs/NAME`` (resumes); its summary."""
     from neural.model import PAPER_MODELS
@@ -116,6 +162,7 @@ def evaluate_factors(per_type: int = 50, out: Path = OUT) -> pd.DataFrame:
     from neural.evaluation import evaluate
 
     sets = {k: load_specs(p) for k, p in eval_subset(per_type, out).items()}
+    sets["fig3"] = load_specs(fig3_subset(per_type, out))
     frames = []
     for name, f in FACTORS.items():
         run_dir = COMMITTED.get(name, out / "runs" / name)
@@ -130,7 +177,10 @@ def evaluate_factors(per_type: int = 50, out: Path = OUT) -> pd.DataFrame:
             continue
         for set_name, specs in sets.items():
             ev = evaluate(model, specs)
-            frames.append(ev.assign(set=set_name, factor=name, group=specs.frame["group"].to_numpy()))
+            groups = specs.frame["group"].to_numpy()
+            if set_name == "fig3":
+                groups = [f"{g}_fig3" for g in groups]
+            frames.append(ev.assign(set=set_name, factor=name, group=groups))
     if not frames:
         raise SystemExit("no finished ablation run to evaluate")
     evals = pd.concat(frames, ignore_index=True)
@@ -147,7 +197,8 @@ def evaluate_factors(per_type: int = 50, out: Path = OUT) -> pd.DataFrame:
         rows.append({"factor": name, "doc": FACTORS[name].doc, "model": FACTORS[name].model,
                      "T1-T4 success": main.success.mean(), "T1-T4 robustness": main.robustness.mean(),
                      "T'1-T'3 success": extra.success.mean(), "hard rows success": hard.success.mean(),
-                     **{g: main[main.group == g].success.mean() for g in HARD_ROWS}})
+                     **{g: main[main.group == g].success.mean() for g in HARD_ROWS},
+                     **{f"{g} (Figure 3 form)": e[e.group == f"{g}_fig3"].success.mean() for g in FIG3_ROWS}})
     summary = pd.DataFrame(rows)
     summary.to_csv(out / "summary.csv", index=False, float_format="%.3f")
     _plot_hard_rows(per, out / "hard_rows.png")

@@ -405,3 +405,24 @@ def test_variant_validation() -> None:
         Variant("T1", ("F", "G"), ("and", "or"))
     with pytest.raises(ValueError, match="operators"):
         Variant("T'2", ("F", "G"), ("xor",))
+
+
+def test_figure_fg_window_equals_the_uncut_formula_on_a_last_value_padded_signal():
+    """Figure 3's F[0,T] G[0,tau], written within the horizon, has the robustness of the
+    longer formula on the trajectory padded with its last state (stlcg's reading)."""
+    from stl.exact import ExactNumpy
+    from stl.semantics import evaluate_tree
+
+    rng = np.random.default_rng(3)
+    regions = {"A": (0.0, 1.0, 0.0, 1.0)}
+    for tau in (1, 4, 8):
+        short = Variant("T'1", ("FG",), ()).instantiate([tau], horizon=16, fg_window="figure")
+        assert short.horizon == 16
+        long = Eventually(0, 16, Always(0, tau, InRegion("A")))
+        for _ in range(50):
+            x = rng.uniform(-0.5, 1.5, size=(17, 3))
+            padded = np.concatenate([x, np.repeat(x[-1:], tau, 0)])
+            want = evaluate_tree(long, padded[None], ExactNumpy(), regions)[0, 0]
+            assert stl.robustness(short, x, regions) == pytest.approx(want, abs=1e-12)
+    with pytest.raises(ValueError, match="fg_window"):
+        SamplerConfig(fg_window="stlcg")
