@@ -1,69 +1,106 @@
-"""Training throughput: specifications per second of the paper objective's step, by batch size.
+"""Training throughput: specifications per second of the paper objective's step, by path and batch size.
 
-    .venv/bin/python benchmarks/bench_train.py [--model tree_attn] [--per-variant 1 2 4 8] [--rounds 5]
+    .venv/bin/python benchmarks/bench_train.py [--model tree_attn] [--per-variant 1 4] [--paths eager compiled]
+        [--rounds 5] [--steps 3]
 
 One step is what ``neural.train`` does in the robustness phase: sample ``per-variant``
 specifications of each of the 54 template variants, roll the controller out, smooth
-robustness (beta 10), backward, clip, Adam. The batch sizes are timed in interleaved
-rounds in one process (one torch thread), so the machine's load hits them alike; the
-median step time per size is reported with specs/s and the ratio to one spec per variant
-(the paper preset's batch). A benchmark, not a test.
+robustness (beta 10), backward, clip, Adam. Paths: ``eager`` is the default training step;
+``compiled`` is ``TrainConfig.compile`` (:func:`neural.train_fast.compile_for_training`: the
+encoder, the decoder's rollout and the smooth robustness through ``torch.compile``);
+``+prefetch`` adds ``TrainConfig.prefetch`` (:class:`neural.train_fast.Prefetcher`: the next
+batches drawn and prepared in a thread). Each path trains its own copy of the same initial
+weights. Every (path, batch size) is timed in interleaved rounds in one
+process (one torch thread), so the machine's load hits them alike; the median step time is
+reported with specs/s and the ratio to the first path at one spec per variant (the paper
+preset's step). The compile time (the compiled path's first step at each batch size) is its
+own column. A benchmark, not a test.
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import statistics
 import time
 
 import numpy as np
 import torch
 
-from neural.losses import robustness_loss
+from neural.losses import prepare_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
 from neural.train import TrainConfig
+from neural.train_fast import Prefetcher, compile_for_training
 from stl import templates
+
+PATHS = ("eager", "eager+prefetch", "compiled", "compiled+prefetch")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", default="tree_attn", choices=list(PAPER_MODELS))
-    ap.add_argument("--per-variant", type=int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--per-variant", type=int, nargs="+", default=[1, 4])
+    ap.add_argument("--paths", nargs="+", default=list(PATHS), choices=PATHS)
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
-    ap.add_argument("--steps", type=int, default=3, help="steps per size per round")
+    ap.add_argument("--steps", type=int, default=3, help="steps per (path, size) per round")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
-    model = STLController(PAPER_MODELS[args.model])
-    opt = torch.optim.Adam(model.parameters(), lr=3e-4)
+    base = STLController(PAPER_MODELS[args.model])
     variants = templates.variants(templates.TRAIN_TEMPLATES)
-    rng = np.random.default_rng(0)
+    runs, fetchers = {}, {}
+    for path in args.paths:  # each path trains its own copy of the same initial weights
+        model = copy.deepcopy(base)
+        cfg = TrainConfig(compile=path.startswith("compiled"))
+        smooth = compile_for_training(model, cfg) if cfg.compile else None
+        runs[path] = (model, torch.optim.Adam(model.parameters(), lr=3e-4), cfg, smooth, np.random.default_rng(0))
 
-    def step(per: int) -> None:
-        batch = [templates.sample_spec(v, rng) for v in variants for _ in range(per)]
-        loss = robustness_loss(model, batch, 10.0, TrainConfig(specs_per_variant=per))
+    def draw(path: str, per: int, rng: np.random.Generator) -> list[templates.Specification]:
+        return [templates.sample_spec(v, rng) for v in variants for _ in range(per)]
+
+    def step(path: str, per: int) -> None:
+        model, opt, cfg, smooth, rng = runs[path]
+        if path.endswith("+prefetch"):
+            if (path, per) not in fetchers:
+                fetchers[path, per] = Prefetcher(
+                    lambda r, m=model, c=cfg, pp=path: prepare_batch(m, draw(pp, per, r), on_device=c.compile),
+                    rng.bit_generator.state)
+            batch = fetchers[path, per].next().batch
+        else:
+            batch = draw(path, per, rng)
+        loss = robustness_loss(model, batch, 10.0, cfg, smooth)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         opt.step()
 
-    times: dict[int, list[float]] = {p: [] for p in args.per_variant}
-    for p in args.per_variant:  # warm-up
-        step(p)
+    cases = [(path, p) for p in args.per_variant for path in args.paths]
+    first: dict[tuple[str, int], float] = {}
+    for case in cases:  # warm-up: the compiled path compiles here
+        t0 = time.perf_counter()
+        step(*case)
+        first[case] = time.perf_counter() - t0
+    times: dict[tuple[str, int], list[float]] = {c: [] for c in cases}
     for _ in range(args.rounds):
-        for p in args.per_variant:
+        for case in cases:
             for _ in range(args.steps):
                 t0 = time.perf_counter()
-                step(p)
-                times[p].append(time.perf_counter() - t0)
-    base = None
-    print(f"{args.model}, paper objective step, 1 thread; median of {args.rounds * args.steps} steps per size")
-    print(f"{'specs/variant':>13} {'batch':>6} {'step ms':>8} {'specs/s':>8} {'vs 1/variant':>13}")
-    for p in args.per_variant:
-        med = statistics.median(times[p])
+                step(*case)
+                times[case].append(time.perf_counter() - t0)
+    for f in fetchers.values():
+        f.close()
+    print(f"{args.model}, paper objective step (sample, roll out, smooth robustness, backward, clip, Adam), "
+          f"1 thread; median of {args.rounds * args.steps} steps per case, interleaved")
+    print(f"{'path':>17} {'specs/variant':>13} {'batch':>6} {'step ms':>8} {'specs/s':>8} {'vs first':>9} "
+          f"{'first step s':>13}")
+    ref = None
+    for case in cases:
+        path, p = case
+        med = statistics.median(times[case])
         rate = p * len(variants) / med
-        base = base or (rate if p == args.per_variant[0] else None)
-        print(f"{p:>13} {p * len(variants):>6} {med * 1e3:>8.1f} {rate:>8.0f} {rate / base:>12.2f}x")
+        ref = ref or rate
+        print(f"{path:>17} {p:>13} {p * len(variants):>6} {med * 1e3:>8.1f} {rate:>8.0f} {rate / ref:>8.2f}x "
+              f"{first[case]:>13.1f}")
 
 
 if __name__ == "__main__":

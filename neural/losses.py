@@ -7,7 +7,8 @@ robustness, or nearest to the demonstration) takes weight 1 - eps, every other e
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import torch
@@ -15,7 +16,7 @@ import torch
 from neural.data import Demonstrations
 from neural.model import STLController
 from stl import smooth_torch, templates
-from stl.semantics import compile_plan, repeat_plan
+from stl.semantics import Plan, compile_plan, repeat_plan
 from stl.syntax import check_regions
 
 if TYPE_CHECKING:
@@ -31,18 +32,50 @@ def wta_weights(scores: torch.Tensor, epsilon: float, best: str) -> torch.Tensor
     return w.scatter(1, win[:, None], 1 - epsilon)
 
 
-def robustness_loss(model: STLController, batch: "list[templates.Specification]", beta: float, cfg: TrainConfig) -> torch.Tensor:
-    """Negative mean smooth robustness of the rollouts (scalar); over K hypotheses, relaxed WTA."""
+@dataclass(frozen=True)
+class PreparedBatch:
+    """A robustness batch with its per-spec Python work done (what :mod:`neural.prefetch` makes
+    ahead of time): B specs, the encoder's input, and the compiled plan (K rows per spec)."""
+
+    specs: "list[templates.Specification]"
+    encoded: Any
+    """``model.prepare(specs)``"""
+    plan: Plan
+    """numpy plan, each formula repeated for the model's K hypotheses"""
+    torch_plan: Plan | None = None
+    """the same on the model's device (:func:`stl.smooth_torch.plan_to_torch`), for a compiled objective"""
+
+
+def prepare_batch(model: STLController, specs: "list[templates.Specification]", on_device: bool = False) -> PreparedBatch:
+    """The per-spec work of :func:`robustness_loss`: encode the formulas and compile their plan."""
+    plan = repeat_plan(compile_plan([s.formula for s in specs], [check_regions(s.regions_dict) for s in specs]),
+                       model.cfg.hypotheses)
+    return PreparedBatch(specs, model.prepare(specs), plan,
+                         smooth_torch.plan_to_torch(plan, model.u_min.device) if on_device else None)
+
+
+def robustness_loss(model: STLController, batch: "list[templates.Specification] | PreparedBatch", beta: float,
+                    cfg: TrainConfig, smooth: Callable[[Plan, torch.Tensor, float], torch.Tensor] | None = None,
+                    ) -> torch.Tensor:
+    """Negative mean smooth robustness of the rollouts (scalar); over K hypotheses, relaxed WTA.
+
+    ``batch``: the specs, or a :class:`PreparedBatch` of them (the same loss). ``smooth``: a
+    compiled :func:`stl.smooth_torch.plan_robustness` (the training fast path), given the plan
+    on the model's device; None evaluates it eagerly after the usual checks.
+    """
     k = model.cfg.hypotheses
-    formulas, regions = [s.formula for s in batch], [s.regions_dict for s in batch]
-    roll = model(model.prepare(batch))
-    if k == 1:
-        rho = smooth_torch.robustness_batch(formulas, roll.states, regions, beta=beta)
-        return -(rho if cfg.rho_cap is None else rho.clamp(max=cfg.rho_cap)).mean()
-    plan = repeat_plan(compile_plan(formulas, [check_regions(r) for r in regions]), k)
-    rho = smooth_torch.robustness_batch(plan, roll.states, beta=beta).view(len(batch), k)
+    prep = batch if isinstance(batch, PreparedBatch) else prepare_batch(model, batch, on_device=smooth is not None)
+    roll = model(prep.encoded)
+    if smooth is None:
+        rho = smooth_torch.robustness_batch(prep.plan, roll.states, beta=beta)
+    else:
+        plan = prep.torch_plan if prep.torch_plan is not None else smooth_torch.plan_to_torch(prep.plan, roll.states.device)
+        rho = smooth(plan, roll.states, beta)
     capped = rho if cfg.rho_cap is None else rho.clamp(max=cfg.rho_cap)
-    return -(wta_weights(rho, cfg.wta_epsilon, "max") * capped).sum(1).mean()
+    if k == 1:
+        return -capped.mean()
+    b = len(prep.specs)
+    return -(wta_weights(rho.view(b, k), cfg.wta_epsilon, "max") * capped.view(b, k)).sum(1).mean()
 
 
 def imitation_loss(model: STLController, demo: Demonstrations, rng: np.random.Generator,

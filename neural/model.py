@@ -246,6 +246,15 @@ class STLController(nn.Module):
             emb = self.hypothesis_embedding[rows]
         elif (hypotheses not in (None, 1)) or (pick is not None and bool((torch.as_tensor(pick) != 0).any())):
             raise ValueError("this controller has a single hypothesis")
+        controls, states, weights = self.decode(spec, memory, mask, emb, teacher_states)
+        return Rollout(controls, states, weights)
+
+    def decode(self, spec: torch.Tensor, memory: torch.Tensor, mask: torch.Tensor, emb: torch.Tensor | None = None,
+               teacher_states: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """The decoder's T steps through the dynamics from x0: spec (B, H), memory (B, N, H), mask
+        (B, N), emb (B, hypothesis_dim) or None -> controls (B, T, m), states (B, T+1, n),
+        attention (B, T, N) or None. Tensors in, tensors out, so ``torch.compile`` can take it
+        whole (``TrainConfig.compile``)."""
         bsz = spec.shape[0]
         system, T = self.problem.system, self.problem.T
         hs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
@@ -275,8 +284,7 @@ class STLController(nn.Module):
             comps = system.step(comps, tuple(u[:, j] for j in range(system.control_dim)), self._math)
             x = torch.stack(comps, -1)
             states.append(x)
-        return Rollout(torch.stack(controls, 1), torch.stack(states, 1),
-                       torch.stack(weights, 1) if weights else None)
+        return torch.stack(controls, 1), torch.stack(states, 1), torch.stack(weights, 1) if weights else None
 
     def decoder_parameters(self) -> list[nn.Parameter]:
         """Everything but the encoder (what adaptation fine-tunes)."""

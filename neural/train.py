@@ -21,6 +21,7 @@ iterations (default 10 -> 10, i.e. fixed). Every ``eval_every`` iterations the h
 set is scored with *exact* robustness and a row is appended to ``log.csv``. A
 checkpoint (weights, both configs, optimiser and RNG states) is written atomically every
 ``checkpoint_every`` iterations and at the end; a rerun with the same configs resumes.
+``compile`` and ``prefetch`` switch on the step's fast paths (:mod:`neural.train_fast`).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import csv
 import dataclasses
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,8 +42,9 @@ import torch
 from neural.checkpoint import load_checkpoint, save_checkpoint, trim_log
 from neural.data import load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
-from neural.losses import imitation_loss, robustness_loss
+from neural.losses import PreparedBatch, imitation_loss, prepare_batch, robustness_loss
 from neural.model import ModelConfig, STLController
+from neural.train_fast import Prefetcher, compile_for_training
 from neural.propose import win_shares
 from stl import templates
 from infra.provenance import atomic_write, git_revision, remove_stale_temps
@@ -105,6 +108,12 @@ class TrainConfig:
     """robustness phase: draw each variant's specs from the feasible rows of this certified dataset
     (it needs a variant column; e.g. ``study dataset`` with a seed apart from the test sets')
     instead of sampling the templates afresh, so training sees only satisfiable specs"""
+    compile: bool = False
+    """fast path: torch.compile the encoder, the decoder's rollout and, when beta is fixed, the
+    smooth robustness (the same objective to float rounding; the first steps pay the compile time)"""
+    prefetch: bool = False
+    """fast path: draw and prepare the robustness phase's batches ahead in a thread (the same
+    batches; not with imitation_weight > 0, whose draws share the generator)"""
     fg_window: str = "table"
     """robustness phase: FG leaves of sampled training specs read F[0,T-tau] G[0,tau] (table, the
     paper's Table III) or F[0,T] G[0,tau] (figure, the form of its Figure 3 caption)"""
@@ -118,10 +127,9 @@ class TrainConfig:
                      "imitation_iterations", "imitation_batch"):
             if getattr(self, name) < (0 if name in ("iterations", "imitation_iterations") else 1):
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        if self.fg_window not in templates.FG_WINDOWS:
-            raise ValueError(f"fg_window must be one of {', '.join(templates.FG_WINDOWS)}, got {self.fg_window!r}")
-        if self.imitation_mode not in ("teacher", "free"):
-            raise ValueError(f"imitation_mode must be teacher or free, got {self.imitation_mode!r}")
+        for name, allowed in (("fg_window", templates.FG_WINDOWS), ("imitation_mode", ("teacher", "free"))):
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
         if not (isinstance(self.wta_epsilon, (int, float)) and 0 <= self.wta_epsilon < 1):
             raise ValueError(f"wta_epsilon must be in [0, 1), got {self.wta_epsilon!r}")
         if not (self.imitation_weight >= 0 and (self.rho_cap is None or self.rho_cap > 0)):
@@ -132,7 +140,6 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not math.isfinite(value):  # inf would train to NaN weights
                 raise ValueError(f"{name} must be finite, got {value}")
-
 
 
 _IMITATION_FIELDS = ("demonstrations", "imitation_iterations", "imitation_batch", "imitation_lr",
@@ -147,7 +154,8 @@ def same_training(a: TrainConfig | None, b: TrainConfig) -> bool:
     if a.objective == b.objective == "paper":
         blank = {f: getattr(TrainConfig, f) for f in _IMITATION_FIELDS}
         a, b = dataclasses.replace(a, **blank), dataclasses.replace(b, **blank)
-    return a == b
+    how = {"compile": False, "prefetch": False}  # how, not what: a run may resume with or without them
+    return dataclasses.replace(a, **how) == dataclasses.replace(b, **how)
 
 
 def train_config_from_json(text: str) -> TrainConfig | None:
@@ -160,8 +168,7 @@ def train_config_from_json(text: str) -> TrainConfig | None:
         d = None
     if not isinstance(d, dict):
         raise ValueError("checkpoint training config is not a JSON object")
-    names = {f.name for f in dataclasses.fields(TrainConfig)}
-    unknown = sorted(set(d) - names)
+    unknown = sorted(set(d) - {f.name for f in dataclasses.fields(TrainConfig)})
     if unknown:
         raise ValueError(f"checkpoint training config has unknown fields {unknown}")
     return TrainConfig(**d)
@@ -192,8 +199,6 @@ class Phase:
     """iteration -> scalar loss; also sets the learning rate of that iteration"""
 
 
-
-
 class Trainer:
     """One training run in ``out_dir``: builds or resumes the model, then runs its phases."""
 
@@ -214,6 +219,8 @@ class Trainer:
         if not self.ckpt_path.exists() or not (self.out / "config.json").exists():  # a resumed run keeps its revision
             blob = {"model": dataclasses.asdict(model_cfg), "train": dataclasses.asdict(cfg), "revision": git_revision()}
             atomic_write(self.out / "config.json", lambda p: p.write_text(json.dumps(blob, indent=2) + "\n"))
+        self.smooth = compile_for_training(self.model, cfg) if cfg.compile else None
+        self.prefetcher: Prefetcher | None = None
         self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
         if opt_state is not None:
             self.opt.load_state_dict(opt_state)
@@ -261,21 +268,37 @@ class Trainer:
             out.append(Phase("imitation", cfg.imitation_iterations, imitate))
 
         def robust(it: int) -> torch.Tensor:
-            batch = [self._draw(v) for v in self.variants for _ in range(cfg.specs_per_variant)]
+            batch = self._next_batch()
             self._set_lr(_lr(cfg, it))
-            loss = robustness_loss(model, batch, _beta(cfg, it), cfg)
+            loss = robustness_loss(model, batch, _beta(cfg, it), cfg, self.smooth)
             if self.demo is not None and cfg.imitation_weight > 0:
                 loss = loss + cfg.imitation_weight * imitation_loss(model, self.demo, self.rng, cfg)
             return loss
         out.append(Phase("robustness", cfg.iterations, robust))
         return out
 
-    def _draw(self, v: templates.Variant) -> templates.Specification:
+    def _draw(self, v: templates.Variant, rng: np.random.Generator | None = None) -> templates.Specification:
         """One training spec of variant ``v``: sampled afresh, or drawn from the certified pool."""
+        rng = self.rng if rng is None else rng
         if self.pool is None:
-            return templates.sample_spec(v, self.rng, self.sampler)
+            return templates.sample_spec(v, rng, self.sampler)
         rows = self.pool[v.id]
-        return rows[int(self.rng.integers(len(rows)))]
+        return rows[int(rng.integers(len(rows)))]
+
+    def _next_batch(self) -> list[templates.Specification] | PreparedBatch:
+        """The robustness step's specs (one per variant, specs_per_variant times), drawn here or
+        taken from the prefetch thread, whose generator state the trainer then adopts."""
+        cfg = self.cfg
+        if not cfg.prefetch or (self.demo is not None and cfg.imitation_weight > 0):
+            return [self._draw(v) for v in self.variants for _ in range(cfg.specs_per_variant)]
+        if self.prefetcher is None:
+            def make(rng: np.random.Generator) -> PreparedBatch:
+                specs = [self._draw(v, rng) for v in self.variants for _ in range(cfg.specs_per_variant)]
+                return prepare_batch(self.model, specs, on_device=self.smooth is not None)
+            self.prefetcher = Prefetcher(make, self.rng.bit_generator.state)
+        item = self.prefetcher.next()
+        self.rng.bit_generator.state = item.rng_state
+        return item.batch
 
     def _set_lr(self, lr: float) -> None:
         for g in self.opt.param_groups:
@@ -300,6 +323,9 @@ class Trainer:
                 if self.it < phase.steps:
                     break
         finally:
+            if self.prefetcher is not None:
+                self.prefetcher.close()
+                self.prefetcher = None
             if self.bar is not None:
                 self.bar.close()
         if done_now or not self.ckpt_path.exists():  # a finished run, resumed, is left as it was
@@ -367,8 +393,6 @@ _PHASES = ("imitation", "robustness")
 def _bar(enabled: bool, cfg: TrainConfig, phase: str, it: int) -> Any:
     if not enabled:
         return None
-    import sys
-
     from tqdm import tqdm
 
     total = cfg.iterations + (cfg.imitation_iterations if cfg.objective == "oracle" else 0)

@@ -121,6 +121,13 @@ def plan_to_torch(plan: Plan, device: torch.device | str = "cpu", dtype: torch.d
     return Plan(groups, conv(plan.roots), plan.max_index)
 
 
+def plan_robustness(plan: Plan, states: torch.Tensor, beta: float) -> torch.Tensor:
+    """Smooth robustness at t = 0 of a plan already on the device (:func:`plan_to_torch`):
+    states (m, T+1, n) -> (m,). No checks: the kernel :func:`robustness_batch` runs after its
+    checks, for callers that compile it (``torch.compile``)."""
+    return evaluate_plan(plan, states, SmoothTorch(beta))[:, 0]
+
+
 def _check_tensor(states: torch.Tensor, width: int) -> None:
     if not isinstance(states, torch.Tensor):
         raise ValueError(f"states must be a torch tensor, got {type(states).__name__}")

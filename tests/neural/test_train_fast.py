@@ -1,0 +1,94 @@
+"""The training step's fast paths against the default path (neural/train_fast.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from neural.checkpoint import load_checkpoint
+from neural.losses import prepare_batch, robustness_loss
+from neural.model import ModelConfig, STLController
+from neural.train import TrainConfig, train
+from neural.train_fast import Prefetcher, compile_for_training
+from stl import templates
+
+DEV = "data/dev.parquet"
+MODEL = ModelConfig(encoder="tree", attention=True, encoder_hidden=32, embed_dim=16)
+
+
+def _cfg(**kw) -> TrainConfig:
+    base = dict(iterations=24, eval_every=12, checkpoint_every=8, eval_set=DEV, lr=3e-3, seed=4)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _weights(path: str) -> dict[str, torch.Tensor]:
+    return load_checkpoint(path)[0].state_dict()
+
+
+def test_prefetched_training_is_the_default_training_bit_for_bit(tmp_path: Path) -> None:
+    plain = _weights(train(MODEL, _cfg(), tmp_path / "plain", progress=False)["checkpoint"])
+    ahead = _weights(train(MODEL, _cfg(prefetch=True), tmp_path / "ahead", progress=False)["checkpoint"])
+    for k in plain:
+        torch.testing.assert_close(ahead[k], plain[k], rtol=0, atol=0)
+
+
+def test_a_prefetched_run_killed_and_resumed_draws_what_an_uninterrupted_one_does(tmp_path: Path) -> None:
+    whole = _weights(train(MODEL, _cfg(), tmp_path / "whole", progress=False)["checkpoint"])
+    part = train(MODEL, _cfg(prefetch=True), tmp_path / "cut", progress=False, stop_after=11)
+    assert not part["finished"]  # the thread had drawn batches beyond the checkpoint: they are dropped
+    rest = train(MODEL, _cfg(prefetch=True), tmp_path / "cut", progress=False)
+    assert rest["finished"]
+    resumed = _weights(rest["checkpoint"])
+    for k in whole:
+        torch.testing.assert_close(resumed[k], whole[k], rtol=0, atol=0)
+
+
+def test_prefetch_returns_batches_in_order_and_reraises_the_threads_error() -> None:
+    calls = []
+
+    def make(rng: np.random.Generator):
+        calls.append(1)
+        if len(calls) == 3:
+            raise RuntimeError("boom in the thread")
+        return float(rng.random())
+
+    want = np.random.default_rng(7)
+    p = Prefetcher(make, np.random.default_rng(7).bit_generator.state)  # type: ignore[arg-type]
+    try:
+        for _ in range(2):
+            item = p.next()
+            assert item.batch == want.random()
+            assert item.rng_state == want.bit_generator.state
+        with pytest.raises(RuntimeError, match="boom in the thread"):
+            p.next()
+    finally:
+        p.close()
+    with pytest.raises(ValueError, match="depth"):
+        Prefetcher(make, want.bit_generator.state, depth=0)  # type: ignore[arg-type]
+
+
+@pytest.mark.slow
+def test_the_compiled_objective_and_gradients_match_the_default_path() -> None:
+    torch.manual_seed(0)
+    eager = STLController(MODEL)
+    fast = STLController(MODEL)
+    fast.load_state_dict(eager.state_dict())
+    smooth = compile_for_training(fast, TrainConfig(compile=True))
+    assert smooth is not None
+    rng = np.random.default_rng(0)
+    for _ in range(2):  # the second batch reuses the compiled graphs (new numbers, same shapes)
+        specs = templates.sample_batch(None, rng)
+        losses = []
+        for model, fn in ((eager, None), (fast, smooth)):
+            model.zero_grad()
+            loss = robustness_loss(model, prepare_batch(model, specs, on_device=fn is not None), 10.0, TrainConfig(), fn)
+            loss.backward()
+            losses.append(loss.detach())
+        torch.testing.assert_close(losses[1], losses[0], rtol=1e-5, atol=1e-6)
+        for (name, p), q in zip(eager.named_parameters(), fast.parameters()):
+            torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=name)
+    assert compile_for_training(STLController(MODEL), TrainConfig(compile=True, beta_start=1.0, beta_end=30.0)) is None
