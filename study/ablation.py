@@ -140,8 +140,10 @@ def fig3_subset(per_type: int, out: Path = OUT, seed: int = 0) -> Path:
     return path
 
 
-def train_factor(name: str, per_type: int = 50, out: Path = OUT, progress: bool = True) -> dict[str, Any]:
-    """Train one factor's run into ``out/runs/NAME`` (resumes); its summary."""
+def train_factor(name: str, per_type: int = 50, out: Path = OUT, progress: bool = True,
+                 fast: bool = False) -> dict[str, Any]:
+    """Train one factor's run into ``out/runs/NAME`` (resumes); its summary. ``fast``: the training
+    fast paths (``TrainConfig.compile`` and ``prefetch``: the same objective to float rounding)."""
     from neural.model import PAPER_MODELS
     from neural.train import TrainConfig, train
 
@@ -150,7 +152,7 @@ def train_factor(name: str, per_type: int = 50, out: Path = OUT, progress: bool 
         raise ValueError(f"{name} is the paper study's own run ({COMMITTED[name]}): nothing to train")
     sets = eval_subset(per_type, out)
     base = {"objective": "paper", "seed": f.seed, "iterations": 8000, "eval_every": 500, "checkpoint_every": 250,
-            "eval_set": str(sets["main"])}
+            "eval_set": str(sets["main"]), "compile": fast, "prefetch": fast}
     tcfg = TrainConfig(**{**base, **f.train})
     return train(PAPER_MODELS[f.model], tcfg, out / "runs" / name, progress=progress, problem=problem_for(f))
 
@@ -351,6 +353,7 @@ def main(argv: list[str] | None = None) -> int:
     t = sub.add_parser("train", help="train factors (resumes)")
     t.add_argument("names", nargs="+", choices=list(FACTORS))
     t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--fast", action="store_true", help="the training fast paths (torch.compile, prefetch)")
     for name in ("evaluate", "feasibility"):
         sub.add_parser(name)
     d = sub.add_parser("diagnose", help="smooth objective vs the oracle's witness, per type")
@@ -364,7 +367,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{f.name:14s} {f.model:10s} {f.doc}")
     elif a.cmd == "train":
         for name in a.names:
-            print(json.dumps({name: train_factor(name, a.per_type, progress=not a.no_progress)}, default=str))
+            print(json.dumps({name: train_factor(name, a.per_type, progress=not a.no_progress, fast=a.fast)}, default=str))
     elif a.cmd == "evaluate":
         print(evaluate_factors(a.per_type).to_string(index=False))
     elif a.cmd == "diagnose":
