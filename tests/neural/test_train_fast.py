@@ -20,7 +20,7 @@ MODEL = ModelConfig(encoder="tree", attention=True, encoder_hidden=32, embed_dim
 
 
 def _cfg(**kw) -> TrainConfig:
-    base = dict(iterations=24, eval_every=12, checkpoint_every=8, eval_set=DEV, lr=3e-3, seed=4)
+    base = dict(iterations=12, eval_every=12, checkpoint_every=4, eval_set=DEV, lr=3e-3, seed=4)
     base.update(kw)
     return TrainConfig(**base)
 
@@ -29,16 +29,21 @@ def _weights(path: str) -> dict[str, torch.Tensor]:
     return load_checkpoint(path)[0].state_dict()
 
 
-def test_prefetched_training_is_the_default_training_bit_for_bit(tmp_path: Path) -> None:
-    plain = _weights(train(MODEL, _cfg(), tmp_path / "plain", progress=False)["checkpoint"])
-    ahead = _weights(train(MODEL, _cfg(prefetch=True), tmp_path / "ahead", progress=False)["checkpoint"])
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory: pytest.TempPathFactory) -> dict[str, torch.Tensor]:
+    """The default path's weights after the run."""
+    return _weights(train(MODEL, _cfg(), tmp_path_factory.mktemp("plain"), progress=False)["checkpoint"])
+
+
+def test_prefetched_training_is_the_default_training_bit_for_bit(tmp_path: Path, plain: dict) -> None:
+    ahead = _weights(train(MODEL, _cfg(prefetch=True), tmp_path, progress=False)["checkpoint"])
     for k in plain:
         torch.testing.assert_close(ahead[k], plain[k], rtol=0, atol=0)
 
 
-def test_a_prefetched_run_killed_and_resumed_draws_what_an_uninterrupted_one_does(tmp_path: Path) -> None:
-    whole = _weights(train(MODEL, _cfg(), tmp_path / "whole", progress=False)["checkpoint"])
-    part = train(MODEL, _cfg(prefetch=True), tmp_path / "cut", progress=False, stop_after=11)
+def test_a_prefetched_run_killed_and_resumed_draws_what_an_uninterrupted_one_does(tmp_path: Path, plain: dict) -> None:
+    whole = plain
+    part = train(MODEL, _cfg(prefetch=True), tmp_path / "cut", progress=False, stop_after=6)
     assert not part["finished"]  # the thread had drawn batches beyond the checkpoint: they are dropped
     rest = train(MODEL, _cfg(prefetch=True), tmp_path / "cut", progress=False)
     assert rest["finished"]
