@@ -71,6 +71,9 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            {"train_pool": POOL}),
     Factor("fig3_fg", "FG leaves sampled as F[0,T] G[0,tau], the form of the paper's Figure 3 caption",
            {"fg_window": "figure"}),
+    Factor("fig3_fg_s1", "fig3_fg, seed 1 (a follow-up seed: fig3_fg moved row 17 in its own form by 0.20)",
+           {"fg_window": "figure"}, seed=1),
+    Factor("fig3_fg_s2", "fig3_fg, seed 2 (a follow-up seed)", {"fg_window": "figure"}, seed=2),
     Factor("gnn_s0", "the gnn arm: the paper preset's committed gnn run, seed 0 (results/paper/runs)",
            model="gnn"),
 )}
