@@ -47,7 +47,7 @@ def certify(
     restart can find a witness then); the same starts in the same order otherwise.
     False: every start first, then the relaxation (the path before #14).
     ``milp_time_limit_s``: HiGHS's wall-time limit per MILP solve (seconds, > 0; an exact
-    program's witness retry is a second solve, so the relaxation can take up to twice it).
+    program's witness retry can be a second solve, so the relaxation can take up to twice it).
     A solve stopped there still gives its proven bound (``upper_bound``, HiGHS's dual bound),
     a proof when that bound is <= 0, and a witness when its incumbent re-simulates to one.
     Usage errors raise ValueError.

@@ -69,7 +69,7 @@ from __future__ import annotations
 import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -89,6 +89,10 @@ BOUND_MARGIN = 1e-5
 MIP_ABS_GAP = 1e-7
 #: An exact program's witness retry keeps the states this far inside their bounds (relative).
 WITNESS_MARGIN = 1e-6
+#: The witness retry's LPs move the states this far inside (relative), in turn: the first is the
+#: retry's own margin; the second covers a solver's residual on a dynamics row, which the
+#: re-simulation carries forward (about T^2 times it in a double integrator's position).
+POLISH_MARGINS = (WITNESS_MARGIN, 1e-4)
 #: HiGHS's default wall-time limit per solve (s); an exact program's witness retry is a second solve.
 MILP_TIME_LIMIT_S = 60.0
 #: cvxpy's status for a solve HiGHS stopped at a limit (time, nodes): its dual bound still holds.
@@ -430,12 +434,14 @@ def relaxation_for(system: Any) -> SystemRelaxation:
                      f"oracle.relaxation.RELAXATIONS, or give it linear_dynamics()")
 
 
-def _solve(model: _Model, root: _Expr, time_limit_s: float,
-           solution: list[np.ndarray] | None = None) -> tuple[str, float | None, float]:
+def _solve(model: _Model, root: _Expr, time_limit_s: float, solution: list[np.ndarray] | None = None,
+           lo_hi: tuple[Sequence[float], Sequence[float]] | None = None,
+           fix_binaries: np.ndarray | None = None) -> tuple[str, float | None, float]:
     """Maximise ``root``: (cvxpy status, upper bound on its optimum or None, seconds).
 
-    ``solution``: a list that receives the continuous variables' values (by model variable id,
-    NaN for binaries) when the solver returns a point."""
+    ``solution``: a list that receives every variable's value (by model variable id) when the
+    solver returns a point. ``lo_hi``: variable bounds to use instead of the model's;
+    ``fix_binaries``: values (by variable id) the binaries are fixed to (rounded), which leaves an LP."""
     import cvxpy as cp
     import scipy.sparse as sp
 
@@ -465,9 +471,12 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float,
 
     x = cp.Variable(cont_idx.size)
     z = cp.Variable(max(bin_idx.size, 1), boolean=True) if bin_idx.size else None
-    lo = np.array(model.lo)[cont_idx]
-    hi = np.array(model.hi)[cont_idx]
+    var_lo, var_hi = (model.lo, model.hi) if lo_hi is None else lo_hi
+    lo = np.array(var_lo)[cont_idx]
+    hi = np.array(var_hi)[cont_idx]
     cons = [x >= lo, x <= hi]
+    if fix_binaries is not None and z is not None:
+        cons.append(z == np.round(np.asarray(fix_binaries, dtype=np.float64)[bin_idx]))
     for is_eq in (False, True):
         rows = [row for row in model.rows if row[2] == is_eq]
         if not rows:
@@ -505,6 +514,8 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float,
     if solution is not None and x.value is not None:
         values = np.full(n, np.nan)
         values[cont_idx] = np.asarray(x.value, dtype=np.float64).ravel()
+        if z is not None and z.value is not None:
+            values[bin_idx] = np.asarray(z.value, dtype=np.float64).ravel()[: bin_idx.size]
         solution.append(values)
     return prob.status, bound, elapsed
 
@@ -521,10 +532,14 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
     program is exact: its optimal controls, when re-simulated they have exact robustness > 0
     within the state bounds, come back as a witness (``controls``, ``states``, ``robustness``;
     where the optimum sits on a state bound and the re-simulation leaves it by a rounding
-    error, the program is solved once more with the bounds :data:`WITNESS_MARGIN` inside).
-    ``time_limit_s`` is HiGHS's limit per solve, so with the witness retry a call can take up to
-    twice it; a solve stopped there gives ``UNKNOWN`` with HiGHS's dual bound as ``upper_bound``
-    (:attr:`RelaxationResult.proven_bound`), and with a witness where its incumbent is one.
+    error, the states are moved inside: first by LPs, the program with its solution's binaries
+    fixed and the states :data:`POLISH_MARGINS` inside, and where they give no witness while the
+    solution's robustness is > 0, by solving the program once more with them
+    :data:`WITNESS_MARGIN` inside; a solution at <= 0 is no rounding error away from a witness).
+    ``time_limit_s`` is HiGHS's limit per solve (the LPs take milliseconds), so a call takes up to
+    twice it where the second solve runs. A solve stopped there gives ``UNKNOWN`` with HiGHS's
+    dual bound as ``upper_bound`` (:attr:`RelaxationResult.proven_bound`), and a witness where its
+    incumbent is one.
     Usage errors (unknown region, horizon > T, a predicate on a state component the system
     lacks, a system with no relaxation) raise ValueError; solver trouble gives status ``UNKNOWN``.
     """
@@ -569,11 +584,23 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
                                 f"no relaxation trajectory has robustness above {upper:.3g}", n_bin, n_rows, exact)
     witness = _witness(formula, regs, problem, prog.controls) if exact else {}
     if exact and not witness and problem.has_state_bounds and prog.controls is not None:
-        x_lo, x_hi = problem.state_bounds(inside=WITNESS_MARGIN)  # the optimum on a bound: step inside
-        inner = _program(formula, regs, problem, dynamics, np.maximum(lo, x_lo), np.minimum(hi, x_hi),
-                         polygon_sides, time_limit_s, encoding)
-        elapsed += inner.seconds
-        witness = _witness(formula, regs, problem, inner.controls)
+        # the optimum on a bound: step inside. First the same program with the solution's binaries
+        # fixed (an LP: the same max/min choices, the states POLISH_MARGINS inside); when that gives
+        # no witness, the whole program again with the bounds WITNESS_MARGIN inside
+        for margin in POLISH_MARGINS:
+            polished = _polish(prog, *problem.state_bounds(inside=margin), time_limit_s)
+            elapsed += polished.seconds
+            witness = _witness(formula, regs, problem, polished.controls)
+            if witness:
+                break
+        x_lo, x_hi = problem.state_bounds(inside=WITNESS_MARGIN)
+        objective = prog.objective
+        # a point at <= 0 is no rounding error away from a witness: a second solve would only be another search
+        if not witness and objective is not None and objective > 0:
+            inner = _program(formula, regs, problem, dynamics, np.maximum(lo, x_lo), np.minimum(hi, x_hi),
+                             polygon_sides, time_limit_s, encoding)
+            elapsed += inner.seconds
+            witness = _witness(formula, regs, problem, inner.controls)
     if cvx_status not in ("optimal", "optimal_inaccurate"):
         return RelaxationResult(OracleStatus.UNKNOWN, upper, elapsed, cvx_status,
                                 f"solver stopped ({cvx_status}) with bound {upper:.6g} > 0", n_bin, n_rows, exact,
@@ -599,6 +626,40 @@ class _Program:
     seconds: float = 0.0
     controls: np.ndarray | None = None
     """(T, m) the solution's controls (exact programs), None when it has none"""
+    model: _Model | None = None
+    state_vars: np.ndarray | None = None
+    """(T+1, n) the states' variable ids"""
+    control_vars: np.ndarray | None = None
+    """(T, m) the controls' variable ids (exact programs)"""
+    solution: np.ndarray | None = None
+    """every variable's value (by id) at the solver's point, None without one"""
+
+    @property
+    def objective(self) -> float | None:
+        """The root's value at the solver's point (its incumbent, after a time limit), None without one."""
+        if self.solution is None or isinstance(self.root, float):
+            return None
+        value = self.root.const + sum(c * float(self.solution[k]) for k, c in self.root.coeffs.items())
+        return value if math.isfinite(value) else None
+
+
+def _polish(prog: _Program, x_lo: np.ndarray, x_hi: np.ndarray, time_limit_s: float) -> _Program:
+    """``prog``'s model again with its solution's binaries fixed and the states within ``x_lo``/``x_hi``
+    (n,) at every step after the start: an LP. Its controls, or None where it has no point.
+    Nothing else changes, so every big-M stays valid (the state bounds only shrink)."""
+    if prog.model is None or prog.solution is None or prog.control_vars is None or prog.state_vars is None \
+            or isinstance(prog.root, float):
+        return replace(prog, status="no solution to polish", seconds=0.0, controls=None)
+    var_lo, var_hi = list(prog.model.lo), list(prog.model.hi)
+    for row in prog.state_vars[1:]:  # clamped to the enclosure: a state the steps pin to a bound stays there
+        for i, v in enumerate(row):
+            lo, hi = var_lo[int(v)], var_hi[int(v)]
+            var_lo[int(v)] = min(max(lo, float(x_lo[i])), hi)
+            var_hi[int(v)] = max(min(hi, float(x_hi[i])), var_lo[int(v)])
+    solution: list[np.ndarray] = []
+    status, bound, elapsed = _solve(prog.model, prog.root, time_limit_s, solution, (var_lo, var_hi), prog.solution)
+    controls = solution[0][prog.control_vars] if solution and status in ("optimal", "optimal_inaccurate") else None
+    return replace(prog, status=status, bound=bound, seconds=elapsed, controls=controls)
 
 
 def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dynamics: SystemRelaxation,
@@ -616,7 +677,8 @@ def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dyn
     solution: list[np.ndarray] = []
     status, bound, elapsed = _solve(model, enc.root, time_limit_s, solution if uvars is not None else None)
     controls = solution[0][uvars] if solution and uvars is not None else None
-    return _Program(enc.root, n_bin, n_rows, status, bound, elapsed, controls)
+    return _Program(enc.root, n_bin, n_rows, status, bound, elapsed, controls, model, enc.state_vars, uvars,
+                    solution[0] if solution else None)
 
 
 def _witness(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, u: np.ndarray | None) -> dict[str, Any]:
