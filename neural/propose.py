@@ -69,8 +69,11 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
             roll = model(model.prepare(formulas, regions) if batch is None else batch, hypotheses=k)
         states = roll.states.double().cpu().numpy()
         controls = roll.controls.double().cpu().numpy()
-    plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
-    rho = stl.robustness_batch(plan, states).reshape(len(formulas), k)
+    if len(formulas) == 1:  # one formula: its tree on the k rollouts costs less than compiling a plan
+        rho = np.asarray(stl.robustness(formulas[0], states, regions[0]), dtype=np.float64).reshape(1, k)
+    else:
+        plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
+        rho = stl.robustness_batch(plan, states).reshape(len(formulas), k)
     chosen = rho.argmax(axis=1)  # ties -> the lowest index, so hypothesis 0 wins a tie
     rows = np.arange(len(formulas)) * k + chosen
     return Proposal(controls[rows], states[rows], rho[np.arange(len(formulas)), chosen], chosen, rho)
