@@ -63,7 +63,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     with stdout_to_stderr():
         from oracle.certify import certify
 
-        result = certify(phi, regions, problem, best=args.best)
+        result = certify(phi, regions, problem, best=args.best, milp_time_limit_s=args.milp_time_limit)
     payload = result.to_json()
     rho = payload["robustness"]
     lines = [f"status: {payload['status']}",
@@ -317,6 +317,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("formula", help="STL formula text, regions by name")
     p.add_argument("--regions", metavar="FILE", help='JSON regions file {"A": [x0, x1, y0, y1], ...}')
     p.add_argument("--best", action="store_true", help="run the full beta continuation for near-optimal robustness")
+    p.add_argument("--milp-time-limit", type=float, default=60.0, metavar="S", help="HiGHS's time limit per MILP solve, seconds (default 60); a MILP stopped by it still gives its bound")
     options.problem_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_solve)
