@@ -41,11 +41,11 @@ def compile_for_training(model: STLController, cfg: TrainConfig) -> Callable[...
     """The fast path (``cfg.compile``): replaces ``model.decode`` by its ``torch.compile`` d form
     and returns the compiled smooth robustness of a torch plan (None when beta is annealed,
     which would recompile at every step). The weights are the model's own either way."""
-    model.decode = torch.compile(model.decode, dynamic=False)  # type: ignore[method-assign]
-    model.encoder.forward = torch.compile(model.encoder.forward, dynamic=False)  # type: ignore[method-assign]
+    model.decode = torch.compile(model.decode)  # type: ignore[method-assign]
+    model.encoder.forward = torch.compile(model.encoder.forward)  # type: ignore[method-assign]
     if cfg.beta_start != cfg.beta_end:
         return None
-    return torch.compile(smooth_torch.plan_robustness, dynamic=False)
+    return torch.compile(smooth_torch.plan_robustness)
 
 
 @dataclass(frozen=True)
