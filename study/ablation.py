@@ -74,6 +74,10 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
     Factor("fig3_fg_s1", "fig3_fg, seed 1 (a follow-up seed: fig3_fg moved row 17 in its own form by 0.20)",
            {"fg_window": "figure"}, seed=1),
     Factor("fig3_fg_s2", "fig3_fg, seed 2 (a follow-up seed)", {"fg_window": "figure"}, seed=2),
+    Factor("fig3_32k", "fig3_fg and steps32k combined: the two factors that moved a hard row most",
+           {"fg_window": "figure", "iterations": 32000}),
+    Factor("gnn_fig3", "the gnn arm on fig3_fg (the one factor that moved a hard row, in its own form, by >= 0.10)",
+           {"fg_window": "figure"}, model="gnn"),
     Factor("gnn_s0", "the gnn arm: the paper preset's committed gnn run, seed 0 (results/paper/runs)",
            model="gnn"),
 )}

@@ -93,4 +93,11 @@ def test_the_committed_sets_are_current() -> None:
     for path, (groups, per_group, seed) in sets.items():
         assert is_current(path, DatasetConfig(groups=groups, per_group=per_group, seed=seed)), path
     assert not is_current("data/dev", DatasetConfig(groups="all", per_group=5), DI)  # another problem
+    from stl.problem import load_problem
+
+    di = load_problem("benchmarks/problems/double_integrator.json")  # the double-integrator controller's sets
+    for path, per_group, seed in (("data/double_integrator/test_main", 25, 0),
+                                  ("data/double_integrator/train_demos_60", 60, 1)):
+        assert is_current(path, DatasetConfig(groups="main", per_group=per_group, seed=seed), di), path
+        assert not is_current(path, DatasetConfig(groups="main", per_group=per_group, seed=seed)), path
     assert len(paper_groups("all")) == 22
