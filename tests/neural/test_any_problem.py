@@ -96,9 +96,18 @@ def test_the_committed_checkpoints_load_unchanged() -> None:
                            cwd=Path(__file__).parents[2]).stdout.split()
     if not paths:
         pytest.skip("no committed checkpoints in this checkout")
-    for path in paths:
-        model, payload = load_checkpoint(Path(__file__).parents[2] / path)
-        assert "problem" not in payload and model.problem == ControlProblem(), path
+    from stl.problem import load_problem
+    from study.ablation import FACTORS, problem_for
+
+    root = Path(__file__).parents[2]
+    for path in paths:  # each loads with the problem it was trained on (old ones: the paper's)
+        model, _ = load_checkpoint(root / path)
+        expected = ControlProblem()
+        if path.startswith("results/ablation/runs/"):
+            expected = problem_for(FACTORS[Path(path).parent.name])
+        elif path.startswith("results/double_integrator/"):
+            expected = load_problem(root / "benchmarks/problems/double_integrator.json")
+        assert model.problem == expected, path
 
 
 def test_refinement_keeps_within_the_state_bounds() -> None:
