@@ -228,14 +228,16 @@ def _plot_hard_rows(per: pd.DataFrame, path: Path) -> None:
         per = per.assign(**{"paper (reported)": reported.set_index("group")["tree_attn (paper)"].reindex(per.index)})
         per = per[["type", "paper (reported)", *[c for c in per.columns if c not in ("type", "paper (reported)")]]]
     factors = list(per.columns[1:])
+    rows = [*HARD_ROWS, "row17_fig3"]  # and row 17 in the Figure 3 form (no paper number for it)
     fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(factors)), 3.8))
-    width = 0.8 / len(HARD_ROWS)
-    for j, g in enumerate(HARD_ROWS):
+    width = 0.8 / len(rows)
+    for j, g in enumerate(rows):
         if g not in per.index:
             continue
         vals = [per.loc[g, f] for f in factors]
-        ax.bar([i + (j - len(HARD_ROWS) / 2 + 0.5) * width for i in range(len(factors))], vals, width,
-               label=f"{g} {per.loc[g, 'type']}")
+        label = "row17 in Figure 3's form" if g == "row17_fig3" else f"{g} {per.loc[g, 'type']}"
+        ax.bar([i + (j - len(rows) / 2 + 0.5) * width for i in range(len(factors))], vals, width, label=label,
+               hatch="//" if g == "row17_fig3" else None)
     ax.set_xticks(range(len(factors)), factors, rotation=30, ha="right")
     ax.set_ylabel("success rate")
     ax.set_ylim(0, 1)
