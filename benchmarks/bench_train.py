@@ -55,7 +55,7 @@ def main() -> None:
         smooth = compile_for_training(model, cfg) if cfg.compile else None
         runs[path] = (model, torch.optim.Adam(model.parameters(), lr=3e-4), cfg, smooth, np.random.default_rng(0))
 
-    def draw(path: str, per: int, rng: np.random.Generator) -> list[templates.Specification]:
+    def draw(per: int, rng: np.random.Generator) -> list[templates.Specification]:
         return [templates.sample_spec(v, rng) for v in variants for _ in range(per)]
 
     def step(path: str, per: int) -> None:
@@ -63,11 +63,11 @@ def main() -> None:
         if path.endswith("+prefetch"):
             if (path, per) not in fetchers:
                 fetchers[path, per] = Prefetcher(
-                    lambda r, m=model, c=cfg, pp=path: prepare_batch(m, draw(pp, per, r), on_device=c.compile),
+                    lambda r, m=model, c=cfg: prepare_batch(m, draw(per, r), on_device=c.compile),
                     rng.bit_generator.state)
             batch = fetchers[path, per].next().batch
         else:
-            batch = draw(path, per, rng)
+            batch = draw(per, rng)
         loss = robustness_loss(model, batch, 10.0, cfg, smooth)
         opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -34,7 +34,7 @@ def wta_weights(scores: torch.Tensor, epsilon: float, best: str) -> torch.Tensor
 
 @dataclass(frozen=True)
 class PreparedBatch:
-    """A robustness batch with its per-spec Python work done (what :mod:`neural.prefetch` makes
+    """A robustness batch with its per-spec Python work done (what :mod:`neural.train_fast` makes
     ahead of time): B specs, the encoder's input, and the compiled plan (K rows per spec)."""
 
     specs: "list[templates.Specification]"

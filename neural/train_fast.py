@@ -38,9 +38,9 @@ if TYPE_CHECKING:
 
 
 def compile_for_training(model: STLController, cfg: TrainConfig) -> Callable[..., torch.Tensor] | None:
-    """The fast path (``cfg.compile``): replaces ``model.decode`` by its ``torch.compile`` d form
-    and returns the compiled smooth robustness of a torch plan (None when beta is annealed,
-    which would recompile at every step). The weights are the model's own either way."""
+    """The fast path (``cfg.compile``): replaces ``model.decode`` and ``model.encoder.forward`` by
+    their ``torch.compile`` forms and returns the compiled smooth robustness of a torch plan (None
+    when beta is annealed, which would recompile at every step). The weights stay the model's."""
     model.decode = torch.compile(model.decode)  # type: ignore[method-assign]
     model.encoder.forward = torch.compile(model.encoder.forward)  # type: ignore[method-assign]
     if cfg.beta_start != cfg.beta_end:
