@@ -39,6 +39,9 @@ from stl.systems import HORIZON, ControlProblem, math_for
 MAX_GNN_STEPS = 100
 #: Hypotheses a config may ask for (each is one more decoder rollout per spec).
 MAX_HYPOTHESES = 64
+#: what ``relative_attention`` adds to the decoder's input and output layer: the attended box's
+#: centre minus the position (2, in encoding units), and its half-sizes (2)
+RELATIVE_DIM = 4
 
 
 @dataclass(frozen=True)
@@ -72,6 +75,10 @@ class ModelConfig:
     (1: the paper's controller)"""
     hypothesis_dim: int = 16
     """size of the learned per-hypothesis embedding fed to the decoder (only when hypotheses > 1)"""
+    relative_attention: bool = False
+    """a second attention over the formula's predicates gives the decoder, at every step, the
+    attended box's centre relative to the position and its half-sizes (not in the paper: our
+    variant; needs attention and an encoder with ``entry_boxes``)"""
 
     def __post_init__(self) -> None:
         from neural.encoders import ENCODERS
@@ -87,9 +94,11 @@ class ModelConfig:
             raise ValueError(f"gnn_steps must be at most {MAX_GNN_STEPS}, got {self.gnn_steps}")
         if self.hypotheses > MAX_HYPOTHESES:
             raise ValueError(f"hypotheses must be at most {MAX_HYPOTHESES}, got {self.hypotheses}")
-        if not isinstance(self.attention, bool) or not isinstance(self.time_input, bool):
-            raise ValueError(f"attention and time_input must be true or false, got {self.attention!r}, "
-                             f"{self.time_input!r}")
+        if not all(isinstance(v, bool) for v in (self.attention, self.time_input, self.relative_attention)):
+            raise ValueError(f"attention, time_input and relative_attention must be true or false, got "
+                             f"{self.attention!r}, {self.time_input!r}, {self.relative_attention!r}")
+        if self.relative_attention and not (self.attention and self.encoder == "tree"):
+            raise ValueError("relative_attention needs attention and the tree encoder")
         for name in ("time_scale", "space_scale"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < math.inf):
@@ -173,16 +182,19 @@ class STLController(nn.Module):
         self.encoder = build_encoder(cfg)
         h = self.encoder.out_dim
         self.feature_dim = system.feature_dim
-        extra = int(cfg.time_input) + (cfg.hypothesis_dim if cfg.hypotheses > 1 else 0)
+        extra = int(cfg.time_input) + (cfg.hypothesis_dim if cfg.hypotheses > 1 else 0) + RELATIVE_DIM * cfg.relative_attention
         self.cells = nn.ModuleList(
             nn.LSTMCell(self.feature_dim + extra + h if i == 0 else cfg.decoder_hidden, cfg.decoder_hidden)
             for i in range(cfg.decoder_layers)
         )
         self.attention = Attention(cfg.decoder_hidden, h, cfg.attention_dim) if cfg.attention else None
-        self.out = nn.Linear(cfg.decoder_hidden + (h if cfg.attention else 0), system.control_dim)
+        self.out = nn.Linear(cfg.decoder_hidden + (h if cfg.attention else 0) + RELATIVE_DIM * cfg.relative_attention,
+                             system.control_dim)
         # created last, so a K = 1 model draws exactly the paper controller's initial weights
         self.hypothesis_embedding = (nn.Parameter(torch.randn(cfg.hypotheses, cfg.hypothesis_dim))
                                      if cfg.hypotheses > 1 else None)
+        self.box_attention = (Attention(cfg.decoder_hidden, h, cfg.attention_dim)
+                              if cfg.relative_attention else None)
         self.register_buffer("u_min", torch.tensor(system.u_min, dtype=torch.float32), persistent=False)
         self.register_buffer("u_max", torch.tensor(system.u_max, dtype=torch.float32), persistent=False)
         self.register_buffer("x0", torch.tensor(system.x0, dtype=torch.float32), persistent=False)
@@ -235,31 +247,38 @@ class STLController(nn.Module):
         else:
             enc = self.encoder(batch)
         spec, memory, mask = enc.summary, enc.memory, enc.mask
+        boxes = self.encoder.entry_boxes(batch) if self.box_attention is not None else None
         emb = None
         if self.hypothesis_embedding is not None:
             rows = self.hypothesis_rows(spec.shape[0], hypotheses, pick)
             k = rows.shape[0] // spec.shape[0]
             if k > 1:
                 spec, memory, mask = (v.repeat_interleave(k, 0) for v in (spec, memory, mask))
+                boxes = boxes.repeat_interleave(k, 0) if boxes is not None else None
                 if teacher_states is not None:
                     teacher_states = teacher_states.repeat_interleave(k, 0)
             emb = self.hypothesis_embedding[rows]
         elif (hypotheses not in (None, 1)) or (pick is not None and bool((torch.as_tensor(pick) != 0).any())):
             raise ValueError("this controller has a single hypothesis")
-        controls, states, weights = self.decode(spec, memory, mask, emb, teacher_states)
+        controls, states, weights = self.decode(spec, memory, mask, emb, teacher_states, boxes)
         return Rollout(controls, states, weights)
 
     def decode(self, spec: torch.Tensor, memory: torch.Tensor, mask: torch.Tensor, emb: torch.Tensor | None = None,
-               teacher_states: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+               teacher_states: torch.Tensor | None = None,
+               boxes: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The decoder's T steps through the dynamics from x0: spec (B, H), memory (B, N, H), mask
-        (B, N), emb (B, hypothesis_dim) or None -> controls (B, T, m), states (B, T+1, n),
-        attention (B, T, N) or None. Tensors in, tensors out, so ``torch.compile`` can take it
-        whole (``TrainConfig.compile``)."""
+        (B, N), emb (B, hypothesis_dim) or None, boxes (B, N, 5) (``entry_boxes``; with
+        ``relative_attention`` only) -> controls (B, T, m), states (B, T+1, n), attention
+        (B, T, N) or None. Tensors in, tensors out, so ``torch.compile`` can take it whole
+        (``TrainConfig.compile``)."""
         bsz = spec.shape[0]
         system, T = self.problem.system, self.problem.T
         hs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
         cs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
         keys = self.attention.project(memory) if self.attention is not None else None
+        if self.box_attention is not None:
+            box_keys, box_mask = self.box_attention.project(memory), boxes[..., 4] > 0
+            box_values = boxes[..., :4]
         x = self.x0.expand(bsz, -1)
         comps = tuple(x[:, i] for i in range(system.state_dim))
         states, controls, weights = [x], [], []
@@ -270,6 +289,11 @@ class STLController(nn.Module):
                 inp.append(spec.new_full((bsz, 1), t / T))
             if emb is not None:
                 inp.append(emb)
+            if self.box_attention is not None:  # the attended box, its centre relative to the position
+                here = teacher_states[:, t] if teacher_states is not None else x
+                _, box = self.box_attention(query, box_keys, box_values, box_mask)
+                rel = torch.cat([box[:, :2] - here[:, :2] / self.cfg.space_scale, box[:, 2:]], -1)
+                inp.append(rel)
             inp = torch.cat(inp, -1)
             for i, cell in enumerate(self.cells):
                 hs[i], cs[i] = cell(inp, (hs[i], cs[i]))
@@ -279,6 +303,8 @@ class STLController(nn.Module):
                 alpha, context = self.attention(query, keys, memory, mask)
                 weights.append(alpha)
                 top = torch.cat([top, context], -1)
+            if self.box_attention is not None:
+                top = torch.cat([top, rel], -1)
             u = self.controls_from(self.out(top))
             controls.append(u)
             comps = system.step(comps, tuple(u[:, j] for j in range(system.control_dim)), self._math)

@@ -37,6 +37,20 @@ class FormulaEncoder(nn.Module):
     def forward(self, batch: Any) -> EncoderOutput:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def entry_boxes(self, batch: Any) -> torch.Tensor:
+        """(B, N, 5): for each memory entry that is a box predicate its centre (x, y) and half-sizes
+        in encoding units, then 1; zeros elsewhere (``ModelConfig.relative_attention``)."""
+        raise ValueError(f"{type(self).__name__} gives no entry boxes (relative_attention)")
+
+
+def boxes_from_vectors(vectors: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Table I vectors (..., 14) and their mask (...) -> (..., 5) as :meth:`FormulaEncoder.entry_boxes`:
+    an entry is a box predicate when no operator column is set and it is not padding."""
+    a, b, c, d = vectors[..., 10:14].unbind(-1)
+    is_box = (mask & (vectors[..., :8].abs().sum(-1) == 0)).to(vectors.dtype)
+    out = torch.stack([(a + b) / 2, (c + d) / 2, (b - a) / 2, (d - c) / 2, torch.ones_like(a)], -1)
+    return out * is_box.unsqueeze(-1)
+
 
 def to_tensor(arr: Any, device: torch.device | str, dtype: torch.dtype | None = None) -> torch.Tensor:
     """A numpy array as a tensor on ``device`` (float arrays as float32 unless ``dtype``)."""

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from neural.encoders.base import EncoderOutput, FormulaEncoder, to_tensor
+from neural.encoders.base import EncoderOutput, FormulaEncoder, boxes_from_vectors, to_tensor
 from stl.encoding import (
     DEFAULT_CONFIG, REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT, VECTOR_DIM, EncodingConfig, RegionsArg,
     encode_trees,
@@ -116,3 +116,6 @@ class TreeLSTMEncoder(FormulaEncoder):
             c = c.index_copy(0, lv.nodes, c_j)
         mask = batch.mask.unsqueeze(-1)
         return EncoderOutput(h[batch.root], h[batch.node_index] * mask, batch.mask)
+
+    def entry_boxes(self, batch: TreeInput) -> torch.Tensor:
+        return boxes_from_vectors(batch.features[batch.node_index], batch.mask)

@@ -127,6 +127,8 @@ class FastRollout:
         for name, mod in model.named_modules():
             if type(mod) not in _KNOWN_MODULES:  # e.g. a dropout: the fast path would silently skip it
                 raise ValueError(f"the fast path does not know module {name or 'model'!r} ({type(mod).__name__})")
+        if model.cfg.relative_attention:
+            raise ValueError("the fast path does not know relative_attention")
         if not isinstance(model.problem.system, Unicycle):  # its feature map is written in for the unicycle only
             raise ValueError(f"the fast path rolls out unicycle controllers only, not {type(model.problem.system).__name__}")
         self._model = weakref.ref(model)  # not a strong reference: fast_rollout's cache is keyed by the model
