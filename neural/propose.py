@@ -9,18 +9,27 @@ means for such a controller. A single-hypothesis controller is scored the same w
 
 from __future__ import annotations
 
+import copy
+import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 import torch
+from torch import nn
 
 import stl
 from neural.fast import fast_rollout
-from neural.model import STLController
+from neural.model import MAX_HYPOTHESES, STLController
 from stl.semantics import compile_plan, repeat_plan
 from stl.syntax import check_regions
 from stl.systems import Unicycle
+
+
+#: the default spread of :func:`with_sampled_hypotheses`, chosen on the training specifications
+#: (``benchmarks/bench_hypotheses.py --samples``; results/hypotheses/README.md)
+SAMPLE_SPREAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -77,6 +86,37 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     chosen = rho.argmax(axis=1)  # ties -> the lowest index, so hypothesis 0 wins a tie
     rows = np.arange(len(formulas)) * k + chosen
     return Proposal(controls[rows], states[rows], rho[np.arange(len(formulas)), chosen], chosen, rho)
+
+
+def with_sampled_hypotheses(model: STLController, samples: int, spread: float = SAMPLE_SPREAD,
+                            seed: int = 0) -> STLController:
+    """The same controller with ``samples`` more hypotheses, drawn around its learned ones.
+
+    Sample s is the learned embedding ``s mod K`` plus Gaussian noise of standard deviation
+    ``spread`` times the learned embeddings' own (one number, over all their entries), from a
+    generator seeded by ``seed``, so the proposals are reproducible. Every other weight is
+    shared (not copied); hypotheses 0..K-1 stay the trained ones, so ``hypotheses=K`` gives
+    the trained model's proposals. The network alone is still one forward pass and an exact
+    check, over K + samples rollouts. Needs a multi-hypothesis model (K >= 2).
+    """
+    K = model.cfg.hypotheses
+    if K < 2:
+        raise ValueError("sampled hypotheses need a multi-hypothesis controller (hypotheses >= 2)")
+    if not (isinstance(samples, int) and not isinstance(samples, bool) and 0 <= samples <= MAX_HYPOTHESES - K):
+        raise ValueError(f"samples must be an integer in 0..{MAX_HYPOTHESES - K} for this model, got {samples!r}")
+    if not (isinstance(spread, (int, float)) and 0 <= spread < math.inf):
+        raise ValueError(f"spread must be a finite number >= 0, got {spread!r}")
+    if samples == 0:
+        return model
+    learned = model.hypothesis_embedding.detach()
+    gen = torch.Generator().manual_seed(seed)
+    noise = torch.randn(samples, learned.shape[1], generator=gen).to(learned)
+    extra = learned[torch.arange(samples) % K] + spread * learned.std() * noise
+    wide = copy.copy(model)  # a shallow copy: the same modules and parameters
+    wide._parameters = dict(model._parameters)
+    wide.hypothesis_embedding = nn.Parameter(torch.cat([learned, extra]), requires_grad=False)
+    wide.cfg = dataclasses.replace(model.cfg, hypotheses=K + samples)
+    return wide
 
 
 def fast_applies(model: STLController) -> bool:

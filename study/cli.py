@@ -172,7 +172,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
     rcfg = _refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model, problem=_problem(args))
-    k = options.checked_hypotheses(args, model, "evaluate")
+    model, k = options.checked_hypotheses(args, model, "evaluate")
     io.check_dataset_problem(args.dataset, model.problem)
     specs = load_specs(args.dataset)
     frame = evaluate(model, specs, refine=rcfg, hypotheses=k)
@@ -207,7 +207,7 @@ def cmd_control(args: argparse.Namespace) -> int:
     if stl.syntax.max_state_index(phi) >= system.state_dim:
         raise ValueError(f"the formula reads state component {stl.syntax.max_state_index(phi)}; the "
                          f"controller's {system.kind} has components 0..{system.state_dim - 1} only")
-    k = options.checked_hypotheses(args, model, "control")
+    model, k = options.checked_hypotheses(args, model, "control")
     rcfg = _refine_config(args, "control")
     steps, refine_steps = 0, 0
     if args.adapt:

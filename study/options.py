@@ -137,6 +137,9 @@ def hypotheses_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hypotheses", type=int, default=None, metavar="K",
                    help="a multi-hypothesis controller: use its first K hypotheses, the best kept by exact "
                         "robustness (default: all; 1: hypothesis 0 alone)")
+    p.add_argument("--samples", type=int, default=0, metavar="S",
+                   help="a multi-hypothesis controller: also roll out S hypotheses drawn around its learned "
+                        "ones (neural.propose.with_sampled_hypotheses; default 0)")
 
 
 def executor_options(p: argparse.ArgumentParser, what: str) -> None:
@@ -165,11 +168,24 @@ def train_fields() -> tuple[list[FieldDoc], list[FieldDoc]]:
     return list(field_docs(*TRAIN_FIELDS)), model
 
 
-def checked_hypotheses(args: argparse.Namespace, model: Any, command: str) -> int:
-    """--hypotheses K, checked against the checkpoint's own number of hypotheses."""
+def checked_hypotheses(args: argparse.Namespace, model: Any, command: str) -> tuple[Any, int]:
+    """--hypotheses K and --samples S, checked against the checkpoint's own number of hypotheses:
+    (the controller, widened by S sampled hypotheses when S > 0, and how many rows to roll out)."""
+    from neural.propose import with_sampled_hypotheses
+
     trained = model.cfg.hypotheses
     k = trained if args.hypotheses is None else args.hypotheses
     if not 1 <= k <= trained:
         raise UsageError(f"study {command}: --hypotheses must be an integer in 1..{trained} for this "
                          f"controller (trained with {trained}), got {k}")
-    return k
+    samples = getattr(args, "samples", 0)
+    if samples == 0:
+        return model, k
+    if trained < 2 or k != trained:
+        raise UsageError(f"study {command}: --samples needs a multi-hypothesis controller and all its "
+                         f"hypotheses (this one has {trained}, --hypotheses {k})")
+    try:
+        wide = with_sampled_hypotheses(model, samples)
+    except ValueError as e:
+        raise UsageError(f"study {command}: --{e}") from None
+    return wide, trained + samples

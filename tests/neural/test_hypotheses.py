@@ -155,3 +155,37 @@ def test_propose_fast_path_equals_the_models_own_pass() -> None:
     a, b = propose(m, fs, rs, fast=True), propose(m, fs, rs, fast=False)
     np.testing.assert_allclose(a.all_robustness, b.all_robustness, atol=1e-5)
     np.testing.assert_allclose(a.states, b.states, atol=1e-5)
+
+
+def test_sampled_hypotheses_extend_the_learned_ones_and_never_lose() -> None:
+    from neural.propose import with_sampled_hypotheses
+
+    m = _model()
+    fs, rs = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
+    base = propose(m, fs, rs)
+    wide = with_sampled_hypotheses(m, 5, seed=3)
+    assert wide.cfg.hypotheses == 8 and m.cfg.hypotheses == 3 and m.hypothesis_embedding.shape == (3, 16)
+    assert wide.cells[0].weight_ih is m.cells[0].weight_ih  # shared, not copied
+    torch.testing.assert_close(wide.hypothesis_embedding[:3], m.hypothesis_embedding.detach())
+    more = propose(wide, fs, rs)
+    np.testing.assert_allclose(more.all_robustness[:, :3], base.all_robustness, atol=1e-6)
+    assert (more.robustness >= base.robustness - 1e-9).all()
+    assert (more.all_robustness[:, 3:] != more.all_robustness[:, :3].max(1, keepdims=True)).any()
+    # reproducible from the seed, different across seeds; sample s is centred on learned s mod K
+    again, other = with_sampled_hypotheses(m, 5, seed=3), with_sampled_hypotheses(m, 5, seed=4)
+    torch.testing.assert_close(again.hypothesis_embedding, wide.hypothesis_embedding)
+    assert not torch.allclose(other.hypothesis_embedding, wide.hypothesis_embedding)
+    zero = with_sampled_hypotheses(m, 5, spread=0.0)
+    torch.testing.assert_close(zero.hypothesis_embedding[3:], m.hypothesis_embedding.detach()[[0, 1, 2, 0, 1]])
+    assert with_sampled_hypotheses(m, 0) is m
+
+
+@pytest.mark.parametrize("bad", [dict(samples=-1), dict(samples=62), dict(samples=2.0), dict(samples=2, spread=-1.0),
+                                 dict(samples=2, spread=float("nan"))])
+def test_bad_samples_are_refused(bad: dict) -> None:
+    from neural.propose import with_sampled_hypotheses
+
+    with pytest.raises(ValueError, match="samples|spread"):
+        with_sampled_hypotheses(_model(), **bad)
+    with pytest.raises(ValueError, match="multi-hypothesis"):
+        with_sampled_hypotheses(_model(PAPER_MODELS["tree_attn"]), 2)

@@ -89,3 +89,75 @@ def test_time_input_reaches_the_decoder_and_old_configs_load() -> None:
     assert not torch.allclose(u, u0)
     old = {k: v for k, v in dataclasses.asdict(PAPER_MODELS["seq"]).items() if k != "time_input"}
     assert model_config_from_dict(old) == PAPER_MODELS["seq"]  # checkpoints from before the option
+
+
+# ---- relative attention (our variant) ----
+
+REL = ModelConfig(encoder="tree", attention=True, relative_attention=True)
+
+
+def test_relative_attention_needs_attention_and_the_tree_encoder() -> None:
+    for bad in (dict(encoder="seq", attention=True), dict(encoder="tree", attention=False)):
+        with pytest.raises(ValueError, match="relative_attention"):
+            ModelConfig(relative_attention=True, **bad)
+    assert STLController(PAPER_MODELS["tree_attn"]).box_attention is None  # off: the paper's modules only
+
+
+def test_entry_boxes_are_the_predicates_regions() -> None:
+    import re
+
+    m = STLController(REL)
+    batch = m.prepare(SPECS)
+    boxes = m.encoder.entry_boxes(batch).numpy()
+    for b, spec in enumerate(SPECS):
+        names = re.findall(r"in\((\w+)\)", str(spec.formula))
+        want = sorted([(r[0] + r[1]) / 10, (r[2] + r[3]) / 10, (r[1] - r[0]) / 10, (r[3] - r[2]) / 10]
+                      for r in (spec.regions_dict[n] for n in names))
+        got = sorted(row[:4].tolist() for row in boxes[b] if row[4] == 1)
+        np.testing.assert_allclose(np.array(got), np.array(want), atol=1e-6)
+        assert set(np.unique(boxes[b][:, 4])) <= {0.0, 1.0}
+
+
+def test_relative_attention_feeds_the_box_relative_to_the_position() -> None:
+    """With every other path silenced, the first control is tanh of (box centre - position) x."""
+    spec = next(s for s in SPECS if str(s.formula).count("in(") >= 1)
+    torch.manual_seed(0)
+    m = STLController(REL)
+    batch = m.prepare([spec])
+    states = torch.rand(1, 17, 3) * 5
+    rel_col = m.out.in_features - 4  # the output layer reads [h, context, rel]
+    with torch.no_grad():
+        m.out.weight.zero_()
+        m.out.bias.zero_()
+        m.out.weight[0, rel_col] = 1.0
+        u = m(batch, teacher_states=states).controls[0, :, 0]
+        alpha_boxes = m.encoder.entry_boxes(batch)[0]
+    # the box attention's weights over the predicates are unknown, but each control lies within
+    # the range the attended centres allow, and moves one for one with the position
+    cx = alpha_boxes[alpha_boxes[:, 4] == 1, 0]
+    pre = torch.atanh((u - m.u_min[0]) / (m.u_max[0] - m.u_min[0]) * 2 - 1) + states[0, :16, 0] / 5
+    assert ((pre >= cx.min() - 1e-4) & (pre <= cx.max() + 1e-4)).all()
+
+
+def test_relative_attention_rolls_out_and_propose_falls_back_to_the_models_pass() -> None:
+    from neural.fast import FastRollout
+    from neural.propose import propose
+
+    torch.manual_seed(0)
+    m = STLController(dataclasses_replace(REL, hypotheses=3))
+    with pytest.raises(ValueError, match="relative_attention"):
+        FastRollout(m)
+    fs, rs = [s.formula for s in SPECS[:4]], [s.regions_dict for s in SPECS[:4]]
+    prop = propose(m, fs, rs)
+    with torch.no_grad():
+        roll = m(m.prepare(fs, rs))
+    rows = np.arange(4) * 3 + prop.chosen
+    np.testing.assert_allclose(prop.states, roll.states.double().numpy()[rows], atol=1e-6)
+    (m(m.prepare(fs, rs)).states.sum()).backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in m.box_attention.parameters())
+
+
+def dataclasses_replace(cfg: ModelConfig, **kw: object) -> ModelConfig:
+    import dataclasses
+
+    return dataclasses.replace(cfg, **kw)
