@@ -9,8 +9,9 @@ T1-T4 and T'1-T'3 sets. Latency is the wall time of :func:`neural.propose.propos
 roll out k hypotheses, score them exactly, pick the best): one spec at a time (median over
 ``--latency-specs`` specs, after a warm-up) and per spec in one batch of ``--batch`` specs.
 One torch thread; all models are timed in the same process, so ratios between rows are
-comparable. With ``--refine STEPS``, each model's proposals (all its hypotheses) are also
-refined by STEPS batched Adam steps (:mod:`neural.refine`) on both sets. Writes
+comparable. ``--samples S ...`` adds, for each multi-hypothesis model, S hypotheses drawn around
+its learned ones (k = K + S). With ``--refine STEPS``, each model's proposals (all its hypotheses) are also
+refined by STEPS batched Adam steps (from the widest variant's proposals) (:mod:`neural.refine`) on both sets. Writes
 ``sweep.csv``, ``per_type.csv`` (each model at its trained K), ``refined.csv`` and
 ``hypotheses_sweep.png`` to ``--out``.
 """
@@ -29,7 +30,7 @@ import torch
 from neural.checkpoint import load_checkpoint
 from neural.data import load_specs
 from neural.evaluation import evaluate
-from neural.propose import propose, win_shares
+from neural.propose import propose, win_shares, with_sampled_hypotheses
 
 
 def _ks(trained: int) -> list[int]:
@@ -64,6 +65,9 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--latency-specs", type=int, default=100)
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--refine", type=int, default=0, metavar="STEPS", help="also refine the proposals (0: no)")
+    ap.add_argument("--samples", type=int, nargs="*", default=[], metavar="S",
+                    help="also evaluate each multi-hypothesis model with S sampled hypotheses beside its K "
+                         "(neural.propose.with_sampled_hypotheses): rows with k = K + S")
     ap.add_argument("--out", default="results/hypotheses")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -79,12 +83,15 @@ def main(argv: list[str] | None = None) -> None:
         model, _ = load_checkpoint(ckpt)
         model.eval()
         trained = model.cfg.hypotheses
-        for k in _ks(trained):
+        variants = [(0, model, k) for k in _ks(trained)]
+        if trained > 1:
+            variants += [(S, with_sampled_hypotheses(model, S), trained + S) for S in args.samples]
+        for samples, model, k in variants:
             frame = evaluate(model, main_set, hypotheses=k)
-            row = {"model": label, "trained_k": trained, "k": k, "success": frame.success.mean(),
+            row = {"model": label, "trained_k": trained, "samples": samples, "k": k, "success": frame.success.mean(),
                    "mean_robustness": frame.robustness.mean()}
             if trained > 1:
-                shares = win_shares(frame["hypothesis"].to_numpy(), trained)[:k]
+                shares = win_shares(frame["hypothesis"].to_numpy(), model.cfg.hypotheses)[:k]
                 row["live_hypotheses"] = int((shares >= 0.05).sum())
             if extra is not None:
                 ex = evaluate(model, extra, hypotheses=k)
@@ -94,9 +101,10 @@ def main(argv: list[str] | None = None) -> None:
                 model, main_set, k, args.latency_specs, args.batch))
             rows.append(row)
             print(pd.DataFrame([row]).to_string(index=False, header=len(rows) == 1), file=sys.stderr, flush=True)
-            if k == trained:
+            if k >= trained:
                 t = frame.groupby(["group", "type"], sort=True).success.mean().rename("success").reset_index()
-                per_type.append(t.assign(model=label, k=k))
+                per_type.append(t.assign(model=label, samples=samples, k=k))
+        model = variants[-1][1]  # refined from every proposal: the widest variant's
         if args.refine:
             from neural.refine import RefineConfig
 
@@ -106,7 +114,8 @@ def main(argv: list[str] | None = None) -> None:
                 fr = evaluate(model, specs, refine=RefineConfig(steps=args.refine), batch_size=1024)
                 parts = [(set_name, fr)] if set_name == "T1-T4" else list(fr.groupby("group", sort=True))
                 for g, grp in parts:
-                    refined.append({"model": label, "trained_k": trained, "set": g, "steps": args.refine,
+                    refined.append({"model": label, "trained_k": trained, "k": model.cfg.hypotheses, "set": g,
+                                    "steps": args.refine,
                                     "network_success": float((grp.network_robustness > 0).mean()),
                                     "refined_success": float(grp.success.mean()),
                                     "refined_mean_robustness": float(grp.robustness.mean())})

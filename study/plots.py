@@ -168,7 +168,8 @@ def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") 
 
 
 def plot_hypotheses_sweep(sweep: "object", path: str | Path, title: str = "") -> None:
-    """Success (T1-T4) and batch-1 latency against the hypotheses used, one line per trained model.
+    """Success (T1-T4) and batch-1 latency against the hypotheses used, one line per trained K (k
+    beyond K: hypotheses sampled around the learned ones).
 
     ``sweep``: benchmarks/bench_hypotheses.py's frame (model, trained_k, k, success, latency_b1_ms,
     per_spec_batched_ms). Models trained with the same K share a colour (mean over them, range
@@ -192,7 +193,7 @@ def plot_hypotheses_sweep(sweep: "object", path: str | Path, title: str = "") ->
                 ax.fill_between(stats.index, stats[col]["min"], stats[col]["max"], alpha=0.2,
                                 color=COLORS[i % len(COLORS)])
             ax.set_xscale("log", base=2)
-            ax.set_xlabel("hypotheses used (k)")
+            ax.set_xlabel("hypotheses used (k; past the trained K: sampled, --samples)")
             ax.set_ylabel(label)
     axes[0].legend(fontsize=7)
     save_figure(fig, path, title or "multi-hypothesis controllers: exact selection among the first k hypotheses")
