@@ -30,7 +30,7 @@ import torch
 from neural.losses import prepare_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
 from neural.train import TrainConfig
-from neural.train_fast import Prefetcher, compile_for_training
+from neural.train_fast import Prefetcher, adam, compile_for_training
 from stl import templates
 
 PATHS = ("eager", "eager+prefetch", "compiled", "compiled+prefetch")
@@ -51,9 +51,9 @@ def main() -> None:
     runs, fetchers = {}, {}
     for path in args.paths:  # each path trains its own copy of the same initial weights
         model = copy.deepcopy(base)
-        cfg = TrainConfig(compile=path.startswith("compiled"))
+        cfg = TrainConfig(compile=path.startswith("compiled"), lr=3e-4)
         smooth = compile_for_training(model, cfg) if cfg.compile else None
-        runs[path] = (model, torch.optim.Adam(model.parameters(), lr=3e-4), cfg, smooth, np.random.default_rng(0))
+        runs[path] = (model, adam(model.parameters(), cfg), cfg, smooth, np.random.default_rng(0))  # the trainer's
 
     def draw(per: int, rng: np.random.Generator) -> list[templates.Specification]:
         return [templates.sample_spec(v, rng) for v in variants for _ in range(per)]

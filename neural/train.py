@@ -44,7 +44,7 @@ from neural.data import load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
 from neural.losses import PreparedBatch, imitation_loss, prepare_batch, robustness_loss
 from neural.model import ModelConfig, STLController
-from neural.train_fast import Prefetcher, compile_for_training
+from neural.train_fast import Prefetcher, adam, compile_for_training
 from neural.propose import win_shares
 from stl import templates
 from infra.provenance import atomic_write, git_revision, remove_stale_temps
@@ -221,7 +221,7 @@ class Trainer:
             atomic_write(self.out / "config.json", lambda p: p.write_text(json.dumps(blob, indent=2) + "\n"))
         self.smooth = compile_for_training(self.model, cfg) if cfg.compile else None
         self.prefetcher: Prefetcher | None = None
-        self.opt = torch.optim.Adam(self.model.parameters(), lr=cfg.lr)
+        self.opt = adam(self.model.parameters(), cfg)
         if opt_state is not None:
             self.opt.load_state_dict(opt_state)
         self.eval_specs = load_specs(cfg.eval_set)
@@ -312,7 +312,7 @@ class Trainer:
             for phase in self.phases()[names.index(self.phase):]:
                 if phase.name != self.phase:  # a new phase: its own optimizer, from iteration 0
                     self.phase, self.it = phase.name, 0
-                    self.opt = torch.optim.Adam(self.model.parameters(), lr=self.cfg.lr)
+                    self.opt = adam(self.model.parameters(), self.cfg)
                 while self.it < phase.steps and (stop_after is None or done_now < stop_after):
                     loss_val = self._step(phase)
                     done_now += 1

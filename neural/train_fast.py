@@ -7,6 +7,8 @@ times them against the default path in one process, and the default path is the 
 robustness go through ``torch.compile``, which fuses their many small operations, forward
 and backward; the losses agree with the default path's to float rounding.
 
+With it the optimizer is Adam's fused kernel (:func:`adam`).
+
 **prefetch** (:class:`Prefetcher`): the per-spec Python work of a robustness step (sampling the specs, encoding the formulas,
 compiling the robustness plan) runs in a thread while the main thread rolls out and
 back-propagates the previous batch; torch releases the interpreter lock inside its kernels
@@ -46,6 +48,15 @@ def compile_for_training(model: STLController, cfg: TrainConfig) -> Callable[...
     if cfg.beta_start != cfg.beta_end:
         return None
     return torch.compile(smooth_torch.plan_robustness)
+
+
+def adam(params: Any, cfg: TrainConfig) -> torch.optim.Adam:
+    """The trainer's Adam at ``cfg.lr``: on the fast path (``cfg.compile``) its fused kernel, one
+    pass over all parameters (~3x faster on the CPU, the same update to float rounding; the
+    state dict is the same, so a run resumes with or without it)."""
+    if cfg.compile:
+        return torch.optim.Adam(params, lr=cfg.lr, fused=True)
+    return torch.optim.Adam(params, lr=cfg.lr)
 
 
 @dataclass(frozen=True)

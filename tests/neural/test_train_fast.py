@@ -12,7 +12,7 @@ from neural.checkpoint import load_checkpoint
 from neural.losses import prepare_batch, robustness_loss
 from neural.model import ModelConfig, STLController
 from neural.train import TrainConfig, train
-from neural.train_fast import Prefetcher, compile_for_training
+from neural.train_fast import Prefetcher, adam, compile_for_training
 from stl import templates
 
 DEV = "data/dev.parquet"
@@ -97,3 +97,20 @@ def test_the_compiled_objective_and_gradients_match_the_default_path() -> None:
         for (name, p), q in zip(eager.named_parameters(), fast.parameters()):
             torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=name)
     assert compile_for_training(STLController(MODEL), TrainConfig(compile=True, beta_start=1.0, beta_end=30.0)) is None
+
+
+def test_the_fast_paths_adam_is_fused_and_makes_the_default_update() -> None:
+    torch.manual_seed(0)
+    a, b = STLController(MODEL), STLController(MODEL)
+    b.load_state_dict(a.state_dict())
+    fast, plain = adam(a.parameters(), _cfg(compile=True)), adam(b.parameters(), _cfg())
+    assert fast.defaults["fused"] and not plain.defaults["fused"]
+    for step in range(5):
+        for m, opt in ((a, fast), (b, plain)):
+            torch.manual_seed(step)
+            opt.zero_grad()
+            (m(m.prepare(templates.sample_batch(None, np.random.default_rng(step))[:6])).states ** 2).mean().backward()
+            opt.step()
+    for (name, p), q in zip(a.named_parameters(), b.parameters()):
+        torch.testing.assert_close(p, q, atol=1e-5, rtol=1e-4, msg=name)
+    fast.load_state_dict(plain.state_dict())  # the same state: a run resumes across the switch
