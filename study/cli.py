@@ -179,9 +179,11 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     res = summarize(frame)
     lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
     if model.cfg.hypotheses > 1:
-        res["hypotheses"] = k
-        lines[0] += " (hypothesis 0 alone)" if k == 1 else f" (best of {k} hypotheses; chosen: " + ", ".join(
-            f"#{h} {share:.0%}" for h, share in res["hypothesis_shares"].items()) + ")"
+        res.update(hypotheses=k, samples=args.samples)
+        top = sorted(res["hypothesis_shares"].items(), key=lambda kv: -kv[1])
+        lines[0] += " (hypothesis 0 alone)" if k == 1 else (
+            f" (best of {k} hypotheses" + (f", {args.samples} of them sampled" if args.samples else "") + "; chosen: "
+            + ", ".join(f"#{h} {share:.0%}" for h, share in top[:8]) + (", ..." if len(top) > 8 else "") + ")")
     if rcfg is not None:
         res.update(refine_steps=rcfg.steps, network_success_rate=float((frame.network_robustness > 0).mean()))
         lines[0] += f" (after {rcfg.steps} refinement steps; the network alone: {res['network_success_rate']:.3f})"

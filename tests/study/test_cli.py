@@ -328,7 +328,7 @@ def test_evaluate_and_control_use_every_hypothesis_or_the_first_k(tmp_path: Path
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and "hypotheses" in res.stderr
     # --samples S: S more hypotheses drawn around the learned ones; never worse, reported as K + S
     wide = json.loads(run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json", "--samples", "5").stdout)
-    assert wide["hypotheses"] == 8 and wide["mean_robustness"] >= got["mean_robustness"] - 1e-6
+    assert wide["hypotheses"] == 8 and wide["samples"] == 5 and wide["mean_robustness"] >= got["mean_robustness"] - 1e-6
     ctl = json.loads(run("control", str(specs.formulas[0]), "--model", str(ckpt), "--regions", str(regions), "--json",
                          "--samples", "5").stdout)
     assert len(ctl["hypothesis_robustness"]) == 8 and ctl["robustness"] >= c["robustness"] - 1e-6
