@@ -8,8 +8,9 @@ trained with K hypotheses; it is evaluated with its first k = 1, 2, 4, ... K hyp
 T1-T4 and T'1-T'3 sets. Latency is the wall time of :func:`neural.propose.propose` (encode,
 roll out k hypotheses, score them exactly, pick the best): one spec at a time (median over
 ``--latency-specs`` specs, after a warm-up) and per spec in one batch of ``--batch`` specs.
-One torch thread; all models are timed in the same process, so ratios between rows are
-comparable. ``--samples S ...`` adds, for each multi-hypothesis model, S hypotheses drawn around
+One torch thread; every (model, k) is timed interleaved with all others at the end, in the
+same process, so ratios between rows are comparable (``latency_vs_k1``: against the mean of the
+single-hypothesis models' batch-1 latency). ``--samples S ...`` adds, for each multi-hypothesis model, S hypotheses drawn around
 its learned ones (k = K + S). With ``--refine STEPS``, each model's proposals (all its hypotheses) are also
 refined by STEPS batched Adam steps (from the widest variant's proposals) (:mod:`neural.refine`) on both sets. Writes
 ``sweep.csv``, ``per_type.csv`` (each model at its trained K), ``refined.csv`` and
@@ -41,20 +42,28 @@ def _ks(trained: int) -> list[int]:
     return ks + [trained]
 
 
-def _latency(model, specs, k: int, n: int, batch: int) -> tuple[float, float]:  # noqa: ANN001
-    """(median seconds for one spec, seconds per spec in one batch)."""
+def _latencies(variants: list, specs, n: int, batch: int, rounds: int = 2) -> list[tuple[float, float]]:  # noqa: ANN001
+    """(median seconds for one spec, seconds per spec in one batch) of each (model, k), all timed
+    interleaved: every spec is proposed for by every variant back to back, and the batched calls
+    alternate over ``rounds`` (best kept), so a machine whose load drifts shifts them all alike."""
     fs, rs = specs.formulas, specs.regions
-    for i in range(5):  # warm-up
-        propose(model, [fs[i]], [rs[i]], k)
-    one = []
-    for i in range(n):
-        t0 = time.perf_counter()
-        propose(model, [fs[i]], [rs[i]], k)
-        one.append(time.perf_counter() - t0)
+    for model, k in variants:  # warm-up (the fast path's weights are built on a first call)
+        for i in range(5):
+            propose(model, [fs[i]], [rs[i]], k)
+    one: list[list[float]] = [[] for _ in variants]
+    for i in range(5, 5 + n):
+        for j, (model, k) in enumerate(variants):
+            t0 = time.perf_counter()
+            propose(model, [fs[i]], [rs[i]], k)
+            one[j].append(time.perf_counter() - t0)
     b = min(batch, len(fs))
-    t0 = time.perf_counter()
-    propose(model, list(fs[:b]), list(rs[:b]), k)
-    return statistics.median(one), (time.perf_counter() - t0) / b
+    best = [float("inf")] * len(variants)
+    for _ in range(rounds):
+        for j, (model, k) in enumerate(variants):
+            t0 = time.perf_counter()
+            propose(model, list(fs[:b]), list(rs[:b]), k)
+            best[j] = min(best[j], (time.perf_counter() - t0) / b)
+    return [(statistics.median(o), bt) for o, bt in zip(one, best)]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -75,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     main_set = load_specs(args.set)
     extra = load_specs(args.extra) if args.extra else None
-    rows, per_type, refined = [], [], []
+    rows, per_type, refined, timed = [], [], [], []
     for path in args.model:
         p = Path(path)
         ckpt = p / "checkpoint.pt" if p.is_dir() else p
@@ -97,9 +106,8 @@ def main(argv: list[str] | None = None) -> None:
                 ex = evaluate(model, extra, hypotheses=k)
                 for g, grp in ex.groupby("group", sort=True):
                     row[f"success_{g}"] = grp.success.mean()
-            row["latency_b1_ms"], row["per_spec_batched_ms"] = (1e3 * v for v in _latency(
-                model, main_set, k, args.latency_specs, args.batch))
             rows.append(row)
+            timed.append((model, k))
             print(pd.DataFrame([row]).to_string(index=False, header=len(rows) == 1), file=sys.stderr, flush=True)
             if k >= trained:
                 t = frame.groupby(["group", "type"], sort=True).success.mean().rename("success").reset_index()
@@ -120,7 +128,11 @@ def main(argv: list[str] | None = None) -> None:
                                     "refined_success": float(grp.success.mean()),
                                     "refined_mean_robustness": float(grp.robustness.mean())})
                 print(pd.DataFrame(refined[-1:]).to_string(index=False), file=sys.stderr, flush=True)
+    for row, (b1, batched) in zip(rows, _latencies(timed, main_set, args.latency_specs, args.batch)):
+        row["latency_b1_ms"], row["per_spec_batched_ms"] = 1e3 * b1, 1e3 * batched
     sweep = pd.DataFrame(rows)
+    if (sweep.trained_k == 1).any():  # against the single-hypothesis controllers' batch-1 latency in this run
+        sweep["latency_vs_k1"] = sweep.latency_b1_ms / sweep[sweep.trained_k == 1].latency_b1_ms.mean()
     sweep.to_csv(out / "sweep.csv", index=False, float_format="%.4f")
     pd.concat(per_type).to_csv(out / "per_type.csv", index=False, float_format="%.4f")
     if refined:
