@@ -193,7 +193,7 @@ def plot_hypotheses_sweep(sweep: "object", path: str | Path, title: str = "") ->
                 ax.fill_between(stats.index, stats[col]["min"], stats[col]["max"], alpha=0.2,
                                 color=COLORS[i % len(COLORS)])
             ax.set_xscale("log", base=2)
-            ax.set_xlabel("hypotheses used (k; past the trained K: sampled, --samples)")
+            ax.set_xlabel("hypotheses used, k (past the trained K: sampled)")
             ax.set_ylabel(label)
     axes[0].legend(fontsize=7)
     save_figure(fig, path, title or "multi-hypothesis controllers: exact selection among the first k hypotheses")
