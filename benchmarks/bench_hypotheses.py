@@ -9,10 +9,11 @@ T1-T4 and T'1-T'3 sets. Latency is the wall time of :func:`neural.propose.propos
 roll out k hypotheses, score them exactly, pick the best): one spec at a time (median over
 ``--latency-specs`` specs, after a warm-up) and per spec in one batch of ``--batch`` specs.
 One torch thread; every (model, k) is timed interleaved with all others at the end, in the
-same process, so ratios between rows are comparable (``latency_vs_k1``: against the mean of the
-single-hypothesis models' batch-1 latency). ``--samples S ...`` adds, for each multi-hypothesis model, S hypotheses drawn around
-its learned ones (k = K + S). With ``--refine STEPS``, each model's proposals (all its hypotheses) are also
-refined by STEPS batched Adam steps (from the widest variant's proposals) (:mod:`neural.refine`) on both sets. Writes
+same process, so ratios between rows are comparable (``latency_vs_k1``: against the mean of
+the single-hypothesis models' batch-1 latency). ``--samples S ...`` adds, for each
+multi-hypothesis model, S hypotheses drawn around its learned ones (k = K + S). With
+``--refine STEPS``, each model's best proposal among its widest variant's is also refined by
+STEPS batched Adam steps (:mod:`neural.refine`) on both sets. Writes
 ``sweep.csv``, ``per_type.csv`` (each model at its trained K), ``refined.csv`` and
 ``hypotheses_sweep.png`` to ``--out``.
 """
@@ -89,12 +90,12 @@ def main(argv: list[str] | None = None) -> None:
         p = Path(path)
         ckpt = p / "checkpoint.pt" if p.is_dir() else p
         label = ckpt.parent.name
-        model, _ = load_checkpoint(ckpt)
-        model.eval()
-        trained = model.cfg.hypotheses
-        variants = [(0, model, k) for k in _ks(trained)]
+        trained_model, _ = load_checkpoint(ckpt)
+        trained_model.eval()
+        trained = trained_model.cfg.hypotheses
+        variants = [(0, trained_model, k) for k in _ks(trained)]
         if trained > 1:
-            variants += [(S, with_sampled_hypotheses(model, S), trained + S) for S in args.samples]
+            variants += [(S, with_sampled_hypotheses(trained_model, S), trained + S) for S in args.samples]
         for samples, model, k in variants:
             frame = evaluate(model, main_set, hypotheses=k)
             row = {"model": label, "trained_k": trained, "samples": samples, "k": k, "success": frame.success.mean(),
@@ -112,17 +113,17 @@ def main(argv: list[str] | None = None) -> None:
             if k >= trained:
                 t = frame.groupby(["group", "type"], sort=True).success.mean().rename("success").reset_index()
                 per_type.append(t.assign(model=label, samples=samples, k=k))
-        model = variants[-1][1]  # refined from every proposal: the widest variant's
+        widest = variants[-1][1]  # refined from every proposal: the widest variant's
         if args.refine:
             from neural.refine import RefineConfig
 
             for set_name, specs in (("T1-T4", main_set), ("T'1-T'3", extra)):
                 if specs is None:
                     continue
-                fr = evaluate(model, specs, refine=RefineConfig(steps=args.refine), batch_size=1024)
+                fr = evaluate(widest, specs, refine=RefineConfig(steps=args.refine), batch_size=1024)
                 parts = [(set_name, fr)] if set_name == "T1-T4" else list(fr.groupby("group", sort=True))
                 for g, grp in parts:
-                    refined.append({"model": label, "trained_k": trained, "k": model.cfg.hypotheses, "set": g,
+                    refined.append({"model": label, "trained_k": trained, "k": widest.cfg.hypotheses, "set": g,
                                     "steps": args.refine,
                                     "network_success": float((grp.network_robustness > 0).mean()),
                                     "refined_success": float(grp.success.mean()),

@@ -178,7 +178,7 @@ def checked_hypotheses(args: argparse.Namespace, model: Any, command: str) -> tu
     if not 1 <= k <= trained:
         raise UsageError(f"study {command}: --hypotheses must be an integer in 1..{trained} for this "
                          f"controller (trained with {trained}), got {k}")
-    samples = getattr(args, "samples", 0)
+    samples = args.samples
     if samples == 0:
         return model, k
     if trained < 2 or k != trained:

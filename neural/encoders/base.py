@@ -7,7 +7,7 @@ from typing import Any, NamedTuple, Sequence
 import torch
 from torch import nn
 
-from stl.encoding import EncodingConfig, RegionsArg
+from stl.encoding import COL_BOX, COL_TAU, EncodingConfig, RegionsArg
 
 
 class EncoderOutput(NamedTuple):
@@ -46,8 +46,8 @@ class FormulaEncoder(nn.Module):
 def boxes_from_vectors(vectors: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """Table I vectors (..., 14) and their mask (...) -> (..., 5) as :meth:`FormulaEncoder.entry_boxes`:
     an entry is a box predicate when no operator column is set and it is not padding."""
-    a, b, c, d = vectors[..., 10:14].unbind(-1)
-    is_box = (mask & (vectors[..., :8].abs().sum(-1) == 0)).to(vectors.dtype)
+    a, b, c, d = vectors[..., COL_BOX].unbind(-1)
+    is_box = (mask & (vectors[..., :COL_TAU].abs().sum(-1) == 0)).to(vectors.dtype)  # no operator one-hot
     out = torch.stack([(a + b) / 2, (c + d) / 2, (b - a) / 2, (d - c) / 2, torch.ones_like(a)], -1)
     return out * is_box.unsqueeze(-1)
 
