@@ -372,6 +372,11 @@ def check_box(box: Sequence[float], what: str) -> Box:
 
     Text, booleans and mappings are refused rather than converted (``"1234"`` is not a box).
     """
+    if type(box) is tuple and len(box) == 4 and all(type(v) is float for v in box):
+        # an already checked box (what this function returns): the same checks, no conversion
+        x0, x1, y0, y1 = box
+        if math.isfinite(x0 + x1 + y0 + y1) and x0 <= x1 and y0 <= y1:
+            return box  # type: ignore[return-value]
     try:
         items = None if isinstance(box, (str, bytes, Mapping)) else list(box)
     except TypeError:

@@ -355,3 +355,30 @@ def test_robustness_batch_bad_t_and_shapes():
         stl.robustness_batch(phi, np.full((1, T + 1, 1), np.nan))
     with pytest.raises(ValueError, match="'Q'"):
         stl.robustness_batch([stl.parse("in(Q)")], np.zeros((1, T + 1, 2)), REGIONS)
+
+
+# ------------------------------------------------------------------ boxes ----
+
+
+@pytest.mark.parametrize("box", [(0.0, 1.0, 0.0, 1.0), [0, 1, 0, 1], np.array([0.0, 1.0, 0.0, 1.0]),
+                                 (np.float32(0), 1.0, 0, 1), (1e308, 1e308, -1e308, 1e308)])
+def test_check_box_accepts_numbers_and_returns_float_tuples(box):
+    from stl.syntax import check_box
+
+    out = check_box(box, "box")
+    assert type(out) is tuple and all(type(v) is float for v in out)
+    assert out == tuple(float(v) for v in box)
+    assert check_box(out, "box") == out  # an already checked box passes again unchanged
+
+
+@pytest.mark.parametrize("box, message", [
+    ((1.0, 0.0, 0.0, 1.0), "is empty"), ((0.0, 1.0, 2.0, 1.0), "is empty"),
+    ((0.0, math.inf, 0.0, 1.0), "non-finite"), ((math.nan, 1.0, 0.0, 1.0), "non-finite"),
+    ((-math.inf, math.inf, 0.0, 1.0), "non-finite"), ((0.0, 1.0, 0.0), "got 3"),
+    ((0.0, 1.0, 0.0, True), "four numbers"), ("0.0,1.0", "four numbers"),
+])
+def test_check_box_refuses_bad_boxes_of_every_kind(box, message):
+    from stl.syntax import check_box
+
+    with pytest.raises(ValueError, match=message):
+        check_box(box, "box")
