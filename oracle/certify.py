@@ -3,8 +3,11 @@
 For a linear system the MILP is exact (:mod:`oracle.relaxation`): besides the proof it gives
 the best robustness and, re-simulated, a witness of it. Such a witness is kept when the NLP
 found none or a weaker one (``extras["witness_from"] = "milp"``), and once the MILP has one
-the NLP's random restarts are skipped. The unicycle's relaxation never gives witnesses, so
-its path is the one below without those two steps.
+the NLP's random restarts are skipped. Asked for the optimum and the bound (``best`` and
+``bound``), an exact program runs first, and where it proves infeasibility or its witness is
+within :data:`OPTIMALITY_GAP` of its proven bound the NLP is not run at all (it could gain at
+most that gap; ``extras["nlp_skipped"] = True``). The unicycle's relaxation never gives
+witnesses, so its path is the one below without those steps.
 """
 
 from __future__ import annotations
@@ -17,10 +20,14 @@ import numpy as np
 
 import stl
 from oracle.nlp import NLPOracle
-from oracle.relaxation import MILP_TIME_LIMIT_S, RelaxationResult, relaxation_bound
+from oracle.relaxation import MILP_TIME_LIMIT_S, RelaxationResult, relaxation_bound, relaxation_for
 from oracle.result import OracleResult, OracleStatus
 from stl.syntax import Formula
 from stl.systems import ControlProblem
+
+#: an exact program's witness this close to its proven bound is the optimum for ``best``:
+#: the NLP, which could improve on it by at most this much, is skipped
+OPTIMALITY_GAP = 1e-3
 
 
 def certify(
@@ -41,7 +48,9 @@ def certify(
     ``bound``: also record the relaxation's upper bound for certified specs (the
     relaxation always runs when the NLP finds no witness). ``best``: run the NLP's
     full beta continuation of the first start for near-optimal robustness, falling back
-    to restarts that stop at a witness. ``rng`` seeds the restarts.
+    to restarts that stop at a witness; with ``bound`` on a linear system the exact MILP
+    runs first and, where it settles the spec (a proof, or its optimum), is the answer
+    alone. ``rng`` seeds the restarts.
     ``prove_before_restarts``: when the first start finds no witness, run the relaxation
     before the random restarts and skip them once it proves the spec infeasible (no
     restart can find a witness then); the same starts in the same order otherwise.
@@ -60,6 +69,12 @@ def certify(
     oracle = nlp if nlp is not None else NLPOracle()
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
         oracle.config.seed if rng is None else rng)
+    relax = None
+    if best and bound and relaxation_for(problem.system).exact:
+        relax = relaxation_bound(phi, regions, problem, **milp)
+        if relax.proved_infeasible or _settled(relax):
+            skipped = OracleResult(OracleStatus.UNKNOWN, reason="no NLP run", extras={"nlp_skipped": True})
+            return _combine(skipped, relax)
     if not prove_before_restarts:
         result = oracle.solve(phi, regions, problem, best=best, starts=1 if best else None, rng=gen)
         if best and not result.certified:  # no witness from the first start: restarts, counting both calls
@@ -69,12 +84,11 @@ def certify(
                              iterations=first.iterations + result.iterations, starts=first.starts + result.starts)
         if result.certified and not bound:
             return result
-        return _combine(result, relaxation_bound(phi, regions, problem, **milp))
+        return _combine(result, relax if relax is not None else relaxation_bound(phi, regions, problem, **milp))
 
     result = oracle.solve(phi, regions, problem, best=best, starts=1, rng=gen)
-    relax = None
     if not result.certified:
-        relax = relaxation_bound(phi, regions, problem, **milp)
+        relax = relax if relax is not None else relaxation_bound(phi, regions, problem, **milp)
         if not relax.proved_infeasible and not relax.has_witness:
             if best:  # every start again, stopping at a witness
                 result = _then(result, oracle.solve(phi, regions, problem, rng=gen))
@@ -84,6 +98,13 @@ def certify(
     if result.certified and not bound:
         return result
     return _combine(result, relax if relax is not None else relaxation_bound(phi, regions, problem, **milp))
+
+
+def _settled(relax: RelaxationResult) -> bool:
+    """An exact program's witness within :data:`OPTIMALITY_GAP` of its proven bound."""
+    bound = relax.proven_bound
+    return (relax.exact and relax.has_witness and bound is not None and relax.robustness is not None
+            and relax.robustness >= bound - OPTIMALITY_GAP)
 
 
 def _then(first: OracleResult, more: OracleResult) -> OracleResult:

@@ -101,3 +101,51 @@ def test_the_committed_sets_are_current() -> None:
         assert is_current(path, DatasetConfig(groups="main", per_group=per_group, seed=seed), di), path
         assert not is_current(path, DatasetConfig(groups="main", per_group=per_group, seed=seed)), path
     assert len(paper_groups("all")) == 22
+
+
+class _CountingNLP(NLPOracle):
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.calls = 0
+
+    def solve(self, *args, **kwargs):
+        self.calls += 1
+        return super().solve(*args, **kwargs)
+
+
+def test_best_on_an_exact_program_skips_the_nlp_once_the_milp_settles_it() -> None:
+    nlp = _CountingNLP()
+    res = certify(REACH, REGIONS, BOUNDED, nlp=nlp, best=True, bound=True)
+    assert nlp.calls == 0 and res.extras["nlp_skipped"] and res.extras["witness_from"] == "milp"
+    _check_witness(BOUNDED, REACH, res)
+    assert res.upper_bound - 1e-3 <= res.robustness <= res.upper_bound  # the optimum, within the gap
+    # the NLP-first path reaches no more than that (the optimum is 0.5)
+    old = certify(REACH, REGIONS, BOUNDED, nlp=_CountingNLP(), best=False, bound=True)
+    assert old.certified and old.robustness <= res.upper_bound
+    # a proof needs no NLP either
+    proof = certify(stl.parse("F[0,4] in(A)"), REGIONS, BOUNDED, nlp=nlp, best=True, bound=True)
+    assert proof.status is OracleStatus.INFEASIBLE and nlp.calls == 0
+    # without the bound, or on the unicycle (an inexact relaxation), the NLP runs first as before
+    certify(REACH, REGIONS, BOUNDED, nlp=nlp, best=True, bound=False)
+    assert nlp.calls == 1
+    certify("F[0,10] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}, ControlProblem(), nlp=nlp, best=True, bound=True)
+    assert nlp.calls == 2
+
+
+def test_best_on_an_exact_program_still_runs_the_nlp_when_the_milp_stops_at_its_limit(monkeypatch) -> None:
+    import oracle.certify as certify_module
+    from test_milp_time_limit import LIMIT_S, MULTI, STLPY_DI
+    from test_milp_time_limit import REGIONS as MULTI_REGIONS
+
+    milps = []
+
+    def counted(*args, **kwargs):
+        milps.append(relaxation_bound(*args, **kwargs))
+        return milps[-1]
+
+    monkeypatch.setattr(certify_module, "relaxation_bound", counted)
+    nlp = _CountingNLP(NLPConfig(restarts=0))
+    res = certify(MULTI, MULTI_REGIONS, STLPY_DI, nlp=nlp, best=True, bound=True, milp_time_limit_s=LIMIT_S)
+    assert nlp.calls >= 1 and "nlp_skipped" not in res.extras
+    assert len(milps) == 1 and milps[0].status is OracleStatus.UNKNOWN  # the first MILP is kept, not solved again
+    assert res.upper_bound == milps[0].proven_bound
