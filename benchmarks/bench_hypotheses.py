@@ -14,8 +14,10 @@ the single-hypothesis models' batch-1 latency). ``--samples S ...`` adds, for ea
 multi-hypothesis model, S hypotheses drawn around its learned ones (k = K + S). With
 ``--refine STEPS``, each model's best proposal among its widest variant's is also refined by
 STEPS batched Adam steps (:mod:`neural.refine`) on both sets. Writes
-``sweep.csv``, ``per_type.csv`` (each model at its trained K), ``refined.csv`` and
-``hypotheses_sweep.png`` to ``--out``.
+``sweep.csv``, ``per_type.csv`` (each model at its trained K), ``margins.csv`` (the same
+rows' success by the oracle's robustness on the spec, in :data:`MARGIN_BINS`: whether the
+failures are tight specifications or not), ``refined.csv`` and ``hypotheses_sweep.png`` to
+``--out``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,18 @@ from neural.checkpoint import load_checkpoint
 from neural.data import load_specs
 from neural.evaluation import evaluate
 from neural.propose import propose, win_shares, with_sampled_hypotheses
+
+
+#: bins of the oracle's robustness of a spec (the most a 1.5 x 1.5 region allows is 0.75)
+MARGIN_BINS = (0.0, 0.1, 0.3, 0.5, 0.7, 1.0)
+
+
+def _margins(frame: pd.DataFrame, oracle_rho: pd.Series) -> pd.DataFrame:
+    """Success by oracle-robustness bin, over all specs and per group: group, margin, success, specs."""
+    tagged = frame.assign(margin=pd.cut(oracle_rho.to_numpy(), MARGIN_BINS).astype(str))
+    parts = [tagged.assign(group="all"), tagged]
+    both = pd.concat(parts).groupby(["group", "margin"], sort=True).success
+    return both.agg(success="mean", specs="size").reset_index()
 
 
 def _ks(trained: int) -> list[int]:
@@ -85,7 +99,7 @@ def main(argv: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     main_set = load_specs(args.set)
     extra = load_specs(args.extra) if args.extra else None
-    rows, per_type, refined, timed = [], [], [], []
+    rows, per_type, margins, refined, timed = [], [], [], [], []
     for path in args.model:
         p = Path(path)
         ckpt = p / "checkpoint.pt" if p.is_dir() else p
@@ -113,6 +127,8 @@ def main(argv: list[str] | None = None) -> None:
             if k >= trained:
                 t = frame.groupby(["group", "type"], sort=True).success.mean().rename("success").reset_index()
                 per_type.append(t.assign(model=label, samples=samples, k=k))
+                if "robustness" in main_set.frame:  # the oracle's, as the certified sets record it
+                    margins.append(_margins(frame, main_set.frame["robustness"]).assign(model=label, samples=samples, k=k))
         widest = variants[-1][1]  # refined from every proposal: the widest variant's
         if args.refine:
             from neural.refine import RefineConfig
@@ -136,6 +152,8 @@ def main(argv: list[str] | None = None) -> None:
         sweep["latency_vs_k1"] = sweep.latency_b1_ms / sweep[sweep.trained_k == 1].latency_b1_ms.mean()
     sweep.to_csv(out / "sweep.csv", index=False, float_format="%.4f")
     pd.concat(per_type).to_csv(out / "per_type.csv", index=False, float_format="%.4f")
+    if margins:
+        pd.concat(margins).to_csv(out / "margins.csv", index=False, float_format="%.4f")
     if refined:
         pd.DataFrame(refined).to_csv(out / "refined.csv", index=False, float_format="%.4f")
     from study.plots import plot_hypotheses_sweep
