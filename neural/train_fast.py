@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import torch
+from torch.autograd.graph import increment_version
 
 from neural.losses import PreparedBatch
 from neural.model import STLController
@@ -50,12 +51,26 @@ def compile_for_training(model: STLController, cfg: TrainConfig) -> Callable[...
     return torch.compile(smooth_torch.plan_robustness)
 
 
+class _FusedAdam(torch.optim.Adam):
+    """Adam's fused kernel, which writes the parameters without bumping their in-place version
+    counters; each step bumps them, so whatever snapshots the weights by version (the
+    inference fast path, :mod:`neural.fast`) sees the update."""
+
+    def __init__(self, params: Any, lr: float) -> None:
+        super().__init__(params, lr=lr, fused=True)
+
+    def step(self, closure: Any = None) -> Any:  # noqa: ANN401
+        loss = super().step(closure)
+        increment_version([p for group in self.param_groups for p in group["params"] if p.grad is not None])
+        return loss
+
+
 def adam(params: Any, cfg: TrainConfig) -> torch.optim.Adam:
     """The trainer's Adam at ``cfg.lr``: on the fast path (``cfg.compile``) its fused kernel, one
     pass over all parameters (~3x faster on the CPU, the same update to float rounding; the
     state dict is the same, so a run resumes with or without it)."""
     if cfg.compile:
-        return torch.optim.Adam(params, lr=cfg.lr, fused=True)
+        return _FusedAdam(params, lr=cfg.lr)
     return torch.optim.Adam(params, lr=cfg.lr)
 
 

@@ -114,3 +114,24 @@ def test_the_fast_paths_adam_is_fused_and_makes_the_default_update() -> None:
     for (name, p), q in zip(a.named_parameters(), b.parameters()):
         torch.testing.assert_close(p, q, atol=1e-5, rtol=1e-4, msg=name)
     fast.load_state_dict(plain.state_dict())  # the same state: a run resumes across the switch
+
+
+def test_the_fused_adams_steps_reach_the_inference_fast_path() -> None:
+    """The fused kernel does not bump the parameters' version counters by itself; the trainer's
+    evaluations go through neural.fast, whose weight snapshot must see every step."""
+    from neural.fast import fast_rollout
+
+    torch.manual_seed(0)
+    model = STLController(MODEL)
+    specs = templates.sample_batch(None, np.random.default_rng(0))[:3]
+    fast = fast_rollout(model)
+    before = fast(fast.prepare(specs)).controls.clone()
+    opt = adam(model.parameters(), _cfg(compile=True))
+    opt.zero_grad()
+    (model(model.prepare(specs)).controls ** 2).mean().backward()
+    opt.step()
+    after = fast(fast.prepare(specs)).controls
+    with torch.no_grad():
+        expected = model(model.prepare(specs)).controls
+    assert not torch.allclose(before, after)
+    torch.testing.assert_close(after, expected, atol=1e-5, rtol=1e-5)
