@@ -79,6 +79,10 @@ class ModelConfig:
     """a second attention over the formula's predicates gives the decoder, at every step, the
     attended box's centre relative to the position and its half-sizes (not in the paper: our
     variant; needs attention and an encoder with ``entry_boxes``)"""
+    steer: bool = False
+    """the controls get, before their bounds, a feedback term toward the centre of the box that
+    relative attention attends (the system's ``steer``), gated by the decoder at every step (not in
+    the paper: our variant; needs relative_attention and a system with ``steer``)"""
 
     def __post_init__(self) -> None:
         from neural.encoders import ENCODERS
@@ -94,11 +98,14 @@ class ModelConfig:
             raise ValueError(f"gnn_steps must be at most {MAX_GNN_STEPS}, got {self.gnn_steps}")
         if self.hypotheses > MAX_HYPOTHESES:
             raise ValueError(f"hypotheses must be at most {MAX_HYPOTHESES}, got {self.hypotheses}")
-        if not all(isinstance(v, bool) for v in (self.attention, self.time_input, self.relative_attention)):
-            raise ValueError(f"attention, time_input and relative_attention must be true or false, got "
-                             f"{self.attention!r}, {self.time_input!r}, {self.relative_attention!r}")
+        flags = (self.attention, self.time_input, self.relative_attention, self.steer)
+        if not all(isinstance(v, bool) for v in flags):
+            raise ValueError("attention, time_input, relative_attention and steer must be true or false, got "
+                             + ", ".join(repr(v) for v in flags))
         if self.relative_attention and not (self.attention and self.encoder == "tree"):
             raise ValueError("relative_attention needs attention and the tree encoder")
+        if self.steer and not self.relative_attention:
+            raise ValueError("steer needs relative_attention (it steers toward the attended box)")
         for name in ("time_scale", "space_scale"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < math.inf):
@@ -195,6 +202,12 @@ class STLController(nn.Module):
                                      if cfg.hypotheses > 1 else None)
         self.box_attention = (Attention(cfg.decoder_hidden, h, cfg.attention_dim)
                               if cfg.relative_attention else None)
+        if cfg.steer and not hasattr(system, "steer"):
+            raise ValueError(f"steer: the system {type(system).__name__} has no steer()")
+        # created after every other module, so a model without steer draws the same weights as before
+        self.steer_gate = nn.Linear(cfg.decoder_hidden, 1) if cfg.steer else None
+        self.steer_gain = (nn.Parameter(torch.tensor(system.steer_gain, dtype=torch.float32))
+                           if cfg.steer else None)
         self.register_buffer("u_min", torch.tensor(system.u_min, dtype=torch.float32), persistent=False)
         self.register_buffer("u_max", torch.tensor(system.u_max, dtype=torch.float32), persistent=False)
         self.register_buffer("x0", torch.tensor(system.x0, dtype=torch.float32), persistent=False)
@@ -303,9 +316,16 @@ class STLController(nn.Module):
                 alpha, context = self.attention(query, keys, memory, mask)
                 weights.append(alpha)
                 top = torch.cat([top, context], -1)
+            pre_out = hs[-1]
             if self.box_attention is not None:
                 top = torch.cat([top, rel], -1)
-            u = self.controls_from(self.out(top))
+            pre = self.out(top)
+            if self.steer_gate is not None:  # toward the attended box's centre, gated by the decoder
+                target = (box[:, 0] * self.cfg.space_scale, box[:, 1] * self.cfg.space_scale)
+                pull = torch.stack(system.steer(tuple(here[:, i] for i in range(system.state_dim)), target,
+                                                self._math), -1)
+                pre = pre + torch.sigmoid(self.steer_gate(pre_out)) * self.steer_gain * pull
+            u = self.controls_from(pre)
             controls.append(u)
             comps = system.step(comps, tuple(u[:, j] for j in range(system.control_dim)), self._math)
             x = torch.stack(comps, -1)

@@ -14,7 +14,11 @@ A system is a plug-in: one frozen dataclass with
   a state (:class:`neural.model.STLController`);
 * ``linear_dynamics()``: ``(A, B)`` with ``x' = A x + B u`` for a linear system, else None.
   The oracle's MILP (:mod:`oracle.relaxation`) encodes a linear system exactly; any other
-  system needs its own relaxation registered there (the unicycle's polygon).
+  system needs its own relaxation registered there (the unicycle's polygon);
+* optionally ``steer(x, target, m)`` and ``steer_gain``: a feedback term toward a planar
+  target, per control before the controller's tanh bound, and the gains that make
+  ``u_max * tanh(gain * steer)`` about the step that reaches it
+  (``neural.model.ModelConfig.steer``).
 """
 
 from __future__ import annotations
@@ -45,17 +49,20 @@ def _casadi_sinc(z: Any) -> Any:
 def _casadi() -> SimpleNamespace:
     import casadi as ca
 
-    return SimpleNamespace(sin=ca.sin, cos=ca.cos, sinc=_casadi_sinc)
+    return SimpleNamespace(sin=ca.sin, cos=ca.cos, sinc=_casadi_sinc, atan2=ca.atan2)
 
 
 def _torch() -> SimpleNamespace:
     import torch
 
-    return SimpleNamespace(sin=torch.sin, cos=torch.cos, sinc=lambda z: torch.sinc(z / math.pi))
+    return SimpleNamespace(sin=torch.sin, cos=torch.cos, sinc=lambda z: torch.sinc(z / math.pi), atan2=torch.atan2)
 
 
-#: Math namespaces: sin, cos and the unnormalised sinc(z) = sin(z)/z.
-NUMPY = SimpleNamespace(sin=np.sin, cos=np.cos, sinc=lambda z: np.sinc(z / np.pi))
+#: Math namespaces: sin, cos, the unnormalised sinc(z) = sin(z)/z and atan2(y, x).
+NUMPY = SimpleNamespace(sin=np.sin, cos=np.cos, sinc=lambda z: np.sinc(z / np.pi), atan2=np.arctan2)
+
+#: steering: the heading error fades out within about this distance of the target (no spin on it)
+STEER_NEAR = 0.05
 
 
 def math_for(backend: str) -> SimpleNamespace:
@@ -113,6 +120,21 @@ class Unicycle:
         s = workspace[1] - workspace[0]
         return (x[0] / s, x[1] / s, m.sin(x[2]), m.cos(x[2]))
 
+    def steer(self, x: Sequence[Any], target: Sequence[Any], m: SimpleNamespace = NUMPY) -> tuple[Any, ...]:
+        """Toward the point ``target`` (t_x, t_y): (its distance along the heading, the heading
+        error in (-pi, pi], faded out within :data:`STEER_NEAR` of it)."""
+        qx, qy, th = x
+        dx, dy = target[0] - qx, target[1] - qy
+        c, s = m.cos(th), m.sin(th)
+        along, across = c * dx + s * dy, c * dy - s * dx
+        r2 = dx * dx + dy * dy
+        return (along, m.atan2(across, along) * (r2 / (r2 + STEER_NEAR ** 2)))
+
+    @property
+    def steer_gain(self) -> tuple[float, ...]:
+        """v = along / dt and omega = error / dt, before the bounds."""
+        return (1.0 / (self.v_max * self.dt), 1.0 / (self.omega_max * self.dt))
+
     def linear_dynamics(self) -> None:
         return None
 
@@ -158,6 +180,18 @@ class DoubleIntegrator:
     def features(self, x: Sequence[Any], workspace: Sequence[float], m: SimpleNamespace = NUMPY) -> tuple[Any, ...]:
         """``((q_x - x0) / side_x, (q_y - y0) / side_y, v_x, v_y)``: positions across the workspace."""
         return _position_features(x, workspace)
+
+    def steer(self, x: Sequence[Any], target: Sequence[Any], m: SimpleNamespace = NUMPY) -> tuple[Any, ...]:
+        """Toward the point ``target``: the acceleration, per axis and times dt^2, that would stop
+        there in two steps (offset minus twice the step's drift)."""
+        qx, qy, vx, vy = x
+        h = self.dt
+        return (target[0] - qx - 2 * vx * h, target[1] - qy - 2 * vy * h)
+
+    @property
+    def steer_gain(self) -> tuple[float, ...]:
+        g = 1.0 / (self.a_max * self.dt * self.dt)
+        return (g, g)
 
     def linear_dynamics(self) -> tuple[tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...]]:
         """``(A, B)``: the exact discretisation ``step`` computes."""

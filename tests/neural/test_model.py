@@ -161,3 +161,77 @@ def dataclasses_replace(cfg: ModelConfig, **kw: object) -> ModelConfig:
     import dataclasses
 
     return dataclasses.replace(cfg, **kw)
+
+
+# ---- steering toward the attended box (our variant) ----
+
+STEER = dataclasses_replace(REL, steer=True)
+
+
+def test_steer_needs_relative_attention_and_a_system_that_steers() -> None:
+    from stl.problem import problem_from_dict
+
+    with pytest.raises(ValueError, match="steer needs relative_attention"):
+        ModelConfig(steer=True)
+    with pytest.raises(ValueError, match="true or false"):
+        dataclasses_replace(REL, steer=1)
+    linear = problem_from_dict({"system": {"kind": "linear", "A": [[1, 0], [0, 1]], "B": [[1, 0], [0, 1]],
+                                           "u_min": [-1, -1], "u_max": [1, 1]}, "T": 16, "x0": [0, 0],
+                                "workspace": [0, 5, 0, 5]})
+    with pytest.raises(ValueError, match="has no steer"):
+        STLController(STEER, linear)
+    plain = STLController(REL)
+    assert plain.steer_gate is None and plain.steer_gain is None
+    # the modules come last: a model without steer draws the same weights as before
+    torch.manual_seed(0)
+    a = STLController(REL).state_dict()
+    torch.manual_seed(0)
+    b = STLController(STEER).state_dict()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+@pytest.mark.parametrize("system, x", [(Unicycle(), (1.0, 2.0, 0.3)),
+                                       (__import__("stl.systems", fromlist=["DoubleIntegrator"]).DoubleIntegrator(),
+                                        (1.0, 2.0, 0.2, -0.1))])
+def test_steer_is_one_function_for_numpy_and_torch(system, x) -> None:
+    from stl.systems import NUMPY, math_for
+
+    target = (3.0, 1.0)
+    ref = system.steer(x, target, NUMPY)
+    got = system.steer(tuple(torch.tensor([v], dtype=torch.float64) for v in x),
+                       tuple(torch.tensor([v], dtype=torch.float64) for v in target), math_for("torch"))
+    np.testing.assert_allclose([float(g[0]) for g in got], ref, atol=1e-12)
+
+
+def test_the_unicycles_steer_turns_toward_the_target_and_drives_along() -> None:
+    u = Unicycle()
+    along, err = u.steer((0.0, 0.0, 0.0), (2.0, 2.0))  # ahead and to the left
+    assert along == pytest.approx(2.0) and err == pytest.approx(np.pi / 4, abs=1e-3)
+    along, err = u.steer((0.0, 0.0, 0.0), (-2.0, -0.5))  # behind, to the right
+    assert along < 0 and err < -np.pi / 2
+    assert u.steer((1.0, 1.0, 0.7), (1.0, 1.0)) == (0.0, 0.0)  # on it: no pull, no spin
+
+
+def test_steer_drives_into_the_attended_box_and_its_parameters_learn() -> None:
+    """With the decoder's own output silenced and the gate open, the feedback term alone reaches a
+    single region's centre from x0 and stays there."""
+    torch.manual_seed(0)
+    m = STLController(STEER)
+    phi, regions = stl_parse("F[0,16] in(A)"), {"A": (3.0, 4.0, 2.0, 3.0)}
+    with torch.no_grad():
+        m.out.weight.zero_()
+        m.out.bias.zero_()
+        m.steer_gate.weight.zero_()
+        m.steer_gate.bias.fill_(20.0)
+        states = m(m.prepare([phi], [regions])).states[0].double().numpy()
+    np.testing.assert_allclose(states[-4:, :2], [[3.5, 2.5]] * 4, atol=0.05)
+    m2 = STLController(STEER)
+    specs = SPECS[:4]
+    m2(m2.prepare(specs)).states.pow(2).mean().backward()
+    assert m2.steer_gain.grad.abs().sum() > 0 and m2.steer_gate.weight.grad.abs().sum() > 0
+
+
+def stl_parse(text: str):
+    import stl
+
+    return stl.parse(text)
