@@ -316,7 +316,7 @@ class STLController(nn.Module):
                 alpha, context = self.attention(query, keys, memory, mask)
                 weights.append(alpha)
                 top = torch.cat([top, context], -1)
-            pre_out = hs[-1]
+            h_top = hs[-1]
             if self.box_attention is not None:
                 top = torch.cat([top, rel], -1)
             pre = self.out(top)
@@ -324,7 +324,7 @@ class STLController(nn.Module):
                 target = (box[:, 0] * self.cfg.space_scale, box[:, 1] * self.cfg.space_scale)
                 pull = torch.stack(system.steer(tuple(here[:, i] for i in range(system.state_dim)), target,
                                                 self._math), -1)
-                pre = pre + torch.sigmoid(self.steer_gate(pre_out)) * self.steer_gain * pull
+                pre = pre + torch.sigmoid(self.steer_gate(h_top)) * self.steer_gain * pull
             u = self.controls_from(pre)
             controls.append(u)
             comps = system.step(comps, tuple(u[:, j] for j in range(system.control_dim)), self._math)

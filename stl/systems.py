@@ -182,8 +182,8 @@ class DoubleIntegrator:
         return _position_features(x, workspace)
 
     def steer(self, x: Sequence[Any], target: Sequence[Any], m: SimpleNamespace = NUMPY) -> tuple[Any, ...]:
-        """Toward the point ``target``: the acceleration, per axis and times dt^2, that would stop
-        there in two steps (offset minus twice the step's drift)."""
+        """Toward the point ``target``, per axis: its offset minus twice the step's drift (a
+        proportional-derivative pull; ``steer_gain`` makes it an acceleration)."""
         qx, qy, vx, vy = x
         h = self.dt
         return (target[0] - qx - 2 * vx * h, target[1] - qy - 2 * vy * h)
