@@ -6,7 +6,10 @@ found none or a weaker one (``extras["witness_from"] = "milp"``), and once the M
 the NLP's random restarts are skipped. Asked for the optimum and the bound (``best`` and
 ``bound``), an exact program runs first, and where it proves infeasibility or its witness is
 within :data:`OPTIMALITY_GAP` of its proven bound the NLP is not run at all (it could gain at
-most that gap; ``extras["nlp_skipped"] = True``). The unicycle's relaxation never gives
+most that gap; ``extras["nlp_skipped"] = True``). An exact program that runs after the NLP
+starts from the NLP's best point, witness or not (a MIP start, ``extras["milp_start"] = "nlp"``),
+and one that stopped at its time limit with neither a witness nor a proof, while the NLP has no
+witness either, runs once more from the NLP's best point. The unicycle's relaxation never gives
 witnesses, so its path is the one below without those steps.
 """
 
@@ -20,7 +23,7 @@ import numpy as np
 
 import stl
 from oracle.nlp import NLPOracle
-from oracle.relaxation import MILP_TIME_LIMIT_S, RelaxationResult, relaxation_bound, relaxation_for
+from oracle.relaxation import LIMIT_STATUS, MILP_TIME_LIMIT_S, RelaxationResult, relaxation_bound, relaxation_for
 from oracle.result import OracleResult, OracleStatus
 from stl.syntax import Formula
 from stl.systems import ControlProblem
@@ -50,13 +53,15 @@ def certify(
     full beta continuation of the first start for near-optimal robustness, falling back
     to restarts that stop at a witness; with ``bound`` on a linear system the exact MILP
     runs first and, where it settles the spec (a proof, or its optimum), is the answer
-    alone. ``rng`` seeds the restarts.
+    alone; where it stops at its limit with nothing, it runs once more after the NLP, from the
+    NLP's best point (see the module docstring). ``rng`` seeds the restarts.
     ``prove_before_restarts``: when the first start finds no witness, run the relaxation
     before the random restarts and skip them once it proves the spec infeasible (no
     restart can find a witness then); the same starts in the same order otherwise.
     False: every start first, then the relaxation (the path before #14).
     ``milp_time_limit_s``: HiGHS's wall-time limit per MILP solve (seconds, > 0; an exact
-    program's witness retry can be a second solve, so the relaxation can take up to twice it).
+    program's witness retry can be a second solve, and one stopped at its limit runs once more
+    from the NLP's point, so the MILP can take a few times it).
     A solve stopped there still gives its proven bound (``upper_bound``, HiGHS's dual bound),
     a proof when that bound is <= 0, and a witness when its incumbent re-simulates to one.
     Usage errors raise ValueError.
@@ -69,8 +74,9 @@ def certify(
     oracle = nlp if nlp is not None else NLPOracle()
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
         oracle.config.seed if rng is None else rng)
+    exact = relaxation_for(problem.system).exact
     relax = None
-    if best and bound and relaxation_for(problem.system).exact:
+    if best and bound and exact:
         relax = relaxation_bound(phi, regions, problem, **milp)
         if relax.proved_infeasible or _settled(relax):
             skipped = OracleResult(OracleStatus.UNKNOWN, reason="no NLP run", extras={"nlp_skipped": True})
@@ -86,9 +92,18 @@ def certify(
             return result
         return _combine(result, relax if relax is not None else relaxation_bound(phi, regions, problem, **milp))
 
+    started: list[np.ndarray] = []  # the controls an exact program was started from
+
+    def program(result: OracleResult) -> RelaxationResult:
+        """The MILP, from the NLP's best point where the program is exact."""
+        start = result.controls if exact else None
+        if start is not None:
+            started.append(start)
+        return relaxation_bound(phi, regions, problem, start=start, **milp)
+
     result = oracle.solve(phi, regions, problem, best=best, starts=1, rng=gen)
     if not result.certified:
-        relax = relax if relax is not None else relaxation_bound(phi, regions, problem, **milp)
+        relax = relax if relax is not None else program(result)
         if not relax.proved_infeasible and not relax.has_witness:
             if best:  # every start again, stopping at a witness
                 result = _then(result, oracle.solve(phi, regions, problem, rng=gen))
@@ -97,7 +112,25 @@ def certify(
                                                     init_controls=oracle.random_guess(problem, gen)))
     if result.certified and not bound:
         return result
-    return _combine(result, relax if relax is not None else relaxation_bound(phi, regions, problem, **milp))
+    relax = relax if relax is not None else program(result)
+    if (exact and not result.certified and result.controls is not None
+            and not any(result.controls is c for c in started) and _stopped(relax)):
+        # the program stopped at its limit with nothing: once more, from the NLP's best point
+        relax = _later(relax, program(result))
+    combined = _combine(result, relax)
+    return replace(combined, extras={**combined.extras, "milp_start": "nlp"}) if started else combined
+
+
+def _stopped(relax: RelaxationResult) -> bool:
+    """A program HiGHS stopped at its limit with neither a witness nor a proof."""
+    return relax.solver_status == LIMIT_STATUS and not relax.has_witness and not relax.proved_infeasible
+
+
+def _later(first: RelaxationResult, more: RelaxationResult) -> RelaxationResult:
+    """Two solves of one program as one: the later one unless it stopped with a weaker bound, times summed."""
+    b1, b2 = (math.inf if r.proven_bound is None else r.proven_bound for r in (first, more))
+    kept = first if _stopped(more) and b1 < b2 else more
+    return replace(kept, solve_time_s=first.solve_time_s + more.solve_time_s)
 
 
 def _settled(relax: RelaxationResult) -> bool:

@@ -68,7 +68,6 @@ from __future__ import annotations
 
 import math
 import time
-import warnings
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping, Sequence
 
@@ -95,7 +94,7 @@ WITNESS_MARGIN = 1e-6
 POLISH_MARGINS = (WITNESS_MARGIN, 1e-4)
 #: HiGHS's default wall-time limit per solve (s); an exact program's witness retry is a second solve.
 MILP_TIME_LIMIT_S = 60.0
-#: cvxpy's status for a solve HiGHS stopped at a limit (time, nodes): its dual bound still holds.
+#: :func:`_solve`'s status for a solve HiGHS stopped at a limit (time, nodes): its dual bound still holds.
 LIMIT_STATUS = "user_limit"
 ENCODINGS = ("monotone", "exact")
 
@@ -137,8 +136,7 @@ class RelaxationResult:
     @property
     def proven_bound(self) -> float | None:
         """``upper_bound`` where it is a proof: a finished solve, or one HiGHS stopped at a limit
-        (its dual bound, a bound on every open node, holds there too); None after solver trouble
-        or an inaccurate solve."""
+        (its dual bound, a bound on every open node, holds there too); None after solver trouble."""
         if self.status is not OracleStatus.UNKNOWN or self.solver_status == LIMIT_STATUS:
             return self.upper_bound
         return None
@@ -436,88 +434,95 @@ def relaxation_for(system: Any) -> SystemRelaxation:
 
 def _solve(model: _Model, root: _Expr, time_limit_s: float, solution: list[np.ndarray] | None = None,
            lo_hi: tuple[Sequence[float], Sequence[float]] | None = None,
-           fix_binaries: np.ndarray | None = None) -> tuple[str, float | None, float]:
-    """Maximise ``root``: (cvxpy status, upper bound on its optimum or None, seconds).
+           fix_binaries: np.ndarray | None = None, start: np.ndarray | None = None) -> tuple[str, float | None, float]:
+    """Maximise ``root`` with HiGHS: (status, upper bound on its optimum or None, seconds).
 
-    ``solution``: a list that receives every variable's value (by model variable id) when the
-    solver returns a point. ``lo_hi``: variable bounds to use instead of the model's;
-    ``fix_binaries``: values (by variable id) the binaries are fixed to (rounded), which leaves an LP."""
-    import cvxpy as cp
-    import scipy.sparse as sp
-
-    if "HIGHS" not in cp.installed_solvers():
-        return "solver_error: HiGHS not installed", None, 0.0
+    ``status``: ``optimal``, ``infeasible``, ``unbounded``, :data:`LIMIT_STATUS` (a time limit:
+    the bound is HiGHS's dual bound) or ``solver_error: ...``. ``solution``: a list that receives
+    every variable's value (by model variable id) when the solver returns a point (an incumbent
+    after a limit). ``lo_hi``: variable bounds to use instead of the model's; ``fix_binaries``:
+    values (by variable id) the binaries are fixed to (rounded), which leaves an LP. ``start``:
+    a value for every variable (by id), handed to HiGHS as its first incumbent (a MIP start;
+    HiGHS checks it and ignores one that is not feasible)."""
+    try:
+        import highspy
+    except ImportError:
+        return "solver_error: highspy not installed", None, 0.0
     n = len(model.lo)
     binary = np.array(model.binary, dtype=bool)
-    cont_idx = np.flatnonzero(~binary)
-    bin_idx = np.flatnonzero(binary)
-    pos = np.empty(n, dtype=np.int64)
-    pos[cont_idx] = np.arange(cont_idx.size)
-    pos[bin_idx] = np.arange(bin_idx.size)
-
-    def matrices(rows: list[tuple[dict[int, float], float, bool]]):
-        ri, ci, vi, rb, cb, vb, rhs = [], [], [], [], [], [], []
-        for k, (coeffs, b, _) in enumerate(rows):
-            rhs.append(b)
-            for j, v in coeffs.items():
-                if binary[j]:
-                    rb.append(k), cb.append(pos[j]), vb.append(v)
-                else:
-                    ri.append(k), ci.append(pos[j]), vi.append(v)
-        m = len(rows)
-        a_c = sp.csr_matrix((vi, (ri, ci)), shape=(m, cont_idx.size))
-        a_b = sp.csr_matrix((vb, (rb, cb)), shape=(m, max(bin_idx.size, 1)))
-        return a_c, a_b, np.array(rhs)
-
-    x = cp.Variable(cont_idx.size)
-    z = cp.Variable(max(bin_idx.size, 1), boolean=True) if bin_idx.size else None
     var_lo, var_hi = (model.lo, model.hi) if lo_hi is None else lo_hi
-    lo = np.array(var_lo)[cont_idx]
-    hi = np.array(var_hi)[cont_idx]
-    cons = [x >= lo, x <= hi]
-    if fix_binaries is not None and z is not None:
-        cons.append(z == np.round(np.asarray(fix_binaries, dtype=np.float64)[bin_idx]))
-    for is_eq in (False, True):
-        rows = [row for row in model.rows if row[2] == is_eq]
-        if not rows:
-            continue
-        a_c, a_b, rhs = matrices(rows)
-        lhs = a_c @ x + (a_b @ z if z is not None else 0)
-        cons.append(lhs == rhs if is_eq else lhs <= rhs)
-    c = np.zeros(cont_idx.size)
+    lo, hi = np.array(var_lo, dtype=np.float64), np.array(var_hi, dtype=np.float64)
+    if fix_binaries is not None:
+        lo[binary] = hi[binary] = np.round(np.asarray(fix_binaries, dtype=np.float64)[binary])
+    is_mip = fix_binaries is None and bool(binary.any())
+    inf = highspy.kHighsInf
+    starts, index, value, row_lo, row_hi = [0], [], [], [], []
+    for coeffs, rhs, is_eq in model.rows:
+        index.extend(coeffs.keys())
+        value.extend(coeffs.values())
+        starts.append(len(index))
+        row_lo.append(rhs if is_eq else -inf)
+        row_hi.append(rhs)
+    cost = np.zeros(n)
     for j, v in root.coeffs.items():
-        c[pos[j]] += v
-    prob = cp.Problem(cp.Maximize(c @ x), cons)
-    start = time.perf_counter()
+        cost[j] -= v  # HiGHS minimises -root
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n, len(model.rows)
+    lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lo, hi
+    lp.row_lower_, lp.row_upper_ = np.array(row_lo, dtype=np.float64), np.array(row_hi, dtype=np.float64)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    lp.a_matrix_.start_ = np.array(starts, dtype=np.int32)
+    lp.a_matrix_.index_ = np.array(index, dtype=np.int32)
+    lp.a_matrix_.value_ = np.array(value, dtype=np.float64)
+    if is_mip:
+        kinds = (highspy.HighsVarType.kContinuous, highspy.HighsVarType.kInteger)
+        lp.integrality_ = [kinds[int(b)] for b in binary]
+    h = highspy.Highs()
+    begin = time.perf_counter()
     try:
-        with warnings.catch_warnings():  # an inaccurate or time-limited solve is reported in the status
-            warnings.simplefilter("ignore", UserWarning)
-            prob.solve(solver=cp.HIGHS, time_limit=float(time_limit_s), mip_rel_gap=0.0,
-                       mip_abs_gap=MIP_ABS_GAP, output_flag=False, log_to_console=False)
+        h.setOptionValue("output_flag", False)
+        h.setOptionValue("time_limit", float(time_limit_s))
+        h.setOptionValue("mip_rel_gap", 0.0)
+        h.setOptionValue("mip_abs_gap", MIP_ABS_GAP)
+        h.passModel(lp)
+        if start is not None and is_mip:
+            guess = highspy.HighsSolution()
+            guess.col_value = np.nan_to_num(np.clip(np.asarray(start, dtype=np.float64), lo, hi)).tolist()
+            guess.value_valid = True
+            h.setSolution(guess)
+        h.run()
     except Exception as exc:  # solver trouble is a result, not a crash
-        return f"solver_error: {type(exc).__name__}: {exc}", None, time.perf_counter() - start
-    elapsed = time.perf_counter() - start
-    stats = prob.solver_stats
-    info = getattr(stats, "extra_stats", None) if stats is not None else None
+        return f"solver_error: {type(exc).__name__}: {exc}", None, time.perf_counter() - begin
+    elapsed = time.perf_counter() - begin
+    model_status = h.getModelStatus()
+    name = h.modelStatusToString(model_status)
+    S = highspy.HighsModelStatus
+    limits = (S.kTimeLimit, S.kIterationLimit, S.kSolutionLimit, S.kObjectiveBound, S.kObjectiveTarget,
+              S.kInterrupt)
+    if model_status == S.kOptimal:
+        status = "optimal"
+    elif model_status == S.kInfeasible:
+        status = "infeasible"
+    elif model_status in (S.kUnbounded, S.kUnboundedOrInfeasible):
+        status = "unbounded"
+    elif model_status in limits:
+        status = LIMIT_STATUS
+    else:
+        return f"solver_error: HiGHS {name}", None, elapsed
+    info = h.getInfo()
     bound: float | None = None
-    if prob.status in ("optimal", "optimal_inaccurate") and prob.value is not None:
-        bound = float(prob.value)
-    if z is not None and info is not None:
-        # HiGHS minimises -c.x; its dual bound is a lower bound on that, i.e. -bound >= c.x
-        dual = getattr(info, "mip_dual_bound", None)
-        if dual is not None and math.isfinite(dual):
-            bound = -float(dual) if bound is None else max(bound, -float(dual))
+    if status == "optimal":
+        bound = -float(info.objective_function_value)
+    if is_mip and status in ("optimal", LIMIT_STATUS):
+        # HiGHS minimises -root; its dual bound is a lower bound on that, i.e. -dual >= root
+        dual = float(info.mip_dual_bound)
+        if math.isfinite(dual):
+            bound = -dual if bound is None else max(bound, -dual)
     if bound is not None:
         bound += root.const
-    if stats is not None and stats.solve_time is not None:
-        elapsed = float(stats.solve_time)
-    if solution is not None and x.value is not None:
-        values = np.full(n, np.nan)
-        values[cont_idx] = np.asarray(x.value, dtype=np.float64).ravel()
-        if z is not None and z.value is not None:
-            values[bin_idx] = np.asarray(z.value, dtype=np.float64).ravel()[: bin_idx.size]
-        solution.append(values)
-    return prob.status, bound, elapsed
+    if solution is not None and info.primal_solution_status == 2:  # kSolutionStatusFeasible
+        solution.append(np.asarray(h.getSolution().col_value, dtype=np.float64))
+    return status, bound, elapsed
 
 
 # ------------------------------------------------------------ API ----
@@ -525,7 +530,8 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float, solution: list[np.nd
 
 def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
                      problem: ControlProblem = ControlProblem(), polygon_sides: int = 16,
-                     time_limit_s: float = MILP_TIME_LIMIT_S, encoding: str = "monotone") -> RelaxationResult:
+                     time_limit_s: float = MILP_TIME_LIMIT_S, encoding: str = "monotone",
+                     start: np.ndarray | None = None) -> RelaxationResult:
     """Upper-bound the best robustness a controller of ``problem`` can reach on ``formula``.
 
     ``INFEASIBLE`` only with a proof (the program's bound is ``<= 0``). For a linear system the
@@ -540,8 +546,13 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
     twice it where the second solve runs. A solve stopped there gives ``UNKNOWN`` with HiGHS's
     dual bound as ``upper_bound`` (:attr:`RelaxationResult.proven_bound`), and a witness where its
     incumbent is one.
+    ``start`` (T, m): controls to start an exact program's search from (a MIP start: the
+    program with the controls fixed to them, clipped to their bounds, gives HiGHS its first
+    incumbent, however poor its robustness; :func:`oracle.certify.certify` hands it the NLP's
+    best point). A start outside the state bounds is dropped; relaxations (the unicycle) take none.
     Usage errors (unknown region, horizon > T, a predicate on a state component the system
-    lacks, a system with no relaxation) raise ValueError; solver trouble gives status ``UNKNOWN``.
+    lacks, a system with no relaxation, a start of the wrong shape) raise ValueError; solver
+    trouble gives status ``UNKNOWN``.
     """
     system = problem.system
     regs = _check_formula(formula, regions, system.state_dim, system.kind)
@@ -554,6 +565,13 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
     if not time_limit_s > 0:
         raise ValueError(f"time_limit_s must be positive, got {time_limit_s!r}")
     exact = dynamics.exact
+    if start is not None:
+        start = np.asarray(start, dtype=np.float64)
+        if start.shape != (problem.T, system.control_dim) or not np.isfinite(start).all():
+            raise ValueError(f"start must be finite controls of shape ({problem.T}, {system.control_dim}), "
+                             f"got shape {start.shape}")
+        if not exact:
+            raise ValueError(f"a start needs an exact program; {type(system).__name__}'s is a relaxation")
     lo, hi = dynamics.bounds(problem, polygon_sides)
     if problem.has_state_bounds:  # the hard bounds hold on every trajectory that counts
         x_lo, x_hi = problem.state_bounds()
@@ -565,22 +583,19 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         return RelaxationResult(OracleStatus.UNKNOWN, None, 0.0, "bounds",
                                 "the reachable states overflow (no finite big-M); add state bounds", exact=exact)
-    prog = _program(formula, regs, problem, dynamics, lo, hi, polygon_sides, time_limit_s, encoding)
+    prog = _program(formula, regs, problem, dynamics, lo, hi, polygon_sides, time_limit_s, encoding, start)
     n_bin, n_rows = prog.n_binaries, prog.n_constraints
     if isinstance(prog.root, float):
         status = OracleStatus.FEASIBLE if prog.root > 0 else OracleStatus.INFEASIBLE
         return RelaxationResult(status, prog.root, 0.0, "constant",
                                 f"the formula's robustness is the constant {prog.root}", n_bin, n_rows, exact)
-    cvx_status, bound, elapsed = prog.status, prog.bound, prog.seconds
+    status, bound, elapsed = prog.status, prog.bound, prog.seconds
     if bound is None:
-        return RelaxationResult(OracleStatus.UNKNOWN, None, elapsed, cvx_status,
-                                f"the solver returned no bound (status {cvx_status})", n_bin, n_rows, exact)
+        return RelaxationResult(OracleStatus.UNKNOWN, None, elapsed, status,
+                                f"the solver returned no bound (status {status})", n_bin, n_rows, exact)
     upper = bound + BOUND_MARGIN
-    if upper <= 0 and cvx_status == "optimal_inaccurate":
-        return RelaxationResult(OracleStatus.UNKNOWN, upper, elapsed, cvx_status,
-                                f"bound {upper:.3g} <= 0 but the solve was inaccurate: no proof", n_bin, n_rows, exact)
     if upper <= 0:  # an optimum, or HiGHS's dual bound after a time limit: both are proofs
-        return RelaxationResult(OracleStatus.INFEASIBLE, upper, elapsed, cvx_status,
+        return RelaxationResult(OracleStatus.INFEASIBLE, upper, elapsed, status,
                                 f"no relaxation trajectory has robustness above {upper:.3g}", n_bin, n_rows, exact)
     witness = _witness(formula, regs, problem, prog.controls) if exact else {}
     if exact and not witness and problem.has_state_bounds and prog.controls is not None:
@@ -601,16 +616,16 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
                              polygon_sides, time_limit_s, encoding)
             elapsed += inner.seconds
             witness = _witness(formula, regs, problem, inner.controls)
-    if cvx_status not in ("optimal", "optimal_inaccurate"):
-        return RelaxationResult(OracleStatus.UNKNOWN, upper, elapsed, cvx_status,
-                                f"solver stopped ({cvx_status}) with bound {upper:.6g} > 0", n_bin, n_rows, exact,
+    if status != "optimal":
+        return RelaxationResult(OracleStatus.UNKNOWN, upper, elapsed, status,
+                                f"solver stopped ({status}) with bound {upper:.6g} > 0", n_bin, n_rows, exact,
                                 **witness)
     if exact:
         note = ("the exact program's optimum, re-simulated, is a witness" if witness else
                 "the exact program reaches it, but its controls re-simulated give no witness (tolerances)")
-        return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, cvx_status,
+        return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, status,
                                 f"best robustness {bound:.6g} > 0: {note}", n_bin, n_rows, exact, **witness)
-    return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, cvx_status,
+    return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, status,
                             f"the relaxation reaches robustness {bound:.6g} > 0 (not a proof)", n_bin, n_rows)
 
 
@@ -658,13 +673,15 @@ def _polish(prog: _Program, x_lo: np.ndarray, x_hi: np.ndarray, time_limit_s: fl
             var_hi[int(v)] = max(min(hi, float(x_hi[i])), var_lo[int(v)])
     solution: list[np.ndarray] = []
     status, bound, elapsed = _solve(prog.model, prog.root, time_limit_s, solution, (var_lo, var_hi), prog.solution)
-    controls = solution[0][prog.control_vars] if solution and status in ("optimal", "optimal_inaccurate") else None
+    controls = solution[0][prog.control_vars] if solution and status == "optimal" else None
     return replace(prog, status=status, bound=bound, seconds=elapsed, controls=controls)
 
 
 def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dynamics: SystemRelaxation,
-             lo: np.ndarray, hi: np.ndarray, polygon_sides: int, time_limit_s: float, encoding: str) -> _Program:
-    """Encode the formula over states within ``lo``/``hi`` (T+1, n), add the steps and the start, solve."""
+             lo: np.ndarray, hi: np.ndarray, polygon_sides: int, time_limit_s: float, encoding: str,
+             start: np.ndarray | None = None) -> _Program:
+    """Encode the formula over states within ``lo``/``hi`` (T+1, n), add the steps and the initial
+    state, solve (from ``start``'s controls (T, m) where the program is exact, see :func:`_mip_start`)."""
     enc = _encode(phi, regs, lo, hi, encoding)
     model = enc.model
     n_bin, n_rows = sum(model.binary), len(model.rows)
@@ -674,11 +691,29 @@ def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dyn
     uvars = dynamics.add_steps(model, enc.state_vars, system, polygon_sides)
     for i, v in enumerate(system.x0):  # the start is fixed
         model.rows.append(({int(enc.state_vars[0, i]): 1.0}, float(v), True))
+    guess, elapsed = None, 0.0
+    if start is not None and uvars is not None:
+        guess, elapsed = _mip_start(model, enc.root, uvars, start, time_limit_s)
     solution: list[np.ndarray] = []
-    status, bound, elapsed = _solve(model, enc.root, time_limit_s, solution if uvars is not None else None)
+    status, bound, seconds = _solve(model, enc.root, time_limit_s, solution if uvars is not None else None,
+                                    start=guess)
+    elapsed += seconds
     controls = solution[0][uvars] if solution and uvars is not None else None
     return _Program(enc.root, n_bin, n_rows, status, bound, elapsed, controls, model, enc.state_vars, uvars,
                     solution[0] if solution else None)
+
+
+def _mip_start(model: _Model, root: _Expr, uvars: np.ndarray, controls: np.ndarray,
+               time_limit_s: float) -> tuple[np.ndarray | None, float]:
+    """Every variable's value (by id) with the controls (T, m) fixed to ``controls`` (clipped to
+    their bounds): the program's best point with those controls (the states follow from them,
+    HiGHS's presolve settles most binaries), or None where they leave the state bounds; seconds."""
+    var_lo, var_hi = list(model.lo), list(model.hi)
+    for (t, j), v in np.ndenumerate(uvars):
+        var_lo[int(v)] = var_hi[int(v)] = min(max(float(controls[t, j]), model.lo[int(v)]), model.hi[int(v)])
+    solution: list[np.ndarray] = []
+    status, _, seconds = _solve(model, root, time_limit_s, solution, (var_lo, var_hi))
+    return (solution[0] if solution and status == "optimal" else None), seconds
 
 
 def _witness(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, u: np.ndarray | None) -> dict[str, Any]:

@@ -12,8 +12,8 @@ import stl
 from oracle.certify import certify
 from oracle.dataset import DatasetConfig, is_current, paper_groups, problem_record, run_attempt
 from oracle.nlp import NLPConfig, NLPOracle
-from oracle.relaxation import relaxation_bound
-from oracle.result import OracleStatus
+from oracle.relaxation import RelaxationResult, relaxation_bound
+from oracle.result import OracleResult, OracleStatus
 from stl.problem import problem_from_dict
 from stl.systems import ControlProblem, DoubleIntegrator, rollout
 
@@ -50,7 +50,9 @@ def test_the_exact_milp_gives_the_optimum_and_a_witness(problem: ControlProblem)
     res = certify(REACH, REGIONS, problem)
     assert res.status is OracleStatus.FEASIBLE and res.extras.get("relaxation_exact")
     _check_witness(problem, REACH, res)
-    assert res.robustness >= relax.robustness - 1e-9  # the MILP's optimum replaces a weaker NLP witness
+    # the MILP's optimum replaces a weaker NLP witness (started from the NLP's point, HiGHS may end at
+    # another optimal vertex, whose witness the polish moves inside the bounds by up to its margin)
+    assert res.robustness >= relax.upper_bound - 1e-4
     assert res.extras["witness_from"] == "milp"
 
 
@@ -132,20 +134,114 @@ def test_best_on_an_exact_program_skips_the_nlp_once_the_milp_settles_it() -> No
     assert nlp.calls == 2
 
 
-def test_best_on_an_exact_program_still_runs_the_nlp_when_the_milp_stops_at_its_limit(monkeypatch) -> None:
+class _FixedNLP(NLPOracle):
+    """An NLP that always answers with the same controls: no witness, or a witness when they are one."""
+
+    def __init__(self, controls: np.ndarray, phi: stl.Formula, regions, problem: ControlProblem) -> None:
+        super().__init__(NLPConfig(restarts=0))
+        self.controls, self.calls = controls, 0
+        states = rollout(problem.system, controls)
+        self.rho = float(stl.robustness(phi, states, regions))
+        self.states = states
+
+    def solve(self, *args, **kwargs) -> OracleResult:
+        self.calls += 1
+        status = OracleStatus.FEASIBLE if self.rho > 0 else OracleStatus.UNKNOWN
+        return OracleResult(status, robustness=self.rho, controls=self.controls, states=self.states, starts=1)
+
+
+def _recording(monkeypatch) -> list[tuple[RelaxationResult, object]]:
+    """Every relaxation_bound call certify makes: (result, its start)."""
     import oracle.certify as certify_module
+
+    calls = []
+
+    def recorded(*args, **kwargs):
+        calls.append((relaxation_bound(*args, **kwargs), kwargs.get("start")))
+        return calls[-1][0]
+
+    monkeypatch.setattr(certify_module, "relaxation_bound", recorded)
+    return calls
+
+
+@pytest.mark.parametrize("nlp_witness", [False, True])
+def test_a_milp_stopped_at_its_limit_runs_once_more_from_the_nlp_point(monkeypatch, nlp_witness: bool) -> None:
     from test_milp_time_limit import LIMIT_S, MULTI, STLPY_DI
     from test_milp_time_limit import REGIONS as MULTI_REGIONS
 
-    milps = []
-
-    def counted(*args, **kwargs):
-        milps.append(relaxation_bound(*args, **kwargs))
-        return milps[-1]
-
-    monkeypatch.setattr(certify_module, "relaxation_bound", counted)
-    nlp = _CountingNLP(NLPConfig(restarts=0))
+    calls = _recording(monkeypatch)
+    if nlp_witness:  # a real witness of the NLP's, so the MILP's second run could add nothing
+        controls = NLPOracle().solve(MULTI, MULTI_REGIONS, STLPY_DI).controls
+    else:
+        controls = np.zeros((STLPY_DI.T, 2))
+    nlp = _FixedNLP(controls, MULTI, MULTI_REGIONS, STLPY_DI)
+    assert (nlp.rho > 0) is nlp_witness
     res = certify(MULTI, MULTI_REGIONS, STLPY_DI, nlp=nlp, best=True, bound=True, milp_time_limit_s=LIMIT_S)
     assert nlp.calls >= 1 and "nlp_skipped" not in res.extras
-    assert len(milps) == 1 and milps[0].status is OracleStatus.UNKNOWN  # the first MILP is kept, not solved again
-    assert res.upper_bound == milps[0].proven_bound
+    first, first_start = calls[0]
+    assert first_start is None and first.status is OracleStatus.UNKNOWN  # the MILP first, stopped at its limit
+    if nlp_witness:
+        assert len(calls) == 1 and res.upper_bound == first.proven_bound  # kept, not solved again
+        assert res.certified and "milp_start" not in res.extras
+    else:
+        assert len(calls) == 2 and calls[1][1] is controls  # once more, from the NLP's point
+        assert res.extras["milp_start"] == "nlp"
+        second = calls[1][0]
+        assert res.extras["relaxation_time_s"] == pytest.approx(first.solve_time_s + second.solve_time_s)
+        assert res.upper_bound is not None and res.upper_bound >= 0.5 - 1e-6  # a bound still: 0.5 is reachable
+
+
+def test_the_milp_after_the_nlp_starts_from_its_point(monkeypatch) -> None:
+    calls = _recording(monkeypatch)
+    controls = np.zeros((BOUNDED.T, 2))  # no witness: the MILP must find one from this start
+    res = certify(REACH, REGIONS, BOUNDED, nlp=_FixedNLP(controls, REACH, REGIONS, BOUNDED), bound=True)
+    assert len(calls) == 1 and calls[0][1] is controls and res.extras["milp_start"] == "nlp"
+    assert res.certified and res.extras["witness_from"] == "milp"
+    _check_witness(BOUNDED, REACH, res)
+    # the unicycle's relaxation takes no start
+    calls.clear()
+    certify("F[0,10] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}, ControlProblem(), bound=True)
+    assert calls and all(start is None for _, start in calls)
+
+
+def test_a_start_gives_highs_the_programs_point_at_those_controls(monkeypatch) -> None:
+    import oracle.relaxation as relaxation
+
+    seen = []
+    real = relaxation._solve
+
+    def spy(model, root, *args, **kwargs):
+        if kwargs.get("start") is not None:
+            seen.append((root, kwargs["start"]))
+        return real(model, root, *args, **kwargs)
+
+    monkeypatch.setattr(relaxation, "_solve", spy)
+    controls = np.zeros((BOUNDED.T, 2))
+    controls[0], controls[1], controls[2] = (-0.5, -0.3), (1.5, 0.6), (-0.5, -0.3)  # 1.5 is clipped to 1
+    controls[5], controls[6] = (0.4, 0.5), (-0.4, -0.5)
+    states = rollout(BOUNDED.system, np.clip(controls, -1.0, 1.0))
+    assert BOUNDED.admits(states)
+    phi = stl.parse("F[0,12] in(A) | G[0,12] x[0] < 8")
+    with_start = relaxation_bound(phi, REGIONS, BOUNDED, start=controls)
+    without = relaxation_bound(phi, REGIONS, BOUNDED)
+    assert with_start.upper_bound == pytest.approx(without.upper_bound, abs=1e-6)  # the same optimum
+    (root, start), = seen
+    value = root.const + sum(c * start[k] for k, c in root.coeffs.items())
+    assert value == pytest.approx(stl.robustness(phi, states, REGIONS), abs=1e-6)  # the independent semantics
+    # controls whose states leave the bounds (a speed of 1 > 0.6 after one step) give no start
+    seen.clear()
+    fast = np.zeros((BOUNDED.T, 2))
+    fast[0] = (1.0, 0.0)
+    assert not BOUNDED.admits(rollout(BOUNDED.system, fast))
+    assert relaxation_bound(phi, REGIONS, BOUNDED, start=fast).upper_bound == pytest.approx(without.upper_bound, abs=1e-6)
+    assert not seen
+
+
+def test_a_start_with_the_wrong_shape_or_on_a_relaxation_is_a_usage_error() -> None:
+    with pytest.raises(ValueError, match="start must be finite controls of shape"):
+        relaxation_bound(REACH, REGIONS, BOUNDED, start=np.zeros((BOUNDED.T - 1, 2)))
+    with pytest.raises(ValueError, match="start must be finite controls of shape"):
+        relaxation_bound(REACH, REGIONS, BOUNDED, start=np.full((BOUNDED.T, 2), np.nan))
+    with pytest.raises(ValueError, match="a start needs an exact program"):
+        relaxation_bound(stl.parse("F[0,10] in(A)"), {"A": (2.0, 3.0, 2.0, 3.0)}, ControlProblem(),
+                         start=np.zeros((16, 2)))
