@@ -495,7 +495,6 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float, solution: list[np.nd
         return f"solver_error: {type(exc).__name__}: {exc}", None, time.perf_counter() - begin
     elapsed = time.perf_counter() - begin
     model_status = h.getModelStatus()
-    name = h.modelStatusToString(model_status)
     S = highspy.HighsModelStatus
     limits = (S.kTimeLimit, S.kIterationLimit, S.kSolutionLimit, S.kObjectiveBound, S.kObjectiveTarget,
               S.kInterrupt)
@@ -508,7 +507,7 @@ def _solve(model: _Model, root: _Expr, time_limit_s: float, solution: list[np.nd
     elif model_status in limits:
         status = LIMIT_STATUS
     else:
-        return f"solver_error: HiGHS {name}", None, elapsed
+        return f"solver_error: HiGHS {h.modelStatusToString(model_status)}", None, elapsed
     info = h.getInfo()
     bound: float | None = None
     if status == "optimal":
@@ -708,9 +707,9 @@ def _mip_start(model: _Model, root: _Expr, uvars: np.ndarray, controls: np.ndarr
     """Every variable's value (by id) with the controls (T, m) fixed to ``controls`` (clipped to
     their bounds): the program's best point with those controls (the states follow from them,
     HiGHS's presolve settles most binaries), or None where they leave the state bounds; seconds."""
-    var_lo, var_hi = list(model.lo), list(model.hi)
-    for (t, j), v in np.ndenumerate(uvars):
-        var_lo[int(v)] = var_hi[int(v)] = min(max(float(controls[t, j]), model.lo[int(v)]), model.hi[int(v)])
+    var_lo, var_hi = np.array(model.lo), np.array(model.hi)
+    ids = uvars.ravel()
+    var_lo[ids] = var_hi[ids] = np.clip(np.asarray(controls, dtype=np.float64).ravel(), var_lo[ids], var_hi[ids])
     solution: list[np.ndarray] = []
     status, _, seconds = _solve(model, root, time_limit_s, solution, (var_lo, var_hi))
     return (solution[0] if solution and status == "optimal" else None), seconds
