@@ -117,6 +117,10 @@ class TrainConfig:
     fg_window: str = "table"
     """robustness phase: FG leaves of sampled training specs read F[0,T-tau] G[0,tau] (table, the
     paper's Table III) or F[0,T] G[0,tau] (figure, the form of its Figure 3 caption)"""
+    init_from: str | None = None
+    """if set, a fresh run starts from this checkpoint's weights instead of a random draw (its model
+    settings and problem must be the run's; the optimiser and schedules start afresh), e.g. to go on
+    training a finished run with a second robustness phase"""
 
     def __post_init__(self) -> None:
         if self.objective not in ("paper", "oracle"):
@@ -216,6 +220,8 @@ class Trainer:
         self.model = STLController(model_cfg, problem).to(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
         self.phase, self.it, self.elapsed, opt_state = self._resume(model_cfg, problem)
+        if cfg.init_from and opt_state is None:
+            self._start_from(cfg.init_from, model_cfg, problem)
         if not self.ckpt_path.exists() or not (self.out / "config.json").exists():  # a resumed run keeps its revision
             blob = {"model": dataclasses.asdict(model_cfg), "train": dataclasses.asdict(cfg), "revision": git_revision()}
             atomic_write(self.out / "config.json", lambda p: p.write_text(json.dumps(blob, indent=2) + "\n"))
@@ -256,6 +262,16 @@ class Trainer:
         torch.set_rng_state(st["torch_rng"])
         trim_log(self.log_path, _PHASES, st["phase"], int(st["iteration"]))
         return st["phase"], int(st["iteration"]), float(st["elapsed_s"]), st["optimizer"]
+
+    def _start_from(self, path: str, model_cfg: ModelConfig, problem: ControlProblem) -> None:
+        """Load the weights of the checkpoint at ``path`` (a run directory or its checkpoint.pt)."""
+        p = Path(path)
+        if p.is_dir():
+            p = p / "checkpoint.pt"
+        start, _ = load_checkpoint(p, self.cfg.device, problem)
+        if start.cfg != model_cfg:
+            raise ValueError(f"init_from {p} has other model settings than this run's; train with its settings")
+        self.model.load_state_dict(start.state_dict())
 
     # ---- the phases ----
     def phases(self) -> list[Phase]:
