@@ -67,13 +67,13 @@ relaxation satisfies with robustness ``>= 0`` into a "proof".
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, replace
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 import stl
+from oracle.milp import LIMIT_STATUS, Expr, Model, Value, neg, solve
 from oracle.result import OracleStatus
 from stl.semantics import halfspaces, window_steps
 from stl.syntax import (
@@ -84,8 +84,6 @@ from stl.systems import ControlProblem, Unicycle, rollout
 
 #: Added to the solver's bound on the optimum (covers feasibility/integrality tolerances).
 BOUND_MARGIN = 1e-5
-#: Absolute MIP gap asked of HiGHS (the bound used is the dual bound anyway).
-MIP_ABS_GAP = 1e-7
 #: An exact program's witness retry keeps the states this far inside their bounds (relative).
 WITNESS_MARGIN = 1e-6
 #: The witness retry's LPs move the states this far inside (relative), in turn: the first is the
@@ -94,8 +92,6 @@ WITNESS_MARGIN = 1e-6
 POLISH_MARGINS = (WITNESS_MARGIN, 1e-4)
 #: HiGHS's default wall-time limit per solve (s); an exact program's witness retry is a second solve.
 MILP_TIME_LIMIT_S = 60.0
-#: :func:`_solve`'s status for a solve HiGHS stopped at a limit (time, nodes): its dual bound still holds.
-LIMIT_STATUS = "user_limit"
 ENCODINGS = ("monotone", "exact")
 
 
@@ -146,104 +142,12 @@ class RelaxationResult:
         return self.controls is not None
 
 
-# ------------------------------------------------------------ model ----
-
-
-class _Expr:
-    """An affine expression over the continuous variables with an interval enclosure."""
-
-    __slots__ = ("coeffs", "const", "lo", "hi")
-
-    def __init__(self, coeffs: dict[int, float], const: float, lo: float, hi: float) -> None:
-        self.coeffs, self.const, self.lo, self.hi = coeffs, const, lo, hi
-
-    def neg(self) -> "_Expr":
-        return _Expr({k: -v for k, v in self.coeffs.items()}, -self.const, -self.hi, -self.lo)
-
-
-Value = Any  # float (a constant, possibly +-inf) or _Expr
-
-
-def _neg(v: Value) -> Value:
-    return -v if isinstance(v, float) else v.neg()
-
-
-class _Model:
-    """Variables with bounds, and rows ``sum coeffs * vars <= rhs`` (or ``== rhs``)."""
-
-    def __init__(self, encoding: str) -> None:
-        self.encoding = encoding
-        self.lo: list[float] = []
-        self.hi: list[float] = []
-        self.binary: list[bool] = []
-        self.rows: list[tuple[dict[int, float], float, bool]] = []  # (coeffs, rhs, is_eq)
-
-    def var(self, lo: float, hi: float, binary: bool = False) -> int:
-        self.lo.append(lo)
-        self.hi.append(hi)
-        self.binary.append(binary)
-        return len(self.lo) - 1
-
-    def expr_of(self, i: int) -> _Expr:
-        return _Expr({i: 1.0}, 0.0, self.lo[i], self.hi[i])
-
-    def row(self, terms: Sequence[tuple[_Expr | None, float]], extra: dict[int, float], rhs: float,
-            eq: bool = False) -> None:
-        """``sum scale * expr + sum extra + ... <= rhs`` (constants move to the right)."""
-        coeffs: dict[int, float] = dict(extra)
-        for e, scale in terms:
-            for k, v in e.coeffs.items():
-                coeffs[k] = coeffs.get(k, 0.0) + scale * v
-            rhs -= scale * e.const
-        self.rows.append((coeffs, rhs, eq))
-
-    # ---- max / min, with constant folding ----
-    def max_of(self, items: Sequence[Value], pol: int) -> Value:
-        """``max`` of values; ``pol`` +1 needs ``r <= max``, -1 ``r >= max``, 0 both."""
-        exprs: list[_Expr] = []
-        best_const = -math.inf
-        for v in items:
-            if isinstance(v, float):
-                if v == math.inf:
-                    return math.inf
-                best_const = max(best_const, v)
-            else:
-                exprs.append(v)
-        if not exprs:
-            return best_const
-        if best_const > -math.inf:
-            exprs.append(_Expr({}, best_const, best_const, best_const))
-        # an item that can never exceed the largest lower end never decides the max
-        best = max(exprs, key=lambda e: e.lo)
-        exprs = [e for e in exprs if e is best or e.hi > best.lo]
-        if len(exprs) == 1:
-            return exprs[0]
-        lo, hi = max(e.lo for e in exprs), max(e.hi for e in exprs)
-        r = self.var(lo, hi)
-        re = self.expr_of(r)
-        if self.encoding == "exact":
-            pol = 0
-        if pol <= 0:  # r >= a_i
-            for e in exprs:
-                self.row([(e, 1.0), (re, -1.0)], {}, 0.0)
-        if pol >= 0:  # r <= a_i + M_i (1 - z_i), sum z_i = 1, M_i = hi(r) - lo(a_i)
-            zs = [self.var(0.0, 1.0, binary=True) for _ in exprs]
-            for e, z in zip(exprs, zs):
-                big_m = max(hi - e.lo, 0.0)
-                self.row([(re, 1.0), (e, -1.0)], {z: big_m}, big_m)
-            self.row([], {z: 1.0 for z in zs}, 1.0, eq=True)
-        return re
-
-    def min_of(self, items: Sequence[Value], pol: int) -> Value:
-        return _neg(self.max_of([_neg(v) for v in items], -pol))
-
-
 # ------------------------------------------------------- the encoding ----
 
 
 @dataclass(frozen=True)
 class _Encoded:
-    model: _Model
+    model: Model
     root: Value
     state_vars: np.ndarray  # (T+1, n) variable ids
 
@@ -273,7 +177,7 @@ class _Encoder(Visitor):
     same optimum. The windows are the semantics' (:func:`stl.semantics.window_steps`).
     """
 
-    def __init__(self, model: _Model, regs: Mapping[str, Box], svars: np.ndarray) -> None:
+    def __init__(self, model: Model, regs: Mapping[str, Box], svars: np.ndarray) -> None:
         self.model, self.regs, self.svars = model, regs, svars
         self.last = svars.shape[0] - 1
         self.memo: dict[tuple[Formula, int, int], Value] = {}
@@ -295,13 +199,13 @@ class _Encoder(Visitor):
         for i, sign, off in halfspaces(node, self.regs):
             e = self.model.expr_of(int(self.svars[t, i]))
             lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
-            terms.append(_Expr({int(self.svars[t, i]): sign}, off, lo, hi))
+            terms.append(Expr({int(self.svars[t, i]): sign}, off, lo, hi))
         return self.model.min_of(terms, pol)
 
     visit_InRegion = visit_InBox = visit_Compare = _predicate
 
     def visit_Not(self, node: Not, t: int, pol: int) -> Value:
-        return _neg(self.value(node.arg, t, -pol))
+        return neg(self.value(node.arg, t, -pol))
 
     def visit_And(self, node: And, t: int, pol: int) -> Value:
         return self.model.min_of([self.value(node.left, t, pol), self.value(node.right, t, pol)], pol)
@@ -330,7 +234,7 @@ class _Encoder(Visitor):
 def _encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_hi: np.ndarray,
             encoding: str) -> _Encoded:
     """Variables for the states (bounds given, shape (T+1, 3)) and the formula's robustness."""
-    model = _Model(encoding)
+    model = Model(encoding)
     svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(state_lo.shape[1])]
                       for t in range(state_lo.shape[0])], dtype=np.int64)
     root = _Encoder(model, regs, svars).value(phi, 0, 1)
@@ -350,7 +254,7 @@ def _relaxed_bounds(system: Unicycle, T: int, polygon_sides: int) -> tuple[np.nd
     return x0[None, :] - reach, x0[None, :] + reach
 
 
-def _add_dynamics(model: _Model, svars: np.ndarray, system: Unicycle, polygon_sides: int) -> None:
+def _add_dynamics(model: Model, svars: np.ndarray, system: Unicycle, polygon_sides: int) -> None:
     """The unicycle's relaxed steps: the position step in the N-gon, the heading step bounded."""
     r = system.v_max * system.dt
     w = system.omega_max * system.dt
@@ -383,7 +287,7 @@ def _linear_bounds(problem: ControlProblem, polygon_sides: int) -> tuple[np.ndar
     return np.stack(lo), np.stack(hi)
 
 
-def _add_linear_dynamics(model: _Model, svars: np.ndarray, system: Any, polygon_sides: int) -> np.ndarray:
+def _add_linear_dynamics(model: Model, svars: np.ndarray, system: Any, polygon_sides: int) -> np.ndarray:
     """``x_{t+1} = A x_t + B u_t`` as equalities, with bounded control variables: (T, m) their ids."""
     a, b = system.linear_dynamics()
     uvars = np.array([[model.var(float(lo), float(hi)) for lo, hi in zip(system.u_min, system.u_max)]
@@ -409,7 +313,7 @@ class SystemRelaxation:
     exact: bool
     bounds: Callable[[ControlProblem, int], tuple[np.ndarray, np.ndarray]]
     """(problem, polygon_sides) -> per-step state bounds (T+1, n) implied by the steps (big-M)"""
-    add_steps: Callable[[_Model, np.ndarray, Any, int], np.ndarray | None]
+    add_steps: Callable[[Model, np.ndarray, Any, int], np.ndarray | None]
     """(model, state var ids (T+1, n), system, polygon_sides) -> writes the step constraints;
     the control var ids (T, m), or None when the program has no controls"""
 
@@ -430,98 +334,6 @@ def relaxation_for(system: Any) -> SystemRelaxation:
         return LINEAR
     raise ValueError(f"no MILP relaxation for the system {type(system).__name__}: register one in "
                      f"oracle.relaxation.RELAXATIONS, or give it linear_dynamics()")
-
-
-def _solve(model: _Model, root: _Expr, time_limit_s: float, solution: list[np.ndarray] | None = None,
-           lo_hi: tuple[Sequence[float], Sequence[float]] | None = None,
-           fix_binaries: np.ndarray | None = None, start: np.ndarray | None = None) -> tuple[str, float | None, float]:
-    """Maximise ``root`` with HiGHS: (status, upper bound on its optimum or None, seconds).
-
-    ``status``: ``optimal``, ``infeasible``, ``unbounded``, :data:`LIMIT_STATUS` (a time limit:
-    the bound is HiGHS's dual bound) or ``solver_error: ...``. ``solution``: a list that receives
-    every variable's value (by model variable id) when the solver returns a point (an incumbent
-    after a limit). ``lo_hi``: variable bounds to use instead of the model's; ``fix_binaries``:
-    values (by variable id) the binaries are fixed to (rounded), which leaves an LP. ``start``:
-    a value for every variable (by id), handed to HiGHS as its first incumbent (a MIP start;
-    HiGHS checks it and ignores one that is not feasible)."""
-    try:
-        import highspy
-    except ImportError:
-        return "solver_error: highspy not installed", None, 0.0
-    n = len(model.lo)
-    binary = np.array(model.binary, dtype=bool)
-    var_lo, var_hi = (model.lo, model.hi) if lo_hi is None else lo_hi
-    lo, hi = np.array(var_lo, dtype=np.float64), np.array(var_hi, dtype=np.float64)
-    if fix_binaries is not None:
-        lo[binary] = hi[binary] = np.round(np.asarray(fix_binaries, dtype=np.float64)[binary])
-    is_mip = fix_binaries is None and bool(binary.any())
-    inf = highspy.kHighsInf
-    starts, index, value, row_lo, row_hi = [0], [], [], [], []
-    for coeffs, rhs, is_eq in model.rows:
-        index.extend(coeffs.keys())
-        value.extend(coeffs.values())
-        starts.append(len(index))
-        row_lo.append(rhs if is_eq else -inf)
-        row_hi.append(rhs)
-    cost = np.zeros(n)
-    for j, v in root.coeffs.items():
-        cost[j] -= v  # HiGHS minimises -root
-    lp = highspy.HighsLp()
-    lp.num_col_, lp.num_row_ = n, len(model.rows)
-    lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lo, hi
-    lp.row_lower_, lp.row_upper_ = np.array(row_lo, dtype=np.float64), np.array(row_hi, dtype=np.float64)
-    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
-    lp.a_matrix_.start_ = np.array(starts, dtype=np.int32)
-    lp.a_matrix_.index_ = np.array(index, dtype=np.int32)
-    lp.a_matrix_.value_ = np.array(value, dtype=np.float64)
-    if is_mip:
-        kinds = (highspy.HighsVarType.kContinuous, highspy.HighsVarType.kInteger)
-        lp.integrality_ = [kinds[int(b)] for b in binary]
-    h = highspy.Highs()
-    begin = time.perf_counter()
-    try:
-        h.setOptionValue("output_flag", False)
-        h.setOptionValue("time_limit", float(time_limit_s))
-        h.setOptionValue("mip_rel_gap", 0.0)
-        h.setOptionValue("mip_abs_gap", MIP_ABS_GAP)
-        h.passModel(lp)
-        if start is not None and is_mip:
-            guess = highspy.HighsSolution()
-            guess.col_value = np.nan_to_num(np.clip(np.asarray(start, dtype=np.float64), lo, hi)).tolist()
-            guess.value_valid = True
-            h.setSolution(guess)
-        h.run()
-    except Exception as exc:  # solver trouble is a result, not a crash
-        return f"solver_error: {type(exc).__name__}: {exc}", None, time.perf_counter() - begin
-    elapsed = time.perf_counter() - begin
-    model_status = h.getModelStatus()
-    S = highspy.HighsModelStatus
-    limits = (S.kTimeLimit, S.kIterationLimit, S.kSolutionLimit, S.kObjectiveBound, S.kObjectiveTarget,
-              S.kInterrupt)
-    if model_status == S.kOptimal:
-        status = "optimal"
-    elif model_status == S.kInfeasible:
-        status = "infeasible"
-    elif model_status in (S.kUnbounded, S.kUnboundedOrInfeasible):
-        status = "unbounded"
-    elif model_status in limits:
-        status = LIMIT_STATUS
-    else:
-        return f"solver_error: HiGHS {h.modelStatusToString(model_status)}", None, elapsed
-    info = h.getInfo()
-    bound: float | None = None
-    if status == "optimal":
-        bound = -float(info.objective_function_value)
-    if is_mip and status in ("optimal", LIMIT_STATUS):
-        # HiGHS minimises -root; its dual bound is a lower bound on that, i.e. -dual >= root
-        dual = float(info.mip_dual_bound)
-        if math.isfinite(dual):
-            bound = -dual if bound is None else max(bound, -dual)
-    if bound is not None:
-        bound += root.const
-    if solution is not None and info.primal_solution_status == 2:  # kSolutionStatusFeasible
-        solution.append(np.asarray(h.getSolution().col_value, dtype=np.float64))
-    return status, bound, elapsed
 
 
 # ------------------------------------------------------------ API ----
@@ -640,7 +452,7 @@ class _Program:
     seconds: float = 0.0
     controls: np.ndarray | None = None
     """(T, m) the solution's controls (exact programs), None when it has none"""
-    model: _Model | None = None
+    model: Model | None = None
     state_vars: np.ndarray | None = None
     """(T+1, n) the states' variable ids"""
     control_vars: np.ndarray | None = None
@@ -671,7 +483,7 @@ def _polish(prog: _Program, x_lo: np.ndarray, x_hi: np.ndarray, time_limit_s: fl
             var_lo[int(v)] = min(max(lo, float(x_lo[i])), hi)
             var_hi[int(v)] = max(min(hi, float(x_hi[i])), var_lo[int(v)])
     solution: list[np.ndarray] = []
-    status, bound, elapsed = _solve(prog.model, prog.root, time_limit_s, solution, (var_lo, var_hi), prog.solution)
+    status, bound, elapsed = solve(prog.model, prog.root, time_limit_s, solution, (var_lo, var_hi), prog.solution)
     controls = solution[0][prog.control_vars] if solution and status == "optimal" else None
     return replace(prog, status=status, bound=bound, seconds=elapsed, controls=controls)
 
@@ -694,7 +506,7 @@ def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dyn
     if start is not None and uvars is not None:
         guess, elapsed = _mip_start(model, enc.root, uvars, start, time_limit_s)
     solution: list[np.ndarray] = []
-    status, bound, seconds = _solve(model, enc.root, time_limit_s, solution if uvars is not None else None,
+    status, bound, seconds = solve(model, enc.root, time_limit_s, solution if uvars is not None else None,
                                     start=guess)
     elapsed += seconds
     controls = solution[0][uvars] if solution and uvars is not None else None
@@ -702,7 +514,7 @@ def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dyn
                     solution[0] if solution else None)
 
 
-def _mip_start(model: _Model, root: _Expr, uvars: np.ndarray, controls: np.ndarray,
+def _mip_start(model: Model, root: Expr, uvars: np.ndarray, controls: np.ndarray,
                time_limit_s: float) -> tuple[np.ndarray | None, float]:
     """Every variable's value (by id) with the controls (T, m) fixed to ``controls`` (clipped to
     their bounds): the program's best point with those controls (the states follow from them,
@@ -711,7 +523,7 @@ def _mip_start(model: _Model, root: _Expr, uvars: np.ndarray, controls: np.ndarr
     ids = uvars.ravel()
     var_lo[ids] = var_hi[ids] = np.clip(np.asarray(controls, dtype=np.float64).ravel(), var_lo[ids], var_hi[ids])
     solution: list[np.ndarray] = []
-    status, _, seconds = _solve(model, root, time_limit_s, solution, (var_lo, var_hi))
+    status, _, seconds = solve(model, root, time_limit_s, solution, (var_lo, var_hi))
     return (solution[0] if solution and status == "optimal" else None), seconds
 
 
@@ -764,7 +576,7 @@ def milp_robustness(formula: Formula, states: Any, regions: Mapping[str, Sequenc
         for i in range(3):
             model.rows.append(({int(enc.state_vars[t, i]): 1.0}, float(arr[t, i]), True))
     root = enc.root if sense == "max" else enc.root.neg()
-    status, bound, _ = _solve(model, root, time_limit_s)
+    status, bound, _ = solve(model, root, time_limit_s)
     if bound is None or status != "optimal":
         raise RuntimeError(f"MILP solve failed: {status}")
     return bound if sense == "max" else -bound

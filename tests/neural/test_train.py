@@ -59,6 +59,28 @@ def test_resume_with_other_settings_is_refused(tmp_path: Path) -> None:
         train(MODEL, _cfg(iterations=5, lr=1e-4), tmp_path, progress=False)
 
 
+def test_init_from_starts_from_the_checkpoint_and_resumes_from_its_own(tmp_path: Path) -> None:
+    first = train(MODEL, _cfg(iterations=10), tmp_path / "first", progress=False)
+    w_first = load_checkpoint(first["checkpoint"])[0].state_dict()
+    same = train(MODEL, _cfg(iterations=0, seed=5, init_from=str(tmp_path / "first")), tmp_path / "same", progress=False)
+    w_same = load_checkpoint(same["checkpoint"])[0].state_dict()
+    for k in w_first:  # no steps: the checkpoint's weights, not seed 5's random draw
+        torch.testing.assert_close(w_same[k], w_first[k], rtol=0, atol=0)
+    cont = _cfg(iterations=20, init_from=first["checkpoint"])
+    whole = train(MODEL, cont, tmp_path / "whole", progress=False)
+    train(MODEL, cont, tmp_path / "cut", progress=False, stop_after=13)
+    cut = train(MODEL, cont, tmp_path / "cut", progress=False)  # resumes its own checkpoint, not init_from's
+    wa, wb = (load_checkpoint(r["checkpoint"])[0].state_dict() for r in (whole, cut))
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0)
+    assert not all(torch.equal(wa[k], w_first[k]) for k in wa)
+    other = ModelConfig(encoder="seq", attention=True, encoder_hidden=32, embed_dim=16, decoder_hidden=16)
+    with pytest.raises(ValueError, match="other model settings"):
+        train(other, _cfg(iterations=1, init_from=first["checkpoint"]), tmp_path / "other", progress=False)
+    with pytest.raises(ValueError, match="does not exist"):
+        train(MODEL, _cfg(iterations=1, init_from=str(tmp_path / "nowhere")), tmp_path / "none", progress=False)
+
+
 def test_oracle_objective_imitates_then_trains(tmp_path: Path) -> None:
     cfg = _cfg(objective="oracle", demonstrations=DEV, imitation_iterations=40, imitation_batch=32, iterations=5)
     summary = train(MODEL, cfg, tmp_path, progress=False)

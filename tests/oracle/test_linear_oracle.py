@@ -208,14 +208,14 @@ def test_a_start_gives_highs_the_programs_point_at_those_controls(monkeypatch) -
     import oracle.relaxation as relaxation
 
     seen = []
-    real = relaxation._solve
+    real = relaxation.solve
 
     def spy(model, root, *args, **kwargs):
         if kwargs.get("start") is not None:
             seen.append((root, kwargs["start"]))
         return real(model, root, *args, **kwargs)
 
-    monkeypatch.setattr(relaxation, "_solve", spy)
+    monkeypatch.setattr(relaxation, "solve", spy)
     controls = np.zeros((BOUNDED.T, 2))
     controls[0], controls[1], controls[2] = (-0.5, -0.3), (1.5, 0.6), (-0.5, -0.3)  # 1.5 is clipped to 1
     controls[5], controls[6] = (0.4, 0.5), (-0.4, -0.5)

@@ -73,13 +73,13 @@ def test_a_point_a_hair_past_a_bound_is_polished_by_an_lp_not_a_second_milp(monk
     if REACH_AVOID.admits(states):
         pytest.skip("this HiGHS's point re-simulates within the bounds: nothing to polish")
     solves: list[bool] = []  # a spy: each solve, and whether its binaries were fixed (an LP)
-    real = relaxation._solve
+    real = relaxation.solve
 
     def spy(*args, **kwargs):
         solves.append(kwargs.get("fix_binaries", args[5] if len(args) > 5 else None) is not None)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(relaxation, "_solve", spy)
+    monkeypatch.setattr(relaxation, "solve", spy)
     res = relaxation_bound(RA_PHI, RA_REGIONS, REACH_AVOID)
     assert res.status is OracleStatus.FEASIBLE and res.has_witness, res.reason
     states = rollout(REACH_AVOID.system, res.controls)

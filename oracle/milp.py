@@ -1,0 +1,203 @@
+"""A mixed-integer linear program over affine expressions with interval enclosures, and its solve.
+
+:class:`Model` collects bounded (optionally binary) variables and rows; :class:`Expr` is an
+affine expression with an interval ``[lo, hi]`` known to enclose its value, so ``max``/``min``
+are written with a big-M per constraint that is the width of a true enclosure (see
+:mod:`oracle.relaxation` for the STL encoding built on them). :func:`solve` maximises one
+expression with HiGHS through highspy, which, unlike a modelling layer, takes a starting point.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Sequence
+
+import numpy as np
+
+#: Absolute MIP gap asked of HiGHS (the bound used is the dual bound anyway).
+MIP_ABS_GAP = 1e-7
+#: :func:`solve`'s status for a solve HiGHS stopped at a limit (time, nodes): its dual bound still holds.
+LIMIT_STATUS = "user_limit"
+
+
+
+class Expr:
+    """An affine expression over the continuous variables with an interval enclosure."""
+
+    __slots__ = ("coeffs", "const", "lo", "hi")
+
+    def __init__(self, coeffs: dict[int, float], const: float, lo: float, hi: float) -> None:
+        self.coeffs, self.const, self.lo, self.hi = coeffs, const, lo, hi
+
+    def neg(self) -> "Expr":
+        return Expr({k: -v for k, v in self.coeffs.items()}, -self.const, -self.hi, -self.lo)
+
+
+Value = Any  # float (a constant, possibly +-inf) or Expr
+
+
+def neg(v: Value) -> Value:
+    return -v if isinstance(v, float) else v.neg()
+
+
+class Model:
+    """Variables with bounds, and rows ``sum coeffs * vars <= rhs`` (or ``== rhs``)."""
+
+    def __init__(self, encoding: str) -> None:
+        self.encoding = encoding
+        self.lo: list[float] = []
+        self.hi: list[float] = []
+        self.binary: list[bool] = []
+        self.rows: list[tuple[dict[int, float], float, bool]] = []  # (coeffs, rhs, is_eq)
+
+    def var(self, lo: float, hi: float, binary: bool = False) -> int:
+        self.lo.append(lo)
+        self.hi.append(hi)
+        self.binary.append(binary)
+        return len(self.lo) - 1
+
+    def expr_of(self, i: int) -> Expr:
+        return Expr({i: 1.0}, 0.0, self.lo[i], self.hi[i])
+
+    def row(self, terms: Sequence[tuple[Expr | None, float]], extra: dict[int, float], rhs: float,
+            eq: bool = False) -> None:
+        """``sum scale * expr + sum extra + ... <= rhs`` (constants move to the right)."""
+        coeffs: dict[int, float] = dict(extra)
+        for e, scale in terms:
+            for k, v in e.coeffs.items():
+                coeffs[k] = coeffs.get(k, 0.0) + scale * v
+            rhs -= scale * e.const
+        self.rows.append((coeffs, rhs, eq))
+
+    # ---- max / min, with constant folding ----
+    def max_of(self, items: Sequence[Value], pol: int) -> Value:
+        """``max`` of values; ``pol`` +1 needs ``r <= max``, -1 ``r >= max``, 0 both."""
+        exprs: list[Expr] = []
+        best_const = -math.inf
+        for v in items:
+            if isinstance(v, float):
+                if v == math.inf:
+                    return math.inf
+                best_const = max(best_const, v)
+            else:
+                exprs.append(v)
+        if not exprs:
+            return best_const
+        if best_const > -math.inf:
+            exprs.append(Expr({}, best_const, best_const, best_const))
+        # an item that can never exceed the largest lower end never decides the max
+        best = max(exprs, key=lambda e: e.lo)
+        exprs = [e for e in exprs if e is best or e.hi > best.lo]
+        if len(exprs) == 1:
+            return exprs[0]
+        lo, hi = max(e.lo for e in exprs), max(e.hi for e in exprs)
+        r = self.var(lo, hi)
+        re = self.expr_of(r)
+        if self.encoding == "exact":
+            pol = 0
+        if pol <= 0:  # r >= a_i
+            for e in exprs:
+                self.row([(e, 1.0), (re, -1.0)], {}, 0.0)
+        if pol >= 0:  # r <= a_i + M_i (1 - z_i), sum z_i = 1, M_i = hi(r) - lo(a_i)
+            zs = [self.var(0.0, 1.0, binary=True) for _ in exprs]
+            for e, z in zip(exprs, zs):
+                big_m = max(hi - e.lo, 0.0)
+                self.row([(re, 1.0), (e, -1.0)], {z: big_m}, big_m)
+            self.row([], {z: 1.0 for z in zs}, 1.0, eq=True)
+        return re
+
+    def min_of(self, items: Sequence[Value], pol: int) -> Value:
+        return neg(self.max_of([neg(v) for v in items], -pol))
+
+
+def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarray] | None = None,
+           lo_hi: tuple[Sequence[float], Sequence[float]] | None = None,
+           fix_binaries: np.ndarray | None = None, start: np.ndarray | None = None) -> tuple[str, float | None, float]:
+    """Maximise ``root`` with HiGHS: (status, upper bound on its optimum or None, seconds).
+
+    ``status``: ``optimal``, ``infeasible``, ``unbounded``, :data:`LIMIT_STATUS` (a time limit:
+    the bound is HiGHS's dual bound) or ``solver_error: ...``. ``solution``: a list that receives
+    every variable's value (by model variable id) when the solver returns a point (an incumbent
+    after a limit). ``lo_hi``: variable bounds to use instead of the model's; ``fix_binaries``:
+    values (by variable id) the binaries are fixed to (rounded), which leaves an LP. ``start``:
+    a value for every variable (by id), handed to HiGHS as its first incumbent (a MIP start;
+    HiGHS checks it and ignores one that is not feasible)."""
+    try:
+        import highspy
+    except ImportError:
+        return "solver_error: highspy not installed", None, 0.0
+    n = len(model.lo)
+    binary = np.array(model.binary, dtype=bool)
+    var_lo, var_hi = (model.lo, model.hi) if lo_hi is None else lo_hi
+    lo, hi = np.array(var_lo, dtype=np.float64), np.array(var_hi, dtype=np.float64)
+    if fix_binaries is not None:
+        lo[binary] = hi[binary] = np.round(np.asarray(fix_binaries, dtype=np.float64)[binary])
+    is_mip = fix_binaries is None and bool(binary.any())
+    inf = highspy.kHighsInf
+    starts, index, value, row_lo, row_hi = [0], [], [], [], []
+    for coeffs, rhs, is_eq in model.rows:
+        index.extend(coeffs.keys())
+        value.extend(coeffs.values())
+        starts.append(len(index))
+        row_lo.append(rhs if is_eq else -inf)
+        row_hi.append(rhs)
+    cost = np.zeros(n)
+    for j, v in root.coeffs.items():
+        cost[j] -= v  # HiGHS minimises -root
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n, len(model.rows)
+    lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lo, hi
+    lp.row_lower_, lp.row_upper_ = np.array(row_lo, dtype=np.float64), np.array(row_hi, dtype=np.float64)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    lp.a_matrix_.start_ = np.array(starts, dtype=np.int32)
+    lp.a_matrix_.index_ = np.array(index, dtype=np.int32)
+    lp.a_matrix_.value_ = np.array(value, dtype=np.float64)
+    if is_mip:
+        kinds = (highspy.HighsVarType.kContinuous, highspy.HighsVarType.kInteger)
+        lp.integrality_ = [kinds[int(b)] for b in binary]
+    h = highspy.Highs()
+    begin = time.perf_counter()
+    try:
+        h.setOptionValue("output_flag", False)
+        h.setOptionValue("time_limit", float(time_limit_s))
+        h.setOptionValue("mip_rel_gap", 0.0)
+        h.setOptionValue("mip_abs_gap", MIP_ABS_GAP)
+        h.passModel(lp)
+        if start is not None and is_mip:
+            guess = highspy.HighsSolution()
+            guess.col_value = np.nan_to_num(np.clip(np.asarray(start, dtype=np.float64), lo, hi)).tolist()
+            guess.value_valid = True
+            h.setSolution(guess)
+        h.run()
+    except Exception as exc:  # solver trouble is a result, not a crash
+        return f"solver_error: {type(exc).__name__}: {exc}", None, time.perf_counter() - begin
+    elapsed = time.perf_counter() - begin
+    model_status = h.getModelStatus()
+    S = highspy.HighsModelStatus
+    limits = (S.kTimeLimit, S.kIterationLimit, S.kSolutionLimit, S.kObjectiveBound, S.kObjectiveTarget,
+              S.kInterrupt)
+    if model_status == S.kOptimal:
+        status = "optimal"
+    elif model_status == S.kInfeasible:
+        status = "infeasible"
+    elif model_status in (S.kUnbounded, S.kUnboundedOrInfeasible):
+        status = "unbounded"
+    elif model_status in limits:
+        status = LIMIT_STATUS
+    else:
+        return f"solver_error: HiGHS {h.modelStatusToString(model_status)}", None, elapsed
+    info = h.getInfo()
+    bound: float | None = None
+    if status == "optimal":
+        bound = -float(info.objective_function_value)
+    if is_mip and status in ("optimal", LIMIT_STATUS):
+        # HiGHS minimises -root; its dual bound is a lower bound on that, i.e. -dual >= root
+        dual = float(info.mip_dual_bound)
+        if math.isfinite(dual):
+            bound = -dual if bound is None else max(bound, -dual)
+    if bound is not None:
+        bound += root.const
+    if solution is not None and info.primal_solution_status == 2:  # kSolutionStatusFeasible
+        solution.append(np.asarray(h.getSolution().col_value, dtype=np.float64))
+    return status, bound, elapsed
