@@ -29,7 +29,7 @@ import torch
 
 from neural.losses import prepare_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
-from neural.train import TrainConfig
+from neural.train_config import TrainConfig
 from neural.train_fast import Prefetcher, adam, compile_for_training
 from stl import templates
 

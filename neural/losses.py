@@ -20,7 +20,7 @@ from stl.semantics import Plan, compile_plan, repeat_plan
 from stl.syntax import check_regions
 
 if TYPE_CHECKING:
-    from neural.train import TrainConfig
+    from neural.train_config import TrainConfig
 
 
 def wta_weights(scores: torch.Tensor, epsilon: float, best: str) -> torch.Tensor:

@@ -37,7 +37,7 @@ from neural.model import STLController
 from stl import smooth_torch
 
 if TYPE_CHECKING:
-    from neural.train import TrainConfig
+    from neural.train_config import TrainConfig
 
 
 def compile_for_training(model: STLController, cfg: TrainConfig) -> Callable[..., torch.Tensor] | None:

@@ -152,7 +152,8 @@ def train_factor(name: str, per_type: int = 50, out: Path = OUT, progress: bool 
     """Train one factor's run into ``out/runs/NAME`` (resumes); its summary. ``fast``: the training
     fast paths (``TrainConfig.compile`` and ``prefetch``: the same objective to float rounding)."""
     from neural.model import PAPER_MODELS
-    from neural.train import TrainConfig, train
+    from neural.train import train
+    from neural.train_config import TrainConfig
 
     f = FACTORS[name]
     if name in COMMITTED:

@@ -119,7 +119,8 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 def cmd_train(args: argparse.Namespace) -> int:
     from neural.model import model_config_for
-    from neural.train import TrainConfig, train
+    from neural.train import train
+    from neural.train_config import TrainConfig
 
     from stl.systems import ControlProblem
 

@@ -156,7 +156,7 @@ def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:
 
 
 #: study train's options: every TrainConfig field, and every ModelConfig field but the two --model sets
-TRAIN_FIELDS = ("neural.train", "TrainConfig")
+TRAIN_FIELDS = ("neural.train_config", "TrainConfig")
 MODEL_FIELDS = ("neural.model", "ModelConfig")
 MODEL_FROM_NAME = ("encoder", "attention")
 TRAIN_CHOICES = {"objective": ("paper", "oracle"), "imitation_mode": ("teacher", "free"), "device": ("cpu", "cuda")}

@@ -51,7 +51,8 @@ def train_one(args: tuple) -> dict[str, Any]:
     import dataclasses
 
     from neural.model import PAPER_MODELS
-    from neural.train import TrainConfig, train
+    from neural.train import train
+    from neural.train_config import TrainConfig
     from stl.systems import ControlProblem
 
     problem = args[4] if len(args) > 4 else ControlProblem()

@@ -15,7 +15,8 @@ from neural.evaluation import evaluate, summarize
 from neural.losses import imitation_loss, robustness_loss, wta_weights
 from neural.model import PAPER_MODELS, ModelConfig, STLController
 from neural.propose import propose, win_shares
-from neural.train import TrainConfig, train
+from neural.train import train
+from neural.train_config import TrainConfig
 from stl import templates
 
 SPECS = templates.sample_batch(None, np.random.default_rng(5))[:10]

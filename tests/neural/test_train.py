@@ -17,7 +17,8 @@ from neural.adapt import adapt
 from neural.checkpoint import load_checkpoint, save_checkpoint
 from neural.data import load_specs
 from neural.evaluation import evaluate
-from neural.train import TrainConfig, train
+from neural.train import train
+from neural.train_config import TrainConfig
 
 DEV = "data/dev.parquet"
 MODEL = ModelConfig(encoder="seq", attention=True, encoder_hidden=32, embed_dim=16)

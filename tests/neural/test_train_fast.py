@@ -11,7 +11,8 @@ import torch
 from neural.checkpoint import load_checkpoint
 from neural.losses import prepare_batch, robustness_loss
 from neural.model import ModelConfig, STLController
-from neural.train import TrainConfig, train
+from neural.train import train
+from neural.train_config import TrainConfig
 from neural.train_fast import Prefetcher, adam, compile_for_training
 from stl import templates
 

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from neural.model import PAPER_MODELS
-from neural.train import TrainConfig, Trainer
+from neural.train import Trainer
+from neural.train_config import TrainConfig
 from stl import templates
 from study import ablation
 

@@ -187,7 +187,7 @@ def test_every_config_field_is_a_train_option_with_its_docstring_and_default(mon
     import io
 
     from neural.model import ModelConfig
-    from neural.train import TrainConfig
+    from neural.train_config import TrainConfig
     from study import options
     from study.cli import main
 
