@@ -79,10 +79,14 @@ class TrainConfig:
     settings and problem must be the run's; the optimiser and schedules start afresh), e.g. to go on
     training a finished run with a second robustness phase"""
 
+    @property
+    def needs_demonstrations(self) -> bool:
+        return reads_demonstrations(self.objective, self.imitation_iterations, self.imitation_weight)
+
     def __post_init__(self) -> None:
         if self.objective not in ("paper", "oracle"):
             raise ValueError(f"objective must be paper or oracle, got {self.objective!r}")
-        if self.objective == "oracle" and not self.demonstrations:
+        if self.needs_demonstrations and not self.demonstrations:
             raise ValueError("the oracle objective needs demonstrations (a certified set with controls)")
         for name in ("iterations", "specs_per_variant", "eval_every", "checkpoint_every", "threads",
                      "imitation_iterations", "imitation_batch"):
@@ -101,6 +105,12 @@ class TrainConfig:
             value = getattr(self, name)
             if value is not None and not math.isfinite(value):  # inf would train to NaN weights
                 raise ValueError(f"{name} must be finite, got {value}")
+
+
+def reads_demonstrations(objective: str, imitation_iterations: int, imitation_weight: float) -> bool:
+    """Whether a run reads its demonstrations: an oracle-objective run that imitates (an imitation
+    phase, or the imitation loss kept in the robustness phase)."""
+    return objective == "oracle" and (imitation_iterations > 0 or imitation_weight > 0)
 
 
 _IMITATION_FIELDS = ("demonstrations", "imitation_iterations", "imitation_batch", "imitation_lr",

@@ -120,7 +120,7 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     from neural.model import model_config_for
     from neural.train import train
-    from neural.train_config import TrainConfig
+    from neural.train_config import TrainConfig, reads_demonstrations
 
     from stl.systems import ControlProblem
 
@@ -134,7 +134,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     # the formula encoding's scales follow the problem unless given (the paper's: 16 and 5, the defaults)
     model_kw.setdefault("time_scale", float(problem.T))
     model_kw.setdefault("space_scale", float(problem.workspace[1] - problem.workspace[0]))
-    if train_kw.get("objective", TrainConfig.objective) == "oracle" and train_kw.get("demonstrations") is None:
+    reads = reads_demonstrations(*(train_kw.get(f, getattr(TrainConfig, f))
+                                   for f in ("objective", "imitation_iterations", "imitation_weight")))
+    if reads and train_kw.get("demonstrations") is None:
         folder = Path(io.problem_data_path(args.problem, "data/x")).parent
         train_kw["demonstrations"] = io.demonstrations(args.demo_per_type, args.workers, args.json, problem, folder)
     try:

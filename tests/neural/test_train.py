@@ -82,6 +82,16 @@ def test_init_from_starts_from_the_checkpoint_and_resumes_from_its_own(tmp_path:
         train(MODEL, _cfg(iterations=1, init_from=str(tmp_path / "nowhere")), tmp_path / "none", progress=False)
 
 
+def test_oracle_objective_needs_demonstrations_only_when_it_imitates(tmp_path: Path) -> None:
+    for kw in ({}, {"imitation_iterations": 0, "imitation_weight": 0.5}):
+        with pytest.raises(ValueError, match="needs demonstrations"):
+            _cfg(objective="oracle", **kw)
+    cfg = _cfg(objective="oracle", imitation_iterations=0, iterations=3)  # a robustness phase only
+    assert not cfg.needs_demonstrations and cfg.demonstrations is None
+    summary = train(MODEL, cfg, tmp_path, progress=False)
+    assert summary["finished"] and set(pd.read_csv(tmp_path / "log.csv").phase) == {"robustness"}
+
+
 def test_oracle_objective_imitates_then_trains(tmp_path: Path) -> None:
     cfg = _cfg(objective="oracle", demonstrations=DEV, imitation_iterations=40, imitation_batch=32, iterations=5)
     summary = train(MODEL, cfg, tmp_path, progress=False)
