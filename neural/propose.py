@@ -46,22 +46,31 @@ class Proposal:
     """(B,) int, the hypothesis each spec keeps"""
     all_robustness: np.ndarray
     """(B, k) exact robustness of every hypothesis rolled out"""
+    ranked: np.ndarray | None = None
+    """(B, top) int, each spec's ``top`` best hypotheses, best first (ties: lower index first);
+    ``ranked[:, 0]`` is ``chosen``"""
+    ranked_controls: np.ndarray | None = None
+    """(B, top, T, m) float64, their controls"""
 
 
 def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-            hypotheses: int | None = None, batch: object | None = None, fast: bool = True) -> Proposal:
+            hypotheses: int | None = None, batch: object | None = None, fast: bool = True,
+            top: int = 1) -> Proposal:
     """Roll out the first ``hypotheses`` (default all) of each spec, keep the best; no gradient.
 
     ``batch``: the already prepared encoder input of these formulas (skips :meth:`prepare`).
     ``fast``: the rollout by :mod:`neural.fast` (the same numbers to 1e-5, several times
     faster) where it knows the architecture and the system (the unicycle only, see
     :func:`fast_applies`); False: the model's own torch forward pass.
+    ``top``: also rank each spec's ``top`` best hypotheses (``Proposal.ranked``; at most k are).
     """
     if len(formulas) != len(regions):
         raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
     if not formulas:
         raise ValueError("nothing to propose for: no specifications")
     k = model.cfg.hypotheses if hypotheses is None else hypotheses
+    if not (isinstance(top, int) and not isinstance(top, bool) and top >= 1):
+        raise ValueError(f"top must be a positive integer, got {top!r}")
     for f in formulas:
         model.problem.check_horizon(f)
     runner = None
@@ -83,9 +92,12 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     else:
         plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
         rho = stl.robustness_batch(plan, states).reshape(len(formulas), k)
-    chosen = rho.argmax(axis=1)  # ties -> the lowest index, so hypothesis 0 wins a tie
-    rows = np.arange(len(formulas)) * k + chosen
-    return Proposal(controls[rows], states[rows], rho[np.arange(len(formulas)), chosen], chosen, rho)
+    ranked = np.argsort(-rho, axis=1, kind="stable")[:, :min(top, k)]  # ties -> the lower index first
+    chosen = ranked[:, 0]  # so hypothesis 0 wins a tie
+    base = np.arange(len(formulas))[:, None] * k
+    rows = base[:, 0] + chosen
+    return Proposal(controls[rows], states[rows], rho[np.arange(len(formulas)), chosen], chosen, rho,
+                    ranked, controls[base + ranked])
 
 
 def with_sampled_hypotheses(model: STLController, samples: int, spread: float = SAMPLE_SPREAD,

@@ -31,7 +31,7 @@ import torch
 import stl
 from stl import smooth_torch
 from neural.model import STLController
-from neural.propose import propose
+from neural.propose import Proposal, propose
 from stl.semantics import compile_plan
 from stl.syntax import check_regions
 from stl.systems import ControlProblem, rollout
@@ -52,10 +52,15 @@ class RefineConfig:
     until: float | None = None
     """if set, stop at the first scoring where every spec of the batch has exact robustness
     >= until (0 steps when the proposal already does): certify fast instead of maximising"""
+    starts: int = 1
+    """refine each spec's ``starts`` best proposals (its best hypotheses by exact robustness)
+    side by side, as B * starts rows, and keep the best result (1: the chosen proposal only)"""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.steps, int) and self.steps >= 0):
             raise ValueError(f"refinement steps must be a non-negative integer, got {self.steps!r}")
+        if not (isinstance(self.starts, int) and not isinstance(self.starts, bool) and 1 <= self.starts <= 64):
+            raise ValueError(f"refinement starts must be an integer in 1..64, got {self.starts!r}")
         if not (isinstance(self.check_every, int) and self.check_every >= 1):
             raise ValueError(f"check_every must be a positive integer, got {self.check_every!r}")
         if self.until is not None and not (isinstance(self.until, (int, float)) and math.isfinite(self.until)):
@@ -88,7 +93,8 @@ class Refined:
     steps: int = 0
     """the steps taken (fewer than asked when ``until`` stopped them)"""
     hypothesis: np.ndarray | None = None
-    """(B,) the hypothesis whose proposal was refined (:func:`refine` only)"""
+    """(B,) the hypothesis whose proposal was refined into the kept controls (:func:`refine` and
+    :func:`refine_proposal` only)"""
 
 
 def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -181,19 +187,48 @@ class _BoundMargins:
         return -torch.logsumexp(-beta * terms, 1) / beta
 
 
+def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
+                    proposal: Proposal, cfg: RefineConfig = RefineConfig()) -> Refined:
+    """Refine a :class:`~neural.propose.Proposal` of B specs: its chosen controls, or with
+    ``cfg.starts`` > 1 each spec's best ``starts`` proposals side by side (``proposal.ranked``,
+    from ``propose(..., top=starts)``), each spec keeping the best of its refined starts.
+
+    With several starts, ``initial_robustness`` is the best-ranked proposal's, the trace is each spec's
+    best over its starts, and ``until`` waits for every start of the batch.
+    """
+    B = len(formulas)
+    s = 1 if cfg.starts == 1 or proposal.ranked is None else proposal.ranked.shape[1]
+    if s == 1:
+        out = refine_controls(problem, formulas, regions, proposal.controls, cfg)
+        return dataclasses.replace(out, hypothesis=proposal.chosen)
+    if proposal.ranked_controls is None or proposal.ranked_controls.shape[0] != B:
+        raise ValueError(f"the proposal ranks no controls for {B} specifications")
+    rep = [i for i in range(B) for _ in range(s)]  # row b * s + j: spec b's j-th best proposal
+    out = refine_controls(problem, [formulas[i] for i in rep], [regions[i] for i in rep],
+                          proposal.ranked_controls.reshape(B * s, *proposal.ranked_controls.shape[2:]), cfg)
+    score = out.robustness if not problem.has_state_bounds else \
+        np.minimum(out.robustness, _BoundMargins(problem).exact(out.states))  # the choice refine_controls makes
+    pick = score.reshape(B, s).argmax(axis=1)  # ties -> the better-ranked start
+    rows = np.arange(B) * s + pick
+    trace = None if out.trace is None else out.trace.reshape(len(out.trace), B, s).max(axis=2)
+    return Refined(out.controls[rows], out.states[rows], out.robustness[rows], out.initial_robustness.reshape(B, s)[:, 0],
+                   out.seconds, out.trace_steps, trace, out.steps,
+                   hypothesis=proposal.ranked[np.arange(B), pick])
+
+
 def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
            cfg: RefineConfig = RefineConfig(), batch_size: int = 1024, hypotheses: int | None = None) -> Refined:
     """The controller proposes (no gradient; the best of its first ``hypotheses``, default all,
-    by exact robustness), then :func:`refine_controls`, in batches."""
+    by exact robustness; with ``cfg.starts`` > 1 its best ``starts``), then
+    :func:`refine_proposal`, in batches of ``batch_size`` specs."""
     parts: list[Refined] = []
     was_training = model.training
     model.eval()
     try:
         for start in range(0, len(formulas), batch_size):
             fs, rs = list(formulas[start:start + batch_size]), list(regions[start:start + batch_size])
-            proposal = propose(model, fs, rs, hypotheses)
-            part = refine_controls(model.problem, fs, rs, proposal.controls, cfg)
-            parts.append(dataclasses.replace(part, hypothesis=proposal.chosen))
+            proposal = propose(model, fs, rs, hypotheses, top=cfg.starts)
+            parts.append(refine_proposal(model.problem, fs, rs, proposal, cfg))
     finally:
         model.train(was_training)
     if not parts:

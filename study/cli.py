@@ -157,13 +157,13 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def _refine_config(args: argparse.Namespace, command: str) -> Any:
-    """--refine STEPS [--refine-lr LR] -> a RefineConfig, or None for no refinement."""
+    """--refine STEPS [--refine-lr LR --refine-until C --refine-starts N] -> a RefineConfig, or None."""
     if args.refine is None or args.refine == 0:
         return None
     from neural.refine import RefineConfig
 
     try:
-        return RefineConfig(steps=args.refine, lr=args.refine_lr, until=args.refine_until)
+        return RefineConfig(steps=args.refine, lr=args.refine_lr, until=args.refine_until, starts=args.refine_starts)
     except ValueError as e:
         raise UsageError(f"study {command}: {e}") from None
 
@@ -217,15 +217,14 @@ def cmd_control(args: argparse.Namespace) -> int:
     steps, refine_steps = 0, 0
     if args.adapt:
         steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)
-    prop = propose(model, [phi], [regions], k)
-    chosen = int(prop.chosen[0])
+    prop = propose(model, [phi], [regions], k, top=1 if rcfg is None else rcfg.starts)
+    chosen = refined_from = int(prop.chosen[0])
+    controls, states = prop.controls[0], prop.states[0]
     if rcfg is not None:
-        from neural.refine import refine_controls
+        from neural.refine import refine_proposal
 
-        res = refine_controls(model.problem, [phi], [regions], prop.controls, rcfg)
-        controls, states, refine_steps = res.controls[0], res.states[0], res.steps
-    else:
-        controls, states = prop.controls[0], prop.states[0]
+        res = refine_proposal(model.problem, [phi], [regions], prop, rcfg)
+        controls, states, refine_steps, refined_from = res.controls[0], res.states[0], res.steps, int(res.hypothesis[0])
     rho = float(stl.robustness(phi, states, regions))
     if args.plot:
         from study.plots import plot_trajectory
@@ -237,7 +236,8 @@ def cmd_control(args: argparse.Namespace) -> int:
     if model.problem.has_state_bounds:
         payload["within_bounds"] = within
     if model.cfg.hypotheses > 1:
-        payload.update(hypothesis=chosen, hypotheses=k, hypothesis_robustness=prop.all_robustness[0].tolist())
+        payload.update(hypothesis=chosen, hypotheses=k, hypothesis_robustness=prop.all_robustness[0].tolist(),
+                       **({} if rcfg is None else {"refined_hypothesis": refined_from}))
     _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if payload['satisfied'] else 'violated'})"
           + (f", hypothesis {chosen} of {k}" if model.cfg.hypotheses > 1 else "")
           + (f", after {steps} adaptation steps" if args.adapt else "")

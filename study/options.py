@@ -131,6 +131,9 @@ def refine_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--refine-lr", type=float, default=0.05, metavar="LR", help="refinement learning rate (default 0.05)")
     p.add_argument("--refine-until", type=float, default=None, metavar="C",
                    help="stop refining once every spec (of a batch) has robustness >= C (default: all STEPS)")
+    p.add_argument("--refine-starts", type=int, default=1, metavar="N",
+                   help="a multi-hypothesis controller: refine each spec's N best proposals side by side and "
+                        "keep the best (default 1: the chosen proposal only)")
 
 
 def hypotheses_option(p: argparse.ArgumentParser) -> None:

@@ -8,7 +8,8 @@ import torch
 
 import stl
 from neural.model import ModelConfig, STLController
-from neural.refine import RefineConfig, refine, refine_controls
+from neural.propose import propose
+from neural.refine import RefineConfig, refine, refine_controls, refine_proposal
 from neural.data import load_specs
 from neural.evaluation import evaluate
 from stl import templates
@@ -91,8 +92,38 @@ def test_evaluate_with_refinement_reports_both() -> None:
     assert len(refined.neural_states) == 12
 
 
+def test_several_starts_keep_the_best_of_each_start_refined_alone() -> None:
+    fs, rs = _specs(12, seed=3)
+    torch.manual_seed(0)
+    model = STLController(ModelConfig(encoder="tree", attention=True, encoder_hidden=16, embed_dim=8, hypotheses=4))
+    cfg = RefineConfig(steps=15, check_every=5, starts=3)
+    prop = propose(model, fs, rs, top=3)
+    assert prop.ranked.shape == (12, 3) and prop.ranked_controls.shape == (12, 3, 16, 2)
+    np.testing.assert_array_equal(prop.ranked[:, 0], prop.chosen)
+    ranked_rho = np.take_along_axis(prop.all_robustness, prop.ranked, axis=1)
+    assert (np.diff(ranked_rho, axis=1) <= 0).all()  # best first
+    res = refine_proposal(PROBLEM, fs, rs, prop, cfg)
+    # the reference: every start refined on its own, one spec at a time
+    alone = np.array([[refine_controls(PROBLEM, [f], [r], prop.ranked_controls[b, j][None], cfg).robustness[0]
+                       for j in range(3)] for b, (f, r) in enumerate(zip(fs, rs))])
+    np.testing.assert_allclose(res.robustness, alone.max(axis=1), atol=1e-6)
+    picked = [list(prop.ranked[b]).index(h) for b, h in enumerate(res.hypothesis)]
+    np.testing.assert_allclose(alone[np.arange(12), picked], res.robustness, atol=1e-6)
+    assert (alone.max(axis=1) > alone[:, 0] + 1e-3).any()  # some spec is better off from a lower-ranked start
+    np.testing.assert_allclose(res.initial_robustness, prop.robustness, atol=1e-4)
+    np.testing.assert_allclose(res.trace[-1], res.robustness, atol=1e-9)
+    want = [stl.robustness(f, x, r) for f, x, r in zip(fs, res.states, rs)]
+    np.testing.assert_allclose(res.robustness, want, atol=1e-9)
+    # through refine(): the same; one start is the chosen proposal refined
+    np.testing.assert_allclose(refine(model, fs, rs, cfg, batch_size=5).robustness, res.robustness, atol=1e-6)
+    one = refine(model, fs, rs, RefineConfig(steps=15, check_every=5))
+    np.testing.assert_allclose(one.robustness, alone[:, 0], atol=1e-6)
+    np.testing.assert_array_equal(one.hypothesis, prop.chosen)
+
+
 @pytest.mark.parametrize("bad", [dict(steps=-1), dict(steps=2.5), dict(lr=0.0), dict(lr=float("nan")),
-                                 dict(beta=float("inf")), dict(check_every=0), dict(until=float("nan"))])
+                                 dict(beta=float("inf")), dict(check_every=0), dict(until=float("nan")),
+                                 dict(starts=0), dict(starts=65), dict(starts=True), dict(starts=2.0)])
 def test_bad_settings_are_refused(bad: dict) -> None:
     with pytest.raises(ValueError):
         RefineConfig(**bad)

@@ -335,3 +335,17 @@ def test_evaluate_and_control_use_every_hypothesis_or_the_first_k(tmp_path: Path
     for bad in (["--samples", "-1"], ["--samples", "99"], ["--samples", "2", "--hypotheses", "1"]):
         res = run("evaluate", "--model", str(ckpt), "--dataset", str(data), *bad)
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and "samples" in res.stderr, res.stderr
+    # --refine-starts N: the N best proposals refined side by side, the best kept and its hypothesis reported
+    from neural.refine import RefineConfig, refine
+
+    ref = refine(model, [specs.formulas[0]], [specs.regions[0]], RefineConfig(steps=10, starts=3))
+    ctl = json.loads(run("control", str(specs.formulas[0]), "--model", str(ckpt), "--regions", str(regions), "--json",
+                         "--refine", "10", "--refine-starts", "3").stdout)
+    assert ctl["robustness"] == pytest.approx(float(ref.robustness[0]), abs=1e-6)
+    assert ctl["refined_hypothesis"] == int(ref.hypothesis[0]) and ctl["hypothesis"] == int(expect.chosen[0])
+    ev = json.loads(run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json", "--refine", "10",
+                        "--refine-starts", "3").stdout)
+    one = json.loads(run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json", "--refine", "10").stdout)
+    assert ev["mean_robustness"] >= one["mean_robustness"] - 1e-6
+    res = run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--refine", "10", "--refine-starts", "0")
+    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "starts" in res.stderr, res.stderr
