@@ -13,7 +13,8 @@ same process, so ratios between rows are comparable (``latency_vs_k1``: against 
 the single-hypothesis models' batch-1 latency). ``--samples S ...`` adds, for each
 multi-hypothesis model, S hypotheses drawn around its learned ones (k = K + S). With
 ``--refine STEPS``, each model's best proposal among its widest variant's is also refined by
-STEPS batched Adam steps (:mod:`neural.refine`) on both sets. Writes
+STEPS batched Adam steps (:mod:`neural.refine`) on both sets (``--refine-starts N``: its N best
+proposals side by side, the best kept). Writes
 ``sweep.csv``, ``per_type.csv`` (each model at its trained K), ``margins.csv`` (the same
 rows' success by the oracle's robustness on the spec, in :data:`MARGIN_BINS`: whether the
 failures are tight specifications or not), ``refined.csv`` and ``hypotheses_sweep.png`` to
@@ -89,6 +90,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--latency-specs", type=int, default=100)
     ap.add_argument("--batch", type=int, default=1024)
     ap.add_argument("--refine", type=int, default=0, metavar="STEPS", help="also refine the proposals (0: no)")
+    ap.add_argument("--refine-starts", type=int, default=1, metavar="N",
+                    help="refine each spec's N best proposals side by side, keep the best (default 1)")
     ap.add_argument("--samples", type=int, nargs="*", default=[], metavar="S",
                     help="also evaluate each multi-hypothesis model with S sampled hypotheses beside its K "
                          "(neural.propose.with_sampled_hypotheses): rows with k = K + S")
@@ -136,11 +139,12 @@ def main(argv: list[str] | None = None) -> None:
             for set_name, specs in (("T1-T4", main_set), ("T'1-T'3", extra)):
                 if specs is None:
                     continue
-                fr = evaluate(widest, specs, refine=RefineConfig(steps=args.refine), batch_size=1024)
+                fr = evaluate(widest, specs, refine=RefineConfig(steps=args.refine, starts=args.refine_starts),
+                              batch_size=1024)
                 parts = [(set_name, fr)] if set_name == "T1-T4" else list(fr.groupby("group", sort=True))
                 for g, grp in parts:
                     refined.append({"model": label, "trained_k": trained, "k": widest.cfg.hypotheses, "set": g,
-                                    "steps": args.refine,
+                                    "steps": args.refine, "starts": args.refine_starts,
                                     "network_success": float((grp.network_robustness > 0).mean()),
                                     "refined_success": float(grp.success.mean()),
                                     "refined_mean_robustness": float(grp.robustness.mean())})
