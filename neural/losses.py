@@ -58,6 +58,7 @@ def robustness_loss(model: STLController, batch: "list[templates.Specification] 
                     cfg: TrainConfig, smooth: Callable[[Plan, torch.Tensor, float], torch.Tensor] | None = None,
                     ) -> torch.Tensor:
     """Negative mean smooth robustness of the rollouts (scalar); over K hypotheses, relaxed WTA.
+    A problem with state bounds adds them as one more smooth conjunct of every spec.
 
     ``batch``: the specs, or a :class:`PreparedBatch` of them (the same loss). ``smooth``: a
     compiled :func:`stl.smooth_torch.plan_robustness` (the training fast path), given the plan
@@ -71,6 +72,8 @@ def robustness_loss(model: STLController, batch: "list[templates.Specification] 
     else:
         plan = prep.torch_plan if prep.torch_plan is not None else smooth_torch.plan_to_torch(prep.plan, roll.states.device)
         rho = smooth(plan, roll.states, beta)
+    if model.problem.has_state_bounds:  # the bounds as one more smooth conjunct (none on the paper's problem)
+        rho = model.problem.smooth_within_bounds(rho, roll.states, beta)
     capped = rho if cfg.rho_cap is None else rho.clamp(max=cfg.rho_cap)
     if k == 1:
         return -capped.mean()

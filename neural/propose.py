@@ -5,6 +5,9 @@ each specification from one encoding; :func:`propose` scores every rollout with 
 robustness (:func:`stl.robustness_batch`, one compiled plan repeated K times) and returns
 each specification's best. There are no gradient steps: this is what "the network alone"
 means for such a controller. A single-hypothesis controller is scored the same way.
+On a problem with state bounds the rollouts are ranked by their exact robustness capped by
+their bound margin (negative outside the bounds), as refinement keeps them; the robustness
+reported is the formula's own.
 """
 
 from __future__ import annotations
@@ -92,7 +95,9 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     else:
         plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
         rho = stl.robustness_batch(plan, states).reshape(len(formulas), k)
-    ranked = np.argsort(-rho, axis=1, kind="stable")[:, :min(top, k)]  # ties -> the lower index first
+    score = rho if not model.problem.has_state_bounds else \
+        np.minimum(rho, model.problem.bound_margins(states).reshape(len(formulas), k))  # < 0 outside the bounds
+    ranked = np.argsort(-score, axis=1, kind="stable")[:, :min(top, k)]  # ties -> the lower index first
     chosen = ranked[:, 0]  # so hypothesis 0 wins a tie
     base = np.arange(len(formulas))[:, None] * k
     rows = base[:, 0] + chosen

@@ -124,7 +124,7 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     plan = compile_plan(list(formulas), [check_regions(r) for r in regions])
     smooth_plan = smooth_torch.plan_to_torch(plan)
 
-    margins = _BoundMargins(problem) if problem.has_state_bounds else None
+    has_bounds = problem.has_state_bounds
 
     def score() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The current controls (B, T, m), their rollouts and exact robustness (float64); with state
@@ -132,11 +132,11 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
         u = bounded(z).detach().double().numpy()
         x = rollout(system, u)
         r = stl.robustness_batch(plan, x)
-        return u, x, r if margins is None else np.minimum(r, margins.exact(x))
+        return u, x, np.minimum(r, problem.bound_margins(x)) if has_bounds else r
 
     t0 = time.perf_counter()
     best_u, best_x, best_rho = score()
-    first = best_rho.copy() if margins is None else stl.robustness_batch(plan, best_x)
+    first = stl.robustness_batch(plan, best_x) if has_bounds else best_rho.copy()
     trace_steps, trace = [0], [best_rho.copy()]
     opt = torch.optim.Adam([z], lr=cfg.lr)
     for k in range(1, cfg.steps + 1):
@@ -144,8 +144,8 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
             break
         states = rollout(system, bounded(z))
         rho = smooth_torch.robustness_batch(smooth_plan, states, beta=cfg.beta)
-        if margins is not None:  # the state bounds as one more conjunct, smoothly
-            rho = margins.smooth(rho, states, cfg.beta)
+        if has_bounds:  # the state bounds as one more conjunct, smoothly
+            rho = problem.smooth_within_bounds(rho, states, cfg.beta)
         loss = -rho.sum()  # a sum: every spec's controls get their own gradient, unscaled by B
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -160,31 +160,9 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
             trace_steps.append(k)
             trace.append(best_rho.copy())
     seconds = time.perf_counter() - t0
-    if margins is not None:  # report the formula's own exact robustness of what was kept
+    if has_bounds:  # report the formula's own exact robustness of what was kept
         best_rho = stl.robustness_batch(plan, best_x)
     return Refined(best_u, best_x, best_rho, first, seconds, tuple(trace_steps), np.stack(trace), trace_steps[-1])
-
-
-class _BoundMargins:
-    """How far rollouts stay inside the problem's state bounds (steps 1..T; x_0 is given)."""
-
-    def __init__(self, problem: ControlProblem) -> None:
-        lo, hi = problem.state_bounds()
-        self.lo_idx, self.hi_idx = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
-        self.lo, self.hi = lo[self.lo_idx], hi[self.hi_idx]
-
-    def exact(self, x: np.ndarray) -> np.ndarray:
-        """(B,) each rollout's (B, T+1, n) smallest margin; negative outside the bounds."""
-        m = np.concatenate([(x[:, 1:, self.lo_idx] - self.lo).reshape(len(x), -1),
-                            (self.hi - x[:, 1:, self.hi_idx]).reshape(len(x), -1)], 1)
-        return m.min(1) if m.shape[1] else np.full(len(x), np.inf)
-
-    def smooth(self, rho: torch.Tensor, x: torch.Tensor, beta: float) -> torch.Tensor:
-        """(B,) the smooth min (log-sum-exp, temperature beta) of ``rho`` (B,) and every margin."""
-        lo, hi = (torch.as_tensor(v, dtype=x.dtype, device=x.device) for v in (self.lo, self.hi))
-        terms = torch.cat([rho[:, None], (x[:, 1:, self.lo_idx] - lo).reshape(len(x), -1),
-                           (hi - x[:, 1:, self.hi_idx]).reshape(len(x), -1)], 1)
-        return -torch.logsumexp(-beta * terms, 1) / beta
 
 
 def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -207,7 +185,7 @@ def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     out = refine_controls(problem, [formulas[i] for i in rep], [regions[i] for i in rep],
                           proposal.ranked_controls.reshape(B * s, *proposal.ranked_controls.shape[2:]), cfg)
     score = out.robustness if not problem.has_state_bounds else \
-        np.minimum(out.robustness, _BoundMargins(problem).exact(out.states))  # the choice refine_controls makes
+        np.minimum(out.robustness, problem.bound_margins(out.states))  # the choice refine_controls makes
     pick = score.reshape(B, s).argmax(axis=1)  # ties -> the better-ranked start
     rows = np.arange(B) * s + pick
     trace = None if out.trace is None else out.trace.reshape(len(out.trace), B, s).max(axis=2)

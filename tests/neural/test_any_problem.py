@@ -3,6 +3,7 @@ problem stored in the checkpoint (older files load as the paper's), refinement w
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 from pathlib import Path
 
@@ -21,10 +22,11 @@ from stl.systems import ControlProblem, DoubleIntegrator, LinearSystem, rollout
 
 SMALL = ModelConfig(encoder="seq", attention=True, encoder_hidden=16, embed_dim=8, decoder_hidden=8)
 SPECS = templates.sample_batch(None, np.random.default_rng(4))[:5]
-LINEAR = problem_from_dict({
+LINEAR_FILE = {
     "system": {"kind": "linear", "A": [[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]],
                "B": [[0, 0, 0], [0, 0, 0.1], [1, 0, 0]], "u_min": [-0.5, -1, 0], "u_max": [0.5, 1, 2]},
-    "T": 16, "x0": [0.5, 0.5, 0], "x_min": [None, None, -1], "x_max": [None, None, 1]})
+    "T": 16, "x0": [0.5, 0.5, 0], "x_min": [None, None, -1], "x_max": [None, None, 1]}
+LINEAR = problem_from_dict(LINEAR_FILE)
 PROBLEMS = {"unicycle": ControlProblem(), "double_integrator": ControlProblem(system=DoubleIntegrator()),
             "linear": LINEAR}
 
@@ -121,3 +123,54 @@ def test_refinement_keeps_within_the_state_bounds() -> None:
     assert res.robustness[0] == stl.robustness(spec, res.states[0], regions)
     np.testing.assert_allclose(rollout(LINEAR.system, res.controls[0]), res.states[0], atol=1e-12)
     assert isinstance(LINEAR.system, LinearSystem)
+
+
+def test_bound_margins_are_the_smallest_distance_to_a_finite_bound() -> None:
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-2, 2, size=(6, 17, 3))
+    want = np.minimum(x[:, 1:, 2] + 1, 1 - x[:, 1:, 2]).min(1)  # LINEAR bounds only x[2], in [-1, 1]; x_0 is given
+    np.testing.assert_allclose(LINEAR.bound_margins(x), want, rtol=0, atol=1e-12)
+    assert np.isinf(ControlProblem().bound_margins(x)).all()
+    rho = torch.tensor(rng.uniform(-1, 1, size=6))
+    got = LINEAR.smooth_within_bounds(rho, torch.tensor(x), 10.0).numpy()
+    terms = np.concatenate([rho.numpy()[:, None], x[:, 1:, 2] + 1, 1 - x[:, 1:, 2]], 1)
+    np.testing.assert_allclose(got, -np.log(np.exp(-10 * terms).sum(1)) / 10, rtol=1e-10)
+    assert ControlProblem().smooth_within_bounds(rho, torch.tensor(x), 10.0) is rho
+
+
+def test_training_on_a_bounded_problem_learns_to_keep_to_its_bounds() -> None:
+    """The robustness loss holds the state bounds as one more conjunct: the box's centre is
+    reachable in time only with x[2] > 1, and the same training without the bounds goes for it."""
+    from neural.losses import robustness_loss
+    from neural.train_config import TrainConfig
+
+    spec = templates.Specification(stl.parse("F[0,6] in(1.5, 5.5, 1.5, 5.5)"), (), "t", "v", "t")
+    out = {}
+    for name, problem in (("bounded", LINEAR), ("free", ControlProblem(LINEAR.system, LINEAR.T))):
+        torch.manual_seed(0)
+        model = STLController(SMALL, problem)
+        opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+        for _ in range(150):
+            loss = robustness_loss(model, [spec], 10.0, TrainConfig())
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+        with torch.no_grad():
+            out[name] = model(model.prepare([spec])).states[0].double().numpy()
+    assert LINEAR.bound_violation(out["free"]) > 0.1
+    assert LINEAR.admits(out["bounded"]) and stl.robustness(spec.formula, out["bounded"], {}) > 0
+
+
+def test_propose_ranks_by_robustness_capped_by_the_bound_margin() -> None:
+    tight = problem_from_dict({**LINEAR_FILE, "x_min": [None, None, -0.3], "x_max": [None, None, 0.3]})
+    torch.manual_seed(1)
+    model = STLController(dataclasses.replace(SMALL, hypotheses=4), tight)
+    fs, rs = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
+    prop = propose(model, fs, rs)
+    with torch.no_grad():
+        states = model(model.prepare(fs, rs)).states.double().numpy()
+    margin = np.minimum(states[:, 1:, 2] + 0.3, 0.3 - states[:, 1:, 2]).min(1).reshape(len(fs), 4)
+    rho = np.array([[stl.robustness(f, states[b * 4 + j], r) for j in range(4)] for b, (f, r) in enumerate(zip(fs, rs))])
+    np.testing.assert_allclose(prop.all_robustness, rho, atol=1e-5)
+    np.testing.assert_array_equal(prop.chosen, np.minimum(rho, margin).argmax(1))
+    assert (prop.chosen != rho.argmax(1)).any()  # the cap changes some choice
