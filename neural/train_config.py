@@ -92,9 +92,9 @@ class TrainConfig:
                      "imitation_iterations", "imitation_batch"):
             if getattr(self, name) < (0 if name in ("iterations", "imitation_iterations") else 1):
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-        for name, allowed in (("fg_window", templates.FG_WINDOWS), ("imitation_mode", ("teacher", "free"))):
-            if getattr(self, name) not in allowed:
-                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {getattr(self, name)!r}")
+        templates.check_fg_window(self.fg_window)
+        if self.imitation_mode not in ("teacher", "free"):
+            raise ValueError(f"imitation_mode must be one of teacher, free, got {self.imitation_mode!r}")
         if not (isinstance(self.wta_epsilon, (int, float)) and 0 <= self.wta_epsilon < 1):
             raise ValueError(f"wta_epsilon must be in [0, 1), got {self.wta_epsilon!r}")
         if not (self.imitation_weight >= 0 and (self.rho_cap is None or self.rho_cap > 0)):

@@ -150,11 +150,17 @@ FG_WINDOWS = ("table", "figure")
 """How an FG leaf's outer window is read: Table III's ``F[0,T-tau]`` or Figure 3's ``F[0,T]``."""
 
 
+def check_fg_window(fg_window: str) -> str:
+    """``fg_window`` if it is one of :data:`FG_WINDOWS`; ValueError otherwise."""
+    if fg_window not in FG_WINDOWS:
+        raise ValueError(f"fg_window must be one of {', '.join(FG_WINDOWS)}, got {fg_window!r}")
+    return fg_window
+
+
 def _leaf(kind: str, bound: LeafBound, name: str, horizon: int, fg_window: str = "table") -> Formula:
     region = InRegion(name)
     if kind == "FG":
-        if fg_window not in FG_WINDOWS:
-            raise ValueError(f"fg_window must be one of {', '.join(FG_WINDOWS)}, got {fg_window!r}")
+        check_fg_window(fg_window)
         if not isinstance(bound, (int, np.integer)):
             raise ValueError(f"an FG leaf takes one integer tau, got {bound!r}")
         tau = int(bound)
@@ -470,8 +476,7 @@ class SamplerConfig:
         if not 0 <= self.fg_tau_min <= self.fg_tau_hi <= self.horizon:
             raise ValueError(f"need 0 <= fg_tau_min <= fg_tau_max <= horizon, got "
                              f"{self.fg_tau_min}, {self.fg_tau_hi}, {self.horizon}")
-        if self.fg_window not in FG_WINDOWS:
-            raise ValueError(f"fg_window must be one of {', '.join(FG_WINDOWS)}, got {self.fg_window!r}")
+        check_fg_window(self.fg_window)
         lo, hi = self.workspace
         if not (self.side > 0 and hi - lo >= self.side):
             raise ValueError(f"a square of side {self.side} does not fit in [{lo}, {hi}]")
