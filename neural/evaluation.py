@@ -24,7 +24,8 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     the one chosen. ``with_states``: add ``neural_states``, each rollout (T+1, n) as JSON
     text (rounded to 1e-4). ``refine``: score the controls after test-time refinement
     (:mod:`neural.refine`) from that proposal instead, and add ``network_robustness``, the
-    proposal's own. A problem with state bounds adds ``within_bounds``, and success needs it.
+    proposal's own (with ``refine.starts`` > 1, ``hypothesis`` is the one whose refined controls
+    were kept). A problem with state bounds adds ``within_bounds``, and success needs it.
     """
     was_training = model.training
     model.eval()
