@@ -1,7 +1,8 @@
-"""Held-out success (data/test_main, the T1-T4 set; the network alone) against robustness steps:
-the 16-hypothesis runs through their robustness phases (fourth round, then each continuation
-through --init-from), beside the single-hypothesis runs of 8000 and 16000 steps
-(results/learning_curves, ninth and tenth rounds). Reads only committed logs.
+"""Held-out success and mean robustness (data/test_main, the T1-T4 set; the network alone)
+against robustness steps: the 16-hypothesis runs through their robustness phases (fourth round,
+then each continuation through --init-from; the fifth phase on, a sharper objective), beside the
+single-hypothesis runs of 8000 and 16000 steps (results/learning_curves, ninth and tenth rounds).
+Reads only committed logs.
 
     .venv/bin/python results/hypotheses/phases.py   # writes results/hypotheses/phases.png
 """
@@ -16,7 +17,8 @@ import pandas as pd  # noqa: E402
 HERE = Path(__file__).resolve().parent
 CURVES = HERE.parent / "learning_curves"
 PHASES = ("tree_attn_h16_d300_im6000_oracle", "tree_attn_h16_d300_im6000_cont8000_oracle",
-          "tree_attn_h16_d300_im6000_cont16000_oracle", "tree_attn_h16_d300_im6000_cont24000_oracle")
+          "tree_attn_h16_d300_im6000_cont16000_oracle", "tree_attn_h16_d300_im6000_cont24000_oracle",
+          "tree_attn_h16_d300_im6000_cont32000_b40_oracle", "tree_attn_h16_d300_im6000_cont40000_b80_oracle")
 K1 = {"K = 1, 8000 steps": "tree_attn_oracle_demos300_im6000_s{}.log.csv",
       "K = 1, 16000 steps": "tree_attn_oracle_demos300_im6000_r16000_s{}.log.csv"}
 
@@ -35,21 +37,24 @@ def k16_curve(seed: int) -> pd.DataFrame:
 
 
 def main() -> None:
-    fig, ax = plt.subplots(figsize=(7, 4.2))
-    for seed in (0, 1, 2):
-        c = k16_curve(seed)
-        ax.plot(c.step, c.success_rate, color="black", lw=1.2, label="K = 16 (16 hypotheses)" if seed == 0 else None)
-    for (label, pattern), color in zip(K1.items(), ("tab:blue", "tab:orange")):
-        for seed in (0, 1, 2):
-            log = pd.read_csv(CURVES / pattern.format(seed)).query("phase == 'robustness'")
-            ax.plot(log.iteration, log.success_rate, color=color, lw=1, label=label if seed == 0 else None)
-    for x in (8000, 16000, 24000):
-        ax.axvline(x, color="grey", lw=0.5, ls=":")
-    ax.axhline(0.95, color="tab:red", lw=0.8, ls="--", label="target 0.95")
-    ax.set_xlabel("robustness steps (K = 16: a new phase, optimiser and cosine afresh, at each dotted line)")
-    ax.set_ylabel("held-out success, T1-T4 (network alone)")
-    ax.set_title("longer robustness training: 3 seeds each")
-    ax.legend(fontsize=8, loc="lower right")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    curves = {seed: k16_curve(seed) for seed in (0, 1, 2)}
+    for ax, column, target, what in ((axes[0], "success_rate", 0.95, "success"),
+                                     (axes[1], "mean_robustness", 0.62, "mean robustness")):
+        for seed, c in curves.items():
+            ax.plot(c.step, c[column], color="black", lw=1.2, label="K = 16 (16 hypotheses)" if seed == 0 else None)
+        for (label, pattern), color in zip(K1.items(), ("tab:blue", "tab:orange")):
+            for seed in (0, 1, 2):
+                log = pd.read_csv(CURVES / pattern.format(seed)).query("phase == 'robustness'")
+                ax.plot(log.iteration, log[column], color=color, lw=1, label=label if seed == 0 else None)
+        for x in range(8000, int(max(c.step.max() for c in curves.values())), 8000):
+            ax.axvline(x, color="grey", lw=0.5, ls=":")
+        ax.axhline(target, color="tab:red", lw=0.8, ls="--", label=f"target {target}")
+        ax.set_xlabel("robustness steps (K = 16: a new phase at each dotted line)")
+        ax.set_ylabel(f"held-out {what}, T1-T4 (network alone)")
+        ax.legend(fontsize=8, loc="lower right")
+    axes[0].set_title("longer robustness training: 3 seeds each")
+    axes[1].set_title("from 32000 steps: beta annealed 10 -> 40 (then 40 -> 80)")
     fig.tight_layout()
     fig.savefig(HERE / "phases.png", dpi=120)
 
