@@ -156,24 +156,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _refine_config(args: argparse.Namespace, command: str) -> Any:
-    """--refine STEPS [--refine-lr LR --refine-until C --refine-starts N] -> a RefineConfig, or None."""
-    if args.refine is None or args.refine == 0:
-        return None
-    from neural.refine import RefineConfig
-
-    try:
-        return RefineConfig(steps=args.refine, lr=args.refine_lr, until=args.refine_until, starts=args.refine_starts)
-    except ValueError as e:
-        raise UsageError(f"study {command}: {e}") from None
-
-
 def cmd_evaluate(args: argparse.Namespace) -> int:
     from neural.checkpoint import load_checkpoint
     from neural.data import load_specs
     from neural.evaluation import evaluate, summarize
 
-    rcfg = _refine_config(args, "evaluate")
+    rcfg = options.refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model, problem=_problem(args))
     model, k = options.checked_hypotheses(args, model, "evaluate")
     io.check_dataset_problem(args.dataset, model.problem)
@@ -213,7 +201,7 @@ def cmd_control(args: argparse.Namespace) -> int:
         raise ValueError(f"the formula reads state component {stl.syntax.max_state_index(phi)}; the "
                          f"controller's {system.kind} has components 0..{system.state_dim - 1} only")
     model, k = options.checked_hypotheses(args, model, "control")
-    rcfg = _refine_config(args, "control")
+    rcfg = options.refine_config(args, "control")
     steps, refine_steps = 0, 0
     if args.adapt:
         steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)

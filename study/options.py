@@ -136,6 +136,20 @@ def refine_options(p: argparse.ArgumentParser) -> None:
                         "keep the best (default 1: the chosen proposal only)")
 
 
+def refine_config(args: argparse.Namespace, command: str) -> Any:
+    """--refine STEPS [--refine-lr LR --refine-until C --refine-starts N] -> a RefineConfig, or None."""
+    if args.refine is None or args.refine == 0:
+        if args.refine_starts != 1:
+            raise UsageError(f"study {command}: --refine-starts needs --refine STEPS")
+        return None
+    from neural.refine import RefineConfig
+
+    try:
+        return RefineConfig(steps=args.refine, lr=args.refine_lr, until=args.refine_until, starts=args.refine_starts)
+    except ValueError as e:
+        raise UsageError(f"study {command}: {e}") from None
+
+
 def hypotheses_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hypotheses", type=int, default=None, metavar="K",
                    help="a multi-hypothesis controller: use its first K hypotheses, the best kept by exact "

@@ -347,5 +347,6 @@ def test_evaluate_and_control_use_every_hypothesis_or_the_first_k(tmp_path: Path
                         "--refine-starts", "3").stdout)
     one = json.loads(run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json", "--refine", "10").stdout)
     assert ev["mean_robustness"] >= one["mean_robustness"] - 1e-6
-    res = run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--refine", "10", "--refine-starts", "0")
-    assert res.returncode == 2 and res.stderr.count("\n") == 1 and "starts" in res.stderr, res.stderr
+    for bad in (["--refine", "10", "--refine-starts", "0"], ["--refine-starts", "3"]):  # the latter: no --refine
+        res = run("evaluate", "--model", str(ckpt), "--dataset", str(data), *bad)
+        assert res.returncode == 2 and res.stderr.count("\n") == 1 and "starts" in res.stderr, res.stderr
