@@ -184,13 +184,11 @@ def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     rep = [i for i in range(B) for _ in range(s)]  # row b * s + j: spec b's j-th best proposal
     out = refine_controls(problem, [formulas[i] for i in rep], [regions[i] for i in rep],
                           proposal.ranked_controls.reshape(B * s, *proposal.ranked_controls.shape[2:]), cfg)
-    score = out.robustness if not problem.has_state_bounds else \
-        np.minimum(out.robustness, problem.bound_margins(out.states))  # the choice refine_controls makes
-    pick = score.reshape(B, s).argmax(axis=1)  # ties -> the better-ranked start
+    trace = out.trace.reshape(len(out.trace), B, s)  # best so far per row, capped by any bound margin
+    pick = trace[-1].argmax(axis=1)  # the score refine_controls kept by; ties -> the better-ranked start
     rows = np.arange(B) * s + pick
-    trace = None if out.trace is None else out.trace.reshape(len(out.trace), B, s).max(axis=2)
     return Refined(out.controls[rows], out.states[rows], out.robustness[rows], out.initial_robustness.reshape(B, s)[:, 0],
-                   out.seconds, out.trace_steps, trace, out.steps,
+                   out.seconds, out.trace_steps, trace.max(axis=2), out.steps,
                    hypothesis=proposal.ranked[np.arange(B), pick])
 
 

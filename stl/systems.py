@@ -355,14 +355,20 @@ class ControlProblem:
         lo, hi = self.state_bounds()
         return float(max(np.max(lo - x, initial=0.0), np.max(x - hi, initial=0.0)))
 
+    def _margin_terms(self, states: Any, cat: Any, as_array: Any) -> Any:
+        """(B, M) every finite state bound's margin at steps 1..T (x_0 is given) of ``states``
+        (B, T+1, n), with the array library's ``cat`` and ``as_array`` (numpy or torch)."""
+        lo, hi = self.state_bounds()
+        lo_i, hi_i = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
+        b = states.shape[0]
+        return cat([(states[:, 1:, lo_i] - as_array(lo[lo_i])).reshape(b, -1),
+                    (as_array(hi[hi_i]) - states[:, 1:, hi_i]).reshape(b, -1)], 1)
+
     def bound_margins(self, states: np.ndarray) -> np.ndarray:
         """(B,) each rollout's (B, T+1, n) smallest margin to the finite state bounds over steps
         1..T (x_0 is given): negative outside them, +inf without any."""
-        lo, hi = self.state_bounds()
-        lo_i, hi_i = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
         x = np.asarray(states, dtype=np.float64)
-        m = np.concatenate([(x[:, 1:, lo_i] - lo[lo_i]).reshape(len(x), -1),
-                            (hi[hi_i] - x[:, 1:, hi_i]).reshape(len(x), -1)], 1)
+        m = self._margin_terms(x, np.concatenate, np.asarray)
         return m.min(1) if m.shape[1] else np.full(len(x), np.inf)
 
     def smooth_within_bounds(self, rho: Any, states: Any, beta: float) -> Any:
@@ -371,15 +377,11 @@ class ControlProblem:
         1..T, as torch tensors; ``rho`` itself without bounds."""
         import torch
 
-        lo, hi = self.state_bounds()
-        lo_i, hi_i = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
-        if not (lo_i.size or hi_i.size):
+        m = self._margin_terms(states, torch.cat,
+                               lambda v: torch.as_tensor(v, dtype=states.dtype, device=states.device))
+        if not m.shape[1]:
             return rho
-        b = states.shape[0]
-        lo_t, hi_t = (torch.as_tensor(v, dtype=states.dtype, device=states.device) for v in (lo[lo_i], hi[hi_i]))
-        terms = torch.cat([rho[:, None], (states[:, 1:, lo_i] - lo_t).reshape(b, -1),
-                           (hi_t - states[:, 1:, hi_i]).reshape(b, -1)], 1)
-        return -torch.logsumexp(-beta * terms, 1) / beta
+        return -torch.logsumexp(-beta * torch.cat([rho[:, None], m], 1), 1) / beta
 
     def admits(self, states: Any) -> bool:
         """Whether a trajectory respects the state bounds (always, without bounds)."""
