@@ -6,7 +6,10 @@ One process, one thread (torch.set_num_threads(1); OpenBLAS limited to one threa
 loads), CPU, untrained weights (time does not depend on their values). Paths:
 
 * present: ``model(model.prepare(specs))`` under ``torch.no_grad()``;
-* fast: ``fast(fast.prepare(specs))`` with ``fast = neural.fast.fast_rollout(model)``.
+* fast: ``fast(fast.prepare(specs))`` with ``fast = neural.fast.fast_rollout(model)``; for the
+  tree models up to ``neural.fast.JIT_ROWS`` rows this is the compiled rollout (numba), whose
+  compile time (from an empty cache) is its row's "compile s";
+* fast (numpy): the same with ``neural.fast.JIT_ROWS = 0``, the numpy path it replaces there.
 
 Batch 1: median over ``--specs`` different specifications (both paths on the same spec, one
 after the other, after a warm-up); batch 1000: the best of 3 calls on one batch, per spec.
@@ -26,6 +29,10 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: one thread for both libraries
+if "NUMBA_CACHE_DIR" not in os.environ:  # before numba: a fresh cache, so its compile time is measured
+    import tempfile as _tempfile
+
+    os.environ["NUMBA_CACHE_DIR"] = _tempfile.mkdtemp(prefix="bench_inference_numba_")
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
@@ -119,7 +126,27 @@ def _paths(model: STLController) -> dict[str, Callable[[list], Any]]:
         with torch.no_grad():
             return model(model.prepare(specs))
 
-    return {"present": present, "fast": lambda specs: fast(fast.prepare(specs))}
+    def numpy_path(specs: list) -> Any:
+        saved, nf.JIT_ROWS = nf.JIT_ROWS, 0
+        try:
+            return fast(fast.prepare(specs))
+        finally:
+            nf.JIT_ROWS = saved
+
+    paths = {"present": present, "fast": lambda specs: fast(fast.prepare(specs))}
+    if fast._jit:
+        paths["fast (numpy)"] = numpy_path
+    return paths
+
+
+def _jit_compile_s(model: STLController, spec: Any) -> float:
+    """Seconds of the compiled rollout's first call (numba compiling, or loading its cache)."""
+    fast = nf.fast_rollout(model)
+    if not fast._jit:
+        return 0.0
+    t0 = time.perf_counter()
+    fast(fast.prepare([spec]))
+    return time.perf_counter() - t0
 
 
 # ---- candidates for the fast decoder (the numpy encoder in front of each) ----
@@ -295,10 +322,11 @@ def main() -> None:
     t0 = time.perf_counter()
     fast = nf.fast_rollout(model)
     build_s = time.perf_counter() - t0
+    jit_s = _jit_compile_s(model, one[0])
     paths = _paths(model)
     cand = _candidates(model, one, big) if args.candidates else {}
     add("tree_attn", {**paths, **{k: f for k, (f, _) in cand.items()}}, (1, args.big),
-        {k: b for k, (_, b) in cand.items()})
+        {"fast": jit_s, **{k: b for k, (_, b) in cand.items()}})
     with torch.no_grad():
         pieces, _ = _paired_ms({"prepare": lambda s: model.prepare([s]),
                              "prepare+encoder": lambda s: model.encoder(model.prepare([s])),

@@ -272,6 +272,9 @@ def token_texts(phi: Formula) -> list[str]:
     return texts
 
 
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _features(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np.ndarray:
     """(n, 14) float32 from one-hot columns (-1: none), intervals (n, 2) and boxes (n, 4)."""
     n = len(onehot)
@@ -282,7 +285,7 @@ def _features(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np
     rows = np.flatnonzero(oh >= 0)
     feats[rows, oh[rows]] = 1.0
     scaled = np.asarray(box, dtype=np.float64) / cfg.space_scale
-    limit = float(np.finfo(np.float32).max)
+    limit = _FLOAT32_MAX
     if not np.all(np.abs(scaled) <= limit):  # would overflow the float32 features to inf, then NaN
         worst = float(np.abs(np.asarray(box, dtype=np.float64)).max())
         raise ValueError(f"a box coordinate of magnitude {worst:.3g} is too large to encode "
@@ -293,6 +296,8 @@ def _features(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np
 
 
 def _padded_layout(sizes: np.ndarray, offsets: np.ndarray, batch: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    if sizes.size == 1:  # one formula (batch 1 at inference): its nodes in order, nothing padded
+        return np.arange(batch.size, dtype=np.int64)[None], np.ones((1, batch.size), dtype=bool)
     n_max = int(sizes.max()) if sizes.size else 0
     index = np.zeros((sizes.size, n_max), dtype=np.int64)
     mask = np.zeros((sizes.size, n_max), dtype=bool)
@@ -398,12 +403,22 @@ def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool)
 def _common(pairs, interval_nodes: bool, config: EncodingConfig):
     kinds, onehot, iv, box, child, parent, rel, sizes = _nodes(pairs, interval_nodes)
     features = _features(onehot, iv, box, config)
-    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if sizes.size else sizes
-    batch = np.repeat(np.arange(sizes.size, dtype=np.int64), sizes)
+    if sizes.size == 1:
+        offsets, batch = np.zeros(1, dtype=np.int64), np.zeros(int(sizes[0]), dtype=np.int64)
+    else:
+        offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.int64) if sizes.size else sizes
+        batch = np.repeat(np.arange(sizes.size, dtype=np.int64), sizes)
     node_index, node_mask = _padded_layout(sizes, offsets, batch)
     return (features, np.asarray(kinds, dtype=np.int64), np.asarray(child, dtype=np.int64),
             np.asarray(parent, dtype=np.int64), np.asarray(rel, dtype=np.int64), batch, offsets, sizes,
             node_index, node_mask)
+
+
+def _groups(key: np.ndarray, n_groups: int) -> tuple[np.ndarray, ...]:
+    """``(flatnonzero(key == g) for g in range(n_groups))``, from one stable sort."""
+    order = np.argsort(key, kind="stable")
+    ends = np.cumsum(np.bincount(key, minlength=n_groups)).tolist() if key.size else [0] * n_groups
+    return tuple(order[a:b] for a, b in zip([0] + ends[:-1], ends))
 
 
 def encode_trees(items: Item | Sequence[Item], regions: RegionsArg = None,
@@ -413,18 +428,16 @@ def encode_trees(items: Item | Sequence[Item], regions: RegionsArg = None,
     (features, kinds, child, parent, rel, batch, offsets, sizes,
      node_index, node_mask) = _common(pairs, False, config)
     n = features.shape[0]
-    height = np.zeros(n, dtype=np.int64)
     # Pre-order puts every child after its parent, so one reverse sweep over the edges
     # (sorted by child, i.e. edge order) settles heights bottom-up.
-    h = height.tolist()
+    h = [0] * n
     for c, p in zip(reversed(child.tolist()), reversed(parent.tolist())):
         if h[c] + 1 > h[p]:
             h[p] = h[c] + 1
     height = np.asarray(h, dtype=np.int64)
     n_levels = int(height.max()) + 1 if n else 0
-    levels = tuple(np.flatnonzero(height == lv) for lv in range(n_levels))
-    edge_h = height[parent] if parent.size else parent
-    level_edges = tuple(np.flatnonzero(edge_h == lv) for lv in range(n_levels))
+    levels = _groups(height, n_levels)
+    level_edges = _groups(height[parent] if parent.size else parent, n_levels)
     return TreeBatch(features, kinds, child, parent, rel, batch, height, levels, level_edges,
                      offsets.copy(), offsets, sizes, node_index, node_mask)
 

@@ -36,8 +36,12 @@ up to float rounding) so that each step has as few operations as possible:
   each relation's summed messages at its targets only; the sequence LSTM runs on the rows
   still inside their formula (sorted by length).
 
-Above :data:`NUMPY_ROWS` decoder rows the same fused decoder runs in torch (less per-element
-cost); off the CPU the model's own encoder and the torch decoder run on its device.
+Up to :data:`JIT_ROWS` rows (B * k) a tree controller on the unicycle (two decoder layers, the
+paper's) skips all of that: :mod:`neural.fast.jit` runs its whole rollout as compiled loops
+(numba, when installed) on the same weights, ~2.5x faster than the numpy path at batch 1.
+``JIT_ROWS = 0`` is the switch back. Above :data:`NUMPY_ROWS` decoder rows the same fused
+decoder runs in torch (less per-element cost); off the CPU the model's own encoder and the
+torch decoder run on its device.
 
 Measured and not taken (``benchmarks/bench_inference.py --candidates``, tree_attn, one
 thread, each timed side by side with this path): the fused decoder in eager torch is ~5x
@@ -54,8 +58,9 @@ counter and storage with the snapshot's (~1% of a batch-1 call) and rebuilds whe
 modules is not seen. :func:`fast_rollout` keeps one per model (weakly).
 
 The package: this module (the thresholds, :class:`FastRollout`), :mod:`neural.fast.weights`
-(the rewriting, :class:`_Weights`), :mod:`neural.fast.encode` (the numpy encoders) and
-:mod:`neural.fast.decode` (the numpy and torch decoders). The thresholds are read from this
+(the rewriting, :class:`_Weights`), :mod:`neural.fast.encode` (the numpy encoders),
+:mod:`neural.fast.decode` (the numpy and torch decoders) and :mod:`neural.fast.jit` (the
+compiled tree rollout). The thresholds are read from this
 module at call time, so setting ``neural.fast.NUMPY_ROWS`` (as the tests do) reaches them all.
 """
 
@@ -79,6 +84,9 @@ from stl.systems import Unicycle, math_for
 SCALAR_ROWS = 4
 #: Decoder rows up to which the decoder runs in numpy on the CPU (above: in torch).
 NUMPY_ROWS = 256
+#: Rows (B * k) up to which a tree controller's whole rollout runs compiled (:mod:`neural.fast.jit`,
+#: where numba is installed); 0 turns it off, so the numpy path runs.
+JIT_ROWS = 64
 #: Rows from which an encoder product goes through torch.
 BIG_ROWS = 2048
 #: Segment sums of at most this many (rows x targets) use a one-hot matmul / np.add.at.
@@ -97,6 +105,7 @@ NO_SHIFT_BOUND = 60.0
 from neural.fast.decode import SCALAR_MATH, _decode_numpy, _decode_torch  # noqa: E402, F401
 from neural.fast.encode import _ENCODERS, _encode_gnn, _encode_seq, _encode_tree, _torch_memory  # noqa: E402, F401
 from neural.fast.weights import _TorchWeights, _Weights  # noqa: E402
+from neural.fast import jit  # noqa: E402
 
 
 class FastResult(NamedTuple):
@@ -144,6 +153,7 @@ class FastRollout:
         self._device = model.u_min.device
         self._w = _Weights(model)
         self._tw: _TorchWeights | None = None
+        self._jit = self._device.type == "cpu" and jit.supports(self._w, self.problem.system)
 
     def _fingerprint(self) -> tuple[tuple[bool, int, int], ...]:
         return tuple((d.get(name) is p, p._version, p.data_ptr()) for d, name, p in self._slots)
@@ -159,8 +169,10 @@ class FastRollout:
     def prepare(self, items: Any, regions: Any = None) -> Any:
         """Formulas / Specifications -> this path's input: ``stl.encoding``'s numpy batch on the
         CPU (no tensors made), ``model.prepare``'s elsewhere."""
-        model = self._current()
-        if self._device.type != "cpu":
+        model = self._model()  # only the device matters here (the weights are checked at the call)
+        if model is None:
+            raise ValueError("the model of this FastRollout no longer exists")
+        if model.u_min.device.type != "cpu":
             return model.prepare(items, regions)
         return _ENCODE[self._w.encoder](items, regions, self.cfg.encoding)
 
@@ -185,6 +197,11 @@ class FastRollout:
                              f"(FastRollout.prepare or model.prepare), got {type(batch).__name__}")
         k = self.rows_per_spec(hypotheses)
         system = self.problem.system
+        if self._jit and isinstance(batch, TreeBatch) and batch.batch_size * k <= JIT_ROWS:
+            controls, states = jit.rollout_tree(w, batch, k, system.dt)
+            if numpy:
+                return FastResult(controls, states)
+            return FastResult(torch.from_numpy(controls), torch.from_numpy(states))
         if self._device.type == "cpu":
             if isinstance(batch, kinds[0]) and batch.features.device.type != "cpu":
                 raise ValueError(f"batch is on {batch.features.device}, the model on the CPU")

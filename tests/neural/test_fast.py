@@ -141,3 +141,61 @@ def test_bad_inputs_and_unknown_models_are_refused() -> None:
         FastRollout(odd)
     with pytest.raises(ValueError, match="STLController"):
         FastRollout(nn.Linear(2, 2))  # type: ignore[arg-type]
+
+
+needs_numba = pytest.mark.skipif(not nf.jit.AVAILABLE, reason="numba is not installed")
+
+
+@needs_numba
+@pytest.mark.parametrize("cfg", [
+    PAPER_MODELS["tree_attn"],
+    PAPER_MODELS["tree"],
+    dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=3, time_input=True, **SMALL),
+    dataclasses.replace(PAPER_MODELS["tree"], hypotheses=2, **SMALL),
+])
+def test_the_compiled_tree_rollout_equals_forward_and_the_numpy_path(monkeypatch: pytest.MonkeyPatch,
+                                                                     cfg: ModelConfig) -> None:
+    model = _model(cfg)
+    fast = fast_rollout(model)
+    assert fast._jit
+    calls = []
+    real = nf.jit.rollout_tree
+    monkeypatch.setattr(nf.jit, "rollout_tree", lambda *a: calls.append(a[2]) or real(*a))
+    _check(model, 1)
+    _check(model, 7)
+    assert calls  # the compiled path ran (and gave forward's numbers above)
+    batch = fast.prepare(FORMULAS, REGIONS)
+    compiled = fast(batch, numpy=True)
+    monkeypatch.setattr(nf, "JIT_ROWS", 0)  # the switch: the numpy path
+    n = len(calls)
+    plain = fast(batch, numpy=True)
+    assert len(calls) == n
+    np.testing.assert_allclose(compiled.states, plain.states, **TOL)
+    np.testing.assert_allclose(compiled.controls, plain.controls, **TOL)
+
+
+@needs_numba
+def test_the_compiled_rollout_with_a_shifted_softmax(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(nf, "NO_SHIFT_BOUND", 0.0)  # every score bound above it: the max-shifted softmax
+    model = _model(PAPER_MODELS["tree_attn"])
+    assert fast_rollout(model)._w.shift and fast_rollout(model)._jit
+    _check(model, 7)
+
+
+def test_other_trees_and_a_missing_numba_take_the_numpy_path(monkeypatch: pytest.MonkeyPatch) -> None:
+    deep = _model(dataclasses.replace(PAPER_MODELS["tree_attn"], decoder_layers=3, **SMALL))
+    assert not fast_rollout(deep)._jit  # the compiled rollout is written for two decoder layers
+    _check(deep, 7)
+    monkeypatch.setattr(nf.jit, "AVAILABLE", False)
+    plain = _model(PAPER_MODELS["tree_attn"])
+    assert not FastRollout(plain)._jit
+    _check(plain, 7)
+
+
+@needs_numba
+def test_the_compiled_tanh_is_tanh_to_float32_rounding() -> None:
+    x = np.concatenate([np.linspace(-12, 12, 200001), [0.0, 1e-30, -1e-8, 1e9, -1e9]]).astype(np.float32)
+    got = x.copy()
+    nf.jit._tanh_all(got)
+    assert np.abs(got.astype(np.float64) - np.tanh(x.astype(np.float64))).max() < 1.2e-7
+    assert np.abs(got).max() <= 1.0

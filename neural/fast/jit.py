@@ -1,0 +1,339 @@
+"""The Tree-LSTM controller's whole rollout as compiled loops (numba), for few rows.
+
+At batch 1 the numpy path of :mod:`neural.fast` is some hundreds of tiny operations, each ~1 us
+of numpy overhead for a few hundred multiply-adds. Here the encoder (:func:`_encode`) and the
+decoder with its attention and the unicycle's step (:func:`_rollout`) are two native loop nests
+on the same rearranged weights (:class:`neural.fast.weights._Weights`). The arithmetic is the
+numpy path's, except that
+
+* the Tree-LSTM runs node by node in reverse pre-order (every child comes after its parent,
+  so each node's children are done before it) and adds each finished node's messages into its
+  parent, instead of level by level;
+* tanh is a rational fit (:func:`_tanh`, within 3e-8 of tanh, half a float32 unit at 1),
+  which vectorises where libm's does not (libm's tanh was two thirds of the loops' time);
+* the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all;
+* the attention's softmax sums over the formula's own nodes only (the padded ones have weight
+  0 there too) and, when it shifts the scores, by their maximum over those nodes;
+* the state is stepped in float64, as the numpy path's Python-float rows are.
+
+Hot loops index flat or 2-d buffers and never slice: a numba view in a loop costs more than the
+products it feeds. ``tests/neural/test_fast.py`` holds this path to the model's own rollout and
+to the numpy path. numba is optional: without it (:data:`AVAILABLE` False) the numpy path runs.
+The first call in a process compiles (about 6 s) or loads numba's on-disk cache (about 0.4 s).
+"""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from neural.encoders.treelstm import TREE_RELATIONS
+from neural.fast.encode import _TREE_ROW
+
+try:  # optional: the numpy path runs without it
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is missing
+    numba = None
+
+AVAILABLE = numba is not None
+
+
+
+def _jit(fn: Any) -> Any:
+    return numba.njit(cache=True, fastmath=True, nogil=True, error_model="numpy")(fn) if AVAILABLE else fn
+
+
+#: tanh(x) = x P(x^2) / Q(x^2) on |x| <= _TANH_CLIP (1 beyond, to float64 rounding: tanh(9) = 1 -
+#: 3e-8), fitted by iterated weighted least squares (Loeb's method) on 40001 Chebyshev points of
+#: [0, 9]; its largest error is 3.0e-8, half a float32 unit at 1 (``tests/neural/test_fast.py``
+#: holds it). Unlike libm's tanh it vectorises.
+_TANH_CLIP = 9.0
+_TANH_P = (1.0, 1.38575165e-01, 4.09632512e-03, 3.30486838e-05, 4.58702150e-08, -3.19149464e-11, 2.60030401e-14)
+_TANH_Q = (1.0, 4.71908498e-01, 2.80658256e-02, 4.35443757e-04, 1.67340365e-06)
+_P0, _P1, _P2, _P3, _P4, _P5, _P6 = _TANH_P
+_Q0, _Q1, _Q2, _Q3, _Q4 = _TANH_Q
+
+
+def _inline(fn: Any) -> Any:
+    return numba.njit(inline="always", fastmath=True, error_model="numpy")(fn) if AVAILABLE else fn
+
+
+@_inline
+def _tanh(v: float) -> float:
+    """tanh(v) by the rational fit above, in float64."""
+    x = min(max(float(v), -_TANH_CLIP), _TANH_CLIP)
+    s = x * x
+    p = _P0 + s * (_P1 + s * (_P2 + s * (_P3 + s * (_P4 + s * (_P5 + s * _P6)))))
+    q = _Q0 + s * (_Q1 + s * (_Q2 + s * (_Q3 + s * _Q4)))
+    return x * p / q
+
+
+@_inline
+def _tanh_span(a: np.ndarray, lo: int, n: int) -> None:
+    """a[lo:lo + n] = tanh(a[lo:lo + n]) in place."""
+    for o in range(lo, lo + n):
+        a[o] = _tanh(a[o])
+
+
+@_jit
+def _tanh_all(a: np.ndarray) -> None:
+    """a = tanh(a) in place (1-d)."""
+    _tanh_span(a, 0, a.shape[0])
+
+
+@_inline
+def _mv(out: np.ndarray, oo: int, x: np.ndarray, xo: int, w: np.ndarray) -> None:
+    """out[oo:oo + o] += x[xo:xo + i] @ w (i, o), on flat buffers (no views: in numba a view in
+    a hot loop costs more than the product)."""
+    d = w.shape[1]
+    for i in range(w.shape[0]):
+        xi = x[xo + i]
+        if xi != 0.0:
+            for o in range(d):
+                out[oo + o] += xi * w[i, o]
+
+
+@_jit
+def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.ndarray, tree_in_b: np.ndarray,
+            tree_forget: np.ndarray, tree_plain: np.ndarray, tree_other: np.ndarray) -> np.ndarray:
+    """h (N, He) of every node: feats (N, 14), parent (N,) (-1: a root), row (N,) the relation
+    row of the node's edge to its parent (0: plain). Reverse pre-order: children before parents."""
+    n, nf_, he = feats.shape[0], feats.shape[1], tree_forget.shape[0]
+    g4 = 4 * he
+    fl = feats.ravel()
+    x = np.empty(n * g4, np.float32)  # per node [i/2, o/2, u, f/2] of its own vector
+    for j in range(n):
+        for o in range(g4):
+            x[j * g4 + o] = tree_in_b[o]
+        _mv(x, j * g4, fl, j * nf_, tree_in)
+    h = np.zeros(n * he, np.float32)
+    sum_h = np.zeros(n * he, np.float32)  # per node: sum over its children of h_k
+    fc = np.zeros(n * he, np.float32)  # ... of f_jk c_k
+    extra = np.zeros(n * 3 * he, np.float32)  # ... of an until operand's (W_r - W_plain) U_iou h_k
+    iou = np.empty(3 * he, np.float32)
+    f = np.empty(he, np.float32)
+    c = np.empty(he, np.float32)
+    for j in range(n - 1, -1, -1):
+        for o in range(3 * he):
+            iou[o] = x[j * g4 + o] + extra[j * 3 * he + o]
+        _mv(iou, 0, sum_h, j * he, tree_plain)
+        _tanh_span(iou, 0, 3 * he)  # [i/2, o/2, u]
+        for o in range(he):
+            c[o] = (0.5 * iou[o] + 0.5) * iou[2 * he + o] + fc[j * he + o]
+            f[o] = c[o]
+        _tanh_span(f, 0, he)
+        for o in range(he):
+            h[j * he + o] = (0.5 * iou[he + o] + 0.5) * f[o]
+        p = parent[j]
+        if p >= 0:
+            for o in range(he):
+                f[o] = x[p * g4 + 3 * he + o]
+            _mv(f, 0, h, j * he, tree_forget)
+            _tanh_span(f, 0, he)
+            for o in range(he):
+                fc[p * he + o] += (0.5 * f[o] + 0.5) * c[o]
+                sum_h[p * he + o] += h[j * he + o]
+            r = row[j]
+            if r > 0:
+                _mv(extra, p * 3 * he, h, j * he, tree_other[r])
+    return h.reshape(n, he)
+
+
+@_inline
+def _mm(out: np.ndarray, x: np.ndarray, xo: int, w: np.ndarray, nb: int) -> None:
+    """out[:nb] += x[:nb, xo:xo + i] @ w (i, o): each weight row is read once for the block's rows."""
+    d = w.shape[1]
+    for i in range(w.shape[0]):
+        for r in range(nb):
+            xi = x[r, xo + i]
+            if xi != 0.0:
+                for o in range(d):
+                    out[r, o] += xi * w[i, o]
+
+
+#: Rows decoded side by side (one read of each weight row serves them all).
+BLOCK = 16
+
+
+@_jit
+def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarray, k: int,
+             w_spec: np.ndarray, b0: np.ndarray, emb: np.ndarray, w0: np.ndarray, lo0: int, w1: np.ndarray,
+             lo1: int, layer_h: np.ndarray, hid: int, w_top: np.ndarray, top_lo: int, w_mem: np.ndarray,
+             b_mem: np.ndarray, w_score: np.ndarray, attention: bool, shift: bool, width: int, phi: int,
+             time_col: int, steps: int, u_scale: np.ndarray, u_mid: np.ndarray, x0: np.ndarray,
+             dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """controls (B*k, T, 2), states (B*k, T+1, 3) of a unicycle controller with two decoder
+    layers (row b*k + j spec b's hypothesis j); ``emb`` (K, 4H), empty for one hypothesis."""
+    bsz, nmax, he = roots.shape[0], index.shape[1], h.shape[1]
+    rows = bsz * k
+    m = u_scale.shape[0]
+    a = w_score.shape[0]
+    nq = w_top.shape[1]
+    g4 = 4 * hid
+    am = a + m
+    controls = np.empty((rows, steps, m), np.float32)
+    states = np.empty((rows, steps + 1, 3), np.float32)
+    # per spec: its nodes' [W4 h_j + b4 (A), W2_z h_j (m)] and its spec vector's part of layer 0
+    count = np.zeros(bsz, np.int64)
+    mem = np.empty((bsz * nmax, am), np.float32)
+    spec = np.empty((bsz, g4), np.float32)
+    for b in range(bsz):
+        for o in range(g4):
+            spec[b, o] = b0[o]
+        for i in range(he):
+            xi = h[roots[b], i]
+            for o in range(g4):
+                spec[b, o] += xi * w_spec[i, o]
+        if attention:
+            for p in range(nmax):
+                if mask[b, p]:
+                    q = b * nmax + count[b]
+                    for o in range(am):
+                        mem[q, o] = b_mem[o]
+                    for i in range(he):
+                        xi = h[index[b, p], i]
+                        for o in range(am):
+                            mem[q, o] += xi * w_mem[i, o]
+                    count[b] += 1
+    blk = min(BLOCK, max(rows, 1))
+    base = np.empty((blk, g4), np.float32)
+    g = np.empty((blk, g4), np.float32)
+    z = np.zeros((blk, width), np.float32)
+    cells = np.zeros((blk, 2 * hid), np.float32)
+    hq = np.zeros((blk, nq), np.float32)
+    nd = np.empty((blk, m + 1), np.float32)
+    scores = np.empty(nmax, np.float64)
+    xs = np.empty((blk, 3), np.float64)
+    for start in range(0, rows, blk):
+        nb = min(blk, rows - start)
+        for rr in range(nb):
+            r = start + rr
+            b, j = r // k, r % k
+            for o in range(g4):
+                base[rr, o] = spec[b, o] + (emb[j, o] if emb.shape[0] > 0 else 0.0)
+            for o in range(width):
+                z[rr, o] = 0.0
+            z[rr, 0] = 1.0
+            z[rr, width - 1] = 1.0
+            xs[rr, 0], xs[rr, 1], xs[rr, 2] = float(x0[0]), float(x0[1]), float(x0[2])
+            z[rr, phi] = xs[rr, 0]
+            z[rr, phi + 1] = xs[rr, 1]
+            z[rr, phi + 2] = np.sin(xs[rr, 2])
+            z[rr, phi + 3] = np.cos(xs[rr, 2])
+            states[r, 0, 0], states[r, 0, 1], states[r, 0, 2] = xs[rr, 0], xs[rr, 1], xs[rr, 2]
+            for o in range(2 * hid):
+                cells[rr, o] = 0.0
+            for o in range(nq):
+                hq[rr, o] = 0.0
+        for t in range(steps):
+            for layer in range(2):
+                for rr in range(nb):
+                    if time_col >= 0:
+                        z[rr, time_col] = t / steps
+                    for o in range(g4):
+                        g[rr, o] = base[rr, o] if layer == 0 else 0.0
+                if layer == 0:
+                    _mm(g, z, lo0, w0, nb)
+                else:
+                    _mm(g, z, lo1, w1, nb)
+                co, hs = layer * hid, layer_h[layer]
+                for rr in range(nb):  # gates [o, i, f, g], the sigmoid ones halved
+                    for o in range(g4):
+                        g[rr, o] = _tanh(g[rr, o])
+                    for o in range(hid):
+                        cv = ((0.5 * g[rr, 2 * hid + o] + 0.5) * cells[rr, co + o]
+                              + (0.5 * g[rr, hid + o] + 0.5) * g[rr, 3 * hid + o])
+                        cells[rr, co + o] = cv
+                        g[rr, hid + o] = cv
+                    for o in range(hid):
+                        z[rr, hs + o] = (0.5 * g[rr, o] + 0.5) * _tanh(g[rr, hid + o])
+            if attention:  # with the query h~_{t-1}, still in hq
+                for rr in range(nb):
+                    b = (start + rr) // k
+                    top = -np.inf
+                    for p in range(count[b]):
+                        q0 = b * nmax + p
+                        s = 0.0
+                        for q in range(a):
+                            s += _tanh(mem[q0, q] + hq[rr, m + q]) * w_score[q]
+                        scores[p] = s
+                        top = max(top, s)
+                    for q in range(m + 1):
+                        nd[rr, q] = 0.0
+                    for p in range(count[b]):
+                        e = np.exp(scores[p] - top) if shift else np.exp(scores[p])
+                        for q in range(m):
+                            nd[rr, q] += e * mem[b * nmax + p, a + q]
+                        nd[rr, m] += e
+            for rr in range(nb):
+                for o in range(nq):
+                    hq[rr, o] = 0.0
+            _mm(hq, z, top_lo, w_top, nb)
+            for rr in range(nb):
+                r = start + rr
+                if attention:
+                    u0 = u_mid[0] + u_scale[0] * np.tanh(hq[rr, 0] + nd[rr, 0] / nd[rr, m])
+                    u1 = u_mid[1] + u_scale[1] * np.tanh(hq[rr, 1] + nd[rr, 1] / nd[rr, m])
+                else:
+                    u0 = u_mid[0] + u_scale[0] * np.tanh(hq[rr, 0])
+                    u1 = u_mid[1] + u_scale[1] * np.tanh(hq[rr, 1])
+                controls[r, t, 0], controls[r, t, 1] = u0, u1
+                v, om = float(u0), float(u1)
+                qx, qy, th = xs[rr, 0], xs[rr, 1], xs[rr, 2]
+                half = om * (dt / 2)
+                chord = v * dt * (np.sin(half) / half if half != 0.0 else 1.0)
+                qx, qy, th = qx + chord * np.cos(th + half), qy + chord * np.sin(th + half), th + om * dt
+                xs[rr, 0], xs[rr, 1], xs[rr, 2] = qx, qy, th
+                states[r, t + 1, 0], states[r, t + 1, 1], states[r, t + 1, 2] = qx, qy, th
+                z[rr, phi] = qx
+                z[rr, phi + 1] = qy
+                z[rr, phi + 2] = np.sin(th)
+                z[rr, phi + 3] = np.cos(th)
+    return controls, states
+
+
+class _Args:
+    """:func:`_rollout`'s and :func:`_encode`'s weight arguments, gathered once per weights."""
+
+    def __init__(self, w: Any) -> None:
+        self.other = (np.stack(w.tree_other) if w.tree_other
+                      else np.zeros((1,) + w.tree_plain.shape, np.float32))
+        self.encode = (w.tree_in, w.tree_in_b, w.tree_forget, w.tree_plain, self.other)
+        (lo0, _, w0, _), (lo1, _, w1, _) = w.layers
+        emb = w.emb if w.emb is not None else np.zeros((0, 4 * w.H), np.float32)
+        if w.attention:
+            w_mem, b_mem, w_score, shift = w.w_mem, w.b_mem, w.w_score, w.shift
+        else:
+            w_mem, b_mem, w_score, shift = (np.zeros((w.He, w.m), np.float32), np.zeros(w.m, np.float32),
+                                            np.zeros(0, np.float32), False)
+        self.head = (w.w_spec, w.b0, emb, w0, lo0, w1, lo1)
+        self.tail = (np.asarray(w.h_at, np.int64), w.H, w.w_top, w.h_at[-1], w_mem, b_mem, w_score,
+                     w.attention, shift, w.width, w.phi, -1 if w.time_col is None else w.time_col, w.T,
+                     w.u_scale, w.u_mid, w.x0)
+
+
+def rollout_tree(w: Any, batch: Any, k: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on
+    ``stl.encoding``'s TreeBatch (see :func:`supports`)."""
+    args = w.__dict__.get("_jit_args")
+    if args is None:
+        args = w._jit_args = _Args(w)
+    n = batch.features.shape[0]
+    parent = np.full(n, -1, np.int64)
+    row = np.zeros(n, np.int64)
+    if batch.child.size:
+        parent[batch.child] = batch.parent
+        row[batch.child] = _TREE_ROW[batch.relation]
+        if row.min() < 0:
+            raise ValueError(f"tree relations must be in {TREE_RELATIONS}, got {np.unique(batch.relation)}")
+    h = _encode(batch.features, parent, row, *args.encode)
+    return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt))
+
+
+def supports(w: Any, system: Any) -> bool:
+    """Whether :func:`rollout_tree` rolls this controller out: numba present, a tree encoder,
+    two decoder layers, the unicycle (its two controls and three states)."""
+    from stl.systems import Unicycle
+
+    return (AVAILABLE and w.encoder == "tree" and len(w.layers) == 2 and w.layers[1][3] is None
+            and isinstance(system, Unicycle) and w.m == 2 and w.n == 3 and w.unicycle)
