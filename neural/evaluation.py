@@ -24,13 +24,14 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     the one chosen. ``with_states``: add ``neural_states``, each rollout (T+1, n) as JSON
     text (rounded to 1e-4). ``refine``: score the controls after test-time refinement
     (:mod:`neural.refine`) from that proposal instead, and add ``network_robustness``, the
-    proposal's own (with ``refine.starts`` > 1, ``hypothesis`` is the one whose refined controls
-    were kept). A problem with state bounds adds ``within_bounds``, and success needs it.
+    proposal's own, and ``network_success`` (with ``refine.starts`` > 1, ``hypothesis`` is the one
+    whose refined controls were kept). A problem with state bounds adds ``within_bounds``, and
+    success (the network's too) needs it.
     """
     was_training = model.training
     model.eval()
     bounded = model.problem.has_state_bounds
-    out, first, picked, texts, within = [], [], [], [], []
+    out, first, first_ok, picked, texts, within = [], [], [], [], [], []
     for lo in range(0, len(specs), batch_size):
         fs = list(specs.formulas[lo:lo + batch_size])
         rs = list(specs.regions[lo:lo + batch_size])
@@ -39,6 +40,8 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
             states = res.states
             out.append(res.robustness)
             first.append(res.initial_robustness)
+            first_ok.append(res.initial_robustness > 0 if res.initial_within is None
+                            else (res.initial_robustness > 0) & res.initial_within)
             picked.append(res.hypothesis)
         else:
             prop = propose(model, fs, rs, hypotheses)
@@ -57,7 +60,8 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     if model.cfg.hypotheses > 1:
         frame = frame.assign(hypothesis=np.concatenate(picked) if picked else np.zeros(0, dtype=int))
     if refine is not None:
-        frame = frame.assign(network_robustness=np.concatenate(first) if first else np.zeros(0))
+        frame = frame.assign(network_robustness=np.concatenate(first) if first else np.zeros(0),
+                             network_success=np.concatenate(first_ok) if first_ok else np.zeros(0, dtype=bool))
     return frame.assign(neural_states=texts) if with_states else frame
 
 

@@ -95,6 +95,9 @@ class Refined:
     hypothesis: np.ndarray | None = None
     """(B,) the hypothesis whose proposal was refined into the kept controls (:func:`refine` and
     :func:`refine_proposal` only)"""
+    initial_within: np.ndarray | None = None
+    """(B,) whether the proposed controls' rollouts keep to the problem's state bounds (None on a
+    problem without them)"""
 
 
 def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -137,6 +140,7 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     t0 = time.perf_counter()
     best_u, best_x, best_rho = score()
     first = stl.robustness_batch(plan, best_x) if has_bounds else best_rho.copy()
+    first_within = problem.bound_margins(best_x) >= 0 if has_bounds else None
     trace_steps, trace = [0], [best_rho.copy()]
     opt = torch.optim.Adam([z], lr=cfg.lr)
     for k in range(1, cfg.steps + 1):
@@ -162,7 +166,8 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     seconds = time.perf_counter() - t0
     if has_bounds:  # report the formula's own exact robustness of what was kept
         best_rho = stl.robustness_batch(plan, best_x)
-    return Refined(best_u, best_x, best_rho, first, seconds, tuple(trace_steps), np.stack(trace), trace_steps[-1])
+    return Refined(best_u, best_x, best_rho, first, seconds, tuple(trace_steps), np.stack(trace), trace_steps[-1],
+                   initial_within=first_within)
 
 
 def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -189,7 +194,8 @@ def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     rows = np.arange(B) * s + pick
     return Refined(out.controls[rows], out.states[rows], out.robustness[rows], out.initial_robustness.reshape(B, s)[:, 0],
                    out.seconds, out.trace_steps, trace.max(axis=2), out.steps,
-                   hypothesis=proposal.ranked[np.arange(B), pick])
+                   hypothesis=proposal.ranked[np.arange(B), pick],
+                   initial_within=None if out.initial_within is None else out.initial_within.reshape(B, s)[:, 0])
 
 
 def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
@@ -215,4 +221,6 @@ def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Seque
                    seconds=sum(p.seconds for p in parts), trace_steps=parts[0].trace_steps if same_steps else (),
                    trace=np.concatenate([p.trace for p in parts], axis=1) if same_steps else None,
                    steps=max(p.steps for p in parts),
-                   hypothesis=np.concatenate([p.hypothesis for p in parts]))
+                   hypothesis=np.concatenate([p.hypothesis for p in parts]),
+                   initial_within=None if parts[0].initial_within is None
+                   else np.concatenate([p.initial_within for p in parts]))

@@ -176,7 +176,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
             f" (best of {k} hypotheses" + (f", {args.samples} of them sampled" if args.samples else "") + "; chosen: "
             + ", ".join(f"#{h} {share:.0%}" for h, share in top[:8]) + (", ..." if len(top) > 8 else "") + ")")
     if rcfg is not None:
-        res.update(refine_steps=rcfg.steps, network_success_rate=float((frame.network_robustness > 0).mean()))
+        res.update(refine_steps=rcfg.steps, network_success_rate=float(frame.network_success.mean()))
         lines[0] += f" (after {rcfg.steps} refinement steps; the network alone: {res['network_success_rate']:.3f})"
     lines += [f"  {k}: {v['success_rate']:.3f} ({v['n']})" for k, v in res["per_template"].items()]
     _emit(args, res, "\n".join(lines))

@@ -8,6 +8,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -174,3 +175,24 @@ def test_propose_ranks_by_robustness_capped_by_the_bound_margin() -> None:
     np.testing.assert_allclose(prop.all_robustness, rho, atol=1e-5)
     np.testing.assert_array_equal(prop.chosen, np.minimum(rho, margin).argmax(1))
     assert (prop.chosen != rho.argmax(1)).any()  # the cap changes some choice
+
+
+@pytest.mark.parametrize("starts", [1, 3])
+def test_the_networks_own_success_under_refinement_needs_the_state_bounds(starts: int) -> None:
+    from neural.data import SpecSet
+    from neural.evaluation import evaluate
+
+    tight = problem_from_dict({**LINEAR_FILE, "x_min": [None, None, -0.01], "x_max": [None, None, 0.01]})
+    torch.manual_seed(1)
+    model = STLController(dataclasses.replace(SMALL, hypotheses=4), tight)
+    easy = [templates.Specification(stl.parse(f"G[0,16] in(-{w}, {w}, -{w}, {w})"), (), "t", "v", "t")
+            for w in (20, 40, 60)]  # satisfied by almost any rollout: the bounds decide them
+    chosen = list(SPECS) + easy
+    specs = SpecSet(tuple(s.formula for s in chosen), tuple(s.regions_dict for s in chosen),
+                    pd.DataFrame({"type": [s.type for s in chosen]}))
+    frame = evaluate(model, specs, refine=RefineConfig(steps=2, starts=starts))
+    prop = propose(model, list(specs.formulas), list(specs.regions))  # the proposal refinement started from
+    within = np.array([tight.admits(x) for x in prop.states])
+    np.testing.assert_allclose(frame.network_robustness, prop.robustness, atol=1e-6)
+    np.testing.assert_array_equal(frame.network_success, (prop.robustness > 0) & within)
+    assert ((prop.robustness > 0) & ~within).any()  # the bounds decide some spec here
