@@ -29,6 +29,8 @@ left before right), so ``root == offsets``.
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 from typing import Mapping, Sequence, Union
 
@@ -110,7 +112,8 @@ class TreeBatch:
     indices whose parent has height h, so a Tree-LSTM can run level by level over the
     whole batch; ``root`` and ``offsets`` (B,) (equal: pre-order); ``sizes`` (B,);
     ``node_index`` (B, N_max) int64, a formula's nodes in order, padded with 0 where
-    ``node_mask`` (B, N_max) is False.
+    ``node_mask`` (B, N_max) is False. ``height``, ``levels`` and ``level_edges`` are worked out
+    on first use (a rollout node by node in reverse pre-order needs none of them).
     """
 
     features: np.ndarray
@@ -119,9 +122,6 @@ class TreeBatch:
     parent: np.ndarray
     relation: np.ndarray
     batch: np.ndarray
-    height: np.ndarray
-    levels: tuple[np.ndarray, ...]
-    level_edges: tuple[np.ndarray, ...]
     root: np.ndarray
     offsets: np.ndarray
     sizes: np.ndarray
@@ -131,6 +131,28 @@ class TreeBatch:
     @property
     def batch_size(self) -> int:
         return int(self.root.shape[0])
+
+    @functools.cached_property
+    def height(self) -> np.ndarray:
+        # Pre-order puts every child after its parent, so one reverse sweep over the edges
+        # (sorted by child, i.e. edge order) settles heights bottom-up.
+        h = [0] * self.features.shape[0]
+        for c, p in zip(reversed(self.child.tolist()), reversed(self.parent.tolist())):
+            if h[c] + 1 > h[p]:
+                h[p] = h[c] + 1
+        return np.asarray(h, dtype=np.int64)
+
+    @functools.cached_property
+    def levels(self) -> tuple[np.ndarray, ...]:
+        return _groups(self.height, self._n_levels)
+
+    @functools.cached_property
+    def level_edges(self) -> tuple[np.ndarray, ...]:
+        return _groups(self.height[self.parent] if self.parent.size else self.parent, self._n_levels)
+
+    @property
+    def _n_levels(self) -> int:
+        return int(self.height.max()) + 1 if self.height.size else 0
 
 
 @dataclass(frozen=True)
@@ -427,19 +449,7 @@ def encode_trees(items: Item | Sequence[Item], regions: RegionsArg = None,
     pairs = _resolve(items, regions)
     (features, kinds, child, parent, rel, batch, offsets, sizes,
      node_index, node_mask) = _common(pairs, False, config)
-    n = features.shape[0]
-    # Pre-order puts every child after its parent, so one reverse sweep over the edges
-    # (sorted by child, i.e. edge order) settles heights bottom-up.
-    h = [0] * n
-    for c, p in zip(reversed(child.tolist()), reversed(parent.tolist())):
-        if h[c] + 1 > h[p]:
-            h[p] = h[c] + 1
-    height = np.asarray(h, dtype=np.int64)
-    n_levels = int(height.max()) + 1 if n else 0
-    levels = _groups(height, n_levels)
-    level_edges = _groups(height[parent] if parent.size else parent, n_levels)
-    return TreeBatch(features, kinds, child, parent, rel, batch, height, levels, level_edges,
-                     offsets.copy(), offsets, sizes, node_index, node_mask)
+    return TreeBatch(features, kinds, child, parent, rel, batch, offsets.copy(), offsets, sizes, node_index, node_mask)
 
 
 def encode_graphs(items: Item | Sequence[Item], regions: RegionsArg = None,
