@@ -30,7 +30,6 @@ left before right), so ``root == offsets``.
 from __future__ import annotations
 
 import functools
-
 from dataclasses import dataclass
 from typing import Mapping, Sequence, Union
 
