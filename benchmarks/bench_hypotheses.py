@@ -10,7 +10,8 @@ roll out k hypotheses, score them exactly, pick the best): one spec at a time (m
 ``--latency-specs`` specs, after a warm-up) and per spec in one batch of ``--batch`` specs.
 One torch thread; every (model, k) is timed interleaved with all others at the end, in the
 same process, so ratios between rows are comparable (``latency_vs_k1``: against the mean of
-the single-hypothesis models' batch-1 latency). ``--samples S ...`` adds, for each
+the single-hypothesis models' batch-1 latency; ``latency_b1_numpy_ms`` and ``latency_vs_k1_numpy``:
+the same with ``neural.fast.JIT_ROWS = 0``, the numpy path, timed beside it). ``--samples S ...`` adds, for each
 multi-hypothesis model, S hypotheses drawn around its learned ones (k = K + S). With
 ``--refine STEPS``, each model's best proposal among its widest variant's is also refined by
 STEPS batched Adam steps (:mod:`neural.refine`) on both sets (``--refine-starts N``: its N best
@@ -32,6 +33,7 @@ from pathlib import Path
 import pandas as pd
 import torch
 
+import neural.fast as nf
 from neural.checkpoint import load_checkpoint
 from neural.data import load_specs
 from neural.evaluation import evaluate
@@ -58,20 +60,29 @@ def _ks(trained: int) -> list[int]:
     return ks + [trained]
 
 
-def _latencies(variants: list, specs, n: int, batch: int, rounds: int = 2) -> list[tuple[float, float]]:  # noqa: ANN001
-    """(median seconds for one spec, seconds per spec in one batch) of each (model, k), all timed
-    interleaved: every spec is proposed for by every variant back to back, and the batched calls
-    alternate over ``rounds`` (best kept), so a machine whose load drifts shifts them all alike."""
+def _latencies(variants: list, specs, n: int, batch: int, rounds: int = 2) -> list[tuple[float, float, float]]:  # noqa: ANN001
+    """(median seconds for one spec, the same on the numpy path, seconds per spec in one batch) of
+    each (model, k), all timed interleaved: every spec is proposed for by every variant back to
+    back, on the default fast path (the compiled rollout where it applies) and with
+    ``neural.fast.JIT_ROWS = 0``, and the batched calls alternate over ``rounds`` (best kept), so
+    a machine whose load drifts shifts them all alike."""
     fs, rs = specs.formulas, specs.regions
-    for model, k in variants:  # warm-up (the fast path's weights are built on a first call)
+    jit_rows = nf.JIT_ROWS
+    for model, k in variants:  # warm-up (the fast path's weights are built, and compiled, on a first call)
         for i in range(5):
             propose(model, [fs[i]], [rs[i]], k)
     one: list[list[float]] = [[] for _ in variants]
-    for i in range(5, 5 + n):
-        for j, (model, k) in enumerate(variants):
-            t0 = time.perf_counter()
-            propose(model, [fs[i]], [rs[i]], k)
-            one[j].append(time.perf_counter() - t0)
+    plain: list[list[float]] = [[] for _ in variants]
+    try:
+        for i in range(5, 5 + n):
+            for j, (model, k) in enumerate(variants):
+                for rows, times in ((jit_rows, one[j]), (0, plain[j])):
+                    nf.JIT_ROWS = rows
+                    t0 = time.perf_counter()
+                    propose(model, [fs[i]], [rs[i]], k)
+                    times.append(time.perf_counter() - t0)
+    finally:
+        nf.JIT_ROWS = jit_rows
     b = min(batch, len(fs))
     best = [float("inf")] * len(variants)
     for _ in range(rounds):
@@ -79,7 +90,7 @@ def _latencies(variants: list, specs, n: int, batch: int, rounds: int = 2) -> li
             t0 = time.perf_counter()
             propose(model, list(fs[:b]), list(rs[:b]), k)
             best[j] = min(best[j], (time.perf_counter() - t0) / b)
-    return [(statistics.median(o), bt) for o, bt in zip(one, best)]
+    return [(statistics.median(o), statistics.median(p), bt) for o, p, bt in zip(one, plain, best)]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -145,15 +156,17 @@ def main(argv: list[str] | None = None) -> None:
                 for g, grp in parts:
                     refined.append({"model": label, "trained_k": trained, "k": widest.cfg.hypotheses, "set": g,
                                     "steps": args.refine, "starts": args.refine_starts,
-                                    "network_success": float((grp.network_robustness > 0).mean()),
+                                    "network_success": float(grp.network_success.mean()),
                                     "refined_success": float(grp.success.mean()),
                                     "refined_mean_robustness": float(grp.robustness.mean())})
                 print(pd.DataFrame(refined[-1:]).to_string(index=False), file=sys.stderr, flush=True)
-    for row, (b1, batched) in zip(rows, _latencies(timed, main_set, args.latency_specs, args.batch)):
-        row["latency_b1_ms"], row["per_spec_batched_ms"] = 1e3 * b1, 1e3 * batched
+    for row, (b1, b1_numpy, batched) in zip(rows, _latencies(timed, main_set, args.latency_specs, args.batch)):
+        row["latency_b1_ms"], row["latency_b1_numpy_ms"], row["per_spec_batched_ms"] = 1e3 * b1, 1e3 * b1_numpy, 1e3 * batched
     sweep = pd.DataFrame(rows)
     if (sweep.trained_k == 1).any():  # against the single-hypothesis controllers' batch-1 latency in this run
-        sweep["latency_vs_k1"] = sweep.latency_b1_ms / sweep[sweep.trained_k == 1].latency_b1_ms.mean()
+        single = sweep.trained_k == 1
+        sweep["latency_vs_k1"] = sweep.latency_b1_ms / sweep[single].latency_b1_ms.mean()
+        sweep["latency_vs_k1_numpy"] = sweep.latency_b1_numpy_ms / sweep[single].latency_b1_numpy_ms.mean()
     sweep.to_csv(out / "sweep.csv", index=False, float_format="%.4f")
     pd.concat(per_type).to_csv(out / "per_type.csv", index=False, float_format="%.4f")
     if margins:
