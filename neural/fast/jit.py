@@ -153,6 +153,8 @@ def _mm(out: np.ndarray, x: np.ndarray, xo: int, w: np.ndarray, nb: int) -> None
 
 #: Rows decoded side by side (one read of each weight row serves them all).
 BLOCK = 16
+#: Blocks of at least this many rows multiply through BLAS (np.dot).
+GEMM_ROWS = 4
 
 
 @_jit
@@ -204,6 +206,8 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     nd = np.empty((blk, m + 1), np.float32)
     scores = np.empty(nmax, np.float64)
     xs = np.empty((blk, 3), np.float64)
+    zin0 = np.empty((blk, w0.shape[0]), np.float32)  # contiguous copies of each layer's inputs
+    zin1 = np.empty((blk, w1.shape[0]), np.float32)
     for start in range(0, rows, blk):
         nb = min(blk, rows - start)
         for rr in range(nb):
@@ -227,15 +231,27 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                 hq[rr, o] = 0.0
         for t in range(steps):
             for layer in range(2):
-                for rr in range(nb):
-                    if time_col >= 0:
-                        z[rr, time_col] = t / steps
-                    for o in range(g4):
-                        g[rr, o] = base[rr, o] if layer == 0 else 0.0
-                if layer == 0:
-                    _mm(g, z, lo0, w0, nb)
+                wl = w0 if layer == 0 else w1
+                lo = lo0 if layer == 0 else lo1
+                if nb == blk and nb >= GEMM_ROWS:  # a BLAS product on a contiguous copy of the inputs
+                    zin = zin0 if layer == 0 else zin1
+                    for rr in range(nb):
+                        if time_col >= 0:
+                            z[rr, time_col] = t / steps
+                        for i in range(wl.shape[0]):
+                            zin[rr, i] = z[rr, lo + i]
+                    np.dot(zin, wl, g)
+                    if layer == 0:
+                        for rr in range(nb):
+                            for o in range(g4):
+                                g[rr, o] += base[rr, o]
                 else:
-                    _mm(g, z, lo1, w1, nb)
+                    for rr in range(nb):
+                        if time_col >= 0:
+                            z[rr, time_col] = t / steps
+                        for o in range(g4):
+                            g[rr, o] = base[rr, o] if layer == 0 else 0.0
+                    _mm(g, z, lo, wl, nb)
                 co, hs = layer * hid, layer_h[layer]
                 for rr in range(nb):  # gates [o, i, f, g], the sigmoid ones halved
                     for o in range(g4):
