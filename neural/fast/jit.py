@@ -11,7 +11,8 @@ numpy path's, except that
   parent, instead of level by level;
 * tanh is a rational fit (:func:`_tanh`, within 3e-8 of tanh, half a float32 unit at 1),
   which vectorises where libm's does not (libm's tanh was two thirds of the loops' time);
-* the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all;
+* the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all
+  (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers through BLAS);
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
 * the state is stepped in float64, as the numpy path's Python-float rows are.
