@@ -39,7 +39,6 @@ except ImportError:  # pragma: no cover - exercised where numba is missing
 AVAILABLE = numba is not None
 
 
-
 def _jit(fn: Any) -> Any:
     return numba.njit(cache=True, fastmath=True, nogil=True, error_model="numpy")(fn) if AVAILABLE else fn
 
@@ -152,7 +151,8 @@ def _mm(out: np.ndarray, x: np.ndarray, xo: int, w: np.ndarray, nb: int) -> None
                     out[r, o] += xi * w[i, o]
 
 
-#: Rows decoded side by side (one read of each weight row serves them all).
+#: Rows decoded side by side (one read of each weight row serves them all). numba compiles this
+#: and GEMM_ROWS in as constants: a change takes effect in a fresh process only.
 BLOCK = 16
 #: Blocks of at least this many rows multiply through BLAS (np.dot).
 GEMM_ROWS = 4
