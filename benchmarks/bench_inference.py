@@ -9,7 +9,10 @@ loads), CPU, untrained weights (time does not depend on their values). Paths:
 * fast: ``fast(fast.prepare(specs))`` with ``fast = neural.fast.fast_rollout(model)``; for the
   tree models up to ``neural.fast.JIT_ROWS`` rows this is the compiled rollout (numba), whose
   compile time (from an empty cache) is its row's "compile s";
-* fast (numpy): the same with ``neural.fast.JIT_ROWS = 0``, the numpy path it replaces there.
+* fast (numpy): the same with ``neural.fast.JIT_ROWS = 0``, the numpy path it replaces there;
+* "fast, its calls back to back": tree_attn's fast path timed alone, spec after spec (the other
+  rows alternate with the present path, whose torch calls evict the fast path's weights and code
+  from the caches between its calls).
 
 Batch 1: median over ``--specs`` different specifications (both paths on the same spec, one
 after the other, after a warm-up); batch 1000: the best of 3 calls on one batch, per spec.
@@ -301,7 +304,7 @@ def main() -> None:
                                 for i in range(args.oracle_specs)])
     every = max(1, len(one) // max(args.oracle_specs, 1))
     # path, batch, ms per spec, ratio to present, ratio to the oracle, compile s
-    rows: list[tuple[str, int, float, float, float | None, float]] = []
+    rows: list[tuple[str, int, float, float | None, float | None, float]] = []
 
     def add(model_name: str, paths: dict[str, Callable[[list], Any]], batches: tuple[int, ...],
             build: dict[str, float] | None = None) -> None:
@@ -327,6 +330,11 @@ def main() -> None:
     cand = _candidates(model, one, big) if args.candidates else {}
     add("tree_attn", {**paths, **{k: f for k, (f, _) in cand.items()}}, (1, args.big),
         {"fast": jit_s, **{k: b for k, (_, b) in cand.items()}})
+    # the fast path on its own, spec after spec (a controller serving one spec at a time): no
+    # present call in between to evict its weights and code from the caches; the oracle as above
+    alone, o = _paired_ms({"fast": lambda s: fast(fast.prepare([s]))}, one, oracle, every)
+    rows.append(("tree_attn: fast, its calls back to back", 1, alone["fast"], None, o / alone["fast"] if o else None,
+                 0.0))
     with torch.no_grad():
         pieces, _ = _paired_ms({"prepare": lambda s: model.prepare([s]),
                              "prepare+encoder": lambda s: model.encoder(model.prepare([s])),
@@ -349,7 +357,8 @@ def main() -> None:
     print(f"{'path':<50} {'batch':>5} {'ms/spec':>9} {'vs present':>10} {'vs oracle':>9} {'compile s':>9}")
     for path, b, v, ratio, vs_oracle, build in rows:
         vs = f"{vs_oracle:8.1f}x" if vs_oracle else f"{'-':>9}"
-        print(f"{path:<50} {b:>5} {v:>9.4f} {ratio:>9.1f}x {vs} {build:>9.2f}")
+        vp = f"{ratio:>9.1f}x" if ratio else f"{'-':>10}"
+        print(f"{path:<50} {b:>5} {v:>9.4f} {vp} {vs} {build:>9.2f}")
     if oracle_ms:
         print(f"{'oracle (NLP, warm cache, to first witness)':<50} {1:>5} {oracle_ms:>9.4f} {'':>10} "
               f"{1.0:>8.1f}x {'':>9}")
