@@ -1,6 +1,7 @@
 """Held-out success and mean robustness (data/test_main, the T1-T4 set; the network alone)
 against robustness steps: the 16-hypothesis runs through their robustness phases (fourth round,
-then each continuation through --init-from; the fifth phase on, a sharper objective), beside the
+then each continuation through --init-from; the fifth phase on, a sharper objective; the seventh,
+2000 steps of two certified specs per variant), beside the
 single-hypothesis runs of 8000 and 16000 steps (results/learning_curves, ninth and tenth rounds).
 Reads only committed logs.
 
@@ -18,7 +19,8 @@ HERE = Path(__file__).resolve().parent
 CURVES = HERE.parent / "learning_curves"
 PHASES = ("tree_attn_h16_d300_im6000_oracle", "tree_attn_h16_d300_im6000_cont8000_oracle",
           "tree_attn_h16_d300_im6000_cont16000_oracle", "tree_attn_h16_d300_im6000_cont24000_oracle",
-          "tree_attn_h16_d300_im6000_cont32000_b40_oracle", "tree_attn_h16_d300_im6000_cont40000_b80_oracle")
+          "tree_attn_h16_d300_im6000_cont32000_b40_oracle", "tree_attn_h16_d300_im6000_cont40000_b80_oracle",
+          "tree_attn_h16_d300_im6000_cont48000_pool_oracle")
 K1 = {"K = 1, 8000 steps": "tree_attn_oracle_demos300_im6000_s{}.log.csv",
       "K = 1, 16000 steps": "tree_attn_oracle_demos300_im6000_r16000_s{}.log.csv"}
 
@@ -54,7 +56,7 @@ def main() -> None:
         ax.set_ylabel(f"held-out {what}, T1-T4 (network alone)")
         ax.legend(fontsize=8, loc="lower right")
     axes[0].set_title("longer robustness training: 3 seeds each")
-    axes[1].set_title("from 32000 steps: beta annealed 10 -> 40 (then 40 -> 80)")
+    axes[1].set_title("beta 10 -> 40 from 32000, 40 -> 80 from 40000; certified pool from 48000", fontsize=10)
     fig.tight_layout()
     fig.savefig(HERE / "phases.png", dpi=120)
 
