@@ -38,7 +38,7 @@ up to float rounding) so that each step has as few operations as possible:
 
 Up to :data:`JIT_ROWS` rows (B * k) a tree controller on the unicycle (two decoder layers, the
 paper's) skips all of that: :mod:`neural.fast.jit` runs its whole rollout as compiled loops
-(numba, when installed) on the same weights, ~2.5x faster than the numpy path at batch 1.
+(numba, when installed) on the same weights, about 2x faster than the numpy path at batch 1.
 ``JIT_ROWS = 0`` is the switch back. Above :data:`NUMPY_ROWS` decoder rows the same fused
 decoder runs in torch (less per-element cost); off the CPU the model's own encoder and the
 torch decoder run on its device.
