@@ -375,6 +375,8 @@ def main() -> None:
     print(f"fast path build (weights rearranged once per model): {build_s * 1e3:.1f} ms")
     if "TORCHINDUCTOR_CACHE_DIR" in os.environ and "bench_inference_inductor_" in os.environ["TORCHINDUCTOR_CACHE_DIR"]:
         shutil.rmtree(os.environ["TORCHINDUCTOR_CACHE_DIR"], ignore_errors=True)  # the candidates' fresh cache
+    if "bench_inference_numba_" in os.environ.get("NUMBA_CACHE_DIR", ""):
+        shutil.rmtree(os.environ["NUMBA_CACHE_DIR"], ignore_errors=True)  # the compiled rollout's fresh cache
 
 
 if __name__ == "__main__":
