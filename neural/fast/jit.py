@@ -10,7 +10,7 @@ numpy path's, except that
   so each node's children are done before it) and adds each finished node's messages into its
   parent, instead of level by level;
 * tanh is a rational fit (:func:`_tanh`, within 3e-8 of tanh, half a float32 unit at 1),
-  which vectorises where libm's does not (libm's tanh was two thirds of the loops' time);
+  which vectorises where libm's does not (with libm's tanh, over half of the loops' time went to it);
 * the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all
   (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers through BLAS);
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
