@@ -140,7 +140,7 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     t0 = time.perf_counter()
     best_u, best_x, best_rho = score()
     first = stl.robustness_batch(plan, best_x) if has_bounds else best_rho.copy()
-    first_within = problem.bound_margins(best_x) >= 0 if has_bounds else None
+    first_within = np.array([problem.admits(x) for x in best_x]) if has_bounds else None
     trace_steps, trace = [0], [best_rho.copy()]
     opt = torch.optim.Adam([z], lr=cfg.lr)
     for k in range(1, cfg.steps + 1):
