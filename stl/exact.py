@@ -35,13 +35,20 @@ class ExactNumpy:
         length = x.shape[-1]
         fill = -np.inf if mode == "max" else np.inf
         if np.ndim(a) == 0:
-            # shared bounds: fold the shifted signals in place (no (rows, L, L) temporary)
-            out = np.full(x.shape, fill)
+            # shared bounds: s in window_steps(t, a, b, L - 1), a sparse table over the window's width
+            # (log2 of it reductions, not one per step; exact: max and min do not round)
+            steps = window_steps(0, int(a), int(b), length - 1)
+            width = len(steps)
+            if width == 0:
+                return np.full(x.shape, fill)
             reduce = np.maximum if mode == "max" else np.minimum
-            for k in window_steps(0, int(a), int(b), length - 1):
-                view = out[..., : length - k]
-                reduce(view, x[..., k:], out=view)
-            return out
+            # y[t] = x[t + a], padded with the fill past the end, so y[t .. t + width - 1] exists for t < L
+            y = np.concatenate([x[..., steps.start:], np.full(x.shape[:-1] + (steps.stop - 1,), fill)], axis=-1)
+            p = 1
+            while 2 * p <= width:  # now y[t] = reduce of the old y over [t, t + 2p)
+                y = reduce(y[..., :-p], y[..., p:])
+                p *= 2
+            return reduce(y[..., :length], y[..., width - p:width - p + length])
         steps = np.arange(length)
         offset = steps[None, :] - steps[:, None]  # [t, s] -> s - t
         mask = (offset[None] >= np.asarray(a)[:, None, None]) & (offset[None] <= np.asarray(b)[:, None, None])

@@ -384,3 +384,23 @@ def test_smooth_torch_on_cuda_matches_cpu():
     torch.testing.assert_close(gpu.cpu(), cpu, rtol=1e-9, atol=1e-9)
     single = smooth_torch.robustness(phis[0], xg[0], regions, 5.0)
     torch.testing.assert_close(single.cpu(), cpu[0], rtol=1e-9, atol=1e-9)
+
+
+@settings(max_examples=200, deadline=None)
+@given(length=st.integers(1, 40), a=st.integers(0, 45), width=st.integers(1, 50), seed=st.integers(0, 2**31 - 1))
+def test_exact_windows_are_the_max_and_min_over_the_cut_window(length: int, a: int, width: int, seed: int) -> None:
+    """The exact backend's shared-bound window (a sparse table of reductions) against its
+    definition, step by step: s in [t + a, t + b] cut at the last step, empty -> -inf / +inf."""
+    from stl.exact import EXACT
+
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(3, length))
+    x[rng.random(x.shape) < 0.1] = np.inf
+    x[rng.random(x.shape) < 0.1] = -np.inf
+    b = a + width - 1
+    for mode, reduce, fill in (("max", np.max, -np.inf), ("min", np.min, np.inf)):
+        got = EXACT.window(x, a, b, mode)
+        for t in range(length):
+            part = x[:, t + a:min(t + b, length - 1) + 1]
+            want = reduce(part, axis=1) if part.shape[1] else np.full(3, fill)
+            np.testing.assert_array_equal(got[:, t], want)
