@@ -25,6 +25,7 @@ failures are tight specifications or not), ``refined.csv`` and ``hypotheses_swee
 from __future__ import annotations
 
 import argparse
+import contextlib
 import statistics
 import sys
 import time
@@ -67,22 +68,18 @@ def _latencies(variants: list, specs, n: int, batch: int, rounds: int = 2) -> li
     ``neural.fast.JIT_ROWS = 0``, and the batched calls alternate over ``rounds`` (best kept), so
     a machine whose load drifts shifts them all alike."""
     fs, rs = specs.formulas, specs.regions
-    jit_rows = nf.JIT_ROWS
     for model, k in variants:  # warm-up (the fast path's weights are built, and compiled, on a first call)
         for i in range(5):
             propose(model, [fs[i]], [rs[i]], k)
     one: list[list[float]] = [[] for _ in variants]
     plain: list[list[float]] = [[] for _ in variants]
-    try:
-        for i in range(5, 5 + n):
-            for j, (model, k) in enumerate(variants):
-                for rows, times in ((jit_rows, one[j]), (0, plain[j])):
-                    nf.JIT_ROWS = rows
+    for i in range(5, 5 + n):
+        for j, (model, k) in enumerate(variants):
+            for path, times in ((contextlib.nullcontext, one[j]), (nf.numpy_path, plain[j])):
+                with path():
                     t0 = time.perf_counter()
                     propose(model, [fs[i]], [rs[i]], k)
                     times.append(time.perf_counter() - t0)
-    finally:
-        nf.JIT_ROWS = jit_rows
     b = min(batch, len(fs))
     best = [float("inf")] * len(variants)
     for _ in range(rounds):

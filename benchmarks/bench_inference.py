@@ -130,11 +130,8 @@ def _paths(model: STLController) -> dict[str, Callable[[list], Any]]:
             return model(model.prepare(specs))
 
     def numpy_path(specs: list) -> Any:
-        saved, nf.JIT_ROWS = nf.JIT_ROWS, 0
-        try:
+        with nf.numpy_path():
             return fast(fast.prepare(specs))
-        finally:
-            nf.JIT_ROWS = saved
 
     paths = {"present": present, "fast": lambda specs: fast(fast.prepare(specs))}
     if fast._jit:

@@ -17,7 +17,6 @@ import dataclasses
 from pathlib import Path
 
 import torch
-from torch import nn
 
 from neural.checkpoint import load_checkpoint, save_checkpoint
 from neural.model import STLController
@@ -67,10 +66,7 @@ def widen_decoder(model: STLController, hidden: int, seed: int = 0, scale: float
         state["out.weight"] = _zero_cols(state["out.weight"], old, grow)  # [h_top, context]: h_top first
         if model.attention is not None:
             state["attention.w3.weight"] = _zero_cols(state["attention.w3.weight"], old, grow)
-    wide.load_state_dict(state)
-    for name, mod in wide.named_modules():  # every tensor accounted for: a module this does not know fails
-        if isinstance(mod, nn.LSTMCell) and mod.hidden_size != hidden:
-            raise ValueError(f"{name} kept {mod.hidden_size} units")
+    wide.load_state_dict(state)  # strict: a tensor of a module this does not widen fails on its shape
     return wide.train(model.training)
 
 

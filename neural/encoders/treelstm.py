@@ -35,6 +35,16 @@ from stl.encoding import (
 
 #: Tree relation (``REL_*``) -> row of the stacked ``W_r``; trees have no interval edges.
 TREE_RELATIONS = (REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT)
+_RELATION_ROW = np.full(max(TREE_RELATIONS) + 1, -1, dtype=np.int64)
+_RELATION_ROW[list(TREE_RELATIONS)] = np.arange(len(TREE_RELATIONS))
+
+
+def relation_rows(relation: np.ndarray) -> np.ndarray:
+    """Edge relations (E,) -> their rows of W_r (index into TREE_RELATIONS); others refused."""
+    rows = _RELATION_ROW[relation] if relation.size else relation
+    if (rows < 0).any():
+        raise ValueError(f"tree relations must be in {TREE_RELATIONS}, got {np.unique(relation)}")
+    return rows
 
 
 @dataclass(frozen=True)
@@ -76,11 +86,7 @@ class TreeLSTMEncoder(FormulaEncoder):
     def prepare(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None,
                 device: torch.device | str = "cpu") -> TreeInput:
         t = encode_trees(items, regions, config or DEFAULT_CONFIG)
-        rel_row = np.full(max(TREE_RELATIONS) + 1, -1, dtype=np.int64)
-        rel_row[list(TREE_RELATIONS)] = np.arange(len(TREE_RELATIONS))
-        relation = rel_row[t.relation]
-        if (relation < 0).any():
-            raise ValueError(f"tree relations must be in {TREE_RELATIONS}, got {np.unique(t.relation)}")
+        relation = relation_rows(t.relation)
         position = np.zeros(t.features.shape[0], dtype=np.int64)
         levels = []
         for nodes, edges in zip(t.levels, t.level_edges):

@@ -66,8 +66,9 @@ module at call time, so setting ``neural.fast.NUMPY_ROWS`` (as the tests do) rea
 
 from __future__ import annotations
 
+import contextlib
 import weakref
-from typing import Any, NamedTuple
+from typing import Any, Iterator, NamedTuple
 
 import numpy as np
 import torch
@@ -153,7 +154,7 @@ class FastRollout:
         self._device = model.u_min.device
         self._w = _Weights(model)
         self._tw: _TorchWeights | None = None
-        self._jit = self._device.type == "cpu" and jit.supports(self._w, self.problem.system)
+        self._jit = jit.JitWeights(self._w) if self._device.type == "cpu" and jit.supports(self._w) else None
 
     def _fingerprint(self) -> tuple[tuple[bool, int, int], ...]:
         return tuple((d.get(name) is p, p._version, p.data_ptr()) for d, name, p in self._slots)
@@ -197,8 +198,8 @@ class FastRollout:
                              f"(FastRollout.prepare or model.prepare), got {type(batch).__name__}")
         k = self.rows_per_spec(hypotheses)
         system = self.problem.system
-        if self._jit and isinstance(batch, TreeBatch) and batch.batch_size * k <= JIT_ROWS:
-            controls, states = jit.rollout_tree(w, batch, k, system.dt)
+        if self._jit is not None and isinstance(batch, TreeBatch) and batch.batch_size * k <= JIT_ROWS:
+            controls, states = jit.rollout_tree(self._jit, batch, k, system.dt)
             if numpy:
                 return FastResult(controls, states)
             return FastResult(torch.from_numpy(controls), torch.from_numpy(states))
@@ -230,6 +231,18 @@ class FastRollout:
         if numpy:
             return FastResult(controls.cpu().numpy(), states.cpu().numpy())
         return FastResult(controls, states)
+
+
+@contextlib.contextmanager
+def numpy_path() -> Iterator[None]:
+    """Within it, the compiled rollout is off (``JIT_ROWS = 0``): the numpy path runs, as the
+    benchmarks time it beside the compiled one."""
+    global JIT_ROWS
+    saved, JIT_ROWS = JIT_ROWS, 0
+    try:
+        yield
+    finally:
+        JIT_ROWS = saved
 
 
 _CACHE: "weakref.WeakKeyDictionary[STLController, FastRollout]" = weakref.WeakKeyDictionary()

@@ -14,12 +14,10 @@ import torch
 import neural.fast as nf  # the thresholds, read at call time: setting neural.fast.BIG_ROWS reaches here
 from neural.encoders.gnn import GraphInput
 from neural.encoders.sequential import SequenceInput
-from neural.encoders.treelstm import TREE_RELATIONS, TreeInput
+from neural.encoders.treelstm import TreeInput, relation_rows
 from neural.fast.weights import _HALF, _Weights
 from stl.encoding import NUM_RELATIONS, GraphBatch, SequenceBatch, TreeBatch
 
-_TREE_ROW = np.full(max(TREE_RELATIONS) + 1, -1, dtype=np.int64)
-_TREE_ROW[list(TREE_RELATIONS)] = np.arange(len(TREE_RELATIONS))
 
 
 def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -58,9 +56,7 @@ def _tree_levels(b: TreeInput | TreeBatch) -> tuple[Any, ...]:
                   for lv in b.levels]
         return feats, root, index, mask, levels
     feats, root, index, mask = b.features, b.root, b.node_index, b.node_mask
-    rows = _TREE_ROW[b.relation] if b.relation.size else b.relation
-    if (rows < 0).any():
-        raise ValueError(f"tree relations must be in {TREE_RELATIONS}, got {np.unique(b.relation)}")
+    rows = relation_rows(b.relation)
     position = np.zeros(feats.shape[0], dtype=np.int64)
     levels = []
     for nodes, edges in zip(b.levels, b.level_edges):

@@ -28,8 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from neural.encoders.treelstm import TREE_RELATIONS
-from neural.fast.encode import _TREE_ROW
+from neural.encoders.treelstm import relation_rows
 
 try:  # optional: the numpy path runs without it
     import numba
@@ -231,14 +230,15 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
             for o in range(nq):
                 hq[rr, o] = 0.0
         for t in range(steps):
+            if time_col >= 0:
+                for rr in range(nb):
+                    z[rr, time_col] = t / steps
             for layer in range(2):
                 wl = w0 if layer == 0 else w1
                 lo = lo0 if layer == 0 else lo1
                 if nb == blk and nb >= GEMM_ROWS:  # a BLAS product on a contiguous copy of the inputs
                     zin = zin0 if layer == 0 else zin1
                     for rr in range(nb):
-                        if time_col >= 0:
-                            z[rr, time_col] = t / steps
                         for i in range(wl.shape[0]):
                             zin[rr, i] = z[rr, lo + i]
                     np.dot(zin, wl, g)
@@ -248,8 +248,6 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                                 g[rr, o] += base[rr, o]
                 else:
                     for rr in range(nb):
-                        if time_col >= 0:
-                            z[rr, time_col] = t / steps
                         for o in range(g4):
                             g[rr, o] = base[rr, o] if layer == 0 else 0.0
                     _mm(g, z, lo, wl, nb)
@@ -295,7 +293,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     u0 = u_mid[0] + u_scale[0] * np.tanh(hq[rr, 0])
                     u1 = u_mid[1] + u_scale[1] * np.tanh(hq[rr, 1])
                 controls[r, t, 0], controls[r, t, 1] = u0, u1
-                v, om = float(u0), float(u1)
+                v, om = float(u0), float(u1)  # stl.systems.Unicycle.step, written out
                 qx, qy, th = xs[rr, 0], xs[rr, 1], xs[rr, 2]
                 half = om * (dt / 2)
                 chord = v * dt * (np.sin(half) / half if half != 0.0 else 1.0)
@@ -309,8 +307,9 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     return controls, states
 
 
-class _Args:
-    """:func:`_rollout`'s and :func:`_encode`'s weight arguments, gathered once per weights."""
+class JitWeights:
+    """:func:`_rollout`'s and :func:`_encode`'s weight arguments from a ``_Weights``, gathered once
+    (``FastRollout`` keeps them beside its weights)."""
 
     def __init__(self, w: Any) -> None:
         self.other = (np.stack(w.tree_other) if w.tree_other
@@ -329,28 +328,19 @@ class _Args:
                      w.u_scale, w.u_mid, w.x0)
 
 
-def rollout_tree(w: Any, batch: Any, k: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on
     ``stl.encoding``'s TreeBatch (see :func:`supports`)."""
-    args = w.__dict__.get("_jit_args")
-    if args is None:
-        args = w._jit_args = _Args(w)
     n = batch.features.shape[0]
     parent = np.full(n, -1, np.int64)
     row = np.zeros(n, np.int64)
-    if batch.child.size:
-        parent[batch.child] = batch.parent
-        row[batch.child] = _TREE_ROW[batch.relation]
-        if row.min() < 0:
-            raise ValueError(f"tree relations must be in {TREE_RELATIONS}, got {np.unique(batch.relation)}")
+    parent[batch.child] = batch.parent
+    row[batch.child] = relation_rows(batch.relation)
     h = _encode(batch.features, parent, row, *args.encode)
     return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt))
 
 
-def supports(w: Any, system: Any) -> bool:
+def supports(w: Any) -> bool:
     """Whether :func:`rollout_tree` rolls this controller out: numba present, a tree encoder,
-    two decoder layers, the unicycle (its two controls and three states)."""
-    from stl.systems import Unicycle
-
-    return (AVAILABLE and w.encoder == "tree" and len(w.layers) == 2 and w.layers[1][3] is None
-            and isinstance(system, Unicycle) and w.m == 2 and w.n == 3 and w.unicycle)
+    two decoder layers (the system is the unicycle: ``FastRollout`` takes no other)."""
+    return AVAILABLE and w.encoder == "tree" and len(w.layers) == 2
