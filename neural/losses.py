@@ -64,6 +64,14 @@ def robustness_loss(model: STLController, batch: "list[templates.Specification] 
     compiled :func:`stl.smooth_torch.plan_robustness` (the training fast path), given the plan
     on the model's device; None evaluates it eagerly after the usual checks.
     """
+    return robustness_terms(model, batch, beta, cfg, smooth)[0]
+
+
+def robustness_terms(model: STLController, batch: "list[templates.Specification] | PreparedBatch", beta: float,
+                     cfg: TrainConfig, smooth: Callable[[Plan, torch.Tensor, float], torch.Tensor] | None = None,
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`robustness_loss` and each spec's best smooth robustness over its K rollouts (B,),
+    detached."""
     k = model.cfg.hypotheses
     prep = batch if isinstance(batch, PreparedBatch) else prepare_batch(model, batch, on_device=smooth is not None)
     roll = model(prep.encoded)
@@ -75,10 +83,11 @@ def robustness_loss(model: STLController, batch: "list[templates.Specification] 
     if model.problem.has_state_bounds:  # the bounds as one more smooth conjunct (none on the paper's problem)
         rho = model.problem.smooth_within_bounds(rho, roll.states, beta)
     capped = rho if cfg.rho_cap is None else rho.clamp(max=cfg.rho_cap)
-    if k == 1:
-        return -capped.mean()
     b = len(prep.specs)
-    return -(wta_weights(rho.view(b, k), cfg.wta_epsilon, "max") * capped.view(b, k)).sum(1).mean()
+    best = rho.detach().view(b, k).amax(1)
+    if k == 1:
+        return -capped.mean(), best
+    return -(wta_weights(rho.view(b, k), cfg.wta_epsilon, "max") * capped.view(b, k)).sum(1).mean(), best
 
 
 def imitation_loss(model: STLController, demo: Demonstrations, rng: np.random.Generator,

@@ -41,9 +41,11 @@ import torch
 from neural.checkpoint import load_checkpoint, save_checkpoint, trim_log
 from neural.data import load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
-from neural.losses import PreparedBatch, imitation_loss, prepare_batch, robustness_loss
+from neural.losses import PreparedBatch, imitation_loss, prepare_batch, robustness_terms
 from neural.model import ModelConfig, STLController
-from neural.train_config import TrainConfig, beta_at, lr_at, same_training, train_config_from_json
+from neural.train_config import (
+    HARD_DECAY, HARD_FLOOR, TrainConfig, beta_at, lr_at, same_training, train_config_from_json,
+)
 from neural.train_fast import Prefetcher, adam, compile_for_training
 from neural.propose import win_shares
 from stl import templates
@@ -52,6 +54,30 @@ from stl.systems import ControlProblem
 
 #: a hypothesis counts as live when it wins at least this share of the held-out specs
 LIVE_SHARE = 0.05
+
+
+class HardVariants:
+    """``TrainConfig.hard_specs``: each variant's running failure rate on the training batches
+    (the share of its specs whose best rollout has smooth robustness < 0), and the variants of the
+    extra specs, drawn in proportion to it plus :data:`HARD_FLOOR`."""
+
+    def __init__(self, n: int, rate: list[float] | None = None) -> None:
+        self.rate = np.zeros(n) if rate is None else np.asarray(rate, dtype=np.float64)
+        if self.rate.shape != (n,):
+            raise ValueError(f"a failure rate per variant ({n}) was expected, got {self.rate.shape}")
+
+    def draw(self, count: int, rng: np.random.Generator) -> np.ndarray:
+        """``count`` variant indices (count,)."""
+        p = self.rate + HARD_FLOOR
+        return rng.choice(len(p), size=count, p=p / p.sum())
+
+    def observe(self, variant: np.ndarray, best: np.ndarray) -> None:
+        """One batch: each spec's variant index (B,) and best smooth robustness (B,)."""
+        n = len(self.rate)
+        seen = np.bincount(variant, minlength=n)
+        failed = np.bincount(variant, weights=(best < 0).astype(np.float64), minlength=n)
+        hit = seen > 0
+        self.rate[hit] = HARD_DECAY * self.rate[hit] + (1 - HARD_DECAY) * failed[hit] / seen[hit]
 
 
 # ---------------------------------------------------------------- the trainer ----
@@ -83,6 +109,7 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.model = STLController(model_cfg, problem).to(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
+        self._hard_rate: list[float] | None = None  # a resumed run's HardVariants rates
         self.phase, self.it, self.elapsed, opt_state = self._resume(model_cfg, problem)
         if cfg.init_from and opt_state is None:
             self._start_from(cfg.init_from, model_cfg, problem)
@@ -105,6 +132,8 @@ class Trainer:
         self.sampler = dataclasses.replace(self.model.problem.sampler(), fg_window=cfg.fg_window)
         self.variants = templates.variants(templates.TRAIN_TEMPLATES)
         self.pool = pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
+        self.hard = HardVariants(len(self.variants), self._hard_rate) if cfg.hard_specs else None
+        self._batch_variants = np.empty(0, dtype=np.int64)
         need_demo = self.phase == "imitation" or (cfg.objective == "oracle" and cfg.imitation_weight > 0)
         self.demo = load_demonstrations(cfg.demonstrations, cfg.device, self.model.problem) if need_demo else None  # type: ignore[arg-type]
         self.bar = _bar(progress, cfg, self.phase, self.it)
@@ -124,6 +153,7 @@ class Trainer:
         st = payload["state"]
         self.rng.bit_generator.state = json.loads(st["numpy_rng"])
         torch.set_rng_state(st["torch_rng"])
+        self._hard_rate = json.loads(st["hard_rate"]) if "hard_rate" in st else None
         trim_log(self.log_path, _PHASES, st["phase"], int(st["iteration"]))
         return st["phase"], int(st["iteration"]), float(st["elapsed_s"]), st["optimizer"]
 
@@ -150,7 +180,9 @@ class Trainer:
         def robust(it: int) -> torch.Tensor:
             batch = self._next_batch()
             self._set_lr(lr_at(cfg, it))
-            loss = robustness_loss(model, batch, beta_at(cfg, it), cfg, self.smooth)
+            loss, best = robustness_terms(model, batch, beta_at(cfg, it), cfg, self.smooth)
+            if self.hard is not None:
+                self.hard.observe(self._batch_variants, best.cpu().numpy())
             if self.demo is not None and cfg.imitation_weight > 0:
                 loss = loss + cfg.imitation_weight * imitation_loss(model, self.demo, self.rng, cfg)
             return loss
@@ -166,9 +198,15 @@ class Trainer:
         return rows[int(rng.integers(len(rows)))]
 
     def _next_batch(self) -> list[templates.Specification] | PreparedBatch:
-        """The robustness step's specs (one per variant, specs_per_variant times), drawn here or
-        taken from the prefetch thread, whose generator state the trainer then adopts."""
+        """The robustness step's specs (one per variant, specs_per_variant times, then the
+        ``hard_specs``), drawn here or taken from the prefetch thread, whose generator state the
+        trainer then adopts. Hard specs depend on the last step, so they are never drawn ahead."""
         cfg = self.cfg
+        if self.hard is not None:
+            index = np.concatenate([np.repeat(np.arange(len(self.variants)), cfg.specs_per_variant),
+                                    self.hard.draw(cfg.hard_specs, self.rng)])
+            self._batch_variants = index
+            return [self._draw(self.variants[i]) for i in index]
         if not cfg.prefetch or (self.demo is not None and cfg.imitation_weight > 0):
             return [self._draw(v) for v in self.variants for _ in range(cfg.specs_per_variant)]
         if self.prefetcher is None:
@@ -231,7 +269,8 @@ class Trainer:
     def _state(self) -> dict[str, Any]:
         return {"optimizer": self.opt.state_dict(), "numpy_rng": json.dumps(self.rng.bit_generator.state),
                 "torch_rng": torch.get_rng_state(), "phase": self.phase, "iteration": self.it,
-                "elapsed_s": time.perf_counter() - self.t_start}
+                "elapsed_s": time.perf_counter() - self.t_start,
+                **({"hard_rate": json.dumps(self.hard.rate.tolist())} if self.hard is not None else {})}
 
     def _save(self) -> None:
         save_checkpoint(self.ckpt_path, self.model, self.cfg, self._state())

@@ -11,6 +11,12 @@ from dataclasses import dataclass
 from stl import templates
 
 
+#: ``TrainConfig.hard_specs``: the running failure rate's decay per iteration (about 20 iterations'
+#: memory) and the floor added to every variant's rate, so that none is never drawn.
+HARD_DECAY = 0.95
+HARD_FLOOR = 0.01
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """How to train (the fields become ``study train`` options)."""
@@ -74,6 +80,11 @@ class TrainConfig:
     fg_window: str = "table"
     """robustness phase: FG leaves of sampled training specs read F[0,T-tau] G[0,tau] (table, the
     paper's Table III) or F[0,T] G[0,tau] (figure, the form of its Figure 3 caption)"""
+    hard_specs: int = 0
+    """robustness phase: this many specs more per iteration, their variants drawn in proportion to
+    each variant's recent failure rate on the training batches themselves (a running mean, decay
+    :data:`HARD_DECAY` per iteration, of the share of its specs whose best rollout has smooth
+    robustness < 0, plus :data:`HARD_FLOOR`); 0: none (the paper's uniform batches)"""
     init_from: str | None = None
     """if set, a fresh run starts from this checkpoint's weights instead of a random draw (its model
     settings and problem must be the run's; the optimiser and schedules start afresh), e.g. to go on
@@ -88,6 +99,8 @@ class TrainConfig:
             raise ValueError(f"objective must be paper or oracle, got {self.objective!r}")
         if self.needs_demonstrations and not self.demonstrations:
             raise ValueError("the oracle objective needs demonstrations (a certified set with controls)")
+        if not (isinstance(self.hard_specs, int) and self.hard_specs >= 0):
+            raise ValueError(f"hard_specs must be a non-negative integer, got {self.hard_specs!r}")
         for name in ("iterations", "specs_per_variant", "eval_every", "checkpoint_every", "threads",
                      "imitation_iterations", "imitation_batch"):
             if getattr(self, name) < (0 if name in ("iterations", "imitation_iterations") else 1):

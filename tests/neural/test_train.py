@@ -168,3 +168,42 @@ def test_load_specs_needs_the_two_columns(tmp_path: Path) -> None:
     csv.write_text('formula,regions\nF[0,2] in(A),"{""B"": [0, 1, 0, 1]}"\n')
     with pytest.raises(ValueError, match="row 1"):
         load_specs(csv)
+
+
+def test_hard_variants_follow_the_failures_of_the_training_batches() -> None:
+    from neural.train import HardVariants
+    from neural.train_config import HARD_DECAY, HARD_FLOOR
+
+    hard = HardVariants(3)
+    rng = np.random.default_rng(0)
+    assert np.bincount(hard.draw(3000, rng), minlength=3).min() > 900  # no failures yet: uniform
+    for _ in range(200):  # variant 2 fails half of its specs, variant 0 none; variant 1 is never seen
+        hard.observe(np.array([0, 0, 2, 2]), np.array([0.3, 0.1, -0.2, 0.4]))
+    np.testing.assert_allclose(hard.rate, [0.0, 0.0, 0.5 * (1 - HARD_DECAY ** 200)])
+    counts = np.bincount(hard.draw(20000, rng), minlength=3) / 20000
+    expected = (hard.rate + HARD_FLOOR) / (hard.rate + HARD_FLOOR).sum()
+    np.testing.assert_allclose(counts, expected, atol=0.01)
+    with pytest.raises(ValueError, match="per variant"):
+        HardVariants(3, [0.1, 0.2])
+    with pytest.raises(ValueError, match="hard_specs"):
+        TrainConfig(hard_specs=-1)
+
+
+def test_training_with_hard_specs_resumes_exactly_and_leaves_the_default_draws(tmp_path: Path) -> None:
+    from neural.train import Trainer
+    from stl.systems import ControlProblem
+
+    cfg = _cfg(iterations=12, hard_specs=8, checkpoint_every=5, eval_every=12)
+    a = train(MODEL, cfg, tmp_path / "a", progress=False)
+    train(MODEL, cfg, tmp_path / "b", progress=False, stop_after=7)  # "killed" after 7: resumes from 5
+    b = train(MODEL, cfg, tmp_path / "b", progress=False)
+    wa, wb = (load_checkpoint(r["checkpoint"])[0].state_dict() for r in (a, b))
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], rtol=0, atol=0)
+    trainer = Trainer(MODEL, cfg, tmp_path / "a", False, ControlProblem())  # the finished run's state
+    assert trainer.hard is not None and trainer.hard.rate.shape == (54,) and trainer.hard.rate.max() > 0
+    batch = trainer._next_batch()
+    assert len(batch) == 54 + 8 and len(trainer._batch_variants) == 62
+    assert [s.variant for s in batch] == [trainer.variants[i].id for i in trainer._batch_variants]
+    plain = Trainer(MODEL, _cfg(iterations=12), tmp_path / "c", False, ControlProblem())
+    assert plain.hard is None and len(plain._next_batch()) == 54
