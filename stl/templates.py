@@ -542,15 +542,14 @@ def sample_regions(names: Sequence[str], rng: np.random.Generator | int,
     s, n = config.side, len(names)
     chunk = 64
     for _ in range(0, config.max_tries, chunk):
+        # the first configuration of the chunk without an overlap, checked in Python: the first
+        # one usually is, and numpy's broadcast check of all 64 cost 5x the draw
         corners = rng.uniform(lo, hi - s, size=(chunk, n, 2))
-        d = np.abs(corners[:, :, None, :] - corners[:, None, :, :])  # (chunk, n, n, 2)
-        overlap = (d < s).all(axis=-1)
-        overlap[:, np.arange(n), np.arange(n)] = False
-        ok = np.flatnonzero(~overlap.any(axis=(1, 2)))
-        if ok.size:
-            c = corners[ok[0]]
-            return tuple((name, (float(x), float(x + s), float(y), float(y + s)))
-                         for name, (x, y) in zip(names, c))
+        for k in range(chunk):
+            c = corners[k].tolist()
+            if not any(abs(c[i][0] - c[j][0]) < s and abs(c[i][1] - c[j][1]) < s
+                       for i in range(n) for j in range(i + 1, n)):
+                return tuple((name, (x, x + s, y, y + s)) for name, (x, y) in zip(names, c))
     raise RuntimeError(f"could not place {n} non-overlapping {s}x{s} squares in [{lo}, {hi}]^2 "
                        f"after {config.max_tries} tries")
 
