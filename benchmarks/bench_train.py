@@ -9,7 +9,7 @@ robustness (beta 10), backward, clip, Adam. Paths: ``eager`` is the default trai
 ``compiled`` is ``TrainConfig.compile`` (:func:`neural.train_fast.compile_for_training`: the
 encoder, the decoder's rollout and the smooth robustness through ``torch.compile``);
 ``+prefetch`` adds ``TrainConfig.prefetch`` (:class:`neural.train_fast.Prefetcher`: the next
-batches drawn and prepared in a thread). Each path trains its own copy of the same initial
+batches drawn and prepared in a forked process). Each path trains its own copy of the same initial
 weights. Every (path, batch size) is timed in interleaved rounds in one
 process (one torch thread), so the machine's load hits them alike; the median step time is
 reported with specs/s and the ratio to the first path at one spec per variant (the paper
@@ -27,7 +27,7 @@ import time
 import numpy as np
 import torch
 
-from neural.losses import prepare_batch, robustness_loss
+from neural.losses import encode_batch, finish_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
 from neural.train_config import TrainConfig
 from neural.train_fast import Prefetcher, adam, compile_for_training
@@ -63,8 +63,8 @@ def main() -> None:
         if path.endswith("+prefetch"):
             if (path, per) not in fetchers:
                 fetchers[path, per] = Prefetcher(
-                    lambda r, m=model, c=cfg: prepare_batch(m, draw(per, r), on_device=c.compile),
-                    rng.bit_generator.state)
+                    lambda r, m=model: encode_batch(m, draw(per, r)), rng.bit_generator.state,
+                    finish=lambda b, m=model, c=cfg: finish_batch(m, b, on_device=c.compile))
             batch = fetchers[path, per].next().batch
         else:
             batch = draw(per, rng)

@@ -33,11 +33,24 @@ def wta_weights(scores: torch.Tensor, epsilon: float, best: str) -> torch.Tensor
 
 
 @dataclass(frozen=True)
+class EncodedBatch:
+    """The numpy half of a :class:`PreparedBatch` (no tensors: what a prefetch process sends)."""
+
+    size: int
+    """B, the number of specifications"""
+    encoded: Any
+    """``model.encode(specs)``"""
+    plan: Plan
+    """numpy plan, each formula repeated for the model's K hypotheses"""
+
+
+@dataclass(frozen=True)
 class PreparedBatch:
     """A robustness batch with its per-spec Python work done (what :mod:`neural.train_fast` makes
-    ahead of time): B specs, the encoder's input, and the compiled plan (K rows per spec)."""
+    ahead of time): B specs' encoder input and the compiled plan (K rows per spec)."""
 
-    specs: "list[templates.Specification]"
+    size: int
+    """B, the number of specifications"""
     encoded: Any
     """``model.prepare(specs)``"""
     plan: Plan
@@ -46,12 +59,22 @@ class PreparedBatch:
     """the same on the model's device (:func:`stl.smooth_torch.plan_to_torch`), for a compiled objective"""
 
 
-def prepare_batch(model: STLController, specs: "list[templates.Specification]", on_device: bool = False) -> PreparedBatch:
-    """The per-spec work of :func:`robustness_loss`: encode the formulas and compile their plan."""
+def encode_batch(model: STLController, specs: "list[templates.Specification]") -> EncodedBatch:
+    """The numpy half of :func:`prepare_batch`: encode the formulas and compile their plan."""
     plan = repeat_plan(compile_plan([s.formula for s in specs], [check_regions(s.regions_dict) for s in specs]),
                        model.cfg.hypotheses)
-    return PreparedBatch(specs, model.prepare(specs), plan,
-                         smooth_torch.plan_to_torch(plan, model.u_min.device) if on_device else None)
+    return EncodedBatch(len(specs), model.encode(specs), plan)
+
+
+def finish_batch(model: STLController, batch: EncodedBatch, on_device: bool = False) -> PreparedBatch:
+    """The tensor half of :func:`prepare_batch`."""
+    return PreparedBatch(batch.size, model.to_input(batch.encoded), batch.plan,
+                         smooth_torch.plan_to_torch(batch.plan, model.u_min.device) if on_device else None)
+
+
+def prepare_batch(model: STLController, specs: "list[templates.Specification]", on_device: bool = False) -> PreparedBatch:
+    """The per-spec work of :func:`robustness_loss`: encode the formulas and compile their plan."""
+    return finish_batch(model, encode_batch(model, specs), on_device)
 
 
 def robustness_loss(model: STLController, batch: "list[templates.Specification] | PreparedBatch", beta: float,
@@ -83,7 +106,7 @@ def robustness_terms(model: STLController, batch: "list[templates.Specification]
     if model.problem.has_state_bounds:  # the bounds as one more smooth conjunct (none on the paper's problem)
         rho = model.problem.smooth_within_bounds(rho, roll.states, beta)
     capped = rho if cfg.rho_cap is None else rho.clamp(max=cfg.rho_cap)
-    b = len(prep.specs)
+    b = prep.size
     best = rho.detach().view(b, k).amax(1)
     if k == 1:
         return -capped.mean(), best

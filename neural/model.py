@@ -218,6 +218,14 @@ class STLController(nn.Module):
         """Formulas / Specifications -> the encoder's input on this model's device."""
         return self.encoder.prepare(items, regions, self.cfg.encoding, device=self.u_min.device)
 
+    def encode(self, items: Sequence[Any], regions: RegionsArg = None) -> Any:
+        """The numpy half of :meth:`prepare` (picklable): :meth:`to_input` of it is ``prepare``'s result."""
+        return self.encoder.encode(items, regions, self.cfg.encoding)
+
+    def to_input(self, encoded: Any) -> Any:
+        """:meth:`encode`'s batch as the encoder's input on this model's device."""
+        return self.encoder.to_input(encoded, device=self.u_min.device)
+
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """States (B, n) -> the decoder's input phi(x) (B, feature_dim), by the system's map."""
         comps = tuple(x[:, i] for i in range(x.shape[1]))

@@ -41,7 +41,9 @@ import torch
 from neural.checkpoint import load_checkpoint, save_checkpoint, trim_log
 from neural.data import load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
-from neural.losses import PreparedBatch, imitation_loss, prepare_batch, robustness_terms
+from neural.losses import (
+    EncodedBatch, PreparedBatch, encode_batch, finish_batch, imitation_loss, robustness_terms,
+)
 from neural.model import ModelConfig, STLController
 from neural.train_config import (
     HARD_DECAY, HARD_FLOOR, TrainConfig, beta_at, lr_at, same_training, train_config_from_json,
@@ -199,7 +201,7 @@ class Trainer:
 
     def _next_batch(self) -> list[templates.Specification] | PreparedBatch:
         """The robustness step's specs (one per variant, specs_per_variant times, then the
-        ``hard_specs``), drawn here or taken from the prefetch thread, whose generator state the
+        ``hard_specs``), drawn here or taken from the prefetch process, whose generator state the
         trainer then adopts. Hard specs depend on the last step, so they are never drawn ahead."""
         cfg = self.cfg
         if self.hard is not None:
@@ -210,10 +212,11 @@ class Trainer:
         if not cfg.prefetch or (self.demo is not None and cfg.imitation_weight > 0):
             return [self._draw(v) for v in self.variants for _ in range(cfg.specs_per_variant)]
         if self.prefetcher is None:
-            def make(rng: np.random.Generator) -> PreparedBatch:
-                specs = [self._draw(v, rng) for v in self.variants for _ in range(cfg.specs_per_variant)]
-                return prepare_batch(self.model, specs, on_device=self.smooth is not None)
-            self.prefetcher = Prefetcher(make, self.rng.bit_generator.state)
+            def make(rng: np.random.Generator) -> EncodedBatch:  # in the prefetch process
+                return encode_batch(self.model, [self._draw(v, rng) for v in self.variants
+                                                 for _ in range(cfg.specs_per_variant)])
+            self.prefetcher = Prefetcher(make, self.rng.bit_generator.state,
+                                         finish=lambda b: finish_batch(self.model, b, on_device=self.smooth is not None))
         item = self.prefetcher.next()
         self.rng.bit_generator.state = item.rng_state
         return item.batch

@@ -75,7 +75,7 @@ class TrainConfig:
     """fast path: torch.compile the encoder, the decoder's rollout and, when beta is fixed, the
     smooth robustness (the same objective to float rounding; the first steps pay the compile time)"""
     prefetch: bool = False
-    """fast path: draw and prepare the robustness phase's batches ahead in a thread (the same
+    """fast path: draw and prepare the robustness phase's batches ahead in a forked process (the same
     batches; not with imitation_weight > 0, whose draws share the generator)"""
     fg_window: str = "table"
     """robustness phase: FG leaves of sampled training specs read F[0,T-tau] G[0,tau] (table, the

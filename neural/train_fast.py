@@ -9,12 +9,14 @@ and backward; the losses agree with the default path's to float rounding.
 
 With it the optimizer is Adam's fused kernel (:func:`adam`).
 
-**prefetch** (:class:`Prefetcher`): the per-spec Python work of a robustness step (sampling the specs, encoding the formulas,
-compiling the robustness plan) runs in a thread while the main thread rolls out and
-back-propagates the previous batch; torch releases the interpreter lock inside its kernels
-and the autograd engine, so the two overlap on a second core.
+**prefetch** (:class:`Prefetcher`): the per-spec Python work of a robustness step (sampling the
+specs, encoding the formulas, compiling the robustness plan: the numpy half,
+:func:`neural.losses.encode_batch`) runs in a forked process while the trainer rolls out and
+back-propagates the previous batch; the trainer only turns the numpy arrays it receives into
+tensors (:func:`neural.losses.finish_batch`). A thread did the same before, but it held the
+interpreter lock for most of its work and slowed the step it was to relieve (0.9x, measured).
 
-The batches are the ones the trainer would have drawn itself: the thread draws from its own
+The batches are the ones the trainer would have drawn itself: the process draws from its own
 generator, started from the trainer's, in the same order. Each batch carries the
 generator's state after its draws, and the trainer adopts that state when it takes the
 batch, so a checkpoint's generator state is that of the last batch used: a resumed run
@@ -23,8 +25,11 @@ draws exactly what an uninterrupted one does.
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import os
+import pickle
 import queue
-import threading
+import signal
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Callable
 
@@ -78,43 +83,61 @@ def adam(params: Any, cfg: TrainConfig) -> torch.optim.Adam:
 class Prefetched:
     """One prepared batch and the generator's state after drawing it."""
 
-    batch: PreparedBatch
+    batch: Any
     rng_state: dict[str, Any]
 
 
-class Prefetcher:
-    """``make(rng) -> PreparedBatch`` called ahead in a thread, ``depth`` batches at most.
+def _produce(make: Callable[[np.random.Generator], Any], rng_state: dict[str, Any], out: Any, stop: Any,
+             parent: int) -> None:
+    """The prefetch process: ``make`` batches in order into ``out`` until told to stop or orphaned;
+    an error is sent once, as the last item."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the trainer's to handle; it stops us
+    rng = np.random.default_rng()
+    rng.bit_generator.state = rng_state
+    while not stop.is_set():
+        try:
+            item: Any = (make(rng), rng.bit_generator.state)
+        except BaseException as exc:  # handed to the consumer, which raises it
+            try:
+                pickle.dumps(exc)
+                item = exc
+            except Exception:  # noqa: BLE001 - an exception that does not pickle goes as its text
+                item = RuntimeError(f"{type(exc).__name__}: {exc}")
+        while True:
+            if stop.is_set() or os.getppid() != parent:
+                return
+            try:
+                out.put(item, timeout=0.1)
+                break
+            except queue.Full:
+                continue
+        if isinstance(item, BaseException):
+            break
+    out.close()
+    out.join_thread()
 
-    ``rng_state``: the generator state to start from (the trainer's). :meth:`next` returns
-    the batches in order and re-raises in the caller whatever ``make`` raised.
+
+class Prefetcher:
+    """``make(rng)`` called ahead in a forked process, ``depth`` results at most; :meth:`next`
+    returns ``finish`` of each, in order, and re-raises in the caller whatever ``make`` raised.
+
+    ``make`` must return something that pickles cheaply (numpy, not tensors): it crosses a pipe.
+    ``rng_state``: the generator state to start from (the trainer's).
     """
 
-    def __init__(self, make: Callable[[np.random.Generator], PreparedBatch], rng_state: dict[str, Any],
-                 depth: int = 2) -> None:
+    def __init__(self, make: Callable[[np.random.Generator], Any], rng_state: dict[str, Any],
+                 depth: int = 2, finish: Callable[[Any], Any] | None = None) -> None:
         if depth < 1:
             raise ValueError(f"prefetch depth must be >= 1, got {depth}")
-        self._make = make
-        self._rng = np.random.default_rng()
-        self._rng.bit_generator.state = rng_state
-        self._queue: queue.Queue[Prefetched | BaseException] = queue.Queue(maxsize=depth)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="batch-prefetch", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            try:
-                item: Prefetched | BaseException = Prefetched(self._make(self._rng), self._rng.bit_generator.state)
-            except BaseException as exc:  # handed to the consumer, which raises it
-                item = exc
-            while not self._stop.is_set():
-                try:
-                    self._queue.put(item, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
-            if isinstance(item, BaseException):
-                return
+        if "fork" not in mp.get_all_start_methods():
+            raise ValueError("prefetch needs processes started by fork, which this platform lacks")
+        ctx = mp.get_context("fork")
+        self._finish = finish
+        self._queue = ctx.Queue(maxsize=depth)
+        self._stop = ctx.Event()
+        self._proc = ctx.Process(target=_produce, args=(make, rng_state, self._queue, self._stop, os.getpid()),
+                                 name="batch-prefetch", daemon=True)
+        self._proc.start()
 
     def next(self) -> Prefetched:
         """The next batch (waits for it)."""
@@ -122,14 +145,20 @@ class Prefetcher:
             try:
                 item = self._queue.get(timeout=1.0)
             except queue.Empty:
-                if not self._thread.is_alive():
-                    raise RuntimeError("the batch prefetch thread stopped") from None
+                if not self._proc.is_alive():
+                    raise RuntimeError(f"the batch prefetch process stopped (exit code {self._proc.exitcode})") from None
                 continue
             if isinstance(item, BaseException):
                 raise item
-            return item
+            batch, state = item
+            return Prefetched(self._finish(batch) if self._finish is not None else batch, state)
 
     def close(self) -> None:
-        """Stop the thread (batches drawn ahead are dropped)."""
+        """Stop the process (batches drawn ahead are dropped)."""
         self._stop.set()
-        self._thread.join(timeout=5.0)
+        self._proc.join(timeout=1.0)
+        if self._proc.is_alive():  # blocked on a full pipe: nothing of its is needed
+            self._proc.terminate()
+            self._proc.join(timeout=5.0)
+        self._queue.close()
+        self._queue.cancel_join_thread()

@@ -21,7 +21,8 @@ class EncoderOutput(NamedTuple):
 
 
 class FormulaEncoder(nn.Module):
-    """A formula encoder: :meth:`prepare` turns formulas into tensors, :meth:`forward` encodes.
+    """A formula encoder: :meth:`prepare` turns formulas into tensors (:meth:`encode`, then
+    :meth:`to_input`), :meth:`forward` encodes.
 
     ``prepare`` does the (numpy) bookkeeping once per batch; ``forward`` must be a few
     batched tensor operations over all formulas at once, never a Python loop over
@@ -32,6 +33,16 @@ class FormulaEncoder(nn.Module):
 
     def prepare(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None,
                 device: torch.device | str = "cpu") -> Any:
+        """The encoder's input for these formulas: :meth:`to_input` of :meth:`encode`."""
+        return self.to_input(self.encode(items, regions, config), device)
+
+    def encode(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None) -> Any:
+        """The numpy half of :meth:`prepare`: ``stl.encoding``'s batch (no tensors, so it pickles
+        cheaply, e.g. from a prefetch process)."""
+        raise NotImplementedError
+
+    def to_input(self, encoded: Any, device: torch.device | str = "cpu") -> Any:
+        """The tensor half of :meth:`prepare`: :meth:`encode`'s batch as this encoder's input."""
         raise NotImplementedError
 
     def forward(self, batch: Any) -> EncoderOutput:  # pragma: no cover - abstract

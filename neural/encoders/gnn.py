@@ -24,7 +24,9 @@ import torch
 from torch import nn
 
 from neural.encoders.base import EncoderOutput, FormulaEncoder, to_tensor
-from stl.encoding import DEFAULT_CONFIG, NUM_RELATIONS, VECTOR_DIM, EncodingConfig, RegionsArg, encode_graphs
+from stl.encoding import (
+    DEFAULT_CONFIG, NUM_RELATIONS, VECTOR_DIM, EncodingConfig, GraphBatch, RegionsArg, encode_graphs,
+)
 
 
 @dataclass(frozen=True)
@@ -58,9 +60,10 @@ class GraphEncoder(FormulaEncoder):
         self.hidden = hidden
         self.out_dim = hidden
 
-    def prepare(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None,
-                device: torch.device | str = "cpu") -> GraphInput:
-        g = encode_graphs(items, regions, config or DEFAULT_CONFIG)
+    def encode(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None) -> GraphBatch:
+        return encode_graphs(items, regions, config or DEFAULT_CONFIG)
+
+    def to_input(self, g: GraphBatch, device: torch.device | str = "cpu") -> GraphInput:
         return GraphInput(to_tensor(g.features, device), to_tensor(g.edge_index[0], device),
                           to_tensor(g.edge_index[1], device), to_tensor(g.edge_type, device),
                           to_tensor(g.node_index, device), to_tensor(g.node_mask, device))

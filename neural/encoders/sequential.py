@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from neural.encoders.base import EncoderOutput, FormulaEncoder, to_tensor
-from stl.encoding import DEFAULT_CONFIG, VECTOR_DIM, EncodingConfig, RegionsArg, encode_sequences
+from stl.encoding import DEFAULT_CONFIG, VECTOR_DIM, EncodingConfig, RegionsArg, SequenceBatch, encode_sequences
 
 
 @dataclass(frozen=True)
@@ -31,9 +31,11 @@ class SequentialEncoder(FormulaEncoder):
         self.lstm = nn.LSTM(embed_dim, hidden, num_layers=layers, batch_first=True)
         self.out_dim = hidden
 
-    def prepare(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None,
-                device: torch.device | str = "cpu") -> SequenceInput:
-        b = encode_sequences(items, regions, config or DEFAULT_CONFIG)
+    def encode(self, items: Sequence[Any], regions: RegionsArg = None,
+               config: EncodingConfig | None = None) -> SequenceBatch:
+        return encode_sequences(items, regions, config or DEFAULT_CONFIG)
+
+    def to_input(self, b: SequenceBatch, device: torch.device | str = "cpu") -> SequenceInput:
         return SequenceInput(to_tensor(b.features, device), to_tensor(b.lengths, device), to_tensor(b.mask, device))
 
     def forward(self, batch: SequenceInput) -> EncoderOutput:

@@ -29,7 +29,7 @@ from torch import nn
 
 from neural.encoders.base import EncoderOutput, FormulaEncoder, boxes_from_vectors, to_tensor
 from stl.encoding import (
-    DEFAULT_CONFIG, REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT, VECTOR_DIM, EncodingConfig, RegionsArg,
+    DEFAULT_CONFIG, REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT, VECTOR_DIM, EncodingConfig, RegionsArg, TreeBatch,
     encode_trees,
 )
 
@@ -83,9 +83,12 @@ class TreeLSTMEncoder(FormulaEncoder):
         self.hidden = hidden
         self.out_dim = hidden
 
-    def prepare(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None,
-                device: torch.device | str = "cpu") -> TreeInput:
+    def encode(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None) -> TreeBatch:
         t = encode_trees(items, regions, config or DEFAULT_CONFIG)
+        t.level_edges  # computed here (cached on the batch), the numpy half's work
+        return t
+
+    def to_input(self, t: TreeBatch, device: torch.device | str = "cpu") -> TreeInput:
         relation = relation_rows(t.relation)
         position = np.zeros(t.features.shape[0], dtype=np.int64)
         levels = []

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +50,7 @@ def test_prefetched_training_is_the_default_training_bit_for_bit(tmp_path: Path,
 def test_a_prefetched_run_killed_and_resumed_draws_what_an_uninterrupted_one_does(tmp_path: Path, plain: dict) -> None:
     whole = plain
     part = train(MODEL, _cfg(prefetch=True), tmp_path / "cut", progress=False, stop_after=6)
-    assert not part["finished"]  # the thread had drawn batches beyond the checkpoint: they are dropped
+    assert not part["finished"]  # the process had drawn batches beyond the checkpoint: they are dropped
     rest = train(MODEL, _cfg(prefetch=True), tmp_path / "cut", progress=False)
     assert rest["finished"]
     resumed = _weights(rest["checkpoint"])
@@ -53,13 +58,13 @@ def test_a_prefetched_run_killed_and_resumed_draws_what_an_uninterrupted_one_doe
         torch.testing.assert_close(resumed[k], whole[k], rtol=0, atol=0)
 
 
-def test_prefetch_returns_batches_in_order_and_reraises_the_threads_error() -> None:
+def test_prefetch_returns_batches_in_order_and_reraises_the_processs_error() -> None:
     calls = []
 
     def make(rng: np.random.Generator):
         calls.append(1)
         if len(calls) == 3:
-            raise RuntimeError("boom in the thread")
+            raise RuntimeError("boom in the process")
         return float(rng.random())
 
     want = np.random.default_rng(7)
@@ -69,12 +74,56 @@ def test_prefetch_returns_batches_in_order_and_reraises_the_threads_error() -> N
             item = p.next()
             assert item.batch == want.random()
             assert item.rng_state == want.bit_generator.state
-        with pytest.raises(RuntimeError, match="boom in the thread"):
+        with pytest.raises(RuntimeError, match="boom in the process"):
             p.next()
     finally:
         p.close()
     with pytest.raises(ValueError, match="depth"):
         Prefetcher(make, want.bit_generator.state, depth=0)  # type: ignore[arg-type]
+
+
+def test_the_prefetch_process_ends_with_close_and_its_death_is_reported() -> None:
+    p = Prefetcher(lambda rng: rng.random(), np.random.default_rng(0).bit_generator.state)
+    p.next()
+    p.close()
+    assert not p._proc.is_alive()
+    q = Prefetcher(lambda rng: rng.random(), np.random.default_rng(0).bit_generator.state)
+    try:
+        q.next()
+        os.kill(q._proc.pid, signal.SIGKILL)
+        q._proc.join(5)
+        with pytest.raises(RuntimeError, match="prefetch process stopped"):
+            for _ in range(4):  # what it had queued, then the error
+                q.next()
+    finally:
+        q.close()
+
+
+def test_the_prefetch_process_of_a_killed_trainer_exits() -> None:
+    script = (
+        "import os, signal, sys, time, numpy as np\n"
+        "from neural.train_fast import Prefetcher\n"
+        "p = Prefetcher(lambda rng: rng.random(), np.random.default_rng(0).bit_generator.state)\n"
+        "p.next()\n"
+        "print(p._proc.pid, flush=True)\n"
+        "os.kill(os.getpid(), signal.SIGKILL)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": os.getcwd()})
+    child = int(out.stdout.split()[0])
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and _running(child):
+        time.sleep(0.1)
+    assert not _running(child), "the prefetch process outlived its trainer"
+
+
+def _running(pid: int) -> bool:
+    """Whether ``pid`` is a live process (a zombie, exited but not reaped, is not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 @pytest.mark.slow
