@@ -248,7 +248,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise UsageError(f"study run: --seeds must be >= 1, got {args.seeds}")
     run_study(preset=args.preset, out=args.out, seed=args.seed, json_output=args.json, force=args.force,
               seeds=args.seeds, executor=args.executor, address=args.address, problem=_problem(args),
-              problem_name=Path(args.problem).stem if args.problem else None)
+              problem_name=Path(args.problem).stem if args.problem else None, refine_starts=args.refine_starts)
     return 0
 
 
@@ -355,6 +355,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="the whole study", description="Run the study: dataset, training, evaluation, report.")
     p.add_argument("--preset", choices=["tiny", "quick", "paper"], default="quick", help="budget preset: tiny (smoke test), quick (<= 15 min, default) or paper")
     p.add_argument("--seeds", type=int, default=None, help="training repetitions per model (default: the preset's)")
+    p.add_argument("--refine-starts", type=int, default=None, metavar="N",
+                   help="the refine stage: refine each spec's N best proposals side by side and keep the best "
+                        "(a multi-hypothesis controller; default 1)")
     p.add_argument("--force", action="store_true", help="redo every stage even when its artifacts match")
     p.add_argument("--out", metavar="DIR", default=None, help="output directory (default: results/PRESET)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")

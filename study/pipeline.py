@@ -30,7 +30,7 @@ from study.registry import Context, digest, run_stages
 def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 0, json_output: bool = False,
               force: bool = False, seeds: int | None = None, executor: str = "local",
               address: str | None = None, problem: ControlProblem | None = None,
-              problem_name: str | None = None) -> dict[str, Any]:
+              problem_name: str | None = None, refine_starts: int | None = None) -> dict[str, Any]:
     """Run (or resume) every stage; returns a summary (printed as JSON with ``--json``).
 
     ``executor``: local (process pools) or ray (``address``: a running cluster; default a
@@ -38,8 +38,9 @@ def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 
     not depend on it, so it is not part of any stage's key. ``problem``: the synthesis problem
     (default the paper's); any other gets its own certified sets under ``OUT/data/`` and its own
     output directory by default (``results/PRESET_NAME``, ``problem_name`` its file's stem).
+    ``refine_starts``: the refine stage's starts (default the preset's, 1).
     """
-    cfg = preset_config(preset, seed, seeds)
+    cfg = preset_config(preset, seed, seeds, refine_starts)
     problem = problem if problem is not None else ControlProblem()
     if problem != ControlProblem():  # its own sets, only as large as the evaluation reads
         if out is None:

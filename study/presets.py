@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 from dataclasses import dataclass
 
 
@@ -56,6 +57,9 @@ class StudyConfig:
     """test-time refinement: Adam steps on each spec's controls (neural.refine)"""
     refine_lr: float = 0.05
     """... and their learning rate"""
+    refine_starts: int = 1
+    """... from each spec's this many best proposals, side by side (RefineConfig.starts; a
+    single-hypothesis controller has one)"""
     seed: int = 0
 
 
@@ -74,11 +78,21 @@ PRESETS = {
 }
 
 
-def preset_config(preset: str, seed: int = 0, seeds: int | None = None) -> StudyConfig:
-    """A preset with the run's base seed and, if given, its number of seeds."""
+def preset_config(preset: str, seed: int = 0, seeds: int | None = None, refine_starts: int | None = None) -> StudyConfig:
+    """A preset with the run's base seed and, if given, its number of seeds and refinement starts."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-    cfg = dataclasses.replace(PRESETS[preset], seed=seed, **({"seeds": seeds} if seeds else {}))
+    cfg = dataclasses.replace(PRESETS[preset], seed=seed, **({"seeds": seeds} if seeds else {}),
+                              **({"refine_starts": refine_starts} if refine_starts is not None else {}))
     if cfg.seeds < 1:
         raise ValueError(f"seeds must be >= 1, got {cfg.seeds}")
+    refine_config(cfg)  # its checks: starts in 1..64
     return cfg
+
+
+def refine_config(cfg: StudyConfig, starts: bool = True) -> Any:
+    """The study's test-time refinement as a :class:`neural.refine.RefineConfig` (``starts=False``:
+    from one start, as refining zero controls is)."""
+    from neural.refine import RefineConfig
+
+    return RefineConfig(steps=cfg.refine_steps, lr=cfg.refine_lr, starts=cfg.refine_starts if starts else 1)

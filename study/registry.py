@@ -85,9 +85,16 @@ def digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
+#: StudyConfig fields added after studies had been run with the stages that declare them: in a
+#: stage's key only when set away from their default, so those studies' finished stages stay done
+LATE_FIELDS = ("refine_starts",)
+
+
 def stage_key(st: Stage, cfg: StudyConfig, keys: dict[str, str]) -> str:
     """The hash of the stage's declared fields and of the keys of the stages it follows."""
-    return digest({"fields": {f: getattr(cfg, f) for f in st.fields}, "after": {a: keys[a] for a in st.after}})
+    fields = {f: getattr(cfg, f) for f in st.fields
+              if f not in LATE_FIELDS or getattr(cfg, f) != getattr(StudyConfig, f)}
+    return digest({"fields": fields, "after": {a: keys[a] for a in st.after}})
 
 
 class Markers:

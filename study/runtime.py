@@ -80,9 +80,10 @@ def _refine_rows(cfg: Any, model: Any, full: Any, specs: Any, refined: pd.DataFr
                  oracle: float) -> list[tuple[str, float, float]]:
     """Network + refinement: batch 1 timed here, batched from the refine stage, and refinement until
     robustness >= 0.05 one spec at a time on specs spread over the groups."""
-    from neural.refine import RefineConfig, refine
+    from neural.refine import refine
+    from study.presets import refine_config
 
-    rcfg = RefineConfig(steps=cfg.refine_steps, lr=cfg.refine_lr)
+    rcfg = refine_config(cfg)
     n1 = min(5, len(specs))
     refine(model, specs.formulas[:1], specs.regions[:1], rcfg)  # warm up, as _timed() does
     t0 = time.perf_counter()

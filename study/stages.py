@@ -128,11 +128,12 @@ def refine_one(args: tuple) -> dict[str, Any]:
 
     from neural.checkpoint import load_checkpoint
     from neural.data import load_specs
-    from neural.refine import RefineConfig, refine, refine_controls
+    from neural.refine import refine, refine_controls
+    from study.presets import refine_config
 
     torch.set_num_threads(1)
     specs = load_specs(path)
-    rcfg = RefineConfig(steps=cfg.refine_steps, lr=cfg.refine_lr)
+    rcfg = refine_config(cfg, starts=ckpt is not None)
     if ckpt is None:
         from stl.systems import ControlProblem
 
@@ -163,12 +164,13 @@ def _refine_jobs(ctx: StageContext) -> list[tuple[pd.DataFrame, tuple[str | None
     return jobs
 
 
-@stage("refine", fields=("refine_steps", "refine_lr"), after=("evaluate",),
+@stage("refine", fields=("refine_steps", "refine_lr", "refine_starts"), after=("evaluate",),
        outputs=("refined.parquet", "refine_curves.csv"))
 def refine_all(ctx: StageContext) -> dict[str, Any]:
     """``refined.parquet`` (per run, set and spec: robustness before and after) and ``refine_curves.csv``."""
     jobs = _refine_jobs(ctx)
-    ctx.log(f"  refining {len(jobs)} (run, set) pairs, {ctx.cfg.refine_steps} steps each")
+    starts = f" from {ctx.cfg.refine_starts} starts" if ctx.cfg.refine_starts > 1 else ""
+    ctx.log(f"  refining {len(jobs)} (run, set) pairs, {ctx.cfg.refine_steps} steps each{starts}")
     results = ctx.map(refine_one, [task for _, task in jobs])
     frames = []
     for (rows, _), res in zip(jobs, results):
@@ -189,7 +191,7 @@ def refine_all(ctx: StageContext) -> dict[str, Any]:
 # --------------------------------------------------------------- runtime ----
 
 
-@stage("runtime", fields=("refine_steps", "refine_lr"), after=("evaluate", "refine"), outputs=("runtime.csv",),
+@stage("runtime", fields=("refine_steps", "refine_lr", "refine_starts"), after=("evaluate", "refine"), outputs=("runtime.csv",),
        listed=False)  # a measurement of this machine, not a result: the run summary does not list it
 def time_runtime(ctx: StageContext) -> dict[str, Any]:
     """``runtime.csv``: the oracle against the best model, alone and with refinement."""

@@ -60,6 +60,8 @@ def test_check_header_optional(files: dict) -> None:
         (["check", "x[0] > 0", "--trajectory", "{regions}"], "trajectory"),
         (["check", "x[0] > 0"], "--trajectory"),
         (["nonsense"], "invalid choice"),
+        (["run", "--preset", "tiny", "--refine-starts", "0", "--out", "/nonexistent/study"], "starts"),
+        (["run", "--preset", "tiny", "--refine-starts", "65", "--out", "/nonexistent/study"], "1..64"),
     ],
 )
 def test_bad_input_exits_2_with_one_line(files: dict, args: list[str], needle: str) -> None:

@@ -7,6 +7,7 @@ import dataclasses
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from study import pipeline, registry
@@ -98,6 +99,39 @@ def test_study_stage_keys_follow_their_declared_fields() -> None:
     assert changed(parallel=5, preset="other") == set()  # the executor's width does not change results
     assert changed(iterations=9) == {"train", "evaluate", "refine", "runtime", "extras"}
     assert {n for n, k in stage_keys(base, "other data").items() if k != keys[n]} == set(keys)
+    assert changed(refine_starts=4) == {"refine", "runtime"}
+
+
+def test_refine_starts_at_its_default_keeps_the_keys_of_studies_run_before_it() -> None:
+    import study.stages  # noqa: F401  (registers the study's stages)
+    from study.registry import STAGES, digest, stage_key
+
+    cfg = PRESETS["paper"]
+    keys = stage_keys(cfg, "data")
+    for st in STAGES:
+        if "refine_starts" in st.fields:  # the key as it was computed before the field existed
+            before = {f: getattr(cfg, f) for f in st.fields if f != "refine_starts"}
+            assert keys[st.name] == digest({"fields": before, "after": {a: keys[a] for a in st.after}})
+            assert stage_key(st, dataclasses.replace(cfg, refine_starts=2), keys) != keys[st.name]
+
+
+def test_the_refine_stage_refines_from_the_configured_starts(tmp_path: Path) -> None:
+    from neural.model import ModelConfig
+    from neural.train import train
+    from neural.train_config import TrainConfig
+    from study.stages import refine_one
+
+    model = ModelConfig(encoder="tree", attention=True, encoder_hidden=16, embed_dim=8, decoder_hidden=8,
+                        hypotheses=3)
+    run = train(model, TrainConfig(iterations=2, eval_every=2, checkpoint_every=2, eval_set="data/dev.parquet"),
+                tmp_path, progress=False)
+    base = dataclasses.replace(PRESETS["tiny"], refine_steps=3)
+    one = refine_one((run["checkpoint"], "data/dev.parquet", base))
+    three = refine_one((run["checkpoint"], "data/dev.parquet", dataclasses.replace(base, refine_starts=3)))
+    assert (three["robustness"] >= one["robustness"] - 1e-9).all()  # its best start is the single start
+    assert (three["robustness"] > one["robustness"] + 1e-6).any()
+    zeros = refine_one((None, "data/dev.parquet", dataclasses.replace(base, refine_starts=3)))
+    np.testing.assert_array_equal(zeros["robustness"], refine_one((None, "data/dev.parquet", base))["robustness"])
 
 
 def test_stages_run_their_tasks_on_the_run_executor(tmp_path: Path) -> None:
