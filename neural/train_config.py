@@ -12,7 +12,7 @@ from stl import templates
 
 
 #: ``TrainConfig.hard_specs``: the running failure rate's decay per iteration (about 20 iterations'
-#: memory) and the floor added to every variant's rate, so that none is never drawn.
+#: memory) and the floor added to every variant's rate, so that every variant can be drawn.
 HARD_DECAY = 0.95
 HARD_FLOOR = 0.01
 
@@ -76,7 +76,8 @@ class TrainConfig:
     smooth robustness (the same objective to float rounding; the first steps pay the compile time)"""
     prefetch: bool = False
     """fast path: draw and prepare the robustness phase's batches ahead in a forked process (the same
-    batches; not with imitation_weight > 0, whose draws share the generator)"""
+    batches; not with imitation_weight > 0, whose draws share the generator, nor with hard_specs,
+    whose draws depend on the last step)"""
     fg_window: str = "table"
     """robustness phase: FG leaves of sampled training specs read F[0,T-tau] G[0,tau] (table, the
     paper's Table III) or F[0,T] G[0,tau] (figure, the form of its Figure 3 caption)"""

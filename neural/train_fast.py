@@ -37,7 +37,6 @@ import numpy as np
 import torch
 from torch.autograd.graph import increment_version
 
-from neural.losses import PreparedBatch
 from neural.model import STLController
 from stl import smooth_torch
 
@@ -105,6 +104,7 @@ def _produce(make: Callable[[np.random.Generator], Any], rng_state: dict[str, An
                 item = RuntimeError(f"{type(exc).__name__}: {exc}")
         while True:
             if stop.is_set() or os.getppid() != parent:
+                out.cancel_join_thread()  # what is still buffered has no reader: exit without it
                 return
             try:
                 out.put(item, timeout=0.1)

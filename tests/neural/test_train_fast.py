@@ -103,8 +103,9 @@ def test_the_prefetch_process_of_a_killed_trainer_exits() -> None:
     script = (
         "import os, signal, sys, time, numpy as np\n"
         "from neural.train_fast import Prefetcher\n"
-        "p = Prefetcher(lambda rng: rng.random(), np.random.default_rng(0).bit_generator.state)\n"
+        "p = Prefetcher(lambda rng: rng.random(1 << 20), np.random.default_rng(0).bit_generator.state)\n"
         "p.next()\n"
+        "time.sleep(0.5)\n"  # its queue full, and 8 MB more waiting for a pipe nobody will read
         "print(p._proc.pid, flush=True)\n"
         "os.kill(os.getpid(), signal.SIGKILL)\n"
     )
