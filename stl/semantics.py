@@ -26,7 +26,7 @@ from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from stl.syntax import Box, Compare, Formula, InBox, InRegion, Visitor, check_depth, node_info
+from stl.syntax import MAX_DEPTH, Box, Compare, Formula, InBox, InRegion, Visitor, check_depth, node_info
 
 Signal = Any  # backend array, rows x L
 
@@ -206,12 +206,18 @@ def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box
         region_list = regions
         if len(region_list) != len(formulas):
             raise ValueError(f"{len(formulas)} formulas but {len(region_list)} region maps")
-    # (height, kind) -> list of (formula idx, node, child keys); keys are (fidx, local id)
-    buckets: dict[tuple[int, str], list[tuple[int, int, Formula, tuple[int, ...]]]] = {}
-    roots_local: list[tuple[int, int]] = []
+    # (height, kind) -> [flat node ids] in formula order, pre-order within each; a flat id is the
+    # formula's first flat id plus the node's pre-order index, so (formula, node) pairs need no dict
+    buckets: dict[tuple[int, str], list[int]] = {}
+    flat_nodes: list[Formula] = []
+    flat_formula: list[int] = []
+    flat_kids: list[tuple[int, ...]] = []
+    roots_flat: list[int] = []
+    kinds: dict[type, str] = {}  # node class -> kind_of, looked up once per class
     for f, phi in enumerate(formulas):
-        check_depth(phi)
         # iterative pre-order; each occurrence of a subformula is its own node
+        base = len(flat_nodes)
+        roots_flat.append(base)
         nodes: list[Formula] = []
         kids_of: list[list[int]] = []
         work: list[tuple[Formula, int]] = [(phi, -1)]
@@ -221,41 +227,55 @@ def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box
             nodes.append(node)
             kids_of.append([])
             if parent >= 0:
-                kids_of[parent].append(my)
-            work.extend((c, my) for c in reversed(node.children))
+                kids_of[parent].append(base + my)
+            children = node.children
+            if children:
+                work.extend((c, my) for c in reversed(children))
         heights = [0] * len(nodes)
-        for my in reversed(range(len(nodes))):  # children come after their parent
-            if kids_of[my]:
-                heights[my] = 1 + max(heights[k] for k in kids_of[my])
+        for my in range(len(nodes) - 1, -1, -1):  # children come after their parent
+            kids = kids_of[my]
+            if kids:
+                heights[my] = 1 + max(heights[k - base] for k in kids)
+        if heights[0] + 1 > MAX_DEPTH:
+            check_depth(phi)  # its error
         for my, node in enumerate(nodes):
-            buckets.setdefault((heights[my], kind_of(node)), []).append((f, my, node, tuple(kids_of[my])))
-        roots_local.append((f, 0))
+            kind = kinds.get(type(node))
+            if kind is None:
+                kind = kinds[type(node)] = kind_of(node)
+            buckets.setdefault((heights[my], kind), []).append(base + my)
+        flat_nodes.extend(nodes)
+        flat_formula.extend([f] * len(nodes))
+        flat_kids.extend(tuple(k) for k in kids_of)
     # assign global ids group by group; children always have smaller heights
-    global_id: dict[tuple[int, int], int] = {}
+    global_id = [0] * len(flat_nodes)
     groups: list[Group] = []
     next_id = 0
     max_index = -1
     for (height, kind) in sorted(buckets, key=lambda hk: (hk[0], KINDS.index(hk[1]))):
         entries = buckets[(height, kind)]
         start = next_id
-        for f, my, _, _ in entries:
-            global_id[(f, my)] = next_id
+        for i in entries:
+            global_id[i] = next_id
             next_id += 1
-        arity = node_info(entries[0][2]).arity  # one kind, one arity
-        children = np.array([[global_id[(f, k)] for k in kids] for f, _, _, kids in entries], dtype=np.int64).reshape(len(entries), arity)
-        ab = np.array([_interval(node) for _, _, node, _ in entries], dtype=np.int64).reshape(len(entries), 2)
-        traj = np.array([f for f, _, _, _ in entries], dtype=np.int64)
+        info = node_info(flat_nodes[entries[0]])  # one kind, one arity
+        arity, rows = info.arity, len(entries)
+        children = np.array([[global_id[k] for k in flat_kids[i]] for i in entries], dtype=np.int64).reshape(rows, arity)
+        if info.temporal:
+            ab = np.array([(flat_nodes[i].a, flat_nodes[i].b) for i in entries], dtype=np.int64)  # type: ignore[attr-defined]
+        else:
+            ab = np.zeros((rows, 2), dtype=np.int64)
+        traj = np.array([flat_formula[i] for i in entries], dtype=np.int64)
         if kind in ("box", "cmp"):
-            hs = [halfspaces(node, region_list[f]) for f, _, node, _ in entries]
+            hs = [halfspaces(flat_nodes[i], region_list[flat_formula[i]]) for i in entries]
             hs_index = np.array([[h[0] for h in row] for row in hs], dtype=np.int64)
             hs_sign = np.array([[h[1] for h in row] for row in hs], dtype=np.float64)
             hs_offset = np.array([[h[2] for h in row] for row in hs], dtype=np.float64)
             max_index = max(max_index, int(hs_index.max()))
         else:
-            hs_index = np.zeros((len(entries), 0), dtype=np.int64)
-            hs_sign = hs_offset = np.zeros((len(entries), 0), dtype=np.float64)
+            hs_index = np.zeros((rows, 0), dtype=np.int64)
+            hs_sign = hs_offset = np.zeros((rows, 0), dtype=np.float64)
         groups.append(Group(kind, start, children, ab[:, 0], ab[:, 1], traj, hs_index, hs_sign, hs_offset))
-    roots = np.array([global_id[r] for r in roots_local], dtype=np.int64)
+    roots = np.array([global_id[r] for r in roots_flat], dtype=np.int64)
     return Plan(tuple(groups), roots, max_index)
 
 
