@@ -13,7 +13,8 @@
 #
 # The settings are the committed runs'; the numbers will not be theirs bit for bit (the code and
 # the compiled kernels have changed since). At SCALE 1 it is 6000 imitation and 50000 robustness
-# steps, about eight hours on one core of the development machine. A phase that is killed resumes
+# steps: the committed runs took 6.1 hours per seed, three at once on the 2 cores of the development
+# machine (their logs' wall_s). A phase that is killed resumes
 # when the script is rerun with the same arguments, and a finished one is left as it is (each phase
 # is a `study train` run).
 set -euo pipefail
