@@ -111,7 +111,8 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.model = STLController(model_cfg, problem).to(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
-        self._hard_rate: list[float] | None = None  # a resumed run's HardVariants rates
+        self.variants = templates.variants(templates.TRAIN_TEMPLATES)
+        self.hard = HardVariants(len(self.variants)) if cfg.hard_specs else None  # a resumed run restores its rates
         self.phase, self.it, self.elapsed, opt_state = self._resume(model_cfg, problem)
         if cfg.init_from and opt_state is None:
             self._start_from(cfg.init_from, model_cfg, problem)
@@ -132,9 +133,7 @@ class Trainer:
                              f"made for it (study dataset --problem)") from None
         # the templates at the problem's horizon and workspace
         self.sampler = dataclasses.replace(self.model.problem.sampler(), fg_window=cfg.fg_window)
-        self.variants = templates.variants(templates.TRAIN_TEMPLATES)
         self.pool = pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
-        self.hard = HardVariants(len(self.variants), self._hard_rate) if cfg.hard_specs else None
         self._batch_variants = np.empty(0, dtype=np.int64)
         need_demo = self.phase == "imitation" or (cfg.objective == "oracle" and cfg.imitation_weight > 0)
         self.demo = load_demonstrations(cfg.demonstrations, cfg.device, self.model.problem) if need_demo else None  # type: ignore[arg-type]
@@ -155,7 +154,8 @@ class Trainer:
         st = payload["state"]
         self.rng.bit_generator.state = json.loads(st["numpy_rng"])
         torch.set_rng_state(st["torch_rng"])
-        self._hard_rate = json.loads(st["hard_rate"]) if "hard_rate" in st else None
+        if self.hard is not None and "hard_rate" in st:
+            self.hard = HardVariants(len(self.variants), json.loads(st["hard_rate"]))
         trim_log(self.log_path, _PHASES, st["phase"], int(st["iteration"]))
         return st["phase"], int(st["iteration"]), float(st["elapsed_s"]), st["optimizer"]
 
