@@ -178,6 +178,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     # per spec: its nodes' [W4 h_j + b4 (A), W2_z h_j (m)] and its spec vector's part of layer 0
     count = np.zeros(bsz, np.int64)
     mem = np.empty((bsz * nmax, am), np.float32)
+    hsel = np.zeros((bsz * nmax, he), np.float32)  # the nodes' h, row b * nmax + p (padding: 0)
     spec = np.empty((bsz, g4), np.float32)
     for b in range(bsz):
         for o in range(g4):
@@ -190,13 +191,14 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
             for p in range(nmax):
                 if mask[b, p]:
                     q = b * nmax + count[b]
-                    for o in range(am):
-                        mem[q, o] = b_mem[o]
                     for i in range(he):
-                        xi = h[index[b, p], i]
-                        for o in range(am):
-                            mem[q, o] += xi * w_mem[i, o]
+                        hsel[q, i] = h[index[b, p], i]
                     count[b] += 1
+    if attention:  # one BLAS product for every node's memory row (am = A + m columns: short loops)
+        np.dot(hsel, w_mem, mem)
+        for q in range(bsz * nmax):
+            for o in range(am):
+                mem[q, o] += b_mem[o]
     blk = min(BLOCK, max(rows, 1))
     base = np.empty((blk, g4), np.float32)
     g = np.empty((blk, g4), np.float32)
