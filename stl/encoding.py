@@ -296,8 +296,35 @@ def token_texts(phi: Formula) -> list[str]:
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
+#: Nodes up to which :func:`_features` writes the rows in Python (batch 1 at inference: numpy's
+#: per-call cost dominates there; ~8 against ~13 us for 8 nodes); above, in numpy. The same floats.
+SMALL_FEATURES = 32
+
+
+def _features_small(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np.ndarray:
+    """:func:`_features` row by row in Python: the same float64 divisions, then one cast to float32."""
+    ts, ss = cfg.time_scale, cfg.space_scale
+    rows = []
+    for col, (a, b), (x0, x1, y0, y1) in zip(onehot, iv, box):
+        row = [0.0] * COL_TAU
+        if col >= 0:
+            row[col] = 1.0
+        scaled = (x0 / ss, x1 / ss, y0 / ss, y1 / ss)
+        if not all(abs(v) <= _FLOAT32_MAX for v in scaled):
+            return _features_numpy(onehot, iv, box, cfg)  # its error message
+        row += (a / ts, b / ts, *scaled)
+        rows.append(row)
+    return np.array(rows, dtype=np.float32).reshape(len(rows), VECTOR_DIM)
+
+
 def _features(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np.ndarray:
     """(n, 14) float32 from one-hot columns (-1: none), intervals (n, 2) and boxes (n, 4)."""
+    if len(onehot) <= SMALL_FEATURES:
+        return _features_small(onehot, iv, box, cfg)
+    return _features_numpy(onehot, iv, box, cfg)
+
+
+def _features_numpy(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np.ndarray:
     n = len(onehot)
     feats = np.zeros((n, VECTOR_DIM), dtype=np.float32)
     if n == 0:

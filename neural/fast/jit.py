@@ -6,13 +6,15 @@ decoder with its attention and the unicycle's step (:func:`_rollout`) are two na
 on the same rearranged weights (:class:`neural.fast.weights._Weights`). The arithmetic is the
 numpy path's, except that
 
-* the Tree-LSTM runs node by node in reverse pre-order (every child comes after its parent,
-  so each node's children are done before it) and adds each finished node's messages into its
-  parent, instead of level by level;
+* the Tree-LSTM runs level by level from the leaves, as the model's does, but each finished
+  node adds its messages into its parent's sums (no gathers by edge), and each level's two large
+  products (W_plain U_iou of its summed children, its children's forget gates) go through BLAS
+  on the level's rows (1.5x numba's loop for a 128 x 384 product: it streams the weights from L2);
 * tanh is a rational fit (:func:`_tanh`, within 3e-8 of tanh, half a float32 unit at 1),
   which vectorises where libm's does not (with libm's tanh, over half of the loops' time went to it);
 * the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all
-  (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers through BLAS);
+  (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers through BLAS, and the
+  attention memory of all nodes is one BLAS product);
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
 * the state is stepped in float64, as the numpy path's Python-float rows are.
@@ -96,7 +98,11 @@ def _mv(out: np.ndarray, oo: int, x: np.ndarray, xo: int, w: np.ndarray) -> None
 def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.ndarray, tree_in_b: np.ndarray,
             tree_forget: np.ndarray, tree_plain: np.ndarray, tree_other: np.ndarray) -> np.ndarray:
     """h (N, He) of every node: feats (N, 14), parent (N,) (-1: a root), row (N,) the relation
-    row of the node's edge to its parent (0: plain). Reverse pre-order: children before parents."""
+    row of the node's edge to its parent (0: plain); a parent comes before its children (pre-order).
+
+    Level by level from the leaves (a node's height: 0 for a leaf, one more than its highest child),
+    each level's two large products (its nodes' summed children through W_plain U_iou, its children's
+    forget gates) as one BLAS product on the level's rows gathered."""
     n, nf_, he = feats.shape[0], feats.shape[1], tree_forget.shape[0]
     g4 = 4 * he
     fl = feats.ravel()
@@ -105,37 +111,67 @@ def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.
         for o in range(g4):
             x[j * g4 + o] = tree_in_b[o]
         _mv(x, j * g4, fl, j * nf_, tree_in)
-    h = np.zeros(n * he, np.float32)
-    sum_h = np.zeros(n * he, np.float32)  # per node: sum over its children of h_k
-    fc = np.zeros(n * he, np.float32)  # ... of f_jk c_k
-    extra = np.zeros(n * 3 * he, np.float32)  # ... of an until operand's (W_r - W_plain) U_iou h_k
-    iou = np.empty(3 * he, np.float32)
-    f = np.empty(he, np.float32)
-    c = np.empty(he, np.float32)
-    for j in range(n - 1, -1, -1):
-        for o in range(3 * he):
-            iou[o] = x[j * g4 + o] + extra[j * 3 * he + o]
-        _mv(iou, 0, sum_h, j * he, tree_plain)
-        _tanh_span(iou, 0, 3 * he)  # [i/2, o/2, u]
-        for o in range(he):
-            c[o] = (0.5 * iou[o] + 0.5) * iou[2 * he + o] + fc[j * he + o]
-            f[o] = c[o]
-        _tanh_span(f, 0, he)
-        for o in range(he):
-            h[j * he + o] = (0.5 * iou[he + o] + 0.5) * f[o]
+    height = np.zeros(n, np.int64)
+    for j in range(n - 1, -1, -1):  # children after their parents: each height final before it is read
         p = parent[j]
-        if p >= 0:
+        if p >= 0 and height[j] + 1 > height[p]:
+            height[p] = height[j] + 1
+    levels = 1
+    for j in range(n):
+        levels = max(levels, height[j] + 1)
+    start = np.zeros(levels + 1, np.int64)  # the nodes by height (a counting sort)
+    for j in range(n):
+        start[height[j] + 1] += 1
+    for lv in range(levels):
+        start[lv + 1] += start[lv]
+    order = np.empty(n, np.int64)
+    fill = start[:levels].copy()
+    for j in range(n):
+        order[fill[height[j]]] = j
+        fill[height[j]] += 1
+    h = np.zeros((n, he), np.float32)
+    sum_h = np.zeros((n, he), np.float32)  # per node: sum over its children of h_k
+    fc = np.zeros((n, he), np.float32)  # ... of f_jk c_k
+    extra = np.zeros(n * 3 * he, np.float32)  # ... of an until operand's (W_r - W_plain) U_iou h_k
+    rows_in = np.empty((n, he), np.float32)  # a level's gathered rows
+    c = np.empty((n, he), np.float32)  # a level's cells
+    kids = np.empty(n, np.int64)
+    for lv in range(levels):
+        lo, nb = start[lv], start[lv + 1] - start[lv]
+        if lv > 0:  # a leaf's sum_h is 0: no product at height 0
+            for r in range(nb):
+                rows_in[r] = sum_h[order[lo + r]]
+            iou = np.dot(rows_in[:nb], tree_plain)
+        else:
+            iou = np.zeros((nb, 3 * he), np.float32)
+        for r in range(nb):
+            j = order[lo + r]
+            for o in range(3 * he):
+                iou[r, o] = _tanh(iou[r, o] + x[j * g4 + o] + extra[j * 3 * he + o])  # [i/2, o/2, u]
             for o in range(he):
-                f[o] = x[p * g4 + 3 * he + o]
-            _mv(f, 0, h, j * he, tree_forget)
-            _tanh_span(f, 0, he)
+                cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[j, o]
+                c[r, o] = cv
+                h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
+        nk = 0
+        for r in range(nb):  # the level's nodes with a parent: their forget gates in one product
+            j = order[lo + r]
+            if parent[j] >= 0:
+                kids[nk] = j
+                rows_in[nk] = h[j]
+                c[nk] = c[r]  # nk <= r: compacted in place
+                nk += 1
+        if nk == 0:
+            continue
+        f = np.dot(rows_in[:nk], tree_forget)
+        for q in range(nk):
+            j = kids[q]
+            p = parent[j]
             for o in range(he):
-                fc[p * he + o] += (0.5 * f[o] + 0.5) * c[o]
-                sum_h[p * he + o] += h[j * he + o]
-            r = row[j]
-            if r > 0:
-                _mv(extra, p * 3 * he, h, j * he, tree_other[r])
-    return h.reshape(n, he)
+                fc[p, o] += (0.5 * _tanh(f[q, o] + x[p * g4 + 3 * he + o]) + 0.5) * c[q, o]
+                sum_h[p, o] += h[j, o]
+            if row[j] > 0:
+                _mv(extra, p * 3 * he, h[j], 0, tree_other[row[j]])
+    return h
 
 
 @_inline

@@ -254,6 +254,24 @@ def test_tree_and_graph_batches_equal_one_at_a_time(encode) -> None:
             np.testing.assert_array_equal(batch.height[nodes], one.height)
 
 
+@pytest.mark.parametrize("encode", [encode_sequences, encode_trees, encode_graphs])
+def test_small_batches_rows_in_python_equal_numpys(monkeypatch: pytest.MonkeyPatch, encode) -> None:
+    specs = _specs() + [stl.parse(UNTIL), stl.parse("F[0,3] in(0.25, 1e30, -3, 2)")]
+    import stl.encoding as enc
+
+    monkeypatch.setattr(enc, "SMALL_FEATURES", 10**9)
+    python = [encode(s, REGIONS).features for s in specs] + [encode(specs, REGIONS).features]
+    monkeypatch.setattr(enc, "SMALL_FEATURES", 0)
+    numpy = [encode(s, REGIONS).features for s in specs] + [encode(specs, REGIONS).features]
+    for a, b in zip(python, numpy):
+        assert a.dtype == b.dtype == np.float32
+        np.testing.assert_array_equal(a, b)
+    for limit in (10**9, 0):  # a coordinate beyond float32 after scaling: the same error either way
+        monkeypatch.setattr(enc, "SMALL_FEATURES", limit)
+        with pytest.raises(ValueError, match="too large to encode"):
+            encode(stl.parse("F[0,3] in(0, 1e300, 0, 1)"))
+
+
 def test_tree_levels_allow_bottom_up_order() -> None:
     specs = _specs()
     t = encode_trees(specs)
