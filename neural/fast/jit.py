@@ -13,8 +13,8 @@ numpy path's, except that
 * tanh is a rational fit (:func:`_tanh`, within 3e-8 of tanh, half a float32 unit at 1),
   which vectorises where libm's does not (with libm's tanh, over half of the loops' time went to it);
 * the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all
-  (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers through BLAS, and the
-  attention memory of all nodes is one BLAS product);
+  (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers and its output map
+  through BLAS, and the attention memory of all nodes is one BLAS product);
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
 * the state is stepped in float64, as the numpy path's Python-float rows are.
@@ -189,8 +189,9 @@ def _mm(out: np.ndarray, x: np.ndarray, xo: int, w: np.ndarray, nb: int) -> None
 #: Rows decoded side by side (one read of each weight row serves them all). numba compiles this
 #: and GEMM_ROWS in as constants: a change takes effect in a fresh process only.
 BLOCK = 16
-#: Blocks of at least this many rows multiply through BLAS (np.dot).
-GEMM_ROWS = 4
+#: Full blocks of at least this many rows multiply through BLAS (np.dot): its layers and the output
+#: map. 1: every full block (OpenBLAS beat the loops from one row on, 0.40 against 0.61 us for 1 x 65 x 128).
+GEMM_ROWS = 1
 
 
 @_jit
@@ -246,6 +247,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     xs = np.empty((blk, 3), np.float64)
     zin0 = np.empty((blk, w0.shape[0]), np.float32)  # contiguous copies of each layer's inputs
     zin1 = np.empty((blk, w1.shape[0]), np.float32)
+    ztop = np.empty((blk, w_top.shape[0]), np.float32)
     for start in range(0, rows, blk):
         nb = min(blk, rows - start)
         for rr in range(nb):
@@ -318,10 +320,16 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                         for q in range(m):
                             nd[rr, q] += e * mem[b * nmax + p, a + q]
                         nd[rr, m] += e
-            for rr in range(nb):
-                for o in range(nq):
-                    hq[rr, o] = 0.0
-            _mm(hq, z, top_lo, w_top, nb)
+            if nb == blk and nb >= GEMM_ROWS:
+                for rr in range(nb):
+                    for i in range(w_top.shape[0]):
+                        ztop[rr, i] = z[rr, top_lo + i]
+                np.dot(ztop, w_top, hq)
+            else:
+                for rr in range(nb):
+                    for o in range(nq):
+                        hq[rr, o] = 0.0
+                _mm(hq, z, top_lo, w_top, nb)
             for rr in range(nb):
                 r = start + rr
                 if attention:
