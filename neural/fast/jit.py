@@ -12,6 +12,8 @@ numpy path's, except that
   on the level's rows (1.5x numba's loop for a 128 x 384 product: it streams the weights from L2);
 * tanh is a rational fit (:func:`_tanh`, within 3e-8 of tanh, half a float32 unit at 1),
   which vectorises where libm's does not (with libm's tanh, over half of the loops' time went to it);
+  the attention's scores take it in float32 (:func:`_tanh32`, within 3.1e-7: twice the lanes, the
+  rollout 1.10x at 16 hypotheses);
 * the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all
   (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers and its output map
   through BLAS, and the attention memory of all nodes is one BLAS product);
@@ -67,6 +69,33 @@ def _tanh(v: float) -> float:
     p = _P0 + s * (_P1 + s * (_P2 + s * (_P3 + s * (_P4 + s * (_P5 + s * _P6)))))
     q = _Q0 + s * (_Q1 + s * (_Q2 + s * (_Q3 + s * _Q4)))
     return x * p / q
+
+
+_F32 = np.float32
+_TANH_CLIP32 = _F32(_TANH_CLIP)
+_P32 = tuple(_F32(c) for c in _TANH_P)
+_Q32 = tuple(_F32(c) for c in _TANH_Q)
+_p0, _p1, _p2, _p3, _p4, _p5, _p6 = _P32
+_q0, _q1, _q2, _q3, _q4 = _Q32
+
+
+@_inline
+def _tanh32(v: np.float32) -> np.float32:
+    """The same fit in float32 (twice the lanes): within 3.1e-7 of tanh (five float32 units at 1),
+    for the attention's scores only, where each enters a sum of A terms that a softmax then
+    normalises (the gates keep :func:`_tanh`)."""
+    x = min(max(v, -_TANH_CLIP32), _TANH_CLIP32)
+    s = x * x
+    p = _p0 + s * (_p1 + s * (_p2 + s * (_p3 + s * (_p4 + s * (_p5 + s * _p6)))))
+    q = _q0 + s * (_q1 + s * (_q2 + s * (_q3 + s * _q4)))
+    return x * p / q
+
+
+@_jit
+def _tanh32_all(a: np.ndarray) -> None:
+    """a = _tanh32(a) in place (1-d float32)."""
+    for o in range(a.shape[0]):
+        a[o] = _tanh32(a[o])
 
 
 @_inline
@@ -308,9 +337,9 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     top = -np.inf
                     for p in range(count[b]):
                         q0 = b * nmax + p
-                        s = 0.0
+                        s = _F32(0.0)
                         for q in range(a):
-                            s += _tanh(mem[q0, q] + hq[rr, m + q]) * w_score[q]
+                            s += _tanh32(mem[q0, q] + hq[rr, m + q]) * w_score[q]
                         scores[p] = s
                         top = max(top, s)
                     for q in range(m + 1):
