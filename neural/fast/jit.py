@@ -6,14 +6,11 @@ decoder with its attention and the unicycle's step (:func:`_rollout`) are two na
 on the same rearranged weights (:class:`neural.fast.weights._Weights`). The arithmetic is the
 numpy path's, except that
 
-* the Tree-LSTM runs level by level from the leaves, as the model's does, but each finished
-  node adds its messages into its parent's sums (no gathers by edge), and each level's two large
-  products (W_plain U_iou of its summed children, its children's forget gates) go through BLAS
-  on the level's rows (1.5x numba's loop for a 128 x 384 product: it streams the weights from L2);
-* tanh is a rational fit (:func:`_tanh`, within 3e-8 of tanh, half a float32 unit at 1),
-  which vectorises where libm's does not (with libm's tanh, over half of the loops' time went to it);
-  the attention's scores take it in float32 (:func:`_tanh32`, within 3.1e-7: twice the lanes, the
-  rollout 1.10x at 16 hypotheses);
+* the Tree-LSTM runs level by level from the leaves; each finished node adds its messages into its
+  parent's sums, and a level's two large products (W_plain U_iou of its summed children, its
+  children's forget gates) are one BLAS product each (numba's loops ran them at half the speed);
+* tanh is a rational fit (:func:`_tanh`, within 3e-8, half a float32 unit at 1) that vectorises
+  where libm's does not; the attention's scores take it in float32 (:func:`_tanh32`, 3.1e-7);
 * the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all
   (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers and its output map
   through BLAS, and the attention memory of all nodes is one BLAS product);
@@ -21,10 +18,10 @@ numpy path's, except that
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
 * the state is stepped in float64, as the numpy path's Python-float rows are.
 
-Hot loops index flat or 2-d buffers and never slice: a numba view in a loop costs more than the
-products it feeds. ``tests/neural/test_fast.py`` holds this path to the model's own rollout and
+Hot loops index flat or 2-d buffers and never slice (a numba view in a loop costs more than the
+products it feeds). ``tests/neural/test_fast.py`` holds this path to the model's own rollout and
 to the numpy path. numba is optional: without it (:data:`AVAILABLE` False) the numpy path runs.
-The first call in a process compiles (about 6 s) or loads numba's on-disk cache (about 0.4 s).
+The first call in a process compiles (about 8 s) or loads numba's on-disk cache (about 0.4 s).
 """
 from __future__ import annotations
 
@@ -73,10 +70,7 @@ def _tanh(v: float) -> float:
 
 _F32 = np.float32
 _TANH_CLIP32 = _F32(_TANH_CLIP)
-_P32 = tuple(_F32(c) for c in _TANH_P)
-_Q32 = tuple(_F32(c) for c in _TANH_Q)
-_p0, _p1, _p2, _p3, _p4, _p5, _p6 = _P32
-_q0, _q1, _q2, _q3, _q4 = _Q32
+(_p0, _p1, _p2, _p3, _p4, _p5, _p6), (_q0, _q1, _q2, _q3, _q4) = ([_F32(c) for c in cs] for cs in (_TANH_P, _TANH_Q))
 
 
 @_inline
@@ -92,23 +86,10 @@ def _tanh32(v: np.float32) -> np.float32:
 
 
 @_jit
-def _tanh32_all(a: np.ndarray) -> None:
-    """a = _tanh32(a) in place (1-d float32)."""
+def _tanh_all(a: np.ndarray, single: bool = False) -> None:
+    """a = tanh(a) in place (1-d) by :func:`_tanh`, or :func:`_tanh32` with ``single`` (the tests')."""
     for o in range(a.shape[0]):
-        a[o] = _tanh32(a[o])
-
-
-@_inline
-def _tanh_span(a: np.ndarray, lo: int, n: int) -> None:
-    """a[lo:lo + n] = tanh(a[lo:lo + n]) in place."""
-    for o in range(lo, lo + n):
-        a[o] = _tanh(a[o])
-
-
-@_jit
-def _tanh_all(a: np.ndarray) -> None:
-    """a = tanh(a) in place (1-d)."""
-    _tanh_span(a, 0, a.shape[0])
+        a[o] = _tanh32(a[o]) if single else _tanh(a[o])
 
 
 @_inline
@@ -128,10 +109,8 @@ def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.
             tree_forget: np.ndarray, tree_plain: np.ndarray, tree_other: np.ndarray) -> np.ndarray:
     """h (N, He) of every node: feats (N, 14), parent (N,) (-1: a root), row (N,) the relation
     row of the node's edge to its parent (0: plain); a parent comes before its children (pre-order).
-
-    Level by level from the leaves (a node's height: 0 for a leaf, one more than its highest child),
-    each level's two large products (its nodes' summed children through W_plain U_iou, its children's
-    forget gates) as one BLAS product on the level's rows gathered."""
+    Level by level by height (a leaf's 0, one more than its highest child's), each level's two large
+    products one BLAS product on its rows gathered."""
     n, nf_, he = feats.shape[0], feats.shape[1], tree_forget.shape[0]
     g4 = 4 * he
     fl = feats.ravel()
