@@ -19,7 +19,7 @@ numpy path's, except that
 * the state is stepped in float64, as the numpy path's Python-float rows are.
 
 Hot loops index flat or 2-d buffers and never slice (a numba view in a loop costs more than the
-products it feeds). ``tests/neural/test_fast.py`` holds this path to the model's own rollout and
+products it feeds; views only hand a level's or a block's rows to BLAS). ``tests/neural/test_fast.py`` holds this path to the model's own rollout and
 to the numpy path. numba is optional: without it (:data:`AVAILABLE` False) the numpy path runs.
 The first call in a process compiles (about 8 s) or loads numba's on-disk cache (about 0.4 s).
 """

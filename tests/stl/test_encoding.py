@@ -10,6 +10,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import stl
+import stl.encoding as enc
 from stl.encoding import (
     REL_INTERVAL, REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT, TOK_PAD, EncodingConfig,
     encode_graphs, encode_sequences, encode_trees, token_texts,
@@ -257,8 +258,6 @@ def test_tree_and_graph_batches_equal_one_at_a_time(encode) -> None:
 @pytest.mark.parametrize("encode", [encode_sequences, encode_trees, encode_graphs])
 def test_small_batches_rows_in_python_equal_numpys(monkeypatch: pytest.MonkeyPatch, encode) -> None:
     specs = _specs() + [stl.parse(UNTIL), stl.parse("F[0,3] in(0.25, 1e30, -3, 2)")]
-    import stl.encoding as enc
-
     monkeypatch.setattr(enc, "SMALL_FEATURES", 10**9)
     python = [encode(s, REGIONS).features for s in specs] + [encode(specs, REGIONS).features]
     monkeypatch.setattr(enc, "SMALL_FEATURES", 0)
