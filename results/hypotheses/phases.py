@@ -2,8 +2,9 @@
 against robustness steps: the 16-hypothesis runs through their robustness phases (fourth round,
 then each continuation through --init-from; the fifth phase on, a sharper objective; the seventh,
 2000 steps of two certified specs per variant), beside the
-single-hypothesis runs of 8000 and 16000 steps (results/learning_curves, ninth and tenth rounds).
-Reads only committed logs.
+single-hypothesis runs of 8000 and 16000 steps (results/learning_curves, ninth and tenth rounds),
+and the one-seed pilot of the same recipe with a 64-unit decoder from scratch (wide_scratch/), as
+far as it went. Reads only committed logs.
 
     .venv/bin/python results/hypotheses/phases.py   # writes results/hypotheses/phases.png
 """
@@ -25,11 +26,15 @@ K1 = {"K = 1, 8000 steps": "tree_attn_oracle_demos300_im6000_s{}.log.csv",
       "K = 1, 16000 steps": "tree_attn_oracle_demos300_im6000_r16000_s{}.log.csv"}
 
 
-def k16_curve(seed: int) -> pd.DataFrame:
+#: the pilot's phases (results/hypotheses/recipe.sh's names), in order
+WIDE = ("1_im6000", "2_cont8000", "3_cont16000", "4_cont24000", "5_b40", "6_b80", "7_pool")
+
+
+def k16_curve(seed: int, wide: bool = False) -> pd.DataFrame:
     """One seed's robustness-phase evaluations, the steps counted across its phases."""
     parts, offset = [], 0
-    for name in PHASES:
-        log = HERE / "runs" / f"{name}_s{seed}" / "log.csv"
+    for name in (WIDE if wide else PHASES):
+        log = (HERE / "wide_scratch" / "runs" / name if wide else HERE / "runs" / f"{name}_s{seed}") / "log.csv"
         if not log.exists():
             break
         rob = pd.read_csv(log).query("phase == 'robustness'")
@@ -45,6 +50,9 @@ def main() -> None:
                                      (axes[1], "mean_robustness", 0.62, "mean robustness")):
         for seed, c in curves.items():
             ax.plot(c.step, c[column], color="black", lw=1.2, label="K = 16 (16 hypotheses)" if seed == 0 else None)
+        if (HERE / "wide_scratch" / "runs").exists():
+            w = k16_curve(0, wide=True)
+            ax.plot(w.step, w[column], color="tab:green", lw=1.5, label="K = 16, 64-unit decoder (pilot, seed 0)")
         for (label, pattern), color in zip(K1.items(), ("tab:blue", "tab:orange")):
             for seed in (0, 1, 2):
                 log = pd.read_csv(CURVES / pattern.format(seed)).query("phase == 'robustness'")
