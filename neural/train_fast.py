@@ -44,14 +44,13 @@ if TYPE_CHECKING:
     from neural.train_config import TrainConfig
 
 
-def compile_for_training(model: STLController, cfg: TrainConfig) -> Callable[..., torch.Tensor] | None:
+def compile_for_training(model: STLController, cfg: TrainConfig) -> Callable[..., torch.Tensor]:
     """The fast path (``cfg.compile``): replaces ``model.decode`` and ``model.encoder.forward`` by
-    their ``torch.compile`` forms and returns the compiled smooth robustness of a torch plan (None
-    when beta is annealed, which would recompile at every step). The weights stay the model's."""
+    their ``torch.compile`` forms and returns the compiled smooth robustness of a torch plan. The
+    weights stay the model's. An annealed beta compiles it once more, for beta as a symbol (torch
+    does not specialise on float arguments), and never again."""
     model.decode = torch.compile(model.decode)  # type: ignore[method-assign]
     model.encoder.forward = torch.compile(model.encoder.forward)  # type: ignore[method-assign]
-    if cfg.beta_start != cfg.beta_end:
-        return None
     return torch.compile(smooth_torch.plan_robustness)
 
 

@@ -134,20 +134,20 @@ def test_the_compiled_objective_and_gradients_match_the_default_path() -> None:
     fast = STLController(MODEL)
     fast.load_state_dict(eager.state_dict())
     smooth = compile_for_training(fast, TrainConfig(compile=True))
-    assert smooth is not None
     rng = np.random.default_rng(0)
-    for _ in range(2):  # the second batch reuses the compiled graphs (new numbers, same shapes)
+    # the second batch reuses the compiled graphs (new numbers, same shapes); the next ones anneal
+    # beta, as beta_start != beta_end does: the objective is compiled once more, for beta as a symbol
+    for beta in (10.0, 10.0, 4.5, 27.25, 80.0):
         specs = templates.sample_batch(None, rng)
         losses = []
         for model, fn in ((eager, None), (fast, smooth)):
             model.zero_grad()
-            loss = robustness_loss(model, prepare_batch(model, specs, on_device=fn is not None), 10.0, TrainConfig(), fn)
+            loss = robustness_loss(model, prepare_batch(model, specs, on_device=fn is not None), beta, TrainConfig(), fn)
             loss.backward()
             losses.append(loss.detach())
         torch.testing.assert_close(losses[1], losses[0], rtol=1e-5, atol=1e-6)
         for (name, p), q in zip(eager.named_parameters(), fast.parameters()):
             torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=name)
-    assert compile_for_training(STLController(MODEL), TrainConfig(compile=True, beta_start=1.0, beta_end=30.0)) is None
 
 
 def test_the_fast_paths_adam_is_fused_and_makes_the_default_update() -> None:
