@@ -1,11 +1,12 @@
 """Training throughput: specifications per second of the paper objective's step, by path and batch size.
 
-    .venv/bin/python benchmarks/bench_train.py [--model tree_attn] [--per-variant 1 4] [--paths eager compiled]
+    .venv/bin/python benchmarks/bench_train.py [--model tree_attn] [--per-variant 1 4] [--paths eager compiled] [--beta 10]
         [--rounds 5] [--steps 3]
 
 One step is what ``neural.train`` does in the robustness phase: sample ``per-variant``
 specifications of each of the 54 template variants, roll the controller out, smooth
-robustness (beta 10), backward, clip, Adam. Paths: ``eager`` is the default training step;
+robustness (beta 10; ``--beta``), backward, clip, Adam; the compiled paths step with subnormals
+flushed (:func:`neural.train_fast.flush_denormals`), as the trainer's fast path does. Paths: ``eager`` is the default training step;
 ``compiled`` is ``TrainConfig.compile`` (:func:`neural.train_fast.compile_for_training`: the
 encoder, the decoder's rollout and the smooth robustness through ``torch.compile``);
 ``+prefetch`` adds ``TrainConfig.prefetch`` (:class:`neural.train_fast.Prefetcher`: the next
@@ -30,7 +31,7 @@ import torch
 from neural.losses import encode_batch, finish_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
 from neural.train_config import TrainConfig
-from neural.train_fast import Prefetcher, adam, compile_for_training
+from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
 from stl import templates
 
 PATHS = ("eager", "eager+prefetch", "compiled", "compiled+prefetch")
@@ -43,6 +44,7 @@ def main() -> None:
     ap.add_argument("--paths", nargs="+", default=list(PATHS), choices=PATHS)
     ap.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
     ap.add_argument("--steps", type=int, default=3, help="steps per (path, size) per round")
+    ap.add_argument("--beta", type=float, default=10.0, help="smooth-robustness temperature (the presets' 10)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     torch.manual_seed(0)
@@ -68,11 +70,12 @@ def main() -> None:
             batch = fetchers[path, per].next().batch
         else:
             batch = draw(per, rng)
-        loss = robustness_loss(model, batch, 10.0, cfg, smooth)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
-        opt.step()
+        with flush_denormals(cfg.compile):  # as the trainer's fast path steps
+            loss = robustness_loss(model, batch, args.beta, cfg, smooth)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
 
     cases = [(path, p) for p in args.per_variant for path in args.paths]
     first: dict[tuple[str, int], float] = {}

@@ -48,7 +48,7 @@ from neural.model import ModelConfig, STLController
 from neural.train_config import (
     HARD_DECAY, HARD_FLOOR, TrainConfig, beta_at, lr_at, same_training, train_config_from_json,
 )
-from neural.train_fast import Prefetcher, adam, compile_for_training
+from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
 from neural.propose import win_shares
 from stl import templates
 from infra.provenance import atomic_write, git_revision, remove_stale_temps
@@ -257,12 +257,13 @@ class Trainer:
                 "last_eval": last_row}
 
     def _step(self, phase: Phase) -> float:
-        loss = phase.loss(self.it)
-        self.opt.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.cfg.clip > 0:
-            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip)
-        self.opt.step()
+        with flush_denormals(self.cfg.compile):  # the fast path only: the default path stays bit for bit
+            loss = phase.loss(self.it)
+            self.opt.zero_grad(set_to_none=True)
+            loss.backward()
+            if self.cfg.clip > 0:
+                torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.clip)
+            self.opt.step()
         self.it += 1
         if self.bar is not None:
             self.bar.update(1)

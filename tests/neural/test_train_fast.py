@@ -18,7 +18,7 @@ from neural.losses import prepare_batch, robustness_loss
 from neural.model import ModelConfig, STLController
 from neural.train import train
 from neural.train_config import TrainConfig
-from neural.train_fast import Prefetcher, adam, compile_for_training
+from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
 from stl import templates
 
 DEV = "data/dev.parquet"
@@ -142,12 +142,27 @@ def test_the_compiled_objective_and_gradients_match_the_default_path() -> None:
         losses = []
         for model, fn in ((eager, None), (fast, smooth)):
             model.zero_grad()
-            loss = robustness_loss(model, prepare_batch(model, specs, on_device=fn is not None), beta, TrainConfig(), fn)
+            with flush_denormals(fn is not None):  # as the trainer's fast path steps
+                loss = robustness_loss(model, prepare_batch(model, specs, on_device=fn is not None), beta, TrainConfig(), fn)
             loss.backward()
             losses.append(loss.detach())
         torch.testing.assert_close(losses[1], losses[0], rtol=1e-5, atol=1e-6)
         for (name, p), q in zip(eager.named_parameters(), fast.parameters()):
             torch.testing.assert_close(q.grad, p.grad, rtol=1e-4, atol=1e-6, msg=name)
+
+
+def test_flush_denormals_flushes_within_and_restores_after() -> None:
+    tiny = torch.tensor([1e-39])  # subnormal in float32
+    assert float(tiny * 1.0) > 0
+    with flush_denormals():
+        assert float(tiny * 1.0) == 0.0
+        assert float(torch.tensor([1e-30]) * 1.0) > 0  # normal floats untouched
+    assert float(tiny * 1.0) > 0
+    with pytest.raises(RuntimeError), flush_denormals():
+        raise RuntimeError("an error inside")
+    assert float(tiny * 1.0) > 0  # restored on the way out of an error too
+    with flush_denormals(False):
+        assert float(tiny * 1.0) > 0
 
 
 def test_the_fast_paths_adam_is_fused_and_makes_the_default_update() -> None:
