@@ -54,7 +54,7 @@ def main() -> None:
     for path in args.paths:  # each path trains its own copy of the same initial weights
         model = copy.deepcopy(base)
         cfg = TrainConfig(compile=path.startswith("compiled"), lr=3e-4)
-        smooth = compile_for_training(model, cfg) if cfg.compile else None
+        smooth = compile_for_training(model) if cfg.compile else None
         runs[path] = (model, adam(model.parameters(), cfg), cfg, smooth, np.random.default_rng(0))  # the trainer's
 
     def draw(per: int, rng: np.random.Generator) -> list[templates.Specification]:

@@ -119,7 +119,7 @@ class Trainer:
         if not self.ckpt_path.exists() or not (self.out / "config.json").exists():  # a resumed run keeps its revision
             blob = {"model": dataclasses.asdict(model_cfg), "train": dataclasses.asdict(cfg), "revision": git_revision()}
             atomic_write(self.out / "config.json", lambda p: p.write_text(json.dumps(blob, indent=2) + "\n"))
-        self.smooth = compile_for_training(self.model, cfg) if cfg.compile else None
+        self.smooth = compile_for_training(self.model) if cfg.compile else None
         self.prefetcher: Prefetcher | None = None
         self.opt = adam(self.model.parameters(), cfg)
         if opt_state is not None:

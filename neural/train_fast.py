@@ -47,7 +47,7 @@ if TYPE_CHECKING:
     from neural.train_config import TrainConfig
 
 
-def compile_for_training(model: STLController, cfg: TrainConfig) -> Callable[..., torch.Tensor]:
+def compile_for_training(model: STLController) -> Callable[..., torch.Tensor]:
     """The fast path (``cfg.compile``): replaces ``model.decode`` and ``model.encoder.forward`` by
     their ``torch.compile`` forms and returns the compiled smooth robustness of a torch plan. The
     weights stay the model's. An annealed beta compiles it once more, for beta as a symbol (torch

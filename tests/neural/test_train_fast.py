@@ -133,7 +133,7 @@ def test_the_compiled_objective_and_gradients_match_the_default_path() -> None:
     eager = STLController(MODEL)
     fast = STLController(MODEL)
     fast.load_state_dict(eager.state_dict())
-    smooth = compile_for_training(fast, TrainConfig(compile=True))
+    smooth = compile_for_training(fast)
     rng = np.random.default_rng(0)
     # the second batch reuses the compiled graphs (new numbers, same shapes); the next ones anneal
     # beta, as beta_start != beta_end does: the objective is compiled once more, for beta as a symbol

@@ -14,7 +14,7 @@ cfg = TrainConfig(compile=True, lr=3e-4, beta_start=10.0, beta_end=40.0)
 runs = {}
 for name in ("eager robustness", "compiled robustness"):
     m = copy.deepcopy(base)
-    smooth = compile_for_training(m, cfg)
+    smooth = compile_for_training(m)
     runs[name] = (m, smooth if name.startswith("compiled") else None, adam(m.parameters(), cfg))
 variants = templates.variants(templates.TRAIN_TEMPLATES)
 rng = np.random.default_rng(0)
