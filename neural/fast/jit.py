@@ -8,12 +8,14 @@ numpy path's, except that
 
 * the Tree-LSTM runs level by level from the leaves; each finished node adds its messages into its
   parent's sums, and a level's two large products (W_plain U_iou of its summed children, its
-  children's forget gates) are one BLAS product each (numba's loops ran them at half the speed);
+  children's forget gates) are one product each on the level's rows;
+* every product of a few rows by a weight matrix is :func:`_dot`, dot products on the transposed
+  weights 2 outputs by 4 rows at a time: 3 rows of 128 x 384 in 4 us, where OpenBLAS's sgemm
+  takes 25 (it is fast for one row, or many, and takes those);
 * tanh is a rational fit (:func:`_tanh`, within 3e-8, half a float32 unit at 1) that vectorises
   where libm's does not; the attention's scores take it in float32 (:func:`_tanh32`, 3.1e-7);
-* the decoder takes up to :data:`BLOCK` rows side by side, each weight row read once for all
-  (a full block of at least :data:`GEMM_ROWS` rows multiplies its layers and its output map
-  through BLAS, and the attention memory of all nodes is one BLAS product);
+* the decoder takes up to :data:`BLOCK` rows side by side: each layer, and the output map, is one
+  product on the block's rows, and the attention memory of all nodes one product;
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
 * the state is stepped in float64, as the numpy path's Python-float rows are.
@@ -104,13 +106,70 @@ def _mv(out: np.ndarray, oo: int, x: np.ndarray, xo: int, w: np.ndarray) -> None
                 out[oo + o] += xi * w[i, o]
 
 
+#: Products of 2 to this many rows run in :func:`_dot` (one row, or more, through BLAS): OpenBLAS's
+#: sgemm takes 22-27 us for 2-8 rows of 128 x 384 (one row: 2.3 us), :func:`_dot` 4-7 us, and is
+#: level with it at 64 rows.
+SMALL_DOT = 48
+
+
+@_inline
+def _dot(x: np.ndarray, nr: int, wt: np.ndarray, out: np.ndarray) -> None:
+    """out[:nr] = x[:nr] @ wt.T, wt (O, I) contiguous: dot products along I, 2 outputs by 4 rows at
+    a time (8 sums, each loaded weight and input serving 4 and 2 of them)."""
+    no, ni = wt.shape
+    for o in range(0, no - 1, 2):
+        for r in range(0, nr - 3, 4):
+            a0 = a1 = a2 = a3 = b0 = b1 = b2 = b3 = _F32(0.0)
+            for i in range(ni):
+                w0, w1 = wt[o, i], wt[o + 1, i]
+                x0, x1, x2, x3 = x[r, i], x[r + 1, i], x[r + 2, i], x[r + 3, i]
+                a0 += x0 * w0
+                a1 += x1 * w0
+                a2 += x2 * w0
+                a3 += x3 * w0
+                b0 += x0 * w1
+                b1 += x1 * w1
+                b2 += x2 * w1
+                b3 += x3 * w1
+            out[r, o], out[r + 1, o], out[r + 2, o], out[r + 3, o] = a0, a1, a2, a3
+            out[r, o + 1], out[r + 1, o + 1], out[r + 2, o + 1], out[r + 3, o + 1] = b0, b1, b2, b3
+        for r in range(nr - nr % 4, nr):
+            a0 = b0 = _F32(0.0)
+            for i in range(ni):
+                a0 += x[r, i] * wt[o, i]
+                b0 += x[r, i] * wt[o + 1, i]
+            out[r, o], out[r, o + 1] = a0, b0
+    if no % 2:
+        for r in range(nr):
+            a0 = _F32(0.0)
+            for i in range(ni):
+                a0 += x[r, i] * wt[no - 1, i]
+            out[r, no - 1] = a0
+
+
+@_inline
+def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray) -> None:
+    """out[:nr] = x[:nr] @ w (wt = w.T contiguous): :func:`_dot` for 2..SMALL_DOT rows, else BLAS."""
+    if 2 <= nr <= SMALL_DOT:
+        _dot(x, nr, wt, out)
+    else:
+        np.dot(x[:nr], w, out[:nr])
+
+
+@_jit
+def _product_all(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray) -> None:
+    """:func:`_product` compiled on its own (the tests')."""
+    _product(x, nr, w, wt, out)
+
+
 @_jit
 def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.ndarray, tree_in_b: np.ndarray,
-            tree_forget: np.ndarray, tree_plain: np.ndarray, tree_other: np.ndarray) -> np.ndarray:
+            tree_forget: np.ndarray, tree_plain: np.ndarray, tree_other: np.ndarray, tree_forget_t: np.ndarray,
+            tree_plain_t: np.ndarray) -> np.ndarray:
     """h (N, He) of every node: feats (N, 14), parent (N,) (-1: a root), row (N,) the relation
     row of the node's edge to its parent (0: plain); a parent comes before its children (pre-order).
     Level by level by height (a leaf's 0, one more than its highest child's), each level's two large
-    products one BLAS product on its rows gathered."""
+    products one product on its rows gathered (:func:`_product`; ``*_t``: the weights transposed)."""
     n, nf_, he = feats.shape[0], feats.shape[1], tree_forget.shape[0]
     g4 = 4 * he
     fl = feats.ravel()
@@ -143,15 +202,15 @@ def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.
     extra = np.zeros(n * 3 * he, np.float32)  # ... of an until operand's (W_r - W_plain) U_iou h_k
     rows_in = np.empty((n, he), np.float32)  # a level's gathered rows
     c = np.empty((n, he), np.float32)  # a level's cells
+    iou = np.zeros((n, 3 * he), np.float32)  # a level's [i/2, o/2, u] (a leaf's product: 0)
+    f = np.empty((n, he), np.float32)  # a level's children's forget products
     kids = np.empty(n, np.int64)
     for lv in range(levels):
         lo, nb = start[lv], start[lv + 1] - start[lv]
         if lv > 0:  # a leaf's sum_h is 0: no product at height 0
             for r in range(nb):
                 rows_in[r] = sum_h[order[lo + r]]
-            iou = np.dot(rows_in[:nb], tree_plain)
-        else:
-            iou = np.zeros((nb, 3 * he), np.float32)
+            _product(rows_in, nb, tree_plain, tree_plain_t, iou)
         for r in range(nb):
             j = order[lo + r]
             for o in range(3 * he):
@@ -170,7 +229,7 @@ def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.
                 nk += 1
         if nk == 0:
             continue
-        f = np.dot(rows_in[:nk], tree_forget)
+        _product(rows_in, nk, tree_forget, tree_forget_t, f)
         for q in range(nk):
             j = kids[q]
             p = parent[j]
@@ -182,24 +241,9 @@ def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.
     return h
 
 
-@_inline
-def _mm(out: np.ndarray, x: np.ndarray, xo: int, w: np.ndarray, nb: int) -> None:
-    """out[:nb] += x[:nb, xo:xo + i] @ w (i, o): each weight row is read once for the block's rows."""
-    d = w.shape[1]
-    for i in range(w.shape[0]):
-        for r in range(nb):
-            xi = x[r, xo + i]
-            if xi != 0.0:
-                for o in range(d):
-                    out[r, o] += xi * w[i, o]
-
-
 #: Rows decoded side by side (one read of each weight row serves them all). numba compiles this
-#: and GEMM_ROWS in as constants: a change takes effect in a fresh process only.
+#: and SMALL_DOT in as constants: a change takes effect in a fresh process only.
 BLOCK = 16
-#: Full blocks of at least this many rows multiply through BLAS (np.dot): its layers and the output
-#: map. 1: every full block (OpenBLAS beat the loops from one row on, 0.40 against 0.61 us for 1 x 65 x 128).
-GEMM_ROWS = 1
 
 
 @_jit
@@ -208,9 +252,11 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
              lo1: int, layer_h: np.ndarray, hid: int, w_top: np.ndarray, top_lo: int, w_mem: np.ndarray,
              b_mem: np.ndarray, w_score: np.ndarray, attention: bool, shift: bool, width: int, phi: int,
              time_col: int, steps: int, u_scale: np.ndarray, u_mid: np.ndarray, x0: np.ndarray,
+             w0_t: np.ndarray, w1_t: np.ndarray, w_top_t: np.ndarray, w_mem_t: np.ndarray,
              dt: float) -> tuple[np.ndarray, np.ndarray]:
     """controls (B*k, T, 2), states (B*k, T+1, 3) of a unicycle controller with two decoder
-    layers (row b*k + j spec b's hypothesis j); ``emb`` (K, 4H), empty for one hypothesis."""
+    layers (row b*k + j spec b's hypothesis j); ``emb`` (K, 4H), empty for one hypothesis; ``*_t``
+    the weights transposed (:func:`_product`)."""
     bsz, nmax, he = roots.shape[0], index.shape[1], h.shape[1]
     rows = bsz * k
     m = u_scale.shape[0]
@@ -239,8 +285,8 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     for i in range(he):
                         hsel[q, i] = h[index[b, p], i]
                     count[b] += 1
-    if attention:  # one BLAS product for every node's memory row (am = A + m columns: short loops)
-        np.dot(hsel, w_mem, mem)
+    if attention:  # one product for every node's memory row (am = A + m columns: short loops)
+        _product(hsel, bsz * nmax, w_mem, w_mem_t, mem)
         for q in range(bsz * nmax):
             for o in range(am):
                 mem[q, o] += b_mem[o]
@@ -282,23 +328,17 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                 for rr in range(nb):
                     z[rr, time_col] = t / steps
             for layer in range(2):
-                wl = w0 if layer == 0 else w1
+                wl, wl_t = (w0, w0_t) if layer == 0 else (w1, w1_t)
                 lo = lo0 if layer == 0 else lo1
-                if nb == blk and nb >= GEMM_ROWS:  # a BLAS product on a contiguous copy of the inputs
-                    zin = zin0 if layer == 0 else zin1
-                    for rr in range(nb):
-                        for i in range(wl.shape[0]):
-                            zin[rr, i] = z[rr, lo + i]
-                    np.dot(zin, wl, g)
-                    if layer == 0:
-                        for rr in range(nb):
-                            for o in range(g4):
-                                g[rr, o] += base[rr, o]
-                else:
+                zin = zin0 if layer == 0 else zin1  # a contiguous copy of the layer's inputs
+                for rr in range(nb):
+                    for i in range(wl.shape[0]):
+                        zin[rr, i] = z[rr, lo + i]
+                _product(zin, nb, wl, wl_t, g)
+                if layer == 0:
                     for rr in range(nb):
                         for o in range(g4):
-                            g[rr, o] = base[rr, o] if layer == 0 else 0.0
-                    _mm(g, z, lo, wl, nb)
+                            g[rr, o] += base[rr, o]
                 co, hs = layer * hid, layer_h[layer]
                 for rr in range(nb):  # gates [o, i, f, g], the sigmoid ones halved
                     for o in range(g4):
@@ -328,16 +368,10 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                         for q in range(m):
                             nd[rr, q] += e * mem[b * nmax + p, a + q]
                         nd[rr, m] += e
-            if nb == blk and nb >= GEMM_ROWS:
-                for rr in range(nb):
-                    for i in range(w_top.shape[0]):
-                        ztop[rr, i] = z[rr, top_lo + i]
-                np.dot(ztop, w_top, hq)
-            else:
-                for rr in range(nb):
-                    for o in range(nq):
-                        hq[rr, o] = 0.0
-                _mm(hq, z, top_lo, w_top, nb)
+            for rr in range(nb):
+                for i in range(w_top.shape[0]):
+                    ztop[rr, i] = z[rr, top_lo + i]
+            _product(ztop, nb, w_top, w_top_t, hq)
             for rr in range(nb):
                 r = start + rr
                 if attention:
@@ -368,7 +402,8 @@ class JitWeights:
     def __init__(self, w: Any) -> None:
         self.other = (np.stack(w.tree_other) if w.tree_other
                       else np.zeros((1,) + w.tree_plain.shape, np.float32))
-        self.encode = (w.tree_in, w.tree_in_b, w.tree_forget, w.tree_plain, self.other)
+        self.encode = (w.tree_in, w.tree_in_b, w.tree_forget, w.tree_plain, self.other,
+                       np.ascontiguousarray(w.tree_forget.T), np.ascontiguousarray(w.tree_plain.T))
         (lo0, _, w0, _), (lo1, _, w1, _) = w.layers
         emb = w.emb if w.emb is not None else np.zeros((0, 4 * w.H), np.float32)
         if w.attention:
@@ -377,9 +412,10 @@ class JitWeights:
             w_mem, b_mem, w_score, shift = (np.zeros((w.He, w.m), np.float32), np.zeros(w.m, np.float32),
                                             np.zeros(0, np.float32), False)
         self.head = (w.w_spec, w.b0, emb, w0, lo0, w1, lo1)
+        t = np.ascontiguousarray
         self.tail = (np.asarray(w.h_at, np.int64), w.H, w.w_top, w.h_at[-1], w_mem, b_mem, w_score,
                      w.attention, shift, w.width, w.phi, -1 if w.time_col is None else w.time_col, w.T,
-                     w.u_scale, w.u_mid, w.x0)
+                     w.u_scale, w.u_mid, w.x0, t(w0.T), t(w1.T), t(w.w_top.T), t(w_mem.T))
 
 
 def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float) -> tuple[np.ndarray, np.ndarray]:

@@ -208,3 +208,16 @@ def test_the_attentions_float32_tanh_is_within_five_units() -> None:
     nf.jit._tanh_all(got, True)
     assert got.dtype == np.float32
     assert np.abs(got.astype(np.float64) - np.tanh(x.astype(np.float64))).max() < 3.5e-7
+
+
+@needs_numba
+@pytest.mark.parametrize("rows", [1, 2, 3, 4, 5, 7, 16, nf.jit.SMALL_DOT, nf.jit.SMALL_DOT + 1])
+@pytest.mark.parametrize("shape", [(37, 128), (128, 33), (5, 1)])
+def test_the_compiled_small_product_is_the_matrix_product(rows: int, shape: tuple[int, int]) -> None:
+    rng = np.random.default_rng(rows)
+    x = rng.normal(size=(rows + 3, shape[0])).astype(np.float32)  # rows beyond nr stay untouched
+    w = rng.normal(size=shape).astype(np.float32)
+    out = np.full((rows + 3, shape[1]), 7.0, np.float32)
+    nf.jit._product_all(x, rows, w, np.ascontiguousarray(w.T), out)
+    np.testing.assert_allclose(out[:rows], x[:rows].astype(np.float64) @ w, rtol=1e-5, atol=1e-5)
+    assert (out[rows:] == 7.0).all()
