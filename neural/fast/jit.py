@@ -11,7 +11,8 @@ numpy path's, except that
   children's forget gates) are one product each on the level's rows;
 * every product of a few rows by a weight matrix is :func:`_dot`, dot products on the transposed
   weights 2 outputs by 4 rows at a time: 3 rows of 128 x 384 in 4 us, where OpenBLAS's sgemm
-  takes 25 (it is fast for one row, or many, and takes those);
+  takes 25 (it is fast for one row, or many, and takes those); a decoder's first layer (few
+  inputs, many outputs) adds weight rows into 4 output rows at a time instead (:func:`_axpy`);
 * tanh is a rational fit (:func:`_tanh`, within 3e-8, half a float32 unit at 1) that vectorises
   where libm's does not; the attention's scores take it in float32 (:func:`_tanh32`, 3.1e-7);
 * the decoder takes up to :data:`BLOCK` rows side by side: each layer, and the output map, is one
@@ -148,10 +149,39 @@ def _dot(x: np.ndarray, nr: int, wt: np.ndarray, out: np.ndarray) -> None:
 
 
 @_inline
+def _axpy(x: np.ndarray, nr: int, w: np.ndarray, out: np.ndarray) -> None:
+    """out[:nr] = x[:nr] @ w, w (I, O): each weight row added into 4 output rows at a time (for few
+    inputs and many outputs, where :func:`_dot`'s sums along I are short)."""
+    ni, no = w.shape
+    for r in range(nr):
+        for o in range(no):
+            out[r, o] = 0.0
+    for r in range(0, nr - 3, 4):
+        for i in range(ni):
+            x0, x1, x2, x3 = x[r, i], x[r + 1, i], x[r + 2, i], x[r + 3, i]
+            for o in range(no):
+                wv = w[i, o]
+                out[r, o] += x0 * wv
+                out[r + 1, o] += x1 * wv
+                out[r + 2, o] += x2 * wv
+                out[r + 3, o] += x3 * wv
+    for r in range(nr - nr % 4, nr):
+        for i in range(ni):
+            x0 = x[r, i]
+            for o in range(no):
+                out[r, o] += x0 * w[i, o]
+
+
+@_inline
 def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray) -> None:
-    """out[:nr] = x[:nr] @ w (wt = w.T contiguous): :func:`_dot` for 2..SMALL_DOT rows, else BLAS."""
+    """out[:nr] = x[:nr] @ w (wt = w.T contiguous): for 2..SMALL_DOT rows :func:`_axpy` where the
+    outputs are at least 3 times the inputs (a decoder's first layer), else :func:`_dot`; BLAS
+    for one row or more."""
     if 2 <= nr <= SMALL_DOT:
-        _dot(x, nr, wt, out)
+        if w.shape[0] < 100 and w.shape[1] >= 3 * w.shape[0]:
+            _axpy(x, nr, w, out)
+        else:
+            _dot(x, nr, wt, out)
     else:
         np.dot(x[:nr], w, out[:nr])
 
