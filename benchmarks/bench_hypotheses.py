@@ -11,7 +11,11 @@ roll out k hypotheses, score them exactly, pick the best): one spec at a time (m
 One torch thread; every (model, k) is timed interleaved with all others at the end, in the
 same process, so ratios between rows are comparable (``latency_vs_k1``: against the mean of
 the single-hypothesis models' batch-1 latency; ``latency_b1_numpy_ms`` and ``latency_vs_k1_numpy``:
-the same with ``neural.fast.JIT_ROWS = 0``, the numpy path, timed beside it). ``--samples S ...`` adds, for each
+the same with ``neural.fast.JIT_ROWS = 0``, the numpy path, timed beside it). Those calls take turns
+with every other variant's, which evict each other's weights and code from the caches;
+``latency_b1_alone_ms`` (and ``latency_vs_k1_alone``) times each variant on its own instead, spec
+after spec, as a controller serving one specification at a time runs (the variants' turns
+alternate over two rounds, the lower median kept). ``--samples S ...`` adds, for each
 multi-hypothesis model, S hypotheses drawn around its learned ones (k = K + S). With
 ``--refine STEPS``, each model's best proposal among its widest variant's is also refined by
 STEPS batched Adam steps (:mod:`neural.refine`) on both sets (``--refine-starts N``: its N best
@@ -61,12 +65,14 @@ def _ks(trained: int) -> list[int]:
     return ks + [trained]
 
 
-def _latencies(variants: list, specs, n: int, batch: int, rounds: int = 2) -> list[tuple[float, float, float]]:  # noqa: ANN001
-    """(median seconds for one spec, the same on the numpy path, seconds per spec in one batch) of
-    each (model, k), all timed interleaved: every spec is proposed for by every variant back to
-    back, on the default fast path (the compiled rollout where it applies) and with
-    ``neural.fast.JIT_ROWS = 0``, and the batched calls alternate over ``rounds`` (best kept), so
-    a machine whose load drifts shifts them all alike."""
+def _latencies(variants: list, specs, n: int, batch: int,  # noqa: ANN001
+                rounds: int = 2) -> list[tuple[float, float, float, float]]:
+    """(median seconds for one spec, the same on the numpy path, seconds per spec in one batch,
+    median seconds for one spec with the variant's calls back to back) of each (model, k), all
+    timed interleaved: every spec is proposed for by every variant back to back, on the default
+    fast path (the compiled rollout where it applies) and with ``neural.fast.JIT_ROWS = 0``; the
+    batched calls and the back-to-back runs alternate over ``rounds`` (best kept), so a machine
+    whose load drifts shifts them all alike."""
     fs, rs = specs.formulas, specs.regions
     for model, k in variants:  # warm-up (the fast path's weights are built, and compiled, on a first call)
         for i in range(5):
@@ -80,6 +86,16 @@ def _latencies(variants: list, specs, n: int, batch: int, rounds: int = 2) -> li
                     t0 = time.perf_counter()
                     propose(model, [fs[i]], [rs[i]], k)
                     times.append(time.perf_counter() - t0)
+    alone = [float("inf")] * len(variants)
+    for r in range(rounds):
+        for j in (range(len(variants)) if r % 2 == 0 else reversed(range(len(variants)))):
+            model, k = variants[j]
+            times = []
+            for i in range(n + 5):  # the first 5: this variant's weights and code back in the caches
+                t0 = time.perf_counter()
+                propose(model, [fs[i]], [rs[i]], k)
+                times.append(time.perf_counter() - t0)
+            alone[j] = min(alone[j], statistics.median(times[5:]))
     b = min(batch, len(fs))
     best = [float("inf")] * len(variants)
     for _ in range(rounds):
@@ -87,7 +103,7 @@ def _latencies(variants: list, specs, n: int, batch: int, rounds: int = 2) -> li
             t0 = time.perf_counter()
             propose(model, list(fs[:b]), list(rs[:b]), k)
             best[j] = min(best[j], (time.perf_counter() - t0) / b)
-    return [(statistics.median(o), statistics.median(p), bt) for o, p, bt in zip(one, plain, best)]
+    return [(statistics.median(o), statistics.median(p), bt, a) for o, p, bt, a in zip(one, plain, best, alone)]
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -157,13 +173,15 @@ def main(argv: list[str] | None = None) -> None:
                                     "refined_success": float(grp.success.mean()),
                                     "refined_mean_robustness": float(grp.robustness.mean())})
                 print(pd.DataFrame(refined[-1:]).to_string(index=False), file=sys.stderr, flush=True)
-    for row, (b1, b1_numpy, batched) in zip(rows, _latencies(timed, main_set, args.latency_specs, args.batch)):
+    for row, (b1, b1_numpy, batched, b1_alone) in zip(rows, _latencies(timed, main_set, args.latency_specs, args.batch)):
         row["latency_b1_ms"], row["latency_b1_numpy_ms"], row["per_spec_batched_ms"] = 1e3 * b1, 1e3 * b1_numpy, 1e3 * batched
+        row["latency_b1_alone_ms"] = 1e3 * b1_alone
     sweep = pd.DataFrame(rows)
     if (sweep.trained_k == 1).any():  # against the single-hypothesis controllers' batch-1 latency in this run
         single = sweep.trained_k == 1
         sweep["latency_vs_k1"] = sweep.latency_b1_ms / sweep[single].latency_b1_ms.mean()
         sweep["latency_vs_k1_numpy"] = sweep.latency_b1_numpy_ms / sweep[single].latency_b1_numpy_ms.mean()
+        sweep["latency_vs_k1_alone"] = sweep.latency_b1_alone_ms / sweep[single].latency_b1_alone_ms.mean()
     sweep.to_csv(out / "sweep.csv", index=False, float_format="%.4f")
     pd.concat(per_type).to_csv(out / "per_type.csv", index=False, float_format="%.4f")
     if margins:
