@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from neural.encoders.treelstm import relation_rows
+from neural.encoders.treelstm import _RELATION_ROW, relation_rows
 
 try:  # optional: the numpy path runs without it
     import numba
@@ -193,14 +193,25 @@ def _product_all(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.
 
 
 @_jit
-def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, tree_in: np.ndarray, tree_in_b: np.ndarray,
-            tree_forget: np.ndarray, tree_plain: np.ndarray, tree_other: np.ndarray, tree_forget_t: np.ndarray,
+def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relation: np.ndarray,
+            relation_row: np.ndarray, tree_in: np.ndarray, tree_in_b: np.ndarray, tree_forget: np.ndarray,
+            tree_plain: np.ndarray, tree_other: np.ndarray, tree_forget_t: np.ndarray,
             tree_plain_t: np.ndarray) -> np.ndarray:
-    """h (N, He) of every node: feats (N, 14), parent (N,) (-1: a root), row (N,) the relation
-    row of the node's edge to its parent (0: plain); a parent comes before its children (pre-order).
-    Level by level by height (a leaf's 0, one more than its highest child's), each level's two large
-    products one product on its rows gathered (:func:`_product`; ``*_t``: the weights transposed)."""
+    """h (N, He) of every node: feats (N, 14); the edges child, edge_parent, relation (E,), a
+    parent before its children (pre-order); relation_row maps a relation to its row of W_r (-1:
+    none, and then h is (0, He): the caller raises). Level by level by height (a leaf's 0, one more
+    than its highest child's), each level's two large products one product on its rows gathered
+    (:func:`_product`; ``*_t``: the weights transposed)."""
     n, nf_, he = feats.shape[0], feats.shape[1], tree_forget.shape[0]
+    parent = np.full(n, -1, np.int64)  # (N,) -1: a root
+    row = np.zeros(n, np.int64)  # (N,) the relation row of the node's edge to its parent (0: plain)
+    for e in range(child.shape[0]):
+        rel = relation[e]
+        r = relation_row[rel] if 0 <= rel < relation_row.shape[0] else -1
+        if r < 0:
+            return np.zeros((0, he), np.float32)
+        parent[child[e]] = edge_parent[e]
+        row[child[e]] = r
     g4 = 4 * he
     fl = feats.ravel()
     x = np.empty(n * g4, np.float32)  # per node [i/2, o/2, u, f/2] of its own vector
@@ -451,12 +462,10 @@ class JitWeights:
 def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on
     ``stl.encoding``'s TreeBatch (see :func:`supports`)."""
-    n = batch.features.shape[0]
-    parent = np.full(n, -1, np.int64)
-    row = np.zeros(n, np.int64)
-    parent[batch.child] = batch.parent
-    row[batch.child] = relation_rows(batch.relation)
-    h = _encode(batch.features, parent, row, *args.encode)
+    h = _encode(batch.features, batch.child, batch.parent, batch.relation, _RELATION_ROW, *args.encode)
+    if h.shape[0] != batch.features.shape[0]:  # a relation the Tree-LSTM has no row for
+        relation_rows(batch.relation)  # raises, naming them
+        raise AssertionError("unreachable: relation_rows accepted what _encode refused")
     return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt))
 
 

@@ -221,3 +221,16 @@ def test_the_compiled_small_product_is_the_matrix_product(rows: int, shape: tupl
     nf.jit._product_all(x, rows, w, np.ascontiguousarray(w.T), out)
     np.testing.assert_allclose(out[:rows], x[:rows].astype(np.float64) @ w, rtol=1e-5, atol=1e-5)
     assert (out[rows:] == 7.0).all()
+
+
+@needs_numba
+def test_the_compiled_rollout_refuses_a_relation_the_tree_lstm_has_no_row_for() -> None:
+    model = _model(PAPER_MODELS["tree_attn"])
+    fast = fast_rollout(model)
+    batch = fast.prepare(FORMULAS, REGIONS)
+    assert fast._jit and batch.relation.size
+    fast(batch)  # the batch as encoded rolls out
+    odd = dataclasses.replace(batch, relation=np.where(np.arange(batch.relation.size) == 2, stl.encoding.REL_INTERVAL,
+                                                       batch.relation))
+    with pytest.raises(ValueError, match="tree relations must be in"):
+        fast(odd)
