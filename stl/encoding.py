@@ -301,20 +301,21 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 SMALL_FEATURES = 32
 
 
+#: The one-hot part of a Table I row by its column (-1: none).
+_ONE_HOT = {c: tuple(1.0 if j == c else 0.0 for j in range(COL_TAU)) for c in range(-1, COL_TAU)}
+
+
 def _features_small(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np.ndarray:
     """:func:`_features` row by row in Python: the same float64 divisions, then one cast to float32."""
-    ts, ss = cfg.time_scale, cfg.space_scale
-    rows = []
+    ts, ss, top = cfg.time_scale, cfg.space_scale, _FLOAT32_MAX
+    flat: list[float] = []
     for col, (a, b), (x0, x1, y0, y1) in zip(onehot, iv, box):
-        row = [0.0] * COL_TAU
-        if col >= 0:
-            row[col] = 1.0
-        scaled = (x0 / ss, x1 / ss, y0 / ss, y1 / ss)
-        if not all(abs(v) <= _FLOAT32_MAX for v in scaled):
-            return _features_numpy(onehot, iv, box, cfg)  # its error message
-        row += (a / ts, b / ts, *scaled)
-        rows.append(row)
-    return np.array(rows, dtype=np.float32).reshape(len(rows), VECTOR_DIM)
+        sx0, sx1, sy0, sy1 = x0 / ss, x1 / ss, y0 / ss, y1 / ss
+        if not (-top <= sx0 <= top and -top <= sx1 <= top and -top <= sy0 <= top and -top <= sy1 <= top):
+            return _features_numpy(onehot, iv, box, cfg)  # its error message (NaN fails here too)
+        flat += _ONE_HOT[col]
+        flat += (a / ts, b / ts, sx0, sx1, sy0, sy1)
+    return np.array(flat, dtype=np.float32).reshape(len(onehot), VECTOR_DIM)
 
 
 def _features(onehot: list[int], iv: list, box: list, cfg: EncodingConfig) -> np.ndarray:
