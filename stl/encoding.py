@@ -297,7 +297,7 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 #: Nodes up to which :func:`_features` writes the rows in Python (batch 1 at inference: numpy's
-#: per-call cost dominates there; ~8 against ~13 us for 8 nodes); above, in numpy. The same floats.
+#: per-call cost dominates there; ~5 against ~13 us for 8 nodes); above, in numpy. The same floats.
 SMALL_FEATURES = 32
 
 
