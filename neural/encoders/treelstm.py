@@ -39,11 +39,25 @@ _RELATION_ROW = np.full(max(TREE_RELATIONS) + 1, -1, dtype=np.int64)
 _RELATION_ROW[list(TREE_RELATIONS)] = np.arange(len(TREE_RELATIONS))
 
 
+#: Relation code -> its row of W_r (-1: none), for the compiled rollout (``neural.fast.jit``).
+RELATION_ROW = _RELATION_ROW
+
+
+def bad_relations(relation: np.ndarray) -> ValueError:
+    """The error for edge relations (E,) that are not tree relations."""
+    return ValueError(f"tree relations must be in {TREE_RELATIONS}, got {np.unique(relation)}")
+
+
 def relation_rows(relation: np.ndarray) -> np.ndarray:
-    """Edge relations (E,) -> their rows of W_r (index into TREE_RELATIONS); others refused."""
-    rows = _RELATION_ROW[relation] if relation.size else relation
+    """Edge relations (E,) -> their rows of W_r (index into TREE_RELATIONS); others refused
+    (negative codes and codes past the table included)."""
+    if not relation.size:
+        return relation
+    if relation.min() < 0 or relation.max() >= _RELATION_ROW.size:
+        raise bad_relations(relation)
+    rows = _RELATION_ROW[relation]
     if (rows < 0).any():
-        raise ValueError(f"tree relations must be in {TREE_RELATIONS}, got {np.unique(relation)}")
+        raise bad_relations(relation)
     return rows
 
 

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from neural.encoders.treelstm import _RELATION_ROW, relation_rows
+from neural.encoders.treelstm import RELATION_ROW, bad_relations
 
 try:  # optional: the numpy path runs without it
     import numba
@@ -107,7 +107,7 @@ def _mv(out: np.ndarray, oo: int, x: np.ndarray, xo: int, w: np.ndarray) -> None
                 out[oo + o] += xi * w[i, o]
 
 
-#: Products of 2 to this many rows run in :func:`_dot` (one row, or more, through BLAS): OpenBLAS's
+#: Products of 2 to this many rows run in :func:`_dot` (one row, or more than this, through BLAS): OpenBLAS's
 #: sgemm takes 22-27 us for 2-8 rows of 128 x 384 (one row: 2.3 us), :func:`_dot` 4-7 us, and is
 #: level with it at 64 rows.
 SMALL_DOT = 48
@@ -176,7 +176,7 @@ def _axpy(x: np.ndarray, nr: int, w: np.ndarray, out: np.ndarray) -> None:
 def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray) -> None:
     """out[:nr] = x[:nr] @ w (wt = w.T contiguous): for 2..SMALL_DOT rows :func:`_axpy` where the
     outputs are at least 3 times the inputs (a decoder's first layer), else :func:`_dot`; BLAS
-    for one row or more."""
+    for one row or more than SMALL_DOT."""
     if 2 <= nr <= SMALL_DOT:
         if w.shape[0] < 100 and w.shape[1] >= 3 * w.shape[0]:
             _axpy(x, nr, w, out)
@@ -462,10 +462,9 @@ class JitWeights:
 def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on
     ``stl.encoding``'s TreeBatch (see :func:`supports`)."""
-    h = _encode(batch.features, batch.child, batch.parent, batch.relation, _RELATION_ROW, *args.encode)
+    h = _encode(batch.features, batch.child, batch.parent, batch.relation, RELATION_ROW, *args.encode)
     if h.shape[0] != batch.features.shape[0]:  # a relation the Tree-LSTM has no row for
-        relation_rows(batch.relation)  # raises, naming them
-        raise AssertionError("unreachable: relation_rows accepted what _encode refused")
+        raise bad_relations(batch.relation)
     return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt))
 
 

@@ -11,6 +11,7 @@ from torch import nn
 
 import neural.fast as nf
 import stl
+from neural.encoders.treelstm import relation_rows
 from neural.fast import FastRollout, fast_rollout
 from neural.model import PAPER_MODELS, ModelConfig, STLController
 from stl import templates
@@ -234,3 +235,9 @@ def test_the_compiled_rollout_refuses_a_relation_the_tree_lstm_has_no_row_for() 
                                                        batch.relation))
     with pytest.raises(ValueError, match="tree relations must be in"):
         fast(odd)
+    for code in (-1, 99):  # outside the table, negative (numpy would wrap it) or past its end
+        wrong = dataclasses.replace(batch, relation=np.where(np.arange(batch.relation.size) == 2, code, batch.relation))
+        with pytest.raises(ValueError, match="tree relations must be in"):
+            fast(wrong)
+        with pytest.raises(ValueError, match="tree relations must be in"):
+            relation_rows(wrong.relation)  # the model's own encoder refuses it alike
