@@ -35,12 +35,9 @@ from stl.encoding import (
 
 #: Tree relation (``REL_*``) -> row of the stacked ``W_r``; trees have no interval edges.
 TREE_RELATIONS = (REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT)
-_RELATION_ROW = np.full(max(TREE_RELATIONS) + 1, -1, dtype=np.int64)
-_RELATION_ROW[list(TREE_RELATIONS)] = np.arange(len(TREE_RELATIONS))
-
-
-#: Relation code -> its row of W_r (-1: none), for the compiled rollout (``neural.fast.jit``).
-RELATION_ROW = _RELATION_ROW
+#: Relation code -> its row of W_r (-1: none); the compiled rollout (``neural.fast.jit``) reads it too.
+RELATION_ROW = np.full(max(TREE_RELATIONS) + 1, -1, dtype=np.int64)
+RELATION_ROW[list(TREE_RELATIONS)] = np.arange(len(TREE_RELATIONS))
 
 
 def bad_relations(relation: np.ndarray) -> ValueError:
@@ -53,9 +50,9 @@ def relation_rows(relation: np.ndarray) -> np.ndarray:
     (negative codes and codes past the table included)."""
     if not relation.size:
         return relation
-    if relation.min() < 0 or relation.max() >= _RELATION_ROW.size:
+    if relation.min() < 0 or relation.max() >= RELATION_ROW.size:
         raise bad_relations(relation)
-    rows = _RELATION_ROW[relation]
+    rows = RELATION_ROW[relation]
     if (rows < 0).any():
         raise bad_relations(relation)
     return rows

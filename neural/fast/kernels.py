@@ -1,0 +1,165 @@
+"""The compiled rollout's building blocks (numba, when installed): tanh by a rational fit and
+the products of a few rows by a weight matrix. :mod:`neural.fast.jit` runs them; see its
+docstring for why each is written this way."""
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+try:  # optional: the numpy path runs without it
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is missing
+    numba = None
+
+AVAILABLE = numba is not None
+
+
+def _jit(fn: Any) -> Any:
+    return numba.njit(cache=True, fastmath=True, nogil=True, error_model="numpy")(fn) if AVAILABLE else fn
+
+
+#: tanh(x) = x P(x^2) / Q(x^2) on |x| <= _TANH_CLIP (1 beyond, to float64 rounding: tanh(9) = 1 -
+#: 3e-8), fitted by iterated weighted least squares (Loeb's method) on 40001 Chebyshev points of
+#: [0, 9]; its largest error is 3.0e-8, half a float32 unit at 1 (``tests/neural/test_fast.py``
+#: holds it). Unlike libm's tanh it vectorises.
+_TANH_CLIP = 9.0
+_TANH_P = (1.0, 1.38575165e-01, 4.09632512e-03, 3.30486838e-05, 4.58702150e-08, -3.19149464e-11, 2.60030401e-14)
+_TANH_Q = (1.0, 4.71908498e-01, 2.80658256e-02, 4.35443757e-04, 1.67340365e-06)
+_P0, _P1, _P2, _P3, _P4, _P5, _P6 = _TANH_P
+_Q0, _Q1, _Q2, _Q3, _Q4 = _TANH_Q
+
+
+def _inline(fn: Any) -> Any:
+    return numba.njit(inline="always", fastmath=True, error_model="numpy")(fn) if AVAILABLE else fn
+
+
+@_inline
+def _tanh(v: float) -> float:
+    """tanh(v) by the rational fit above, in float64."""
+    x = min(max(float(v), -_TANH_CLIP), _TANH_CLIP)
+    s = x * x
+    p = _P0 + s * (_P1 + s * (_P2 + s * (_P3 + s * (_P4 + s * (_P5 + s * _P6)))))
+    q = _Q0 + s * (_Q1 + s * (_Q2 + s * (_Q3 + s * _Q4)))
+    return x * p / q
+
+
+_F32 = np.float32
+_TANH_CLIP32 = _F32(_TANH_CLIP)
+(_p0, _p1, _p2, _p3, _p4, _p5, _p6), (_q0, _q1, _q2, _q3, _q4) = ([_F32(c) for c in cs] for cs in (_TANH_P, _TANH_Q))
+
+
+@_inline
+def _tanh32(v: np.float32) -> np.float32:
+    """The same fit in float32 (twice the lanes): within 3.1e-7 of tanh (five float32 units at 1),
+    for the attention's scores only, where each enters a sum of A terms that a softmax then
+    normalises (the gates keep :func:`_tanh`)."""
+    x = min(max(v, -_TANH_CLIP32), _TANH_CLIP32)
+    s = x * x
+    p = _p0 + s * (_p1 + s * (_p2 + s * (_p3 + s * (_p4 + s * (_p5 + s * _p6)))))
+    q = _q0 + s * (_q1 + s * (_q2 + s * (_q3 + s * _q4)))
+    return x * p / q
+
+
+@_jit
+def _tanh_all(a: np.ndarray, single: bool = False) -> None:
+    """a = tanh(a) in place (1-d) by :func:`_tanh`, or :func:`_tanh32` with ``single`` (the tests')."""
+    for o in range(a.shape[0]):
+        a[o] = _tanh32(a[o]) if single else _tanh(a[o])
+
+
+@_inline
+def _mv(out: np.ndarray, oo: int, x: np.ndarray, xo: int, w: np.ndarray) -> None:
+    """out[oo:oo + o] += x[xo:xo + i] @ w (i, o), on flat buffers (no views: in numba a view in
+    a hot loop costs more than the product)."""
+    d = w.shape[1]
+    for i in range(w.shape[0]):
+        xi = x[xo + i]
+        if xi != 0.0:
+            for o in range(d):
+                out[oo + o] += xi * w[i, o]
+
+
+#: Products of 2 to this many rows run in :func:`_dot` (one row, or more than this, through BLAS): OpenBLAS's
+#: sgemm takes 22-27 us for 2-8 rows of 128 x 384 (one row: 2.3 us), :func:`_dot` 4-7 us, and is
+#: level with it at 64 rows.
+SMALL_DOT = 48
+
+
+@_inline
+def _dot(x: np.ndarray, nr: int, wt: np.ndarray, out: np.ndarray) -> None:
+    """out[:nr] = x[:nr] @ wt.T, wt (O, I) contiguous: dot products along I, 2 outputs by 4 rows at
+    a time (8 sums, each loaded weight and input serving 4 and 2 of them)."""
+    no, ni = wt.shape
+    for o in range(0, no - 1, 2):
+        for r in range(0, nr - 3, 4):
+            a0 = a1 = a2 = a3 = b0 = b1 = b2 = b3 = _F32(0.0)
+            for i in range(ni):
+                w0, w1 = wt[o, i], wt[o + 1, i]
+                x0, x1, x2, x3 = x[r, i], x[r + 1, i], x[r + 2, i], x[r + 3, i]
+                a0 += x0 * w0
+                a1 += x1 * w0
+                a2 += x2 * w0
+                a3 += x3 * w0
+                b0 += x0 * w1
+                b1 += x1 * w1
+                b2 += x2 * w1
+                b3 += x3 * w1
+            out[r, o], out[r + 1, o], out[r + 2, o], out[r + 3, o] = a0, a1, a2, a3
+            out[r, o + 1], out[r + 1, o + 1], out[r + 2, o + 1], out[r + 3, o + 1] = b0, b1, b2, b3
+        for r in range(nr - nr % 4, nr):
+            a0 = b0 = _F32(0.0)
+            for i in range(ni):
+                a0 += x[r, i] * wt[o, i]
+                b0 += x[r, i] * wt[o + 1, i]
+            out[r, o], out[r, o + 1] = a0, b0
+    if no % 2:
+        for r in range(nr):
+            a0 = _F32(0.0)
+            for i in range(ni):
+                a0 += x[r, i] * wt[no - 1, i]
+            out[r, no - 1] = a0
+
+
+@_inline
+def _axpy(x: np.ndarray, nr: int, w: np.ndarray, out: np.ndarray) -> None:
+    """out[:nr] = x[:nr] @ w, w (I, O): each weight row added into 4 output rows at a time (for few
+    inputs and many outputs, where :func:`_dot`'s sums along I are short)."""
+    ni, no = w.shape
+    for r in range(nr):
+        for o in range(no):
+            out[r, o] = 0.0
+    for r in range(0, nr - 3, 4):
+        for i in range(ni):
+            x0, x1, x2, x3 = x[r, i], x[r + 1, i], x[r + 2, i], x[r + 3, i]
+            for o in range(no):
+                wv = w[i, o]
+                out[r, o] += x0 * wv
+                out[r + 1, o] += x1 * wv
+                out[r + 2, o] += x2 * wv
+                out[r + 3, o] += x3 * wv
+    for r in range(nr - nr % 4, nr):
+        for i in range(ni):
+            x0 = x[r, i]
+            for o in range(no):
+                out[r, o] += x0 * w[i, o]
+
+
+@_inline
+def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray) -> None:
+    """out[:nr] = x[:nr] @ w (wt = w.T contiguous): for 2..SMALL_DOT rows :func:`_axpy` where the
+    outputs are at least 3 times the inputs (a decoder's first layer), else :func:`_dot`; BLAS
+    for one row or more than SMALL_DOT."""
+    if 2 <= nr <= SMALL_DOT:
+        if w.shape[0] < 100 and w.shape[1] >= 3 * w.shape[0]:
+            _axpy(x, nr, w, out)
+        else:
+            _dot(x, nr, wt, out)
+    else:
+        np.dot(x[:nr], w, out[:nr])
+
+
+@_jit
+def _product_all(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray) -> None:
+    """:func:`_product` compiled on its own (the tests')."""
+    _product(x, nr, w, wt, out)
