@@ -107,6 +107,22 @@ class Model:
             self.row([], {z: 1.0 for z in zs}, 1.0, eq=True)
         return re
 
+    def capped(self, v: Value, cap: float) -> Value:
+        """``v`` with its enclosure's upper end lowered to ``cap``, a bound the value obeys on every
+        trajectory (so the exact values stay feasible). Only a variable of this model's own (a
+        max/min) is tightened: its bound becomes a row of the program; other values are returned as
+        they are."""
+        if isinstance(v, float) or cap >= v.hi or v.const != 0.0 or len(v.coeffs) != 1:
+            return v
+        (k, c), = v.coeffs.items()
+        if abs(c) != 1.0 or self.binary[k]:
+            return v
+        if c > 0:  # v = x_k
+            self.hi[k] = max(min(self.hi[k], cap), self.lo[k])
+            return Expr(v.coeffs, 0.0, self.lo[k], self.hi[k])
+        self.lo[k] = min(max(self.lo[k], -cap), self.hi[k])  # v = -x_k
+        return Expr(v.coeffs, 0.0, -self.hi[k], -self.lo[k])
+
     def min_of(self, items: Sequence[Value], pol: int) -> Value:
         return neg(self.max_of([neg(v) for v in items], -pol))
 

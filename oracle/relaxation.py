@@ -28,34 +28,12 @@ The program maximises the root's robustness; its optimum (plus :data:`BOUND_MARG
 :attr:`RelaxationResult.upper_bound`. When that bound is ``<= 0`` no unicycle trajectory
 has robustness ``> 0``: the specification is infeasible, with this program as the proof.
 
-STL encoding (the exact semantics of README, Formulas, written as MILP constraints):
-
-* every value is either a constant (``+-inf`` from ``true``/``false`` and empty windows,
-  folded away exactly: ``max(-inf, a) = a``, ``max(+inf, a) = +inf``, ...) or an affine
-  expression with a known finite interval ``[lo, hi]``; so no variable ever holds an
-  infinity and no ``+-M`` stands in for one;
-* ``r = max_i a_i``: ``r >= a_i`` (lower side) and, with binaries ``z_i``, ``sum z_i = 1``,
-  ``r <= a_i + M_i (1 - z_i)`` (upper side); ``min`` is ``-max(-a)``; ``!`` negates;
-  predicates are the min of their affine terms (:func:`stl.semantics.halfspaces`);
-  ``F``/``G`` are window max/min cut at ``T``; ``p U[a,b] q`` is the max over ``t1`` of
-  ``min(q(t1), min over [t, t1] of p)`` (inclusive), the inner min built as a running chain.
-* ``encoding="exact"`` writes both sides everywhere, pinning every variable to the exact
-  robustness of the trajectory. ``encoding="monotone"`` (the default) writes only the side
-  the objective pushes against: maximising the root, a node under an even number of
-  negations needs only ``r <= max/min(...)``, one under an odd number only ``r >= ...``.
-  The optimum is the same (the exact values stay feasible and nothing above them is), but
-  ``min`` under even polarity and ``max`` under odd polarity need no binaries.
-
-Big-M. Every expression carries an interval enclosure computed by interval arithmetic
-from the variable bounds: ``p_t`` within ``p_0 +- t R`` per coordinate, ``R = r / cos(pi/N)``
-the polygon's circumradius (the largest step the polygon allows, so these bounds are
-implied by the step constraints and cut nothing off); ``theta_t`` within
-``theta_0 +- t omega_max dt``. A predicate term ``sign * x_i + c`` then lies in
-``[sign * lo_i + c, sign * hi_i + c]`` (sorted), ``max`` has ``[max lo_i, max hi_i]``,
-negation flips. For ``r <= a_i + M_i (1 - z_i)`` to be slack when ``z_i = 0`` we need
-``M_i >= hi(r) - lo(a_i)``; we use exactly that, per constraint. Each ``M_i`` is thus the
-width of a true enclosure of the values involved, never a magic constant, and it is small
-(tens of units for the paper's problem), which keeps HiGHS's integrality tolerance harmless.
+STL encoding: :mod:`oracle.stl_milp` (the robustness as max/min constraints with big-Ms from
+interval enclosures). The enclosures start from the states' bounds given here: ``p_t`` within
+``p_0 +- t R`` per coordinate, ``R = r / cos(pi/N)`` the polygon's circumradius (the largest
+step the polygon allows, so these bounds are implied by the step constraints and cut nothing
+off); ``theta_t`` within ``theta_0 +- t omega_max dt``; a linear system's from its steps and
+control bounds, cut by its hard state bounds.
 
 Tolerances. HiGHS is run with ``mip_rel_gap = 0`` and a tiny absolute gap, and the bound
 read from HiGHS's dual (best-bound) value, so an early stop cannot understate it; then
@@ -73,13 +51,10 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 import stl
-from oracle.milp import LIMIT_STATUS, Expr, Model, Value, neg, solve
+from oracle.milp import LIMIT_STATUS, Expr, Model, Value, solve
 from oracle.result import OracleStatus
-from stl.semantics import halfspaces, window_steps
-from stl.syntax import (
-    Always, And, Box, Compare, Eventually, FalseF, Formula, Not, Or, TrueF, Until, Visitor, check_depth,
-    regions_for,
-)
+from oracle.stl_milp import check_formula, encode
+from stl.syntax import Box, Compare, Formula
 from stl.systems import ControlProblem, Unicycle, rollout
 
 #: Added to the solver's bound on the optimum (covers feasibility/integrality tolerances).
@@ -140,105 +115,6 @@ class RelaxationResult:
     @property
     def has_witness(self) -> bool:
         return self.controls is not None
-
-
-# ------------------------------------------------------- the encoding ----
-
-
-@dataclass(frozen=True)
-class _Encoded:
-    model: Model
-    root: Value
-    state_vars: np.ndarray  # (T+1, n) variable ids
-
-
-def _check_formula(phi: Formula, regions: Mapping[str, Sequence[float]] | None, state_dim: int = 3,
-                   kind: str = "unicycle") -> dict[str, Box]:
-    if not isinstance(phi, Formula):
-        raise ValueError(f"expected an stl.Formula, got {type(phi).__name__}")
-    check_depth(phi)
-    regs = regions_for(phi, regions)
-    for node in phi.walk():
-        if isinstance(node, Compare) and node.index >= state_dim:
-            raise ValueError(f"predicate {node} reads state component {node.index}; "
-                             f"the {kind} has components {', '.join(map(str, range(state_dim)))} only")
-    return regs
-
-
-class _Encoder(Visitor):
-    """The robustness of a node at step ``t`` under polarity ``pol``, as a MILP value.
-
-    This restates the operator rules of :func:`stl.semantics.apply_operator` rather than
-    running them as a backend, because the MILP needs another form of them: a value is
-    built only at the steps the root reads (not a whole signal), each with the polarity
-    that decides which side of max/min is written, and until's inner min over
-    ``[t, t1]`` is one running chain shared by every ``t1``. Driving ``apply_operator``
-    would give a signal at every step and a fresh min per ``t1``: more binaries for the
-    same optimum. The windows are the semantics' (:func:`stl.semantics.window_steps`).
-    """
-
-    def __init__(self, model: Model, regs: Mapping[str, Box], svars: np.ndarray) -> None:
-        self.model, self.regs, self.svars = model, regs, svars
-        self.last = svars.shape[0] - 1
-        self.memo: dict[tuple[Formula, int, int], Value] = {}
-
-    def value(self, node: Formula, t: int, pol: int) -> Value:
-        key = (node, t, pol)
-        if key not in self.memo:
-            self.memo[key] = self.visit(node, t, pol)
-        return self.memo[key]
-
-    def visit_TrueF(self, node: TrueF, t: int, pol: int) -> Value:
-        return math.inf
-
-    def visit_FalseF(self, node: FalseF, t: int, pol: int) -> Value:
-        return -math.inf
-
-    def _predicate(self, node: Formula, t: int, pol: int) -> Value:
-        terms = []
-        for i, sign, off in halfspaces(node, self.regs):
-            e = self.model.expr_of(int(self.svars[t, i]))
-            lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
-            terms.append(Expr({int(self.svars[t, i]): sign}, off, lo, hi))
-        return self.model.min_of(terms, pol)
-
-    visit_InRegion = visit_InBox = visit_Compare = _predicate
-
-    def visit_Not(self, node: Not, t: int, pol: int) -> Value:
-        return neg(self.value(node.arg, t, -pol))
-
-    def visit_And(self, node: And, t: int, pol: int) -> Value:
-        return self.model.min_of([self.value(node.left, t, pol), self.value(node.right, t, pol)], pol)
-
-    def visit_Or(self, node: Or, t: int, pol: int) -> Value:
-        return self.model.max_of([self.value(node.left, t, pol), self.value(node.right, t, pol)], pol)
-
-    def visit_Eventually(self, node: Eventually, t: int, pol: int) -> Value:
-        window = window_steps(t, node.a, node.b, self.last)
-        return self.model.max_of([self.value(node.arg, s, pol) for s in window], pol)  # empty -> -inf
-
-    def visit_Always(self, node: Always, t: int, pol: int) -> Value:
-        window = window_steps(t, node.a, node.b, self.last)
-        return self.model.min_of([self.value(node.arg, s, pol) for s in window], pol)  # empty -> +inf
-
-    def visit_Until(self, node: Until, t: int, pol: int) -> Value:
-        terms = []
-        running: Value = math.inf  # min over [t, t1] of left, as a chain
-        for t1 in window_steps(t, 0, node.b, self.last):
-            running = self.model.min_of([running, self.value(node.left, t1, pol)], pol)
-            if t1 >= t + node.a:
-                terms.append(self.model.min_of([self.value(node.right, t1, pol), running], pol))
-        return self.model.max_of(terms, pol)
-
-
-def _encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_hi: np.ndarray,
-            encoding: str) -> _Encoded:
-    """Variables for the states (bounds given, shape (T+1, 3)) and the formula's robustness."""
-    model = Model(encoding)
-    svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(state_lo.shape[1])]
-                      for t in range(state_lo.shape[0])], dtype=np.int64)
-    root = _Encoder(model, regs, svars).value(phi, 0, 1)
-    return _Encoded(model, root, svars)
 
 
 # ------------------------------------------------------ the systems ----
@@ -366,7 +242,7 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
     trouble gives status ``UNKNOWN``.
     """
     system = problem.system
-    regs = _check_formula(formula, regions, system.state_dim, system.kind)
+    regs = check_formula(formula, regions, system.state_dim, system.kind)
     problem.check_horizon(formula)
     dynamics = relaxation_for(system)
     if encoding not in ENCODINGS:
@@ -493,7 +369,7 @@ def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dyn
              start: np.ndarray | None = None) -> _Program:
     """Encode the formula over states within ``lo``/``hi`` (T+1, n), add the steps and the initial
     state, solve (from ``start``'s controls (T, m) where the program is exact, see :func:`_mip_start`)."""
-    enc = _encode(phi, regs, lo, hi, encoding)
+    enc = encode(phi, regs, lo, hi, encoding)
     model = enc.model
     n_bin, n_rows = sum(model.binary), len(model.rows)
     if isinstance(enc.root, float):
@@ -558,7 +434,7 @@ def milp_robustness(formula: Formula, states: Any, regions: Mapping[str, Sequenc
     are the given states ``+- slack``, so big-M constants are exercised, not degenerate.
     Raises RuntimeError when the solver gives no optimum.
     """
-    regs = _check_formula(formula, regions)
+    regs = check_formula(formula, regions)
     arr = np.asarray(states, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] not in (2, 3) or not np.isfinite(arr).all():
         raise ValueError(f"states must be a finite array (T+1, 2 or 3), got shape {arr.shape}")
@@ -568,7 +444,7 @@ def milp_robustness(formula: Formula, states: Any, regions: Mapping[str, Sequenc
         arr = np.concatenate([arr, np.zeros((arr.shape[0], 1))], axis=1)
     if encoding not in ENCODINGS or sense not in ("max", "min"):
         raise ValueError(f"bad encoding {encoding!r} or sense {sense!r}")
-    enc = _encode(formula, regs, arr - slack, arr + slack, encoding)
+    enc = encode(formula, regs, arr - slack, arr + slack, encoding)
     if isinstance(enc.root, float):
         return enc.root
     model = enc.model

@@ -10,6 +10,7 @@ import stl
 from oracle import relaxation
 from oracle.relaxation import relaxation_bound
 from oracle.result import OracleStatus
+from oracle.stl_milp import check_formula
 from stl.problem import problem_from_dict
 from stl.systems import rollout
 
@@ -34,7 +35,7 @@ def test_a_witness_on_a_state_bound_comes_back_within_it() -> None:
 def test_the_polish_keeps_the_solutions_choices_and_steps_inside() -> None:
     """The LP with the solution's binaries fixed: states within the bounds moved inside, robustness
     within the move of the optimum (predicates are 1-Lipschitz in the position)."""
-    regs = relaxation._check_formula(PHI, REGIONS, 4, "linear")
+    regs = check_formula(PHI, REGIONS, 4, "linear")
     dyn = relaxation.relaxation_for(WALL.system)
     lo, hi = dyn.bounds(WALL, 16)
     x_lo, x_hi = WALL.state_bounds()
@@ -61,7 +62,7 @@ RA_PHI = stl.parse("G[0,25] !in(O) & F[0,25] in(G)")
 
 
 def test_a_point_a_hair_past_a_bound_is_polished_by_an_lp_not_a_second_milp(monkeypatch) -> None:
-    regs = relaxation._check_formula(RA_PHI, RA_REGIONS, 4, "linear")
+    regs = check_formula(RA_PHI, RA_REGIONS, 4, "linear")
     dyn = relaxation.relaxation_for(REACH_AVOID.system)
     lo, hi = dyn.bounds(REACH_AVOID, 16)
     x_lo, x_hi = REACH_AVOID.state_bounds()

@@ -1,0 +1,216 @@
+"""STL robustness as mixed-integer linear constraints over given state variables.
+
+The exact semantics of README, Formulas, written as MILP constraints (the systems' steps and
+the solve are :mod:`oracle.relaxation`'s):
+
+* every value is either a constant (``+-inf`` from ``true``/``false`` and empty windows,
+  folded away exactly: ``max(-inf, a) = a``, ``max(+inf, a) = +inf``, ...) or an affine
+  expression with a known finite interval ``[lo, hi]``; so no variable ever holds an
+  infinity and no ``+-M`` stands in for one;
+* ``r = max_i a_i``: ``r >= a_i`` (lower side) and, with binaries ``z_i``, ``sum z_i = 1``,
+  ``r <= a_i + M_i (1 - z_i)`` (upper side); ``min`` is ``-max(-a)``; ``!`` negates;
+  predicates are the min of their affine terms (:func:`stl.semantics.halfspaces`);
+  ``F``/``G`` are window max/min cut at ``T``; ``p U[a,b] q`` is the max over ``t1`` of
+  ``min(q(t1), min over [t, t1] of p)`` (inclusive), the inner min built as a running chain.
+* ``encoding="exact"`` writes both sides everywhere, pinning every variable to the exact
+  robustness of the trajectory. ``encoding="monotone"`` (the default) writes only the side
+  the objective pushes against: maximising the root, a node under an even number of
+  negations needs only ``r <= max/min(...)``, one under an odd number only ``r >= ...``.
+  The optimum is the same (the exact values stay feasible and nothing above them is), but
+  ``min`` under even polarity and ``max`` under odd polarity need no binaries.
+* nested operators of one kind are one operator: ``F (a | b)`` is the max of every ``a(s)``
+  and ``b(s)`` in the window, ``a & !(b | c)`` the min of ``a``, ``-b`` and ``-c``, with one
+  binary per operand instead of one per operand and per level, and with a tighter linear
+  relaxation (a nested big-M weakens at every level). A node is merged into its parent only
+  where the parent is its one use (a value shared by several parents, such as an operand of
+  overlapping windows, is built once and its binaries shared).
+* a predicate whose terms include a pair on one component with opposite signs (a box's
+  ``x - a`` and ``b - x``) is at most half their constant sum (the box's half-width); its
+  value's enclosure is cut there (:func:`pair_cap`). That is a bound every trajectory obeys,
+  so nothing feasible is lost, and it tightens every big-M above the predicate and the
+  program's linear relaxation (the root's bound starts at most at the largest half-width).
+
+Big-M. Every expression carries an interval enclosure computed by interval arithmetic
+from the variable bounds (the states' bounds are the caller's: :mod:`oracle.relaxation`).
+A predicate term ``sign * x_i + c`` lies in ``[sign * lo_i + c, sign * hi_i + c]`` (sorted),
+``max`` has ``[max lo_i, max hi_i]``, negation flips. For ``r <= a_i + M_i (1 - z_i)`` to be
+slack when ``z_i = 0`` we need ``M_i >= hi(r) - lo(a_i)``; we use exactly that, per
+constraint. Each ``M_i`` is thus the width of a true enclosure of the values involved, never a
+magic constant, and it is small (tens of units for the paper's problem), which keeps HiGHS's
+integrality tolerance harmless.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from oracle.milp import Expr, Model, Value, neg
+from stl.semantics import halfspaces, window_steps
+from stl.syntax import (
+    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
+    check_depth, regions_for,
+)
+
+_Key = tuple[Formula, int, int]  # (node, step, polarity)
+_PREDICATES = (InRegion, InBox, Compare)
+
+
+@dataclass(frozen=True)
+class Encoded:
+    """A formula's robustness at step 0 over a model's state variables."""
+
+    model: Model
+    root: Value
+    state_vars: np.ndarray
+    """(T+1, n) variable ids"""
+
+
+def check_formula(phi: Formula, regions: Mapping[str, Sequence[float]] | None, state_dim: int = 3,
+                  kind: str = "unicycle") -> dict[str, Box]:
+    """The formula's regions as boxes; ValueError for a bad formula, an unknown region or a
+    predicate on a state component the system (``state_dim`` components, ``kind``) lacks."""
+    if not isinstance(phi, Formula):
+        raise ValueError(f"expected an stl.Formula, got {type(phi).__name__}")
+    check_depth(phi)
+    regs = regions_for(phi, regions)
+    for node in phi.walk():
+        if isinstance(node, Compare) and node.index >= state_dim:
+            raise ValueError(f"predicate {node} reads state component {node.index}; "
+                             f"the {kind} has components {', '.join(map(str, range(state_dim)))} only")
+    return regs
+
+
+def pair_cap(halfs: Sequence[tuple[int, float, float]]) -> float:
+    """An upper bound on a predicate's value from its terms ``(index, sign, offset)`` alone: two
+    terms on one state component with opposite signs (``x - a`` and ``b - x``) sum to a constant,
+    so their min is at most half of it (a box's half-width). ``+inf`` when no such pair exists."""
+    cap = math.inf
+    for k, (i, s, c) in enumerate(halfs):
+        for j, s2, c2 in halfs[k + 1:]:
+            if j == i and s2 == -s:
+                cap = min(cap, (c + c2) / 2.0)
+    return cap
+
+
+def _operands(node: Formula, t: int, last: int) -> tuple[str, list[tuple[Formula, int]]] | None:
+    """``("max" | "min", [(operand, step)])`` for the n-ary max/min nodes, None for the others."""
+    if isinstance(node, (Or, And)):
+        return ("max" if isinstance(node, Or) else "min"), [(node.left, t), (node.right, t)]
+    if isinstance(node, (Eventually, Always)):
+        window = window_steps(t, node.a, node.b, last)
+        return ("max" if isinstance(node, Eventually) else "min"), [(node.arg, s) for s in window]
+    return None
+
+
+class Encoder(Visitor):
+    """The robustness of a node at step ``t`` under polarity ``pol``, as a MILP value.
+
+    This restates the operator rules of :func:`stl.semantics.apply_operator` rather than
+    running them as a backend, because the MILP needs another form of them: a value is
+    built only at the steps the root reads (not a whole signal), each with the polarity
+    that decides which side of max/min is written, nested max/min nodes are merged, and
+    until's inner min over ``[t, t1]`` is one running chain shared by every ``t1``. Driving
+    ``apply_operator`` would give a signal at every step and a fresh min per ``t1``: more
+    binaries for the same optimum. The windows are the semantics' (:func:`stl.semantics.window_steps`).
+    """
+
+    def __init__(self, model: Model, regs: Mapping[str, Box], svars: np.ndarray) -> None:
+        self.model, self.regs, self.svars = model, regs, svars
+        self.last = svars.shape[0] - 1
+        self.memo: dict[_Key, Value] = {}
+        self.uses: Counter[_Key] = Counter()
+
+    def root(self, phi: Formula) -> Value:
+        """The formula's value at step 0 (polarity +1: the objective maximises it)."""
+        self._count(phi, 0, 1)
+        return self.value(phi, 0, 1)
+
+    # ---- how often each value is read, so that a node read once can be merged into its reader ----
+    def _reads(self, node: Formula, t: int, pol: int) -> list[_Key]:
+        ops = _operands(node, t, self.last)
+        if ops is not None:
+            return [(child, s, pol) for child, s in ops[1]]
+        if isinstance(node, Not):
+            return [(node.arg, t, -pol)]
+        if isinstance(node, Until):
+            window = window_steps(t, 0, node.b, self.last)
+            return [(node.left, t1, pol) for t1 in window] + \
+                [(node.right, t1, pol) for t1 in window if t1 >= t + node.a]
+        return []
+
+    def _count(self, node: Formula, t: int, pol: int) -> None:
+        stack = [(node, t, pol)]
+        while stack:
+            key = stack.pop()
+            self.uses[key] += 1
+            if self.uses[key] == 1:
+                stack.extend(self._reads(*key))
+
+    def _merged(self, node: Formula, t: int, pol: int, kind: str) -> list[Value]:
+        """Values whose ``kind`` (max or min) is the node's value: its operands' where it is a
+        ``kind`` node (or the negation of the other kind) read only by the caller, else itself."""
+        if self.uses[(node, t, pol)] == 1:
+            ops = _operands(node, t, self.last)
+            if ops is not None and ops[0] == kind:
+                return [v for child, s in ops[1] for v in self._merged(child, s, pol, kind)]
+            if isinstance(node, Not) and self.uses[(node.arg, t, -pol)] == 1:
+                inner = _operands(node.arg, t, self.last)
+                if inner is not None and inner[0] != kind:
+                    return [neg(v) for child, s in inner[1] for v in self._merged(child, s, -pol, inner[0])]
+        return [self.value(node, t, pol)]
+
+    def value(self, node: Formula, t: int, pol: int) -> Value:
+        key = (node, t, pol)
+        if key not in self.memo:
+            self.memo[key] = self.visit(node, t, pol)
+        return self.memo[key]
+
+    def visit_TrueF(self, node: TrueF, t: int, pol: int) -> Value:
+        return math.inf
+
+    def visit_FalseF(self, node: FalseF, t: int, pol: int) -> Value:
+        return -math.inf
+
+    def _predicate(self, node: Formula, t: int, pol: int) -> Value:
+        terms = []
+        halfs = halfspaces(node, self.regs)
+        for i, sign, off in halfs:
+            e = self.model.expr_of(int(self.svars[t, i]))
+            lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
+            terms.append(Expr({int(self.svars[t, i]): sign}, off, lo, hi))
+        return self.model.capped(self.model.min_of(terms, pol), pair_cap(halfs))
+
+    visit_InRegion = visit_InBox = visit_Compare = _predicate
+
+    def visit_Not(self, node: Not, t: int, pol: int) -> Value:
+        return neg(self.value(node.arg, t, -pol))
+
+    def _nary(self, node: Formula, t: int, pol: int) -> Value:
+        kind, operands = _operands(node, t, self.last)  # type: ignore[misc]
+        items = [v for child, s in operands for v in self._merged(child, s, pol, kind)]
+        return self.model.max_of(items, pol) if kind == "max" else self.model.min_of(items, pol)  # empty: -+inf
+
+    visit_And = visit_Or = visit_Eventually = visit_Always = _nary
+
+    def visit_Until(self, node: Until, t: int, pol: int) -> Value:
+        terms = []
+        running: Value = math.inf  # min over [t, t1] of left, as a chain
+        for t1 in window_steps(t, 0, node.b, self.last):
+            running = self.model.min_of([running, self.value(node.left, t1, pol)], pol)
+            if t1 >= t + node.a:
+                terms.append(self.model.min_of([self.value(node.right, t1, pol), running], pol))
+        return self.model.max_of(terms, pol)
+
+
+def encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_hi: np.ndarray,
+           encoding: str) -> Encoded:
+    """Variables for the states (bounds given, shape (T+1, n)) and the formula's robustness."""
+    model = Model(encoding)
+    svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(state_lo.shape[1])]
+                      for t in range(state_lo.shape[0])], dtype=np.int64)
+    return Encoded(model, Encoder(model, regs, svars).root(phi), svars)

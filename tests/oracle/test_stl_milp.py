@@ -1,0 +1,74 @@
+"""The STL-to-MILP encoding's own rules: merged max/min nodes and the predicates' pair cap.
+
+Its values are checked against the exact semantics on random formulas and states in
+test_relaxation.py (``milp_robustness``); these tests pin what the rules save."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import stl
+from oracle.milp import solve
+from oracle.stl_milp import check_formula, encode, pair_cap
+from stl.semantics import halfspaces
+
+REGIONS = {"A": (0.0, 1.0, 0.0, 3.0), "B": (2.0, 4.0, 2.0, 4.0)}  # half-widths 0.5 and 1
+
+
+def _binaries(text: str, T: int) -> int:
+    phi = stl.parse(text)
+    lo, hi = np.full((T + 1, 3), -10.0), np.full((T + 1, 3), 10.0)  # one enclosure everywhere: nothing pruned
+    return sum(encode(phi, check_formula(phi, REGIONS), lo, hi, "monotone").model.binary)
+
+
+def test_pair_cap_is_a_boxs_half_width_and_bounds_its_robustness() -> None:
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x0, y0 = rng.uniform(-3, 3, size=2)
+        w, h = rng.uniform(0.1, 4, size=2)
+        box = (float(x0), float(x0 + w), float(y0), float(y0 + h))
+        phi = stl.parse("in(R)")
+        cap = pair_cap(halfspaces(phi, {"R": box}))
+        assert cap == pytest.approx(min(w, h) / 2)
+        states = np.column_stack([rng.uniform(x0 - 2, x0 + w + 2, 200), rng.uniform(y0 - 2, y0 + h + 2, 200),
+                                  np.zeros(200)])
+        rho = [stl.robustness(phi, s[None, :], {"R": box}) for s in states]
+        assert max(rho) <= cap + 1e-12
+        centre = np.array([[x0 + w / 2, y0 + h / 2, 0.0]])
+        assert stl.robustness(phi, centre, {"R": box}) == pytest.approx(cap)  # and it is reached
+
+
+def test_a_one_sided_predicate_has_no_cap() -> None:
+    assert pair_cap(halfspaces(stl.parse("x[0] > 1"), {})) == float("inf")
+
+
+def test_an_eventually_of_an_or_is_one_max_with_a_binary_per_operand() -> None:
+    # 6 steps x 2 boxes: 12 binaries (nested: 2 per step for the or, 6 for the window: 18)
+    assert _binaries("F[0,5] (in(A) | in(B))", 5) == 12
+    # an or of ors is one max of its three operands
+    assert _binaries("in(A) | (in(B) | x[0] > 1)", 0) == 3
+    # under a negation the other kind merges: !(!in(B) & x[0] < 1) is max(in(B), -(x[0] < 1)),
+    # so with in(A) one max of three operands (nested: 2 for the and, 2 for the or)
+    assert _binaries("in(A) | !(!in(B) & x[0] < 1)", 0) == 3
+    # a predicate keeps its own min (and its cap): !(in(A) & in(B)) is a max of -in(A) and -in(B),
+    # each a max of its box's four sides
+    assert _binaries("!(in(A) & in(B))", 0) == 2 + 4 + 4
+
+
+def test_a_value_read_by_several_windows_is_built_once() -> None:
+    # G[0,2] F[0,2] (A | B) at T = 4: the or at steps 1-3 is read by two or three windows, so it
+    # keeps its own 2 binaries (6); the or at steps 0 and 4, read once, merges into its window:
+    # F at 0 has operands A(0), B(0), or(1), or(2): 4; F at 1: or(1..3): 3; F at 2: 4. In all 17.
+    assert _binaries("G[0,2] F[0,2] (in(A) | in(B))", 4) == 17
+
+
+def test_the_cap_is_the_root_bound_before_any_branching() -> None:
+    """Over free states the best value of F (A | B) is B's half-width, 1; the linear relaxation alone
+    (every binary a real in [0, 1]) gives it, where without the cap it gives about the states' range."""
+    phi = stl.parse("F[0,5] (in(A) | in(B))")
+    lo, hi = np.full((6, 3), -10.0), np.full((6, 3), 10.0)
+    enc = encode(phi, check_formula(phi, REGIONS), lo, hi, "monotone")
+    enc.model.binary[:] = [False] * len(enc.model.binary)  # the LP relaxation
+    status, bound, _ = solve(enc.model, enc.root, 10.0)
+    assert status == "optimal" and bound == pytest.approx(1.0, abs=1e-9)
