@@ -404,6 +404,22 @@ def encode_sequences(items: Item | Sequence[Item], regions: RegionsArg = None,
 # ---------------------------------------------------------- trees, graphs ----
 
 
+#: Per node class, what :func:`_nodes` writes for it: ``(arity, token, temporal, relations)`` for an
+#: operator, ``(0, box getter, False, ())`` for a predicate (the getter None: :data:`_BOX_OF` raises).
+_PLANS: dict[type, tuple] = {}
+
+
+def _plan(node: Formula) -> tuple:
+    info = node_info(node)
+    if info.arity:
+        plan = (info.arity, _operator_token(node), info.temporal,
+                _OPERAND_RELATIONS.get(info.kind, (REL_PLAIN,) * info.arity))
+    else:
+        plan = (0, getattr(_BOX_OF, "visit_" + type(node).__name__, None), False, ())
+    _PLANS[type(node)] = plan  # only a node class that encodes is remembered (the others raise above)
+    return plan
+
+
 def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool):
     """Pre-order nodes of every formula: (kinds, onehot, iv, box, child, parent, rel, sizes)."""
     kinds: list[int] = []
@@ -413,6 +429,7 @@ def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool)
     parent: list[int] = []
     rel: list[int] = []
     sizes = np.zeros(len(pairs), dtype=np.int64)
+    plans = _PLANS
     for b, (phi, regs) in enumerate(pairs):
         start = len(kinds)
         stack: list[tuple[Formula, int, int]] = [(phi, -1, REL_PLAIN)]
@@ -423,11 +440,11 @@ def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool)
                 child.append(idx)
                 parent.append(par)
                 rel.append(r)
-            info = node_info(node)
-            if info.arity:
-                kinds.append(_operator_token(node))
+            arity, token, temporal, rels = plans.get(type(node)) or _plan(node)
+            if arity:
+                kinds.append(token)
                 box.append(_ZERO4)
-                if info.temporal and interval_nodes:
+                if temporal and interval_nodes:
                     iv.append(_ZERO2)
                     child.append(idx + 1)
                     parent.append(idx)
@@ -436,12 +453,12 @@ def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool)
                     iv.append((node.a, node.b))  # type: ignore[attr-defined]
                     box.append(_ZERO4)
                 else:
-                    iv.append((node.a, node.b) if info.temporal else _ZERO2)  # type: ignore[attr-defined]
-                rels = _OPERAND_RELATIONS.get(info.kind, (REL_PLAIN,) * info.arity)
-                for c, r in reversed(list(zip(node.children, rels))):
-                    stack.append((c, idx, r))
+                    iv.append((node.a, node.b) if temporal else _ZERO2)  # type: ignore[attr-defined]
+                children = node.children
+                for j in range(arity - 1, -1, -1):
+                    stack.append((children[j], idx, rels[j]))
             else:
-                box.append(_BOX_OF.visit(node, regs))
+                box.append(token(node, regs) if token is not None else _BOX_OF.visit(node, regs))
                 kinds.append(NODE_PREDICATE)
                 iv.append(_ZERO2)
         sizes[b] = len(kinds) - start
