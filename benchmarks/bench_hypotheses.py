@@ -15,7 +15,11 @@ the same with ``neural.fast.JIT_ROWS = 0``, the numpy path, timed beside it). Th
 with every other variant's, which evict each other's weights and code from the caches;
 ``latency_b1_alone_ms`` (and ``latency_vs_k1_alone``) times each variant on its own instead, spec
 after spec, as a controller serving one specification at a time runs (the variants' turns
-alternate over two rounds, the lower median kept). ``--samples S ...`` adds, for each
+alternate over two rounds, the lower median kept). The latency specs are spread evenly over the
+set (every template type, not the first rows of one). ``--early E ...`` adds, for each
+multi-hypothesis model, its K hypotheses with ``propose(..., early=E)``: the first E rolled out,
+all K only for the specs none of those satisfies (the same success as all K; ``early`` column).
+``--samples S ...`` adds, for each
 multi-hypothesis model, S hypotheses drawn around its learned ones (k = K + S). With
 ``--refine STEPS``, each model's best proposal among its widest variant's is also refined by
 STEPS batched Adam steps (:mod:`neural.refine`) on both sets (``--refine-starts N``: its N best
@@ -35,6 +39,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import torch
 
@@ -73,35 +78,37 @@ def _latencies(variants: list, specs, n: int, batch: int,  # noqa: ANN001
     fast path (the compiled rollout where it applies) and with ``neural.fast.JIT_ROWS = 0``; the
     batched calls and the back-to-back runs alternate over ``rounds`` (best kept), so a machine
     whose load drifts shifts them all alike."""
-    fs, rs = specs.formulas, specs.regions
-    for model, k in variants:  # warm-up (the fast path's weights are built, and compiled, on a first call)
+    spread = np.linspace(0, len(specs) - 1, num=min(n + 5, len(specs))).round().astype(int)
+    fs, rs = [specs.formulas[i] for i in spread], [specs.regions[i] for i in spread]  # every type, not row01's
+    n = len(fs) - 5
+    for model, k, early in variants:  # warm-up (the fast path's weights are built, and compiled, on a first call)
         for i in range(5):
-            propose(model, [fs[i]], [rs[i]], k)
+            propose(model, [fs[i]], [rs[i]], k, early=early)
     one: list[list[float]] = [[] for _ in variants]
     plain: list[list[float]] = [[] for _ in variants]
     for i in range(5, 5 + n):
-        for j, (model, k) in enumerate(variants):
+        for j, (model, k, early) in enumerate(variants):
             for path, times in ((contextlib.nullcontext, one[j]), (nf.numpy_path, plain[j])):
                 with path():
                     t0 = time.perf_counter()
-                    propose(model, [fs[i]], [rs[i]], k)
+                    propose(model, [fs[i]], [rs[i]], k, early=early)
                     times.append(time.perf_counter() - t0)
     alone = [float("inf")] * len(variants)
     for r in range(rounds):
         for j in (range(len(variants)) if r % 2 == 0 else reversed(range(len(variants)))):
-            model, k = variants[j]
+            model, k, early = variants[j]
             times = []
             for i in range(n + 5):  # the first 5: this variant's weights and code back in the caches
                 t0 = time.perf_counter()
-                propose(model, [fs[i]], [rs[i]], k)
+                propose(model, [fs[i]], [rs[i]], k, early=early)
                 times.append(time.perf_counter() - t0)
             alone[j] = min(alone[j], statistics.median(times[5:]))
-    b = min(batch, len(fs))
+    b = min(batch, len(specs))
     best = [float("inf")] * len(variants)
     for _ in range(rounds):
-        for j, (model, k) in enumerate(variants):
+        for j, (model, k, early) in enumerate(variants):
             t0 = time.perf_counter()
-            propose(model, list(fs[:b]), list(rs[:b]), k)
+            propose(model, list(specs.formulas[:b]), list(specs.regions[:b]), k, early=early)
             best[j] = min(best[j], (time.perf_counter() - t0) / b)
     return [(statistics.median(o), statistics.median(p), bt, a) for o, p, bt, a in zip(one, plain, best, alone)]
 
@@ -116,6 +123,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--refine", type=int, default=0, metavar="STEPS", help="also refine the proposals (0: no)")
     ap.add_argument("--refine-starts", type=int, default=1, metavar="N",
                     help="refine each spec's N best proposals side by side, keep the best (default 1)")
+    ap.add_argument("--early", type=int, nargs="*", default=[], metavar="E",
+                    help="also evaluate each multi-hypothesis model at its K with propose(..., early=E)")
     ap.add_argument("--samples", type=int, nargs="*", default=[], metavar="S",
                     help="also evaluate each multi-hypothesis model with S sampled hypotheses beside its K "
                          "(neural.propose.with_sampled_hypotheses): rows with k = K + S")
@@ -134,29 +143,30 @@ def main(argv: list[str] | None = None) -> None:
         trained_model, _ = load_checkpoint(ckpt)
         trained_model.eval()
         trained = trained_model.cfg.hypotheses
-        variants = [(0, trained_model, k) for k in _ks(trained)]
+        variants = [(0, trained_model, k, None) for k in _ks(trained)]
         if trained > 1:
-            variants += [(S, with_sampled_hypotheses(trained_model, S), trained + S) for S in args.samples]
-        for samples, model, k in variants:
-            frame = evaluate(model, main_set, hypotheses=k)
-            row = {"model": label, "trained_k": trained, "samples": samples, "k": k, "success": frame.success.mean(),
-                   "mean_robustness": frame.robustness.mean()}
+            variants += [(0, trained_model, trained, e) for e in args.early if 1 <= e < trained]
+            variants += [(S, with_sampled_hypotheses(trained_model, S), trained + S, None) for S in args.samples]
+        for samples, model, k, early in variants:
+            frame = evaluate(model, main_set, hypotheses=k, early=early)
+            row = {"model": label, "trained_k": trained, "samples": samples, "k": k, "early": early or k,
+                   "success": frame.success.mean(), "mean_robustness": frame.robustness.mean()}
             if trained > 1:
                 shares = win_shares(frame["hypothesis"].to_numpy(), model.cfg.hypotheses)[:k]
                 row["live_hypotheses"] = int((shares >= 0.05).sum())
             if extra is not None:
-                ex = evaluate(model, extra, hypotheses=k)
+                ex = evaluate(model, extra, hypotheses=k, early=early)
                 for g, grp in ex.groupby("group", sort=True):
                     row[f"success_{g}"] = grp.success.mean()
             rows.append(row)
-            timed.append((model, k))
+            timed.append((model, k, early))
             print(pd.DataFrame([row]).to_string(index=False, header=len(rows) == 1), file=sys.stderr, flush=True)
-            if k >= trained:
+            if k >= trained and early is None:
                 t = frame.groupby(["group", "type"], sort=True).success.mean().rename("success").reset_index()
                 per_type.append(t.assign(model=label, samples=samples, k=k))
                 if "robustness" in main_set.frame:  # the oracle's, as the certified sets record it
                     margins.append(_margins(frame, main_set.frame["robustness"]).assign(model=label, samples=samples, k=k))
-        widest = variants[-1][1]  # refined from every proposal: the widest variant's
+        widest = max(variants, key=lambda v: v[2])[1]  # refined from every proposal: the widest variant's
         if args.refine:
             from neural.refine import RefineConfig
 
@@ -190,7 +200,7 @@ def main(argv: list[str] | None = None) -> None:
         pd.DataFrame(refined).to_csv(out / "refined.csv", index=False, float_format="%.4f")
     from study.plots import plot_hypotheses_sweep
 
-    plot_hypotheses_sweep(sweep, out / "hypotheses_sweep.png")
+    plot_hypotheses_sweep(sweep[sweep.early == sweep.k], out / "hypotheses_sweep.png")  # the early rows: the csv
     print(sweep.to_string(index=False))
 
 

@@ -16,7 +16,8 @@ from neural.refine import refine as refine_batch
 
 
 def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_states: bool = False,
-             refine: RefineConfig | None = None, hypotheses: int | None = None) -> pd.DataFrame:
+             refine: RefineConfig | None = None, hypotheses: int | None = None,
+             early: int | None = None) -> pd.DataFrame:
     """Exact robustness of the controller's rollouts: one row per spec (robustness, success).
 
     A multi-hypothesis controller rolls out its first ``hypotheses`` (default all) and keeps
@@ -26,8 +27,11 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     (:mod:`neural.refine`) from that proposal instead, and add ``network_robustness``, the
     proposal's own, and ``network_success`` (with ``refine.starts`` > 1, ``hypothesis`` is the one
     whose refined controls were kept). A problem with state bounds adds ``within_bounds``, and
-    success (the network's too) needs it.
+    success (the network's too) needs it. ``early``: :func:`neural.propose.propose`'s (the first
+    ``early`` hypotheses, all only where none of them succeeds); not with ``refine``.
     """
+    if early is not None and refine is not None:
+        raise ValueError("early applies to the network alone, not with refine")
     was_training = model.training
     model.eval()
     bounded = model.problem.has_state_bounds
@@ -44,7 +48,7 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
                             else (res.initial_robustness > 0) & res.initial_within)
             picked.append(res.hypothesis)
         else:
-            prop = propose(model, fs, rs, hypotheses)
+            prop = propose(model, fs, rs, hypotheses, early=early)
             states = prop.states
             out.append(prop.robustness)
             picked.append(prop.chosen)

@@ -58,7 +58,7 @@ class Proposal:
 
 def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
             hypotheses: int | None = None, batch: object | None = None, fast: bool = True,
-            top: int = 1) -> Proposal:
+            top: int = 1, early: int | None = None) -> Proposal:
     """Roll out the first ``hypotheses`` (default all) of each spec, keep the best; no gradient.
 
     ``batch``: the already prepared encoder input of these formulas (skips :meth:`prepare`).
@@ -66,6 +66,11 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     faster) where it knows the architecture and the system (the unicycle only, see
     :func:`fast_applies`); False: the model's own torch forward pass.
     ``top``: also rank each spec's ``top`` best hypotheses (``Proposal.ranked``; at most k are).
+    ``early``: roll out the first ``early`` hypotheses, and all k only for the specs none of them
+    satisfies (score <= 0): every spec succeeds exactly where it does with all k, at the cost of
+    ``early`` rollouts where one of those succeeds, but a satisfied spec keeps the best of the first
+    ``early``, not of all k. ``all_robustness`` is NaN for the hypotheses not rolled out; ``top``
+    must then be at most ``early``. None (or ``early >= k``): all k for every spec.
     """
     if len(formulas) != len(regions):
         raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
@@ -74,8 +79,37 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     k = model.cfg.hypotheses if hypotheses is None else hypotheses
     if not (isinstance(top, int) and not isinstance(top, bool) and top >= 1):
         raise ValueError(f"top must be a positive integer, got {top!r}")
+    if early is not None and not (isinstance(early, int) and not isinstance(early, bool) and 1 <= early):
+        raise ValueError(f"early must be a positive integer or None, got {early!r}")
+    if early is not None and early < k and top > early:
+        raise ValueError(f"top ({top}) must be at most early ({early}): a spec may have only early rollouts")
     for f in formulas:
         model.problem.check_horizon(f)
+    B = len(formulas)
+    if early is None or early >= k:
+        controls, states, rho, score = _scored(model, formulas, regions, k, batch, fast)
+    else:
+        first = _scored(model, formulas, regions, early, batch, fast)
+        controls, states, rho, score = (np.full((B, k) + a.shape[2:], np.nan) for a in first)
+        for full, part in zip((controls, states, rho, score), first):
+            full[:, :early] = part
+        rest = np.flatnonzero(first[3].max(axis=1) <= 0)  # no rollout satisfies: all k for these
+        if rest.size:
+            more = _scored(model, [formulas[i] for i in rest], [regions[i] for i in rest], k, None, fast)
+            for full, part in zip((controls, states, rho, score), more):
+                full[rest] = part
+    ranked = np.argsort(-score, axis=1, kind="stable")[:, :min(top, k)]  # ties -> the lower index first; NaN last
+    chosen = ranked[:, 0]  # so hypothesis 0 wins a tie
+    spec = np.arange(B)
+    return Proposal(controls[spec, chosen], states[spec, chosen], rho[spec, chosen], chosen, rho,
+                    ranked, controls[spec[:, None], ranked])
+
+
+def _scored(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], k: int,
+            batch: object | None, fast: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """controls (B, k, T, m), states (B, k, T+1, n) float64 of the first k hypotheses, their exact
+    robustness (B, k) and their score (B, k): the robustness capped by the bound margin where the
+    problem has state bounds (< 0 outside them)."""
     runner = None
     if fast and fast_applies(model):
         try:
@@ -90,19 +124,15 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
             roll = model(model.prepare(formulas, regions) if batch is None else batch, hypotheses=k)
         states = roll.states.double().cpu().numpy()
         controls = roll.controls.double().cpu().numpy()
-    if len(formulas) == 1:  # one formula: its tree on the k rollouts costs less than compiling a plan
+    B = len(formulas)
+    if B == 1:  # one formula: its tree on the k rollouts costs less than compiling a plan
         rho = np.asarray(stl.robustness(formulas[0], states, regions[0]), dtype=np.float64).reshape(1, k)
     else:
         plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
-        rho = stl.robustness_batch(plan, states).reshape(len(formulas), k)
+        rho = stl.robustness_batch(plan, states).reshape(B, k)
     score = rho if not model.problem.has_state_bounds else \
-        np.minimum(rho, model.problem.bound_margins(states).reshape(len(formulas), k))  # < 0 outside the bounds
-    ranked = np.argsort(-score, axis=1, kind="stable")[:, :min(top, k)]  # ties -> the lower index first
-    chosen = ranked[:, 0]  # so hypothesis 0 wins a tie
-    base = np.arange(len(formulas))[:, None] * k
-    rows = base[:, 0] + chosen
-    return Proposal(controls[rows], states[rows], rho[np.arange(len(formulas)), chosen], chosen, rho,
-                    ranked, controls[base + ranked])
+        np.minimum(rho, model.problem.bound_margins(states).reshape(B, k))  # < 0 outside the bounds
+    return controls.reshape((B, k) + controls.shape[1:]), states.reshape((B, k) + states.shape[1:]), rho, score
 
 
 def with_sampled_hypotheses(model: STLController, samples: int, spread: float = SAMPLE_SPREAD,

@@ -190,3 +190,32 @@ def test_bad_samples_are_refused(bad: dict) -> None:
         with_sampled_hypotheses(_model(), **bad)
     with pytest.raises(ValueError, match="multi-hypothesis"):
         with_sampled_hypotheses(_model(PAPER_MODELS["tree_attn"]), 2)
+
+
+def test_early_rolls_out_the_rest_only_where_the_first_hypotheses_fail() -> None:
+    from neural.propose import with_sampled_hypotheses
+
+    m = with_sampled_hypotheses(_model(), 9, spread=2.0, seed=1)  # 12 varied hypotheses
+    # an untrained controller: reach a random box; some of its 12 rollouts get there, mostly none
+    corners = np.random.default_rng(0).uniform(-4, 4, size=(100, 2))
+    fs = [stl.parse("F[0,16] in(D)")] * len(corners)
+    rs = [{"D": (float(x), float(x + 1.5), float(y), float(y + 1.5))} for x, y in corners]
+    full = propose(m, fs, rs)
+    staged = propose(m, fs, rs, early=4)
+    first_ok = full.all_robustness[:, :4].max(1) > 0
+    later_only = ~first_ok & (full.robustness > 0)
+    assert first_ok.any() and later_only.any(), "the draw should have specs of both kinds"
+    # the same success everywhere; a spec the first 4 satisfy keeps their best, the others all 12's
+    np.testing.assert_array_equal(staged.robustness > 0, full.robustness > 0)
+    np.testing.assert_allclose(staged.robustness[first_ok], full.all_robustness[first_ok, :4].max(1), atol=1e-5)
+    np.testing.assert_allclose(staged.robustness[~first_ok], full.robustness[~first_ok], atol=1e-5)
+    assert (staged.chosen[first_ok] < 4).all()
+    assert np.isnan(staged.all_robustness[first_ok, 4:]).all() and not np.isnan(staged.all_robustness[~first_ok]).any()
+    np.testing.assert_allclose(staged.states[~first_ok], full.states[~first_ok], atol=1e-5)
+    assert staged.states.shape == full.states.shape and staged.controls.shape == full.controls.shape
+    # early >= k is all k; top may not exceed early
+    np.testing.assert_allclose(propose(m, fs, rs, early=12).all_robustness, full.all_robustness)
+    with pytest.raises(ValueError, match="top"):
+        propose(m, fs, rs, early=2, top=3)
+    with pytest.raises(ValueError, match="early"):
+        propose(m, fs, rs, early=0)
