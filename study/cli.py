@@ -164,16 +164,20 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     rcfg = options.refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model, problem=_problem(args))
     model, k = options.checked_hypotheses(args, model, "evaluate")
+    early = options.checked_early(args, "evaluate")
     io.check_dataset_problem(args.dataset, model.problem)
     specs = load_specs(args.dataset)
-    frame = evaluate(model, specs, refine=rcfg, hypotheses=k)
+    frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early)
     res = summarize(frame)
     lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
     if model.cfg.hypotheses > 1:
         res.update(hypotheses=k, samples=args.samples)
+        if early is not None and early < k:
+            res["early"] = early
         top = sorted(res["hypothesis_shares"].items(), key=lambda kv: -kv[1])
         lines[0] += " (hypothesis 0 alone)" if k == 1 else (
-            f" (best of {k} hypotheses" + (f", {args.samples} of them sampled" if args.samples else "") + "; chosen: "
+            f" (best of {k} hypotheses" + (f", {args.samples} of them sampled" if args.samples else "")
+            + (f", all {k} only where the first {early} fail" if "early" in res else "") + "; chosen: "
             + ", ".join(f"#{h} {share:.0%}" for h, share in top[:8]) + (", ..." if len(top) > 8 else "") + ")")
     if rcfg is not None:
         res.update(refine_steps=rcfg.steps, network_success_rate=float(frame.network_success.mean()))
@@ -202,10 +206,11 @@ def cmd_control(args: argparse.Namespace) -> int:
                          f"controller's {system.kind} has components 0..{system.state_dim - 1} only")
     model, k = options.checked_hypotheses(args, model, "control")
     rcfg = options.refine_config(args, "control")
+    early = options.checked_early(args, "control")
     steps, refine_steps = 0, 0
     if args.adapt:
         steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)
-    prop = propose(model, [phi], [regions], k, top=1 if rcfg is None else rcfg.starts)
+    prop = propose(model, [phi], [regions], k, top=1 if rcfg is None else rcfg.starts, early=early)
     chosen = refined_from = int(prop.chosen[0])
     controls, states = prop.controls[0], prop.states[0]
     if rcfg is not None:
@@ -224,7 +229,8 @@ def cmd_control(args: argparse.Namespace) -> int:
     if model.problem.has_state_bounds:
         payload["within_bounds"] = within
     if model.cfg.hypotheses > 1:
-        payload.update(hypothesis=chosen, hypotheses=k, hypothesis_robustness=prop.all_robustness[0].tolist(),
+        scores = [None if math.isnan(r) else r for r in prop.all_robustness[0].tolist()]  # None: not rolled out
+        payload.update(hypothesis=chosen, hypotheses=k, hypothesis_robustness=scores,
                        **({} if rcfg is None else {"refined_hypothesis": refined_from}))
     _emit(args, payload, f"robustness: {rho:.6g} ({'satisfied' if payload['satisfied'] else 'violated'})"
           + (f", hypothesis {chosen} of {k}" if model.cfg.hypotheses > 1 else "")

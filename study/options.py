@@ -157,6 +157,10 @@ def hypotheses_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=int, default=0, metavar="S",
                    help="a multi-hypothesis controller: also roll out S hypotheses drawn around its learned "
                         "ones (neural.propose.with_sampled_hypotheses; default 0)")
+    p.add_argument("--early", type=int, default=None, metavar="E",
+                   help="a multi-hypothesis controller: roll out its first E hypotheses, and all of them only "
+                        "where none of those E succeeds (the same successes, at the cost of E rollouts where one "
+                        "of them succeeds; neural.propose.propose's early; not with --refine)")
 
 
 def executor_options(p: argparse.ArgumentParser, what: str) -> None:
@@ -183,6 +187,18 @@ TRAIN_NOTES = {"demonstrations": "default: generate data/train_demos_N, N = --de
 def train_fields() -> tuple[list[FieldDoc], list[FieldDoc]]:
     model = [f for f in field_docs(*MODEL_FIELDS) if f.name not in MODEL_FROM_NAME]
     return list(field_docs(*TRAIN_FIELDS)), model
+
+
+def checked_early(args: argparse.Namespace, command: str) -> int | None:
+    """--early E: a positive integer, for the network alone (not with --refine); None without it."""
+    early = getattr(args, "early", None)
+    if early is None:
+        return None
+    if early < 1:
+        raise UsageError(f"study {command}: --early must be a positive integer, got {early}")
+    if getattr(args, "refine", 0):
+        raise UsageError(f"study {command}: --early applies to the network alone, not with --refine")
+    return early
 
 
 def checked_hypotheses(args: argparse.Namespace, model: Any, command: str) -> tuple[Any, int]:

@@ -328,6 +328,17 @@ def test_evaluate_and_control_use_every_hypothesis_or_the_first_k(tmp_path: Path
     for bad in ("0", "4", "x"):
         res = run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--hypotheses", bad)
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and "hypotheses" in res.stderr
+    # --early E: the first E, all K only where they fail: the same successes as all K
+    staged = propose(model, list(specs.formulas), list(specs.regions), early=1)
+    ear = json.loads(run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json", "--early", "1").stdout)
+    assert ear["early"] == 1 and ear["success_rate"] == pytest.approx(got["success_rate"])
+    assert ear["mean_robustness"] == pytest.approx(float(staged.robustness.mean()), abs=1e-5)
+    ctl1 = json.loads(run("control", str(specs.formulas[0]), "--model", str(ckpt), "--regions", str(regions), "--json",
+                          "--early", "1").stdout)
+    assert (ctl1["hypothesis_robustness"][1:] == [None, None]) == bool(staged.all_robustness[0, 0] > 0)
+    for bad in (["--early", "0"], ["--early", "1", "--refine", "5"]):
+        res = run("evaluate", "--model", str(ckpt), "--dataset", str(data), *bad)
+        assert res.returncode == 2 and res.stderr.count("\n") == 1 and "early" in res.stderr, res.stderr
     # --samples S: S more hypotheses drawn around the learned ones; never worse, reported as K + S
     wide = json.loads(run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json", "--samples", "5").stdout)
     assert wide["hypotheses"] == 8 and wide["samples"] == 5 and wide["mean_robustness"] >= got["mean_robustness"] - 1e-6
