@@ -129,7 +129,8 @@ class Model:
 
 def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarray] | None = None,
            lo_hi: tuple[Sequence[float], Sequence[float]] | None = None,
-           fix_binaries: np.ndarray | None = None, start: np.ndarray | None = None) -> tuple[str, float | None, float]:
+           fix_binaries: np.ndarray | None = None, start: np.ndarray | None = None, relax: bool = False,
+           at_least: float | None = None, gap: float = MIP_ABS_GAP) -> tuple[str, float | None, float]:
     """Maximise ``root`` with HiGHS: (status, upper bound on its optimum or None, seconds).
 
     ``status``: ``optimal``, ``infeasible``, ``unbounded``, :data:`LIMIT_STATUS` (a time limit:
@@ -138,7 +139,11 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
     after a limit). ``lo_hi``: variable bounds to use instead of the model's; ``fix_binaries``:
     values (by variable id) the binaries are fixed to (rounded), which leaves an LP. ``start``:
     a value for every variable (by id), handed to HiGHS as its first incumbent (a MIP start;
-    HiGHS checks it and ignores one that is not feasible)."""
+    HiGHS checks it and ignores one that is not feasible). ``relax``: the binaries as reals in [0, 1]
+    (the linear relaxation, whose optimum bounds the program's). ``at_least``: only points where
+    ``root >= at_least`` count (HiGHS's objective bound: every node that cannot reach it is pruned);
+    ``infeasible`` then means that no point reaches it, not that the program has none. ``gap``: the
+    absolute gap at which HiGHS stops (its incumbent that close to its dual bound)."""
     try:
         import highspy
     except ImportError:
@@ -149,7 +154,7 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
     lo, hi = np.array(var_lo, dtype=np.float64), np.array(var_hi, dtype=np.float64)
     if fix_binaries is not None:
         lo[binary] = hi[binary] = np.round(np.asarray(fix_binaries, dtype=np.float64)[binary])
-    is_mip = fix_binaries is None and bool(binary.any())
+    is_mip = fix_binaries is None and not relax and bool(binary.any())
     inf = highspy.kHighsInf
     starts, index, value, row_lo, row_hi = [0], [], [], [], []
     for coeffs, rhs, is_eq in model.rows:
@@ -178,7 +183,9 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
         h.setOptionValue("output_flag", False)
         h.setOptionValue("time_limit", float(time_limit_s))
         h.setOptionValue("mip_rel_gap", 0.0)
-        h.setOptionValue("mip_abs_gap", MIP_ABS_GAP)
+        h.setOptionValue("mip_abs_gap", float(gap))
+        if at_least is not None:  # HiGHS minimises -root (its constant aside)
+            h.setOptionValue("objective_bound", -(float(at_least) - root.const))
         h.passModel(lp)
         if start is not None and is_mip:
             guess = highspy.HighsSolution()

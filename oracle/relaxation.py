@@ -67,6 +67,9 @@ WITNESS_MARGIN = 1e-6
 POLISH_MARGINS = (WITNESS_MARGIN, 1e-4)
 #: HiGHS's default wall-time limit per solve (s); an exact program's witness retry is a second solve.
 MILP_TIME_LIMIT_S = 60.0
+#: An exact program first looks only for points within this of its linear relaxation's bound (and
+#: stops at the first one: it is within this of the optimum); where there is none, the full search.
+TARGET_GAP = 1e-3
 ENCODINGS = ("monotone", "exact")
 
 
@@ -382,12 +385,39 @@ def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dyn
     if start is not None and uvars is not None:
         guess, elapsed = _mip_start(model, enc.root, uvars, start, time_limit_s)
     solution: list[np.ndarray] = []
-    status, bound, seconds = solve(model, enc.root, time_limit_s, solution if uvars is not None else None,
-                                    start=guess)
-    elapsed += seconds
+    status = ""
+    if uvars is not None and start is None:
+        status, bound, seconds = _targeted(model, enc.root, time_limit_s, solution)
+        elapsed += seconds
+    if not status:  # no target, or no point reached it: the whole search
+        solution.clear()
+        status, bound, seconds = solve(model, enc.root, time_limit_s, solution if uvars is not None else None,
+                                        start=guess)
+        elapsed += seconds
     controls = solution[0][uvars] if solution and uvars is not None else None
     return _Program(enc.root, n_bin, n_rows, status, bound, elapsed, controls, model, enc.state_vars, uvars,
                     solution[0] if solution else None)
+
+
+def _targeted(model: Model, root: Expr, time_limit_s: float,
+              solution: list[np.ndarray]) -> tuple[str, float | None, float]:
+    """The search for a point within :data:`TARGET_GAP` of the linear relaxation's bound U: HiGHS
+    prunes every node that cannot reach ``U - TARGET_GAP`` and stops at the first point that does.
+    Such a point is within that gap of the optimum, so the answer is ``("optimal", U, s)`` with U as
+    the bound (always valid; HiGHS's own dual bound is not once it prunes by a target). The
+    predicates' caps often make U the optimum itself (a box's half-width), and then this is several
+    times faster than the whole search. ``("", None, s)`` where no point reached the target (none
+    does, or the time ran out; HiGHS may then hand back a point below it) or U is <= TARGET_GAP
+    (nothing to target: a witness needs robustness > 0): the caller searches everything."""
+    status, lp_bound, seconds = solve(model, root, time_limit_s, relax=True)
+    if status != "optimal" or lp_bound is None or lp_bound <= TARGET_GAP:
+        return "", None, seconds
+    target = lp_bound - TARGET_GAP
+    status, _, more = solve(model, root, time_limit_s, solution, at_least=target, gap=TARGET_GAP)
+    if solution and root.const + sum(c * float(solution[0][k]) for k, c in root.coeffs.items()) >= target:
+        return "optimal", lp_bound, seconds + more
+    solution.clear()
+    return "", None, seconds + more
 
 
 def _mip_start(model: Model, root: Expr, uvars: np.ndarray, controls: np.ndarray,

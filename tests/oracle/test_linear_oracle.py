@@ -12,7 +12,7 @@ import stl
 from oracle.certify import certify
 from oracle.dataset import DatasetConfig, is_current, paper_groups, problem_record, run_attempt
 from oracle.nlp import NLPConfig, NLPOracle
-from oracle.relaxation import RelaxationResult, relaxation_bound
+from oracle.relaxation import TARGET_GAP, RelaxationResult, relaxation_bound
 from oracle.result import OracleResult, OracleStatus
 from stl.problem import problem_from_dict
 from stl.systems import ControlProblem, DoubleIntegrator, rollout
@@ -43,10 +43,11 @@ def test_the_exact_milp_gives_the_optimum_and_a_witness(problem: ControlProblem)
     relax = relaxation_bound(REACH, REGIONS, problem)
     assert relax.exact and relax.status is OracleStatus.FEASIBLE and relax.has_witness, relax.reason
     _check_witness(problem, REACH, relax)
-    # the optimum: the witness reaches the bound up to the solver's tolerances; 0.5 is the most a 1 x 1
-    # box allows, and both boxes can be visited within 12 steps (slowly enough for the speed bound)
-    assert relax.upper_bound - 1e-4 <= relax.robustness <= relax.upper_bound
-    assert relax.robustness == pytest.approx(0.5, abs=1e-6)
+    # the optimum: the witness reaches the bound up to TARGET_GAP (the search stops at the first point
+    # that close to the linear relaxation's bound); 0.5 is the most a 1 x 1 box allows, and both boxes
+    # can be visited within 12 steps (slowly enough for the speed bound)
+    assert relax.upper_bound - TARGET_GAP <= relax.robustness <= relax.upper_bound
+    assert relax.robustness == pytest.approx(0.5, abs=TARGET_GAP) and relax.upper_bound == pytest.approx(0.5, abs=1e-4)
     res = certify(REACH, REGIONS, problem)
     assert res.status is OracleStatus.FEASIBLE and res.extras.get("relaxation_exact")
     _check_witness(problem, REACH, res)
@@ -245,3 +246,53 @@ def test_a_start_with_the_wrong_shape_or_on_a_relaxation_is_a_usage_error() -> N
     with pytest.raises(ValueError, match="a start needs an exact program"):
         relaxation_bound(stl.parse("F[0,10] in(A)"), {"A": (2.0, 3.0, 2.0, 3.0)}, ControlProblem(),
                          start=np.zeros((16, 2)))
+
+
+def test_the_targeted_search_falls_back_to_the_whole_search_where_its_target_is_out_of_reach(monkeypatch) -> None:
+    """Inside both A and B: the boxes' overlap is 0.4 wide, so the optimum is 0.2, below the linear
+    relaxation's bound (each box alone allows 0.5): no point reaches the target, and the whole
+    search that follows gives the optimum that the search without a target gives."""
+    from oracle import relaxation
+
+    phi = stl.parse("F[0,4] (in(A) & in(B))")
+    regions = {"A": (3.7, 4.7, 1.4, 2.4), "B": (4.3, 5.7, 0.9, 2.1)}
+    seen: list[tuple[str, float | None]] = []
+    real = relaxation._targeted
+
+    def spy(*args, **kwargs):
+        out = real(*args, **kwargs)
+        seen.append(out[:2])
+        return out
+
+    monkeypatch.setattr(relaxation, "_targeted", spy)
+    res = relaxation_bound(phi, regions, DI)
+    assert seen == [("", None)]  # the target was not reached
+    assert res.status is OracleStatus.FEASIBLE and res.robustness == pytest.approx(0.2, abs=1e-6)
+    monkeypatch.setattr(relaxation, "_targeted", lambda *args, **kwargs: ("", None, 0.0))  # no target
+    plain = relaxation_bound(phi, regions, DI)
+    assert plain.robustness == pytest.approx(res.robustness, abs=1e-6)
+    assert plain.upper_bound == pytest.approx(res.upper_bound, abs=1e-6)
+
+
+def test_a_target_is_reached_only_by_points_at_least_as_good() -> None:
+    """HiGHS with a target (objective bound) may hand back a point below it, with an "optimal" status
+    and a bound that is no bound: only a point that reaches the target counts."""
+    from oracle.milp import solve
+    from oracle.stl_milp import check_formula, encode
+
+    phi = stl.parse("F[0,4] (in(A) & in(B))")
+    regions = {"A": (3.7, 4.7, 1.4, 2.4), "B": (4.3, 5.7, 0.9, 2.1)}
+    lo, hi = np.full((5, 3), -1.0), np.full((5, 3), 6.0)  # free states: the optimum is the overlap's 0.2
+    enc = encode(phi, check_formula(phi, regions), lo, hi, "monotone")
+
+    def value(sol: list) -> float:
+        return enc.root.const + sum(c * sol[0][k] for k, c in enc.root.coeffs.items()) if sol else -np.inf
+
+    above: list = []
+    solve(enc.model, enc.root, 10.0, above, at_least=0.25)
+    assert value(above) < 0.25  # nothing reaches 0.25, whatever HiGHS's status says
+    below: list = []
+    solve(enc.model, enc.root, 10.0, below, at_least=0.15)
+    assert value(below) >= 0.15
+    relaxed = solve(enc.model, enc.root, 10.0, relax=True)
+    assert relaxed[0] == "optimal" and relaxed[1] >= 0.2 - 1e-9  # the relaxation bounds the program
