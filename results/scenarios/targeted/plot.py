@@ -1,0 +1,39 @@
+"""Our oracle's time against T on EitherOr, NarrowPassage and MultiTarget: the exact MILP of sweep/
+(an earlier encoding, with the NLP) against merged/ (merged operators and box caps) and targeted/
+(and the targeted search), from their scenarios.csv files.
+
+    .venv/bin/python results/scenarios/targeted/plot.py   # writes results/scenarios/targeted/scaling.png
+"""
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+
+HERE = Path(__file__).parent
+RUNS = {"sweep/ (the encoding before)": ["sweep"], "merged/ (merged operators, box caps)": ["merged/T25_50", "merged/T100"],
+        "targeted/ (and the targeted search)": ["targeted/T25_50", "targeted/T100"]}
+SCENARIOS = ("EitherOr", "NarrowPassage", "MultiTarget")
+
+
+def main() -> None:
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True)
+    for style, (label, folders) in zip(("o:", "s--", "D-"), RUNS.items()):
+        rows = pd.concat([pd.read_csv(HERE.parent / f / "scenarios.csv") for f in folders])
+        rows = rows[(rows.solver == "ours") & rows["T"].isin([25, 50, 100])]
+        for ax, name in zip(axes, SCENARIOS):
+            r = rows[rows.scenario == name].sort_values("T")
+            ax.plot(r["T"], r["milp_time_s"], style, label=label)
+            ax.set_title(name)
+            ax.set_xlabel("horizon T")
+    axes[0].set_ylabel("exact MILP, wall s (limit 120 s: 60 per solve)")
+    axes[0].set_yscale("log")
+    axes[2].legend(fontsize=7, loc="center right")
+    fig.tight_layout()
+    fig.savefig(HERE / "scaling.png", dpi=120)
+
+
+if __name__ == "__main__":
+    main()
