@@ -6,7 +6,10 @@ state bounds and the step constraints); a system whose ``linear_dynamics()`` giv
 the controls as bounded variables). For a linear system the program's optimum is therefore
 the best robustness any controller reaches, and its controls are a candidate witness:
 re-simulated (numpy, the system's own step) and judged by the exact semantics and the state
-bounds, they are :attr:`RelaxationResult.controls` only when their robustness is > 0.
+bounds, they are :attr:`RelaxationResult.controls` only when their robustness is > 0. An exact
+program is searched in two steps: first only for points within :data:`TARGET_GAP` of its linear
+relaxation's bound, stopping at the first (then the optimum up to that gap, the relaxation's bound
+its proof), and where none reaches it, everything (:func:`_targeted`).
 
 The unicycle's relaxation (below) keeps what is linear about it and drops the rest.
 
@@ -39,7 +42,10 @@ Tolerances. HiGHS is run with ``mip_rel_gap = 0`` and a tiny absolute gap, and t
 read from HiGHS's dual (best-bound) value, so an early stop cannot understate it; then
 :data:`BOUND_MARGIN` is added for feasibility tolerances. A proof needs ``upper_bound <= 0``,
 i.e. a solver optimum ``<= -BOUND_MARGIN``: rounding cannot turn a spec that the
-relaxation satisfies with robustness ``>= 0`` into a "proof".
+relaxation satisfies with robustness ``>= 0`` into a "proof". The targeted search's answer is
+bounded by the linear relaxation's optimum, never by HiGHS's dual bound under an objective bound,
+and it never proves infeasibility (its target is > 0; where it is not reached, the whole search
+gives the bound).
 """
 
 from __future__ import annotations
