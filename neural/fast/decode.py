@@ -224,6 +224,17 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
 # ------------------------------------------------------------- torch ----
 
 
+def _tanh_(x: torch.Tensor) -> torch.Tensor:
+    """x = tanh(x) in place. On the CPU by numpy's tanh on the tensor's own memory: torch's float32
+    tanh is a scalar loop on some CPUs (5 ns an element against numpy's 0.45 on an AVX-512 host,
+    where torch's sigmoid takes 0.5), and it is most of a many-row decode."""
+    if x.device.type == "cpu":
+        a = x.numpy()
+        np.tanh(a, out=a)
+        return x
+    return x.tanh_()
+
+
 def _decode_torch(w: _Weights, tw: _TorchWeights, system: Any, math_ns: Any, summary: torch.Tensor,
                   nodes: torch.Tensor, index: torch.Tensor, mask: torch.Tensor,
                   k: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -258,19 +269,19 @@ def _decode_torch(w: _Weights, tw: _TorchWeights, system: Any, math_ns: Any, sum
             z[:, w.time_col] = t / T
         for zin, wmat, add, c, hs in layers:
             g = zin @ wmat if add is None else torch.addmm(add, zin, wmat)
-            g.tanh_()
+            _tanh_(g)
             g[:, :3 * H].mul_(0.5).add_(0.5)
             c.mul_(g[:, 2 * H:3 * H]).addcmul_(g[:, H:2 * H], g[:, 3 * H:])
-            torch.mul(torch.tanh(c), g[:, :H], out=hs)
+            torch.mul(_tanh_(c.clone()), g[:, :H], out=hs)
         if w.attention:
-            sc = (keys + hq[:, None, m:]).tanh_() @ tw.w_score
+            sc = _tanh_(keys + hq[:, None, m:]) @ tw.w_score
             if w.shift:
                 sc = sc - sc.amax(1, keepdim=True)
             nd = torch.bmm(sc.exp_()[:, None, :], memaug)[:, 0]
         hq = top_in @ tw.w_top
         pre = hq[:, :m] + nd[:, :m] / nd[:, m:] if w.attention else hq[:, :m]
         ut = controls[:, t]
-        torch.addcmul(tw.u_mid, pre.tanh(), tw.u_scale, out=ut)
+        torch.addcmul(tw.u_mid, _tanh_(pre.clone()), tw.u_scale, out=ut)
         comps = system.step(comps, tuple(ut[:, j] for j in range(m)), math_ns)
         st = states[:, t + 1]
         for i in range(w.n):
