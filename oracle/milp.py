@@ -110,8 +110,8 @@ class Model:
     def capped(self, v: Value, cap: float) -> Value:
         """``v`` with its enclosure's upper end lowered to ``cap``, a bound the value obeys on every
         trajectory (so the exact values stay feasible). Only a variable of this model's own (a
-        max/min) is tightened: its bound becomes a row of the program; other values are returned as
-        they are."""
+        max/min, with coefficient +-1) is tightened, through its variable bound; other values are
+        returned as they are."""
         if isinstance(v, float) or cap >= v.hi or v.const != 0.0 or len(v.coeffs) != 1:
             return v
         (k, c), = v.coeffs.items()
@@ -140,10 +140,12 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
     values (by variable id) the binaries are fixed to (rounded), which leaves an LP. ``start``:
     a value for every variable (by id), handed to HiGHS as its first incumbent (a MIP start;
     HiGHS checks it and ignores one that is not feasible). ``relax``: the binaries as reals in [0, 1]
-    (the linear relaxation, whose optimum bounds the program's). ``at_least``: only points where
-    ``root >= at_least`` count (HiGHS's objective bound: every node that cannot reach it is pruned);
-    ``infeasible`` then means that no point reaches it, not that the program has none. ``gap``: the
-    absolute gap at which HiGHS stops (its incumbent that close to its dual bound)."""
+    (the linear relaxation, whose optimum bounds the program's). ``at_least``: a target for the
+    root (HiGHS's objective bound: every node that cannot reach it is pruned). Only a point in
+    ``solution`` whose root reaches it means anything then: HiGHS may end "optimal" with a point
+    below it and a bound that is no bound, so the caller checks the point and ignores the status
+    and the bound (:func:`oracle.relaxation._targeted`). ``gap``: the absolute gap at which HiGHS
+    stops (its incumbent that close to its dual bound)."""
     try:
         import highspy
     except ImportError:

@@ -75,7 +75,9 @@ POLISH_MARGINS = (WITNESS_MARGIN, 1e-4)
 MILP_TIME_LIMIT_S = 60.0
 #: An exact program first looks only for points within this of its linear relaxation's bound (and
 #: stops at the first one: it is within this of the optimum); where there is none, the full search.
-TARGET_GAP = 1e-3
+#: Half of :data:`oracle.certify.OPTIMALITY_GAP`, so that such a point, after the witness polish
+#: (up to ~2.5e-4), still counts as the optimum there and the NLP is skipped.
+TARGET_GAP = 5e-4
 ENCODINGS = ("monotone", "exact")
 
 

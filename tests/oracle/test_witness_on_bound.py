@@ -62,6 +62,8 @@ RA_PHI = stl.parse("G[0,25] !in(O) & F[0,25] in(G)")
 
 
 def test_a_point_a_hair_past_a_bound_is_polished_by_an_lp_not_a_second_milp(monkeypatch) -> None:
+    # the whole search's point (the targeted search's may sit inside the bounds: nothing to polish)
+    monkeypatch.setattr(relaxation, "_targeted", lambda *args, **kwargs: ("", None, 0.0))
     regs = check_formula(RA_PHI, RA_REGIONS, 4, "linear")
     dyn = relaxation.relaxation_for(REACH_AVOID.system)
     lo, hi = dyn.bounds(REACH_AVOID, 16)
@@ -73,12 +75,11 @@ def test_a_point_a_hair_past_a_bound_is_polished_by_an_lp_not_a_second_milp(monk
     assert prog.objective == pytest.approx(stl.robustness(RA_PHI, states, RA_REGIONS), abs=1e-6)
     if REACH_AVOID.admits(states):
         pytest.skip("this HiGHS's point re-simulates within the bounds: nothing to polish")
-    solves: list[bool] = []  # a spy: each solve, and whether it was an LP (binaries fixed or relaxed)
+    solves: list[bool] = []  # a spy: each solve, and whether its binaries were fixed (an LP)
     real = relaxation.solve
 
     def spy(*args, **kwargs):
-        fixed = kwargs.get("fix_binaries", args[5] if len(args) > 5 else None) is not None
-        solves.append(fixed or kwargs.get("relax", False))
+        solves.append(kwargs.get("fix_binaries", args[5] if len(args) > 5 else None) is not None)
         return real(*args, **kwargs)
 
     monkeypatch.setattr(relaxation, "solve", spy)
@@ -87,4 +88,4 @@ def test_a_point_a_hair_past_a_bound_is_polished_by_an_lp_not_a_second_milp(monk
     states = rollout(REACH_AVOID.system, res.controls)
     assert REACH_AVOID.admits(states) and res.robustness == stl.robustness(RA_PHI, states, RA_REGIONS)
     assert res.upper_bound - 1e-3 <= res.robustness <= res.upper_bound  # the optimum, up to the margin
-    assert solves.count(False) == 1 and len(solves) >= 3  # one MILP (after its relaxation's LP), then LPs only
+    assert solves[0] is False and all(solves[1:]) and len(solves) >= 2  # one MILP, then LPs only
