@@ -72,3 +72,33 @@ def test_the_cap_is_the_root_bound_before_any_branching() -> None:
     enc.model.binary[:] = [False] * len(enc.model.binary)  # the LP relaxation
     status, bound, _ = solve(enc.model, enc.root, 10.0)
     assert status == "optimal" and bound == pytest.approx(1.0, abs=1e-9)
+
+
+def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_formulas() -> None:
+    """Merged operators, caps and the targeted search on random formulas through a double
+    integrator's dynamics: the program's bound is never below a witness the NLP finds, and its
+    own witness re-simulates to the robustness it reports, within that bound."""
+    from oracle.nlp import NLPConfig, NLPOracle
+    from oracle.relaxation import relaxation_bound
+    from stl.systems import ControlProblem, DoubleIntegrator, rollout
+    from tests.oracle.test_relaxation import _random_formula
+
+    problem = ControlProblem(system=DoubleIntegrator(), T=8, workspace=(-2.0, 6.0, -2.0, 6.0))
+    regions = {"A": (0.5, 2.0, 0.5, 2.0), "B": (2.0, 4.0, -1.0, 1.5)}
+    nlp = NLPOracle(NLPConfig(restarts=2))
+    rng = np.random.default_rng(3)
+    checked = witnesses = 0
+    while checked < 14:
+        phi = _random_formula(rng, int(rng.integers(1, 4)))
+        if phi.horizon > problem.T or isinstance(phi, (stl.syntax.TrueF, stl.syntax.FalseF)):
+            continue
+        checked += 1
+        relax = relaxation_bound(phi, regions, problem, time_limit_s=20.0)
+        found = nlp.solve(phi, regions, problem, best=True)  # near the optimum: a bound below it shows
+        if found.certified and relax.upper_bound is not None:
+            assert relax.upper_bound >= found.robustness - 1e-6, (str(phi), relax.upper_bound, found.robustness)
+        if relax.has_witness:
+            witnesses += 1
+            rho = stl.robustness(phi, rollout(problem.system, relax.controls), regions)
+            assert rho == relax.robustness and 0 < rho <= relax.upper_bound, str(phi)
+    assert witnesses >= 3
