@@ -30,6 +30,10 @@ class Expr:
     def __init__(self, coeffs: dict[int, float], const: float, lo: float, hi: float) -> None:
         self.coeffs, self.const, self.lo, self.hi = coeffs, const, lo, hi
 
+    def at(self, x: Sequence[float]) -> float:
+        """The expression's value at the point ``x`` (every variable's value, by id)."""
+        return self.const + sum(c * float(x[k]) for k, c in self.coeffs.items())
+
     def neg(self) -> "Expr":
         return Expr({k: -v for k, v in self.coeffs.items()}, -self.const, -self.hi, -self.lo)
 

@@ -352,7 +352,7 @@ class _Program:
         """The root's value at the solver's point (its incumbent, after a time limit), None without one."""
         if self.solution is None or isinstance(self.root, float):
             return None
-        value = self.root.const + sum(c * float(self.solution[k]) for k, c in self.root.coeffs.items())
+        value = self.root.at(self.solution)
         return value if math.isfinite(value) else None
 
 
@@ -422,7 +422,7 @@ def _targeted(model: Model, root: Expr, time_limit_s: float,
         return "", None, seconds
     target = lp_bound - TARGET_GAP
     status, _, more = solve(model, root, time_limit_s, solution, at_least=target, gap=TARGET_GAP)
-    if solution and root.const + sum(c * float(solution[0][k]) for k, c in root.coeffs.items()) >= target:
+    if solution and root.at(solution[0]) >= target:
         return "optimal", lp_bound, seconds + more
     solution.clear()
     return "", None, seconds + more

@@ -124,6 +124,7 @@ class Encoder(Visitor):
         self.last = svars.shape[0] - 1
         self.memo: dict[_Key, Value] = {}
         self.uses: Counter[_Key] = Counter()
+        self.terms: dict[Formula, tuple[list[tuple[int, float, float]], float]] = {}  # predicate: (halfspaces, cap)
 
     def root(self, phi: Formula) -> Value:
         """The formula's value at step 0 (polarity +1: the objective maximises it)."""
@@ -177,13 +178,16 @@ class Encoder(Visitor):
         return -math.inf
 
     def _predicate(self, node: Formula, t: int, pol: int) -> Value:
+        if node not in self.terms:  # the same at every step
+            halfs = halfspaces(node, self.regs)
+            self.terms[node] = (halfs, pair_cap(halfs))
+        halfs, cap = self.terms[node]
         terms = []
-        halfs = halfspaces(node, self.regs)
         for i, sign, off in halfs:
             e = self.model.expr_of(int(self.svars[t, i]))
             lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
             terms.append(Expr({int(self.svars[t, i]): sign}, off, lo, hi))
-        return self.model.capped(self.model.min_of(terms, pol), pair_cap(halfs))
+        return self.model.capped(self.model.min_of(terms, pol), cap)
 
     visit_InRegion = visit_InBox = visit_Compare = _predicate
 
