@@ -113,6 +113,16 @@ def _latencies(variants: list, specs, n: int, batch: int,  # noqa: ANN001
     return [(statistics.median(o), statistics.median(p), bt, a) for o, p, bt, a in zip(one, plain, best, alone)]
 
 
+def _labels(ckpts: list[Path]) -> list[str]:
+    """Each checkpoint's run directory name, with as many of its parents as make the names distinct
+    (seed1/7_pool and seed2/7_pool, not 7_pool twice)."""
+    for depth in range(1, max(len(c.parts) for c in ckpts)):
+        labels = ["/".join(c.parent.parts[-depth:]) for c in ckpts]
+        if len(set(labels)) == len(labels):
+            return labels
+    return [str(c) for c in ckpts]
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--model", nargs="+", required=True, help="checkpoints or run directories")
@@ -136,10 +146,8 @@ def main(argv: list[str] | None = None) -> None:
     main_set = load_specs(args.set)
     extra = load_specs(args.extra) if args.extra else None
     rows, per_type, margins, refined, timed = [], [], [], [], []
-    for path in args.model:
-        p = Path(path)
-        ckpt = p / "checkpoint.pt" if p.is_dir() else p
-        label = ckpt.parent.name
+    ckpts = [Path(m) / "checkpoint.pt" if Path(m).is_dir() else Path(m) for m in args.model]
+    for ckpt, label in zip(ckpts, _labels(ckpts)):
         trained_model, _ = load_checkpoint(ckpt)
         trained_model.eval()
         trained = trained_model.cfg.hypotheses

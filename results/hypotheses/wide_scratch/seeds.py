@@ -1,0 +1,67 @@
+"""The three seeds of the 64-unit recipe against issue #11's targets: per seed and their mean.
+
+    .venv/bin/python results/hypotheses/wide_scratch/seeds.py results/hypotheses/wide_scratch/eval_seeds
+
+Reads ``bench_hypotheses.py``'s ``sweep.csv``, ``per_type.csv`` and ``refined.csv`` in that folder
+(its models: the K = 1 baseline and the seeds' ``7_pool`` runs) and writes ``seeds.md`` beside them.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import pandas as pd
+
+COLUMNS = {"success": "T1-T4", "mean_robustness": "mean robustness", "success_T'1": "T'1",
+           "success_T'2": "T'2", "success_T'3": "T'3", "latency_vs_k1": "vs K = 1, interleaved",
+           "latency_vs_k1_alone": "vs K = 1, alone"}
+
+
+def _table(frame: pd.DataFrame, first: str) -> str:
+    lines = ["| " + " | ".join(frame.columns) + " |", "|" + "---|" * len(frame.columns)]
+    for _, row in frame.iterrows():
+        cells = [str(v) if k == first else (f"{v:.3f}" if isinstance(v, float) else str(v)) for k, v in row.items()]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main(folder: str) -> None:
+    out = Path(folder)
+    sweep = pd.read_csv(out / "sweep.csv")
+    if "early" not in sweep:  # written before --early: every row rolls out all k
+        sweep["early"] = sweep["k"]
+    multi = sweep[sweep.trained_k > 1]
+    seeds = sorted(multi.model.unique())
+    parts = [f"# The 64-unit recipe over {len(seeds)} seeds\n",
+             f"From `{out}/sweep.csv`, `per_type.csv` and `refined.csv` by `seeds.py`.\n"]
+    cases = {(int(r.k), int(r.early)) for r in multi.itertuples() if r.k == r.trained_k}
+    for k, early in sorted(cases, key=lambda c: (c[0], c[1] < c[0], -c[1])):  # all k first, then by E down
+        rows = multi[(multi.k == k) & (multi.early == early)].set_index("model").loc[seeds, list(COLUMNS)]
+        rows = rows.rename(columns=COLUMNS)
+        summary = pd.concat([rows, rows.mean().to_frame("mean").T, rows.std(ddof=1).to_frame("sd").T])
+        summary.index.name = "seed"
+        label = f"k = {k}" + (f", early = {early}" if early < k else "")
+        parts += [f"## {label}\n", _table(summary.reset_index(), "seed"), ""]
+    per_type = pd.read_csv(out / "per_type.csv")
+    top = per_type[per_type.model.isin(seeds) & (per_type.k == per_type[per_type.model.isin(seeds)].k.max())]
+    wide = top.pivot_table(index="group", columns="model", values="success")[seeds]
+    wide["mean"] = wide.mean(axis=1)
+    parts += [f"## Table VII rows at k = {int(top.k.max())} (success)\n",
+              _table(wide.reset_index(), "group"),
+              f"\nLowest row mean: {wide['mean'].min():.3f} ({wide['mean'].idxmin()}).", ""]
+    refined_path = out / "refined.csv"
+    if refined_path.exists():
+        refined = pd.read_csv(refined_path)
+        refined = refined[refined.model.isin(seeds)]
+        wide = refined.pivot_table(index="set", columns="model", values="refined_success")[seeds]
+        wide["mean"] = wide.mean(axis=1)
+        steps, starts = int(refined.steps.iloc[0]), int(refined.starts.iloc[0])
+        parts += [f"## Refined from the proposals ({steps} steps, {starts} starts; success)\n",
+                  _table(wide.reset_index(), "set"), ""]
+    (out / "seeds.md").write_text("\n".join(parts))
+    print((out / "seeds.md").read_text())
+
+
+if __name__ == "__main__":
+    main(sys.argv[1] if len(sys.argv) > 1 else "results/hypotheses/wide_scratch/eval_seeds")
