@@ -138,9 +138,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--samples", type=int, nargs="*", default=[], metavar="S",
                     help="also evaluate each multi-hypothesis model with S sampled hypotheses beside its K "
                          "(neural.propose.with_sampled_hypotheses): rows with k = K + S")
+    ap.add_argument("--small-products", choices=("auto", "yes", "no"), default="auto",
+                    help="the compiled rollout's products of a few rows: measured on this host (auto), its "
+                         "own kernels (yes) or BLAS (no); neural.fast.SMALL_PRODUCTS")
     ap.add_argument("--out", default="results/hypotheses")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
+    nf.SMALL_PRODUCTS = {"auto": None, "yes": True, "no": False}[args.small_products]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     main_set = load_specs(args.set)
@@ -194,6 +198,7 @@ def main(argv: list[str] | None = None) -> None:
     for row, (b1, b1_numpy, batched, b1_alone) in zip(rows, _latencies(timed, main_set, args.latency_specs, args.batch)):
         row["latency_b1_ms"], row["latency_b1_numpy_ms"], row["per_spec_batched_ms"] = 1e3 * b1, 1e3 * b1_numpy, 1e3 * batched
         row["latency_b1_alone_ms"] = 1e3 * b1_alone
+        row["small_products"] = nf.kernels.small_products() if nf.SMALL_PRODUCTS is None else nf.SMALL_PRODUCTS
     sweep = pd.DataFrame(rows)
     if (sweep.trained_k == 1).any():  # against the single-hypothesis controllers' batch-1 latency in this run
         single = sweep.trained_k == 1

@@ -88,6 +88,10 @@ NUMPY_ROWS = 256
 #: Rows (B * k) up to which a tree controller's whole rollout runs compiled (:mod:`neural.fast.jit`,
 #: where numba is installed); 0 turns it off, so the numpy path runs.
 JIT_ROWS = 64
+#: The compiled rollout's products of a few rows: None measures which is faster on this host once
+#: per process (:func:`neural.fast.kernels.small_products`); True takes :func:`~neural.fast.kernels._dot`
+#: and ``_axpy``, False BLAS (the same products to float32 rounding).
+SMALL_PRODUCTS: bool | None = None
 #: Rows from which an encoder product goes through torch.
 BIG_ROWS = 2048
 #: Segment sums of at most this many (rows x targets) use a one-hot matmul / np.add.at.
@@ -199,7 +203,8 @@ class FastRollout:
         k = self.rows_per_spec(hypotheses)
         system = self.problem.system
         if self._jit is not None and isinstance(batch, TreeBatch) and batch.batch_size * k <= JIT_ROWS:
-            controls, states = jit.rollout_tree(self._jit, batch, k, system.dt)
+            small = jit.small_products() if SMALL_PRODUCTS is None else bool(SMALL_PRODUCTS)
+            controls, states = jit.rollout_tree(self._jit, batch, k, system.dt, small)
             if numpy:
                 return FastResult(controls, states)
             return FastResult(torch.from_numpy(controls), torch.from_numpy(states))

@@ -9,10 +9,12 @@ numpy path's, except that
 * the Tree-LSTM runs level by level from the leaves; each finished node adds its messages into its
   parent's sums, and a level's two large products (W_plain U_iou of its summed children, its
   children's forget gates) are one product each on the level's rows;
-* every product of a few rows by a weight matrix is :func:`_dot`, dot products on the transposed
-  weights 2 outputs by 4 rows at a time: 3 rows of 128 x 384 in 4 us, where OpenBLAS's sgemm
-  takes 25 (it is fast for one row, or many, and takes those); a decoder's first layer (few
-  inputs, many outputs) adds weight rows into 4 output rows at a time instead (:func:`_axpy`);
+* on a host whose BLAS is slow for a few rows (:func:`neural.fast.kernels.small_products` times
+  it once per process), every product of 2 to ``SMALL_DOT`` rows by a weight matrix is
+  :func:`_dot`, dot products on the transposed weights 2 outputs by 4 rows at a time (on the AMD
+  EPYC hosts: 3 rows of 128 x 384 in 4 us, where OpenBLAS's sgemm took 25), and a decoder's first
+  layer (few inputs, many outputs) adds weight rows into 4 output rows at a time
+  (:func:`_axpy`); elsewhere (an Intel Xeon with AVX-512) BLAS takes them all;
 * tanh is a rational fit (:func:`_tanh`, within 3e-8, half a float32 unit at 1) that vectorises
   where libm's does not; the attention's scores take it in float32 (:func:`_tanh32`, 3.1e-7);
 * the decoder takes up to :data:`BLOCK` rows side by side: each layer, and the output map, is one
@@ -33,8 +35,8 @@ from typing import Any
 import numpy as np
 
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
-from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all, _product_all: read from here too)
-    _F32, AVAILABLE, SMALL_DOT, _jit, _mv, _product, _product_all, _tanh, _tanh32, _tanh_all,
+from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all, _product_all, small_products: read from here too)
+    _F32, AVAILABLE, SMALL_DOT, _jit, _mv, _product, _product_all, _tanh, _tanh32, _tanh_all, small_products,
 )
 
 
@@ -42,12 +44,12 @@ from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all
 def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relation: np.ndarray,
             relation_row: np.ndarray, tree_in: np.ndarray, tree_in_b: np.ndarray, tree_forget: np.ndarray,
             tree_plain: np.ndarray, tree_other: np.ndarray, tree_forget_t: np.ndarray,
-            tree_plain_t: np.ndarray) -> np.ndarray:
+            tree_plain_t: np.ndarray, small: bool) -> np.ndarray:
     """h (N, He) of every node: feats (N, 14); the edges child, edge_parent, relation (E,), a
     parent before its children (pre-order); relation_row maps a relation to its row of W_r (-1:
     none, and then h is (0, He): the caller raises). Level by level by height (a leaf's 0, one more
     than its highest child's), each level's two large products one product on its rows gathered
-    (:func:`_product`; ``*_t``: the weights transposed)."""
+    (:func:`_product`; ``*_t``: the weights transposed; ``small``: its few-row kernels)."""
     n, nf_, he = feats.shape[0], feats.shape[1], tree_forget.shape[0]
     parent = np.full(n, -1, np.int64)  # (N,) -1: a root
     row = np.zeros(n, np.int64)  # (N,) the relation row of the node's edge to its parent (0: plain)
@@ -97,7 +99,7 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         if lv > 0:  # a leaf's sum_h is 0: no product at height 0
             for r in range(nb):
                 rows_in[r] = sum_h[order[lo + r]]
-            _product(rows_in, nb, tree_plain, tree_plain_t, iou)
+            _product(rows_in, nb, tree_plain, tree_plain_t, iou, small)
         for r in range(nb):
             j = order[lo + r]
             for o in range(3 * he):
@@ -116,7 +118,7 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
                 nk += 1
         if nk == 0:
             continue
-        _product(rows_in, nk, tree_forget, tree_forget_t, f)
+        _product(rows_in, nk, tree_forget, tree_forget_t, f, small)
         for q in range(nk):
             j = kids[q]
             p = parent[j]
@@ -140,10 +142,10 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
              b_mem: np.ndarray, w_score: np.ndarray, attention: bool, shift: bool, width: int, phi: int,
              time_col: int, steps: int, u_scale: np.ndarray, u_mid: np.ndarray, x0: np.ndarray,
              w0_t: np.ndarray, w1_t: np.ndarray, w_top_t: np.ndarray, w_mem_t: np.ndarray,
-             dt: float) -> tuple[np.ndarray, np.ndarray]:
+             dt: float, small: bool) -> tuple[np.ndarray, np.ndarray]:
     """controls (B*k, T, 2), states (B*k, T+1, 3) of a unicycle controller with two decoder
     layers (row b*k + j spec b's hypothesis j); ``emb`` (K, 4H), empty for one hypothesis; ``*_t``
-    the weights transposed (:func:`_product`)."""
+    the weights transposed and ``small`` for :func:`_product`."""
     bsz, nmax, he = roots.shape[0], index.shape[1], h.shape[1]
     rows = bsz * k
     m = u_scale.shape[0]
@@ -173,7 +175,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                         hsel[q, i] = h[index[b, p], i]
                     count[b] += 1
     if attention:  # one product for every node's memory row (am = A + m columns: short loops)
-        _product(hsel, bsz * nmax, w_mem, w_mem_t, mem)
+        _product(hsel, bsz * nmax, w_mem, w_mem_t, mem, small)
         for q in range(bsz * nmax):
             for o in range(am):
                 mem[q, o] += b_mem[o]
@@ -221,7 +223,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                 for rr in range(nb):
                     for i in range(wl.shape[0]):
                         zin[rr, i] = z[rr, lo + i]
-                _product(zin, nb, wl, wl_t, g)
+                _product(zin, nb, wl, wl_t, g, small)
                 if layer == 0:
                     for rr in range(nb):
                         for o in range(g4):
@@ -258,7 +260,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
             for rr in range(nb):
                 for i in range(w_top.shape[0]):
                     ztop[rr, i] = z[rr, top_lo + i]
-            _product(ztop, nb, w_top, w_top_t, hq)
+            _product(ztop, nb, w_top, w_top_t, hq, small)
             for rr in range(nb):
                 r = start + rr
                 if attention:
@@ -305,13 +307,14 @@ class JitWeights:
                      w.u_scale, w.u_mid, w.x0, t(w0.T), t(w1.T), t(w.w_top.T), t(w_mem.T))
 
 
-def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float, small: bool) -> tuple[np.ndarray, np.ndarray]:
     """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on
-    ``stl.encoding``'s TreeBatch (see :func:`supports`)."""
-    h = _encode(batch.features, batch.child, batch.parent, batch.relation, RELATION_ROW, *args.encode)
+    ``stl.encoding``'s TreeBatch (see :func:`supports`); ``small``: products of a few rows by
+    :func:`_dot` / :func:`_axpy` rather than BLAS (:func:`neural.fast.kernels.small_products`)."""
+    h = _encode(batch.features, batch.child, batch.parent, batch.relation, RELATION_ROW, *args.encode, small)
     if h.shape[0] != batch.features.shape[0]:  # a relation the Tree-LSTM has no row for
         raise bad_relations(batch.relation)
-    return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt))
+    return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt), small)
 
 
 def supports(w: Any) -> bool:

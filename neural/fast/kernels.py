@@ -146,11 +146,12 @@ def _axpy(x: np.ndarray, nr: int, w: np.ndarray, out: np.ndarray) -> None:
 
 
 @_inline
-def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray) -> None:
-    """out[:nr] = x[:nr] @ w (wt = w.T contiguous): for 2..SMALL_DOT rows :func:`_axpy` where the
-    outputs are at least 3 times the inputs (a decoder's first layer), else :func:`_dot`; BLAS
-    for one row or more than SMALL_DOT."""
-    if 2 <= nr <= SMALL_DOT:
+def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray, small: bool) -> None:
+    """out[:nr] = x[:nr] @ w (wt = w.T contiguous). With ``small`` (a host whose BLAS is slow for a
+    few rows, :func:`small_products`), 2..SMALL_DOT rows run in :func:`_axpy` where the outputs are
+    at least 3 times the inputs (a decoder's first layer), else in :func:`_dot`; everything else
+    through BLAS."""
+    if small and 2 <= nr <= SMALL_DOT:
         if w.shape[0] < 100 and w.shape[1] >= 3 * w.shape[0]:
             _axpy(x, nr, w, out)
         else:
@@ -160,6 +161,50 @@ def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndar
 
 
 @_jit
-def _product_all(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray) -> None:
+def _product_all(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray,
+                 small: bool = True) -> None:
     """:func:`_product` compiled on its own (the tests')."""
-    _product(x, nr, w, wt, out)
+    _product(x, nr, w, wt, out, small)
+
+
+@_jit
+def _product_repeat(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray, small: bool,
+                    times: int) -> None:
+    """:func:`_product` ``times`` times over (:func:`small_products` times it)."""
+    for _ in range(times):
+        _product(x, nr, w, wt, out, small)
+
+
+#: (inputs, outputs, rows) of the products :func:`small_products` times: a Tree-LSTM level's
+#: W_plain U_iou at a few nodes, a decoder's layers at a block of hypotheses (64 units)
+_PROBES = ((128, 384, 2), (128, 384, 4), (128, 384, 8), (68, 256, 16), (128, 256, 16), (64, 34, 8))
+_SMALL: list[bool] = []
+
+
+def small_products() -> bool:
+    """Whether :func:`_dot` and :func:`_axpy` beat this host's BLAS on products of a few rows, so
+    the compiled rollout takes them (:func:`_product`'s ``small``). Timed once per process (a few
+    ms), best of 5 rounds of each on :data:`_PROBES`: on the AMD EPYC hosts the project was first
+    measured on, OpenBLAS's sgemm took 22-27 us for 2-8 rows of 128 x 384 against 4-7 us; on an
+    Intel Xeon with AVX-512 it is the faster one (1.4-2.8x on the same shapes). Both give the
+    matrix product to float32 rounding."""
+    if not _SMALL:
+        import time
+
+        rng = np.random.default_rng(0)
+        total = {True: 0.0, False: 0.0}
+        for ni, no, nr in _PROBES:
+            x = rng.standard_normal((nr, ni)).astype(np.float32)
+            w = rng.standard_normal((ni, no)).astype(np.float32)
+            wt, out = np.ascontiguousarray(w.T), np.empty((nr, no), np.float32)
+            best = {True: np.inf, False: np.inf}
+            for _ in range(5):
+                for small in (True, False):
+                    _product_repeat(x, nr, w, wt, out, small, 1)  # compiled (or loaded) on the first
+                    t0 = time.perf_counter()
+                    _product_repeat(x, nr, w, wt, out, small, 20)
+                    best[small] = min(best[small], time.perf_counter() - t0)
+            for small in (True, False):
+                total[small] += best[small]
+        _SMALL.append(bool(total[True] < total[False]))
+    return _SMALL[0]

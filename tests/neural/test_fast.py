@@ -154,8 +154,10 @@ needs_numba = pytest.mark.skipif(not nf.jit.AVAILABLE, reason="numba is not inst
     dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=3, time_input=True, **SMALL),
     dataclasses.replace(PAPER_MODELS["tree"], hypotheses=2, **SMALL),
 ])
+@pytest.mark.parametrize("small", [True, False])  # the few-row kernels or BLAS for every product
 def test_the_compiled_tree_rollout_equals_forward_and_the_numpy_path(monkeypatch: pytest.MonkeyPatch,
-                                                                     cfg: ModelConfig) -> None:
+                                                                     cfg: ModelConfig, small: bool) -> None:
+    monkeypatch.setattr(nf, "SMALL_PRODUCTS", small)
     model = _model(cfg)
     fast = fast_rollout(model)
     assert fast._jit
@@ -214,14 +216,24 @@ def test_the_attentions_float32_tanh_is_within_five_units() -> None:
 @needs_numba
 @pytest.mark.parametrize("rows", [1, 2, 3, 4, 5, 7, 16, nf.jit.SMALL_DOT, nf.jit.SMALL_DOT + 1])
 @pytest.mark.parametrize("shape", [(37, 128), (128, 33), (5, 1)])
-def test_the_compiled_small_product_is_the_matrix_product(rows: int, shape: tuple[int, int]) -> None:
+@pytest.mark.parametrize("small", [True, False])
+def test_the_compiled_small_product_is_the_matrix_product(rows: int, shape: tuple[int, int], small: bool) -> None:
     rng = np.random.default_rng(rows)
     x = rng.normal(size=(rows + 3, shape[0])).astype(np.float32)  # rows beyond nr stay untouched
     w = rng.normal(size=shape).astype(np.float32)
     out = np.full((rows + 3, shape[1]), 7.0, np.float32)
-    nf.jit._product_all(x, rows, w, np.ascontiguousarray(w.T), out)
+    nf.jit._product_all(x, rows, w, np.ascontiguousarray(w.T), out, small)
     np.testing.assert_allclose(out[:rows], x[:rows].astype(np.float64) @ w, rtol=1e-5, atol=1e-5)
     assert (out[rows:] == 7.0).all()
+
+
+@needs_numba
+def test_the_hosts_product_kernels_are_chosen_once_per_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(nf.kernels, "_SMALL", [])
+    first = nf.kernels.small_products()
+    assert isinstance(first, bool) and nf.kernels._SMALL == [first]
+    monkeypatch.setattr(nf.kernels, "_product_repeat", None)  # a second call times nothing
+    assert nf.kernels.small_products() is first
 
 
 @needs_numba
