@@ -20,7 +20,9 @@ set (every template type, not the first rows of one). ``--early E ...`` adds, fo
 multi-hypothesis model, its K hypotheses with ``propose(..., early=E)``: the first E rolled out,
 all K only for the specs none of those satisfies (the same success as all K; ``early`` column).
 ``--samples S ...`` adds, for each
-multi-hypothesis model, S hypotheses drawn around its learned ones (k = K + S). With
+multi-hypothesis model, S hypotheses drawn around its learned ones (k = K + S), and with ``--early``
+each E below K + S too (E = K: the learned ones first, the samples only where none of them
+succeeds). With
 ``--refine STEPS``, each model's best proposal among its widest variant's is also refined by
 STEPS batched Adam steps (:mod:`neural.refine`) on both sets (``--refine-starts N``: its N best
 proposals side by side, the best kept). Writes
@@ -134,7 +136,8 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--refine-starts", type=int, default=1, metavar="N",
                     help="refine each spec's N best proposals side by side, keep the best (default 1)")
     ap.add_argument("--early", type=int, nargs="*", default=[], metavar="E",
-                    help="also evaluate each multi-hypothesis model at its K with propose(..., early=E)")
+                    help="also evaluate each multi-hypothesis model at its K with propose(..., early=E) for E < K, "
+                         "and with each --samples S for E < K + S")
     ap.add_argument("--samples", type=int, nargs="*", default=[], metavar="S",
                     help="also evaluate each multi-hypothesis model with S sampled hypotheses beside its K "
                          "(neural.propose.with_sampled_hypotheses): rows with k = K + S")
@@ -158,7 +161,9 @@ def main(argv: list[str] | None = None) -> None:
         variants = [(0, trained_model, k, None) for k in _ks(trained)]
         if trained > 1:
             variants += [(0, trained_model, trained, e) for e in args.early if 1 <= e < trained]
-            variants += [(S, with_sampled_hypotheses(trained_model, S), trained + S, None) for S in args.samples]
+            for S in args.samples:  # all K + S, and each early E below K + S (the first E are the learned ones)
+                sampled = with_sampled_hypotheses(trained_model, S)
+                variants += [(S, sampled, trained + S, e) for e in [None] + [e for e in args.early if 1 <= e < trained + S]]
         for samples, model, k, early in variants:
             frame = evaluate(model, main_set, hypotheses=k, early=early)
             row = {"model": label, "trained_k": trained, "samples": samples, "k": k, "early": early or k,

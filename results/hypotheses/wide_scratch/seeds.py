@@ -26,30 +26,40 @@ def _table(frame: pd.DataFrame, first: str) -> str:
     return "\n".join(lines)
 
 
+def _label(samples: int, k: int, early: int) -> str:
+    return (f"k = {k}" + (f" ({k - samples} learned + {samples} sampled)" if samples else "")
+            + (f", early = {early}" if early < k else ""))
+
+
 def main(folder: str) -> None:
     out = Path(folder)
     sweep = pd.read_csv(out / "sweep.csv")
     if "early" not in sweep:  # written before --early: every row rolls out all k
         sweep["early"] = sweep["k"]
-    multi = sweep[sweep.trained_k > 1]
-    seeds = sorted(multi.model.unique())
+    seeds = sorted(sweep[sweep.trained_k > 1].model.unique())
     parts = [f"# The 64-unit recipe over {len(seeds)} seeds\n",
              f"From `{out}/sweep.csv`, `per_type.csv` and `refined.csv` by `seeds.py`.\n"]
-    cases = {(int(r.k), int(r.early)) for r in multi.itertuples() if r.k == r.trained_k}
-    for k, early in sorted(cases, key=lambda c: (c[0], c[1] < c[0], -c[1])):  # all k first, then by E down
-        rows = multi[(multi.k == k) & (multi.early == early)].set_index("model").loc[seeds, list(COLUMNS)]
-        rows = rows.rename(columns=COLUMNS)
+    if "samples" not in sweep:  # written before --samples
+        sweep["samples"] = 0
+    multi = sweep[sweep.trained_k > 1]
+    cases = {(int(r.samples), int(r.k), int(r.early)) for r in multi.itertuples() if r.k == r.trained_k + r.samples}
+    for samples, k, early in sorted(cases, key=lambda c: (c[0], c[1], c[2] < c[1], -c[2])):  # all k first, then E down
+        sel = multi[(multi.samples == samples) & (multi.k == k) & (multi.early == early)]
+        rows = sel.set_index("model").loc[seeds, list(COLUMNS)].rename(columns=COLUMNS)
         summary = pd.concat([rows, rows.mean().to_frame("mean").T, rows.std(ddof=1).to_frame("sd").T])
         summary.index.name = "seed"
-        label = f"k = {k}" + (f", early = {early}" if early < k else "")
-        parts += [f"## {label}\n", _table(summary.reset_index(), "seed"), ""]
+        parts += [f"## {_label(samples, k, early)}\n", _table(summary.reset_index(), "seed"), ""]
     per_type = pd.read_csv(out / "per_type.csv")
-    top = per_type[per_type.model.isin(seeds) & (per_type.k == per_type[per_type.model.isin(seeds)].k.max())]
-    wide = top.pivot_table(index="group", columns="model", values="success")[seeds]
-    wide["mean"] = wide.mean(axis=1)
-    parts += [f"## Table VII rows at k = {int(top.k.max())} (success)\n",
-              _table(wide.reset_index(), "group"),
-              f"\nLowest row mean: {wide['mean'].min():.3f} ({wide['mean'].idxmin()}).", ""]
+    if "samples" not in per_type:
+        per_type["samples"] = 0
+    per_type = per_type[per_type.model.isin(seeds)]
+    for samples, grp in per_type.groupby("samples", sort=True):  # each at its widest k
+        k = int(grp.k.max())
+        wide = grp[grp.k == k].pivot_table(index="group", columns="model", values="success")[seeds]
+        wide["mean"] = wide.mean(axis=1)
+        parts += [f"## Table VII rows at {_label(int(samples), k, k)} (success; any early E gives the same)\n",
+                  _table(wide.reset_index(), "group"),
+                  f"\nLowest row mean: {wide['mean'].min():.3f} ({wide['mean'].idxmin()}).", ""]
     refined_path = out / "refined.csv"
     if refined_path.exists():
         refined = pd.read_csv(refined_path)
