@@ -3,6 +3,7 @@ the products of a few rows by a weight matrix. :mod:`neural.fast.jit` runs them;
 docstring for why each is written this way."""
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -183,14 +184,13 @@ _SMALL: list[bool] = []
 
 def small_products() -> bool:
     """Whether :func:`_dot` and :func:`_axpy` beat this host's BLAS on products of a few rows, so
-    the compiled rollout takes them (:func:`_product`'s ``small``). Timed once per process (a few
-    ms), best of 5 rounds of each on :data:`_PROBES`: on the AMD EPYC hosts the project was first
+    the compiled rollout takes them (:func:`_product`'s ``small``). Timed once per process, best of 5
+    rounds of each on :data:`_PROBES` (about 0.1 s more on a process's first compiled rollout, most of
+    it loading the probe's compiled code): on the AMD EPYC hosts the project was first
     measured on, OpenBLAS's sgemm took 22-27 us for 2-8 rows of 128 x 384 against 4-7 us; on an
     Intel Xeon with AVX-512 it is the faster one (1.4-2.8x on the same shapes). Both give the
     matrix product to float32 rounding."""
     if not _SMALL:
-        import time
-
         rng = np.random.default_rng(0)
         total = {True: 0.0, False: 0.0}
         for ni, no, nr in _PROBES:
