@@ -16,7 +16,10 @@ numpy path's, except that
   layer (few inputs, many outputs) adds weight rows into 4 output rows at a time
   (:func:`_axpy`); elsewhere (an Intel Xeon with AVX-512) BLAS takes them all;
 * tanh is a rational fit (:func:`_tanh`, within 3e-8, half a float32 unit at 1) that vectorises
-  where libm's does not; the attention's scores take it in float32 (:func:`_tanh32`, 3.1e-7);
+  where libm's does not; the decoder's gates, cells and attention scores take it in float32
+  (:func:`_tanh32`, 3.1e-7, twice the lanes), each layer's gates, cells and outputs in one pass
+  per row (the 64-unit decoder 1.15x faster at 8 and 16 rows than with the float64 fit and three
+  passes, side by side; the rollouts within 6e-6), the Tree-LSTM keeps :func:`_tanh`;
 * the decoder takes up to :data:`BLOCK` rows side by side: each layer, and the output map, is one
   product on the block's rows, and the attention memory of all nodes one product;
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
@@ -224,21 +227,20 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     for i in range(wl.shape[0]):
                         zin[rr, i] = z[rr, lo + i]
                 _product(zin, nb, wl, wl_t, g, small)
-                if layer == 0:
-                    for rr in range(nb):
-                        for o in range(g4):
-                            g[rr, o] += base[rr, o]
                 co, hs = layer * hid, layer_h[layer]
+                half = _F32(0.5)
                 for rr in range(nb):  # gates [o, i, f, g], the sigmoid ones halved
-                    for o in range(g4):
-                        g[rr, o] = _tanh(g[rr, o])
+                    if layer == 0:
+                        for o in range(g4):
+                            g[rr, o] = _tanh32(g[rr, o] + base[rr, o])
+                    else:
+                        for o in range(g4):
+                            g[rr, o] = _tanh32(g[rr, o])
                     for o in range(hid):
-                        cv = ((0.5 * g[rr, 2 * hid + o] + 0.5) * cells[rr, co + o]
-                              + (0.5 * g[rr, hid + o] + 0.5) * g[rr, 3 * hid + o])
+                        cv = ((half * g[rr, 2 * hid + o] + half) * cells[rr, co + o]
+                              + (half * g[rr, hid + o] + half) * g[rr, 3 * hid + o])
                         cells[rr, co + o] = cv
-                        g[rr, hid + o] = cv
-                    for o in range(hid):
-                        z[rr, hs + o] = (0.5 * g[rr, o] + 0.5) * _tanh(g[rr, hid + o])
+                        z[rr, hs + o] = (half * g[rr, o] + half) * _tanh32(cv)
             if attention:  # with the query h~_{t-1}, still in hq
                 for rr in range(nb):
                     b = (start + rr) // k

@@ -53,8 +53,7 @@ _TANH_CLIP32 = _F32(_TANH_CLIP)
 @_inline
 def _tanh32(v: np.float32) -> np.float32:
     """The same fit in float32 (twice the lanes): within 3.1e-7 of tanh (five float32 units at 1),
-    for the attention's scores only, where each enters a sum of A terms that a softmax then
-    normalises (the gates keep :func:`_tanh`)."""
+    for the decoder (its gates, cells and attention scores; the Tree-LSTM keeps :func:`_tanh`)."""
     x = min(max(v, -_TANH_CLIP32), _TANH_CLIP32)
     s = x * x
     p = _p0 + s * (_p1 + s * (_p2 + s * (_p3 + s * (_p4 + s * (_p5 + s * _p6)))))
