@@ -8,8 +8,8 @@ trained with K hypotheses; it is evaluated with its first k = 1, 2, 4, ... K hyp
 T1-T4 and T'1-T'3 sets. Latency is the wall time of :func:`neural.propose.propose` (encode,
 roll out k hypotheses, score them exactly, pick the best): one spec at a time (median over
 ``--latency-specs`` specs, after a warm-up) and per spec in one batch of ``--batch`` specs.
-One torch thread; every (model, k) is timed interleaved with all others at the end, in the
-same process, so ratios between rows are comparable (``latency_vs_k1``: against the mean of
+One torch thread and one BLAS thread (``OPENBLAS_NUM_THREADS``, unless set); every (model, k) is
+timed interleaved with all others at the end, in the same process, so ratios between rows are comparable (``latency_vs_k1``: against the mean of
 the single-hypothesis models' batch-1 latency; ``latency_b1_numpy_ms`` and ``latency_vs_k1_numpy``:
 the same with ``neural.fast.JIT_ROWS = 0``, the numpy path, timed beside it). Those calls take turns
 with every other variant's, which evict each other's weights and code from the caches;
@@ -34,22 +34,26 @@ failures are tight specifications or not), ``refined.csv`` and ``hypotheses_swee
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import statistics
-import sys
-import time
-from pathlib import Path
+import os
 
-import numpy as np
-import pandas as pd
-import torch
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS on one thread, as torch is
 
-import neural.fast as nf
-from neural.checkpoint import load_checkpoint
-from neural.data import load_specs
-from neural.evaluation import evaluate
-from neural.propose import propose, win_shares, with_sampled_hypotheses
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import statistics  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import torch  # noqa: E402
+
+import neural.fast as nf  # noqa: E402
+from neural.checkpoint import load_checkpoint  # noqa: E402
+from neural.data import load_specs  # noqa: E402
+from neural.evaluation import evaluate  # noqa: E402
+from neural.propose import propose, win_shares, with_sampled_hypotheses  # noqa: E402
 
 
 #: bins of the oracle's robustness of a spec (the most a 1.5 x 1.5 region allows is 0.75)

@@ -4,6 +4,8 @@
 
 Reads ``bench_hypotheses.py``'s ``sweep.csv``, ``per_type.csv`` and ``refined.csv`` in that folder
 (its models: the K = 1 baseline and the seeds' ``7_pool`` runs) and writes ``seeds.md`` beside them.
+"vs K = 1" is against the single-hypothesis controller timed in the same run (the benchmark's
+``latency_vs_k1``); "vs its own k = 1" against the same model with its hypothesis 0 alone.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import pandas as pd
 
 COLUMNS = {"success": "T1-T4", "mean_robustness": "mean robustness", "success_T'1": "T'1",
            "success_T'2": "T'2", "success_T'3": "T'3", "latency_vs_k1": "vs K = 1, interleaved",
-           "latency_vs_k1_alone": "vs K = 1, alone"}
+           "latency_vs_k1_alone": "vs K = 1, alone", "vs_own_k1_alone": "vs its own k = 1, alone"}
 
 
 def _table(frame: pd.DataFrame, first: str) -> str:
@@ -41,6 +43,8 @@ def main(folder: str) -> None:
              f"From `{out}/sweep.csv`, `per_type.csv` and `refined.csv` by `seeds.py`.\n"]
     if "samples" not in sweep:  # written before --samples
         sweep["samples"] = 0
+    own = sweep[(sweep.k == 1) & (sweep.samples == 0)].set_index("model").latency_b1_alone_ms
+    sweep["vs_own_k1_alone"] = sweep.latency_b1_alone_ms / sweep.model.map(own)  # hypothesis 0 of the same model
     multi = sweep[sweep.trained_k > 1]
     cases = {(int(r.samples), int(r.k), int(r.early)) for r in multi.itertuples() if r.k == r.trained_k + r.samples}
     for samples, k, early in sorted(cases, key=lambda c: (c[0], c[1], c[2] < c[1], -c[2])):  # all k first, then E down
