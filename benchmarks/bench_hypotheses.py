@@ -9,8 +9,9 @@ T1-T4 and T'1-T'3 sets. Latency is the wall time of :func:`neural.propose.propos
 roll out k hypotheses, score them exactly, pick the best): one spec at a time (median over
 ``--latency-specs`` specs, after a warm-up) and per spec in one batch of ``--batch`` specs.
 One torch thread and one BLAS thread (``OPENBLAS_NUM_THREADS``, unless set); every (model, k) is
-timed interleaved with all others at the end, in the same process, so ratios between rows are comparable (``latency_vs_k1``: against the mean of
-the single-hypothesis models' batch-1 latency; ``latency_b1_numpy_ms`` and ``latency_vs_k1_numpy``:
+timed interleaved with all others at the end, in the same process, so ratios between rows are
+comparable (``latency_vs_k1``: against the mean of the single-hypothesis models' batch-1 latency;
+``latency_b1_numpy_ms`` and ``latency_vs_k1_numpy``:
 the same with ``neural.fast.JIT_ROWS = 0``, the numpy path, timed beside it). Those calls take turns
 with every other variant's, which evict each other's weights and code from the caches;
 ``latency_b1_alone_ms`` (and ``latency_vs_k1_alone``) times each variant on its own instead, spec
