@@ -38,8 +38,9 @@ from typing import Any
 import numpy as np
 
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
-from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all, _product_all, small_products: read from here too)
-    _F32, AVAILABLE, SMALL_DOT, _jit, _mv, _product, _product_all, _tanh, _tanh32, _tanh_all, small_products,
+from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all, _product_all, small_products:
+    _F32, AVAILABLE, SMALL_DOT, _jit, _mv, _product, _product_all, _tanh, _tanh32,  # read from here too)
+    _tanh_all, small_products,
 )
 
 

@@ -55,7 +55,8 @@ def test_sampled_hypotheses_with_early_exit_keep_the_success_of_all_of_them(tmp_
             assert full.loc[(samples, k, early), "success"] == full.loc[(samples, k, k), "success"]
             for g in ("success_T'1", "success_T'2", "success_T'3"):
                 assert full.loc[(samples, k, early), g] == full.loc[(samples, k, k), g]
-            assert full.loc[(samples, k, early), "mean_robustness"] <= full.loc[(samples, k, k), "mean_robustness"] + 1e-9
+            kept, every = full.loc[(samples, k, early), "mean_robustness"], full.loc[(samples, k, k), "mean_robustness"]
+            assert kept <= every + 1e-9
     assert 0 < multi.success.max() and multi.success.min() < 1  # the set tells the rollouts apart
     assert (sweep.latency_vs_k1_alone > 0).all()
     per_type = pd.read_csv(out / "per_type.csv")
