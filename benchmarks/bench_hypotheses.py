@@ -208,7 +208,7 @@ def main(argv: list[str] | None = None) -> None:
     for row, (b1, b1_numpy, batched, b1_alone) in zip(rows, _latencies(timed, main_set, args.latency_specs, args.batch)):
         row["latency_b1_ms"], row["latency_b1_numpy_ms"], row["per_spec_batched_ms"] = 1e3 * b1, 1e3 * b1_numpy, 1e3 * batched
         row["latency_b1_alone_ms"] = 1e3 * b1_alone
-        row["small_products"] = nf.kernels.small_products() if nf.SMALL_PRODUCTS is None else nf.SMALL_PRODUCTS
+        row["small_products"] = nf.small_products()
     sweep = pd.DataFrame(rows)
     if (sweep.trained_k == 1).any():  # against the single-hypothesis controllers' batch-1 latency in this run
         single = sweep.trained_k == 1

@@ -203,8 +203,7 @@ class FastRollout:
         k = self.rows_per_spec(hypotheses)
         system = self.problem.system
         if self._jit is not None and isinstance(batch, TreeBatch) and batch.batch_size * k <= JIT_ROWS:
-            small = jit.small_products() if SMALL_PRODUCTS is None else bool(SMALL_PRODUCTS)
-            controls, states = jit.rollout_tree(self._jit, batch, k, system.dt, small)
+            controls, states = jit.rollout_tree(self._jit, batch, k, system.dt, small_products())
             if numpy:
                 return FastResult(controls, states)
             return FastResult(torch.from_numpy(controls), torch.from_numpy(states))
@@ -236,6 +235,12 @@ class FastRollout:
         if numpy:
             return FastResult(controls.cpu().numpy(), states.cpu().numpy())
         return FastResult(controls, states)
+
+
+def small_products() -> bool:
+    """Whether the compiled rollout takes its own few-row product kernels: :data:`SMALL_PRODUCTS`,
+    or where that is None what :func:`neural.fast.kernels.small_products` measured on this host."""
+    return jit.small_products() if SMALL_PRODUCTS is None else bool(SMALL_PRODUCTS)
 
 
 @contextlib.contextmanager

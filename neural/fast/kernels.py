@@ -162,15 +162,9 @@ def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndar
 
 @_jit
 def _product_all(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray,
-                 small: bool = True) -> None:
-    """:func:`_product` compiled on its own (the tests')."""
-    _product(x, nr, w, wt, out, small)
-
-
-@_jit
-def _product_repeat(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray, small: bool,
-                    times: int) -> None:
-    """:func:`_product` ``times`` times over (:func:`small_products` times it)."""
+                 small: bool = True, times: int = 1) -> None:
+    """:func:`_product` compiled on its own, ``times`` times over (the tests', and
+    :func:`small_products`' timing)."""
     for _ in range(times):
         _product(x, nr, w, wt, out, small)
 
@@ -199,9 +193,9 @@ def small_products() -> bool:
             best = {True: np.inf, False: np.inf}
             for _ in range(5):
                 for small in (True, False):
-                    _product_repeat(x, nr, w, wt, out, small, 1)  # compiled (or loaded) on the first
+                    _product_all(x, nr, w, wt, out, small, 1)  # compiled (or loaded) on the first
                     t0 = time.perf_counter()
-                    _product_repeat(x, nr, w, wt, out, small, 20)
+                    _product_all(x, nr, w, wt, out, small, 20)
                     best[small] = min(best[small], time.perf_counter() - t0)
             for small in (True, False):
                 total[small] += best[small]

@@ -232,7 +232,7 @@ def test_the_hosts_product_kernels_are_chosen_once_per_process(monkeypatch: pyte
     monkeypatch.setattr(nf.kernels, "_SMALL", [])
     first = nf.kernels.small_products()
     assert isinstance(first, bool) and nf.kernels._SMALL == [first]
-    monkeypatch.setattr(nf.kernels, "_product_repeat", None)  # a second call times nothing
+    monkeypatch.setattr(nf.kernels, "_product_all", None)  # a second call times nothing
     assert nf.kernels.small_products() is first
 
 
