@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
+from neural.fast.weights import _f32
 from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all, _product_all, small_products:
     _F32, AVAILABLE, SMALL_DOT, _jit, _mv, _product, _product_all, _tanh, _tanh32,  # read from here too)
     _tanh_all, small_products,
@@ -292,19 +293,19 @@ class JitWeights:
     (``FastRollout`` keeps them beside its weights)."""
 
     def __init__(self, w: Any) -> None:
-        self.other = (np.stack(w.tree_other) if w.tree_other
-                      else np.zeros((1,) + w.tree_plain.shape, np.float32))
+        self.other = _f32(np.stack(w.tree_other) if w.tree_other
+                          else np.zeros((1,) + w.tree_plain.shape, np.float32))
         self.encode = (w.tree_in, w.tree_in_b, w.tree_forget, w.tree_plain, self.other,
-                       np.ascontiguousarray(w.tree_forget.T), np.ascontiguousarray(w.tree_plain.T))
+                       _f32(w.tree_forget.T), _f32(w.tree_plain.T))
         (lo0, _, w0, _), (lo1, _, w1, _) = w.layers
         emb = w.emb if w.emb is not None else np.zeros((0, 4 * w.H), np.float32)
         if w.attention:
             w_mem, b_mem, w_score, shift = w.w_mem, w.b_mem, w.w_score, w.shift
         else:
-            w_mem, b_mem, w_score, shift = (np.zeros((w.He, w.m), np.float32), np.zeros(w.m, np.float32),
+            w_mem, b_mem, w_score, shift = (_f32(np.zeros((w.He, w.m))), np.zeros(w.m, np.float32),
                                             np.zeros(0, np.float32), False)
         self.head = (w.w_spec, w.b0, emb, w0, lo0, w1, lo1)
-        t = np.ascontiguousarray
+        t = _f32  # every weight from a cache line (neural.fast.weights.ALIGN)
         self.tail = (np.asarray(w.h_at, np.int64), w.H, w.w_top, w.h_at[-1], w_mem, b_mem, w_score,
                      w.attention, shift, w.width, w.phi, -1 if w.time_col is None else w.time_col, w.T,
                      w.u_scale, w.u_mid, w.x0, t(w0.T), t(w1.T), t(w.w_top.T), t(w_mem.T))
