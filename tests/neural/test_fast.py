@@ -116,6 +116,30 @@ def test_weights_changed_in_place_rebuild_the_cached_fast_path() -> None:
         torch.testing.assert_close(fast(batch).states, ref.states, **TOL)
 
 
+@pytest.mark.parametrize("encoder", ["tree", "gnn", "seq"])
+def test_every_weight_array_starts_on_a_cache_line(encoder: str) -> None:
+    from neural.fast.weights import ALIGN, _f32
+    for shape in ((3, 5), (129, 7), (0, 4), (2, 3, 5)):
+        a = np.random.default_rng(0).normal(size=shape)
+        b = _f32(a)
+        assert (b.size == 0 or b.ctypes.data % ALIGN == 0) and b.flags.c_contiguous and b.dtype == np.float32
+        np.testing.assert_array_equal(b, a.astype(np.float32))
+    model = _model(ModelConfig(encoder=encoder, attention=True, **SMALL))
+    fast = fast_rollout(model)
+    fast(fast.prepare(FORMULAS, REGIONS))  # builds the compiled path's arguments too
+    def matrices(values: object) -> list[np.ndarray]:
+        if isinstance(values, np.ndarray):
+            return [values] if values.ndim >= 2 and values.size else []
+        if isinstance(values, (list, tuple)):
+            return [a for v in values for a in matrices(v)]
+        return []
+    arrays = matrices(list(vars(fast._w).values()))
+    if fast._jit is not None:
+        arrays += matrices(fast._jit.encode + fast._jit.head + fast._jit.tail)
+    assert len(arrays) >= 4
+    assert [a.shape for a in arrays if a.ctypes.data % ALIGN] == []
+
+
 def test_training_mode_gives_the_same_numbers() -> None:
     # no layer of the controller depends on the mode (a module that does is refused below)
     model = _model(ModelConfig(encoder="gnn", **SMALL)).train()
