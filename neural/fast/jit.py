@@ -15,6 +15,10 @@ numpy path's, except that
   EPYC hosts: 3 rows of 128 x 384 in 4 us, where OpenBLAS's sgemm took 25), and a decoder's first
   layer (few inputs, many outputs) adds weight rows into 4 output rows at a time
   (:func:`_axpy`); elsewhere (an Intel Xeon with AVX-512) BLAS takes them all;
+* every weight array starts on a cache line (:func:`neural.fast.kernels.aligned`): there, OpenBLAS's
+  sgemm of 8 rows took twice as long on weights 16 bytes off one, as numpy leaves them (the 64
+  hypotheses of the 64-unit models behind an early exit at 8: 1.65-1.78x the K = 1 latency
+  interleaved, against 1.91-2.10x with the same weights 16 bytes off);
 * tanh is a rational fit (:func:`_tanh`, within 3e-8, half a float32 unit at 1) that vectorises
   where libm's does not; the decoder's gates, cells and attention scores take it in float32
   (:func:`_tanh32`, 3.1e-7, twice the lanes), each layer's gates, cells and outputs in one pass
@@ -38,9 +42,8 @@ from typing import Any
 import numpy as np
 
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
-from neural.fast.weights import _f32
 from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all, _product_all, small_products:
-    _F32, AVAILABLE, SMALL_DOT, _jit, _mv, _product, _product_all, _tanh, _tanh32,  # read from here too)
+    _F32, AVAILABLE, SMALL_DOT, _jit, _mv, aligned, _product, _product_all, _tanh, _tanh32,  # read from here too)
     _tanh_all, small_products,
 )
 
@@ -293,19 +296,19 @@ class JitWeights:
     (``FastRollout`` keeps them beside its weights)."""
 
     def __init__(self, w: Any) -> None:
-        self.other = _f32(np.stack(w.tree_other) if w.tree_other
-                          else np.zeros((1,) + w.tree_plain.shape, np.float32))
+        self.other = aligned(np.stack(w.tree_other) if w.tree_other
+                             else np.zeros((1,) + w.tree_plain.shape, np.float32))
         self.encode = (w.tree_in, w.tree_in_b, w.tree_forget, w.tree_plain, self.other,
-                       _f32(w.tree_forget.T), _f32(w.tree_plain.T))
+                       aligned(w.tree_forget.T), aligned(w.tree_plain.T))
         (lo0, _, w0, _), (lo1, _, w1, _) = w.layers
         emb = w.emb if w.emb is not None else np.zeros((0, 4 * w.H), np.float32)
         if w.attention:
             w_mem, b_mem, w_score, shift = w.w_mem, w.b_mem, w.w_score, w.shift
         else:
-            w_mem, b_mem, w_score, shift = (_f32(np.zeros((w.He, w.m))), np.zeros(w.m, np.float32),
+            w_mem, b_mem, w_score, shift = (aligned(np.zeros((w.He, w.m))), np.zeros(w.m, np.float32),
                                             np.zeros(0, np.float32), False)
         self.head = (w.w_spec, w.b0, emb, w0, lo0, w1, lo1)
-        t = _f32  # every weight from a cache line (neural.fast.weights.ALIGN)
+        t = aligned  # every weight from a cache line (kernels.ALIGN), as _Weights' are
         self.tail = (np.asarray(w.h_at, np.int64), w.H, w.w_top, w.h_at[-1], w_mem, b_mem, w_score,
                      w.attention, shift, w.width, w.phi, -1 if w.time_col is None else w.time_col, w.T,
                      w.u_scale, w.u_mid, w.x0, t(w0.T), t(w1.T), t(w.w_top.T), t(w_mem.T))

@@ -31,6 +31,23 @@ _P0, _P1, _P2, _P3, _P4, _P5, _P6 = _TANH_P
 _Q0, _Q1, _Q2, _Q3, _Q4 = _TANH_Q
 
 
+#: Bytes every weight array starts on: a cache line. OpenBLAS's sgemm of a few rows by a weight
+#: matrix took twice as long on one that is not (an Intel Xeon with AVX-512: 8 x 129 by 129 x 256
+#: in 3.2 us from a 64-byte boundary, 7.1 us from 16 bytes past one; numpy aligns to 16 only).
+ALIGN = 64
+
+
+def aligned(a: np.ndarray) -> np.ndarray:
+    """a as a C-contiguous float32 array that starts on an :data:`ALIGN`-byte boundary (a copy)."""
+    a = np.asarray(a, dtype=np.float32)
+    step = ALIGN // a.itemsize
+    buf = np.empty(a.size + step, np.float32)
+    start = (-buf.ctypes.data % ALIGN) // a.itemsize
+    out = buf[start:start + a.size].reshape(a.shape)
+    out[...] = a
+    return out
+
+
 def _inline(fn: Any) -> Any:
     return numba.njit(inline="always", fastmath=True, error_model="numpy")(fn) if AVAILABLE else fn
 
@@ -188,8 +205,8 @@ def small_products() -> bool:
         total = {True: 0.0, False: 0.0}
         for ni, no, nr in _PROBES:
             x = rng.standard_normal((nr, ni)).astype(np.float32)
-            w = rng.standard_normal((ni, no)).astype(np.float32)
-            wt, out = np.ascontiguousarray(w.T), np.empty((nr, no), np.float32)
+            w = aligned(rng.standard_normal((ni, no)))  # as the rollout's weights are
+            wt, out = aligned(w.T), np.empty((nr, no), np.float32)
             best = {True: np.inf, False: np.inf}
             for _ in range(5):
                 for small in (True, False):

@@ -12,6 +12,7 @@ import neural.fast as nf  # the thresholds, read at use: setting neural.fast.NO_
 from neural.encoders.gnn import GraphEncoder
 from neural.encoders.sequential import SequentialEncoder
 from neural.encoders.treelstm import TreeLSTMEncoder
+from neural.fast.kernels import aligned
 from neural.model import STLController
 from stl.encoding import NUM_RELATIONS
 
@@ -23,21 +24,9 @@ def _np(t: torch.Tensor) -> np.ndarray:
     return t.detach().to("cpu", torch.float32).numpy().astype(np.float64)  # rearranged in float64
 
 
-#: Bytes every weight array starts on: a cache line. OpenBLAS's sgemm of a few rows by a weight
-#: matrix took twice as long on one that is not (an Intel Xeon with AVX-512: 8 x 129 by 129 x 256
-#: in 3.2 us from a 64-byte boundary, 7.1 us from 16 bytes past one; numpy aligns to 16 only).
-ALIGN = 64
-
-
 def _f32(a: np.ndarray) -> np.ndarray:
-    """a as a C-contiguous float32 array that starts on an :data:`ALIGN`-byte boundary (a copy)."""
-    a = np.asarray(a, dtype=np.float32)
-    step = ALIGN // a.itemsize
-    buf = np.empty(a.size + step, np.float32)
-    start = (-buf.ctypes.data % ALIGN) // a.itemsize
-    out = buf[start:start + a.size].reshape(a.shape)
-    out[...] = a
-    return out
+    """a as a C-contiguous float32 copy from a cache line (:func:`neural.fast.kernels.aligned`)."""
+    return aligned(a)
 
 
 def _lstm_rows(w: np.ndarray, hidden: int) -> np.ndarray:

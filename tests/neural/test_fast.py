@@ -118,7 +118,7 @@ def test_weights_changed_in_place_rebuild_the_cached_fast_path() -> None:
 
 @pytest.mark.parametrize("encoder", ["tree", "gnn", "seq"])
 def test_every_weight_array_starts_on_a_cache_line(encoder: str) -> None:
-    from neural.fast.weights import ALIGN, _f32
+    from neural.fast.kernels import ALIGN, aligned as _f32
     for shape in ((3, 5), (129, 7), (0, 4), (2, 3, 5)):
         a = np.random.default_rng(0).normal(size=shape)
         b = _f32(a)
