@@ -17,7 +17,7 @@ COLUMNS = ["what", "seconds_per_spec", "speedup_vs_oracle"]
 
 def machine() -> str:
     """The label the report gives the machine the timings ran on."""
-    return f"{platform.machine()} {platform.processor()}".strip() + ", 1 torch thread"
+    return f"{platform.machine()} {platform.processor()}".strip() + ", 1 torch thread, 1 BLAS thread"
 
 
 def _timed(fn: Callable[[], Any], n: int) -> float:
@@ -31,7 +31,8 @@ def _timed(fn: Callable[[], Any], n: int) -> float:
 
 def measure_runtime(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | None = None,
                     compare: dict[str, str] | None = None) -> pd.DataFrame:
-    """One row per way of answering a spec: seconds per spec and speed-up over the oracle.
+    """One row per way of answering a spec: seconds per spec and speed-up over the oracle, with
+    one torch thread and numpy's BLAS on one thread (the fast path's products would take both cores).
 
     The network's time is one forward pass plus the exact check that picks its best hypothesis
     (:func:`neural.propose.propose`). ``cfg``: the refinement settings (``refine_steps``,
@@ -39,6 +40,14 @@ def measure_runtime(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | 
     network + refinement row uses; ``compare``: more controllers (label -> checkpoint) timed
     the same way in the same process, e.g. single- against multi-hypothesis.
     """
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):
+        return _measure(cfg, ckpt, main_set, refined, compare)
+
+
+def _measure(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | None,
+             compare: dict[str, str] | None) -> pd.DataFrame:
     import torch
 
     from neural.checkpoint import load_checkpoint
