@@ -31,7 +31,11 @@ numpy path's, except that
 * the state is stepped in float64, as the numpy path's Python-float rows are.
 
 Hot loops index flat or 2-d buffers and never slice (a numba view in a loop costs more than the
-products it feeds; views only hand a level's or a block's rows to BLAS). ``tests/neural/test_fast.py`` holds this path to the model's own rollout and
+products it feeds; views only hand a level's or a block's rows to BLAS), and every computed offset
+in them is unsigned (:data:`neural.fast.kernels.U`): numba checks a signed index for wrap-around
+element by element, which kept those loops from vectorising (the Tree-LSTM at batch 1 31 against
+59 us; the 64-unit decoder's 16 rows 460 against 685 us; the same arithmetic, within 2e-6 after
+16 steps). ``tests/neural/test_fast.py`` holds this path to the model's own rollout and
 to the numpy path. numba is optional: without it (:data:`AVAILABLE` False) the numpy path runs.
 The first call in a process compiles (about 8 s) or loads numba's on-disk cache (about 0.4 s).
 """
@@ -43,7 +47,7 @@ import numpy as np
 
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
 from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all, _product_all, small_products:
-    _F32, AVAILABLE, SMALL_DOT, _jit, _mv, aligned, _product, _product_all, _tanh, _tanh32,  # read from here too)
+    _F32, AVAILABLE, SMALL_DOT, U, _jit, _mv, aligned, _product, _product_all, _tanh, _tanh32,  # read from here too)
     _tanh_all, small_products,
 )
 
@@ -110,8 +114,9 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
             _product(rows_in, nb, tree_plain, tree_plain_t, iou, small)
         for r in range(nb):
             j = order[lo + r]
-            for o in range(3 * he):
-                iou[r, o] = _tanh(iou[r, o] + x[j * g4 + o] + extra[j * 3 * he + o])  # [i/2, o/2, u]
+            xb, eb = U(j * g4), U(j * 3 * he)
+            for o in range(U(3 * he)):
+                iou[r, o] = _tanh(iou[r, o] + x[xb + o] + extra[eb + o])  # [i/2, o/2, u]
             for o in range(he):
                 cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[j, o]
                 c[r, o] = cv
@@ -130,8 +135,9 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         for q in range(nk):
             j = kids[q]
             p = parent[j]
-            for o in range(he):
-                fc[p, o] += (0.5 * _tanh(f[q, o] + x[p * g4 + 3 * he + o]) + 0.5) * c[q, o]
+            fb = U(p * g4 + 3 * he)
+            for o in range(U(he)):
+                fc[p, o] += (0.5 * _tanh(f[q, o] + x[fb + o]) + 0.5) * c[q, o]
                 sum_h[p, o] += h[j, o]
             if row[j] > 0:
                 _mv(extra, p * 3 * he, h[j], 0, tree_other[row[j]])
@@ -161,6 +167,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     nq = w_top.shape[1]
     g4 = 4 * hid
     am = a + m
+    mu, tb = U(m), U(top_lo)  # unsigned offsets (kernels.U)
     controls = np.empty((rows, steps, m), np.float32)
     states = np.empty((rows, steps + 1, 3), np.float32)
     # per spec: its nodes' [W4 h_j + b4 (A), W2_z h_j (m)] and its spec vector's part of layer 0
@@ -228,11 +235,13 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                 wl, wl_t = (w0, w0_t) if layer == 0 else (w1, w1_t)
                 lo = lo0 if layer == 0 else lo1
                 zin = zin0 if layer == 0 else zin1  # a contiguous copy of the layer's inputs
+                lb = U(lo)
                 for rr in range(nb):
-                    for i in range(wl.shape[0]):
-                        zin[rr, i] = z[rr, lo + i]
+                    for i in range(U(wl.shape[0])):
+                        zin[rr, i] = z[rr, lb + i]
                 _product(zin, nb, wl, wl_t, g, small)
-                co, hs = layer * hid, layer_h[layer]
+                cb, hb = U(layer * hid), U(layer_h[layer])  # unsigned: see kernels.U
+                u1, u2, u3 = U(hid), U(2 * hid), U(3 * hid)
                 half = _F32(0.5)
                 for rr in range(nb):  # gates [o, i, f, g], the sigmoid ones halved
                     if layer == 0:
@@ -241,11 +250,11 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     else:
                         for o in range(g4):
                             g[rr, o] = _tanh32(g[rr, o])
-                    for o in range(hid):
-                        cv = ((half * g[rr, 2 * hid + o] + half) * cells[rr, co + o]
-                              + (half * g[rr, hid + o] + half) * g[rr, 3 * hid + o])
-                        cells[rr, co + o] = cv
-                        z[rr, hs + o] = (half * g[rr, o] + half) * _tanh32(cv)
+                    for o in range(u1):
+                        cv = ((half * g[rr, u2 + o] + half) * cells[rr, cb + o]
+                              + (half * g[rr, u1 + o] + half) * g[rr, u3 + o])
+                        cells[rr, cb + o] = cv
+                        z[rr, hb + o] = (half * g[rr, o] + half) * _tanh32(cv)
             if attention:  # with the query h~_{t-1}, still in hq
                 for rr in range(nb):
                     b = (start + rr) // k
@@ -253,8 +262,8 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     for p in range(count[b]):
                         q0 = b * nmax + p
                         s = _F32(0.0)
-                        for q in range(a):
-                            s += _tanh32(mem[q0, q] + hq[rr, m + q]) * w_score[q]
+                        for q in range(U(a)):
+                            s += _tanh32(mem[q0, q] + hq[rr, mu + q]) * w_score[q]
                         scores[p] = s
                         top = max(top, s)
                     for q in range(m + 1):
@@ -265,8 +274,8 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                             nd[rr, q] += e * mem[b * nmax + p, a + q]
                         nd[rr, m] += e
             for rr in range(nb):
-                for i in range(w_top.shape[0]):
-                    ztop[rr, i] = z[rr, top_lo + i]
+                for i in range(U(w_top.shape[0])):
+                    ztop[rr, i] = z[rr, tb + i]
             _product(ztop, nb, w_top, w_top_t, hq, small)
             for rr in range(nb):
                 r = start + rr

@@ -48,6 +48,13 @@ def aligned(a: np.ndarray) -> np.ndarray:
     return out
 
 
+#: Unsigned offsets and loop counters for the hot loops' computed indices (``out[U(j * w) + o]``
+#: over ``o in range(U(w))``). numba wraps a negative signed index around, element by element; for
+#: an index it cannot prove >= 0 that check keeps LLVM from vectorising the loop. Unsigned, there is
+#: no check: the same arithmetic (the Tree-LSTM at batch 1: 31 against 59 us, side by side).
+U = np.uint64
+
+
 def _inline(fn: Any) -> Any:
     return numba.njit(inline="always", fastmath=True, error_model="numpy")(fn) if AVAILABLE else fn
 
@@ -88,13 +95,15 @@ def _tanh_all(a: np.ndarray, single: bool = False) -> None:
 @_inline
 def _mv(out: np.ndarray, oo: int, x: np.ndarray, xo: int, w: np.ndarray) -> None:
     """out[oo:oo + o] += x[xo:xo + i] @ w (i, o), on flat buffers (no views: in numba a view in
-    a hot loop costs more than the product)."""
-    d = w.shape[1]
+    a hot loop costs more than the product). The output's offset and column are unsigned: numba
+    wraps a negative index around, element by element, and an offset it cannot prove >= 0 keeps
+    LLVM from vectorising the loop (:data:`U`)."""
+    d, ob = U(w.shape[1]), U(oo)
     for i in range(w.shape[0]):
         xi = x[xo + i]
         if xi != 0.0:
             for o in range(d):
-                out[oo + o] += xi * w[i, o]
+                out[ob + o] += xi * w[i, o]
 
 
 #: Products of 2 to this many rows run in :func:`_dot` (one row, or more than this, through BLAS): OpenBLAS's
