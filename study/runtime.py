@@ -48,6 +48,7 @@ def measure_runtime(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | 
 
 def _measure(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | None,
              compare: dict[str, str] | None) -> pd.DataFrame:
+    """:func:`measure_runtime`'s rows, under whatever thread limits the caller set."""
     import torch
 
     from neural.checkpoint import load_checkpoint

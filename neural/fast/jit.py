@@ -46,9 +46,10 @@ from typing import Any
 import numpy as np
 
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
-from neural.fast.kernels import (  # noqa: F401 (AVAILABLE, SMALL_DOT, _tanh_all, _product_all, small_products:
-    _F32, AVAILABLE, SMALL_DOT, U, _jit, _mv, aligned, _product, _product_all, _tanh, _tanh32,  # read from here too)
-    _tanh_all, small_products,
+# AVAILABLE, SMALL_DOT, _tanh_all, _product_all and small_products are read from here too
+from neural.fast.kernels import (  # noqa: F401
+    _F32, AVAILABLE, SMALL_DOT, U, _jit, _mv, _product, _product_all, _tanh, _tanh32, _tanh_all, aligned,
+    small_products,
 )
 
 
@@ -168,6 +169,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     g4 = 4 * hid
     am = a + m
     mu, tb = U(m), U(top_lo)  # unsigned offsets (kernels.U)
+    half32 = _F32(0.5)
     controls = np.empty((rows, steps, m), np.float32)
     states = np.empty((rows, steps + 1, 3), np.float32)
     # per spec: its nodes' [W4 h_j + b4 (A), W2_z h_j (m)] and its spec vector's part of layer 0
@@ -242,7 +244,6 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                 _product(zin, nb, wl, wl_t, g, small)
                 cb, hb = U(layer * hid), U(layer_h[layer])  # unsigned: see kernels.U
                 u1, u2, u3 = U(hid), U(2 * hid), U(3 * hid)
-                half = _F32(0.5)
                 for rr in range(nb):  # gates [o, i, f, g], the sigmoid ones halved
                     if layer == 0:
                         for o in range(g4):
@@ -251,10 +252,10 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                         for o in range(g4):
                             g[rr, o] = _tanh32(g[rr, o])
                     for o in range(u1):
-                        cv = ((half * g[rr, u2 + o] + half) * cells[rr, cb + o]
-                              + (half * g[rr, u1 + o] + half) * g[rr, u3 + o])
+                        cv = ((half32 * g[rr, u2 + o] + half32) * cells[rr, cb + o]
+                              + (half32 * g[rr, u1 + o] + half32) * g[rr, u3 + o])
                         cells[rr, cb + o] = cv
-                        z[rr, hb + o] = (half * g[rr, o] + half) * _tanh32(cv)
+                        z[rr, hb + o] = (half32 * g[rr, o] + half32) * _tanh32(cv)
             if attention:  # with the query h~_{t-1}, still in hq
                 for rr in range(nb):
                     b = (start + rr) // k

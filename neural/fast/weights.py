@@ -24,11 +24,6 @@ def _np(t: torch.Tensor) -> np.ndarray:
     return t.detach().to("cpu", torch.float32).numpy().astype(np.float64)  # rearranged in float64
 
 
-def _f32(a: np.ndarray) -> np.ndarray:
-    """a as a C-contiguous float32 copy from a cache line (:func:`neural.fast.kernels.aligned`)."""
-    return aligned(a)
-
-
 def _lstm_rows(w: np.ndarray, hidden: int) -> np.ndarray:
     """Rows of an LSTM weight (4H, ...) in torch's gate order (i, f, g, o) -> (o, i, f, g),
     the sigmoid gates halved (sigmoid(x) = (tanh(x / 2) + 1) / 2)."""
@@ -73,8 +68,8 @@ class _Weights:
         if self.unicycle:  # phi = (q_x / s, q_y / s, sin, cos): the buffer holds (q_x, q_y, sin, cos)
             w_feat[:, :2] /= model.problem.workspace[1] - model.problem.workspace[0]
         col = self.F
-        self.w_spec = _f32(w_ih[:, col:col + hs].T)  # (Hs, 4H)
-        self.b0 = _f32(_lstm_rows(_np(c0.bias_ih) + _np(c0.bias_hh), H))
+        self.w_spec = aligned(w_ih[:, col:col + hs].T)  # (Hs, 4H)
+        self.b0 = aligned(_lstm_rows(_np(c0.bias_ih) + _np(c0.bias_hh), H))
         col += hs
         w_time = None
         if cfg.time_input:
@@ -82,7 +77,7 @@ class _Weights:
             col += 1
         self.emb = None  # (K, 4H): hypothesis j's part of layer 0's input projection
         if model.hypothesis_embedding is not None:
-            self.emb = _f32(_np(model.hypothesis_embedding) @ w_ih[:, col:col + cfg.hypothesis_dim].T)
+            self.emb = aligned(_np(model.hypothesis_embedding) @ w_ih[:, col:col + cfg.hypothesis_dim].T)
             col += cfg.hypothesis_dim
         if col != w_ih.shape[1]:
             raise ValueError(f"decoder input has {w_ih.shape[1]} columns, expected {col}")
@@ -94,15 +89,15 @@ class _Weights:
         self.width = self.phi + self.F + L * H + 1
         first = [np.zeros((4 * H, 1))] + ([w_time] if w_time is not None else []) + [w_feat, w_hh]
         self.layers: list[tuple[int, int, np.ndarray, np.ndarray | None]] = [
-            (0, self.h_at[0] + H, _f32(np.concatenate(first, 1).T), None)]
+            (0, self.h_at[0] + H, aligned(np.concatenate(first, 1).T), None)]
         for i in range(1, L):
             c = model.cells[i]
             w = np.concatenate([_lstm_rows(_np(c.weight_ih), H), _lstm_rows(_np(c.weight_hh), H)], 1).T
             b = _lstm_rows(_np(c.bias_ih) + _np(c.bias_hh), H)
             if i == L - 1:  # the trailing 1 follows h_{L-1}: the bias rides in the matmul
-                self.layers.append((self.h_at[i - 1], self.width, _f32(np.concatenate([w, b[None]], 0)), None))
+                self.layers.append((self.h_at[i - 1], self.width, aligned(np.concatenate([w, b[None]], 0)), None))
             else:
-                self.layers.append((self.h_at[i - 1], self.h_at[i] + H, _f32(w), _f32(b)))
+                self.layers.append((self.h_at[i - 1], self.h_at[i] + H, aligned(w), aligned(b)))
 
     def _top(self, model: STLController) -> None:
         # ---- top: [h_{L-1}, 1] @ [[W2_h^T, W3^T], [b2, 0]] -> (pre-control h part, next query) ----
@@ -116,48 +111,48 @@ class _Weights:
             top.append(_np(att.w3.weight).T)
             top_b.append(np.zeros(self.A))
             # per node: [W4 h_j + b4 (A), W2_z h_j (m)]
-            self.w_mem = _f32(np.concatenate([_np(att.w4.weight).T, w_out[:, H:].T], 1))
-            self.b_mem = _f32(np.concatenate([_np(att.w4.bias), np.zeros(self.m)]))
-            self.w_score = _f32(_np(att.w.weight)[0])  # (A,)
+            self.w_mem = aligned(np.concatenate([_np(att.w4.weight).T, w_out[:, H:].T], 1))
+            self.b_mem = aligned(np.concatenate([_np(att.w4.bias), np.zeros(self.m)]))
+            self.w_score = aligned(_np(att.w.weight)[0])  # (A,)
             self.shift = float(np.abs(self.w_score).sum()) > nf.NO_SHIFT_BOUND
-        self.w_top = _f32(np.concatenate([np.concatenate(top, 1), np.concatenate(top_b)[None]], 0))
+        self.w_top = aligned(np.concatenate([np.concatenate(top, 1), np.concatenate(top_b)[None]], 0))
         u_min, u_max = _np(model.u_min), _np(model.u_max)
-        self.u_scale, self.u_mid = _f32((u_max - u_min) / 2), _f32((u_max + u_min) / 2)
-        self.x0 = _f32(_np(model.x0))
+        self.u_scale, self.u_mid = aligned((u_max - u_min) / 2), aligned((u_max + u_min) / 2)
+        self.x0 = aligned(_np(model.x0))
 
     def _tree(self, enc: TreeLSTMEncoder) -> None:
         self.encoder, He = "tree", enc.hidden
         w_emb, b_emb = _np(enc.embed.weight), _np(enc.embed.bias)
         w_in = np.concatenate([_tree_rows(_np(enc.input_iou.weight), He), 0.5 * _np(enc.input_forget.weight)], 0)
         b_in = np.concatenate([_tree_rows(_np(enc.input_iou.bias), He), 0.5 * _np(enc.input_forget.bias)])
-        self.tree_in = _f32((w_in @ w_emb).T)  # (14, 4He) [i/2, o/2, u, f/2], the embedding folded in
-        self.tree_in_b = _f32(w_in @ b_emb + b_in)
-        self.tree_forget = _f32(0.5 * _np(enc.child_forget.weight).T)  # (He, He)
+        self.tree_in = aligned((w_in @ w_emb).T)  # (14, 4He) [i/2, o/2, u, f/2], the embedding folded in
+        self.tree_in_b = aligned(w_in @ b_emb + b_in)
+        self.tree_forget = aligned(0.5 * _np(enc.child_forget.weight).T)  # (He, He)
         u_iou = _tree_rows(_np(enc.child_iou.weight), He).T  # (He, 3He)
         rel = _np(enc.child_relation)  # (R, He, He): the message of a child under r is h_k @ W_r
         c_rel = [rel[r] @ u_iou for r in range(rel.shape[0])]
-        self.tree_plain = _f32(c_rel[0])  # every edge takes W_plain U_iou ...
-        self.tree_other = [_f32(c - c_rel[0]) for c in c_rel]  # ... and an until operand this on top
+        self.tree_plain = aligned(c_rel[0])  # every edge takes W_plain U_iou ...
+        self.tree_other = [aligned(c - c_rel[0]) for c in c_rel]  # ... and an until operand this on top
         self.He = He
 
     def _gnn(self, enc: GraphEncoder) -> None:
         self.encoder, He = "gnn", enc.hidden
         if enc.activation is not torch.tanh:
             raise ValueError("the fast path knows the GNN with tanh only")
-        self.gnn_embed, self.gnn_embed_b = _f32(_np(enc.embed.weight).T), _f32(_np(enc.embed.bias))
+        self.gnn_embed, self.gnn_embed_b = aligned(_np(enc.embed.weight).T), aligned(_np(enc.embed.bias))
         w_rel, w_self = _np(enc.relation.weight), _np(enc.self_loop.weight)  # (R*He, 2He), (He, 2He)
         # dense: [W_{r,3} hbar for every r | W_2 hbar] of every node, split into hbar's halves
         w = np.concatenate([w_rel, w_self], 0).T
-        self.gnn_w0, self.gnn_wh = _f32(w[:He]), _f32(w[He:])
-        self.gnn_b = _f32(np.concatenate([np.zeros(NUM_RELATIONS * He), _np(enc.self_loop.bias)]))
+        self.gnn_w0, self.gnn_wh = aligned(w[:He]), aligned(w[He:])
+        self.gnn_b = aligned(np.concatenate([np.zeros(NUM_RELATIONS * He), _np(enc.self_loop.bias)]))
         # sparse: per relation, and the self loop alone
-        self.gnn_rel0 = [_f32(w_rel[r * He:(r + 1) * He, :He].T) for r in range(NUM_RELATIONS)]
-        self.gnn_relh = [_f32(w_rel[r * He:(r + 1) * He, He:].T) for r in range(NUM_RELATIONS)]
-        self.gnn_self0, self.gnn_selfh = _f32(w_self[:, :He].T), _f32(w_self[:, He:].T)
-        self.gnn_self_b = _f32(_np(enc.self_loop.bias))
+        self.gnn_rel0 = [aligned(w_rel[r * He:(r + 1) * He, :He].T) for r in range(NUM_RELATIONS)]
+        self.gnn_relh = [aligned(w_rel[r * He:(r + 1) * He, He:].T) for r in range(NUM_RELATIONS)]
+        self.gnn_self0, self.gnn_selfh = aligned(w_self[:, :He].T), aligned(w_self[:, He:].T)
+        self.gnn_self_b = aligned(_np(enc.self_loop.bias))
         w_pool = _np(enc.pool.weight)
-        self.gnn_pool0, self.gnn_poolh = _f32(w_pool[:, :He].T), _f32(w_pool[:, He:].T)
-        self.gnn_pool_b = _f32(_np(enc.pool.bias))
+        self.gnn_pool0, self.gnn_poolh = aligned(w_pool[:, :He].T), aligned(w_pool[:, He:].T)
+        self.gnn_pool_b = aligned(_np(enc.pool.bias))
         self.gnn_steps = enc.steps
         self.He = He
 
@@ -174,7 +169,7 @@ class _Weights:
             if i == 0:
                 w_ih, b = w_ih @ w_emb, w_ih @ b_emb + b
             w_hh = _lstm_rows(_np(getattr(lstm, f"weight_hh_l{i}")), He)
-            self.seq_layers.append(_f32(np.concatenate([w_ih, b[:, None], w_hh], 1).T))
+            self.seq_layers.append(aligned(np.concatenate([w_ih, b[:, None], w_hh], 1).T))
         self.He = He
 
 

@@ -118,10 +118,10 @@ def test_weights_changed_in_place_rebuild_the_cached_fast_path() -> None:
 
 @pytest.mark.parametrize("encoder", ["tree", "gnn", "seq"])
 def test_every_weight_array_starts_on_a_cache_line(encoder: str) -> None:
-    from neural.fast.kernels import ALIGN, aligned as _f32
+    from neural.fast.kernels import ALIGN, aligned
     for shape in ((3, 5), (129, 7), (0, 4), (2, 3, 5)):
         a = np.random.default_rng(0).normal(size=shape)
-        b = _f32(a)
+        b = aligned(a)
         assert (b.size == 0 or b.ctypes.data % ALIGN == 0) and b.flags.c_contiguous and b.dtype == np.float32
         np.testing.assert_array_equal(b, a.astype(np.float32))
     model = _model(ModelConfig(encoder=encoder, attention=True, **SMALL))
