@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import numbers
+from collections import abc
 from dataclasses import dataclass
 from typing import Any, ClassVar, Iterator, Mapping, Sequence, Union
 
@@ -378,7 +379,7 @@ def check_box(box: Sequence[float], what: str) -> Box:
         if math.isfinite(x0 + x1 + y0 + y1) and x0 <= x1 and y0 <= y1:
             return box  # type: ignore[return-value]
     try:
-        items = None if isinstance(box, (str, bytes, Mapping)) else list(box)
+        items = None if isinstance(box, (str, bytes, abc.Mapping)) else list(box)
     except TypeError:
         items = None
     if items is None or not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in items):
@@ -400,7 +401,7 @@ def check_regions(regions: Mapping[str, Sequence[float]] | None) -> dict[str, Bo
     """Validate a regions map ``{name: (x0, x1, y0, y1)}``."""
     if regions is None:
         return {}
-    if not isinstance(regions, Mapping):
+    if not isinstance(regions, abc.Mapping):  # collections.abc's: typing's isinstance is ~1 us slower
         raise ValueError(f"regions must be a mapping name -> [x0, x1, y0, y1], got {type(regions).__name__}")
     return {str(k): check_box(v, f"region {k!r}") for k, v in regions.items()}
 

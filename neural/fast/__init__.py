@@ -148,26 +148,34 @@ class FastRollout:
         self._model = weakref.ref(model)  # not a strong reference: fast_rollout's cache is keyed by the model
         self.cfg, self.problem = model.cfg, model.problem
         self._torch_math = math_for("torch")
+        self._encoding = model.cfg.encoding
         self._build(model)
 
     def _build(self, model: STLController) -> None:
-        # (the dict holding the parameter, its name, the parameter): sees replaced ones too
-        self._slots = tuple((mod._parameters, name, p) for mod in model.modules()
+        # (the dict holding the parameter, its name, the parameter, its version, its storage):
+        # sees replaced parameters too
+        self._slots = tuple((mod._parameters, name, p, p._version, p.data_ptr()) for mod in model.modules()
                             for name, p in mod._parameters.items() if p is not None)
-        self._stamp = self._fingerprint()
         self._device = model.u_min.device
+        self._on_cpu = self._device.type == "cpu"
         self._w = _Weights(model)
         self._tw: _TorchWeights | None = None
         self._jit = jit.JitWeights(self._w) if self._device.type == "cpu" and jit.supports(self._w) else None
 
-    def _fingerprint(self) -> tuple[tuple[bool, int, int], ...]:
-        return tuple((d.get(name) is p, p._version, p.data_ptr()) for d, name, p in self._slots)
+    def _unchanged(self, model: STLController) -> bool:
+        """Whether every parameter is the one of the snapshot, at its version and storage, and
+        the model on its device (a CPU model's ``is_cpu``: ~1 us less than comparing devices)."""
+        for d, name, p, version, ptr in self._slots:
+            if d.get(name) is not p or p._version != version or p.data_ptr() != ptr:
+                return False
+        u = model.u_min
+        return u.is_cpu if self._on_cpu else u.device == self._device
 
     def _current(self) -> STLController:
         model = self._model()
         if model is None:
             raise ValueError("the model of this FastRollout no longer exists")
-        if self._fingerprint() != self._stamp or model.u_min.device != self._device:
+        if not self._unchanged(model):
             self._build(model)
         return model
 
@@ -177,9 +185,9 @@ class FastRollout:
         model = self._model()  # only the device matters here (the weights are checked at the call)
         if model is None:
             raise ValueError("the model of this FastRollout no longer exists")
-        if model.u_min.device.type != "cpu":
+        if not model.u_min.is_cpu:
             return model.prepare(items, regions)
-        return _ENCODE[self._w.encoder](items, regions, self.cfg.encoding)
+        return _ENCODE[self._w.encoder](items, regions, self._encoding)
 
     def rows_per_spec(self, hypotheses: int | None) -> int:
         """k: the rows each spec gets for ``hypotheses`` (as ``model.forward`` checks it)."""

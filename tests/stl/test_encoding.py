@@ -328,3 +328,21 @@ def test_deep_formula_is_encoded_without_recursion() -> None:
 def test_encoding_does_not_import_torch() -> None:
     code = "import sys, stl.encoding; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
+
+
+def test_one_tree_takes_the_short_path_with_the_batch_paths_arrays() -> None:
+    texts = [UNTIL, EXAMPLE, "F[0,3] in(0.25, 1e30, -3, 2)", "in(A)", "!(in(A) | G[2,5] !in(B))"]
+    items = [(stl.parse(t), REGIONS) for t in texts] + [(s.formula, s.regions_dict) for s in _specs()]
+    for config in (enc.DEFAULT_CONFIG, RAW):
+        for phi, regions in items:
+            short = enc._tree_single(phi, regions, config)
+            general = enc._common_batch([(phi, regions)], False, config)
+            assert len(short) == len(general) == 10
+            for a, b in zip(short, general):
+                assert a.dtype == b.dtype and a.shape == b.shape
+                np.testing.assert_array_equal(a, b)
+            assert short[2].base is short[1].base  # the integer arrays share one buffer, in slices
+    t = encode_trees(stl.parse(UNTIL), REGIONS)
+    assert t.root.tolist() == t.offsets.tolist() == [0] and t.sizes.tolist() == [t.features.shape[0]]
+    t.root[0] = 5  # root and offsets are separate arrays, as from the batch path
+    assert t.offsets[0] == 0
