@@ -77,8 +77,9 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
     fl = feats.ravel()
     x = np.empty(n * g4, np.float32)  # per node [i/2, o/2, u, f/2] of its own vector
     for j in range(n):
-        for o in range(g4):
-            x[j * g4 + o] = tree_in_b[o]
+        xb = U(j * g4)
+        for o in range(U(g4)):
+            x[xb + o] = tree_in_b[o]
         _mv(x, j * g4, fl, j * nf_, tree_in)
     height = np.zeros(n, np.int64)
     for j in range(n - 1, -1, -1):  # children after their parents: each height final before it is read
@@ -99,6 +100,7 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         order[fill[height[j]]] = j
         fill[height[j]] += 1
     h = np.zeros((n, he), np.float32)
+    hf = h.ravel()  # flat, for _mv's offsets (no row views in the loops)
     sum_h = np.zeros((n, he), np.float32)  # per node: sum over its children of h_k
     fc = np.zeros((n, he), np.float32)  # ... of f_jk c_k
     extra = np.zeros(n * 3 * he, np.float32)  # ... of an until operand's (W_r - W_plain) U_iou h_k
@@ -111,7 +113,9 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         lo, nb = start[lv], start[lv + 1] - start[lv]
         if lv > 0:  # a leaf's sum_h is 0: no product at height 0
             for r in range(nb):
-                rows_in[r] = sum_h[order[lo + r]]
+                jr = order[lo + r]
+                for o in range(U(he)):
+                    rows_in[r, o] = sum_h[jr, o]
             _product(rows_in, nb, tree_plain, tree_plain_t, iou, small)
         for r in range(nb):
             j = order[lo + r]
@@ -127,8 +131,9 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
             j = order[lo + r]
             if parent[j] >= 0:
                 kids[nk] = j
-                rows_in[nk] = h[j]
-                c[nk] = c[r]  # nk <= r: compacted in place
+                for o in range(U(he)):
+                    rows_in[nk, o] = h[j, o]
+                    c[nk, o] = c[r, o]  # nk <= r: compacted in place
                 nk += 1
         if nk == 0:
             continue
@@ -141,7 +146,7 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
                 fc[p, o] += (0.5 * _tanh(f[q, o] + x[fb + o]) + 0.5) * c[q, o]
                 sum_h[p, o] += h[j, o]
             if row[j] > 0:
-                _mv(extra, p * 3 * he, h[j], 0, tree_other[row[j]])
+                _mv(extra, p * 3 * he, hf, j * he, tree_other[row[j]])
     return h
 
 
