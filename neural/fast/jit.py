@@ -339,6 +339,13 @@ def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float, small: bool) -
     return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt), small)
 
 
+def decode_tree(args: JitWeights, h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarray,
+                k: int, dt: float, small: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`rollout_tree`'s decoder alone, on the Tree-LSTM's h (N, He) of every node (the numpy
+    encoder's): roots (B,), index and mask (B, Nmax) as in ``stl.encoding``'s TreeBatch."""
+    return _rollout(np.ascontiguousarray(h), roots, index, mask, k, *args.head, *args.tail, float(dt), small)
+
+
 def supports(w: Any) -> bool:
     """Whether :func:`rollout_tree` rolls this controller out: numba present, a tree encoder,
     two decoder layers (the system is the unicycle: ``FastRollout`` takes no other)."""

@@ -193,12 +193,21 @@ def test_the_compiled_tree_rollout_equals_forward_and_the_numpy_path(monkeypatch
     assert calls  # the compiled path ran (and gave forward's numbers above)
     batch = fast.prepare(FORMULAS, REGIONS)
     compiled = fast(batch, numpy=True)
-    monkeypatch.setattr(nf, "JIT_ROWS", 0)  # the switch: the numpy path
+    monkeypatch.setattr(nf, "JIT_ROWS", 1)  # above it: the numpy Tree-LSTM, then the compiled decoder
+    decoded = []
+    real_decode = nf.jit.decode_tree
+    monkeypatch.setattr(nf.jit, "decode_tree", lambda *a: decoded.append(a[5]) or real_decode(*a))
     n = len(calls)
+    _check(model, 7)
+    assert decoded and len(calls) == n
+    decoder_only = fast(batch, numpy=True)
+    monkeypatch.setattr(nf, "JIT_ROWS", 0)  # the switch: the numpy path
+    n, d = len(calls), len(decoded)
     plain = fast(batch, numpy=True)
-    assert len(calls) == n
-    np.testing.assert_allclose(compiled.states, plain.states, **TOL)
-    np.testing.assert_allclose(compiled.controls, plain.controls, **TOL)
+    assert len(calls) == n and len(decoded) == d
+    for got in (compiled, decoder_only):
+        np.testing.assert_allclose(got.states, plain.states, **TOL)
+        np.testing.assert_allclose(got.controls, plain.controls, **TOL)
 
 
 @needs_numba
