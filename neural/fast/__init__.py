@@ -54,9 +54,11 @@ and ~1.4x at batch 1000, so it is not a dependency; ``torch.jit.trace`` fails on
 graph (and would keep torch's per-operation cost).
 
 The weights are a snapshot: every call compares each parameter's identity, in-place version
-counter and storage with the snapshot's (~1% of a batch-1 call) and rebuilds when they differ
-(optimizer steps, ``load_state_dict``, ``assign=True`` included, ``.to()``); adding or removing
-modules is not seen. :func:`fast_rollout` keeps one per model (weakly).
+counter and storage with the snapshot's (about 5 us of a batch-1 call) and rebuilds when they
+differ (optimizer steps, ``load_state_dict``, ``assign=True`` included, ``.to()``); adding or
+removing modules is not seen, nor is a write through ``p.data`` (``p.data.copy_(w)`` leaves
+``p``'s version counter as it was): after one, build a new ``FastRollout(model)``.
+:func:`fast_rollout` keeps one per model (weakly).
 
 The package: this module (the thresholds, :class:`FastRollout`), :mod:`neural.fast.weights`
 (the rewriting, :class:`_Weights`), :mod:`neural.fast.encode` (the numpy encoders),
