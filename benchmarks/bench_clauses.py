@@ -15,19 +15,23 @@ forward pass per clause, no gradient steps. Writes per-type success for each che
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
+import os
 
-import numpy as np
-import pandas as pd
-import torch
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS on one thread, as torch is
 
-import stl
-from neural.checkpoint import load_checkpoint
-from neural.data import load_specs
-from neural.propose import propose
-from stl.semantics import compile_plan
-from stl.syntax import And, Formula, Or, check_regions
+import argparse  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import torch  # noqa: E402
+
+import stl  # noqa: E402
+from neural.checkpoint import load_checkpoint  # noqa: E402
+from neural.data import load_specs  # noqa: E402
+from neural.propose import propose  # noqa: E402
+from stl.semantics import compile_plan  # noqa: E402
+from stl.syntax import And, Formula, Or, check_regions  # noqa: E402
 
 
 def dnf_clauses(phi: Formula) -> list[Formula]:

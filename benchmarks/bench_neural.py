@@ -8,15 +8,19 @@ The oracle's time per spec is printed beside the inference latency for scale.
 
 from __future__ import annotations
 
-import argparse
-import statistics
-import time
+import os
 
-import numpy as np
-import torch
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS on one thread, as torch is
 
-from neural.model import PAPER_MODELS, STLController
-from stl import smooth_torch, templates
+import argparse  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from neural.model import PAPER_MODELS, STLController  # noqa: E402
+from stl import smooth_torch, templates  # noqa: E402
 
 
 def timed(fn, repeat: int) -> float:

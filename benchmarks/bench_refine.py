@@ -11,17 +11,21 @@ dataset's generation. Nothing here is a test.
 
 from __future__ import annotations
 
-import argparse
-import platform
-import time
+import os
 
-import numpy as np
-import pandas as pd
-import torch
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS on one thread, as torch is
 
-from neural.refine import RefineConfig, refine, refine_controls
-from neural.checkpoint import load_checkpoint
-from neural.data import load_specs
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import torch  # noqa: E402
+
+from neural.refine import RefineConfig, refine, refine_controls  # noqa: E402
+from neural.checkpoint import load_checkpoint  # noqa: E402
+from neural.data import load_specs  # noqa: E402
 
 
 def main() -> None:

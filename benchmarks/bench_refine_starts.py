@@ -15,17 +15,21 @@ Nothing here is a test.
 
 from __future__ import annotations
 
-import argparse
-import sys
-from pathlib import Path
+import os
 
-import pandas as pd
-import torch
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS on one thread, as torch is
 
-from neural.checkpoint import load_checkpoint
-from neural.data import load_specs
-from neural.propose import with_sampled_hypotheses
-from neural.refine import RefineConfig, refine
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import pandas as pd  # noqa: E402
+import torch  # noqa: E402
+
+from neural.checkpoint import load_checkpoint  # noqa: E402
+from neural.data import load_specs  # noqa: E402
+from neural.propose import with_sampled_hypotheses  # noqa: E402
+from neural.refine import RefineConfig, refine  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -7,20 +7,24 @@ Prints a table; nothing here is a test. Ratios are measured in the same process.
 
 from __future__ import annotations
 
-import argparse
-import platform
-import statistics
-import time
+import os
 
-import numpy as np
-import rtamt
-import torch
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: BLAS on one thread, as torch is
 
-import stl
-from stl import smooth_torch, templates
-from stl.rtamt_syntax import to_rtamt
-from stl.semantics import compile_plan
-from stl.systems import HORIZON, Unicycle, rollout
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+import rtamt  # noqa: E402
+import torch  # noqa: E402
+
+import stl  # noqa: E402
+from stl import smooth_torch, templates  # noqa: E402
+from stl.rtamt_syntax import to_rtamt  # noqa: E402
+from stl.semantics import compile_plan  # noqa: E402
+from stl.systems import HORIZON, Unicycle, rollout  # noqa: E402
 
 
 def timed(fn, repeat: int) -> float:
