@@ -36,13 +36,12 @@ up to float rounding) so that each step has as few operations as possible:
   each relation's summed messages at its targets only; the sequence LSTM runs on the rows
   still inside their formula (sorted by length).
 
-Up to :data:`JIT_ROWS` rows (B * k) a tree controller on the unicycle (two decoder layers, the
-paper's) skips all of that: :mod:`neural.fast.jit` runs its whole rollout as compiled loops
-(numba, when installed) on the same weights, about 2x faster than the numpy path at batch 1;
-above, the numpy Tree-LSTM runs and then the same compiled decoder (about 1.8x the torch
-decoder's speed at 1000 rows). ``JIT_ROWS = 0`` is the switch back. Otherwise, above
-:data:`NUMPY_ROWS` decoder rows the same fused decoder runs in torch (less per-element cost); off
-the CPU the model's own encoder and the torch decoder run on its device.
+A tree controller on the unicycle (two decoder layers, the paper's) skips all of that:
+:mod:`neural.fast.jit` runs its whole rollout as compiled loops (numba, when installed) on the
+same weights, about 2x faster than the numpy path at batch 1 and 1.75x at 1000 specs.
+``JIT_ROWS = 0`` is the switch back. Otherwise, above :data:`NUMPY_ROWS` decoder rows the same
+fused decoder runs in torch (less per-element cost); off the CPU the model's own encoder and the
+torch decoder run on its device.
 
 Measured and not taken (``benchmarks/bench_inference.py --candidates``, tree_attn, one
 thread, each timed side by side with this path): the fused decoder in eager torch is ~5x
@@ -70,6 +69,7 @@ module at call time, so setting ``neural.fast.NUMPY_ROWS`` (as the tests do) rea
 from __future__ import annotations
 
 import contextlib
+import math
 import weakref
 from typing import Any, Iterator, NamedTuple
 
@@ -88,11 +88,11 @@ from stl.systems import Unicycle, math_for
 SCALAR_ROWS = 4
 #: Decoder rows up to which the decoder runs in numpy on the CPU (above: in torch).
 NUMPY_ROWS = 256
-#: Rows (B * k) up to which a tree controller's whole rollout runs compiled (:mod:`neural.fast.jit`,
-#: where numba is installed); above, its decoder does, on the numpy Tree-LSTM's nodes (tree_attn at
-#: 1000 rows: 19.5 against 36 ms for the torch decoder, side by side). 0 turns both off, so the
-#: numpy path runs.
-JIT_ROWS = 64
+#: Rows (B * k) up to which a tree controller's rollout runs compiled (:mod:`neural.fast.jit`, where
+#: numba is installed); 0 turns it off, so the numpy path runs. No limit by default: it is the faster
+#: at every size measured (tree_attn, 1 to 4000 specs: 5.4 against 8.8 ms at 100, 50 against 87.8 at
+#: 1000 with the numpy Tree-LSTM and the torch decoder).
+JIT_ROWS: float = math.inf
 #: The compiled rollout's products of a few rows: None measures which is faster on this host once
 #: per process (:func:`neural.fast.kernels.small_products`); True takes :func:`~neural.fast.kernels._dot`
 #: and ``_axpy``, False BLAS (the same products to float32 rounding).
@@ -215,13 +215,8 @@ class FastRollout:
                              f"(FastRollout.prepare or model.prepare), got {type(batch).__name__}")
         k = self.rows_per_spec(hypotheses)
         system = self.problem.system
-        if self._jit is not None and isinstance(batch, TreeBatch) and JIT_ROWS > 0:
-            if batch.batch_size * k <= JIT_ROWS:
-                controls, states = jit.rollout_tree(self._jit, batch, k, system.dt, small_products())
-            else:  # many rows: the numpy Tree-LSTM (level with the compiled one there), the compiled decoder
-                _, nodes, index, mask = _encode_tree(w, batch)
-                controls, states = jit.decode_tree(self._jit, nodes, batch.root, index, mask, k, system.dt,
-                                                   small_products())
+        if self._jit is not None and isinstance(batch, TreeBatch) and batch.batch_size * k <= JIT_ROWS:
+            controls, states = jit.rollout_tree(self._jit, batch, k, system.dt, small_products())
             if numpy:
                 return FastResult(controls, states)
             return FastResult(torch.from_numpy(controls), torch.from_numpy(states))

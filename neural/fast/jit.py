@@ -28,7 +28,12 @@ numpy path's, except that
   product on the block's rows, and the attention memory of all nodes one product;
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
-* the state is stepped in float64, as the numpy path's Python-float rows are.
+* the state is stepped in float64, as the numpy path's Python-float rows are;
+* the Tree-LSTM's scratch arrays hold one level's rows (the largest level's), and the until
+  corrections' exist only where an until operand does: at 1000 specs the n-row arrays paged some
+  30 MB of fresh memory in on every call (the Tree-LSTM 31-35 against 46 ms), so that the compiled
+  rollout is now the faster at every size (at 1000 specs 50 against 59.5 ms for the numpy
+  Tree-LSTM before the same compiled decoder).
 
 Hot loops index flat or 2-d buffers and never slice (a numba view in a loop costs more than the
 products it feeds; views only hand a level's or a block's rows to BLAS), and every computed offset
@@ -103,12 +108,20 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
     hf = h.ravel()  # flat, for _mv's offsets (no row views in the loops)
     sum_h = np.zeros((n, he), np.float32)  # per node: sum over its children of h_k
     fc = np.zeros((n, he), np.float32)  # ... of f_jk c_k
-    extra = np.zeros(n * 3 * he, np.float32)  # ... of an until operand's (W_r - W_plain) U_iou h_k
-    rows_in = np.empty((n, he), np.float32)  # a level's gathered rows
-    c = np.empty((n, he), np.float32)  # a level's cells
-    iou = np.zeros((n, 3 * he), np.float32)  # a level's [i/2, o/2, u] (a leaf's product: 0)
-    f = np.empty((n, he), np.float32)  # a level's children's forget products
-    kids = np.empty(n, np.int64)
+    until = False  # an until operand anywhere: the per-node corrections below
+    for j in range(n):
+        until = until or row[j] > 0
+    # ... of an until operand's (W_r - W_plain) U_iou h_k (none without one: many nodes would page
+    # in megabytes of zeros on every call)
+    extra = np.zeros(n * 3 * he if until else 0, np.float32)
+    mx = 0  # the largest level: the per-level buffers' rows
+    for lv in range(levels):
+        mx = max(mx, start[lv + 1] - start[lv])
+    rows_in = np.empty((mx, he), np.float32)  # a level's gathered rows
+    c = np.empty((mx, he), np.float32)  # a level's cells
+    iou = np.zeros((mx, 3 * he), np.float32)  # a level's [i/2, o/2, u] (the leaves' product: 0)
+    f = np.empty((mx, he), np.float32)  # a level's children's forget products
+    kids = np.empty(mx, np.int64)
     for lv in range(levels):
         lo, nb = start[lv], start[lv + 1] - start[lv]
         if lv > 0:  # a leaf's sum_h is 0: no product at height 0
@@ -120,8 +133,12 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         for r in range(nb):
             j = order[lo + r]
             xb, eb = U(j * g4), U(j * 3 * he)
-            for o in range(U(3 * he)):
-                iou[r, o] = _tanh(iou[r, o] + x[xb + o] + extra[eb + o])  # [i/2, o/2, u]
+            if until:
+                for o in range(U(3 * he)):
+                    iou[r, o] = _tanh(iou[r, o] + x[xb + o] + extra[eb + o])  # [i/2, o/2, u]
+            else:
+                for o in range(U(3 * he)):
+                    iou[r, o] = _tanh(iou[r, o] + x[xb + o])
             for o in range(he):
                 cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[j, o]
                 c[r, o] = cv
@@ -337,13 +354,6 @@ def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float, small: bool) -
     if h.shape[0] != batch.features.shape[0]:  # a relation the Tree-LSTM has no row for
         raise bad_relations(batch.relation)
     return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt), small)
-
-
-def decode_tree(args: JitWeights, h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarray,
-                k: int, dt: float, small: bool) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`rollout_tree`'s decoder alone, on the Tree-LSTM's h (N, He) of every node (the numpy
-    encoder's): roots (B,), index and mask (B, Nmax) as in ``stl.encoding``'s TreeBatch."""
-    return _rollout(np.ascontiguousarray(h), roots, index, mask, k, *args.head, *args.tail, float(dt), small)
 
 
 def supports(w: Any) -> bool:

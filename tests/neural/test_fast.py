@@ -192,22 +192,18 @@ def test_the_compiled_tree_rollout_equals_forward_and_the_numpy_path(monkeypatch
     _check(model, 7)
     assert calls  # the compiled path ran (and gave forward's numbers above)
     batch = fast.prepare(FORMULAS, REGIONS)
-    compiled = fast(batch, numpy=True)
-    monkeypatch.setattr(nf, "JIT_ROWS", 1)  # above it: the numpy Tree-LSTM, then the compiled decoder
-    decoded = []
-    real_decode = nf.jit.decode_tree
-    monkeypatch.setattr(nf.jit, "decode_tree", lambda *a: decoded.append(a[5]) or real_decode(*a))
     n = len(calls)
-    _check(model, 7)
-    assert decoded and len(calls) == n
-    decoder_only = fast(batch, numpy=True)
+    compiled = fast(batch, numpy=True)
+    assert len(calls) == n + 1  # 7 specs, every row compiled (no limit by default)
     monkeypatch.setattr(nf, "JIT_ROWS", 0)  # the switch: the numpy path
-    n, d = len(calls), len(decoded)
+    n = len(calls)
     plain = fast(batch, numpy=True)
-    assert len(calls) == n and len(decoded) == d
-    for got in (compiled, decoder_only):
-        np.testing.assert_allclose(got.states, plain.states, **TOL)
-        np.testing.assert_allclose(got.controls, plain.controls, **TOL)
+    assert len(calls) == n
+    np.testing.assert_allclose(compiled.states, plain.states, **TOL)
+    np.testing.assert_allclose(compiled.controls, plain.controls, **TOL)
+    monkeypatch.setattr(nf, "JIT_ROWS", 6)  # a limit: 7 specs' rows above it take the numpy path
+    fast(batch, numpy=True)
+    assert len(calls) == n
 
 
 @needs_numba
