@@ -30,6 +30,7 @@ left before right), so ``root == offsets``.
 from __future__ import annotations
 
 import functools
+import itertools
 from collections import abc
 from dataclasses import dataclass
 from typing import Mapping, Sequence, Union
@@ -335,13 +336,15 @@ def _features_numpy(onehot: list[int], iv: list, box: list, cfg: EncodingConfig)
     oh = np.asarray(onehot, dtype=np.int64)
     rows = np.flatnonzero(oh >= 0)
     feats[rows, oh[rows]] = 1.0
-    scaled = np.asarray(box, dtype=np.float64) / cfg.space_scale
+    # np.fromiter over the flattened tuples: half the time of np.asarray on a list of tuples
+    scaled = np.fromiter(itertools.chain.from_iterable(box), np.float64, 4 * n).reshape(n, 4) / cfg.space_scale
     limit = _FLOAT32_MAX
     if not np.all(np.abs(scaled) <= limit):  # would overflow the float32 features to inf, then NaN
-        worst = float(np.abs(np.asarray(box, dtype=np.float64)).max())
+        worst = float(np.abs(scaled).max()) * cfg.space_scale
         raise ValueError(f"a box coordinate of magnitude {worst:.3g} is too large to encode "
                          f"(at most {limit * cfg.space_scale:.3g})")
-    feats[:, COL_TAU:COL_TAU_END + 1] = np.asarray(iv, dtype=np.float64) / cfg.time_scale
+    feats[:, COL_TAU:COL_TAU_END + 1] = (np.fromiter(itertools.chain.from_iterable(iv), np.float64, 2 * n)
+                                         .reshape(n, 2) / cfg.time_scale)
     feats[:, COL_BOX] = scaled
     return feats
 

@@ -196,8 +196,8 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     states = np.empty((rows, steps + 1, 3), np.float32)
     # per spec: its nodes' [W4 h_j + b4 (A), W2_z h_j (m)] and its spec vector's part of layer 0
     count = np.zeros(bsz, np.int64)
-    mem = np.empty((bsz * nmax, am), np.float32)
-    hsel = np.zeros((bsz * nmax, he), np.float32)  # the nodes' h, row b * nmax + p (padding: 0)
+    sel = np.empty((bsz, nmax), np.int64)  # spec b's nodes (its mask's), in order: their rows of h and mem
+    mem = np.empty((h.shape[0] if attention else 0, am), np.float32)
     spec = np.empty((bsz, g4), np.float32)
     for b in range(bsz):
         for o in range(g4):
@@ -206,16 +206,13 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
             xi = h[roots[b], i]
             for o in range(g4):
                 spec[b, o] += xi * w_spec[i, o]
-        if attention:
-            for p in range(nmax):
-                if mask[b, p]:
-                    q = b * nmax + count[b]
-                    for i in range(he):
-                        hsel[q, i] = h[index[b, p], i]
-                    count[b] += 1
+        for p in range(nmax):
+            if mask[b, p]:
+                sel[b, count[b]] = index[b, p]
+                count[b] += 1
     if attention:  # one product for every node's memory row (am = A + m columns: short loops)
-        _product(hsel, bsz * nmax, w_mem, w_mem_t, mem, small)
-        for q in range(bsz * nmax):
+        _product(h, h.shape[0], w_mem, w_mem_t, mem, small)
+        for q in range(h.shape[0]):
             for o in range(am):
                 mem[q, o] += b_mem[o]
     blk = min(BLOCK, max(rows, 1))
@@ -283,7 +280,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     b = (start + rr) // k
                     top = -np.inf
                     for p in range(count[b]):
-                        q0 = b * nmax + p
+                        q0 = sel[b, p]
                         s = _F32(0.0)
                         for q in range(U(a)):
                             s += _tanh32(mem[q0, q] + hq[rr, mu + q]) * w_score[q]
@@ -294,7 +291,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     for p in range(count[b]):
                         e = np.exp(scores[p] - top) if shift else np.exp(scores[p])
                         for q in range(m):
-                            nd[rr, q] += e * mem[b * nmax + p, a + q]
+                            nd[rr, q] += e * mem[sel[b, p], a + q]
                         nd[rr, m] += e
             for rr in range(nb):
                 for i in range(U(w_top.shape[0])):
