@@ -78,14 +78,15 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
             return np.zeros((0, he), np.float32)
         parent[child[e]] = edge_parent[e]
         row[child[e]] = r
-    g4 = 4 * he
+    g3 = 3 * he
     fl = feats.ravel()
-    x = np.empty(n * g4, np.float32)  # per node [i/2, o/2, u, f/2] of its own vector
+    w_iou, w_f = np.ascontiguousarray(tree_in[:, :g3]), np.ascontiguousarray(tree_in[:, g3:])
+    xf = np.empty(n * he, np.float32)  # per node the f/2 part of its own vector (its children read it)
     for j in range(n):
-        xb = U(j * g4)
-        for o in range(U(g4)):
-            x[xb + o] = tree_in_b[o]
-        _mv(x, j * g4, fl, j * nf_, tree_in)
+        xb = U(j * he)
+        for o in range(U(he)):
+            xf[xb + o] = tree_in_b[g3 + o]
+        _mv(xf, j * he, fl, j * nf_, w_f)
     height = np.zeros(n, np.int64)
     for j in range(n - 1, -1, -1):  # children after their parents: each height final before it is read
         p = parent[j]
@@ -122,6 +123,7 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
     iou = np.zeros((mx, 3 * he), np.float32)  # a level's [i/2, o/2, u] (the leaves' product: 0)
     f = np.empty((mx, he), np.float32)  # a level's children's forget products
     kids = np.empty(mx, np.int64)
+    xl = np.empty(mx * g3, np.float32)  # a level's nodes' [i/2, o/2, u] of their own vectors
     for lv in range(levels):
         lo, nb = start[lv], start[lv + 1] - start[lv]
         if lv > 0:  # a leaf's sum_h is 0: no product at height 0
@@ -132,13 +134,16 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
             _product(rows_in, nb, tree_plain, tree_plain_t, iou, small)
         for r in range(nb):
             j = order[lo + r]
-            xb, eb = U(j * g4), U(j * 3 * he)
+            xb, eb = U(r * g3), U(j * g3)
+            for o in range(U(g3)):
+                xl[xb + o] = tree_in_b[o]
+            _mv(xl, r * g3, fl, j * nf_, w_iou)
             if until:
-                for o in range(U(3 * he)):
-                    iou[r, o] = _tanh(iou[r, o] + x[xb + o] + extra[eb + o])  # [i/2, o/2, u]
+                for o in range(U(g3)):
+                    iou[r, o] = _tanh(iou[r, o] + xl[xb + o] + extra[eb + o])  # [i/2, o/2, u]
             else:
-                for o in range(U(3 * he)):
-                    iou[r, o] = _tanh(iou[r, o] + x[xb + o])
+                for o in range(U(g3)):
+                    iou[r, o] = _tanh(iou[r, o] + xl[xb + o])
             for o in range(he):
                 cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[j, o]
                 c[r, o] = cv
@@ -158,9 +163,9 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         for q in range(nk):
             j = kids[q]
             p = parent[j]
-            fb = U(p * g4 + 3 * he)
+            fb = U(p * he)
             for o in range(U(he)):
-                fc[p, o] += (0.5 * _tanh(f[q, o] + x[fb + o]) + 0.5) * c[q, o]
+                fc[p, o] += (0.5 * _tanh(f[q, o] + xf[fb + o]) + 0.5) * c[q, o]
                 sum_h[p, o] += h[j, o]
             if row[j] > 0:
                 _mv(extra, p * 3 * he, hf, j * he, tree_other[row[j]])
