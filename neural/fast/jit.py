@@ -105,7 +105,7 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
     for j in range(n):
         order[fill[height[j]]] = j
         fill[height[j]] += 1
-    h = np.zeros((n, he), np.float32)
+    h = np.empty((n, he), np.float32)  # every node's row is written at its level
     hf = h.ravel()  # flat, for _mv's offsets (no row views in the loops)
     sum_h = np.zeros((n, he), np.float32)  # per node: sum over its children of h_k
     fc = np.zeros((n, he), np.float32)  # ... of f_jk c_k
