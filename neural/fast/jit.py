@@ -204,13 +204,23 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     sel = np.empty((bsz, nmax), np.int64)  # spec b's nodes (its mask's), in order: their rows of h and mem
     mem = np.empty((h.shape[0] if attention else 0, am), np.float32)
     spec = np.empty((bsz, g4), np.float32)
+    if bsz > SMALL_DOT:  # many specs: their roots' h gathered, one product
+        hroot = np.empty((bsz, he), np.float32)
+        for b in range(bsz):
+            for i in range(U(he)):
+                hroot[b, i] = h[roots[b], i]
+        np.dot(hroot, w_spec, spec)
     for b in range(bsz):
-        for o in range(g4):
-            spec[b, o] = b0[o]
-        for i in range(he):
-            xi = h[roots[b], i]
+        if bsz > SMALL_DOT:
+            for o in range(U(g4)):
+                spec[b, o] += b0[o]
+        else:
             for o in range(g4):
-                spec[b, o] += xi * w_spec[i, o]
+                spec[b, o] = b0[o]
+            for i in range(he):
+                xi = h[roots[b], i]
+                for o in range(g4):
+                    spec[b, o] += xi * w_spec[i, o]
         for p in range(nmax):
             if mask[b, p]:
                 sel[b, count[b]] = index[b, p]

@@ -207,6 +207,19 @@ def test_the_compiled_tree_rollout_equals_forward_and_the_numpy_path(monkeypatch
 
 
 @needs_numba
+def test_the_compiled_rollout_of_many_specs_equals_forward(monkeypatch: pytest.MonkeyPatch) -> None:
+    # more specs than jit.SMALL_DOT: their spec vectors come from one product, not row by row
+    specs = [s for seed in (5, 6) for s in templates.sample_batch(None, np.random.default_rng(seed))]
+    assert len(specs) > nf.jit.SMALL_DOT
+    model = _model(PAPER_MODELS["tree_attn"])
+    calls = []
+    real = nf.jit.rollout_tree
+    monkeypatch.setattr(nf.jit, "rollout_tree", lambda *a: calls.append(a[2]) or real(*a))
+    _check_batch(model, [s.formula for s in specs], [s.regions_dict for s in specs], None)
+    assert calls
+
+
+@needs_numba
 def test_the_compiled_rollout_with_a_shifted_softmax(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(nf, "NO_SHIFT_BOUND", 0.0)  # every score bound above it: the max-shifted softmax
     model = _model(PAPER_MODELS["tree_attn"])
