@@ -107,8 +107,12 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         fill[height[j]] += 1
     h = np.empty((n, he), np.float32)  # every node's row is written at its level
     hf = h.ravel()  # flat, for _mv's offsets (no row views in the loops)
-    sum_h = np.zeros((n, he), np.float32)  # per node: sum over its children of h_k
-    fc = np.zeros((n, he), np.float32)  # ... of f_jk c_k
+    s1 = start[1] if levels > 1 else n  # the leaves come first in order; every other node has children
+    slot = np.empty(n, np.int64)  # a node's row of sum_h and fc: its place in order after the leaves
+    for q in range(n):
+        slot[order[q]] = q - s1
+    sum_h = np.zeros((n - s1, he), np.float32)  # per node with children: the sum over them of h_k
+    fc = np.zeros((n - s1, he), np.float32)  # ... of f_jk c_k
     until = False  # an until operand anywhere: the per-node corrections below
     for j in range(n):
         until = until or row[j] > 0
@@ -128,9 +132,8 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         lo, nb = start[lv], start[lv + 1] - start[lv]
         if lv > 0:  # a leaf's sum_h is 0: no product at height 0
             for r in range(nb):
-                jr = order[lo + r]
                 for o in range(U(he)):
-                    rows_in[r, o] = sum_h[jr, o]
+                    rows_in[r, o] = sum_h[lo - s1 + r, o]
             _product(rows_in, nb, tree_plain, tree_plain_t, iou, small)
         for r in range(nb):
             j = order[lo + r]
@@ -144,10 +147,16 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
             else:
                 for o in range(U(g3)):
                     iou[r, o] = _tanh(iou[r, o] + xl[xb + o])
-            for o in range(he):
-                cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[j, o]
-                c[r, o] = cv
-                h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
+            if lv > 0:
+                for o in range(he):
+                    cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[lo - s1 + r, o]
+                    c[r, o] = cv
+                    h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
+            else:  # a leaf: no children's cells
+                for o in range(he):
+                    cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + 0.0
+                    c[r, o] = cv
+                    h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
         nk = 0
         for r in range(nb):  # the level's nodes with a parent: their forget gates in one product
             j = order[lo + r]
@@ -163,10 +172,10 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         for q in range(nk):
             j = kids[q]
             p = parent[j]
-            fb = U(p * he)
+            fb, sp = U(p * he), slot[p]
             for o in range(U(he)):
-                fc[p, o] += (0.5 * _tanh(f[q, o] + xf[fb + o]) + 0.5) * c[q, o]
-                sum_h[p, o] += h[j, o]
+                fc[sp, o] += (0.5 * _tanh(f[q, o] + xf[fb + o]) + 0.5) * c[q, o]
+                sum_h[sp, o] += h[j, o]
             if row[j] > 0:
                 _mv(extra, p * 3 * he, hf, j * he, tree_other[row[j]])
     return h
