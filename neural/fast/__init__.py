@@ -38,7 +38,7 @@ up to float rounding) so that each step has as few operations as possible:
 
 A tree controller on the unicycle (two decoder layers, the paper's) skips all of that:
 :mod:`neural.fast.jit` runs its whole rollout as compiled loops (numba, when installed) on the
-same weights, about 2x faster than the numpy path at batch 1 and 1.75x at 1000 specs.
+same weights, about 2x faster than the numpy path at batch 1 and 1.5x at 1000 specs.
 ``JIT_ROWS = 0`` is the switch back. Otherwise, above :data:`NUMPY_ROWS` decoder rows the same
 fused decoder runs in torch (less per-element cost); off the CPU the model's own encoder and the
 torch decoder run on its device.
@@ -90,8 +90,7 @@ SCALAR_ROWS = 4
 NUMPY_ROWS = 256
 #: Rows (B * k) up to which a tree controller's rollout runs compiled (:mod:`neural.fast.jit`, where
 #: numba is installed); 0 turns it off, so the numpy path runs. No limit by default: it is the faster
-#: at every size measured (tree_attn, 1 to 4000 specs: 5.4 against 8.8 ms at 100, 50 against 87.8 at
-#: 1000 with the numpy Tree-LSTM and the torch decoder).
+#: at every size measured (tree_attn, 1 to 4000 specs; at 1000, 48 against 74 ms for the numpy path).
 JIT_ROWS: float = math.inf
 #: The compiled rollout's products of a few rows: None measures which is faster on this host once
 #: per process (:func:`neural.fast.kernels.small_products`); True takes :func:`~neural.fast.kernels._dot`

@@ -29,11 +29,12 @@ numpy path's, except that
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
 * the state is stepped in float64, as the numpy path's Python-float rows are;
-* the Tree-LSTM's scratch arrays hold one level's rows (the largest level's), and the until
-  corrections' exist only where an until operand does: at 1000 specs the n-row arrays paged some
-  30 MB of fresh memory in on every call (the Tree-LSTM 31-35 against 46 ms), so that the compiled
-  rollout is now the faster at every size (at 1000 specs 50 against 59.5 ms for the numpy
-  Tree-LSTM before the same compiled decoder).
+* the Tree-LSTM's scratch arrays hold one level's rows (the largest level's): the [i, o, u] part
+  of the nodes' input projections, the gathered rows, cells and gates; the children's sums exist
+  for the nodes with children only, and the until corrections only where an until operand is. At
+  1000 specs, n-row arrays paged some 50 MB of fresh memory in on every call: the Tree-LSTM takes
+  21 against 46 ms, so the compiled rollout is the faster at every batch size; above
+  ``SMALL_DOT`` specs the spec vectors' layer-0 part is one product.
 
 Hot loops index flat or 2-d buffers and never slice (a numba view in a loop costs more than the
 products it feeds; views only hand a level's or a block's rows to BLAS), and every computed offset
