@@ -61,10 +61,11 @@ from neural.fast.kernels import (  # noqa: F401
 
 @_jit
 def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relation: np.ndarray,
-            relation_row: np.ndarray, tree_in: np.ndarray, tree_in_b: np.ndarray, tree_forget: np.ndarray,
-            tree_plain: np.ndarray, tree_other: np.ndarray, tree_forget_t: np.ndarray,
+            relation_row: np.ndarray, w_iou: np.ndarray, w_f: np.ndarray, tree_in_b: np.ndarray,
+            tree_forget: np.ndarray, tree_plain: np.ndarray, tree_other: np.ndarray, tree_forget_t: np.ndarray,
             tree_plain_t: np.ndarray, small: bool) -> np.ndarray:
-    """h (N, He) of every node: feats (N, 14); the edges child, edge_parent, relation (E,), a
+    """h (N, He) of every node: feats (N, 14); the input projection w_iou (14, 3He), w_f (14, He)
+    (the [i/2, o/2, u] and f/2 columns) and its bias; the edges child, edge_parent, relation (E,), a
     parent before its children (pre-order); relation_row maps a relation to its row of W_r (-1:
     none, and then h is (0, He): the caller raises). Level by level by height (a leaf's 0, one more
     than its highest child's), each level's two large products one product on its rows gathered
@@ -81,7 +82,6 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
         row[child[e]] = r
     g3 = 3 * he
     fl = feats.ravel()
-    w_iou, w_f = np.ascontiguousarray(tree_in[:, :g3]), np.ascontiguousarray(tree_in[:, g3:])
     xf = np.empty(n * he, np.float32)  # per node the f/2 part of its own vector (its children read it)
     for j in range(n):
         xb = U(j * he)
@@ -352,7 +352,9 @@ class JitWeights:
     def __init__(self, w: Any) -> None:
         self.other = aligned(np.stack(w.tree_other) if w.tree_other
                              else np.zeros((1,) + w.tree_plain.shape, np.float32))
-        self.encode = (w.tree_in, w.tree_in_b, w.tree_forget, w.tree_plain, self.other,
+        he3 = 3 * w.tree_forget.shape[0]  # the input projection's [i, o, u] and f columns apart
+        self.encode = (aligned(w.tree_in[:, :he3]), aligned(w.tree_in[:, he3:]), w.tree_in_b, w.tree_forget,
+                       w.tree_plain, self.other,
                        aligned(w.tree_forget.T), aligned(w.tree_plain.T))
         (lo0, _, w0, _), (lo1, _, w1, _) = w.layers
         emb = w.emb if w.emb is not None else np.zeros((0, 4 * w.H), np.float32)
