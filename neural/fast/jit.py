@@ -43,7 +43,7 @@ element by element, which kept those loops from vectorising (the Tree-LSTM at ba
 59 us; the 64-unit decoder's 16 rows 460 against 685 us; the same arithmetic, within 2e-6 after
 16 steps). ``tests/neural/test_fast.py`` holds this path to the model's own rollout and
 to the numpy path. numba is optional: without it (:data:`AVAILABLE` False) the numpy path runs.
-The first call in a process compiles (about 8 s) or loads numba's on-disk cache (about 0.4 s).
+The first call in a process compiles (about 18 s here) or loads numba's on-disk cache (about 0.5 s).
 """
 from __future__ import annotations
 
