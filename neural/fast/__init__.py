@@ -164,7 +164,7 @@ class FastRollout:
         self._on_cpu = self._device.type == "cpu"
         self._w = _Weights(model)
         self._tw: _TorchWeights | None = None
-        self._jit = jit.JitWeights(self._w) if self._device.type == "cpu" and jit.supports(self._w) else None
+        self._jit = jit.JitWeights(self._w) if self._on_cpu and jit.supports(self._w) else None
 
     def _unchanged(self, model: STLController) -> bool:
         """Whether every parameter is the one of the snapshot, at its version and storage, and

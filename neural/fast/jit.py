@@ -110,16 +110,16 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
     hf = h.ravel()  # flat, for _mv's offsets (no row views in the loops)
     s1 = start[1] if levels > 1 else n  # the leaves come first in order; every other node has children
     slot = np.empty(n, np.int64)  # a node's row of sum_h and fc: its place in order after the leaves
-    for q in range(n):
-        slot[order[q]] = q - s1
-    sum_h = np.zeros((n - s1, he), np.float32)  # per node with children: the sum over them of h_k
-    fc = np.zeros((n - s1, he), np.float32)  # ... of f_jk c_k
+    for q in range(n):  # (the leaves share the last row, zero: they have no children)
+        slot[order[q]] = q - s1 if q >= s1 else n - s1
+    sum_h = np.zeros((n - s1 + 1, he), np.float32)  # per node with children: the sum over them of h_k
+    fc = np.zeros((n - s1 + 1, he), np.float32)  # ... of f_jk c_k
     until = False  # an until operand anywhere: the per-node corrections below
     for j in range(n):
         until = until or row[j] > 0
-    # ... of an until operand's (W_r - W_plain) U_iou h_k (none without one: many nodes would page
-    # in megabytes of zeros on every call)
-    extra = np.zeros(n * 3 * he if until else 0, np.float32)
+    # ... of an until operand's (W_r - W_plain) U_iou h_k; without one, a single zero row that every
+    # node reads (n rows would page in megabytes of zeros on every call)
+    extra = np.zeros(n * g3 if until else g3, np.float32)
     mx = 0  # the largest level: the per-level buffers' rows
     for lv in range(levels):
         mx = max(mx, start[lv + 1] - start[lv])
@@ -138,26 +138,16 @@ def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relat
             _product(rows_in, nb, tree_plain, tree_plain_t, iou, small)
         for r in range(nb):
             j = order[lo + r]
-            xb, eb = U(r * g3), U(j * g3)
+            xb, eb, sj = U(r * g3), U(j * g3 if until else 0), slot[j]
             for o in range(U(g3)):
                 xl[xb + o] = tree_in_b[o]
             _mv(xl, r * g3, fl, j * nf_, w_iou)
-            if until:
-                for o in range(U(g3)):
-                    iou[r, o] = _tanh(iou[r, o] + xl[xb + o] + extra[eb + o])  # [i/2, o/2, u]
-            else:
-                for o in range(U(g3)):
-                    iou[r, o] = _tanh(iou[r, o] + xl[xb + o])
-            if lv > 0:
-                for o in range(he):
-                    cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[lo - s1 + r, o]
-                    c[r, o] = cv
-                    h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
-            else:  # a leaf: no children's cells
-                for o in range(he):
-                    cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + 0.0
-                    c[r, o] = cv
-                    h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
+            for o in range(U(g3)):
+                iou[r, o] = _tanh(iou[r, o] + xl[xb + o] + extra[eb + o])  # [i/2, o/2, u]
+            for o in range(he):
+                cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[sj, o]
+                c[r, o] = cv
+                h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
         nk = 0
         for r in range(nb):  # the level's nodes with a parent: their forget gates in one product
             j = order[lo + r]
@@ -214,23 +204,24 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     sel = np.empty((bsz, nmax), np.int64)  # spec b's nodes (its mask's), in order: their rows of h and mem
     mem = np.empty((h.shape[0] if attention else 0, am), np.float32)
     spec = np.empty((bsz, g4), np.float32)
-    if bsz > SMALL_DOT:  # many specs: their roots' h gathered, one product
+    if bsz > SMALL_DOT:  # many specs: their roots' h gathered, one product, then the bias
         hroot = np.empty((bsz, he), np.float32)
         for b in range(bsz):
             for i in range(U(he)):
                 hroot[b, i] = h[roots[b], i]
         np.dot(hroot, w_spec, spec)
-    for b in range(bsz):
-        if bsz > SMALL_DOT:
+        for b in range(bsz):
             for o in range(U(g4)):
                 spec[b, o] += b0[o]
-        else:
+    else:  # few: the bias, then each root's h row by row
+        for b in range(bsz):
             for o in range(g4):
                 spec[b, o] = b0[o]
             for i in range(he):
                 xi = h[roots[b], i]
                 for o in range(g4):
                     spec[b, o] += xi * w_spec[i, o]
+    for b in range(bsz):
         for p in range(nmax):
             if mask[b, p]:
                 sel[b, count[b]] = index[b, p]
