@@ -8,7 +8,8 @@ specifications of each of the 54 template variants, roll the controller out, smo
 robustness (beta 10; ``--beta``), backward, clip, Adam; the compiled paths step with subnormals
 flushed (:func:`neural.train_fast.flush_denormals`), as the trainer's fast path does. Paths: ``eager`` is the default training step;
 ``compiled`` is ``TrainConfig.compile`` (:func:`neural.train_fast.compile_for_training`: the
-encoder, the decoder's rollout and the smooth robustness through ``torch.compile``);
+encoder, the decoder's rollout and the smooth robustness through ``torch.compile``, the decoder
+and the Tree-LSTM in their hoisted forms, inductor's C++ wrapper);
 ``+prefetch`` adds ``TrainConfig.prefetch`` (:class:`neural.train_fast.Prefetcher`: the next
 batches drawn and prepared in a forked process). Each path trains its own copy of the same initial
 weights. Every (path, batch size) is timed in interleaved rounds in one

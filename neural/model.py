@@ -172,10 +172,34 @@ class Attention(nn.Module):
     def forward(self, query: torch.Tensor, keys: torch.Tensor, memory: torch.Tensor,
                 mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         scores = self.w(torch.tanh(self.w3(query).unsqueeze(1) + keys)).squeeze(-1)
+        weights = self._weights(scores, mask)
+        return weights, torch.bmm(weights.unsqueeze(1), memory).squeeze(1)
+
+    def attend(self, projected: torch.Tensor, keys: torch.Tensor, values: torch.Tensor,
+               mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`forward` summed in another order (the decoder's ``hoist``), with the query given
+        through W3, projected (B, A): the score layer and the context are elementwise sums, which
+        a compiler fuses, not matrix products. values (B, N, Dv) -> weights (B, N), context (B, Dv)."""
+        scores = (torch.tanh(projected.unsqueeze(1) + keys) * self.w.weight[0]).sum(-1)
+        weights = self._weights(scores, mask)
+        return weights, (weights.unsqueeze(-1) * values).sum(1)
+
+    @staticmethod
+    def _weights(scores: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         scores = scores.masked_fill(~mask, -1e9)  # large finite, not -inf (no NaN rows)
         weights = torch.softmax(scores, dim=-1) * mask
-        weights = weights / weights.sum(-1, keepdim=True).clamp_min(1e-12)
-        return weights, torch.bmm(weights.unsqueeze(1), memory).squeeze(1)
+        return weights / weights.sum(-1, keepdim=True).clamp_min(1e-12)
+
+
+class _Hoisted(NamedTuple):
+    """:meth:`STLController._hoisted`: layers ((4 dh, inputs + dh), bias (B or 1, 4 dh)) per layer;
+    memory_out (B, N, m) or None; w_top (m [+ A], dh); w_rel (m, RELATIVE_DIM or 0); out_bias (m,)."""
+
+    layers: tuple[tuple[torch.Tensor, torch.Tensor], ...]
+    memory_out: torch.Tensor | None
+    w_top: torch.Tensor
+    w_rel: torch.Tensor
+    out_bias: torch.Tensor
 
 
 class STLController(nn.Module):
@@ -285,13 +309,20 @@ class STLController(nn.Module):
         return Rollout(controls, states, weights)
 
     def decode(self, spec: torch.Tensor, memory: torch.Tensor, mask: torch.Tensor, emb: torch.Tensor | None = None,
-               teacher_states: torch.Tensor | None = None,
-               boxes: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+               teacher_states: torch.Tensor | None = None, boxes: torch.Tensor | None = None,
+               hoist: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The decoder's T steps through the dynamics from x0: spec (B, H), memory (B, N, H), mask
         (B, N), emb (B, hypothesis_dim) or None, boxes (B, N, 5) (``entry_boxes``; with
         ``relative_attention`` only) -> controls (B, T, m), states (B, T+1, n), attention
         (B, T, N) or None. Tensors in, tensors out, so ``torch.compile`` can take it whole
-        (``TrainConfig.compile``)."""
+        (``TrainConfig.compile``).
+
+        ``hoist`` (the training fast path's, :func:`neural.train_fast.compile_for_training`): the
+        same function summed in another order, in fewer and larger products (:meth:`_hoisted`). The
+        spec's share of layer 0's gates is computed once, not at every step; each layer is one
+        product of its input and state; the attention's context enters the output layer through
+        the memory projected once by the output weights, (B, N, m), not through (B, N, H) at every
+        step; and the output layer and the next step's query projection are one product."""
         bsz = spec.shape[0]
         system, T = self.problem.system, self.problem.T
         hs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
@@ -303,6 +334,9 @@ class STLController(nn.Module):
         x = self.x0.expand(bsz, -1)
         comps = tuple(x[:, i] for i in range(system.state_dim))
         states, controls, weights = [x], [], []
+        if hoist:
+            fused = self._hoisted(spec, memory)
+            projected = spec.new_zeros(bsz, self.cfg.attention_dim) if self.attention is not None else None  # W3 h~_{-1}
         for t in range(T):
             query = hs[-1]  # h~_{t-1}
             inp = [self.features(x if teacher_states is None else teacher_states[:, t]), spec]
@@ -315,19 +349,35 @@ class STLController(nn.Module):
                 _, box = self.box_attention(query, box_keys, box_values, box_mask)
                 rel = torch.cat([box[:, :2] - here[:, :2] / self.cfg.space_scale, box[:, 2:]], -1)
                 inp.append(rel)
-            inp = torch.cat(inp, -1)
-            for i, cell in enumerate(self.cells):
-                hs[i], cs[i] = cell(inp, (hs[i], cs[i]))
-                inp = hs[i]
-            top = hs[-1]
-            if self.attention is not None:
-                alpha, context = self.attention(query, keys, memory, mask)
-                weights.append(alpha)
-                top = torch.cat([top, context], -1)
-            h_top = hs[-1]
-            if self.box_attention is not None:
-                top = torch.cat([top, rel], -1)
-            pre = self.out(top)
+            if hoist:
+                below = torch.cat([inp[0], *inp[2:]], -1)  # layer 0's input but the spec
+                for i, (w, b) in enumerate(fused.layers):  # nn.LSTMCell's gates i, f, g, o, one product a layer
+                    gi, gf, gg, go = torch.addmm(b, torch.cat([below, hs[i]], -1), w.t()).chunk(4, 1)
+                    cs[i] = torch.sigmoid(gf) * cs[i] + torch.sigmoid(gi) * torch.tanh(gg)
+                    hs[i] = below = torch.sigmoid(go) * torch.tanh(cs[i])
+                h_top = hs[-1]
+                if self.attention is not None:
+                    alpha, context = self.attention.attend(projected, keys, fused.memory_out, mask)
+                    weights.append(alpha)
+                    top, projected = (h_top @ fused.w_top.t()).split([system.control_dim, self.cfg.attention_dim], 1)
+                    pre = top + context
+                else:
+                    pre = h_top @ fused.w_top.t()
+                pre = pre + fused.out_bias if self.box_attention is None else torch.addmm(pre + fused.out_bias, rel, fused.w_rel.t())
+            else:
+                inp = torch.cat(inp, -1)
+                for i, cell in enumerate(self.cells):
+                    hs[i], cs[i] = cell(inp, (hs[i], cs[i]))
+                    inp = hs[i]
+                top = hs[-1]
+                if self.attention is not None:
+                    alpha, context = self.attention(query, keys, memory, mask)
+                    weights.append(alpha)
+                    top = torch.cat([top, context], -1)
+                h_top = hs[-1]
+                if self.box_attention is not None:
+                    top = torch.cat([top, rel], -1)
+                pre = self.out(top)
             if self.steer_gate is not None:  # toward the attended box's centre, gated by the decoder
                 target = (box[:, 0] * self.cfg.space_scale, box[:, 1] * self.cfg.space_scale)
                 pull = torch.stack(system.steer(tuple(here[:, i] for i in range(system.state_dim)), target,
@@ -339,6 +389,24 @@ class STLController(nn.Module):
             x = torch.stack(comps, -1)
             states.append(x)
         return torch.stack(controls, 1), torch.stack(states, 1), torch.stack(weights, 1) if weights else None
+
+    def _hoisted(self, spec: torch.Tensor, memory: torch.Tensor) -> "_Hoisted":
+        """The decoder's weights regrouped for ``decode(hoist=True)``: each LSTM layer's input and
+        recurrent weights as one product, layer 0's spec share as gates computed once (B, 4 dh);
+        with attention, the output layer's context share applied to the memory once (B, N, m) and
+        its state share stacked with W3, whose product is the next step's projected query."""
+        nf, nh, dh = self.feature_dim, spec.shape[1], self.cfg.decoder_hidden
+        layers = []
+        for i, cell in enumerate(self.cells):
+            w_ih, b = cell.weight_ih, cell.bias_ih + cell.bias_hh
+            if i == 0:  # every input but the spec, then h
+                b = torch.addmm(b, spec, w_ih[:, nf:nf + nh].t())
+                w_ih = torch.cat([w_ih[:, :nf], w_ih[:, nf + nh:]], 1)
+            layers.append((torch.cat([w_ih, cell.weight_hh], 1), b))
+        w_out, ctx = self.out.weight, nh if self.attention is not None else 0
+        memory_out = memory @ w_out[:, dh:dh + ctx].t() if self.attention is not None else None
+        w_top = torch.cat([w_out[:, :dh], self.attention.w3.weight]) if self.attention is not None else w_out[:, :dh]
+        return _Hoisted(tuple(layers), memory_out, w_top, w_out[:, dh + ctx:], self.out.bias)
 
     def decoder_parameters(self) -> list[nn.Parameter]:
         """Everything but the encoder (what adaptation fine-tunes)."""

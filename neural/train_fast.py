@@ -28,6 +28,7 @@ draws exactly what an uninterrupted one does.
 from __future__ import annotations
 
 import contextlib
+import functools
 import multiprocessing as mp
 import os
 import pickle
@@ -40,6 +41,7 @@ import numpy as np
 import torch
 from torch.autograd.graph import increment_version
 
+from neural.encoders.treelstm import TreeLSTMEncoder
 from neural.model import STLController
 from stl import smooth_torch
 
@@ -47,14 +49,24 @@ if TYPE_CHECKING:
     from neural.train_config import TrainConfig
 
 
-def compile_for_training(model: STLController) -> Callable[..., torch.Tensor]:
+def compile_for_training(model: STLController, hoist: bool = True,
+                         cpp_wrapper: bool = True) -> Callable[..., torch.Tensor]:
     """The fast path (``cfg.compile``): replaces ``model.decode`` and ``model.encoder.forward`` by
     their ``torch.compile`` forms and returns the compiled smooth robustness of a torch plan. The
     weights stay the model's. An annealed beta compiles it once more, for beta as a symbol (torch
-    does not specialise on float arguments), and never again."""
-    model.decode = torch.compile(model.decode)  # type: ignore[method-assign]
-    model.encoder.forward = torch.compile(model.encoder.forward)  # type: ignore[method-assign]
-    return torch.compile(smooth_torch.plan_robustness)
+    does not specialise on float arguments), and never again.
+
+    The decoder and the Tree-LSTM compile in their hoisted forms (``hoist=True``: the same
+    functions summed in another order, tested against the default ones), and ``cpp_wrapper``
+    has inductor call its kernels from C++ rather than from a Python wrapper."""
+    options = {"cpp_wrapper": True} if cpp_wrapper else None
+    model.decode = torch.compile(functools.partial(model.decode, hoist=hoist), options=options)  # type: ignore[method-assign]
+    forward = model.encoder.forward
+    if hoist and isinstance(model.encoder, TreeLSTMEncoder):
+        model.encoder.level_order = True  # its batches carry the layout the hoisted form reads
+        forward = functools.partial(forward, hoist=True)
+    model.encoder.forward = torch.compile(forward, options=options)  # type: ignore[method-assign]
+    return torch.compile(smooth_torch.plan_robustness, options=options)
 
 
 @contextlib.contextmanager

@@ -151,9 +151,55 @@ class TreeBatch:
     def level_edges(self) -> tuple[np.ndarray, ...]:
         return _groups(self.height[self.parent] if self.parent.size else self.parent, self._n_levels)
 
+    @functools.cached_property
+    def level_order(self) -> LevelLayout:
+        """The nodes renumbered height by height so that each height's children are a few
+        contiguous runs of the lower heights' rows (:class:`LevelLayout`; the hoisted
+        Tree-LSTM's layout). Within a height, nodes are sorted by their parent's height and then
+        by their edge's rank among that parent height's edges, which are sorted by child height;
+        so the children of height h's edges at height j are one run, in edge order. Roots last."""
+        n = self.features.shape[0]
+        key_height = np.full(n, self._n_levels, dtype=np.int64)
+        key_rank = np.arange(n, dtype=np.int64)
+        edges = []
+        for h, e in enumerate(self.level_edges):
+            e = e[np.argsort(self.height[self.child[e]], kind="stable")]
+            edges.append(e)
+            key_height[self.child[e]] = h
+            key_rank[self.child[e]] = np.arange(e.size)
+        per_height = [nodes[np.lexsort((key_rank[nodes], key_height[nodes]))] for nodes in self.levels]
+        order = np.concatenate(per_height) if per_height else np.zeros(0, dtype=np.int64)
+        position, local = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
+        position[order] = np.arange(n)
+        for nodes in per_height:
+            local[nodes] = np.arange(nodes.size)
+        pieces = []
+        for e in edges[1:]:
+            child = self.child[e]
+            runs = []
+            for j in np.unique(self.height[child]):
+                rows = local[child[self.height[child] == j]]
+                runs.append((int(j), int(rows[0]), int(rows[-1]) + 1))
+            pieces.append(tuple(runs))
+        return LevelLayout(order, position, local, tuple(edges[1:]), tuple(pieces))
+
     @property
     def _n_levels(self) -> int:
         return int(self.height.max()) + 1 if self.height.size else 0
+
+
+@dataclass(frozen=True)
+class LevelLayout:
+    """:attr:`TreeBatch.level_order`. ``order`` (N,) new row -> node and ``position`` (N,) node ->
+    new row; ``local`` (N,) a node's row within its height; per height h >= 1, ``edges[h-1]`` its
+    edge indices sorted by child height and ``pieces[h-1]`` their children as (height, start,
+    stop) runs of rows within those heights, in edge order."""
+
+    order: np.ndarray
+    position: np.ndarray
+    local: np.ndarray
+    edges: tuple[np.ndarray, ...]
+    pieces: tuple[tuple[tuple[int, int, int], ...], ...]
 
 
 @dataclass(frozen=True)

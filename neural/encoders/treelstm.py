@@ -70,12 +70,38 @@ class TreeLevel:
 
 
 @dataclass(frozen=True)
+class OrderedLevel:
+    """One height in :class:`LevelOrder`: its edges sorted by their child's height, ``pieces``
+    the rows of the lower heights that are their children, in that order, as (height, start,
+    stop) slices of those heights' rows."""
+
+    pieces: tuple[tuple[int, int, int], ...]
+    local_parent: torch.Tensor  # (e_h,) the parent's row within this height
+    relation: torch.Tensor  # (e_h,) row of W_r
+
+
+@dataclass(frozen=True)
+class LevelOrder:
+    """The batch's nodes renumbered height by height (:attr:`stl.encoding.TreeBatch.level_order`),
+    as the hoisted Tree-LSTM reads them (:meth:`TreeLSTMEncoder._forward_hoisted`): every height's
+    children are a few contiguous slices of the lower heights' rows, so nothing is gathered or
+    scattered across the batch but the last read of root and memory."""
+
+    features: torch.Tensor  # (N, 14), height by height
+    sizes: tuple[int, ...]  # nodes per height, leaves first
+    levels: tuple[OrderedLevel, ...]  # heights 1, 2, ...
+    root: torch.Tensor  # (B,) in the new numbering
+    node_index: torch.Tensor  # (B, N_max) in the new numbering, padded with 0
+
+
+@dataclass(frozen=True)
 class TreeInput:
     features: torch.Tensor  # (N, 14)
     levels: tuple[TreeLevel, ...]  # leaves first
     root: torch.Tensor  # (B,)
     node_index: torch.Tensor  # (B, N_max), padded with 0
     mask: torch.Tensor  # (B, N_max) bool
+    ordered: LevelOrder | None = None  # the same batch for the hoisted form
 
 
 class TreeLSTMEncoder(FormulaEncoder):
@@ -93,10 +119,15 @@ class TreeLSTMEncoder(FormulaEncoder):
         nn.init.uniform_(self.child_relation, -bound, bound)
         self.hidden = hidden
         self.out_dim = hidden
+        #: whether :meth:`encode` and :meth:`to_input` also lay the batch out by height
+        #: (:class:`LevelOrder`, for the hoisted form; set by the compiled training step)
+        self.level_order = False
 
     def encode(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None) -> TreeBatch:
         t = encode_trees(items, regions, config or DEFAULT_CONFIG)
         t.level_edges  # computed here (cached on the batch), the numpy half's work
+        if self.level_order:
+            t.level_order
         return t
 
     def to_input(self, t: TreeBatch, device: torch.device | str = "cpu") -> TreeInput:
@@ -109,10 +140,21 @@ class TreeLSTMEncoder(FormulaEncoder):
             levels.append(TreeLevel(to_tensor(nodes, device), to_tensor(t.child[edges], device),
                                     to_tensor(parent, device), to_tensor(position[parent], device),
                                     to_tensor(relation[edges], device)))
+        ordered = None
+        if self.level_order:
+            lo = t.level_order
+            ordered = LevelOrder(
+                to_tensor(t.features[lo.order], device), tuple(int(lv.size) for lv in t.levels),
+                tuple(OrderedLevel(p, to_tensor(lo.local[t.parent[e]], device), to_tensor(relation[e], device))
+                      for e, p in zip(lo.edges, lo.pieces)),
+                to_tensor(lo.position[t.root], device), to_tensor(lo.position[t.node_index], device))
         return TreeInput(to_tensor(t.features, device), tuple(levels), to_tensor(t.root, device),
-                         to_tensor(t.node_index, device), to_tensor(t.node_mask, device))
+                         to_tensor(t.node_index, device), to_tensor(t.node_mask, device), ordered)
 
-    def forward(self, batch: TreeInput) -> EncoderOutput:
+    def forward(self, batch: TreeInput, hoist: bool = False) -> EncoderOutput:
+        """``hoist``: :meth:`_forward_hoisted`, the training fast path's form of the same function."""
+        if hoist:
+            return self._forward_hoisted(batch)
         s = self.embed(batch.features)
         x_iou = self.input_iou(s)  # (N, 3H), every node at once
         x_f = self.input_forget(s)  # (N, H)
@@ -136,6 +178,44 @@ class TreeLSTMEncoder(FormulaEncoder):
             c = c.index_copy(0, lv.nodes, c_j)
         mask = batch.mask.unsqueeze(-1)
         return EncoderOutput(h[batch.root], h[batch.node_index] * mask, batch.mask)
+
+    def _forward_hoisted(self, batch: TreeInput) -> EncoderOutput:
+        """:meth:`forward` summed in another order, with fewer multiply-adds and no gathers or
+        scatters over the batch (the compiled training step, :func:`neural.train_fast.compile_for_training`),
+        on the batch's :class:`LevelOrder`. The embedding is folded into the input projections,
+        one (N, 14) by (14, 4H) product; each height's gates and states are its own rows, and
+        its children's states a few slices of the lower heights'; the leaves (height 0) skip the
+        children's products, whose input is zero there; and each parent's children are summed
+        per relation before W_r, (m, R H) by (R H, H), rather than every child multiplied by all
+        R relations and one kept."""
+        lo = batch.ordered
+        if lo is None:
+            raise ValueError("the hoisted Tree-LSTM needs the batch's level order (set level_order before to_input)")
+        hid, n_rel = self.hidden, len(TREE_RELATIONS)
+        w_in = torch.cat([self.input_iou.weight, self.input_forget.weight])  # (4H, E)
+        b_in = torch.cat([self.input_iou.bias, self.input_forget.bias])
+        x_in = torch.addmm(torch.addmv(b_in, w_in, self.embed.bias), lo.features, (w_in @ self.embed.weight).t())
+        w_rel = self.child_relation.reshape(n_rel * hid, hid)
+        hs: list[torch.Tensor] = []
+        cs: list[torch.Tensor] = []
+        for depth, x_h in enumerate(x_in.split(lo.sizes)):
+            x_iou, x_f = x_h.split([3 * hid, hid], 1)
+            if depth == 0:  # the leaves: h_hat and the forget terms are zero
+                i, o, u = x_iou.chunk(3, dim=-1)
+                c_j = torch.sigmoid(i) * torch.tanh(u)
+            else:
+                lv, m = lo.levels[depth - 1], x_h.shape[0]
+                h_k = torch.cat([hs[j][a:b] for j, a, b in lv.pieces])
+                c_k = torch.cat([cs[j][a:b] for j, a, b in lv.pieces])
+                per_rel = h_k.new_zeros(m * n_rel, hid).index_add(0, lv.local_parent * n_rel + lv.relation, h_k)
+                i, o, u = (x_iou + self.child_iou(per_rel.view(m, n_rel * hid) @ w_rel)).chunk(3, dim=-1)
+                f = torch.sigmoid(x_f[lv.local_parent] + self.child_forget(h_k))
+                c_j = torch.sigmoid(i) * torch.tanh(u) + h_k.new_zeros(m, hid).index_add(0, lv.local_parent, f * c_k)
+            hs.append(torch.sigmoid(o) * torch.tanh(c_j))
+            cs.append(c_j)
+        h = torch.cat(hs)
+        mask = batch.mask.unsqueeze(-1)
+        return EncoderOutput(h[lo.root], h[lo.node_index] * mask, batch.mask)
 
     def entry_boxes(self, batch: TreeInput) -> torch.Tensor:
         return boxes_from_vectors(batch.features[batch.node_index], batch.mask)

@@ -290,6 +290,20 @@ def test_tree_levels_allow_bottom_up_order() -> None:
     assert (t.kinds[t.levels[0]] == 9).all()  # leaves are predicates
 
 
+@pytest.mark.parametrize("extra", [[], [stl.parse("!in(1, 2, 1, 2) U[0,4] (in(3, 4, 3, 4) | F[0,2] in(0, 1, 0, 1))")]])
+def test_the_level_order_makes_every_heights_children_runs_of_lower_heights(extra: list) -> None:
+    t = encode_trees(_specs() + extra)
+    lo = t.level_order
+    n = t.features.shape[0]
+    assert np.array_equal(np.sort(lo.order), np.arange(n)) and np.array_equal(lo.position[lo.order], np.arange(n))
+    assert (np.diff(t.height[lo.order]) >= 0).all()  # height by height, leaves first
+    rows = [lo.order[lo.position[nodes].min():lo.position[nodes].max() + 1] for nodes in t.levels]  # each height's rows
+    for h, (edges, pieces) in enumerate(zip(lo.edges, lo.pieces), start=1):
+        assert np.array_equal(np.sort(edges), np.sort(t.level_edges[h]))  # the same edges, reordered
+        assert np.array_equal(np.concatenate([rows[j][a:b] for j, a, b in pieces]), t.child[edges])
+        assert np.array_equal(rows[h][lo.local[t.parent[edges]]], t.parent[edges])
+
+
 def test_regions_per_item_and_specifications_bring_their_own() -> None:
     phi = stl.parse("F[0,3] in(A)")
     r1, r2 = {"A": (0, 1, 0, 1)}, {"A": (2, 3, 2, 3)}
