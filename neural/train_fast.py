@@ -5,7 +5,12 @@ times them against the default path in one process, and the default path is the 
 
 **compile** (:func:`compile_for_training`): the encoder, the decoder's rollout and the smooth
 robustness go through ``torch.compile``, which fuses their many small operations, forward
-and backward; the losses agree with the default path's to float rounding.
+and backward; the losses agree with the default path's to float rounding. The decoder and the
+Tree-LSTM compile in their hoisted forms (``STLController.decode(hoist=True)``,
+``TreeLSTMEncoder._forward_hoisted``): the same functions in fewer and larger products, the
+Tree-LSTM on a height-by-height layout of the batch whose children are slices, not gathers and
+scatters, which its backward paid for most (the paper tree_attn encoder's forward and backward
+at 54 specs, both compiled: 6.9 against 13.1 ms, timed side by side).
 
 With it the optimizer is Adam's fused kernel (:func:`adam`), and each step runs with subnormal
 floats flushed to zero (:func:`flush_denormals`): at a sharp beta the smooth max's terms
@@ -61,11 +66,16 @@ def compile_for_training(model: STLController, hoist: bool = True,
     has inductor call its kernels from C++ rather than from a Python wrapper."""
     options = {"cpp_wrapper": True} if cpp_wrapper else None
     model.decode = torch.compile(functools.partial(model.decode, hoist=hoist), options=options)  # type: ignore[method-assign]
-    forward = model.encoder.forward
+    forward, encoder_options = model.encoder.forward, options
     if hoist and isinstance(model.encoder, TreeLSTMEncoder):
         model.encoder.level_order = True  # its batches carry the layout the hoisted form reads
         forward = functools.partial(forward, hoist=True)
-    model.encoder.forward = torch.compile(forward, options=options)  # type: ignore[method-assign]
+        # Inductor's pattern passes (torch 2.13) miscompile the hoisted Tree-LSTM with gradients
+        # on: where a height's children come from two lower heights its states come out wrong
+        # (a loss of 1.776 for 1.982 on the templates); without them it agrees to rounding and
+        # is as fast (tests/neural/test_train_fast.py compares the compiled objective).
+        encoder_options = {**(options or {}), "pattern_matcher": False}
+    model.encoder.forward = torch.compile(forward, options=encoder_options)  # type: ignore[method-assign]
     return torch.compile(smooth_torch.plan_robustness, options=options)
 
 

@@ -15,7 +15,7 @@ import torch
 
 from neural.checkpoint import load_checkpoint
 from neural.losses import prepare_batch, robustness_loss
-from neural.model import ModelConfig, STLController
+from neural.model import PAPER_MODELS, ModelConfig, STLController
 from neural.train import train
 from neural.train_config import TrainConfig
 from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
@@ -128,10 +128,11 @@ def _running(pid: int) -> bool:
 
 
 @pytest.mark.slow
-def test_the_compiled_objective_and_gradients_match_the_default_path() -> None:
+@pytest.mark.parametrize("config", [MODEL, PAPER_MODELS["tree_attn"]], ids=["small", "paper_tree_attn"])
+def test_the_compiled_objective_and_gradients_match_the_default_path(config: ModelConfig) -> None:
     torch.manual_seed(0)
-    eager = STLController(MODEL)
-    fast = STLController(MODEL)
+    eager = STLController(config)
+    fast = STLController(config)
     fast.load_state_dict(eager.state_dict())
     smooth = compile_for_training(fast)
     rng = np.random.default_rng(0)

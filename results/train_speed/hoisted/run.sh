@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# The runs of this folder, one after the other on an otherwise idle machine (README.md here).
+set -euo pipefail
+cd "$(dirname "$0")/../../.."
+here=results/train_speed/hoisted
+export OPENBLAS_NUM_THREADS=1
+common=(--model tree_attn --objective paper --seed 0 --iterations 3000 --eval-every 250 --checkpoint-every 250
+        --eval-set results/ablation/test_main_50.parquet)
+for i in 1 2; do
+    .venv/bin/python benchmarks/bench_train.py --per-variant 1 --paths eager compiled+prefetch compiled --rounds 4 --steps 3 \
+        | tee "$here/bench_$i.txt"
+done
+rm -rf "$here/eager" "$here/fast"
+.venv/bin/python -m study.cli train "${common[@]}" --out "$here/eager"
+.venv/bin/python -m study.cli train "${common[@]}" --compile --prefetch --out "$here/fast"
+rm -f "$here"/*/checkpoint.pt
+.venv/bin/python "$here/plot.py"
