@@ -129,7 +129,8 @@ def test_training_evaluation_and_checkpoints_with_hypotheses(tmp_path) -> None: 
     summary = summarize(frame)
     assert abs(sum(summary["hypothesis_shares"].values()) - 1) < 1e-9
     only0 = evaluate(model, specs, hypotheses=1)
-    assert (only0["hypothesis"] == 0).all() and (frame.robustness >= only0.robustness - 1e-9).all()
+    # to float32 rounding: hypothesis 0 rolled out among three and alone rounds differently (1.5e-8 seen)
+    assert (only0["hypothesis"] == 0).all() and (frame.robustness >= only0.robustness - 1e-6).all()
 
 
 def test_a_checkpoint_whose_hypotheses_do_not_match_its_weights_is_refused(tmp_path) -> None:  # noqa: ANN001
