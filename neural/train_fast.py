@@ -72,8 +72,9 @@ def compile_for_training(model: STLController, hoist: bool = True,
         forward = functools.partial(forward, hoist=True)
         # Inductor's pattern passes (torch 2.13) miscompile the hoisted Tree-LSTM with gradients
         # on: where a height's children come from two lower heights its states come out wrong
-        # (a loss of 1.776 for 1.982 on the templates); without them it agrees to rounding and
-        # is as fast (tests/neural/test_train_fast.py compares the compiled objective).
+        # (a loss of 1.776 for 1.982 on the templates). The culprit is the post-grad pattern that
+        # folds mm + add into addmm (dropping it alone fixes it); without the passes the encoder
+        # agrees to rounding and is as fast (tests/neural/test_train_fast.py compares the objective).
         encoder_options = {**(options or {}), "pattern_matcher": False}
     model.encoder.forward = torch.compile(forward, options=encoder_options)  # type: ignore[method-assign]
     return torch.compile(smooth_torch.plan_robustness, options=options)
