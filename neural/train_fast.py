@@ -54,30 +54,39 @@ if TYPE_CHECKING:
     from neural.train_config import TrainConfig
 
 
-def compile_for_training(model: STLController, hoist: bool = True,
-                         cpp_wrapper: bool = True) -> Callable[..., torch.Tensor]:
-    """The fast path (``cfg.compile``): replaces ``model.decode`` and ``model.encoder.forward`` by
-    their ``torch.compile`` forms and returns the compiled smooth robustness of a torch plan. The
-    weights stay the model's. An annealed beta compiles it once more, for beta as a symbol (torch
-    does not specialise on float arguments), and never again.
+#: inductor's options for the compiled step: kernels called from C++, not from a Python wrapper
+INDUCTOR_OPTIONS = {"cpp_wrapper": True}
 
-    The decoder and the Tree-LSTM compile in their hoisted forms (``hoist=True``: the same
-    functions summed in another order, tested against the default ones), and ``cpp_wrapper``
-    has inductor call its kernels from C++ rather than from a Python wrapper."""
-    options = {"cpp_wrapper": True} if cpp_wrapper else None
-    model.decode = torch.compile(functools.partial(model.decode, hoist=hoist), options=options)  # type: ignore[method-assign]
-    forward, encoder_options = model.encoder.forward, options
-    if hoist and isinstance(model.encoder, TreeLSTMEncoder):
-        model.encoder.level_order = True  # its batches carry the layout the hoisted form reads
+
+def hoisted(model: STLController) -> tuple[Callable[..., Any], Callable[..., Any]]:
+    """``model.decode`` and ``model.encoder.forward`` in their hoisted forms (``hoist=True``: the
+    same functions summed in another order; the encoders other than the Tree-LSTM have none), not
+    compiled. Sets the Tree-LSTM's ``level_order``, so its batches carry the layout it reads."""
+    forward = model.encoder.forward
+    if isinstance(model.encoder, TreeLSTMEncoder):
+        model.encoder.level_order = True
         forward = functools.partial(forward, hoist=True)
+    return functools.partial(model.decode, hoist=True), forward
+
+
+def compile_for_training(model: STLController) -> Callable[..., torch.Tensor]:
+    """The fast path (``cfg.compile``): replaces ``model.decode`` and ``model.encoder.forward`` by
+    the ``torch.compile`` forms of their :func:`hoisted` forms and returns the compiled smooth
+    robustness of a torch plan (all with :data:`INDUCTOR_OPTIONS`). The weights stay the model's.
+    An annealed beta compiles it once more, for beta as a symbol (torch does not specialise on
+    float arguments), and never again."""
+    decode, forward = hoisted(model)
+    encoder_options = INDUCTOR_OPTIONS
+    if isinstance(model.encoder, TreeLSTMEncoder):
         # Inductor's pattern passes (torch 2.13) miscompile the hoisted Tree-LSTM with gradients
         # on: where a height's children come from two lower heights its states come out wrong
         # (a loss of 1.776 for 1.982 on the templates). The culprit is the post-grad pattern that
         # folds mm + add into addmm (dropping it alone fixes it); without the passes the encoder
         # agrees to rounding and is as fast (tests/neural/test_train_fast.py compares the objective).
-        encoder_options = {**(options or {}), "pattern_matcher": False}
+        encoder_options = {**INDUCTOR_OPTIONS, "pattern_matcher": False}
+    model.decode = torch.compile(decode, options=INDUCTOR_OPTIONS)  # type: ignore[method-assign]
     model.encoder.forward = torch.compile(forward, options=encoder_options)  # type: ignore[method-assign]
-    return torch.compile(smooth_torch.plan_robustness, options=options)
+    return torch.compile(smooth_torch.plan_robustness, options=INDUCTOR_OPTIONS)
 
 
 @contextlib.contextmanager

@@ -80,7 +80,8 @@ from torch import nn
 from neural.encoders.gnn import GraphEncoder, GraphInput
 from neural.encoders.sequential import SequenceInput, SequentialEncoder
 from neural.encoders.treelstm import TreeInput, TreeLSTMEncoder
-from neural.model import Attention, STLController
+from neural.attention import Attention
+from neural.model import STLController
 from stl.encoding import GraphBatch, SequenceBatch, TreeBatch, encode_graphs, encode_sequences, encode_trees
 from stl.systems import Unicycle, math_for
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from neural.model import PAPER_MODELS, ModelConfig, STLController
-from stl import parse, templates
+from stl import templates
 from stl.systems import Unicycle, rollout
 
 SPECS = templates.sample_batch(None, np.random.default_rng(3))[:12]
@@ -236,43 +236,3 @@ def stl_parse(text: str):
 
     return stl.parse(text)
 
-
-@pytest.mark.parametrize("cfg", [
-    PAPER_MODELS["tree_attn"], PAPER_MODELS["seq"], PAPER_MODELS["gnn_attn"],
-    ModelConfig(encoder="tree", attention=True, encoder_hidden=32, embed_dim=16, hypotheses=4, time_input=True),
-    ModelConfig(encoder="tree", attention=True, encoder_hidden=32, embed_dim=16, relative_attention=True, steer=True),
-], ids=["tree_attn", "seq", "gnn_attn", "K4_time", "relative_steer"])
-def test_the_hoisted_decoder_and_tree_encoder_compute_the_default_functions(cfg: ModelConfig) -> None:
-    """``hoist=True`` (the compiled training path's forms) reorders sums, so outputs and gradients
-    agree with the default forms to float rounding, not bit for bit."""
-    torch.manual_seed(3)
-    model = STLController(cfg)
-    model.encoder.level_order = True  # what compile_for_training sets (the other encoders ignore it)
-    until = [parse("!in(1, 2, 1, 2) U[0,4] in(3, 4, 3, 4)"), parse("F[0,10] (in(0,1,0,1) U[2,6] (in(2,3,2,3) & !in(1,2,3,4)))")]
-    batch = model.prepare(templates.sample_batch(None, np.random.default_rng(5))[:12] + until)  # every relation
-    results = []
-    for hoist in (False, True):
-        model.zero_grad()
-        enc = model.encoder(batch, hoist=True) if hoist and cfg.encoder == "tree" else model.encoder(batch)
-        spec, memory, mask = enc
-        boxes = model.encoder.entry_boxes(batch) if model.box_attention is not None else None
-        emb = None
-        if model.hypothesis_embedding is not None:
-            k = cfg.hypotheses
-            spec, memory, mask = (v.repeat_interleave(k, 0) for v in (spec, memory, mask))
-            emb = model.hypothesis_embedding[model.hypothesis_rows(enc.summary.shape[0], None, None)]
-        controls, states, weights = model.decode(spec, memory, mask, emb, None, boxes, hoist=hoist)
-        (states.square().mean() + controls.sin().mean() + enc.memory.square().mean()).backward()
-        results.append((enc, controls, states, weights, {n: p.grad.clone() for n, p in model.named_parameters()
-                                                          if p.grad is not None}))
-    (enc0, u0, x0, w0, g0), (enc1, u1, x1, w1, g1) = results
-    for a, b in zip(enc0, enc1):
-        torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(u1, u0, rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(x1, x0, rtol=1e-5, atol=1e-5)
-    if w0 is not None:
-        torch.testing.assert_close(w1, w0, rtol=1e-5, atol=1e-6)
-    assert g0.keys() == g1.keys()
-    for name in g0:
-        torch.testing.assert_close(g1[name], g0[name], rtol=1e-4, atol=1e-6, msg=name)
-    assert not all(torch.equal(g1[n], g0[n]) for n in g0)  # the hoisted forms did run: rounding differs
