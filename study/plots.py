@@ -117,9 +117,11 @@ def plot_training_curves(groups: Mapping[str, Sequence["object"]], path: str | P
     import pandas as pd
 
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    imitated = False  # any run with imitation steps: the axis label says they come first
     for label, logs in groups.items():
         frames = []
         for log in logs:
+            imitated = imitated or bool((log.phase == "imitation").any())
             imitation = log[log.phase == "imitation"].iteration.max() if (log.phase == "imitation").any() else 0
             step = log.iteration + (log.phase == "robustness") * imitation
             frames.append(log.assign(step=step))
@@ -132,7 +134,7 @@ def plot_training_curves(groups: Mapping[str, Sequence["object"]], path: str | P
     axes[0].set_ylabel("held-out success rate (exact robustness > 0)")
     axes[1].set_ylabel("held-out mean exact robustness")
     for ax in axes:
-        ax.set_xlabel("training step (oracle-guided: imitation steps first)")
+        ax.set_xlabel("training step (oracle-guided: imitation steps first)" if imitated else "training step")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="lower right")
     save_figure(fig, path, title)
