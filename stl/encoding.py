@@ -37,6 +37,7 @@ from typing import Mapping, Sequence, Union
 
 import numpy as np
 
+from stl.parser import parse
 from stl.syntax import (
     Box, Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, bare_operand, check_regions, node_info,
 )
@@ -236,8 +237,8 @@ class GraphBatch:
 def _resolve(items: Item | Sequence[Item], regions: RegionsArg) -> list[tuple[Formula, Mapping[str, Box]]]:
     """Pairs (formula, regions). A Specification brings its own regions; ``regions`` is
     one map for every bare formula, or one map per item."""
-    from stl.parser import parse
-
+    if regions is None and type(items) is list and len(items) == 1 and type(items[0]) is Specification:
+        return [(items[0].formula, items[0].regions_dict)]  # batch 1 at inference: the loop's pair, ~1 us sooner
     if isinstance(items, (Specification, Formula, str)):
         items = [items]
     items = list(items)
@@ -520,21 +521,20 @@ def _nodes(pairs: list[tuple[Formula, Mapping[str, Box]]], interval_nodes: bool)
 def _tree_single(phi: Formula, regs: Mapping[str, Box], config: EncodingConfig):
     """:func:`_common`'s arrays for one tree (batch 1 at inference, where the Python and numpy
     calls are the cost): :func:`_nodes`' walk writing :func:`_features`' rows as it goes, and every
-    integer array a slice of one buffer. The same arrays as :func:`_common_batch`'s
-    (``tests/stl/test_encoding.py``), in about 16 against 27 us for 8 nodes."""
+    integer array a slice of one buffer (the edges' children are 1..n-1: pre-order). The same arrays
+    as :func:`_common_batch`'s (``tests/stl/test_encoding.py``), in about 14 against 27 us for 8 nodes."""
     ts, ss, top = config.time_scale, config.space_scale, _FLOAT32_MAX
     kinds: list[int] = []
-    child: list[int] = []
     parent: list[int] = []
     rel: list[int] = []
     flat: list[float] = []
     plans = _PLANS
     stack: list[tuple[Formula, int, int]] = [(phi, -1, REL_PLAIN)]
+    pop, push = stack.pop, stack.append
     while stack:
-        node, par, r = stack.pop()
+        node, par, r = pop()
         idx = len(kinds)
         if par >= 0:
-            child.append(idx)
             parent.append(par)
             rel.append(r)
         arity, token, temporal, rels = plans.get(type(node)) or _plan(node)
@@ -543,8 +543,11 @@ def _tree_single(phi: Formula, regs: Mapping[str, Box], config: EncodingConfig):
             flat += _ONE_HOT[token]
             flat += (node.a / ts, node.b / ts, 0.0, 0.0, 0.0, 0.0) if temporal else _ZERO6  # type: ignore[attr-defined]
             children = node.children
-            for j in range(arity - 1, -1, -1):
-                stack.append((children[j], idx, rels[j]))
+            if arity == 1:
+                push((children[0], idx, rels[0]))
+            else:
+                for j in range(arity - 1, -1, -1):
+                    push((children[j], idx, rels[j]))
         else:
             x0, x1, y0, y1 = token(node, regs) if token is not None else _BOX_OF.visit(node, regs)
             sx0, sx1, sy0, sy1 = x0 / ss, x1 / ss, y0 / ss, y1 / ss
@@ -553,12 +556,22 @@ def _tree_single(phi: Formula, regs: Mapping[str, Box], config: EncodingConfig):
             kinds.append(NODE_PREDICATE)
             flat += _ONE_HOT[-1]
             flat += (0.0, 0.0, sx0, sx1, sy0, sy1)
-    n, e = len(kinds), len(child)
-    features = np.array(flat, dtype=np.float32).reshape(n, VECTOR_DIM)
-    ints = np.array(kinds + child + parent + rel + [0] * (n + 1) + [n] + list(range(n)), dtype=np.int64)
-    c, p, r, z = n + e, n + 2 * e, n + 3 * e, 2 * n + 3 * e  # kinds, child, parent, relation | batch, ...
-    return (features, ints[:n], ints[n:c], ints[c:p], ints[p:r], ints[r:z], ints[z:z + 1], ints[z + 1:z + 2],
-            ints[z + 2:].reshape(1, n), np.ones((1, n), dtype=bool))
+    n, e = len(kinds), len(parent)
+    # np.fromiter with the count: ~0.5 us less than np.array for 8 rows, the same float32 casts
+    features = np.fromiter(flat, np.float32, n * VECTOR_DIM).reshape(n, VECTOR_DIM)
+    ints = kinds  # kinds, child, parent, relation | batch, offsets, sizes, node_index
+    ints += range(1, n)
+    ints += parent
+    ints += rel
+    ints += [0] * (n + 1)
+    ints.append(n)
+    ints += range(n)
+    buf = np.fromiter(ints, np.int64, len(ints))
+    mask = np.empty((1, n), dtype=bool)
+    mask.fill(True)  # (np.ones: ~0.7 us more)
+    c, p, r, z = n + e, n + 2 * e, n + 3 * e, 2 * n + 3 * e
+    return (features, buf[:n], buf[n:c], buf[c:p], buf[p:r], buf[r:z], buf[z:z + 1], buf[z + 1:z + 2],
+            buf[z + 2:].reshape(1, n), mask)
 
 
 def _common(pairs, interval_nodes: bool, config: EncodingConfig):

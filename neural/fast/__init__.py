@@ -38,7 +38,9 @@ up to float rounding) so that each step has as few operations as possible:
 
 A tree controller on the unicycle (two decoder layers, the paper's) skips all of that:
 :mod:`neural.fast.jit` runs its whole rollout as compiled loops (numba, when installed) on the
-same weights, about 2x faster than the numpy path at batch 1 and 1.5x at 1000 specs.
+same weights, about 2x faster than the numpy path at batch 1 and 1.5x at 1000 specs: one
+compiled call, which :meth:`FastRollout.__call__` tries first, with the fewest checks (at batch 1
+the Python around it, the weights' check and the tensors included, is ~15 of ~80 us).
 ``JIT_ROWS = 0`` is the switch back. Otherwise, above :data:`NUMPY_ROWS` decoder rows the same
 fused decoder runs in torch (less per-element cost); off the CPU the model's own encoder and the
 torch decoder run on its device.
@@ -53,10 +55,11 @@ and ~1.4x at batch 1000, so it is not a dependency; ``torch.jit.trace`` fails on
 graph (and would keep torch's per-operation cost).
 
 The weights are a snapshot: every call compares each parameter's identity, in-place version
-counter and storage with the snapshot's (about 5 us of a batch-1 call) and rebuilds when they
-differ (optimizer steps, ``load_state_dict``, ``assign=True`` included, ``.to()``); adding or
-removing modules is not seen, nor is a write through ``p.data`` (``p.data.copy_(w)`` leaves
-``p``'s version counter as it was): after one, build a new ``FastRollout(model)``.
+counter and storage with the snapshot's (about 5 us of a batch-1 call; 9 once a rollout's weights
+have pushed the parameters out of the caches) and rebuilds when they differ (optimizer steps,
+``load_state_dict``, ``assign=True`` included, ``.to()``); adding or removing modules is not seen,
+nor is a write through ``p.data`` (``p.data.copy_(w)`` leaves ``p``'s version counter as it was):
+after one, build a new ``FastRollout(model)``.
 :func:`fast_rollout` keeps one per model (weakly).
 
 The package: this module (the thresholds, :class:`FastRollout`), :mod:`neural.fast.weights`
@@ -161,19 +164,23 @@ class FastRollout:
         # sees replaced parameters too
         self._slots = tuple((mod._parameters, name, p, p._version, p.data_ptr()) for mod in model.modules()
                             for name, p in mod._parameters.items() if p is not None)
-        self._device = model.u_min.device
+        self._device = _u_min(model).device
         self._on_cpu = self._device.type == "cpu"
         self._w = _Weights(model)
         self._tw: _TorchWeights | None = None
-        self._jit = jit.JitWeights(self._w) if self._on_cpu and jit.supports(self._w) else None
+        supported = self._on_cpu and jit.supports(self._w)
+        self._jit = jit.JitWeights(self._w, self.problem.system.dt) if supported else None
 
     def _unchanged(self, model: STLController) -> bool:
         """Whether every parameter is the one of the snapshot, at its version and storage, and
         the model on its device (a CPU model's ``is_cpu``: ~1 us less than comparing devices)."""
-        for d, name, p, version, ptr in self._slots:
-            if d.get(name) is not p or p._version != version or p.data_ptr() != ptr:
-                return False
-        u = model.u_min
+        try:
+            for d, name, p, version, ptr in self._slots:
+                if d[name] is not p or p._version != version or p.data_ptr() != ptr:
+                    return False
+        except KeyError:  # a parameter deleted
+            return False
+        u = _u_min(model)
         return u.is_cpu if self._on_cpu else u.device == self._device
 
     def _current(self) -> STLController:
@@ -190,7 +197,7 @@ class FastRollout:
         model = self._model()  # only the device matters here (the weights are checked at the call)
         if model is None:
             raise ValueError("the model of this FastRollout no longer exists")
-        if not model.u_min.is_cpu:
+        if not _u_min(model).is_cpu:
             return model.prepare(items, regions)
         return _ENCODE[self._w.encoder](items, regions, self._encoding)
 
@@ -208,6 +215,13 @@ class FastRollout:
 
     def __call__(self, batch: Any, hypotheses: int | None = None, numpy: bool = False) -> FastResult:
         model = self._current()
+        if self._jit is not None and isinstance(batch, TreeBatch):  # the compiled rollout first, fewest checks
+            k = self.rows_per_spec(hypotheses)
+            if len(batch.root) * k <= JIT_ROWS:
+                controls, states = jit.rollout_tree(self._jit, batch, k, small_products())
+                if numpy:
+                    return FastResult(controls, states)
+                return FastResult(torch.from_numpy(controls), torch.from_numpy(states))
         w = self._w
         kinds = _INPUTS[w.encoder]
         if not isinstance(batch, kinds):
@@ -215,11 +229,6 @@ class FastRollout:
                              f"(FastRollout.prepare or model.prepare), got {type(batch).__name__}")
         k = self.rows_per_spec(hypotheses)
         system = self.problem.system
-        if self._jit is not None and isinstance(batch, TreeBatch) and batch.batch_size * k <= JIT_ROWS:
-            controls, states = jit.rollout_tree(self._jit, batch, k, system.dt, small_products())
-            if numpy:
-                return FastResult(controls, states)
-            return FastResult(torch.from_numpy(controls), torch.from_numpy(states))
         if self._device.type == "cpu":
             if isinstance(batch, kinds[0]) and batch.features.device.type != "cpu":
                 raise ValueError(f"batch is on {batch.features.device}, the model on the CPU")
@@ -248,6 +257,12 @@ class FastRollout:
         if numpy:
             return FastResult(controls.cpu().numpy(), states.cpu().numpy())
         return FastResult(controls, states)
+
+
+def _u_min(model: STLController) -> torch.Tensor:
+    """``model.u_min``, the buffer that tells the model's device, from its ``_buffers`` (the attribute
+    goes through nn.Module.__getattr__ after a failed lookup: ~1 us)."""
+    return model._buffers["u_min"]
 
 
 def small_products() -> bool:

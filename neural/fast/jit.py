@@ -3,8 +3,10 @@
 At batch 1 the numpy path of :mod:`neural.fast` is some hundreds of tiny operations, each ~1 us
 of numpy overhead for a few hundred multiply-adds. Here the encoder (:func:`_encode`) and the
 decoder with its attention and the unicycle's step (:func:`_rollout`) are two native loop nests
-on the same rearranged weights (:class:`neural.fast.weights._Weights`). The arithmetic is the
-numpy path's, except that
+on the same rearranged weights (:class:`neural.fast.weights._Weights`), one compiled call
+(:func:`_encode_rollout`) on one buffer and one integer array of them (:class:`JitWeights`): numba's
+dispatch costs ~0.1 us an argument, ~1.7 us for these 14 against ~6 for two calls of 14 and 35.
+The arithmetic is the numpy path's, except that
 
 * the Tree-LSTM runs level by level from the leaves; each finished node adds its messages into its
   parent's sums, and a level's two large products (W_plain U_iou of its summed children, its
@@ -15,7 +17,7 @@ numpy path's, except that
   EPYC hosts: 3 rows of 128 x 384 in 4 us, where OpenBLAS's sgemm took 25), and a decoder's first
   layer (few inputs, many outputs) adds weight rows into 4 output rows at a time
   (:func:`_axpy`); elsewhere (an Intel Xeon with AVX-512) BLAS takes them all;
-* every weight array starts on a cache line (:func:`neural.fast.kernels.aligned`): there, OpenBLAS's
+* every weight array starts on a cache line (:func:`neural.fast.kernels.packed`): there, OpenBLAS's
   sgemm of 8 rows took twice as long on weights 16 bytes off one, as numpy leaves them (the 64
   hypotheses of the 64-unit models behind an early exit at 8: 1.65-1.78x the K = 1 latency
   interleaved, against 1.91-2.10x with the same weights 16 bytes off);
@@ -54,8 +56,8 @@ import numpy as np
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
 # AVAILABLE, SMALL_DOT, _tanh_all, _product_all and small_products are read from here too
 from neural.fast.kernels import (  # noqa: F401
-    _F32, AVAILABLE, SMALL_DOT, U, _jit, _mv, _product, _product_all, _tanh, _tanh32, _tanh_all, aligned,
-    small_products,
+    _F32, AVAILABLE, SMALL_DOT, U, _jit, _mv, _product, _product_all, _tanh, _tanh32, _tanh_all, _view1, _view2,
+    _view3, packed, small_products,
 )
 
 
@@ -336,39 +338,60 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     return controls, states
 
 
-class JitWeights:
-    """:func:`_rollout`'s and :func:`_encode`'s weight arguments from a ``_Weights``, gathered once
-    (``FastRollout`` keeps them beside its weights)."""
+@_jit
+def _encode_rollout(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relation: np.ndarray,
+                    roots: np.ndarray, index: np.ndarray, mask: np.ndarray, k: int, relation_row: np.ndarray,
+                    buf: np.ndarray, table: np.ndarray, dims: np.ndarray, dt: float,
+                    small: bool) -> tuple[np.ndarray, np.ndarray, bool]:
+    """:func:`_encode`, then :func:`_rollout` on its h: (controls, states, True), or empty arrays and False where
+    a relation has no row of W_r; the weights :class:`JitWeights`' (``buf`` read by ``table``, ``dims``)."""
+    h = _encode(feats, child, edge_parent, relation, relation_row, _view2(buf, table, 0), _view2(buf, table, 1),
+                _view1(buf, table, 2), _view2(buf, table, 3), _view2(buf, table, 4), _view3(buf, table, 5),
+                _view2(buf, table, 6), _view2(buf, table, 7), small)
+    if h.shape[0] != feats.shape[0]:
+        return np.zeros((0, 0, 0), np.float32), np.zeros((0, 0, 0), np.float32), False
+    controls, states = _rollout(
+        h, roots, index, mask, k, _view2(buf, table, 8), _view1(buf, table, 9), _view2(buf, table, 10),
+        _view2(buf, table, 11), dims[0], _view2(buf, table, 12), dims[1], dims[2:4], dims[4],
+        _view2(buf, table, 13), dims[5], _view2(buf, table, 14), _view1(buf, table, 15), _view1(buf, table, 16),
+        dims[6] != 0, dims[7] != 0, dims[8], dims[9], dims[10], dims[11], _view1(buf, table, 17),
+        _view1(buf, table, 18), _view1(buf, table, 19), _view2(buf, table, 20), _view2(buf, table, 21),
+        _view2(buf, table, 22), _view2(buf, table, 23), dt, small)
+    return controls, states, True
 
-    def __init__(self, w: Any) -> None:
-        self.other = aligned(np.stack(w.tree_other) if w.tree_other
-                             else np.zeros((1,) + w.tree_plain.shape, np.float32))
+
+class JitWeights:
+    """:func:`_encode_rollout`'s weights from a ``_Weights`` and the step ``dt``, gathered once: the arrays in
+    one buffer (``arrays`` their views there, :func:`neural.fast.kernels.packed`), the integers in ``dims``."""
+
+    def __init__(self, w: Any, dt: float) -> None:
+        other = np.stack(w.tree_other) if w.tree_other else np.zeros((1,) + w.tree_plain.shape, np.float32)
         he3 = 3 * w.tree_forget.shape[0]  # the input projection's [i, o, u] and f columns apart
-        self.encode = (aligned(w.tree_in[:, :he3]), aligned(w.tree_in[:, he3:]), w.tree_in_b, w.tree_forget,
-                       w.tree_plain, self.other,
-                       aligned(w.tree_forget.T), aligned(w.tree_plain.T))
         (lo0, _, w0, _), (lo1, _, w1, _) = w.layers
         emb = w.emb if w.emb is not None else np.zeros((0, 4 * w.H), np.float32)
         if w.attention:
             w_mem, b_mem, w_score, shift = w.w_mem, w.b_mem, w.w_score, w.shift
         else:
-            w_mem, b_mem, w_score, shift = (aligned(np.zeros((w.He, w.m))), np.zeros(w.m, np.float32),
-                                            np.zeros(0, np.float32), False)
-        self.head = (w.w_spec, w.b0, emb, w0, lo0, w1, lo1)
-        t = aligned  # every weight from a cache line (kernels.ALIGN), as _Weights' are
-        self.tail = (np.asarray(w.h_at, np.int64), w.H, w.w_top, w.h_at[-1], w_mem, b_mem, w_score,
-                     w.attention, shift, w.width, w.phi, -1 if w.time_col is None else w.time_col, w.T,
-                     w.u_scale, w.u_mid, w.x0, t(w0.T), t(w1.T), t(w.w_top.T), t(w_mem.T))
+            w_mem, b_mem, w_score, shift = np.zeros((w.He, w.m)), np.zeros(w.m), np.zeros(0), False
+        self.buf, self.table, self.arrays = packed((
+            w.tree_in[:, :he3], w.tree_in[:, he3:], w.tree_in_b, w.tree_forget, w.tree_plain, other,
+            w.tree_forget.T, w.tree_plain.T,  # 0-7: _encode's
+            w.w_spec, w.b0, emb, w0, w1, w.w_top, w_mem, b_mem, w_score, w.u_scale, w.u_mid, w.x0,
+            w0.T, w1.T, w.w_top.T, w_mem.T))  # 8-23: _rollout's
+        self.dims = np.array([lo0, lo1, *w.h_at, w.H, w.h_at[-1], w.attention, shift, w.width, w.phi,
+                              -1 if w.time_col is None else w.time_col, w.T], np.int64)
+        self.dt = float(dt)
 
 
-def rollout_tree(args: JitWeights, batch: Any, k: int, dt: float, small: bool) -> tuple[np.ndarray, np.ndarray]:
-    """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on
-    ``stl.encoding``'s TreeBatch (see :func:`supports`); ``small``: products of a few rows by
-    :func:`_dot` / :func:`_axpy` rather than BLAS (:func:`neural.fast.kernels.small_products`)."""
-    h = _encode(batch.features, batch.child, batch.parent, batch.relation, RELATION_ROW, *args.encode, small)
-    if h.shape[0] != batch.features.shape[0]:  # a relation the Tree-LSTM has no row for
+def rollout_tree(args: JitWeights, batch: Any, k: int, small: bool) -> tuple[np.ndarray, np.ndarray]:
+    """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on ``stl.encoding``'s TreeBatch
+    (:func:`supports`); ``small``: few-row products by :func:`_dot` / :func:`_axpy` (:func:`small_products`)."""
+    controls, states, ok = _encode_rollout(batch.features, batch.child, batch.parent, batch.relation, batch.root,
+                                           batch.node_index, batch.node_mask, k, RELATION_ROW, args.buf,
+                                           args.table, args.dims, args.dt, small)
+    if not ok:  # a relation the Tree-LSTM has no row for
         raise bad_relations(batch.relation)
-    return _rollout(h, batch.root, batch.node_index, batch.node_mask, k, *args.head, *args.tail, float(dt), small)
+    return controls, states
 
 
 def supports(w: Any) -> bool:

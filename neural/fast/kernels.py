@@ -4,7 +4,7 @@ docstring for why each is written this way."""
 from __future__ import annotations
 
 import time
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -48,6 +48,24 @@ def aligned(a: np.ndarray) -> np.ndarray:
     return out
 
 
+def packed(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...]]:
+    """The arrays (1- to 3-d) copied into one float32 buffer, each from an :data:`ALIGN`-byte boundary:
+    (buffer, table (len(arrays), 4) of each one's offset and shape (1 past its dimensions), the copies
+    as views of the buffer). Compiled code reads them back by :func:`_view1` .. :func:`_view3`: one
+    argument for all of them, where numba's dispatch costs ~0.1 us per argument."""
+    step = ALIGN // np.dtype(np.float32).itemsize
+    sizes = [-(-a.size // step) * step for a in arrays]  # each padded to whole cache lines
+    starts = np.cumsum([0] + sizes[:-1])
+    buf = aligned(np.zeros(sum(sizes)))
+    table = np.ones((len(arrays), 4), np.int64)
+    views = []
+    for i, (a, o) in enumerate(zip(arrays, starts)):
+        table[i, 0], table[i, 1:1 + a.ndim] = o, a.shape
+        views.append(buf[o:o + a.size].reshape(a.shape))
+        views[-1][...] = a
+    return buf, table, tuple(views)
+
+
 #: Unsigned offsets and loop counters for the hot loops' computed indices (``out[U(j * w) + o]``
 #: over ``o in range(U(w))``). numba wraps a negative signed index around, element by element; for
 #: an index it cannot prove >= 0 that check keeps LLVM from vectorising the loop. Unsigned, there is
@@ -57,6 +75,26 @@ U = np.uint64
 
 def _inline(fn: Any) -> Any:
     return numba.njit(inline="always", fastmath=True, error_model="numpy")(fn) if AVAILABLE else fn
+
+
+@_inline
+def _view1(buf: np.ndarray, table: np.ndarray, i: int) -> np.ndarray:
+    """Array i of :func:`packed`'s buffer, 1-d."""
+    return buf[table[i, 0]:table[i, 0] + table[i, 1]]
+
+
+@_inline
+def _view2(buf: np.ndarray, table: np.ndarray, i: int) -> np.ndarray:
+    """Array i, 2-d."""
+    o, r, c = table[i, 0], table[i, 1], table[i, 2]
+    return buf[o:o + r * c].reshape((r, c))
+
+
+@_inline
+def _view3(buf: np.ndarray, table: np.ndarray, i: int) -> np.ndarray:
+    """Array i, 3-d."""
+    o, d0, d1, d2 = table[i, 0], table[i, 1], table[i, 2], table[i, 3]
+    return buf[o:o + d0 * d1 * d2].reshape((d0, d1, d2))
 
 
 @_inline

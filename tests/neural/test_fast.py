@@ -118,12 +118,18 @@ def test_weights_changed_in_place_rebuild_the_cached_fast_path() -> None:
 
 @pytest.mark.parametrize("encoder", ["tree", "gnn", "seq"])
 def test_every_weight_array_starts_on_a_cache_line(encoder: str) -> None:
-    from neural.fast.kernels import ALIGN, aligned
-    for shape in ((3, 5), (129, 7), (0, 4), (2, 3, 5)):
-        a = np.random.default_rng(0).normal(size=shape)
+    from neural.fast.kernels import ALIGN, aligned, packed
+    shapes = ((3, 5), (129, 7), (0, 4), (2, 3, 5), (7,))
+    samples = [np.random.default_rng(0).normal(size=shape) for shape in shapes]
+    for a in samples:
         b = aligned(a)
         assert (b.size == 0 or b.ctypes.data % ALIGN == 0) and b.flags.c_contiguous and b.dtype == np.float32
         np.testing.assert_array_equal(b, a.astype(np.float32))
+    buf, table, views = packed(samples)  # one buffer: the compiled rollout's weights
+    for a, v, row in zip(samples, views, table):
+        assert (v.size == 0 or np.shares_memory(v, buf) and v.ctypes.data % ALIGN == 0) and v.flags.c_contiguous
+        np.testing.assert_array_equal(v, a.astype(np.float32))
+        assert buf[row[0]:row[0] + a.size].tolist() == v.ravel().tolist() and tuple(row[1:1 + a.ndim]) == a.shape
     model = _model(ModelConfig(encoder=encoder, attention=True, **SMALL))
     fast = fast_rollout(model)
     fast(fast.prepare(FORMULAS, REGIONS))  # builds the compiled path's arguments too
@@ -135,7 +141,7 @@ def test_every_weight_array_starts_on_a_cache_line(encoder: str) -> None:
         return []
     arrays = matrices(list(vars(fast._w).values()))
     if fast._jit is not None:
-        arrays += matrices(fast._jit.encode + fast._jit.head + fast._jit.tail)
+        arrays += matrices(fast._jit.arrays)
     assert len(arrays) >= 4
     assert [a.shape for a in arrays if a.ctypes.data % ALIGN] == []
 
