@@ -237,8 +237,6 @@ class GraphBatch:
 def _resolve(items: Item | Sequence[Item], regions: RegionsArg) -> list[tuple[Formula, Mapping[str, Box]]]:
     """Pairs (formula, regions). A Specification brings its own regions; ``regions`` is
     one map for every bare formula, or one map per item."""
-    if regions is None and type(items) is list and len(items) == 1 and type(items[0]) is Specification:
-        return [(items[0].formula, items[0].regions_dict)]  # batch 1 at inference: the loop's pair, ~1 us sooner
     if isinstance(items, (Specification, Formula, str)):
         items = [items]
     items = list(items)
@@ -543,11 +541,8 @@ def _tree_single(phi: Formula, regs: Mapping[str, Box], config: EncodingConfig):
             flat += _ONE_HOT[token]
             flat += (node.a / ts, node.b / ts, 0.0, 0.0, 0.0, 0.0) if temporal else _ZERO6  # type: ignore[attr-defined]
             children = node.children
-            if arity == 1:
-                push((children[0], idx, rels[0]))
-            else:
-                for j in range(arity - 1, -1, -1):
-                    push((children[j], idx, rels[j]))
+            for j in range(arity - 1, -1, -1):
+                push((children[j], idx, rels[j]))
         else:
             x0, x1, y0, y1 = token(node, regs) if token is not None else _BOX_OF.visit(node, regs)
             sx0, sx1, sy0, sy1 = x0 / ss, x1 / ss, y0 / ss, y1 / ss
@@ -559,14 +554,8 @@ def _tree_single(phi: Formula, regs: Mapping[str, Box], config: EncodingConfig):
     n, e = len(kinds), len(parent)
     # np.fromiter with the count: ~0.5 us less than np.array for 8 rows, the same float32 casts
     features = np.fromiter(flat, np.float32, n * VECTOR_DIM).reshape(n, VECTOR_DIM)
-    ints = kinds  # kinds, child, parent, relation | batch, offsets, sizes, node_index
-    ints += range(1, n)
-    ints += parent
-    ints += rel
-    ints += [0] * (n + 1)
-    ints.append(n)
-    ints += range(n)
-    buf = np.fromiter(ints, np.int64, len(ints))
+    ints = [*kinds, *range(1, n), *parent, *rel, *[0] * (n + 1), n, *range(n)]  # kinds, child, parent, relation |
+    buf = np.fromiter(ints, np.int64, len(ints))  # batch, offsets, sizes, node_index
     mask = np.empty((1, n), dtype=bool)
     mask.fill(True)  # (np.ones: ~0.7 us more)
     c, p, r, z = n + e, n + 2 * e, n + 3 * e, 2 * n + 3 * e

@@ -218,10 +218,7 @@ class FastRollout:
         if self._jit is not None and isinstance(batch, TreeBatch):  # the compiled rollout first, fewest checks
             k = self.rows_per_spec(hypotheses)
             if len(batch.root) * k <= JIT_ROWS:
-                controls, states = jit.rollout_tree(self._jit, batch, k, small_products())
-                if numpy:
-                    return FastResult(controls, states)
-                return FastResult(torch.from_numpy(controls), torch.from_numpy(states))
+                return _from_numpy(*jit.rollout_tree(self._jit, batch, k, small_products()), numpy)
         w = self._w
         kinds = _INPUTS[w.encoder]
         if not isinstance(batch, kinds):
@@ -240,10 +237,7 @@ class FastRollout:
             else:
                 enc = _ENCODERS[w.encoder](w, batch)
             if enc[0].shape[0] * k <= NUMPY_ROWS:
-                controls, states = _decode_numpy(w, system, *enc, k)
-                if numpy:
-                    return FastResult(controls, states)
-                return FastResult(torch.from_numpy(controls), torch.from_numpy(states))
+                return _from_numpy(*_decode_numpy(w, system, *enc, k), numpy)
             enc = tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in enc)
         else:
             if not isinstance(batch, kinds[0]):
@@ -257,6 +251,13 @@ class FastRollout:
         if numpy:
             return FastResult(controls.cpu().numpy(), states.cpu().numpy())
         return FastResult(controls, states)
+
+
+def _from_numpy(controls: np.ndarray, states: np.ndarray, numpy: bool) -> FastResult:
+    """A CPU path's arrays as the call's result: as they are with ``numpy``, else as tensors sharing them."""
+    if numpy:
+        return FastResult(controls, states)
+    return FastResult(torch.from_numpy(controls), torch.from_numpy(states))
 
 
 def _u_min(model: STLController) -> torch.Tensor:
