@@ -1,16 +1,14 @@
 """The Tree-LSTM controller's whole rollout as compiled loops (numba), for few rows.
 
 At batch 1 the numpy path of :mod:`neural.fast` is some hundreds of tiny operations, each ~1 us
-of numpy overhead for a few hundred multiply-adds. Here the encoder (:func:`_encode`) and the
-decoder with its attention and the unicycle's step (:func:`_rollout`) are two native loop nests
+of numpy overhead for a few hundred multiply-adds. Here the encoder
+(:func:`neural.fast.jit_encode._encode`) and the decoder with its attention and the unicycle's
+step (:func:`_rollout`) are two native loop nests
 on the same rearranged weights (:class:`neural.fast.weights._Weights`), one compiled call
 (:func:`_encode_rollout`) on one buffer and one integer array of them (:class:`JitWeights`): numba's
 dispatch costs ~0.1 us an argument, ~1.7 us for these 14 against ~6 for two calls of 14 and 35.
 The arithmetic is the numpy path's, except that
 
-* the Tree-LSTM runs level by level from the leaves; each finished node adds its messages into its
-  parent's sums, and a level's two large products (W_plain U_iou of its summed children, its
-  children's forget gates) are one product each on the level's rows;
 * on a host whose BLAS is slow for a few rows (:func:`neural.fast.kernels.small_products` times
   it once per process), every product of 2 to ``SMALL_DOT`` rows by a weight matrix is
   :func:`_dot`, dot products on the transposed weights 2 outputs by 4 rows at a time (on the AMD
@@ -27,16 +25,15 @@ The arithmetic is the numpy path's, except that
   per row (the 64-unit decoder 1.15x faster at 8 and 16 rows than with the float64 fit and three
   passes, side by side; the rollouts within 6e-6), the Tree-LSTM keeps :func:`_tanh`;
 * the decoder takes up to :data:`BLOCK` rows side by side: each layer, and the output map, is one
-  product on the block's rows, and the attention memory of all nodes one product;
+  product on the block's rows, and the attention memory of all nodes one product; above
+  ``SMALL_DOT`` specs the spec vectors' layer-0 part is one product too;
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
 * the state is stepped in float64, as the numpy path's Python-float rows are;
-* the Tree-LSTM's scratch arrays hold one level's rows (the largest level's): the [i, o, u] part
-  of the nodes' input projections, the gathered rows, cells and gates; the children's sums exist
-  for the nodes with children only, and the until corrections only where an until operand is. At
-  1000 specs, n-row arrays paged some 50 MB of fresh memory in on every call: the Tree-LSTM takes
-  21 against 46 ms, so the compiled rollout is the faster at every batch size; above
-  ``SMALL_DOT`` specs the spec vectors' layer-0 part is one product.
+* every array the two take lives in one workspace (:func:`neural.fast.kernels._take`), which each thread keeps for its
+  next call (:data:`KEEP_WORDS`): fresh memory is paged in on first touch, and at 1000 specs the
+  Tree-LSTM took 37 against 22 ms on new arrays (in the same process, with malloc keeping its
+  freed memory: page faults are dear on these virtual machines).
 
 Hot loops index flat or 2-d buffers and never slice (a numba view in a loop costs more than the
 products it feeds; views only hand a level's or a block's rows to BLAS), and every computed offset
@@ -49,134 +46,25 @@ The first call in a process compiles (about 18 s here) or loads numba's on-disk 
 """
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import numpy as np
 
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
 # AVAILABLE, SMALL_DOT, _tanh_all, _product_all and small_products are read from here too
+from neural.fast.jit_encode import _encode, _encode_words, _plan
 from neural.fast.kernels import (  # noqa: F401
-    _F32, AVAILABLE, SMALL_DOT, U, _jit, _mv, _product, _product_all, _tanh, _tanh32, _tanh_all, _view1, _view2,
-    _view3, packed, small_products,
+    _F32, ALIGN, AVAILABLE, LINE, SMALL_DOT, U, _inline, _jit, _product, _product_all, _take, _tanh32,
+    _tanh_all, _view1, _view2, _view3, packed, small_products,
 )
 
 
-@_jit
-def _encode(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relation: np.ndarray,
-            relation_row: np.ndarray, w_iou: np.ndarray, w_f: np.ndarray, tree_in_b: np.ndarray,
-            tree_forget: np.ndarray, tree_plain: np.ndarray, tree_other: np.ndarray, tree_forget_t: np.ndarray,
-            tree_plain_t: np.ndarray, small: bool) -> np.ndarray:
-    """h (N, He) of every node: feats (N, 14); the input projection w_iou (14, 3He), w_f (14, He)
-    (the [i/2, o/2, u] and f/2 columns) and its bias; the edges child, edge_parent, relation (E,), a
-    parent before its children (pre-order); relation_row maps a relation to its row of W_r (-1:
-    none, and then h is (0, He): the caller raises). Level by level by height (a leaf's 0, one more
-    than its highest child's), each level's two large products one product on its rows gathered
-    (:func:`_product`; ``*_t``: the weights transposed; ``small``: its few-row kernels)."""
-    n, nf_, he = feats.shape[0], feats.shape[1], tree_forget.shape[0]
-    parent = np.full(n, -1, np.int64)  # (N,) -1: a root
-    row = np.zeros(n, np.int64)  # (N,) the relation row of the node's edge to its parent (0: plain)
-    for e in range(child.shape[0]):
-        rel = relation[e]
-        r = relation_row[rel] if 0 <= rel < relation_row.shape[0] else -1
-        if r < 0:
-            return np.zeros((0, he), np.float32)
-        parent[child[e]] = edge_parent[e]
-        row[child[e]] = r
-    g3 = 3 * he
-    fl = feats.ravel()
-    xf = np.empty(n * he, np.float32)  # per node the f/2 part of its own vector (its children read it)
-    for j in range(n):
-        xb = U(j * he)
-        for o in range(U(he)):
-            xf[xb + o] = tree_in_b[g3 + o]
-        _mv(xf, j * he, fl, j * nf_, w_f)
-    height = np.zeros(n, np.int64)
-    for j in range(n - 1, -1, -1):  # children after their parents: each height final before it is read
-        p = parent[j]
-        if p >= 0 and height[j] + 1 > height[p]:
-            height[p] = height[j] + 1
-    levels = 1
-    for j in range(n):
-        levels = max(levels, height[j] + 1)
-    start = np.zeros(levels + 1, np.int64)  # the nodes by height (a counting sort)
-    for j in range(n):
-        start[height[j] + 1] += 1
-    for lv in range(levels):
-        start[lv + 1] += start[lv]
-    order = np.empty(n, np.int64)
-    fill = start[:levels].copy()
-    for j in range(n):
-        order[fill[height[j]]] = j
-        fill[height[j]] += 1
-    h = np.empty((n, he), np.float32)  # every node's row is written at its level
-    hf = h.ravel()  # flat, for _mv's offsets (no row views in the loops)
-    s1 = start[1] if levels > 1 else n  # the leaves come first in order; every other node has children
-    slot = np.empty(n, np.int64)  # a node's row of sum_h and fc: its place in order after the leaves
-    for q in range(n):  # (the leaves share the last row, zero: they have no children)
-        slot[order[q]] = q - s1 if q >= s1 else n - s1
-    sum_h = np.zeros((n - s1 + 1, he), np.float32)  # per node with children: the sum over them of h_k
-    fc = np.zeros((n - s1 + 1, he), np.float32)  # ... of f_jk c_k
-    until = False  # an until operand anywhere: the per-node corrections below
-    for j in range(n):
-        until = until or row[j] > 0
-    # ... of an until operand's (W_r - W_plain) U_iou h_k; without one, a single zero row that every
-    # node reads (n rows would page in megabytes of zeros on every call)
-    extra = np.zeros(n * g3 if until else g3, np.float32)
-    mx = 0  # the largest level: the per-level buffers' rows
-    for lv in range(levels):
-        mx = max(mx, start[lv + 1] - start[lv])
-    rows_in = np.empty((mx, he), np.float32)  # a level's gathered rows
-    c = np.empty((mx, he), np.float32)  # a level's cells
-    iou = np.zeros((mx, 3 * he), np.float32)  # a level's [i/2, o/2, u] (the leaves' product: 0)
-    f = np.empty((mx, he), np.float32)  # a level's children's forget products
-    kids = np.empty(mx, np.int64)
-    xl = np.empty(mx * g3, np.float32)  # a level's nodes' [i/2, o/2, u] of their own vectors
-    for lv in range(levels):
-        lo, nb = start[lv], start[lv + 1] - start[lv]
-        if lv > 0:  # a leaf's sum_h is 0: no product at height 0
-            for r in range(nb):
-                for o in range(U(he)):
-                    rows_in[r, o] = sum_h[lo - s1 + r, o]
-            _product(rows_in, nb, tree_plain, tree_plain_t, iou, small)
-        for r in range(nb):
-            j = order[lo + r]
-            xb, eb, sj = U(r * g3), U(j * g3 if until else 0), slot[j]
-            for o in range(U(g3)):
-                xl[xb + o] = tree_in_b[o]
-            _mv(xl, r * g3, fl, j * nf_, w_iou)
-            for o in range(U(g3)):
-                iou[r, o] = _tanh(iou[r, o] + xl[xb + o] + extra[eb + o])  # [i/2, o/2, u]
-            for o in range(he):
-                cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[sj, o]
-                c[r, o] = cv
-                h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
-        nk = 0
-        for r in range(nb):  # the level's nodes with a parent: their forget gates in one product
-            j = order[lo + r]
-            if parent[j] >= 0:
-                kids[nk] = j
-                for o in range(U(he)):
-                    rows_in[nk, o] = h[j, o]
-                    c[nk, o] = c[r, o]  # nk <= r: compacted in place
-                nk += 1
-        if nk == 0:
-            continue
-        _product(rows_in, nk, tree_forget, tree_forget_t, f, small)
-        for q in range(nk):
-            j = kids[q]
-            p = parent[j]
-            fb, sp = U(p * he), slot[p]
-            for o in range(U(he)):
-                fc[sp, o] += (0.5 * _tanh(f[q, o] + xf[fb + o]) + 0.5) * c[q, o]
-                sum_h[sp, o] += h[j, o]
-            if row[j] > 0:
-                _mv(extra, p * 3 * he, hf, j * he, tree_other[row[j]])
-    return h
-
-
-#: Rows decoded side by side (one read of each weight row serves them all). numba compiles this
-#: and SMALL_DOT in as constants: a change takes effect in a fresh process only.
-BLOCK = 16
+#: Rows decoded side by side (one read of each weight row serves them all): up to SMALL_DOT of them
+#: by the few-row kernels, more by BLAS (at 1000 specs the decoder took 18 against 24 ms with blocks
+#: of 16, 20 with 64; at 64 rows 1.2 against 1.5 ms). numba compiles this and SMALL_DOT in as
+#: constants: a change takes effect in a fresh process only.
+BLOCK = 128
 
 
 @_jit
@@ -186,10 +74,11 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
              b_mem: np.ndarray, w_score: np.ndarray, attention: bool, shift: bool, width: int, phi: int,
              time_col: int, steps: int, u_scale: np.ndarray, u_mid: np.ndarray, x0: np.ndarray,
              w0_t: np.ndarray, w1_t: np.ndarray, w_top_t: np.ndarray, w_mem_t: np.ndarray,
-             dt: float, small: bool) -> tuple[np.ndarray, np.ndarray]:
+             dt: float, small: bool, work: np.ndarray, at: int) -> tuple[np.ndarray, np.ndarray]:
     """controls (B*k, T, 2), states (B*k, T+1, 3) of a unicycle controller with two decoder
     layers (row b*k + j spec b's hypothesis j); ``emb`` (K, 4H), empty for one hypothesis; ``*_t``
-    the weights transposed and ``small`` for :func:`_product`."""
+    the weights transposed and ``small`` for :func:`_product`; the per-node and per-spec arrays in
+    ``work`` from word ``at`` (:func:`_rollout_words` of them)."""
     bsz, nmax, he = roots.shape[0], index.shape[1], h.shape[1]
     rows = bsz * k
     m = u_scale.shape[0]
@@ -204,10 +93,11 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     # per spec: its nodes' [W4 h_j + b4 (A), W2_z h_j (m)] and its spec vector's part of layer 0
     count = np.zeros(bsz, np.int64)
     sel = np.empty((bsz, nmax), np.int64)  # spec b's nodes (its mask's), in order: their rows of h and mem
-    mem = np.empty((h.shape[0] if attention else 0, am), np.float32)
-    spec = np.empty((bsz, g4), np.float32)
+    mem, at = _take(work, at, (h.shape[0] if attention else 0) * am)
+    spec, at = _take(work, at, bsz * g4)
+    mem, spec = mem.reshape((h.shape[0] if attention else 0, am)), spec.reshape((bsz, g4))
     if bsz > SMALL_DOT:  # many specs: their roots' h gathered, one product, then the bias
-        hroot = np.empty((bsz, he), np.float32)
+        hroot = _take(work, at, bsz * he)[0].reshape((bsz, he))
         for b in range(bsz):
             for i in range(U(he)):
                 hroot[b, i] = h[roots[b], i]
@@ -338,26 +228,42 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
     return controls, states
 
 
+@_inline
+def _rollout_words(n: int, he: int, bsz: int, g4: int, am: int, attention: bool) -> int:
+    """The float32 words of :func:`_rollout`'s arrays in a workspace."""
+    return (n * am if attention else 0) + bsz * g4 + (bsz * he if bsz > SMALL_DOT else 0) + 3 * LINE
+
+
 @_jit
 def _encode_rollout(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relation: np.ndarray,
                     roots: np.ndarray, index: np.ndarray, mask: np.ndarray, k: int, relation_row: np.ndarray,
-                    buf: np.ndarray, table: np.ndarray, dims: np.ndarray, dt: float,
-                    small: bool) -> tuple[np.ndarray, np.ndarray, bool]:
-    """:func:`_encode`, then :func:`_rollout` on its h: (controls, states, True), or empty arrays and False where
-    a relation has no row of W_r; the weights :class:`JitWeights`' (``buf`` read by ``table``, ``dims``)."""
-    h = _encode(feats, child, edge_parent, relation, relation_row, _view2(buf, table, 0), _view2(buf, table, 1),
-                _view1(buf, table, 2), _view2(buf, table, 3), _view2(buf, table, 4), _view3(buf, table, 5),
-                _view2(buf, table, 6), _view2(buf, table, 7), small)
-    if h.shape[0] != feats.shape[0]:
-        return np.zeros((0, 0, 0), np.float32), np.zeros((0, 0, 0), np.float32), False
+                    buf: np.ndarray, table: np.ndarray, dims: np.ndarray, dt: float, small: bool,
+                    work: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool, np.ndarray]:
+    """:func:`_encode`, then :func:`_rollout` on its h: (controls, states, True, the workspace), or empty
+    arrays and False where a relation has no row of W_r; the weights :class:`JitWeights`' (``buf`` read
+    by ``table``, ``dims``). The two take their arrays from ``work`` (float32, from a cache line), or
+    from a new one where it is too small: the one used is returned, for the next call."""
+    n = feats.shape[0]
+    parent, row, order, start, slot, s1, mx, until = _plan(child, edge_parent, relation, relation_row, n)
+    if parent.shape[0] != n:
+        return np.zeros((0, 0, 0), np.float32), np.zeros((0, 0, 0), np.float32), False, work
+    he, am = table[3, 1], table[14, 2]  # tree_forget (He, He), w_mem (He, A + m)
+    need = (_encode_words(n, he, s1, mx, until)
+            + _rollout_words(n, he, roots.shape[0], table[9, 1], am, dims[6] != 0))
+    if work.shape[0] < need:
+        work = np.empty(need + LINE, np.float32)
+    at = (-work.ctypes.data % ALIGN) // 4  # the first cache line
+    h, at = _encode(feats, parent, row, order, start, slot, s1, mx, until, _view2(buf, table, 0),
+                    _view2(buf, table, 1), _view1(buf, table, 2), _view2(buf, table, 3), _view2(buf, table, 4),
+                    _view3(buf, table, 5), _view2(buf, table, 6), _view2(buf, table, 7), small, work, at)
     controls, states = _rollout(
         h, roots, index, mask, k, _view2(buf, table, 8), _view1(buf, table, 9), _view2(buf, table, 10),
         _view2(buf, table, 11), dims[0], _view2(buf, table, 12), dims[1], dims[2:4], dims[4],
         _view2(buf, table, 13), dims[5], _view2(buf, table, 14), _view1(buf, table, 15), _view1(buf, table, 16),
         dims[6] != 0, dims[7] != 0, dims[8], dims[9], dims[10], dims[11], _view1(buf, table, 17),
         _view1(buf, table, 18), _view1(buf, table, 19), _view2(buf, table, 20), _view2(buf, table, 21),
-        _view2(buf, table, 22), _view2(buf, table, 23), dt, small)
-    return controls, states, True
+        _view2(buf, table, 22), _view2(buf, table, 23), dt, small, work, at)
+    return controls, states, True, work
 
 
 class JitWeights:
@@ -383,12 +289,23 @@ class JitWeights:
         self.dt = float(dt)
 
 
+#: The largest workspace (float32 words: 64 MB) a thread keeps for its next compiled rollout. Fresh
+#: memory of that size costs page faults on every call (at 1000 specs the Tree-LSTM took 37 against 22
+#: ms with its arrays kept in the process's heap); kept, it is written over. A larger one is dropped.
+KEEP_WORDS = 16 * 2**20
+_WORK = threading.local()  # .buf: this thread's workspace (threads that roll out at once need their own)
+_NO_WORK = np.zeros(0, np.float32)
+
+
 def rollout_tree(args: JitWeights, batch: Any, k: int, small: bool) -> tuple[np.ndarray, np.ndarray]:
     """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on ``stl.encoding``'s TreeBatch
     (:func:`supports`); ``small``: few-row products by :func:`_dot` / :func:`_axpy` (:func:`small_products`)."""
-    controls, states, ok = _encode_rollout(batch.features, batch.child, batch.parent, batch.relation, batch.root,
-                                           batch.node_index, batch.node_mask, k, RELATION_ROW, args.buf,
-                                           args.table, args.dims, args.dt, small)
+    work = getattr(_WORK, "buf", _NO_WORK)
+    controls, states, ok, used = _encode_rollout(batch.features, batch.child, batch.parent, batch.relation,
+                                                 batch.root, batch.node_index, batch.node_mask, k, RELATION_ROW,
+                                                 args.buf, args.table, args.dims, args.dt, small, work)
+    if used is not work and used.size <= KEEP_WORDS:
+        _WORK.buf = used
     if not ok:  # a relation the Tree-LSTM has no row for
         raise bad_relations(batch.relation)
     return controls, states

@@ -35,15 +35,21 @@ _Q0, _Q1, _Q2, _Q3, _Q4 = _TANH_Q
 #: matrix took twice as long on one that is not (an Intel Xeon with AVX-512: 8 x 129 by 129 x 256
 #: in 3.2 us from a 64-byte boundary, 7.1 us from 16 bytes past one; numpy aligns to 16 only).
 ALIGN = 64
+#: float32 words in a cache line: every array :func:`packed` and :func:`_take` place starts on one.
+LINE = ALIGN // 4
+
+
+def workspace(words: int) -> np.ndarray:
+    """An uninitialised float32 array of ``words`` words that starts on an :data:`ALIGN`-byte boundary."""
+    buf = np.empty(words + LINE, np.float32)
+    start = (-buf.ctypes.data % ALIGN) // 4
+    return buf[start:start + words]
 
 
 def aligned(a: np.ndarray) -> np.ndarray:
     """a as a C-contiguous float32 array that starts on an :data:`ALIGN`-byte boundary (a copy)."""
     a = np.asarray(a, dtype=np.float32)
-    step = ALIGN // a.itemsize
-    buf = np.empty(a.size + step, np.float32)
-    start = (-buf.ctypes.data % ALIGN) // a.itemsize
-    out = buf[start:start + a.size].reshape(a.shape)
+    out = workspace(a.size).reshape(a.shape)
     out[...] = a
     return out
 
@@ -53,8 +59,7 @@ def packed(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, tuple[
     (buffer, table (len(arrays), 4) of each one's offset and shape (1 past its dimensions), the copies
     as views of the buffer). Compiled code reads them back by :func:`_view1` .. :func:`_view3`: one
     argument for all of them, where numba's dispatch costs ~0.1 us per argument."""
-    step = ALIGN // np.dtype(np.float32).itemsize
-    sizes = [-(-a.size // step) * step for a in arrays]  # each padded to whole cache lines
+    sizes = [-(-a.size // LINE) * LINE for a in arrays]  # each padded to whole cache lines
     starts = np.cumsum([0] + sizes[:-1])
     buf = aligned(np.zeros(sum(sizes)))
     table = np.ones((len(arrays), 4), np.int64)
@@ -95,6 +100,13 @@ def _view3(buf: np.ndarray, table: np.ndarray, i: int) -> np.ndarray:
     """Array i, 3-d."""
     o, d0, d1, d2 = table[i, 0], table[i, 1], table[i, 2], table[i, 3]
     return buf[o:o + d0 * d1 * d2].reshape((d0, d1, d2))
+
+
+@_inline
+def _take(work: np.ndarray, at: int, size: int) -> tuple[np.ndarray, int]:
+    """``work[at:at + size]`` (1-d, contiguous) and the next array's word: ``at + size`` rounded up
+    to whole cache lines (:data:`LINE`), so that every array taken starts on one when ``work`` does."""
+    return work[at:at + size], at + -(-size // LINE) * LINE
 
 
 @_inline

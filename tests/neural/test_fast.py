@@ -226,6 +226,45 @@ def test_the_compiled_rollout_of_many_specs_equals_forward(monkeypatch: pytest.M
 
 
 @needs_numba
+def test_the_compiled_rollout_reuses_its_workspace_whatever_it_holds(monkeypatch: pytest.MonkeyPatch) -> None:
+    model = _model(PAPER_MODELS["tree_attn"])
+    fast = fast_rollout(model)
+    big = [s for seed in (5, 6) for s in templates.sample_batch(None, np.random.default_rng(seed))]
+    monkeypatch.setattr(nf.jit, "_WORK", __import__("threading").local())  # this thread's: none yet
+    small_batch, big_batch = fast.prepare(FORMULAS, REGIONS), fast.prepare(big)
+    fresh = fast(small_batch, numpy=True)  # from an empty workspace
+    kept = nf.jit._WORK.buf
+    assert kept.dtype == np.float32 and kept.ctypes.data % nf.kernels.ALIGN == 0
+    fast(big_batch)  # a larger batch needs a larger one: kept in its place
+    assert nf.jit._WORK.buf.size > kept.size
+    kept = nf.jit._WORK.buf
+    kept[:] = np.nan  # whatever a call leaves there, the next reads none of it before writing it
+    again = fast(small_batch, numpy=True)
+    assert nf.jit._WORK.buf is kept  # reused, not grown
+    np.testing.assert_array_equal(again.states, fresh.states)
+    np.testing.assert_array_equal(again.controls, fresh.controls)
+    monkeypatch.setattr(nf.jit, "_WORK", __import__("threading").local())
+    monkeypatch.setattr(nf.jit, "KEEP_WORDS", 10)  # too large to keep: a fresh one on every call
+    np.testing.assert_array_equal(fast(small_batch, numpy=True).states, fresh.states)
+    assert not hasattr(nf.jit._WORK, "buf")
+
+
+@needs_numba
+def test_threads_rolling_out_at_once_each_have_their_own_workspace() -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    model = _model(PAPER_MODELS["tree_attn"])
+    fast = fast_rollout(model)
+    batches = [fast.prepare(FORMULAS[i:] + FORMULAS[:i], REGIONS[i:] + REGIONS[:i]) for i in range(4)]
+    want = [fast(b, numpy=True).states for b in batches]
+    with ThreadPoolExecutor(4) as pool:  # the compiled rollout releases the GIL: the calls overlap
+        got = list(pool.map(lambda i: [fast(batches[i], numpy=True).states for _ in range(30)], range(4)))
+    for i in range(4):
+        for states in got[i]:
+            np.testing.assert_array_equal(states, want[i])
+
+
+@needs_numba
 def test_the_compiled_rollout_with_a_shifted_softmax(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(nf, "NO_SHIFT_BOUND", 0.0)  # every score bound above it: the max-shifted softmax
     model = _model(PAPER_MODELS["tree_attn"])
