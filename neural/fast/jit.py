@@ -19,11 +19,12 @@ The arithmetic is the numpy path's, except that
   sgemm of 8 rows took twice as long on weights 16 bytes off one, as numpy leaves them (the 64
   hypotheses of the 64-unit models behind an early exit at 8: 1.65-1.78x the K = 1 latency
   interleaved, against 1.91-2.10x with the same weights 16 bytes off);
-* tanh is a rational fit (:func:`_tanh`, within 3e-8, half a float32 unit at 1) that vectorises
-  where libm's does not; the decoder's gates, cells and attention scores take it in float32
-  (:func:`_tanh32`, 3.1e-7, twice the lanes), each layer's gates, cells and outputs in one pass
-  per row (the 64-unit decoder 1.15x faster at 8 and 16 rows than with the float64 fit and three
-  passes, side by side; the rollouts within 6e-6), the Tree-LSTM keeps :func:`_tanh`;
+* tanh is a rational fit in float32 (:func:`neural.fast.kernels._tanh32`, within 3.1e-7) that
+  vectorises where libm's does not, 8 lanes wide: each decoder layer's gates, cells and outputs in
+  one pass per row (the 64-unit decoder 1.15x faster at 8 and 16 rows than with the fit in float64
+  and three passes, side by side; the rollouts within 6e-6), the attention's scores and the
+  Tree-LSTM's gates and cells (the Tree-LSTM at 1000 specs 16.8 against 19.3 ms with the float64
+  fit, at batch 1 31 against 33 us; the rollouts within 2e-7);
 * the decoder takes up to :data:`BLOCK` rows side by side: each layer, and the output map, is one
   product on the block's rows, and the attention memory of all nodes one product; above
   ``SMALL_DOT`` specs the spec vectors' layer-0 part is one product too;

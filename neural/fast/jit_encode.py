@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from neural.fast.kernels import LINE, U, _inline, _jit, _mv, _product, _take, _tanh
+from neural.fast.kernels import _F32, LINE, U, _inline, _jit, _mv, _product, _take, _tanh32
 
 
 @_jit
@@ -90,6 +90,7 @@ def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, order: np.nd
     few-row kernels). Every array lives in ``work`` from word ``at`` (:func:`_encode_words` of them)."""
     n, nf_, he = feats.shape[0], feats.shape[1], tree_forget.shape[0]
     g3 = 3 * he
+    half = _F32(0.5)  # float32 throughout (a float64 constant would widen the sums)
     ni = n - s1 + 1  # rows of the children's sums: the nodes with children, then the leaves' zero row
     fl = feats.ravel()
     h, at = _take(work, at, n * he)  # every node's row is written at its level
@@ -131,11 +132,11 @@ def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, order: np.nd
                 xl[xb + o] = tree_in_b[o]
             _mv(xl, r * g3, fl, j * nf_, w_iou)
             for o in range(U(g3)):
-                iou[r, o] = _tanh(iou[r, o] + xl[xb + o] + extra[eb + o])  # [i/2, o/2, u]
+                iou[r, o] = _tanh32(iou[r, o] + xl[xb + o] + extra[eb + o])  # [i/2, o/2, u]
             for o in range(he):
-                cv = (0.5 * iou[r, o] + 0.5) * iou[r, 2 * he + o] + fc[sj, o]
+                cv = (half * iou[r, o] + half) * iou[r, 2 * he + o] + fc[sj, o]
                 c[r, o] = cv
-                h[j, o] = (0.5 * iou[r, he + o] + 0.5) * _tanh(cv)
+                h[j, o] = (half * iou[r, he + o] + half) * _tanh32(cv)
         nk = 0
         for r in range(nb):  # the level's nodes with a parent: their forget gates in one product
             j = order[lo + r]
@@ -153,7 +154,7 @@ def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, order: np.nd
             p = parent[j]
             fb, sp = U(p * he), slot[p]
             for o in range(U(he)):
-                fc[sp, o] += (0.5 * _tanh(f[q, o] + xf[fb + o]) + 0.5) * c[q, o]
+                fc[sp, o] += (half * _tanh32(f[q, o] + xf[fb + o]) + half) * c[q, o]
                 sum_h[sp, o] += h[j, o]
             if row[j] > 0:
                 _mv(extra, sp * g3, hf, j * he, tree_other[row[j]])

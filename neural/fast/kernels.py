@@ -20,15 +20,12 @@ def _jit(fn: Any) -> Any:
     return numba.njit(cache=True, fastmath=True, nogil=True, error_model="numpy")(fn) if AVAILABLE else fn
 
 
-#: tanh(x) = x P(x^2) / Q(x^2) on |x| <= _TANH_CLIP (1 beyond, to float64 rounding: tanh(9) = 1 -
-#: 3e-8), fitted by iterated weighted least squares (Loeb's method) on 40001 Chebyshev points of
-#: [0, 9]; its largest error is 3.0e-8, half a float32 unit at 1 (``tests/neural/test_fast.py``
-#: holds it). Unlike libm's tanh it vectorises.
+#: tanh(x) = x P(x^2) / Q(x^2) on |x| <= _TANH_CLIP (1 beyond: tanh(9) = 1 - 3e-8), fitted by
+#: iterated weighted least squares (Loeb's method) on 40001 Chebyshev points of [0, 9]; in float64
+#: its largest error is 3.0e-8, half a float32 unit at 1. Unlike libm's tanh it vectorises.
 _TANH_CLIP = 9.0
 _TANH_P = (1.0, 1.38575165e-01, 4.09632512e-03, 3.30486838e-05, 4.58702150e-08, -3.19149464e-11, 2.60030401e-14)
 _TANH_Q = (1.0, 4.71908498e-01, 2.80658256e-02, 4.35443757e-04, 1.67340365e-06)
-_P0, _P1, _P2, _P3, _P4, _P5, _P6 = _TANH_P
-_Q0, _Q1, _Q2, _Q3, _Q4 = _TANH_Q
 
 
 #: Bytes every weight array starts on: a cache line. OpenBLAS's sgemm of a few rows by a weight
@@ -109,16 +106,6 @@ def _take(work: np.ndarray, at: int, size: int) -> tuple[np.ndarray, int]:
     return work[at:at + size], at + -(-size // LINE) * LINE
 
 
-@_inline
-def _tanh(v: float) -> float:
-    """tanh(v) by the rational fit above, in float64."""
-    x = min(max(float(v), -_TANH_CLIP), _TANH_CLIP)
-    s = x * x
-    p = _P0 + s * (_P1 + s * (_P2 + s * (_P3 + s * (_P4 + s * (_P5 + s * _P6)))))
-    q = _Q0 + s * (_Q1 + s * (_Q2 + s * (_Q3 + s * _Q4)))
-    return x * p / q
-
-
 _F32 = np.float32
 _TANH_CLIP32 = _F32(_TANH_CLIP)
 (_p0, _p1, _p2, _p3, _p4, _p5, _p6), (_q0, _q1, _q2, _q3, _q4) = ([_F32(c) for c in cs] for cs in (_TANH_P, _TANH_Q))
@@ -126,8 +113,9 @@ _TANH_CLIP32 = _F32(_TANH_CLIP)
 
 @_inline
 def _tanh32(v: np.float32) -> np.float32:
-    """The same fit in float32 (twice the lanes): within 3.1e-7 of tanh (five float32 units at 1),
-    for the decoder (its gates, cells and attention scores; the Tree-LSTM keeps :func:`_tanh`)."""
+    """tanh(v) by the fit above in float32 (8 lanes where float64 has 4): within 3.1e-7 of tanh
+    (five float32 units at 1; ``tests/neural/test_fast.py`` holds it), for every tanh of the
+    compiled rollout but the output map's two."""
     x = min(max(v, -_TANH_CLIP32), _TANH_CLIP32)
     s = x * x
     p = _p0 + s * (_p1 + s * (_p2 + s * (_p3 + s * (_p4 + s * (_p5 + s * _p6)))))
@@ -136,10 +124,10 @@ def _tanh32(v: np.float32) -> np.float32:
 
 
 @_jit
-def _tanh_all(a: np.ndarray, single: bool = False) -> None:
-    """a = tanh(a) in place (1-d) by :func:`_tanh`, or :func:`_tanh32` with ``single`` (the tests')."""
+def _tanh_all(a: np.ndarray) -> None:
+    """a = tanh(a) in place (1-d, float32) by :func:`_tanh32` (the tests')."""
     for o in range(a.shape[0]):
-        a[o] = _tanh32(a[o]) if single else _tanh(a[o])
+        a[o] = _tanh32(a[o])
 
 
 @_inline

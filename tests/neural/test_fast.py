@@ -283,19 +283,10 @@ def test_other_trees_and_a_missing_numba_take_the_numpy_path(monkeypatch: pytest
 
 
 @needs_numba
-def test_the_compiled_tanh_is_tanh_to_float32_rounding() -> None:
+def test_the_compiled_float32_tanh_is_within_five_units() -> None:
     x = np.concatenate([np.linspace(-12, 12, 200001), [0.0, 1e-30, -1e-8, 1e9, -1e9]]).astype(np.float32)
     got = x.copy()
     nf.jit._tanh_all(got)
-    assert np.abs(got.astype(np.float64) - np.tanh(x.astype(np.float64))).max() < 1.2e-7
-    assert np.abs(got).max() <= 1.0
-
-
-@needs_numba
-def test_the_attentions_float32_tanh_is_within_five_units() -> None:
-    x = np.concatenate([np.linspace(-12, 12, 200001), [0.0, 1e-30, -1e-8, 1e9, -1e9]]).astype(np.float32)
-    got = x.copy()
-    nf.jit._tanh_all(got, True)
     assert got.dtype == np.float32
     assert np.abs(got.astype(np.float64) - np.tanh(x.astype(np.float64))).max() < 3.5e-7
 
