@@ -235,6 +235,15 @@ def _rollout_words(n: int, he: int, bsz: int, g4: int, am: int, attention: bool)
     return (n * am if attention else 0) + bsz * g4 + (bsz * he if bsz > SMALL_DOT else 0) + 3 * LINE
 
 
+#: Where each of :class:`JitWeights`' arrays is in its buffer (``table``'s row): one name per array, for
+#: both the packing and :func:`_encode_rollout`'s reading (numba compiles them in as constants).
+(_IOU, _F, _IN_B, _FORGET, _PLAIN, _OTHER, _FORGET_T, _PLAIN_T,  # the Tree-LSTM's
+ _SPEC, _B0, _EMB, _W0, _W1, _TOP, _MEM, _B_MEM, _SCORE, _U_SCALE, _U_MID, _X0, _W0_T, _W1_T, _TOP_T,
+ _MEM_T) = range(24)  # the decoder's
+#: ... and each of its integers in ``dims``
+_LO0, _LO1, _H_AT, _HID, _TOP_LO, _ATTENTION, _SHIFT, _WIDTH, _PHI, _TIME, _STEPS = 0, 1, 2, 4, 5, 6, 7, 8, 9, 10, 11
+
+
 @_jit
 def _encode_rollout(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarray, relation: np.ndarray,
                     roots: np.ndarray, index: np.ndarray, mask: np.ndarray, k: int, relation_row: np.ndarray,
@@ -248,22 +257,24 @@ def _encode_rollout(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarra
     parent, row, order, start, slot, s1, mx, until = _plan(child, edge_parent, relation, relation_row, n)
     if parent.shape[0] != n:
         return np.zeros((0, 0, 0), np.float32), np.zeros((0, 0, 0), np.float32), False, work
-    he, am = table[3, 1], table[14, 2]  # tree_forget (He, He), w_mem (He, A + m)
+    he, am = table[_FORGET, 1], table[_MEM, 2]  # tree_forget (He, He), w_mem (He, A + m)
     need = (_encode_words(n, he, s1, mx, until)
-            + _rollout_words(n, he, roots.shape[0], table[9, 1], am, dims[6] != 0))
+            + _rollout_words(n, he, roots.shape[0], table[_B0, 1], am, dims[_ATTENTION] != 0))
     if work.shape[0] < need:
         work = np.empty(need + LINE, np.float32)
     at = (-work.ctypes.data % ALIGN) // 4  # the first cache line
-    h, at = _encode(feats, parent, row, order, start, slot, s1, mx, until, _view2(buf, table, 0),
-                    _view2(buf, table, 1), _view1(buf, table, 2), _view2(buf, table, 3), _view2(buf, table, 4),
-                    _view3(buf, table, 5), _view2(buf, table, 6), _view2(buf, table, 7), small, work, at)
+    h, at = _encode(feats, parent, row, order, start, slot, s1, mx, until, _view2(buf, table, _IOU),
+                    _view2(buf, table, _F), _view1(buf, table, _IN_B), _view2(buf, table, _FORGET),
+                    _view2(buf, table, _PLAIN), _view3(buf, table, _OTHER), _view2(buf, table, _FORGET_T),
+                    _view2(buf, table, _PLAIN_T), small, work, at)
     controls, states = _rollout(
-        h, roots, index, mask, k, _view2(buf, table, 8), _view1(buf, table, 9), _view2(buf, table, 10),
-        _view2(buf, table, 11), dims[0], _view2(buf, table, 12), dims[1], dims[2:4], dims[4],
-        _view2(buf, table, 13), dims[5], _view2(buf, table, 14), _view1(buf, table, 15), _view1(buf, table, 16),
-        dims[6] != 0, dims[7] != 0, dims[8], dims[9], dims[10], dims[11], _view1(buf, table, 17),
-        _view1(buf, table, 18), _view1(buf, table, 19), _view2(buf, table, 20), _view2(buf, table, 21),
-        _view2(buf, table, 22), _view2(buf, table, 23), dt, small, work, at)
+        h, roots, index, mask, k, _view2(buf, table, _SPEC), _view1(buf, table, _B0), _view2(buf, table, _EMB),
+        _view2(buf, table, _W0), dims[_LO0], _view2(buf, table, _W1), dims[_LO1], dims[_H_AT:_H_AT + 2],
+        dims[_HID], _view2(buf, table, _TOP), dims[_TOP_LO], _view2(buf, table, _MEM), _view1(buf, table, _B_MEM),
+        _view1(buf, table, _SCORE), dims[_ATTENTION] != 0, dims[_SHIFT] != 0, dims[_WIDTH], dims[_PHI],
+        dims[_TIME], dims[_STEPS], _view1(buf, table, _U_SCALE), _view1(buf, table, _U_MID),
+        _view1(buf, table, _X0), _view2(buf, table, _W0_T), _view2(buf, table, _W1_T), _view2(buf, table, _TOP_T),
+        _view2(buf, table, _MEM_T), dt, small, work, at)
     return controls, states, True, work
 
 
@@ -280,13 +291,17 @@ class JitWeights:
             w_mem, b_mem, w_score, shift = w.w_mem, w.b_mem, w.w_score, w.shift
         else:
             w_mem, b_mem, w_score, shift = np.zeros((w.He, w.m)), np.zeros(w.m), np.zeros(0), False
-        self.buf, self.table, self.arrays = packed((
-            w.tree_in[:, :he3], w.tree_in[:, he3:], w.tree_in_b, w.tree_forget, w.tree_plain, other,
-            w.tree_forget.T, w.tree_plain.T,  # 0-7: _encode's
-            w.w_spec, w.b0, emb, w0, w1, w.w_top, w_mem, b_mem, w_score, w.u_scale, w.u_mid, w.x0,
-            w0.T, w1.T, w.w_top.T, w_mem.T))  # 8-23: _rollout's
-        self.dims = np.array([lo0, lo1, *w.h_at, w.H, w.h_at[-1], w.attention, shift, w.width, w.phi,
-                              -1 if w.time_col is None else w.time_col, w.T], np.int64)
+        arrays = {
+            _IOU: w.tree_in[:, :he3], _F: w.tree_in[:, he3:], _IN_B: w.tree_in_b, _FORGET: w.tree_forget,
+            _PLAIN: w.tree_plain, _OTHER: other, _FORGET_T: w.tree_forget.T, _PLAIN_T: w.tree_plain.T,
+            _SPEC: w.w_spec, _B0: w.b0, _EMB: emb, _W0: w0, _W1: w1, _TOP: w.w_top, _MEM: w_mem, _B_MEM: b_mem,
+            _SCORE: w_score, _U_SCALE: w.u_scale, _U_MID: w.u_mid, _X0: w.x0, _W0_T: w0.T, _W1_T: w1.T,
+            _TOP_T: w.w_top.T, _MEM_T: w_mem.T}
+        self.buf, self.table, self.arrays = packed([arrays[i] for i in range(len(arrays))])
+        dims = {_LO0: lo0, _LO1: lo1, _H_AT: w.h_at[0], _H_AT + 1: w.h_at[1], _HID: w.H, _TOP_LO: w.h_at[-1],
+                _ATTENTION: w.attention, _SHIFT: shift, _WIDTH: w.width, _PHI: w.phi,
+                _TIME: -1 if w.time_col is None else w.time_col, _STEPS: w.T}
+        self.dims = np.array([dims[i] for i in range(len(dims))], np.int64)
         self.dt = float(dt)
 
 
