@@ -14,9 +14,14 @@ loads), CPU, untrained weights (time does not depend on their values). Paths:
   rows alternate with the present path, whose torch calls evict the fast path's weights and code
   from the caches between its calls).
 
+The "vs oracle" column is against the NLP alone, to its first witness: the fastest part of the
+oracle. A line after the table times the back-to-back fast path once more, beside the whole oracle
+call (``oracle.certify``: the NLP, then the MILP relaxation for a proof or a bound, as ``study
+solve`` runs it), whose median is the oracle's time to certify.
+
 Batch 1: median over ``--specs`` different specifications (both paths on the same spec, one
 after the other, after a warm-up); batch 1000: the best of 3 calls on one batch, per spec.
-The oracle's time to certify (``NLPOracle``, warm cache, its ``solve_time_s`` to the first
+The NLP oracle's time to a witness (``NLPOracle``, warm cache, its ``solve_time_s`` to the first
 witness) is sampled between the network's calls, and each row's ratio to it uses the solves
 taken beside that row, so both sides of every ratio see the same machine load.
 ``--candidates`` adds the alternatives measured for the fast decoder, end to end (fast.prepare
@@ -78,6 +83,25 @@ class _Oracle:
 
     def median_ms(self, since: int) -> float:
         return statistics.median(self.times[since:]) * 1e3
+
+
+class _Certify(_Oracle):
+    """The same sampling with the whole oracle call, ``oracle.certify`` (the NLP, then the MILP
+    relaxation for a proof or a bound), as ``study solve`` makes it: its ``solve_time_s``, over every
+    call (a proof of infeasibility counts too)."""
+
+    def __init__(self, nlp: _Oracle) -> None:
+        from oracle.certify import certify
+
+        self.certify, self.oracle, self.specs, self.next = certify, nlp.oracle, nlp.specs, 0
+        for s in self.specs:  # the relaxation's first solves too, before any is timed
+            self.certify(s.formula, s.regions_dict, nlp=self.oracle)
+        self.times = []
+
+    def solve(self) -> None:
+        s = self.specs[self.next % len(self.specs)]
+        self.next += 1
+        self.times.append(self.certify(s.formula, s.regions_dict, nlp=self.oracle).solve_time_s)
 
 
 def _paired_ms(fns: dict[str, Callable[[Any], Any]], items: list, oracle: _Oracle | None = None,
@@ -332,6 +356,11 @@ def main() -> None:
     alone, o = _paired_ms({"fast": lambda s: fast(fast.prepare([s]))}, one, oracle, every)
     rows.append(("tree_attn: fast, its calls back to back", 1, alone["fast"], None, o / alone["fast"] if o else None,
                  0.0))
+    certified = None  # the same, against the whole oracle call (certify)
+    if oracle:
+        cert = _Certify(oracle)
+        by_cert, oc = _paired_ms({"fast": lambda s: fast(fast.prepare([s]))}, one, cert, every)
+        certified = (by_cert["fast"], oc, len(cert.times))
     with torch.no_grad():
         pieces, _ = _paired_ms({"prepare": lambda s: model.prepare([s]),
                              "prepare+encoder": lambda s: model.encoder(model.prepare([s])),
@@ -361,6 +390,11 @@ def main() -> None:
               f"{1.0:>8.1f}x {'':>9}")
         print(f"(oracle: {len(oracle.times)} solves of {len(oracle.specs)} specs taken between the rows' calls; "
               f"each row's 'vs oracle' uses the solves beside it)")
+    if certified:
+        f_ms, c_ms, n_c = certified
+        print(f"tree_attn, batch 1, fast with its calls back to back against the whole oracle call (certify: the "
+              f"NLP, then the MILP relaxation; {n_c} calls taken between the network's): fast {f_ms:.4f} ms, "
+              f"certify median {c_ms:.2f} ms: {c_ms / f_ms:.1f}x")
     p, bp = pieces, big_pieces
     print(f"\ntree_attn, batch 1 (ms): present {p['present']:.3f} = prepare {p['prepare']:.3f} + encoder "
           f"{p['prepare+encoder'] - p['prepare']:.3f} + decoder (prepare + encoder "
