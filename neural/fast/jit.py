@@ -31,10 +31,11 @@ The arithmetic is the numpy path's, except that
 * the attention's softmax sums over the formula's own nodes only (the padded ones have weight
   0 there too) and, when it shifts the scores, by their maximum over those nodes;
 * the state is stepped in float64, as the numpy path's Python-float rows are;
-* every array the two take lives in one workspace (:func:`neural.fast.kernels._take`), which each thread keeps for its
-  next call (:data:`KEEP_WORDS`): fresh memory is paged in on first touch, and at 1000 specs the
-  Tree-LSTM took 37 against 22 ms on new arrays (in the same process, with malloc keeping its
-  freed memory: page faults are dear on these virtual machines).
+* every array the two take lives in one workspace (:func:`neural.fast.kernels._take`), which
+  each thread keeps for its next call (:data:`KEEP_WORDS`). Fresh memory is paged in on first
+  touch, and page faults are costly on the AMD EPYC virtual machines. There, at 1000 specs, the
+  Tree-LSTM took 37 ms on new arrays against 22 ms with malloc set to keep its freed memory, in
+  the same process.
 
 Hot loops index flat or 2-d buffers and never slice (a numba view in a loop costs more than the
 products it feeds; views only hand a level's or a block's rows to BLAS), and every computed offset
