@@ -44,6 +44,7 @@ if "NUMBA_CACHE_DIR" not in os.environ:  # before numba: a fresh cache, so its c
 
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
+import math  # noqa: E402
 import statistics  # noqa: E402
 import shutil  # noqa: E402
 import tempfile  # noqa: E402
@@ -87,8 +88,9 @@ class _Oracle:
 
 class _Certify(_Oracle):
     """The same sampling with the whole oracle call, ``oracle.certify`` (the NLP, then the MILP
-    relaxation for a proof or a bound), as ``study solve`` makes it: its ``solve_time_s``, over every
-    call (a proof of infeasibility counts too)."""
+    relaxation for a proof or a bound), as ``study solve`` makes it: its ``solve_time_s`` over the
+    calls that certify (a witness; as ``benchmarks/bench_oracle.py``'s medians), where a proof of
+    infeasibility or an unknown would only lengthen it."""
 
     def __init__(self, nlp: _Oracle) -> None:
         from oracle.certify import certify
@@ -101,7 +103,13 @@ class _Certify(_Oracle):
     def solve(self) -> None:
         s = self.specs[self.next % len(self.specs)]
         self.next += 1
-        self.times.append(self.certify(s.formula, s.regions_dict, nlp=self.oracle).solve_time_s)
+        result = self.certify(s.formula, s.regions_dict, nlp=self.oracle)
+        if result.status.value == "feasible":
+            self.times.append(result.solve_time_s)
+
+    def median_ms(self, since: int) -> float:
+        times = self.times[since:]
+        return statistics.median(times) * 1e3 if times else math.nan  # none certified: no median
 
 
 def _paired_ms(fns: dict[str, Callable[[Any], Any]], items: list, oracle: _Oracle | None = None,
@@ -393,8 +401,8 @@ def main() -> None:
     if certified:
         f_ms, c_ms, n_c = certified
         print(f"tree_attn, batch 1, fast with its calls back to back against the whole oracle call (certify: the "
-              f"NLP, then the MILP relaxation; {n_c} calls taken between the network's): fast {f_ms:.4f} ms, "
-              f"certify median {c_ms:.2f} ms: {c_ms / f_ms:.1f}x")
+              f"NLP, then the MILP relaxation; the {n_c} of its calls taken between the network's that certify): "
+              f"fast {f_ms:.4f} ms, certify median {c_ms:.2f} ms: {c_ms / f_ms:.1f}x")
     p, bp = pieces, big_pieces
     print(f"\ntree_attn, batch 1 (ms): present {p['present']:.3f} = prepare {p['prepare']:.3f} + encoder "
           f"{p['prepare+encoder'] - p['prepare']:.3f} + decoder (prepare + encoder "
