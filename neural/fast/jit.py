@@ -261,7 +261,7 @@ def _encode_rollout(feats: np.ndarray, child: np.ndarray, edge_parent: np.ndarra
     he, am = table[_FORGET, 1], table[_MEM, 2]  # tree_forget (He, He), w_mem (He, A + m)
     need = (_encode_words(n, he, s1, mx, until)
             + _rollout_words(n, he, roots.shape[0], table[_B0, 1], am, dims[_ATTENTION] != 0))
-    if work.shape[0] < need:
+    if work.shape[0] < need + LINE:  # room to start on a cache line, wherever the buffer starts
         work = np.empty(need + LINE, np.float32)
     at = (-work.ctypes.data % ALIGN) // 4  # the first cache line
     h, at = _encode(feats, parent, row, order, start, slot, s1, mx, until, _view2(buf, table, _IOU),

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -230,11 +232,11 @@ def test_the_compiled_rollout_reuses_its_workspace_whatever_it_holds(monkeypatch
     model = _model(PAPER_MODELS["tree_attn"])
     fast = fast_rollout(model)
     big = [s for seed in (5, 6) for s in templates.sample_batch(None, np.random.default_rng(seed))]
-    monkeypatch.setattr(nf.jit, "_WORK", __import__("threading").local())  # this thread's: none yet
+    monkeypatch.setattr(nf.jit, "_WORK", threading.local())  # this thread's: none yet
     small_batch, big_batch = fast.prepare(FORMULAS, REGIONS), fast.prepare(big)
     fresh = fast(small_batch, numpy=True)  # from an empty workspace
     kept = nf.jit._WORK.buf
-    assert kept.dtype == np.float32 and kept.ctypes.data % nf.kernels.ALIGN == 0
+    assert kept.dtype == np.float32
     fast(big_batch)  # a larger batch needs a larger one: kept in its place
     assert nf.jit._WORK.buf.size > kept.size
     kept = nf.jit._WORK.buf
@@ -243,7 +245,11 @@ def test_the_compiled_rollout_reuses_its_workspace_whatever_it_holds(monkeypatch
     assert nf.jit._WORK.buf is kept  # reused, not grown
     np.testing.assert_array_equal(again.states, fresh.states)
     np.testing.assert_array_equal(again.controls, fresh.controls)
-    monkeypatch.setattr(nf.jit, "_WORK", __import__("threading").local())
+    odd = np.full(kept.size + 1, np.nan, np.float32)[1:]  # 4 bytes past where numpy put it
+    nf.jit._WORK.buf = odd  # the arrays taken from it start on a cache line all the same
+    np.testing.assert_array_equal(fast(small_batch, numpy=True).states, fresh.states)
+    assert nf.jit._WORK.buf is odd
+    monkeypatch.setattr(nf.jit, "_WORK", threading.local())
     monkeypatch.setattr(nf.jit, "KEEP_WORDS", 10)  # too large to keep: a fresh one on every call
     np.testing.assert_array_equal(fast(small_batch, numpy=True).states, fresh.states)
     assert not hasattr(nf.jit._WORK, "buf")
@@ -251,8 +257,6 @@ def test_the_compiled_rollout_reuses_its_workspace_whatever_it_holds(monkeypatch
 
 @needs_numba
 def test_threads_rolling_out_at_once_each_have_their_own_workspace() -> None:
-    from concurrent.futures import ThreadPoolExecutor
-
     model = _model(PAPER_MODELS["tree_attn"])
     fast = fast_rollout(model)
     batches = [fast.prepare(FORMULAS[i:] + FORMULAS[:i], REGIONS[i:] + REGIONS[:i]) for i in range(4)]
