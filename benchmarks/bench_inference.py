@@ -94,7 +94,9 @@ class _Certify(_Oracle):
 
     def __init__(self, nlp: _Oracle) -> None:
         from oracle.certify import certify
+        from oracle.result import OracleStatus
 
+        self.feasible = OracleStatus.FEASIBLE
         self.certify, self.oracle, self.specs, self.next = certify, nlp.oracle, nlp.specs, 0
         for s in self.specs:  # the relaxation's first solves too, before any is timed
             self.certify(s.formula, s.regions_dict, nlp=self.oracle)
@@ -104,7 +106,7 @@ class _Certify(_Oracle):
         s = self.specs[self.next % len(self.specs)]
         self.next += 1
         result = self.certify(s.formula, s.regions_dict, nlp=self.oracle)
-        if result.status.value == "feasible":
+        if result.status == self.feasible:
             self.times.append(result.solve_time_s)
 
     def median_ms(self, since: int) -> float:

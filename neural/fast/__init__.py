@@ -215,16 +215,14 @@ class FastRollout:
 
     def __call__(self, batch: Any, hypotheses: int | None = None, numpy: bool = False) -> FastResult:
         model = self._current()
-        if self._jit is not None and isinstance(batch, TreeBatch):  # the compiled rollout first, fewest checks
-            k = self.rows_per_spec(hypotheses)
-            if len(batch.root) * k <= JIT_ROWS:
-                return _from_numpy(*jit.rollout_tree(self._jit, batch, k, small_products()), numpy)
+        k = self.rows_per_spec(hypotheses)
+        if self._jit is not None and isinstance(batch, TreeBatch) and len(batch.root) * k <= JIT_ROWS:
+            return _from_numpy(*jit.rollout_tree(self._jit, batch, k, small_products()), numpy)  # fewest checks
         w = self._w
         kinds = _INPUTS[w.encoder]
         if not isinstance(batch, kinds):
             raise ValueError(f"a {w.encoder} model takes {' or '.join(c.__name__ for c in kinds)} "
                              f"(FastRollout.prepare or model.prepare), got {type(batch).__name__}")
-        k = self.rows_per_spec(hypotheses)
         system = self.problem.system
         if self._device.type == "cpu":
             if isinstance(batch, kinds[0]) and batch.features.device.type != "cpu":

@@ -58,7 +58,8 @@ def packed(arrays: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, tuple[
     argument for all of them, where numba's dispatch costs ~0.1 us per argument."""
     sizes = [-(-a.size // LINE) * LINE for a in arrays]  # each padded to whole cache lines
     starts = np.cumsum([0] + sizes[:-1])
-    buf = aligned(np.zeros(sum(sizes)))
+    buf = workspace(sum(sizes))
+    buf[:] = 0.0  # the padding too
     table = np.ones((len(arrays), 4), np.int64)
     views = []
     for i, (a, o) in enumerate(zip(arrays, starts)):
