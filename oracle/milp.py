@@ -11,7 +11,8 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Sequence
+from dataclasses import dataclass
+from typing import Any, Hashable, Sequence
 
 import numpy as np
 
@@ -41,6 +42,20 @@ class Expr:
 Value = Any  # float (a constant, possibly +-inf) or Expr
 
 
+@dataclass(frozen=True)
+class Choice:
+    """The binaries of one ``max`` (one per operand it kept) and where each operand is read, so that
+    a search can be restricted to some of them (:func:`oracle.stl_milp.coarsened`)."""
+
+    binaries: tuple[int, ...]
+    steps: tuple[int | None, ...]
+    """each operand's time step (None: a constant operand)"""
+    operands: tuple[int, ...]
+    """each operand's index among the items handed to ``max_of`` (-1: the folded constant)"""
+    key: Hashable
+    """the same ``max`` at other steps has the same key"""
+
+
 def neg(v: Value) -> Value:
     return -v if isinstance(v, float) else v.neg()
 
@@ -54,6 +69,17 @@ class Model:
         self.hi: list[float] = []
         self.binary: list[bool] = []
         self.rows: list[tuple[dict[int, float], float, bool]] = []  # (coeffs, rhs, is_eq)
+        self.choices: list[Choice] = []  # the maxes given steps, with their binaries
+
+    def restricted(self, rows: Sequence[tuple[dict[int, float], float, bool]], zero: Sequence[int]) -> "Model":
+        """This model with more rows and the binaries ``zero`` fixed to 0: every point of it is a
+        point of this model (the variables keep their ids)."""
+        out = Model(self.encoding)
+        out.lo, out.hi, out.binary = list(self.lo), list(self.hi), list(self.binary)
+        for z in zero:
+            out.hi[z] = 0.0
+        out.rows = self.rows + list(rows)
+        return out
 
     def var(self, lo: float, hi: float, binary: bool = False) -> int:
         self.lo.append(lo)
@@ -75,40 +101,45 @@ class Model:
         self.rows.append((coeffs, rhs, eq))
 
     # ---- max / min, with constant folding ----
-    def max_of(self, items: Sequence[Value], pol: int) -> Value:
-        """``max`` of values; ``pol`` +1 needs ``r <= max``, -1 ``r >= max``, 0 both."""
-        exprs: list[Expr] = []
+    def max_of(self, items: Sequence[Value], pol: int, steps: Sequence[int] | None = None,
+               key: Hashable = None) -> Value:
+        """``max`` of values; ``pol`` +1 needs ``r <= max``, -1 ``r >= max``, 0 both. ``steps``: each
+        item's time step; with them, binaries made here are recorded in :attr:`choices` under ``key``."""
+        exprs: list[tuple[int, Expr]] = []  # (index among items, expression)
         best_const = -math.inf
-        for v in items:
+        for i, v in enumerate(items):
             if isinstance(v, float):
                 if v == math.inf:
                     return math.inf
                 best_const = max(best_const, v)
             else:
-                exprs.append(v)
+                exprs.append((i, v))
         if not exprs:
             return best_const
         if best_const > -math.inf:
-            exprs.append(Expr({}, best_const, best_const, best_const))
+            exprs.append((-1, Expr({}, best_const, best_const, best_const)))
         # an item that can never exceed the largest lower end never decides the max
-        best = max(exprs, key=lambda e: e.lo)
-        exprs = [e for e in exprs if e is best or e.hi > best.lo]
+        best = max(exprs, key=lambda ie: ie[1].lo)[1]
+        exprs = [(i, e) for i, e in exprs if e is best or e.hi > best.lo]
         if len(exprs) == 1:
-            return exprs[0]
-        lo, hi = max(e.lo for e in exprs), max(e.hi for e in exprs)
+            return exprs[0][1]
+        lo, hi = max(e.lo for _, e in exprs), max(e.hi for _, e in exprs)
         r = self.var(lo, hi)
         re = self.expr_of(r)
         if self.encoding == "exact":
             pol = 0
         if pol <= 0:  # r >= a_i
-            for e in exprs:
+            for _, e in exprs:
                 self.row([(e, 1.0), (re, -1.0)], {}, 0.0)
         if pol >= 0:  # r <= a_i + M_i (1 - z_i), sum z_i = 1, M_i = hi(r) - lo(a_i)
             zs = [self.var(0.0, 1.0, binary=True) for _ in exprs]
-            for e, z in zip(exprs, zs):
+            for (_, e), z in zip(exprs, zs):
                 big_m = max(hi - e.lo, 0.0)
                 self.row([(re, 1.0), (e, -1.0)], {z: big_m}, big_m)
             self.row([], {z: 1.0 for z in zs}, 1.0, eq=True)
+            if steps is not None:
+                self.choices.append(Choice(tuple(zs), tuple(None if i < 0 else steps[i] for i, _ in exprs),
+                                           tuple(i for i, _ in exprs), key))
         return re
 
     def capped(self, v: Value, cap: float) -> Value:
@@ -127,14 +158,16 @@ class Model:
         self.lo[k] = min(max(self.lo[k], -cap), self.hi[k])  # v = -x_k
         return Expr(v.coeffs, 0.0, -self.hi[k], -self.lo[k])
 
-    def min_of(self, items: Sequence[Value], pol: int) -> Value:
-        return neg(self.max_of([neg(v) for v in items], -pol))
+    def min_of(self, items: Sequence[Value], pol: int, steps: Sequence[int] | None = None,
+               key: Hashable = None) -> Value:
+        return neg(self.max_of([neg(v) for v in items], -pol, steps, key))
 
 
 def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarray] | None = None,
            lo_hi: tuple[Sequence[float], Sequence[float]] | None = None,
            fix_binaries: np.ndarray | None = None, start: np.ndarray | None = None, relax: bool = False,
-           at_least: float | None = None, gap: float = MIP_ABS_GAP) -> tuple[str, float | None, float]:
+           at_least: float | None = None, gap: float = MIP_ABS_GAP,
+           cut_pool: int | None = None) -> tuple[str, float | None, float]:
     """Maximise ``root`` with HiGHS: (status, upper bound on its optimum or None, seconds).
 
     ``status``: ``optimal``, ``infeasible``, ``unbounded``, :data:`LIMIT_STATUS` (a time limit:
@@ -149,7 +182,8 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
     ``solution`` whose root reaches it means anything then: HiGHS may end "optimal" with a point
     below it and a bound that is no bound, so the caller checks the point and ignores the status
     and the bound (:func:`oracle.relaxation._targeted`). ``gap``: the absolute gap at which HiGHS
-    stops (its incumbent that close to its dual bound)."""
+    stops (its incumbent that close to its dual bound). ``cut_pool``: HiGHS's soft limit on its cut
+    pool (``mip_pool_soft_limit``), None for its default."""
     try:
         import highspy
     except ImportError:
@@ -190,6 +224,8 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
         h.setOptionValue("time_limit", float(time_limit_s))
         h.setOptionValue("mip_rel_gap", 0.0)
         h.setOptionValue("mip_abs_gap", float(gap))
+        if cut_pool is not None:
+            h.setOptionValue("mip_pool_soft_limit", int(cut_pool))
         if at_least is not None:  # HiGHS minimises -root (its constant aside)
             h.setOptionValue("objective_bound", -(float(at_least) - root.const))
         h.passModel(lp)

@@ -9,7 +9,8 @@ re-simulated (numpy, the system's own step) and judged by the exact semantics an
 bounds, they are :attr:`RelaxationResult.controls` only when their robustness is > 0. An exact
 program is searched in two steps: first only for points within :data:`TARGET_GAP` of its linear
 relaxation's bound, stopping at the first (then the optimum up to that gap, the relaxation's bound
-its proof), and where none reaches it, everything (:func:`_targeted`).
+its proof), on coarser time grids before the whole program, and where none reaches it, everything
+(:func:`_targeted`).
 
 The unicycle's relaxation (below) keeps what is linear about it and drops the rest.
 
@@ -59,7 +60,7 @@ import numpy as np
 import stl
 from oracle.milp import LIMIT_STATUS, Expr, Model, Value, solve
 from oracle.result import OracleStatus
-from oracle.stl_milp import check_formula, encode
+from oracle.stl_milp import check_formula, coarsened, encode
 from stl.syntax import Box, Compare, Formula
 from stl.systems import ControlProblem, Unicycle, rollout
 
@@ -78,6 +79,13 @@ MILP_TIME_LIMIT_S = 60.0
 #: Half of :data:`oracle.certify.OPTIMALITY_GAP`, so that such a point, after the witness polish
 #: (up to ~2.5e-4), still counts as the optimum there and the NLP is skipped.
 TARGET_GAP = 5e-4
+#: The targeted search first tries the program restricted to each of these time grids in turn
+#: (:func:`oracle.stl_milp.coarsened`: every 3rd step, then every 2nd), each for at most this share
+#: of the time limit and with this cut pool; () for none. Chosen on instances drawn apart from the
+#: committed scenarios (``results/scenarios/coarse/``), where (3, 2), (4, 2) and (4, 3, 2) tie.
+COARSE_GRIDS = (3, 2)
+COARSE_TIME_SHARE = 0.05
+COARSE_CUT_POOL = 100
 ENCODINGS = ("monotone", "exact")
 
 
@@ -409,18 +417,40 @@ def _program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dyn
 
 def _targeted(model: Model, root: Expr, time_limit_s: float,
               solution: list[np.ndarray]) -> tuple[str, float | None, float]:
-    """The search for a point within :data:`TARGET_GAP` of the linear relaxation's bound U: HiGHS
-    prunes every node that cannot reach ``U - TARGET_GAP`` and stops at the first point that does.
-    Such a point is within that gap of the optimum, so the answer is ``("optimal", U, s)`` with U as
-    the bound (always valid; HiGHS's own dual bound is not once it prunes by a target). The
-    predicates' caps often make U the optimum itself (a box's half-width), and then this is several
-    times faster than the whole search. ``("", None, s)`` where no point reached the target (none
-    does, or the time ran out; HiGHS may then hand back a point below it) or U is <= TARGET_GAP
-    (nothing to target: a witness needs robustness > 0): the caller searches everything."""
+    """The search for a point within :data:`TARGET_GAP` of the linear relaxation's bound U, stopping
+    at the first one. Such a point is within that gap of the optimum, so the answer is
+    ``("optimal", U, s)`` with U as the bound (always valid; HiGHS's own dual bound is not once it
+    prunes by a target). The predicates' caps often make U the optimum itself (a box's half-width),
+    and then this is several times faster than the whole search.
+
+    First on the program restricted to coarser time grids (:func:`oracle.stl_milp.coarsened`, each
+    of :data:`COARSE_GRIDS` in turn) as a feasibility program: the root at least ``U - TARGET_GAP``
+    as a row, no objective, a small cut pool, for at most :data:`COARSE_TIME_SHARE` of the time
+    limit; a point's binaries fixed, the whole program's LP then maximises the root (its point is
+    the answer). Where none finds one, on the whole program: HiGHS prunes every node that cannot
+    reach the target. ``("",
+    None, s)`` where no point reached it (none does, or the time ran out; HiGHS may then hand back a
+    point below it) or U is <= TARGET_GAP (nothing to target: a witness needs robustness > 0): the
+    caller searches everything."""
     status, lp_bound, seconds = solve(model, root, time_limit_s, relax=True)
     if status != "optimal" or lp_bound is None or lp_bound <= TARGET_GAP:
         return "", None, seconds
     target = lp_bound - TARGET_GAP
+    at_least = ({k: -c for k, c in root.coeffs.items()}, root.const - target, False)  # root >= target
+    for every in COARSE_GRIDS:
+        coarse = coarsened(model, every)
+        if coarse is None:
+            continue
+        point: list[np.ndarray] = []
+        _, _, more = solve(coarse.restricted([at_least], []), Expr({}, 0.0, 0.0, 0.0),
+                           COARSE_TIME_SHARE * time_limit_s, point, cut_pool=COARSE_CUT_POOL)
+        seconds += more
+        if point:
+            _, _, more = solve(model, root, time_limit_s, solution, fix_binaries=point[0])
+            seconds += more
+            if solution and root.at(solution[0]) >= target:
+                return "optimal", lp_bound, seconds
+            solution.clear()
     status, _, more = solve(model, root, time_limit_s, solution, at_least=target, gap=TARGET_GAP)
     if solution and root.at(solution[0]) >= target:
         return "optimal", lp_bound, seconds + more

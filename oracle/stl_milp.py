@@ -152,18 +152,19 @@ class Encoder(Visitor):
             if self.uses[key] == 1:
                 stack.extend(self._reads(*key))
 
-    def _merged(self, node: Formula, t: int, pol: int, kind: str) -> list[Value]:
-        """Values whose ``kind`` (max or min) is the node's value: its operands' where it is a
-        ``kind`` node (or the negation of the other kind) read only by the caller, else itself."""
+    def _merged(self, node: Formula, t: int, pol: int, kind: str) -> list[tuple[Value, int]]:
+        """Values (with the steps they are read at) whose ``kind`` (max or min) is the node's value:
+        its operands' where it is a ``kind`` node (or the negation of the other kind) read only by
+        the caller, else itself."""
         if self.uses[(node, t, pol)] == 1:
             ops = _operands(node, t, self.last)
             if ops is not None and ops[0] == kind:
-                return [v for child, s in ops[1] for v in self._merged(child, s, pol, kind)]
+                return [vs for child, s in ops[1] for vs in self._merged(child, s, pol, kind)]
             if isinstance(node, Not) and self.uses[(node.arg, t, -pol)] == 1:
                 inner = _operands(node.arg, t, self.last)
                 if inner is not None and inner[0] != kind:
-                    return [neg(v) for child, s in inner[1] for v in self._merged(child, s, -pol, inner[0])]
-        return [self.value(node, t, pol)]
+                    return [(neg(v), s2) for child, s in inner[1] for v, s2 in self._merged(child, s, -pol, inner[0])]
+        return [(self.value(node, t, pol), t)]
 
     def value(self, node: Formula, t: int, pol: int) -> Value:
         key = (node, t, pol)
@@ -187,7 +188,7 @@ class Encoder(Visitor):
             e = self.model.expr_of(int(self.svars[t, i]))
             lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
             terms.append(Expr({int(self.svars[t, i]): sign}, off, lo, hi))
-        return self.model.capped(self.model.min_of(terms, pol), cap)
+        return self.model.capped(self.model.min_of(terms, pol, [t] * len(terms), (node, pol)), cap)
 
     visit_InRegion = visit_InBox = visit_Compare = _predicate
 
@@ -196,19 +197,22 @@ class Encoder(Visitor):
 
     def _nary(self, node: Formula, t: int, pol: int) -> Value:
         kind, operands = _operands(node, t, self.last)  # type: ignore[misc]
-        items = [v for child, s in operands for v in self._merged(child, s, pol, kind)]
-        return self.model.max_of(items, pol) if kind == "max" else self.model.min_of(items, pol)  # empty: -+inf
+        items = [vs for child, s in operands for vs in self._merged(child, s, pol, kind)]
+        values, steps = [v for v, _ in items], [s for _, s in items]
+        of = self.model.max_of if kind == "max" else self.model.min_of
+        return of(values, pol, steps, (node, pol))  # empty: -+inf
 
     visit_And = visit_Or = visit_Eventually = visit_Always = _nary
 
     def visit_Until(self, node: Until, t: int, pol: int) -> Value:
-        terms = []
+        terms, steps = [], []
         running: Value = math.inf  # min over [t, t1] of left, as a chain
         for t1 in window_steps(t, 0, node.b, self.last):
             running = self.model.min_of([running, self.value(node.left, t1, pol)], pol)
             if t1 >= t + node.a:
                 terms.append(self.model.min_of([self.value(node.right, t1, pol), running], pol))
-        return self.model.max_of(terms, pol)
+                steps.append(t1)
+        return self.model.max_of(terms, pol, steps, (node, pol))
 
 
 def encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_hi: np.ndarray,
@@ -218,3 +222,34 @@ def encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_hi
     svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(state_lo.shape[1])]
                       for t in range(state_lo.shape[0])], dtype=np.int64)
     return Encoded(model, Encoder(model, regs, svars).root(phi), svars)
+
+
+def coarsened(model: Model, every: int) -> Model | None:
+    """A restriction of an encoded program to a coarser time grid, or None where nothing changes.
+
+    Each window ``max`` (its operands read at several steps, as in ``F``) keeps only the operands
+    read at multiples of ``every`` and at its last step; each ``max`` read at one step (a box's
+    sides under ``G !in(...)``) makes, at the steps between two multiples of ``every``, the choice
+    it makes at the multiple before (the same operand's binaries are equal). Every point of the
+    result is a point of ``model`` with the same root value, so a point it finds is one of the
+    program's; it may have none that the program has (it is a heuristic's search space, never a
+    bound)."""
+    if every < 2:
+        return None
+    zero: list[int] = []
+    at: dict[tuple[object, int], dict[int, int]] = {}  # (key, step) -> operand -> binary
+    for c in model.choices:
+        steps = {s for s in c.steps if s is not None}
+        if len(steps) > 1:
+            last = max(steps)
+            zero.extend(z for z, s in zip(c.binaries, c.steps) if s is not None and s % every and s != last)
+        elif len(steps) == 1:
+            at[(c.key, steps.pop())] = dict(zip(c.operands, c.binaries))
+    rows: list[tuple[dict[int, float], float, bool]] = []
+    for (key, s), binaries in at.items():
+        base = at.get((key, s - s % every))
+        if s % every and base is not None:
+            rows.extend(({z: 1.0, base[i]: -1.0}, 0.0, True) for i, z in binaries.items() if i in base)
+    if not zero and not rows:
+        return None
+    return model.restricted(rows, zero)

@@ -296,3 +296,61 @@ def test_a_target_is_reached_only_by_points_at_least_as_good() -> None:
     assert value(below) >= 0.15
     relaxed = solve(enc.model, enc.root, 10.0, relax=True)
     assert relaxed[0] == "optimal" and relaxed[1] >= 0.2 - 1e-9  # the relaxation bounds the program
+
+
+def _spy_coarse(monkeypatch) -> list[bool]:
+    """Records, per coarse program solved (the one solve given a cut pool), whether it gave a point."""
+    from oracle import relaxation
+
+    found: list[bool] = []
+    real = relaxation.solve
+
+    def spy(*args, **kwargs):
+        out = real(*args, **kwargs)
+        if "cut_pool" in kwargs:
+            found.append(bool(args[3]))
+        return out
+    monkeypatch.setattr(relaxation, "solve", spy)
+    return found
+
+
+@pytest.mark.parametrize("text", [
+    "F[0,12] in(A) & F[0,12] in(B)",
+    "G[0,12] !in(C) & F[0,12] (in(A) | in(B))",
+    "F[0,8] G[0,3] in(A) & G[0,12] !in(C)",
+    "(!in(C)) U[2,12] in(B)",
+])
+def test_the_coarse_grid_gives_the_optimum_of_the_whole_search(monkeypatch, text: str) -> None:
+    """The targeted search tries a coarser time grid first; its answer is the optimum the search
+    without a target gives (up to the target's gap), with the same bound."""
+    from oracle import relaxation
+
+    regions = REGIONS | {"C": (4.5, 5.5, 2.0, 6.5)}
+    phi = stl.parse(text)
+    monkeypatch.setattr(relaxation, "_targeted", lambda *args, **kwargs: ("", None, 0.0))
+    plain = relaxation_bound(phi, regions, DI)
+    monkeypatch.undo()
+    found = _spy_coarse(monkeypatch)
+    res = relaxation_bound(phi, regions, DI)
+    assert found and found[-1] and not any(found[:-1])  # a coarse program answered, and the search stopped there
+    assert res.status is plain.status is OracleStatus.FEASIBLE
+    assert res.robustness == pytest.approx(plain.robustness, abs=TARGET_GAP + 1e-6)
+    assert res.upper_bound >= plain.robustness and res.robustness <= res.upper_bound
+
+
+def test_where_the_coarse_grid_misses_the_target_the_whole_program_is_searched(monkeypatch) -> None:
+    """A is worth 0.5 at step 1 but must be left by step 3, so the coarse grid (step 1's operand
+    dropped) has no point at the target; the targeted search on the whole program then finds it."""
+    from oracle import relaxation
+
+    phi = stl.parse("(F[1,1] in(A) | F[3,3] in(A)) & G[3,3] !in(A)")
+    regions = {"A": (-0.5, 0.5, -0.5, 0.5)}
+    problem = ControlProblem(system=DoubleIntegrator(), T=3, workspace=(-5.0, 5.0, -5.0, 5.0))
+    found = _spy_coarse(monkeypatch)
+    res = relaxation_bound(phi, regions, problem)
+    assert found and not any(found)  # every coarse grid missed
+    monkeypatch.undo()
+    monkeypatch.setattr(relaxation, "_targeted", lambda *args, **kwargs: ("", None, 0.0))
+    plain = relaxation_bound(phi, regions, problem)
+    assert res.status is plain.status is OracleStatus.FEASIBLE
+    assert res.robustness == pytest.approx(plain.robustness, abs=TARGET_GAP + 1e-6)

@@ -10,7 +10,7 @@ import pytest
 
 import stl
 from oracle.milp import solve
-from oracle.stl_milp import check_formula, encode, pair_cap
+from oracle.stl_milp import check_formula, coarsened, encode, pair_cap
 from stl.semantics import halfspaces
 
 REGIONS = {"A": (0.0, 1.0, 0.0, 3.0), "B": (2.0, 4.0, 2.0, 4.0)}  # half-widths 0.5 and 1
@@ -102,3 +102,43 @@ def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_for
             rho = stl.robustness(phi, rollout(problem.system, relax.controls), regions)
             assert rho == relax.robustness and 0 < rho <= relax.upper_bound, str(phi)
     assert witnesses >= 3
+
+
+def _encoded(text: str, T: int):
+    phi = stl.parse(text)
+    lo, hi = np.full((T + 1, 3), -10.0), np.full((T + 1, 3), 10.0)
+    return encode(phi, check_formula(phi, REGIONS), lo, hi, "monotone")
+
+
+def test_a_window_keeps_only_the_operands_on_the_coarse_grid_and_its_last_step() -> None:
+    enc = _encoded("F[0,5] (in(A) | in(B))", 5)
+    (window,) = enc.model.choices
+    assert sorted(s for s in window.steps) == [0, 0, 1, 1, 2, 2, 3, 3, 4, 4, 5, 5]
+    coarse = coarsened(enc.model, 2)
+    fixed = {s for z, s in zip(window.binaries, window.steps) if coarse.hi[z] == 0.0}
+    assert fixed == {1, 3}  # 5 is the window's last step
+    assert all(coarse.hi[z] == 1.0 for z, s in zip(window.binaries, window.steps) if s not in fixed)
+    assert enc.model.hi[window.binaries[0]] == 1.0 and len(coarse.rows) == len(enc.model.rows)  # a copy
+    assert coarsened(enc.model, 1) is None and coarsened(_encoded("in(A)", 0).model, 2) is None
+
+
+def test_a_choice_at_one_step_repeats_the_choice_at_the_grid_step_before() -> None:
+    """``G !in(B)``: each step picks a side of B. On a grid of 3 the choices at steps 1, 2 and 4 are
+    tied to those at 0, 0 and 3; solving the coarse program keeps them equal, and its point is a
+    point of the program with the same root value."""
+    T = 4
+    enc = _encoded("G[0,4] !in(B)", T)
+    by_step = {c.steps[0]: dict(zip(c.operands, c.binaries)) for c in enc.model.choices}
+    assert sorted(by_step) == list(range(T + 1)) and all(len(b) == 4 for b in by_step.values())
+    coarse = coarsened(enc.model, 3)
+    assert len(coarse.rows) - len(enc.model.rows) == 3 * 4
+    point: list = []
+    status, bound, _ = solve(coarse, enc.root, 10.0, point)
+    assert status == "optimal" and point
+    x = point[0]
+    for s, base in ((1, 0), (2, 0), (4, 3)):
+        for i, z in by_step[s].items():
+            assert round(x[z]) == round(x[by_step[base][i]])
+    whole: list = []
+    solve(enc.model, enc.root, 10.0, whole, fix_binaries=x)  # the coarse point's choices fit the program
+    assert whole and enc.root.at(whole[0]) == pytest.approx(bound, abs=1e-6)

@@ -1,0 +1,45 @@
+"""A/B of the targeted search's coarse grids (results/scenarios/README.md, "Coarse grids first"): the
+search with ``oracle.relaxation.COARSE_GRIDS`` as committed against the same search with no coarse
+grid (``()``: the search before, HiGHS with an objective bound on the whole program). Both through
+``oracle.relaxation.relaxation_bound`` (the witness polish included), alternated per case in one
+process, ``REPS`` times each; every time printed.
+
+    .venv/bin/python results/scenarios/coarse/ab.py [REPS] > results/scenarios/coarse/ab.txt
+"""
+import sys
+import time
+
+sys.path.insert(0, "benchmarks")
+sys.path.insert(0, "benchmarks/scenarios")
+import bench_scenarios as bs  # noqa: E402
+import oracle.relaxation as R  # noqa: E402
+
+CASES = [("ReachAvoid", 10), ("ReachAvoid", 25), ("ReachAvoid", 50), ("EitherOr", 20), ("EitherOr", 25),
+         ("EitherOr", 50), ("EitherOr", 100), ("NarrowPassage", 25), ("NarrowPassage", 50), ("NarrowPassage", 100),
+         ("MultiTarget", 25), ("MultiTarget", 50), ("MultiTarget", 100), ("RandomMultitarget", 25),
+         ("RandomMultitarget", 50), ("DoorPuzzle", 25), ("DoorPuzzle", 50), ("SteppingStones", 15)]
+REPS = int(sys.argv[1]) if len(sys.argv) > 1 else 2
+GRIDS = {"before": (), "coarse": R.COARSE_GRIDS}
+
+phi, regions, problem = bs._case_inputs("ReachAvoid", 10)
+R.relaxation_bound(phi, regions, problem)  # imports and first calls out of the way
+print(f"coarse grids {R.COARSE_GRIDS}, time share {R.COARSE_TIME_SHARE}, cut pool {R.COARSE_CUT_POOL}; "
+      f"HiGHS limit 60 s per solve\n")
+print(f"| case | before (s) | coarse grids (s) | before / coarse | robustness before / coarse | bound |")
+print("|---|---:|---:|---:|---|---|")
+for name, T in CASES:
+    phi, regions, problem = bs._case_inputs(name, T)
+    out = {k: [] for k in GRIDS}
+    for _ in range(REPS):
+        for k, grids in GRIDS.items():
+            R.COARSE_GRIDS = grids
+            t0 = time.perf_counter()
+            r = R.relaxation_bound(phi, regions, problem, time_limit_s=60.0)
+            out[k].append((time.perf_counter() - t0, r))
+    R.COARSE_GRIDS = GRIDS["coarse"]
+    times = {k: "/".join(f"{t:.2f}" for t, _ in v) for k, v in out.items()}
+    best = {k: min(t for t, _ in v) for k, v in out.items()}
+    rb, rc = out["before"][-1][1], out["coarse"][-1][1]
+    rob = lambda r: f"{r.status.name.lower()} {r.robustness:.6f}" if r.robustness is not None else r.status.name.lower()
+    print(f"| {name} T = {T} | {times['before']} | {times['coarse']} | {best['before'] / best['coarse']:.2f}x | "
+          f"{rob(rb)} / {rob(rc)} | {rb.upper_bound:.5f} / {rc.upper_bound:.5f} |", flush=True)
