@@ -428,10 +428,9 @@ def _targeted(model: Model, root: Expr, time_limit_s: float,
     as a row, no objective, a small cut pool, for at most :data:`COARSE_TIME_SHARE` of the time
     limit; a point's binaries fixed, the whole program's LP then maximises the root (its point is
     the answer). Where none finds one, on the whole program: HiGHS prunes every node that cannot
-    reach the target. ``("",
-    None, s)`` where no point reached it (none does, or the time ran out; HiGHS may then hand back a
-    point below it) or U is <= TARGET_GAP (nothing to target: a witness needs robustness > 0): the
-    caller searches everything."""
+    reach the target. ``("", None, s)`` where no point reached it (none does, or the time ran out;
+    HiGHS may then hand back a point below it) or U is <= TARGET_GAP (nothing to target: a witness
+    needs robustness > 0): the caller searches everything."""
     status, lp_bound, seconds = solve(model, root, time_limit_s, relax=True)
     if status != "optimal" or lp_bound is None or lp_bound <= TARGET_GAP:
         return "", None, seconds

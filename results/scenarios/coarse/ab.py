@@ -25,7 +25,7 @@ phi, regions, problem = bs._case_inputs("ReachAvoid", 10)
 R.relaxation_bound(phi, regions, problem)  # imports and first calls out of the way
 print(f"coarse grids {R.COARSE_GRIDS}, time share {R.COARSE_TIME_SHARE}, cut pool {R.COARSE_CUT_POOL}; "
       f"HiGHS limit 60 s per solve\n")
-print(f"| case | before (s) | coarse grids (s) | before / coarse | robustness before / coarse | bound |")
+print("| case | before (s) | coarse grids (s) | before / coarse | robustness before / coarse | bound |")
 print("|---|---:|---:|---:|---|---|")
 for name, T in CASES:
     phi, regions, problem = bs._case_inputs(name, T)

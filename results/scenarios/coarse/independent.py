@@ -3,9 +3,11 @@
 NarrowPassage, EitherOr and DoorPuzzle with their regions moved by seeded draws. Each grid ladder
 given (comma-separated steps, "" for none: the search before) runs through
 ``oracle.relaxation.relaxation_bound`` on every instance, alternated per instance in one process
-(HiGHS limit 20 s per solve).
+(HiGHS limit 20 s per solve). ``--fresh``: the next seeds instead (as many instances, none shared
+with the first set, on which the grids were chosen).
 
-    .venv/bin/python results/scenarios/coarse/independent.py "" 4,2 3,2 > results/scenarios/coarse/independent.txt
+    .venv/bin/python results/scenarios/coarse/independent.py "" 3,2 > results/scenarios/coarse/independent.txt
+    .venv/bin/python results/scenarios/coarse/independent.py --fresh "" 3,2 > results/scenarios/coarse/fresh.txt
 """
 import math
 import sys
@@ -28,29 +30,32 @@ def _moved(regions, rng, scale, which):
             for k, v in regions.items()}
 
 
-def instances():
-    """(label, T, formula text, regions, problem dict)."""
-    for seed, T in [(s, 25) for s in range(2, 30)] + [(s, 50) for s in range(2, 18)]:
+def instances(fresh: bool = False):
+    """(label, T, formula text, regions, problem dict); ``fresh``: the seeds after the first set's."""
+    rmt, np_, eo, dp = ((30, 58, 18, 34), (13, 25), (8, 15), (7, 13)) if fresh else ((2, 30, 2, 18), (1, 13), (1, 8), (1, 7))
+    for seed, T in [(s, 25) for s in range(rmt[0], rmt[1])] + [(s, 50) for s in range(rmt[2], rmt[3])]:
         sc = S._random_multitarget("RandomMultitarget", "-", seed, (), "")
         yield f"RandomMultitarget seed {seed}", T, sc.formula(T), dict(sc.regions), sc.problem(T)
     base = S.narrow_passage()
-    for seed in range(1, 13):
+    for seed in range(*np_):
         regs = _moved(base.regions, np.random.default_rng(seed), 0.3, lambda k: k.startswith("O"))
         for T in (25, 50):
             yield f"NarrowPassage obstacles moved, seed {seed}", T, base.formula(T), regs, base.problem(T)
     base = S.either_or()
-    for seed in range(1, 8):
+    for seed in range(*eo):
         regs = _moved(base.regions, np.random.default_rng(100 + seed), 0.5, lambda k: True)
         for T in (20, 50):
             yield f"EitherOr regions moved, seed {seed}", T, base.formula(T), regs, base.problem(T)
     base = S.door_puzzle()
-    for seed in range(1, 7):
+    for seed in range(*dp):
         regs = _moved(base.regions, np.random.default_rng(200 + seed), 0.3, lambda k: k.startswith("K"))
         yield f"DoorPuzzle keys moved, seed {seed}", 25, base.formula(25), regs, base.problem(25)
 
 
 def main() -> None:
-    ladders = [tuple(int(x) for x in arg.split(",") if x) for arg in sys.argv[1:]] or [(), R.COARSE_GRIDS]
+    args = sys.argv[1:]
+    fresh = "--fresh" in args
+    ladders = [tuple(int(x) for x in arg.split(",") if x) for arg in args if arg != "--fresh"] or [(), R.COARSE_GRIDS]
     warm = S.reach_avoid()
     R.relaxation_bound(stl.parse(warm.formula()), dict(warm.regions), problem_from_dict(warm.problem()))
     names = [str(g) if g else "none" for g in ladders]
@@ -58,7 +63,7 @@ def main() -> None:
     print("|---|---|" + "---:|" * len(names) + "---|")
     times: list[list[float]] = []
     agree = 0
-    for label, T, text, regs, prob in instances():
+    for label, T, text, regs, prob in instances(fresh):
         phi, problem = stl.parse(text), problem_from_dict(prob)
         row, results = [], []
         for grids in ladders:
