@@ -435,14 +435,14 @@ def _targeted(model: Model, root: Expr, time_limit_s: float,
     if status != "optimal" or lp_bound is None or lp_bound <= TARGET_GAP:
         return "", None, seconds
     target = lp_bound - TARGET_GAP
-    at_least = ({k: -c for k, c in root.coeffs.items()}, root.const - target, False)  # root >= target
     for every in COARSE_GRIDS:
-        coarse = coarsened(model, every)
+        coarse = coarsened(model, every)  # a copy: its rows are its own
         if coarse is None:
             continue
+        coarse.row([(root, -1.0)], {}, -target)  # root >= target
         point: list[np.ndarray] = []
-        _, _, more = solve(coarse.restricted([at_least], []), Expr({}, 0.0, 0.0, 0.0),
-                           COARSE_TIME_SHARE * time_limit_s, point, cut_pool=COARSE_CUT_POOL)
+        _, _, more = solve(coarse, Expr({}, 0.0, 0.0, 0.0), COARSE_TIME_SHARE * time_limit_s, point,
+                           cut_pool=COARSE_CUT_POOL)
         seconds += more
         if point:
             _, _, more = solve(model, root, time_limit_s, solution, fix_binaries=point[0])
