@@ -147,7 +147,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="also evaluate each multi-hypothesis model with S sampled hypotheses beside its K "
                          "(neural.propose.with_sampled_hypotheses): rows with k = K + S")
     ap.add_argument("--small-products", choices=("auto", "yes", "no"), default="auto",
-                    help="the compiled rollout's products of a few rows: measured on this host (auto), its "
+                    help="the compiled rollout's products of a few rows: the host's choice by its BLAS core (auto), its "
                          "own kernels (yes) or BLAS (no); neural.fast.SMALL_PRODUCTS")
     ap.add_argument("--out", default="results/hypotheses")
     args = ap.parse_args(argv)

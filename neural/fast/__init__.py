@@ -96,9 +96,9 @@ NUMPY_ROWS = 256
 #: numba is installed); 0 turns it off, so the numpy path runs. No limit by default: it is the faster
 #: at every size measured (tree_attn, 1 to 4000 specs; at 1000, 48 against 74 ms for the numpy path).
 JIT_ROWS: float = math.inf
-#: The compiled rollout's products of a few rows: None measures which is faster on this host once
-#: per process (:func:`neural.fast.kernels.small_products`); True takes :func:`~neural.fast.kernels._dot`
-#: and ``_axpy``, False BLAS (the same products to float32 rounding).
+#: The compiled rollout's products of a few rows: None takes the host's choice (by its BLAS core,
+#: :func:`neural.fast.kernels.product_choice`; the same in every process on a host); True takes
+#: :func:`~neural.fast.kernels._dot` and ``_axpy``, False BLAS (the same products to float32 rounding).
 SMALL_PRODUCTS: bool | None = None
 #: Rows from which an encoder product goes through torch.
 BIG_ROWS = 2048
@@ -266,7 +266,7 @@ def _u_min(model: STLController) -> torch.Tensor:
 
 def small_products() -> bool:
     """Whether the compiled rollout takes its own few-row product kernels: :data:`SMALL_PRODUCTS`,
-    or where that is None what :func:`neural.fast.kernels.small_products` measured on this host."""
+    or where that is None the host's choice (:func:`neural.fast.kernels.product_choice`)."""
     return jit.small_products() if SMALL_PRODUCTS is None else bool(SMALL_PRODUCTS)
 
 

@@ -9,8 +9,8 @@ on the same rearranged weights (:class:`neural.fast.weights._Weights`), one comp
 dispatch costs ~0.1 us an argument, ~1.7 us for these 14 against ~6 for two calls of 14 and 35.
 The arithmetic is the numpy path's, except that
 
-* on a host whose BLAS is slow for a few rows (:func:`neural.fast.kernels.small_products` times
-  it once per process), every product of 2 to ``SMALL_DOT`` rows by a weight matrix is
+* on a host whose BLAS is slow for a few rows (:func:`neural.fast.kernels.product_choice` decides
+  by the BLAS core the host runs, never by timing), every product of 2 to ``SMALL_DOT`` rows by a weight matrix is
   :func:`_dot`, dot products on the transposed weights 2 outputs by 4 rows at a time (on the AMD
   EPYC hosts: 3 rows of 128 x 384 in 4 us, where OpenBLAS's sgemm took 25), and a decoder's first
   layer (few inputs, many outputs) adds weight rows into 4 output rows at a time

@@ -3,7 +3,6 @@ the products of a few rows by a weight matrix. :mod:`neural.fast.jit` runs them;
 docstring for why each is written this way."""
 from __future__ import annotations
 
-import time
 from typing import Any, Sequence
 
 import numpy as np
@@ -228,41 +227,46 @@ def _product(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndar
 @_jit
 def _product_all(x: np.ndarray, nr: int, w: np.ndarray, wt: np.ndarray, out: np.ndarray,
                  small: bool = True, times: int = 1) -> None:
-    """:func:`_product` compiled on its own, ``times`` times over (the tests', and
-    :func:`small_products`' timing)."""
+    """:func:`_product` compiled on its own, ``times`` times over (the tests')."""
     for _ in range(times):
         _product(x, nr, w, wt, out, small)
 
 
-#: (inputs, outputs, rows) of the products :func:`small_products` times: a Tree-LSTM level's
-#: W_plain U_iou at a few nodes, a decoder's layers at a block of hypotheses (64 units)
-_PROBES = ((128, 384, 2), (128, 384, 4), (128, 384, 8), (68, 256, 16), (128, 256, 16), (64, 34, 8))
-_SMALL: list[bool] = []
+#: OpenBLAS cores (as threadpoolctl reports OpenBLAS's run-time choice) whose sgemm has AVX-512
+#: kernels: there BLAS is the faster for a few rows too (an Intel Xeon with AVX-512: 1.4-2.8x
+#: :func:`_dot` on 2-8 rows of 128 x 384). Elsewhere (the AMD EPYC hosts, where OpenBLAS runs its
+#: Haswell core even on a Zen 5 with AVX-512) its sgemm took 22-27 us against 4-7 us.
+BLAS_FAST_CORES = frozenset({"skylakex", "cooperlake", "sapphirerapids"})
+_SMALL: list[tuple[bool, str]] = []
+
+
+def blas_core() -> str:
+    """The core OpenBLAS picked for this host at load time ('Haswell', 'SkylakeX', ...) in the BLAS
+    that numba's ``np.dot`` calls (SciPy's), or the library's name where it is not OpenBLAS."""
+    try:
+        import scipy.linalg  # noqa: F401  (loads the BLAS numba calls, so threadpoolctl sees it)
+        from threadpoolctl import threadpool_info
+    except ImportError:  # pragma: no cover - both are dependencies
+        return "unknown"
+    libs = sorted((lib for lib in threadpool_info() if lib.get("user_api") == "blas"),
+                  key=lambda lib: "scipy.libs" not in str(lib.get("filepath")))  # SciPy's first
+    if not libs:
+        return "unknown"
+    return str(libs[0].get("architecture") or libs[0].get("internal_api") or "unknown")
+
+
+def product_choice() -> tuple[bool, str]:
+    """(small, why): whether the compiled rollout takes :func:`_dot` and :func:`_axpy` for products of
+    2 to :data:`SMALL_DOT` rows (:func:`_product`'s ``small``), and the host feature that decided it.
+    A function of the host and the numpy build only, never of timing, so every process on one host
+    runs the same arithmetic (both give the matrix product to float32 rounding, not bit for bit)."""
+    if not _SMALL:
+        core = blas_core()
+        small = core.lower() not in BLAS_FAST_CORES
+        _SMALL.append((small, f"BLAS core {core}: " + ("own few-row products" if small else "BLAS for every product")))
+    return _SMALL[0]
 
 
 def small_products() -> bool:
-    """Whether :func:`_dot` and :func:`_axpy` beat this host's BLAS on products of a few rows, so
-    the compiled rollout takes them (:func:`_product`'s ``small``). Timed once per process, best of 5
-    rounds of each on :data:`_PROBES` (about 0.1 s more on a process's first compiled rollout, most of
-    it loading the probe's compiled code): on the AMD EPYC hosts the project was first
-    measured on, OpenBLAS's sgemm took 22-27 us for 2-8 rows of 128 x 384 against 4-7 us; on an
-    Intel Xeon with AVX-512 it is the faster one (1.4-2.8x on the same shapes). Both give the
-    matrix product to float32 rounding."""
-    if not _SMALL:
-        rng = np.random.default_rng(0)
-        total = {True: 0.0, False: 0.0}
-        for ni, no, nr in _PROBES:
-            x = rng.standard_normal((nr, ni)).astype(np.float32)
-            w = aligned(rng.standard_normal((ni, no)))  # as the rollout's weights are
-            wt, out = aligned(w.T), np.empty((nr, no), np.float32)
-            best = {True: np.inf, False: np.inf}
-            for _ in range(5):
-                for small in (True, False):
-                    _product_all(x, nr, w, wt, out, small, 1)  # compiled (or loaded) on the first
-                    t0 = time.perf_counter()
-                    _product_all(x, nr, w, wt, out, small, 20)
-                    best[small] = min(best[small], time.perf_counter() - t0)
-            for small in (True, False):
-                total[small] += best[small]
-        _SMALL.append(bool(total[True] < total[False]))
-    return _SMALL[0]
+    """:func:`product_choice`'s ``small``."""
+    return product_choice()[0]

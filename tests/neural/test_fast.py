@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
+import sys
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
@@ -310,12 +312,18 @@ def test_the_compiled_small_product_is_the_matrix_product(rows: int, shape: tupl
 
 
 @needs_numba
-def test_the_hosts_product_kernels_are_chosen_once_per_process(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(nf.kernels, "_SMALL", [])
-    first = nf.kernels.small_products()
-    assert isinstance(first, bool) and nf.kernels._SMALL == [first]
-    monkeypatch.setattr(nf.kernels, "_product_all", None)  # a second call times nothing
-    assert nf.kernels.small_products() is first
+def test_the_hosts_product_kernels_follow_its_blas_core_never_a_timing(monkeypatch: pytest.MonkeyPatch) -> None:
+    for core, small in (("SkylakeX", False), ("Cooperlake", False), ("Haswell", True), ("Zen", True), ("unknown", True)):
+        monkeypatch.setattr(nf.kernels, "_SMALL", [])
+        monkeypatch.setattr(nf.kernels, "blas_core", lambda core=core: core)
+        monkeypatch.setattr(nf.kernels, "_product_all", None)  # nothing is timed
+        assert nf.kernels.product_choice() == (small, nf.kernels._SMALL[0][1]) and core in nf.kernels._SMALL[0][1]
+        assert nf.kernels.small_products() is small
+    monkeypatch.undo()
+    # a fresh process on this host makes the same choice
+    code = "from neural.fast import kernels; print(kernels.product_choice())"
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
+    assert other.stdout.strip() == str(nf.kernels.product_choice())
 
 
 @needs_numba

@@ -170,8 +170,10 @@ def test_sampled_hypotheses_extend_the_learned_ones_and_never_lose() -> None:
     assert wide.cells[0].weight_ih is m.cells[0].weight_ih  # shared, not copied
     torch.testing.assert_close(wide.hypothesis_embedding[:3], m.hypothesis_embedding.detach())
     more = propose(wide, fs, rs)
+    # 30 rows against 80: on a host whose few-row products are its own kernels (neural.fast.kernels.
+    # product_choice) the two batches take different products, equal to float32 rounding only
     np.testing.assert_allclose(more.all_robustness[:, :3], base.all_robustness, atol=1e-6)
-    assert (more.robustness >= base.robustness - 1e-9).all()
+    assert (more.robustness >= base.robustness - 1e-6).all()
     assert (more.all_robustness[:, 3:] != more.all_robustness[:, :3].max(1, keepdims=True)).any()
     # reproducible from the seed, different across seeds; sample s is centred on learned s mod K
     again, other = with_sampled_hypotheses(m, 5, seed=3), with_sampled_hypotheses(m, 5, seed=4)
