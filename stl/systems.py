@@ -309,14 +309,65 @@ def rollout(system: System, controls: Any, x0: Any = None) -> Any:
     return xp.stack(stacked, -2)
 
 
+# ------------------------------------------------------ uncertainty ----
+
+
+@dataclass(frozen=True)
+class StartBox:
+    """A start distribution: x0 uniform in the box [low, high], per state component (low == high
+    allowed: that component is fixed)."""
+
+    low: tuple[float, ...]
+    high: tuple[float, ...]
+
+    def sample(self, rng: np.random.Generator, count: int | None = None) -> np.ndarray:
+        """(n,) one start, or (count, n)."""
+        lo, hi = np.asarray(self.low, np.float64), np.asarray(self.high, np.float64)
+        u = rng.random(lo.shape if count is None else (count, *lo.shape))
+        return lo + u * (hi - lo)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"uniform": {"low": list(self.low), "high": list(self.high)}}
+
+
+#: disturbance kinds and the name of their per-component parameter in problem files
+DISTURBANCES = {"gaussian": "std", "uniform": "bound"}
+
+
+@dataclass(frozen=True)
+class Disturbance:
+    """An additive disturbance w_t after each step, x_{t+1} = f(x_t, u_t) + w_t: gaussian with
+    standard deviation ``scale`` or uniform in [-scale, scale], per state component."""
+
+    kind: str
+    scale: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if self.kind not in DISTURBANCES:
+            raise ValueError(f"unknown disturbance kind {self.kind!r}; choose from {', '.join(DISTURBANCES)}")
+
+    def sample(self, rng: np.random.Generator, lead: tuple[int, ...], factor: float = 1.0) -> np.ndarray:
+        """(*lead, n) draws, each component times ``factor`` (a disturbance scale)."""
+        s = factor * np.asarray(self.scale, np.float64)
+        shape = (*lead, len(self.scale))
+        if self.kind == "gaussian":
+            return rng.standard_normal(shape) * s
+        return rng.uniform(-1.0, 1.0, shape) * s
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, DISTURBANCES[self.kind]: list(self.scale)}
+
+
 # ---------------------------------------------------------- problem ----
 
 
 @dataclass(frozen=True)
 class ControlProblem:
     """A synthesis problem: a system (with its start ``system.x0``), a horizon T (T controls,
-    T+1 states), the workspace the specifications' regions live in, and optional hard state
-    bounds. The defaults are the paper's problem; :mod:`stl.problem` reads one from a file.
+    T+1 states), the workspace the specifications' regions live in, optional hard state
+    bounds, and optionally a start distribution (x0 drawn per specification; ``system.x0`` then
+    is its centre) and a disturbance. The defaults are the paper's problem; :mod:`stl.problem`
+    reads one from a file.
     """
 
     system: System = field(default_factory=Unicycle)
@@ -326,6 +377,10 @@ class ControlProblem:
     """per state component, -inf for none; None: no lower bounds at all"""
     x_max: tuple[float, ...] | None = None
     """per state component, +inf for none; None: no upper bounds at all"""
+    start: StartBox | None = None
+    """the start distribution; None: always ``system.x0``"""
+    disturbance: Disturbance | None = None
+    """the additive disturbance after each step; None: none (the nominal model)"""
 
     def check_horizon(self, phi: Formula) -> None:
         """Synthesis needs the whole formula decided within T steps."""
