@@ -239,7 +239,8 @@ class STLController(nn.Module):
 
     def forward(self, batch: Any, teacher_states: torch.Tensor | None = None,
                 decoder_only_grad: bool = False, hypotheses: int | None = None,
-                pick: torch.Tensor | None = None) -> Rollout:
+                pick: torch.Tensor | None = None, x0: torch.Tensor | None = None,
+                noise: torch.Tensor | None = None) -> Rollout:
         """Roll the controller out from x0 for T steps: see :class:`Rollout`.
 
         Rows: B for a single-hypothesis model; otherwise B * k, row b*k + j being spec b's
@@ -247,7 +248,10 @@ class STLController(nn.Module):
         ``pick`` (B,) names one hypothesis per spec. ``teacher_states`` (B, T+1, n): feed
         these states to the decoder instead of its own rollout (imitation with teacher
         forcing). ``decoder_only_grad``: encode without gradient (adaptation fine-tunes
-        the decoder only).
+        the decoder only). ``x0`` (B, n): each spec's start (default the system's x0);
+        ``noise`` (B, T, n): a disturbance added after each step, x_{t+1} = f(x_t, u_t) + w_t,
+        which the decoder reads back as the measured state (closed-loop feedback). Every
+        hypothesis of a spec starts from its x0 and sees its noise.
         """
         if decoder_only_grad:
             with torch.no_grad():
@@ -265,20 +269,24 @@ class STLController(nn.Module):
                 boxes = boxes.repeat_interleave(k, 0) if boxes is not None else None
                 if teacher_states is not None:
                     teacher_states = teacher_states.repeat_interleave(k, 0)
+                x0 = x0.repeat_interleave(k, 0) if x0 is not None else None
+                noise = noise.repeat_interleave(k, 0) if noise is not None else None
             emb = self.hypothesis_embedding[rows]
         elif (hypotheses not in (None, 1)) or (pick is not None and bool((torch.as_tensor(pick) != 0).any())):
             raise ValueError("this controller has a single hypothesis")
-        controls, states, weights = self.decode(spec, memory, mask, emb, teacher_states, boxes)
+        controls, states, weights = self.decode(spec, memory, mask, emb, teacher_states, boxes, x0=x0, noise=noise)
         return Rollout(controls, states, weights)
 
     def decode(self, spec: torch.Tensor, memory: torch.Tensor, mask: torch.Tensor, emb: torch.Tensor | None = None,
                teacher_states: torch.Tensor | None = None, boxes: torch.Tensor | None = None,
-               hoist: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+               hoist: bool = False, x0: torch.Tensor | None = None,
+               noise: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """The decoder's T steps through the dynamics from x0: spec (B, H), memory (B, N, H), mask
         (B, N), emb (B, hypothesis_dim) or None, boxes (B, N, 5) (``entry_boxes``; with
         ``relative_attention`` only) -> controls (B, T, m), states (B, T+1, n), attention
         (B, T, N) or None. Tensors in, tensors out, so ``torch.compile`` can take it whole
-        (``TrainConfig.compile``).
+        (``TrainConfig.compile``). ``x0`` (B, n): the starts (default the system's); ``noise``
+        (B, T, n): added to the state after each step (see :meth:`forward`).
 
         ``hoist`` (the training fast path's, :func:`neural.train_fast.compile_for_training`): the
         same function summed in another order, in fewer and larger products (:meth:`_hoisted`). The
@@ -294,7 +302,7 @@ class STLController(nn.Module):
         if self.box_attention is not None:
             box_keys, box_mask = self.box_attention.project(memory), boxes[..., 4] > 0
             box_values = boxes[..., :4]
-        x = self.x0.expand(bsz, -1)
+        x = self.x0.expand(bsz, -1) if x0 is None else x0.to(self.x0.dtype)
         comps = tuple(x[:, i] for i in range(system.state_dim))
         states, controls, weights = [x], [], []
         if hoist:
@@ -351,6 +359,8 @@ class STLController(nn.Module):
             u = self.controls_from(pre)
             controls.append(u)
             comps = system.step(comps, tuple(u[:, j] for j in range(system.control_dim)), self._math)
+            if noise is not None:
+                comps = tuple(c + noise[:, t, i] for i, c in enumerate(comps))
             x = torch.stack(comps, -1)
             states.append(x)
         return torch.stack(controls, 1), torch.stack(states, 1), torch.stack(weights, 1) if weights else None

@@ -236,3 +236,31 @@ def stl_parse(text: str):
 
     return stl.parse(text)
 
+
+
+def test_starts_and_noise_feed_the_rollout_and_the_decoder_reads_the_measured_state() -> None:
+    from stl.systems import Unicycle, rollout
+
+    torch.manual_seed(0)
+    model = STLController(ModelConfig(encoder="tree", encoder_hidden=16, embed_dim=8, hypotheses=2))
+    specs = templates.sample_batch(None, np.random.default_rng(1))[:4]
+    batch = model.prepare(specs)
+    x0 = torch.tensor([[0.5, 0.2, 0.3], [0.0, 1.0, -0.5], [1.0, 1.0, 0.0], [0.2, 0.8, 0.7]])
+    noise = 0.1 * torch.randn(4, 16, 3)
+    with torch.no_grad():
+        plain = model(batch)
+        same = model(batch, x0=torch.zeros(4, 3), noise=torch.zeros(4, 16, 3))
+        moved = model(batch, x0=x0, noise=noise)
+    assert torch.equal(plain.states, same.states) and torch.equal(plain.controls, same.controls)
+    # each hypothesis's row starts at its spec's x0, and every step is f(x_t, u_t) + w_t
+    torch.testing.assert_close(moved.states[:, 0], x0.repeat_interleave(2, 0))
+    system = Unicycle()
+    rows = noise.repeat_interleave(2, 0)
+    for t in range(16):
+        nominal = rollout(system, moved.controls[:, t:t + 1].double(), moved.states[:, t].double())[:, 1]
+        torch.testing.assert_close(moved.states[:, t + 1].double(), nominal + rows[:, t].double(), atol=1e-5, rtol=0)
+    # the controls react to the measured state: without the noise the same start gives other controls
+    with torch.no_grad():
+        quiet = model(batch, x0=x0)
+    assert not torch.allclose(quiet.controls[:, 1:], moved.controls[:, 1:])
+    torch.testing.assert_close(quiet.controls[:, 0], moved.controls[:, 0])
