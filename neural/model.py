@@ -22,9 +22,6 @@ model has no embedding and is the paper's controller, parameter for parameter.
 
 from __future__ import annotations
 
-import dataclasses
-import math
-from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
 
 import torch
@@ -32,109 +29,11 @@ from torch import nn
 
 from neural.attention import Attention
 from neural.encoders.base import EncoderOutput, FormulaEncoder
-from stl.encoding import EncodingConfig, RegionsArg
-from stl.systems import HORIZON, ControlProblem, math_for
-
-
-#: GNN aggregation steps a config may ask for (the paper uses K = 3).
-MAX_GNN_STEPS = 100
-#: Hypotheses a config may ask for (each is one more decoder rollout per spec).
-MAX_HYPOTHESES = 64
-#: what ``relative_attention`` adds to the decoder's input and output layer: the attended box's
-#: centre minus the position (2, in encoding units), and its half-sizes (2)
-RELATIVE_DIM = 4
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """Sizes of the controller; every field is a constructor argument."""
-
-    encoder: str = "tree"
-    """formula encoder: seq (LSTM over tokens), gnn (relational GNN) or tree (child-sum Tree-LSTM)"""
-    attention: bool = True
-    """Bahdanau attention of the decoder over the encoder's per-token / per-node states"""
-    embed_dim: int = 32
-    """token / node embedding size (seq, tree; the GNN's initial embedding has the hidden size)"""
-    encoder_hidden: int = 128
-    """encoder state size H"""
-    gnn_steps: int = 3
-    """aggregation steps K of the GNN"""
-    decoder_hidden: int = 32
-    """decoder LSTM state size"""
-    decoder_layers: int = 2
-    """decoder LSTM layers"""
-    attention_dim: int = 32
-    """size of the attention's hidden layer (W3, W4 rows)"""
-    time_scale: float = float(HORIZON)
-    """interval bounds in the formula encoding are divided by this"""
-    space_scale: float = 5.0
-    """box coordinates in the formula encoding are divided by this"""
-    time_input: bool = False
-    """feed the decoder the step t / T besides the state (not in the paper: our variant)"""
-    hypotheses: int = 1
-    """trajectories proposed per specification from one encoding, best kept by exact robustness
-    (1: the paper's controller)"""
-    hypothesis_dim: int = 16
-    """size of the learned per-hypothesis embedding fed to the decoder (only when hypotheses > 1)"""
-    relative_attention: bool = False
-    """a second attention over the formula's predicates gives the decoder, at every step, the
-    attended box's centre relative to the position and its half-sizes (not in the paper: our
-    variant; needs attention and an encoder with ``entry_boxes``)"""
-    steer: bool = False
-    """the controls get, before their bounds, a feedback term toward the centre of the box that
-    relative attention attends (the system's ``steer``), gated by the decoder at every step (not in
-    the paper: our variant; needs relative_attention and a system with ``steer``)"""
-
-    def __post_init__(self) -> None:
-        from neural.encoders import ENCODERS
-
-        if self.encoder not in ENCODERS:
-            raise ValueError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
-        for name in ("embed_dim", "encoder_hidden", "gnn_steps", "decoder_hidden", "decoder_layers", "attention_dim",
-                     "hypotheses", "hypothesis_dim"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-        if self.gnn_steps > MAX_GNN_STEPS:  # a crafted checkpoint must not make every forward pass hang
-            raise ValueError(f"gnn_steps must be at most {MAX_GNN_STEPS}, got {self.gnn_steps}")
-        if self.hypotheses > MAX_HYPOTHESES:
-            raise ValueError(f"hypotheses must be at most {MAX_HYPOTHESES}, got {self.hypotheses}")
-        flags = (self.attention, self.time_input, self.relative_attention, self.steer)
-        if not all(isinstance(v, bool) for v in flags):
-            raise ValueError("attention, time_input, relative_attention and steer must be true or false, got "
-                             + ", ".join(repr(v) for v in flags))
-        if self.relative_attention and not (self.attention and self.encoder == "tree"):
-            raise ValueError("relative_attention needs attention and the tree encoder")
-        if self.steer and not self.relative_attention:
-            raise ValueError("steer needs relative_attention (it steers toward the attended box)")
-        for name in ("time_scale", "space_scale"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and not isinstance(value, bool) and 0 < value < math.inf):
-                raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-
-    @property
-    def name(self) -> str:
-        return f"{self.encoder}{'_attn' if self.attention else ''}"
-
-    @property
-    def encoding(self) -> EncodingConfig:
-        return EncodingConfig(self.time_scale, self.space_scale)
-
-
-#: The paper's six models, by the names of stl.templates.PAPER_MODEL_LABELS.
-PAPER_MODELS = {f"{e}{'_attn' if a else ''}": ModelConfig(encoder=e, attention=a)
-                for e in ("seq", "gnn", "tree") for a in (False, True)}
-
-
-def model_config_for(name: str) -> ModelConfig:
-    """``ENCODER`` or ``ENCODER_attn`` for any registered encoder (the paper's six among them)."""
-    from neural.encoders import ENCODERS
-
-    encoder, attention = (name[:-5], True) if name.endswith("_attn") else (name, False)
-    if encoder not in ENCODERS:
-        names = ", ".join(f"{e}, {e}_attn" for e in ENCODERS)
-        raise ValueError(f"unknown model {name!r}; choose from {names}")
-    return ModelConfig(encoder=encoder, attention=attention)
+from neural.model_config import (  # noqa: F401  (the config lives beside the model; importable from here)
+    MAX_GNN_STEPS, MAX_HYPOTHESES, PAPER_MODELS, RELATIVE_DIM, ModelConfig, model_config_for, model_config_from_dict,
+)
+from stl.encoding import RegionsArg
+from stl.systems import ControlProblem, math_for
 
 
 def build_encoder(cfg: ModelConfig) -> FormulaEncoder:
@@ -152,6 +51,29 @@ class Rollout(NamedTuple):
     controls: torch.Tensor
     states: torch.Tensor
     attention: torch.Tensor | None
+
+
+class DecoderPlan(NamedTuple):
+    """:meth:`STLController.decoder_plan`: spec (B, H), memory (B, N, H), mask (B, N), emb (B, E) or
+    None, keys (B, N, A) or None, box (keys, mask, values) of the relative attention or None, fused
+    (the hoisted weights, :class:`_Hoisted`) or None."""
+
+    spec: torch.Tensor
+    memory: torch.Tensor
+    mask: torch.Tensor
+    emb: torch.Tensor | None
+    keys: torch.Tensor | None
+    box: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None
+    fused: "_Hoisted | None"
+
+
+class DecoderCarry(NamedTuple):
+    """The decoder's state between steps: each layer's h and c (B, dh), and with hoisted attention
+    the projected query W3 h~_{t-1} (B, A), else None."""
+
+    hs: tuple[torch.Tensor, ...]
+    cs: tuple[torch.Tensor, ...]
+    projected: torch.Tensor | None
 
 
 class _Hoisted(NamedTuple):
@@ -294,69 +216,16 @@ class STLController(nn.Module):
         product of its input and state; the attention's context enters the output layer through
         the memory projected once by the output weights, (B, N, m), not through (B, N, H) at every
         step; and the output layer and the next step's query projection are one product."""
-        bsz = spec.shape[0]
         system, T = self.problem.system, self.problem.T
-        hs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
-        cs = [spec.new_zeros(bsz, self.cfg.decoder_hidden) for _ in self.cells]
-        keys = self.attention.project(memory) if self.attention is not None else None
-        if self.box_attention is not None:
-            box_keys, box_mask = self.box_attention.project(memory), boxes[..., 4] > 0
-            box_values = boxes[..., :4]
-        x = self.x0.expand(bsz, -1) if x0 is None else x0.to(self.x0.dtype)
+        plan = self.decoder_plan(spec, memory, mask, emb, boxes, hoist)
+        carry = self.decoder_carry(plan)
+        x = self.x0.expand(spec.shape[0], -1) if x0 is None else x0.to(self.x0.dtype)
         comps = tuple(x[:, i] for i in range(system.state_dim))
         states, controls, weights = [x], [], []
-        if hoist:
-            fused = self._hoisted(spec, memory)
-            projected = spec.new_zeros(bsz, self.cfg.attention_dim) if self.attention is not None else None  # W3 h~_{-1}
         for t in range(T):
-            query = hs[-1]  # h~_{t-1}
-            inp = [self.features(x if teacher_states is None else teacher_states[:, t]), spec]
-            if self.cfg.time_input:
-                inp.append(spec.new_full((bsz, 1), t / T))
-            if emb is not None:
-                inp.append(emb)
-            if self.box_attention is not None:  # the attended box, its centre relative to the position
-                here = teacher_states[:, t] if teacher_states is not None else x
-                _, box = self.box_attention(query, box_keys, box_values, box_mask)
-                rel = torch.cat([box[:, :2] - here[:, :2] / self.cfg.space_scale, box[:, 2:]], -1)
-                inp.append(rel)
-            if hoist:
-                below = torch.cat([inp[0], *inp[2:]], -1)  # layer 0's input but the spec
-                for i, (w, b) in enumerate(fused.layers):  # nn.LSTMCell's gates i, f, g, o, one product a layer
-                    gi, gf, gg, go = torch.addmm(b, torch.cat([below, hs[i]], -1), w.t()).chunk(4, 1)
-                    cs[i] = torch.sigmoid(gf) * cs[i] + torch.sigmoid(gi) * torch.tanh(gg)
-                    hs[i] = below = torch.sigmoid(go) * torch.tanh(cs[i])
-                h_top = hs[-1]
-                if self.attention is not None:
-                    alpha, context = self.attention.attend(projected, keys, fused.memory_out, mask)
-                    weights.append(alpha)
-                    top, projected = (h_top @ fused.w_top.t()).split([system.control_dim, self.cfg.attention_dim], 1)
-                    pre = top + context
-                else:
-                    pre = h_top @ fused.w_top.t()
-                pre = pre + fused.out_bias
-                if self.box_attention is not None:
-                    pre = torch.addmm(pre, rel, fused.w_rel.t())
-            else:
-                inp = torch.cat(inp, -1)
-                for i, cell in enumerate(self.cells):
-                    hs[i], cs[i] = cell(inp, (hs[i], cs[i]))
-                    inp = hs[i]
-                top = hs[-1]
-                if self.attention is not None:
-                    alpha, context = self.attention(query, keys, memory, mask)
-                    weights.append(alpha)
-                    top = torch.cat([top, context], -1)
-                h_top = hs[-1]
-                if self.box_attention is not None:
-                    top = torch.cat([top, rel], -1)
-                pre = self.out(top)
-            if self.steer_gate is not None:  # toward the attended box's centre, gated by the decoder
-                target = (box[:, 0] * self.cfg.space_scale, box[:, 1] * self.cfg.space_scale)
-                pull = torch.stack(system.steer(tuple(here[:, i] for i in range(system.state_dim)), target,
-                                                self._math), -1)
-                pre = pre + torch.sigmoid(self.steer_gate(h_top)) * self.steer_gain * pull
-            u = self.controls_from(pre)
+            u, carry, alpha = self.decoder_step(plan, carry, t, x if teacher_states is None else teacher_states[:, t])
+            if alpha is not None:
+                weights.append(alpha)
             controls.append(u)
             comps = system.step(comps, tuple(u[:, j] for j in range(system.control_dim)), self._math)
             if noise is not None:
@@ -364,6 +233,81 @@ class STLController(nn.Module):
             x = torch.stack(comps, -1)
             states.append(x)
         return torch.stack(controls, 1), torch.stack(states, 1), torch.stack(weights, 1) if weights else None
+
+    def decoder_plan(self, spec: torch.Tensor, memory: torch.Tensor, mask: torch.Tensor, emb: torch.Tensor | None = None,
+                     boxes: torch.Tensor | None = None, hoist: bool = False) -> "DecoderPlan":
+        """What every decoder step reads and none changes (the encoding's projections), for
+        :meth:`decoder_step`; the arguments as :meth:`decode`'s."""
+        keys = self.attention.project(memory) if self.attention is not None else None
+        box = None
+        if self.box_attention is not None:
+            box = (self.box_attention.project(memory), boxes[..., 4] > 0, boxes[..., :4])
+        return DecoderPlan(spec, memory, mask, emb, keys, box, self._hoisted(spec, memory) if hoist else None)
+
+    def decoder_carry(self, plan: "DecoderPlan") -> "DecoderCarry":
+        """The decoder's state before step 0: zeros (B rows)."""
+        spec = plan.spec
+        zeros = [spec.new_zeros(spec.shape[0], self.cfg.decoder_hidden) for _ in self.cells]
+        projected = (spec.new_zeros(spec.shape[0], self.cfg.attention_dim)  # W3 h~_{-1}
+                     if plan.fused is not None and self.attention is not None else None)
+        return DecoderCarry(tuple(zeros), tuple(z.clone() for z in zeros), projected)
+
+    def decoder_step(self, plan: "DecoderPlan", carry: "DecoderCarry", t: int,
+                     read: torch.Tensor) -> tuple[torch.Tensor, "DecoderCarry", torch.Tensor | None]:
+        """One decoder step: the state it reads at step t, ``read`` (B, n) -> control u_t (B, m), the
+        next carry, attention (B, N) or None. The carry is a value: stepping one never changes it
+        (a closed loop forks it to predict each hypothesis's continuation)."""
+        system, T = self.problem.system, self.problem.T
+        spec, memory, mask, emb, keys, fused = plan.spec, plan.memory, plan.mask, plan.emb, plan.keys, plan.fused
+        hs, cs, projected = list(carry.hs), list(carry.cs), carry.projected
+        bsz, alpha = spec.shape[0], None
+        query = hs[-1]  # h~_{t-1}
+        inp = [self.features(read), spec]
+        if self.cfg.time_input:
+            inp.append(spec.new_full((bsz, 1), t / T))
+        if emb is not None:
+            inp.append(emb)
+        if self.box_attention is not None:  # the attended box, its centre relative to the position
+            here = read
+            box_keys, box_mask, box_values = plan.box
+            _, box = self.box_attention(query, box_keys, box_values, box_mask)
+            rel = torch.cat([box[:, :2] - here[:, :2] / self.cfg.space_scale, box[:, 2:]], -1)
+            inp.append(rel)
+        if fused is not None:
+            below = torch.cat([inp[0], *inp[2:]], -1)  # layer 0's input but the spec
+            for i, (w, b) in enumerate(fused.layers):  # nn.LSTMCell's gates i, f, g, o, one product a layer
+                gi, gf, gg, go = torch.addmm(b, torch.cat([below, hs[i]], -1), w.t()).chunk(4, 1)
+                cs[i] = torch.sigmoid(gf) * cs[i] + torch.sigmoid(gi) * torch.tanh(gg)
+                hs[i] = below = torch.sigmoid(go) * torch.tanh(cs[i])
+            h_top = hs[-1]
+            if self.attention is not None:
+                alpha, context = self.attention.attend(projected, keys, fused.memory_out, mask)
+                top, projected = (h_top @ fused.w_top.t()).split([system.control_dim, self.cfg.attention_dim], 1)
+                pre = top + context
+            else:
+                pre = h_top @ fused.w_top.t()
+            pre = pre + fused.out_bias
+            if self.box_attention is not None:
+                pre = torch.addmm(pre, rel, fused.w_rel.t())
+        else:
+            inp = torch.cat(inp, -1)
+            for i, cell in enumerate(self.cells):
+                hs[i], cs[i] = cell(inp, (hs[i], cs[i]))
+                inp = hs[i]
+            top = hs[-1]
+            if self.attention is not None:
+                alpha, context = self.attention(query, keys, memory, mask)
+                top = torch.cat([top, context], -1)
+            h_top = hs[-1]
+            if self.box_attention is not None:
+                top = torch.cat([top, rel], -1)
+            pre = self.out(top)
+        if self.steer_gate is not None:  # toward the attended box's centre, gated by the decoder
+            target = (box[:, 0] * self.cfg.space_scale, box[:, 1] * self.cfg.space_scale)
+            pull = torch.stack(system.steer(tuple(here[:, i] for i in range(system.state_dim)), target,
+                                            self._math), -1)
+            pre = pre + torch.sigmoid(self.steer_gate(h_top)) * self.steer_gain * pull
+        return self.controls_from(pre), DecoderCarry(tuple(hs), tuple(cs), projected), alpha
 
     def _hoisted(self, spec: torch.Tensor, memory: torch.Tensor) -> "_Hoisted":
         """The decoder's weights regrouped for ``decode(hoist=True)``: each LSTM layer's input and
@@ -386,14 +330,3 @@ class STLController(nn.Module):
     def decoder_parameters(self) -> list[nn.Parameter]:
         """Everything but the encoder (what adaptation fine-tunes)."""
         return [p for n, p in self.named_parameters() if not n.startswith("encoder.")]
-
-
-def model_config_from_dict(d: dict[str, Any]) -> ModelConfig:
-    """Rebuild a ModelConfig from a checkpoint, refusing unknown fields clearly."""
-    names = {f.name for f in dataclasses.fields(ModelConfig)}
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ValueError(f"checkpoint model config has unknown fields {unknown}")
-    return ModelConfig(**d)
-
-

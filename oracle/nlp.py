@@ -210,7 +210,9 @@ class _BuiltNLP:
     """The iteration callback (``stop_at_witness``), else None."""
 
 
-def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNLP:
+def _build(phi: Formula, problem: ControlProblem, config: NLPConfig, disturbed: bool = False) -> _BuiltNLP:
+    """The NLP of ``phi`` on ``problem``. ``disturbed`` (the MPC's, :mod:`oracle.mpc`): x_0 and a
+    disturbance W (T, n), x_{k+1} = f(x_k, u_k) + W_k, are parameters too, after the others."""
     t0 = time.perf_counter()
     system, T = problem.system, problem.T
     n, m = system.state_dim, system.control_dim
@@ -219,7 +221,8 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNL
     else:
         form, bounds = phi, []
     names = tuple(region_names(phi))
-    P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names))
+    n_p = 1 + 2 * len(bounds) + 4 * len(names)
+    P = ca.SX.sym("p", n_p + ((T + 1) * n if disturbed else 0))
     beta = P[0]
     slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
     off = 1 + 2 * len(bounds)
@@ -230,13 +233,16 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNL
     # ---- decision variables: controls and states after x_0 (multiple shooting) ----
     U = ca.SX.sym("U", T, m)
     Xf = ca.SX.sym("X", T, n)
-    X = ca.vertcat(ca.DM(np.asarray(system.x0, dtype=float)).T, Xf)  # (T+1, n), x_0 fixed
+    start = P[n_p:n_p + n].T if disturbed else ca.DM(np.asarray(system.x0, dtype=float)).T
+    X = ca.vertcat(start, Xf)  # (T+1, n), x_0 fixed
 
     # ---- dynamic constraints ----
     cm = math_for("casadi")
     defects = []
     for k in range(T):
         nxt = system.step(tuple(X[k, i] for i in range(n)), tuple(U[k, j] for j in range(m)), cm)
+        if disturbed:  # W_k, row-major after x_0
+            nxt = tuple(v + P[n_p + n * (k + 1) + i] for i, v in enumerate(nxt))
         defects.append(ca.horzcat(*nxt) - X[k + 1, :])
     g = ca.vec(ca.vertcat(*defects))
 

@@ -276,11 +276,12 @@ SYSTEMS: dict[str, type] = {cls.kind: cls for cls in (Unicycle, DoubleIntegrator
 # ---------------------------------------------------------- rollout ----
 
 
-def rollout(system: System, controls: Any, x0: Any = None) -> Any:
+def rollout(system: System, controls: Any, x0: Any = None, noise: Any = None) -> Any:
     """Simulate: controls (B, T, m) -> states (B, T+1, n); also (T, m) -> (T+1, n).
 
     numpy arrays give numpy, torch tensors give torch (differentiable).
-    ``x0`` defaults to ``system.x0``; it may be (n,) or (B, n).
+    ``x0`` defaults to ``system.x0``; it may be (n,) or (B, n). ``noise`` (B, T, n) or (T, n):
+    a disturbance added after each step, x_{t+1} = f(x_t, u_t) + w_t (default none).
     """
     try:
         import torch
@@ -304,6 +305,8 @@ def rollout(system: System, controls: Any, x0: Any = None) -> Any:
     states = [x]
     for k in range(u.shape[-2]):
         x = system.step(x, tuple(u[..., k, j] for j in range(system.control_dim)), m)
+        if noise is not None:
+            x = tuple(v + noise[..., k, i] for i, v in enumerate(x))
         states.append(x)
     stacked = [xp.stack(s, -1) for s in states]
     return xp.stack(stacked, -2)

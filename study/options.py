@@ -178,7 +178,7 @@ def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:
 
 #: study train's options: every TrainConfig field, and every ModelConfig field but the two --model sets
 TRAIN_FIELDS = ("neural.train_config", "TrainConfig")
-MODEL_FIELDS = ("neural.model", "ModelConfig")
+MODEL_FIELDS = ("neural.model_config", "ModelConfig")
 MODEL_FROM_NAME = ("encoder", "attention")
 TRAIN_CHOICES = {"objective": ("paper", "oracle"), "imitation_mode": ("teacher", "free"), "device": ("cpu", "cuda")}
 TRAIN_NOTES = {"demonstrations": "default: generate data/train_demos_N, N = --demo-per-type"}
