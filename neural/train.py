@@ -51,7 +51,9 @@ from neural.train_config import (
 from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
 from neural.propose import win_shares
 from stl import templates
-from infra.provenance import atomic_write, git_revision, remove_stale_temps
+from infra.lock import output_lock
+from infra.provenance import atomic_write, git_revision, remove_stale_temps, writing
+from infra.signals import deferred_interrupts
 from stl.systems import ControlProblem
 
 #: a hypothesis counts as live when it wins at least this share of the held-out specs
@@ -138,6 +140,8 @@ class Trainer:
         need_demo = self.phase == "imitation" or (cfg.objective == "oracle" and cfg.imitation_weight > 0)
         self.demo = load_demonstrations(cfg.demonstrations, cfg.device, self.model.problem) if need_demo else None  # type: ignore[arg-type]
         self.bar = _bar(progress, cfg, self.phase, self.it)
+        self.interrupted: Callable[[], bool] = lambda: False
+        """polled between iterations: True stops the run there, as stop_after does (see train())"""
         self.t_start = time.perf_counter() - self.elapsed
 
     def _resume(self, model_cfg: ModelConfig, problem: ControlProblem) -> tuple[str, int, float, dict[str, Any] | None]:
@@ -234,7 +238,7 @@ class Trainer:
                 if phase.name != self.phase:  # a new phase: its own optimizer, from iteration 0
                     self.phase, self.it = phase.name, 0
                     self.opt = adam(self.model.parameters(), self.cfg)
-                while self.it < phase.steps and (stop_after is None or done_now < stop_after):
+                while self.it < phase.steps and (stop_after is None or done_now < stop_after) and not self.interrupted():
                     loss_val = self._step(phase)
                     done_now += 1
                     if self.it % self.cfg.eval_every == 0 or self.it == phase.steps:
@@ -289,7 +293,7 @@ class Trainer:
         if k > 1:  # a column only multi-hypothesis logs have: the paper's logs keep their shape
             row["live_hypotheses"] = int((win_shares(frame["hypothesis"].to_numpy(), k) >= LIVE_SHARE).sum())
         new = not self.log_path.exists()
-        with self.log_path.open("a", newline="") as fh:
+        with writing(self.log_path), self.log_path.open("a", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=list(row))
             if new:
                 w.writeheader()
@@ -305,9 +309,15 @@ def train(model_cfg: ModelConfig, cfg: TrainConfig, out_dir: str | Path, progres
     """Train (or resume) into ``out_dir``: checkpoint.pt, log.csv, config.json. Returns a summary.
 
     ``stop_after``: stop once this many iterations of the run are done (tests use it to
-    simulate a kill); the checkpoint then resumes the run.
+    simulate a kill); the checkpoint then resumes the run. SIGINT or SIGTERM stops it the same
+    way (a checkpoint at the iteration reached), then takes its usual effect. Another process
+    training into ``out_dir`` meanwhile is refused (:class:`infra.lock.OutputInUse`).
     """
-    return Trainer(model_cfg, cfg, out_dir, progress, problem).run(stop_after)
+    # one process per run directory; a signal stops the run at an iteration's end, checkpointed
+    with output_lock(out_dir), deferred_interrupts() as interrupted:
+        trainer = Trainer(model_cfg, cfg, out_dir, progress, problem)
+        trainer.interrupted = interrupted
+        return trainer.run(stop_after)
 
 
 _PHASES = ("imitation", "robustness")

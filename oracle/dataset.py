@@ -32,6 +32,7 @@ import hashlib
 import json
 import math
 import os
+import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
@@ -48,7 +49,9 @@ from oracle.certify import certify
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.result import OracleStatus
 from stl import templates
-from infra.provenance import atomic_write, git_revision, remove_stale_temps
+from infra.lock import output_lock
+from infra.provenance import atomic_write, git_revision, remove_stale_temps, writing
+from infra.signals import deferred_interrupts
 from stl.problem import problem_to_dict
 from stl.systems import ControlProblem
 
@@ -175,6 +178,11 @@ def _run_task(task: tuple[DatasetConfig, int, int, ControlProblem]) -> dict[str,
     return run_attempt(*task)
 
 
+def _ignore_interrupts() -> None:
+    """A local worker's initializer: Ctrl-C reaches the whole process group, but only the parent acts on it."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 # ----------------------------------------------------------------- journal ----
 
 
@@ -216,18 +224,21 @@ def _read_journal(path: Path, settings: dict[str, Any]) -> dict[tuple[int, int],
 
 class _Journal:
     def __init__(self, path: Path, settings: dict[str, Any]) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        new = not path.exists()
-        self.fh = path.open("a")
-        if new:
-            self.write({"settings": settings})
-        else:
-            self.fh.write("\n")  # end a line a kill may have cut short
+        self.path = path
+        with writing(path):  # a read-only or full output: one line naming the journal
+            path.parent.mkdir(parents=True, exist_ok=True)
+            new = not path.exists()
+            self.fh = path.open("a")
+            if new:
+                self.write({"settings": settings})
+            else:
+                self.fh.write("\n")  # end a line a kill may have cut short
 
     def write(self, obj: dict[str, Any]) -> None:
-        self.fh.write(json.dumps(obj) + "\n")
-        self.fh.flush()
-        os.fsync(self.fh.fileno())
+        with writing(self.path):  # a line cut by a full disk is skipped on resume, as a killed run's
+            self.fh.write(json.dumps(obj) + "\n")
+            self.fh.flush()
+            os.fsync(self.fh.fileno())
 
     def close(self) -> None:
         self.fh.close()
@@ -262,9 +273,16 @@ def generate(
     manifest.
 
     ``executor``: run the attempts there (e.g. :class:`study.executor.RayExecutor`), keeping
-    ``workers`` of them in flight; by default a local pool of ``workers`` processes.
+    ``workers`` of them in flight; by default a local pool of ``workers`` processes. Another
+    process generating ``out`` meanwhile is refused (:class:`infra.lock.OutputInUse`).
     """
-    out = Path(out)
+    with output_lock(out, is_dir=False):
+        return _generate(cfg, Path(out), workers, progress, on_record, executor, problem)
+
+
+def _generate(cfg: DatasetConfig, out: Path, workers: int | None, progress: bool,
+              on_record: Callable[[dict[str, Any]], None] | None, executor: Executor | None,
+              problem: ControlProblem) -> dict[str, Any]:
     for suffix in (".parquet", ".attempts.parquet", ".manifest.json"):  # left by a killed run
         remove_stale_temps(out.with_name(out.name + suffix))
     groups = paper_groups(cfg.groups)
@@ -330,13 +348,21 @@ def generate(
 
     try:
         if workers == 1 and executor is None:
-            while True:
-                tasks = next_tasks(1)
-                if not tasks:
-                    break
-                finish(run_attempt(cfg, *tasks[0], problem))
+            # IPOPT turns a Ctrl-C inside a solve into a failed solve: hold signals to the end of
+            # the attempt, and journal no attempt a signal came during (the rerun redoes it)
+            with deferred_interrupts() as interrupted:
+                while not interrupted():
+                    tasks = next_tasks(1)
+                    if not tasks:
+                        break
+                    rec = run_attempt(cfg, *tasks[0], problem)
+                    if not interrupted():
+                        finish(rec)
         else:
-            pool = executor or ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"))
+            # the workers ignore SIGINT (a solve it reached would be a wrong record): this process
+            # stops on it, and the attempts in flight are not journaled
+            pool = executor or ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                                   initializer=_ignore_interrupts)
             try:
                 pending: dict[Future, tuple[int, int]] = {}
                 while True:

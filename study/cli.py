@@ -376,10 +376,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command. Exit status: 0 done; 2 bad input, an output that cannot be written or
+    is in use by another study process (one line on stderr); 130 interrupted by SIGINT, 143
+    by SIGTERM (128 + the signal, as a shell reports it), after which the same command resumes."""
+    from infra.signals import Terminated, terminate_as_interrupt
+
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-        code = args.func(args)
+        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: checkpoints, journals, pools
+            args = parser.parse_args(argv)
+            code = args.func(args)
     except UsageError as e:
         print(str(e), file=sys.stderr)
         return 2
@@ -387,9 +393,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = " ".join(str(e).split())
         print(f"study: error: {msg}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("study: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        print(f"study: {'terminated' if isinstance(e, Terminated) else 'interrupted'}; "
+              f"run the same command again to resume", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
     return int(code or 0)
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import pandas as pd
 
+from infra.lock import output_lock
 from infra.provenance import atomic_write, git_revision, stdout_to_stderr, write_json
 from stl.problem import problem_to_dict
 from stl.systems import ControlProblem
@@ -52,12 +53,14 @@ def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 
     from study.executor import make_executor
 
     # the local default keeps the stages' own process pools; make_executor checks the choice
-    ray_pool = None if executor == "local" and not address else make_executor(executor, cfg.parallel, address)
-    try:
-        return _run(cfg, preset, out, json_output, force, ray_pool, problem)
-    finally:
-        if ray_pool is not None:
-            ray_pool.shutdown()
+    out_dir = Path(out) if out is not None else Path("results") / preset
+    with output_lock(out_dir):  # one study process per output directory (infra.lock)
+        ray_pool = None if executor == "local" and not address else make_executor(executor, cfg.parallel, address)
+        try:
+            return _run(cfg, preset, out_dir, json_output, force, ray_pool, problem)
+        finally:
+            if ray_pool is not None:
+                ray_pool.shutdown()
 
 
 def _pool_args(pool: Any) -> dict[str, Any]:
