@@ -148,6 +148,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"study train: note: the held-out set is {cfg.eval_set}, made for the paper's problem; pass "
               f"--eval-set with a set made for this one (study dataset --problem)", file=sys.stderr)
     out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
+    io.check_dataset_manifest(cfg.eval_set)
     summary = train(model_cfg, cfg, out, progress=not args.json, problem=problem)
     ev = summary.get("last_eval") or {}
     _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
@@ -166,6 +167,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     model, k = options.checked_hypotheses(args, model, "evaluate")
     early = options.checked_early(args, "evaluate")
     io.check_dataset_problem(args.dataset, model.problem)
+    io.check_dataset_manifest(args.dataset)
     specs = load_specs(args.dataset)
     frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early)
     res = summarize(frame)

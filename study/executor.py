@@ -20,6 +20,10 @@ from multiprocessing import get_context
 from typing import Any, Callable
 
 EXECUTORS = ("local", "ray")
+#: times Ray reruns a task whose worker died (killed, lost node); safe because a task's result
+#: depends only on its arguments (a dataset attempt's seed; a training run resumes its checkpoint).
+#: An exception the task raises is not retried: it would raise again.
+WORKER_RETRIES = 3
 
 
 class RayExecutor(Executor):
@@ -63,7 +67,7 @@ class RayExecutor(Executor):
         """Run ``fn(*args, **kwargs)`` as a Ray task; ``fn`` must be a module-level function."""
         remote = self._remotes.get(fn)
         if remote is None:
-            remote = self._remotes[fn] = self._ray.remote(num_cpus=1, max_retries=0)(fn)
+            remote = self._remotes[fn] = self._ray.remote(num_cpus=1, max_retries=WORKER_RETRIES)(fn)
         return remote.remote(*args, **kwargs).future()
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:

@@ -98,6 +98,24 @@ def check_dataset_problem(path: str | Path, problem: Any) -> None:
                          f"(see {manifest.name}); evaluate on a set made for it (study dataset --problem)")
 
 
+def check_dataset_manifest(path: str | Path) -> None:
+    """A set that ``study dataset`` made has a manifest beside it with the file's sha256: ValueError
+    naming the file when it no longer matches (truncated or changed since). A file its manifest
+    does not list, or one without a manifest, is not checked here."""
+    from oracle.dataset import sha256
+
+    p = Path(path)
+    manifest = p.with_name(p.stem.removesuffix(".attempts") + ".manifest.json")
+    try:
+        files = json.loads(manifest.read_text())["files"]
+        digest = next(e["sha256"] for e in files.values() if isinstance(e, dict) and e.get("path") == p.name)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, StopIteration):
+        return
+    if p.is_file() and sha256(p) != digest:
+        raise ValueError(f"dataset {p} does not match its manifest {manifest.name} (its sha256 differs: "
+                         f"truncated or changed since it was made); make it again with study dataset")
+
+
 def demonstrations(per_group: int, workers: int | None, quiet: bool, problem: Any = None,
                     folder: Path = Path("data")) -> str:
     """Certified training specifications with the oracle's controls (seed 1, apart from the test sets)."""
