@@ -414,7 +414,6 @@ def _ray_task_pids() -> list[int]:
 
 @pytest.mark.ray
 def test_a_killed_ray_worker_changes_nothing(larger_set: Path, tmp_path: Path) -> None:
-    pytest.importorskip("ray")
     from oracle.dataset import DatasetConfig, generate
     from study.executor import executor_width, make_executor
 
