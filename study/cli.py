@@ -148,6 +148,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"study train: note: the held-out set is {cfg.eval_set}, made for the paper's problem; pass "
               f"--eval-set with a set made for this one (study dataset --problem)", file=sys.stderr)
     out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
+    io.check_dataset_manifest(cfg.eval_set)
     summary = train(model_cfg, cfg, out, progress=not args.json, problem=problem)
     ev = summary.get("last_eval") or {}
     _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
@@ -166,6 +167,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     model, k = options.checked_hypotheses(args, model, "evaluate")
     early = options.checked_early(args, "evaluate")
     io.check_dataset_problem(args.dataset, model.problem)
+    io.check_dataset_manifest(args.dataset)
     specs = load_specs(args.dataset)
     frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early)
     res = summarize(frame)
@@ -376,10 +378,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command. Exit status: 0 done; 2 bad input, an output that cannot be written or
+    is in use by another study process (one line on stderr); 130 interrupted by SIGINT, 143
+    by SIGTERM (128 + the signal, as a shell reports it), after which the same command resumes."""
+    from infra.signals import Terminated, terminate_as_interrupt
+
     parser = build_parser()
     try:
-        args = parser.parse_args(argv)
-        code = args.func(args)
+        with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: checkpoints, journals, pools
+            args = parser.parse_args(argv)
+            code = args.func(args)
     except UsageError as e:
         print(str(e), file=sys.stderr)
         return 2
@@ -387,9 +395,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         msg = " ".join(str(e).split())
         print(f"study: error: {msg}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("study: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        print(f"study: {'terminated' if isinstance(e, Terminated) else 'interrupted'}; "
+              f"run the same command again to resume", file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
     return int(code or 0)
 
 
