@@ -175,6 +175,18 @@ class STLController(nn.Module):
         which the decoder reads back as the measured state (closed-loop feedback). Every
         hypothesis of a spec starts from its x0 and sees its noise.
         """
+        spec, memory, mask, emb, boxes, k = self.decoder_inputs(batch, hypotheses, pick, decoder_only_grad)
+        if k > 1:
+            teacher_states, x0, noise = (v.repeat_interleave(k, 0) if v is not None else None
+                                         for v in (teacher_states, x0, noise))
+        controls, states, weights = self.decode(spec, memory, mask, emb, teacher_states, boxes, x0=x0, noise=noise)
+        return Rollout(controls, states, weights)
+
+    def decoder_inputs(self, batch: Any, hypotheses: int | None = None, pick: torch.Tensor | None = None,
+                       decoder_only_grad: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor,
+                                                                 torch.Tensor | None, torch.Tensor | None, int]:
+        """Encode and lay out the decoder's rows as :meth:`forward` does: (spec (R, H), memory
+        (R, N, H), mask (R, N), emb (R, E) or None, boxes (R, N, 5) or None, k), R = B * k rows."""
         if decoder_only_grad:
             with torch.no_grad():
                 enc: EncoderOutput = self.encoder(batch)
@@ -182,22 +194,17 @@ class STLController(nn.Module):
             enc = self.encoder(batch)
         spec, memory, mask = enc.summary, enc.memory, enc.mask
         boxes = self.encoder.entry_boxes(batch) if self.box_attention is not None else None
-        emb = None
+        emb, k = None, 1
         if self.hypothesis_embedding is not None:
             rows = self.hypothesis_rows(spec.shape[0], hypotheses, pick)
             k = rows.shape[0] // spec.shape[0]
             if k > 1:
                 spec, memory, mask = (v.repeat_interleave(k, 0) for v in (spec, memory, mask))
                 boxes = boxes.repeat_interleave(k, 0) if boxes is not None else None
-                if teacher_states is not None:
-                    teacher_states = teacher_states.repeat_interleave(k, 0)
-                x0 = x0.repeat_interleave(k, 0) if x0 is not None else None
-                noise = noise.repeat_interleave(k, 0) if noise is not None else None
             emb = self.hypothesis_embedding[rows]
         elif (hypotheses not in (None, 1)) or (pick is not None and bool((torch.as_tensor(pick) != 0).any())):
             raise ValueError("this controller has a single hypothesis")
-        controls, states, weights = self.decode(spec, memory, mask, emb, teacher_states, boxes, x0=x0, noise=noise)
-        return Rollout(controls, states, weights)
+        return spec, memory, mask, emb, boxes, k
 
     def decode(self, spec: torch.Tensor, memory: torch.Tensor, mask: torch.Tensor, emb: torch.Tensor | None = None,
                teacher_states: torch.Tensor | None = None, boxes: torch.Tensor | None = None,

@@ -162,6 +162,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from neural.data import load_specs
     from neural.evaluation import evaluate, summarize
 
+    if args.closed_loop:
+        return _evaluate_closed_loop(args)
     rcfg = options.refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model, problem=_problem(args))
     model, k = options.checked_hypotheses(args, model, "evaluate")
@@ -186,6 +188,54 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         lines[0] += f" (after {rcfg.steps} refinement steps; the network alone: {res['network_success_rate']:.3f})"
     lines += [f"  {k}: {v['success_rate']:.3f} ({v['n']})" for k, v in res["per_template"].items()]
     _emit(args, res, "\n".join(lines))
+    return 0
+
+
+def _evaluate_closed_loop(args: argparse.Namespace) -> int:
+    """study evaluate --closed-loop: the four controllers on the same disturbance draws."""
+    import dataclasses as dc
+
+    from neural.checkpoint import load_checkpoint
+    from neural.data import load_specs
+    from study.closed_loop import ClosedLoopConfig, evaluate_closed_loop, plans_of, starts_of
+
+    if args.episodes < 1 or not (math.isfinite(args.disturbance_scale) and args.disturbance_scale >= 0) or args.workers < 1:
+        raise UsageError(f"study evaluate: --episodes and --workers must be >= 1 and --disturbance-scale a finite "
+                         f"number >= 0, got {args.episodes}, {args.workers} and {args.disturbance_scale}")
+    if args.refine:
+        raise UsageError("study evaluate: --refine does not apply to --closed-loop")
+    try:
+        cfg = ClosedLoopConfig(episodes=args.episodes, scale=args.disturbance_scale, seed=args.closed_loop_seed,
+                               controllers=tuple(c.strip() for c in args.controllers.split(",") if c.strip()))
+    except ValueError as e:
+        raise UsageError(f"study evaluate: {e}") from None
+    model, _ = load_checkpoint(args.model)
+    plant = _problem(args) or model.problem
+    nominal = dc.replace(plant, start=None, disturbance=None)
+    if nominal != dc.replace(model.problem, start=None, disturbance=None):
+        raise UsageError(f"study evaluate: --problem {args.problem} differs from the checkpoint's problem in more than "
+                         f"its start and disturbance")
+    model, k = options.checked_hypotheses(args, model, "evaluate")
+    cfg = dc.replace(cfg, hypotheses=k)
+    io.check_dataset_problem(args.dataset, model.problem)
+    specs = load_specs(args.dataset)
+    plans = plans_of(specs.frame) if {"open_loop", "mpc"} & set(cfg.controllers) else None
+    executor = None
+    if args.workers > 1 and "mpc" in cfg.controllers:
+        from study.executor import make_executor
+
+        executor = make_executor("local", args.workers)
+    try:
+        out = evaluate_closed_loop(model, specs, plant, cfg, x0=starts_of(specs.frame, plant, args.dataset),
+                                   plans=plans, executor=executor,
+                                   progress=None if args.json else lambda m: print(m, file=sys.stderr))
+    finally:
+        if executor is not None:
+            executor.shutdown()
+    lines = [f"closed loop, {len(specs)} pairs x {cfg.episodes} episodes, disturbance scale {cfg.scale:g}:"]
+    lines += [f"  {name:9s} success {v['success_rate']:.3f}, mean robustness {v['mean_robustness']:.3f}, "
+              f"per step {v['step_ms_median']:.3g} ms median, {v['step_ms_p99']:.3g} ms p99" for name, v in out.items()]
+    _emit(args, out, "\n".join(lines))
     return 0
 
 
@@ -343,6 +393,7 @@ def build_parser() -> argparse.ArgumentParser:
     options.problem_option(p, "the checkpoint's own problem is used; a different one is refused")
     options.hypotheses_option(p)
     options.refine_options(p)
+    options.closed_loop_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_evaluate)
 

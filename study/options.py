@@ -170,6 +170,20 @@ def executor_options(p: argparse.ArgumentParser, what: str) -> None:
                    help="with --executor ray: a running Ray cluster (HOST:PORT or auto); default: start one here")
 
 
+def closed_loop_options(p: argparse.ArgumentParser) -> None:
+    """--closed-loop and its settings (study.closed_loop.ClosedLoopConfig)."""
+    g = p.add_argument_group("closed loop (the controllers on the plant x' = f(x, u) + w)")
+    g.add_argument("--closed-loop", action="store_true",
+                   help="run feedback, reselect, open_loop and mpc on the same disturbance draws; one JSON object per controller")
+    g.add_argument("--episodes", type=int, default=3, metavar="N", help="episodes per pair (default 3)")
+    g.add_argument("--disturbance-scale", type=float, default=1.0, metavar="S",
+                   help="w = S times the problem's disturbance (default 1; 0: the nominal model)")
+    g.add_argument("--closed-loop-seed", type=int, default=0, metavar="SEED", help="seed of the disturbance draws (default 0)")
+    g.add_argument("--controllers", default=",".join(("feedback", "reselect", "open_loop", "mpc")), metavar="LIST",
+                   help="comma-separated subset of feedback,reselect,open_loop,mpc (default all)")
+    g.add_argument("--workers", type=int, default=1, metavar="N", help="processes for the MPC's episodes (default 1)")
+
+
 def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:
     p.add_argument("--problem", metavar="FILE", default=None,
                    help="a problem file (JSON: system, T, x0, workspace, optional x_min/x_max; README, "

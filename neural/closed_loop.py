@@ -1,0 +1,135 @@
+"""The network in closed loop: the decoder reads the measured state at every step.
+
+The plant is x_{t+1} = f(x_t, u_t) + w_t (the problem's system and a disturbance draw); the
+network never sees w, only the states it produces. Two controllers:
+
+* :func:`feedback`: one hypothesis, chosen before the first step as :func:`neural.propose.propose`
+  chooses it (the best nominal rollout from x_0 by exact robustness), then the decoder runs on
+  the measured states;
+* :func:`reselect`: every hypothesis's decoder runs on the measured states side by side; at every
+  step each one's continuation is predicted on the nominal model (from its own decoder state
+  and the measured x_t to T), ranked by the exact robustness of the measured prefix followed by
+  that continuation, and the best one's next control is applied. The encoding is computed once
+  per episode; each step is one batched pass over the hypotheses, shrinking with the horizon.
+
+Both run B episodes side by side and time every step of the batch (``step_s``); at batch 1 that
+is the compute per control step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+
+import stl
+from neural.model import STLController
+from stl.semantics import compile_plan, repeat_plan
+from stl.syntax import check_regions
+
+
+@dataclass(frozen=True)
+class ClosedLoop:
+    """B closed-loop episodes. Shapes: controls (B, T, m) applied, states (B, T+1, n) realised,
+    robustness (B,) exact, of ``states``; chosen (B, T) the hypothesis applied at each step;
+    step_s (T,) wall time of each step for the whole batch."""
+
+    controls: np.ndarray
+    states: np.ndarray
+    robustness: np.ndarray
+    chosen: np.ndarray
+    step_s: np.ndarray
+
+
+def _tensors(model: STLController, x0: np.ndarray, noise: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+    T, n = model.problem.T, model.problem.system.state_dim
+    x0, noise = np.asarray(x0, np.float64), np.asarray(noise, np.float64)
+    if x0.ndim != 2 or x0.shape[1] != n or noise.shape != (len(x0), T, n):
+        raise ValueError(f"x0 must be (B, {n}) and noise (B, {T}, {n}), got {x0.shape} and {noise.shape}")
+    dev = model.u_min.device
+    return torch.as_tensor(x0, dtype=torch.float32, device=dev), torch.as_tensor(noise, dtype=torch.float32, device=dev)
+
+
+def _score(model: STLController, plan: object, states: np.ndarray, k: int) -> np.ndarray:
+    """(B, k) exact robustness of (B * k, T+1, n) trajectories, capped by the state-bound margin."""
+    rho = stl.robustness_batch(plan, states)
+    if model.problem.has_state_bounds:
+        rho = np.minimum(rho, model.problem.bound_margins(states))
+    return rho.reshape(-1, k)
+
+
+def _plant(model: STLController, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor | None) -> torch.Tensor:
+    """x_{t+1} = f(x_t, u_t) (+ w_t): (R, n), (R, m), (R, n) -> (R, n)."""
+    system = model.problem.system
+    comps = system.step(tuple(x[:, i] for i in range(system.state_dim)),
+                        tuple(u[:, j] for j in range(system.control_dim)), model._math)
+    nxt = torch.stack(comps, -1)
+    return nxt if w is None else nxt + w
+
+
+def _take(value: object, rows: torch.Tensor) -> object:
+    """A NamedTuple of tensors (nested tuples, None) with every tensor's rows ``rows``."""
+    if isinstance(value, torch.Tensor):
+        return value[rows]
+    if isinstance(value, tuple):
+        parts = [_take(v, rows) for v in value]
+        return type(value)(*parts) if hasattr(value, "_fields") else tuple(parts)
+    return value
+
+
+@torch.no_grad()
+def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], x0: np.ndarray,
+             noise: np.ndarray, hypotheses: int | None = None, reselect: bool = True) -> ClosedLoop:
+    """B episodes, spec b from x0[b] (B, n) under noise[b] (B, T, n). ``reselect`` False: the
+    hypothesis chosen at step 0 is kept to the end (:func:`feedback`)."""
+    T = model.problem.T
+    x, w = _tensors(model, x0, noise)
+    B = len(formulas)
+    if len(regions) != B or x.shape[0] != B:
+        raise ValueError(f"{B} formulas, {len(regions)} regions maps and {x.shape[0]} starts")
+    batch = model.prepare(list(formulas), list(regions))
+    spec, memory, mask, emb, boxes, k = model.decoder_inputs(batch, hypotheses)
+    plan = model.decoder_plan(spec, memory, mask, emb, boxes)
+    carry = model.decoder_carry(plan)
+    scoring = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
+    prefix, applied, chosen = [x], [], np.zeros((B, T), np.int64)
+    rows = torch.arange(B, device=x.device) * k
+    step_s = np.zeros(T)
+    for t in range(T):
+        t0 = time.perf_counter()
+        xr = x.repeat_interleave(k, 0)
+        u_all, carry, _ = model.decoder_step(plan, carry, t, xr)  # every hypothesis reads the measured x_t
+        if t == 0 or reselect:
+            # ---- each hypothesis's nominal continuation from x_t, ranked with the measured prefix ----
+            xs, c, xp = [], carry, _plant(model, xr, u_all, None)
+            xs.append(xp)
+            for s in range(t + 1, T):
+                u_s, c, _ = model.decoder_step(plan, c, s, xp)
+                xp = _plant(model, xp, u_s, None)
+                xs.append(xp)
+            past = torch.stack(prefix, 1).repeat_interleave(k, 0)
+            traj = torch.cat([past, torch.stack(xs, 1)], 1).double().cpu().numpy()
+            best = np.argmax(_score(model, scoring, traj, k), axis=1)  # ties: the lower index
+            chosen[:, t:] = best[:, None]
+            pick = rows + torch.as_tensor(best, device=x.device)
+        u = u_all[pick]
+        if t == 0 and not reselect and k > 1:  # feedback: the chosen hypothesis's rows alone from here on
+            plan, carry, k = _take(plan, pick), _take(carry, pick), 1
+            pick = torch.arange(B, device=x.device)
+        x = _plant(model, x, u, w[:, t])
+        prefix.append(x)
+        applied.append(u)
+        step_s[t] = time.perf_counter() - t0
+    states = torch.stack(prefix, 1).double().cpu().numpy()
+    rho = stl.robustness_batch(compile_plan(list(formulas), [check_regions(r) for r in regions]), states)
+    return ClosedLoop(torch.stack(applied, 1).double().cpu().numpy(), states, rho, chosen, step_s)
+
+
+def feedback(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], x0: np.ndarray,
+             noise: np.ndarray, hypotheses: int | None = None) -> ClosedLoop:
+    """B episodes of the hypothesis chosen at step 0 (by its nominal rollout from x0), the
+    decoder reading the measured state at every step."""
+    return reselect(model, formulas, regions, x0, noise, hypotheses, reselect=False)

@@ -1,0 +1,122 @@
+"""The oracle as online MPC: at every step the NLP re-plans the remaining controls from the
+measured state, the past fixed (shrinking horizon).
+
+One parametric NLP per formula structure, the NLP oracle's own (:func:`oracle.nlp._build` with
+``disturbed``): x_0 and a disturbance W (T, n) are parameters, x_{k+1} = f(x_k, u_k) + W_k. At
+step t the realised disturbances W_k = x_{k+1} - f(x_k, u_k) of the steps taken so far and the
+applied controls (fixed by equal bounds) make the NLP's trajectory the measured one up to x_t;
+after it W = 0, the nominal model. Each re-plan is one IPOPT solve of smooth robustness at one
+temperature, warm-started from the previous plan and its multipliers, within a wall-time budget;
+the first step starts from the given plan (the certified one). Its controls are applied as
+clipped to the bounds; a solve that fails keeps the previous plan.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+
+import stl
+from oracle.nlp import NLPConfig, _build, _BuiltNLP, skeleton, structure_key
+from stl.syntax import Box, Formula, regions_for
+from stl.systems import NUMPY, ControlProblem, rollout
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """How the MPC re-plans."""
+
+    beta: float = 10.0
+    """Temperature of the smooth robustness every re-plan maximises."""
+    step_budget_s: float = 0.05
+    """IPOPT wall-time limit per re-plan (seconds)."""
+    max_iter: int = 100
+    """IPOPT iterations per re-plan."""
+    tol: float = 1e-4
+    """IPOPT ``tol``."""
+
+    def __post_init__(self) -> None:
+        if not (self.beta > 0 and self.step_budget_s > 0 and self.max_iter >= 1 and self.tol > 0):
+            raise ValueError(f"MPCConfig needs beta, step_budget_s, tol > 0 and max_iter >= 1, got {self}")
+
+
+@dataclass(frozen=True)
+class MPCEpisode:
+    """One closed-loop episode. Shapes: controls (T, m) applied, states (T+1, n) realised,
+    step_s (T,) each re-plan's wall time; ``robustness`` exact, of ``states``."""
+
+    controls: np.ndarray
+    states: np.ndarray
+    robustness: float
+    step_s: np.ndarray
+    failed_solves: int
+
+
+class ShrinkingHorizonMPC:
+    """Runs episodes; keeps one built NLP per formula structure and problem."""
+
+    def __init__(self, config: MPCConfig = MPCConfig()) -> None:
+        self.config = config
+        self._nlp = NLPConfig(betas=(config.beta,), tol=config.tol, max_iter=config.max_iter,
+                              time_limit_s=config.step_budget_s, stop_at_witness=False)
+        self._cache: dict[tuple[str, ControlProblem], _BuiltNLP] = {}
+
+    def _get(self, phi: Formula, problem: ControlProblem) -> _BuiltNLP:
+        key = (structure_key(phi), problem)
+        if key not in self._cache:
+            self._cache[key] = _build(phi, problem, self._nlp, disturbed=True)
+        return self._cache[key]
+
+    def episode(self, formula: Formula | str, regions: Mapping[str, Sequence[float]] | None,
+                problem: ControlProblem, x0: np.ndarray, noise: np.ndarray, plan: np.ndarray) -> MPCEpisode:
+        """Run one episode from ``x0`` (n,) under ``noise`` (T, n) (w_t after step t), starting from
+        ``plan`` (T, m)."""
+        phi = stl.parse(formula) if isinstance(formula, str) else formula
+        problem.check_horizon(phi)
+        regs: dict[str, Box] = regions_for(phi, regions)
+        system, T = problem.system, problem.T
+        n, m = system.state_dim, system.control_dim
+        built = self._get(phi, problem)
+        _, bounds = skeleton(phi)
+        p_head = [self.config.beta, *(v for ab in bounds for v in ab), *(v for k in built.regions for v in regs[k])]
+        u_lo, u_hi = np.asarray(system.u_min, float), np.asarray(system.u_max, float)
+        x0 = np.asarray(x0, np.float64)
+        plan = np.clip(np.asarray(plan, np.float64), u_lo, u_hi)
+        states, applied = [x0], []
+        w_real = np.zeros((T, n))
+        lam_x, lam_g = np.zeros(built.lbx.shape), np.zeros(built.n_g)
+        zeros_g = np.zeros(built.n_g)
+        step_s, failed = np.zeros(T), 0
+        for t in range(T):
+            t0 = time.perf_counter()
+            # ---- the past fixed: applied controls by equal bounds, realised disturbances as parameters ----
+            lbx, ubx = built.lbx.copy(), built.ubx.copy()
+            for j in range(m):  # vec(U) is column-major: control j's T entries in a row
+                lbx[j * T:j * T + t] = ubx[j * T:j * T + t] = plan[:t, j]
+            p = np.concatenate([p_head, x0, w_real.ravel()])
+            guess = rollout(system, plan, x0, w_real)
+            w0 = np.concatenate([plan.T.ravel(), guess[1:].T.ravel()])
+            try:
+                sol = built.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=zeros_g, ubg=zeros_g, lam_x0=lam_x, lam_g0=lam_g)
+                w = np.asarray(sol["x"], dtype=float).ravel()
+                ok = bool(np.isfinite(w).all())
+            except Exception:  # a failed re-plan keeps the previous plan
+                ok = False
+            if ok:
+                plan = np.concatenate([plan[:t], np.clip(w[:T * m].reshape(m, T).T, u_lo, u_hi)[t:]])
+                lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
+                lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
+            else:
+                failed += 1
+            step_s[t] = time.perf_counter() - t0
+            # ---- apply u_t; the plant adds w_t ----
+            u = plan[t]
+            applied.append(u)
+            x = np.array(system.step(tuple(states[-1]), tuple(u), NUMPY), dtype=np.float64)
+            states.append(x + noise[t])
+            w_real[t] = states[-1] - x
+        traj = np.stack(states)
+        return MPCEpisode(np.stack(applied), traj, float(stl.robustness(phi, traj, regs)), step_s, failed)

@@ -1,0 +1,78 @@
+"""The network in closed loop, against an independent re-simulation and the model's own pass."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import stl
+from neural.closed_loop import feedback, reselect
+from neural.model import ModelConfig, STLController
+from neural.propose import propose
+from stl import templates
+from stl.systems import rollout
+
+SPECS = templates.sample_batch(None, np.random.default_rng(7))[:6]
+FS, RS = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
+
+
+def _model(k: int) -> STLController:
+    torch.manual_seed(3)
+    return STLController(ModelConfig(encoder="tree", encoder_hidden=16, embed_dim=8, hypotheses=k))
+
+
+def _draws(scale: float) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(0)
+    x0 = np.c_[rng.uniform(0, 1, (6, 2)), rng.uniform(-0.7, 0.7, 6)]
+    noise = np.zeros((6, 16, 3))
+    noise[..., :2] = scale * rng.standard_normal((6, 16, 2))
+    return x0, noise
+
+
+@pytest.mark.parametrize("run", [feedback, reselect])
+def test_the_realised_trajectory_is_the_plant_under_the_applied_controls(run) -> None:
+    model = _model(3)
+    x0, noise = _draws(0.2)
+    res = run(model, FS, RS, x0, noise)
+    again = rollout(model.problem.system, res.controls, x0, noise)  # numpy, float64
+    np.testing.assert_allclose(res.states, again, atol=2e-5)
+    naive = [stl.robustness(f, s, r) for f, s, r in zip(FS, res.states, RS)]
+    np.testing.assert_allclose(res.robustness, naive, atol=1e-12)
+    assert res.step_s.shape == (16,) and (res.step_s > 0).all() and res.chosen.shape == (6, 16)
+
+
+def test_feedback_is_the_models_pass_with_the_chosen_hypothesis_reading_the_noisy_state() -> None:
+    model = _model(3)
+    x0, noise = _draws(0.2)
+    res = feedback(model, FS, RS, x0, noise)
+    assert (res.chosen == res.chosen[:, :1]).all()  # chosen once
+    with torch.no_grad():
+        own = model(model.prepare(FS, RS), pick=torch.as_tensor(res.chosen[:, 0]), x0=torch.as_tensor(x0).float(),
+                    noise=torch.as_tensor(noise).float())
+    np.testing.assert_array_equal(res.states, own.states.double().numpy())
+    # the choice at step 0 is propose's from x0 on the nominal model (here x0 = the system's)
+    zero = np.zeros((6, 3))
+    first = feedback(model, FS, RS, zero, noise)
+    np.testing.assert_array_equal(first.chosen[:, 0], propose(model, FS, RS, fast=False).chosen)
+
+
+def test_reselect_switches_hypotheses_and_one_hypothesis_is_feedback() -> None:
+    x0, noise = _draws(0.3)
+    model = _model(4)
+    res = reselect(model, FS, RS, x0, noise)
+    assert (res.chosen != res.chosen[:, :1]).any()  # it does re-choose under noise
+    # without noise the prediction at step t is what happens: never worse than the step-0 choice
+    quiet = np.zeros_like(noise)
+    fb, rs = feedback(model, FS, RS, x0, quiet), reselect(model, FS, RS, x0, quiet)
+    assert (rs.robustness >= fb.robustness - 1e-5).all()
+    one = _model(1)
+    np.testing.assert_array_equal(reselect(one, FS, RS, x0, noise).states, feedback(one, FS, RS, x0, noise).states)
+
+
+def test_bad_shapes_are_refused() -> None:
+    x0, noise = _draws(0.1)
+    with pytest.raises(ValueError, match="noise"):
+        feedback(_model(2), FS, RS, x0, noise[:, :5])
+    with pytest.raises(ValueError, match="formulas"):
+        feedback(_model(2), FS[:3], RS[:3], x0, noise)
