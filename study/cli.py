@@ -22,8 +22,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
-    if args.json:
-        print(json.dumps(payload))
+    if args.json:  # one rule for every command: NaN and +-inf become null
+        print(io.json_line(payload))
     else:
         print(text)
 
@@ -50,7 +50,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     states = io.read_trajectory(args.trajectory)
     rho = stl.robustness(phi, states, regions)
     verdict = "satisfied" if rho > 0 else "violated"
-    _emit(args, {"robustness": rho}, f"robustness: {rho:.6g} ({verdict})")
+    _emit(args, {"robustness": rho}, f"robustness: {rho + 0.0:.6g} ({verdict})")  # + 0.0: -0 prints as 0
     return 0
 
 

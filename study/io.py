@@ -13,6 +13,29 @@ import numpy as np
 from stl.syntax import Box, regions_from_json
 
 
+def finite_json(obj: Any) -> Any:
+    """``obj`` with every non-finite float (NaN, +-inf, numpy's too) replaced by None, for JSON
+    output: ``json.dumps(finite_json(x), allow_nan=False)`` is always valid JSON."""
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return finite_json(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def json_line(payload: Any) -> str:
+    """A command's ``--json`` output: one JSON object, non-finite numbers as ``null``."""
+    return json.dumps(finite_json(payload), allow_nan=False)
+
+
 def read_regions(path: str | Path) -> dict[str, Box]:
     """A regions file: JSON object ``{"A": [x0, x1, y0, y1], ...}``."""
     p = Path(path)

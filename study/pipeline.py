@@ -152,7 +152,9 @@ def _report(ctx: Context, started: float, ran: list[str], skipped: list[str], js
                        best_refined_success=float(tr.iloc[0].success))
     ctx.log(f"  report: {ctx.out / 'report.md'} ({seconds:.0f} s)")
     if json_output:
-        print(json.dumps(summary))
+        from study.io import json_line
+
+        print(json_line(summary))
     return summary
 
 

@@ -1,0 +1,60 @@
+"""What a new user hit: each report reproduced in process through ``study.cli.main``."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from study import cli, io
+
+
+def cli_run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = cli.main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def strict_json(text: str) -> Any:
+    """JSON as the standard has it: NaN and Infinity are not numbers there."""
+    def refuse(token: str) -> None:
+        raise AssertionError(f"not JSON: {token}")
+    return json.loads(text, parse_constant=refuse)
+
+
+def refused(code: int, out: str, err: str, command: str, needle: str) -> None:
+    assert code == 2 and out == "", (code, out, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"study {command}: ") and needle in lines[0], err
+
+
+@pytest.fixture()
+def traj(tmp_path: Path) -> Path:
+    p = tmp_path / "traj.csv"
+    p.write_text("0,0,0\n1,1,0\n")
+    return p
+
+
+# ---- --json: non-finite numbers are null, for every command ----
+
+
+def test_check_json_gives_null_for_an_infinite_robustness(capsys: pytest.CaptureFixture[str], traj: Path) -> None:
+    code, out, _ = cli_run(capsys, "check", "false", "--trajectory", str(traj), "--json")
+    assert code == 0 and out.count("\n") == 1
+    assert strict_json(out) == {"robustness": None}
+
+
+def test_json_line_never_writes_nan_or_infinity() -> None:
+    payload = {"a": math.nan, "b": [math.inf, -math.inf, 1.5], "c": {"d": np.float32("nan"), "e": np.float64(2.0)},
+               "f": np.array([1.0, np.inf]), "g": (np.int64(3), True, None, "x")}
+    assert strict_json(io.json_line(payload)) == {"a": None, "b": [None, None, 1.5], "c": {"d": None, "e": 2.0},
+                                                  "f": [1.0, None], "g": [3, True, None, "x"]}
+
+
+def test_check_text_prints_zero_not_negative_zero(capsys: pytest.CaptureFixture[str], traj: Path) -> None:
+    code, out, _ = cli_run(capsys, "check", "!in(0,1,0,1)", "--trajectory", str(traj))
+    assert code == 0 and out.startswith("robustness: 0 ("), out
