@@ -375,17 +375,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _prog(args: argparse.Namespace) -> str:
+    """The command as its messages name it: ``study check``, ``study plot learning-curves``."""
+    return " ".join(["study", *(w for w in (args.command, getattr(args, "figure", None)) if w)])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """Every error message is one line that starts with ``study COMMAND: `` (``study: `` before a command)."""
     parser = build_parser()
+    prog = "study"
     try:
         args = parser.parse_args(argv)
+        prog = _prog(args)
         code = args.func(args)
     except UsageError as e:
         print(str(e), file=sys.stderr)
         return 2
     except (ValueError, OSError) as e:  # ParseError is a ValueError
         msg = " ".join(str(e).split())
-        print(f"study: error: {msg}", file=sys.stderr)
+        print(f"{prog}: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("study: interrupted", file=sys.stderr)

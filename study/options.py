@@ -13,6 +13,7 @@ import argparse
 import ast
 import functools
 import importlib.util
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -90,6 +91,15 @@ def converter(f: FieldDoc) -> Callable[[str], Any] | None:
     return convert
 
 
+_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")  # :class:`X`, :data:`~m.X` -> X
+_LITERAL = re.compile(r"``([^`]+)``")  # ``x`` -> x
+
+
+def plain_text(doc: str) -> str:
+    """A docstring's reST markup (roles, double backticks) stripped, for ``--help``."""
+    return _LITERAL.sub(r"\1", _ROLE.sub(r"\1", doc))
+
+
 def _show(value: Any) -> str:
     return "none" if value is None else ("on" if value else "off") if isinstance(value, bool) else str(value)
 
@@ -103,10 +113,11 @@ def add_options(parser: argparse.ArgumentParser, fields: Sequence[FieldDoc], *,
     choices, notes = choices or {}, notes or {}
     for f in fields:
         convert = converter(f)
+        doc = plain_text(f.doc)
         if f.name in notes:
-            help_text = f"{f.doc} ({notes[f.name]})"
+            help_text = f"{doc} ({notes[f.name]})"
         else:
-            help_text = f.doc + ("" if f.default is NO_DEFAULT else f" (default {_show(f.default)})")
+            help_text = doc + ("" if f.default is NO_DEFAULT else f" (default {_show(f.default)})")
         kwargs: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text.replace("%", "%%")}
         if convert is None:
             kwargs["action"] = argparse.BooleanOptionalAction

@@ -205,7 +205,8 @@ def test_every_config_field_is_a_train_option_with_its_docstring_and_default(mon
         main(["train", "--help"])
     text = out.getvalue()
     for f in train_fields + model_fields:
-        assert f"--{f.name.replace('_', '-')}" in text and f.doc and f.doc in text, f.name
+        assert f"--{f.name.replace('_', '-')}" in text and f.doc and options.plain_text(f.doc) in text, f.name
+    assert "``" not in text and ":data:`" not in text and ":class:`" not in text  # no reST markup in --help
     for option in ("--imitation-lr", "--imitation-batch", "--threads", "--model NAME", "--encoder-hidden N",
                    "--time-input", "--demo-per-type", "--workers", "--out", "--json"):
         assert option in text

@@ -58,3 +58,26 @@ def test_json_line_never_writes_nan_or_infinity() -> None:
 def test_check_text_prints_zero_not_negative_zero(capsys: pytest.CaptureFixture[str], traj: Path) -> None:
     code, out, _ = cli_run(capsys, "check", "!in(0,1,0,1)", "--trajectory", str(traj))
     assert code == 0 and out.startswith("robustness: 0 ("), out
+
+
+# ---- one prefix for every message; --help without reST markup ----
+
+
+@pytest.mark.parametrize("argv, command, needle", [
+    (["check", "F[0", "--trajectory", "{traj}"], "check", "position 3"),  # a ValueError
+    (["check", "x[0] > 0"], "check", "--trajectory"),  # argparse
+    (["solve", "x[0] > 0", "--milp-time-limit", "soon"], "solve", "invalid float"),
+    (["run", "--seeds", "0"], "run", "--seeds must be >= 1"),  # a UsageError
+    (["plot", "learning-curves", "--log", "/nonexistent/log.csv", "x", "--out", "o.png"], "plot learning-curves",
+     "/nonexistent/log.csv"),
+])
+def test_every_error_starts_with_study_and_the_command(capsys: pytest.CaptureFixture[str], traj: Path,
+                                                       argv: list[str], command: str, needle: str) -> None:
+    refused(*cli_run(capsys, *[a.replace("{traj}", str(traj)) for a in argv]), command, needle)
+
+
+def test_plain_text_strips_rest_markup() -> None:
+    from study.options import plain_text
+
+    assert plain_text("decay :data:`HARD_DECAY`, a :class:`~neural.model.ModelConfig`, e.g. ``study dataset``") == \
+        "decay HARD_DECAY, a neural.model.ModelConfig, e.g. study dataset"
