@@ -52,6 +52,10 @@ def load_checkpoint(path: str | Path, device: str = "cpu",
     p = Path(path)
     if not p.exists():
         raise ValueError(f"checkpoint {p} does not exist")
+    if p.is_dir():
+        inside = p / "checkpoint.pt"
+        raise ValueError(f"{p} is a directory, not a checkpoint file"
+                         + (f" (its run's checkpoint is {inside})" if inside.is_file() else ""))
     try:
         with warnings.catch_warnings():  # a foreign pickle draws torch warnings: the error below says it all
             warnings.simplefilter("ignore")

@@ -46,6 +46,15 @@ _TOKEN = re.compile(
 )
 
 
+#: a NAME of the grammar (``in(NAME)``): the word token
+NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def is_name(text: str) -> bool:
+    """Whether ``in(text)`` can name a region."""
+    return NAME.fullmatch(text) is not None
+
+
 def tokenize(text: str) -> list[Token]:
     tokens: list[Token] = []
     pos = 0

@@ -164,7 +164,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     rcfg = options.refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model, problem=_problem(args))
     model, k = options.checked_hypotheses(args, model, "evaluate")
-    early = options.checked_early(args, "evaluate")
+    early = options.checked_early(args, "evaluate", model.cfg.hypotheses, k)
     io.check_dataset_problem(args.dataset, model.problem)
     specs = load_specs(args.dataset)
     frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early)
@@ -206,7 +206,7 @@ def cmd_control(args: argparse.Namespace) -> int:
                          f"controller's {system.kind} has components 0..{system.state_dim - 1} only")
     model, k = options.checked_hypotheses(args, model, "control")
     rcfg = options.refine_config(args, "control")
-    early = options.checked_early(args, "control")
+    early = options.checked_early(args, "control", model.cfg.hypotheses, k)
     steps, refine_steps = 0, 0
     if args.adapt:
         steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)

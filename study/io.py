@@ -44,9 +44,16 @@ def read_regions(path: str | Path) -> dict[str, Box]:
     except (OSError, ValueError) as e:  # ValueError: a NUL in the path, or bytes that are not UTF-8
         raise ValueError(f"cannot read regions file {p}: {getattr(e, 'strerror', None) or e}") from None
     try:
-        return regions_from_json(text)
+        regions = regions_from_json(text)
     except ValueError as e:
         raise ValueError(f"regions file {p}: {e}") from None
+    from stl.parser import is_name
+
+    bad = next((k for k in regions if not is_name(k)), None)
+    if bad is not None:
+        raise ValueError(f"regions file {p}: region name {bad!r} cannot appear in a formula (in(NAME): letters, "
+                         f"digits and _, not starting with a digit)")
+    return regions
 
 
 def read_trajectory(path: str | Path) -> np.ndarray:

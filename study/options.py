@@ -200,8 +200,9 @@ def train_fields() -> tuple[list[FieldDoc], list[FieldDoc]]:
     return list(field_docs(*TRAIN_FIELDS)), model
 
 
-def checked_early(args: argparse.Namespace, command: str) -> int | None:
-    """--early E: a positive integer, for the network alone (not with --refine); None without it."""
+def checked_early(args: argparse.Namespace, command: str, trained: int, k: int) -> int | None:
+    """--early E: a positive integer below the ``k`` hypotheses in use of a controller trained with
+    ``trained`` > 1, for the network alone (not with --refine); None without it."""
     early = getattr(args, "early", None)
     if early is None:
         return None
@@ -209,6 +210,11 @@ def checked_early(args: argparse.Namespace, command: str) -> int | None:
         raise UsageError(f"study {command}: --early must be a positive integer, got {early}")
     if getattr(args, "refine", 0):
         raise UsageError(f"study {command}: --early applies to the network alone, not with --refine")
+    if trained < 2:
+        raise UsageError(f"study {command}: --early needs a multi-hypothesis controller; this one has one hypothesis")
+    if early >= k:
+        raise UsageError(f"study {command}: --early must be below the {k} hypotheses in use (it rolls out the "
+                         f"first E, then all {k} where they fail), got {early}")
     return early
 
 

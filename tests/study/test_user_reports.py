@@ -81,3 +81,53 @@ def test_plain_text_strips_rest_markup() -> None:
 
     assert plain_text("decay :data:`HARD_DECAY`, a :class:`~neural.model.ModelConfig`, e.g. ``study dataset``") == \
         "decay HARD_DECAY, a neural.model.ModelConfig, e.g. study dataset"
+
+
+# ---- checkpoints, regions files and --early ----
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
+    """Untrained controllers with 1 and 3 hypotheses (only their number matters here)."""
+    import torch
+
+    from neural.checkpoint import save_checkpoint
+    from neural.model import ModelConfig, STLController
+
+    folder = tmp_path_factory.mktemp("ckpt")
+    out = {}
+    for k in (1, 3):
+        torch.manual_seed(0)
+        out[k] = folder / f"k{k}.pt"
+        save_checkpoint(out[k], STLController(ModelConfig(encoder="tree", encoder_hidden=8, embed_dim=4, hypotheses=k)),
+                        None, {})
+    return out
+
+
+@pytest.mark.parametrize("k, early, needle", [(3, "3", "below the 3 hypotheses in use"),
+                                              (3, "99", "below the 3 hypotheses in use"),
+                                              (1, "2", "needs a multi-hypothesis controller")])
+def test_early_is_refused_unless_below_the_hypotheses_in_use(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                                              checkpoints: dict[int, Path], k: int, early: str,
+                                                              needle: str) -> None:
+    regions = tmp_path / "r.json"
+    regions.write_text('{"A": [0, 1, 0, 1]}')
+    for argv in (["evaluate", "--dataset", "data/dev.parquet"], ["control", "F[0,5] in(A)", "--regions", str(regions)]):
+        refused(*cli_run(capsys, *argv, "--model", str(checkpoints[k]), "--early", early), argv[0], needle)
+
+
+def test_a_directory_as_model_is_one_line(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    refused(*cli_run(capsys, "evaluate", "--model", str(tmp_path), "--dataset", "data/dev.parquet"), "evaluate",
+            f"{tmp_path} is a directory, not a checkpoint file")
+
+
+def test_a_regions_file_with_a_name_no_formula_can_use_is_refused(capsys: pytest.CaptureFixture[str],
+                                                                  tmp_path: Path, traj: Path) -> None:
+    for name in ("A b", "1A", "", "A-1"):
+        regions = tmp_path / "r.json"
+        regions.write_text(json.dumps({"B": [0, 1, 0, 1], name: [0, 1, 0, 1]}))
+        refused(*cli_run(capsys, "check", "true", "--trajectory", str(traj), "--regions", str(regions)), "check",
+                f"regions file {regions}: region name {name!r} cannot appear in a formula")
+    regions.write_text(json.dumps({"_a1": [0, 1, 0, 1], "F": [1, 2, 1, 2]}))  # every word token is a NAME
+    code, out, _ = cli_run(capsys, "check", "in(_a1) & !in(F)", "--trajectory", str(traj), "--regions", str(regions))
+    assert code == 0, out
