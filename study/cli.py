@@ -194,6 +194,10 @@ def cmd_control(args: argparse.Namespace) -> int:
 
     if not math.isfinite(args.c) or args.max_steps < 0:
         raise UsageError(f"study control: --c must be finite and --max-steps >= 0, got {args.c} and {args.max_steps}")
+    if args.plot:  # before any work: the suffix picks the format
+        from study.plots import figure_format
+
+        figure_format(args.plot)
     problem = _problem(args)
     phi = stl.parse(args.formula)
     regions = _regions(args)
@@ -228,6 +232,8 @@ def cmd_control(args: argparse.Namespace) -> int:
                "states": states.tolist(), "adaptation_steps": steps, "refine_steps": refine_steps}
     if model.problem.has_state_bounds:
         payload["within_bounds"] = within
+    if args.plot:
+        payload["plot"] = str(args.plot)
     if model.cfg.hypotheses > 1:
         scores = [None if math.isnan(r) else r for r in prop.all_robustness[0].tolist()]  # None: not rolled out
         payload.update(hypothesis=chosen, hypotheses=k, hypothesis_robustness=scores,
@@ -239,7 +245,8 @@ def cmd_control(args: argparse.Namespace) -> int:
           + ("" if within else ", leaves the state bounds")
           + f"\ncontrols {_labels(system.control_labels)}: " + json.dumps(controls.round(4).tolist())
           + f"\nstates {_labels(_STATE_TEXT.get(system.kind, system.state_labels))}: "
-          + json.dumps(states.round(4).tolist()))
+          + json.dumps(states.round(4).tolist())
+          + (f"\nplot: {args.plot}" if args.plot else ""))
     return 0
 
 
@@ -259,8 +266,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_plot_learning_curves(args: argparse.Namespace) -> int:
-    from study.plots import plot_learning_curves, read_training_logs
+    from study.plots import figure_format, plot_learning_curves, read_training_logs
 
+    figure_format(args.out)
     logs = read_training_logs(args.log)
     plot_learning_curves(logs, args.out, args.title)
     _emit(args, {"out": args.out, "curves": len(logs)}, f"wrote {args.out} ({len(logs)} curves)")
@@ -295,7 +303,7 @@ def _add_plot(sub: Any) -> None:
                                      "wall-clock minutes, from their log.csv (results/learning_curves/).")
     p.add_argument("--log", nargs=2, action="append", required=True, metavar=("FILE", "LABEL"),
                    help="a training log.csv and its legend label (repeat for each curve)")
-    p.add_argument("--out", required=True, metavar="FILE", help="PNG file to write")
+    p.add_argument("--out", required=True, metavar="FILE", help="figure file to write: .png, .pdf or .svg (the suffix picks the format)")
     p.add_argument("--title", default="", help="figure title")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_plot_learning_curves)
@@ -354,7 +362,7 @@ def build_parser() -> argparse.ArgumentParser:
     options.problem_option(p, "the checkpoint's own problem is used; a different one is refused")
     options.hypotheses_option(p)
     options.refine_options(p)
-    p.add_argument("--plot", metavar="FILE", help="write a PNG of the trajectory over the regions")
+    p.add_argument("--plot", metavar="FILE", help="write a figure of the trajectory over the regions: .png, .pdf or .svg (the suffix picks the format)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_control)
 

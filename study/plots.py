@@ -29,19 +29,33 @@ def draw_trajectory(ax, states: np.ndarray, regions: Mapping[str, Sequence[float
         ax.set_title(title, fontsize=7)
 
 
+#: figure files by suffix: the format matplotlib writes
+FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
+
+
+def figure_format(path: str | Path) -> str:
+    """The format a figure file's suffix names (png, pdf, svg); ValueError for any other."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in FORMATS:
+        raise ValueError(f"figure file {path}: the suffix must be one of {', '.join(FORMATS)} (it picks the "
+                         f"format), got {suffix or 'none'}")
+    return FORMATS[suffix]
+
+
 def save_figure(fig, path: str | Path, title: str = "", dpi: int = 110) -> None:  # noqa: ANN001
-    """Title, lay out, write the PNG atomically and close the figure."""
+    """Title, lay out, write the figure atomically in the format its suffix names, and close it."""
     import matplotlib.pyplot as plt
 
+    fmt = figure_format(path)
     if title:
         fig.suptitle(title, fontsize=9)
     fig.tight_layout()
-    atomic_write(Path(path), lambda p: fig.savefig(p, format="png", dpi=dpi))
+    atomic_write(Path(path), lambda p: fig.savefig(p, format=fmt, dpi=dpi))
     plt.close(fig)
 
 
 def plot_trajectory(states: np.ndarray, regions: Mapping[str, Sequence[float]], path: str | Path, title: str = "") -> None:
-    """One trajectory as a PNG file."""
+    """One trajectory as a figure file (PNG, PDF or SVG by its suffix)."""
     import matplotlib
 
     matplotlib.use("Agg")

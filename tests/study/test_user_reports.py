@@ -131,3 +131,23 @@ def test_a_regions_file_with_a_name_no_formula_can_use_is_refused(capsys: pytest
     regions.write_text(json.dumps({"_a1": [0, 1, 0, 1], "F": [1, 2, 1, 2]}))  # every word token is a NAME
     code, out, _ = cli_run(capsys, "check", "in(_a1) & !in(F)", "--trajectory", str(traj), "--regions", str(regions))
     assert code == 0, out
+
+
+# ---- --plot: the suffix picks the format, and the output says where it went ----
+
+
+def test_control_plot_writes_the_format_its_suffix_names(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                                         checkpoints: dict[int, Path]) -> None:
+    regions = tmp_path / "r.json"
+    regions.write_text('{"A": [0, 1, 0, 1]}')
+    argv = ["control", "F[0,5] in(A)", "--model", str(checkpoints[1]), "--regions", str(regions)]
+    for suffix, magic in ((".pdf", b"%PDF"), (".png", b"\x89PNG"), (".svg", b"<?xml")):
+        plot = tmp_path / f"p{suffix}"
+        code, out, _ = cli_run(capsys, *argv, "--plot", str(plot), "--json")
+        assert code == 0 and strict_json(out)["plot"] == str(plot)
+        assert plot.read_bytes().startswith(magic), suffix
+    code, out, _ = cli_run(capsys, *argv, "--plot", str(tmp_path / "q.png"))
+    assert code == 0 and out.strip().splitlines()[-1] == f"plot: {tmp_path / 'q.png'}"
+    for bad in ("p.jpg", "p"):
+        refused(*cli_run(capsys, *argv, "--plot", str(tmp_path / bad)), "control", "the suffix must be one of")
+        assert not (tmp_path / bad).exists()
