@@ -27,10 +27,17 @@ from typing import Any, Mapping, Sequence
 
 from stl.systems import HORIZON, SYSTEMS, ControlProblem, DoubleIntegrator, LinearSystem, Unicycle
 
-#: Horizons a problem file may ask for (the NLP and the MILP grow with T).
-MAX_T = 10_000
+#: Horizons a problem file may ask for. The oracle's NLP grows with T squared (its F/G windows have
+#: their bounds as parameters, so every window reads every later step: the build takes about 3 s at
+#: T = 100, 20 s at T = 200 and minutes beyond 300 for one window), so T is capped here.
+MAX_T = 500
 #: State and control dimensions a linear system may have.
 MAX_DIM = 64
+#: Every number of a problem file is at most this in magnitude (larger ones overflow the rollouts).
+MAX_MAGNITUDE = 1e6
+#: A linear system's states may reach at most this magnitude within T steps (a bound over every
+#: control within its bounds): float64 keeps about 0.1 absolute precision there, no more.
+MAX_REACH = 1e15
 
 _TOP = ("system", "T", "x0", "workspace", "x_min", "x_max")
 _PARAMS = {"unicycle": ("v_max", "omega_max", "dt"), "double_integrator": ("dt", "u_max"),
@@ -42,6 +49,8 @@ def _number(value: Any, where: str) -> float:
         raise ValueError(f"{where} must be a number, got {json.dumps(value)}")
     if not math.isfinite(value):
         raise ValueError(f"{where} must be finite, got {value}")
+    if abs(value) > MAX_MAGNITUDE:
+        raise ValueError(f"{where} must be at most {MAX_MAGNITUDE:g} in magnitude, got {value:g}")
     return float(value)
 
 
@@ -135,7 +144,8 @@ def problem_from_dict(d: Any) -> ControlProblem:
     system = _system(d["system"], d.get("x0"))
     T = d.get("T", HORIZON)
     if isinstance(T, bool) or not isinstance(T, int) or not 1 <= T <= MAX_T:
-        raise ValueError(f"T must be an integer in 1..{MAX_T}, got {json.dumps(T)}")
+        raise ValueError(f"T must be an integer in 1..{MAX_T} (the oracle's programs grow with T squared), "
+                         f"got {json.dumps(T)}")
     ws = _vector(d.get("workspace", [0.0, 5.0, 0.0, 5.0]), "workspace")
     if len(ws) != 4 or not (ws[0] < ws[1] and ws[2] < ws[3]):
         raise ValueError(f"workspace must be [x0, x1, y0, y1] with x0 < x1 and y0 < y1, got {list(ws)}")
@@ -147,6 +157,7 @@ def problem_from_dict(d: Any) -> ControlProblem:
     if x_max is not None and all(v == math.inf for v in x_max):
         x_max = None
     problem = ControlProblem(system=system, T=T, workspace=ws, x_min=x_min, x_max=x_max)  # type: ignore[arg-type]
+    _check_reach(problem)
     lo, hi = problem.state_bounds()
     for i in range(n):
         if not lo[i] < hi[i]:
@@ -154,6 +165,38 @@ def problem_from_dict(d: Any) -> ControlProblem:
         if not lo[i] <= system.x0[i] <= hi[i]:
             raise ValueError(f"x0[{i}] = {system.x0[i]:g} lies outside the state bounds [{lo[i]:g}, {hi[i]:g}]")
     return problem
+
+
+def reach_bound(problem: ControlProblem) -> tuple[float, int]:
+    """A linear system's bound on max |x_t| over t <= T and every control within its bounds,
+    ||A^t|| |x0| + ||B|| |u| sum_{k<t} ||A^k|| (infinity norms), and the first t where it passes
+    :data:`MAX_REACH` (T + 1 where it never does); (0, T + 1) for a system that is not linear."""
+    import numpy as np
+
+    dyn = problem.system.linear_dynamics()
+    if dyn is None:
+        return 0.0, problem.T + 1
+    a, b = np.asarray(dyn[0], dtype=float), np.asarray(dyn[1], dtype=float)
+    x0 = float(np.abs(problem.system.x0).max())
+    u = float(np.maximum(np.abs(problem.system.u_min), np.abs(problem.system.u_max)).max())
+    b_norm = float(np.abs(b).sum(axis=1).max())
+    power, powers_sum, bound = np.eye(len(a)), 0.0, x0
+    with np.errstate(all="ignore"):  # an overflow is the answer, not a warning
+        for t in range(1, problem.T + 1):
+            powers_sum += float(np.abs(power).sum(axis=1).max())  # ||A^(t-1)||
+            power = a @ power
+            bound = max(bound, float(np.abs(power).sum(axis=1).max()) * x0 + b_norm * u * powers_sum)
+            if not bound <= MAX_REACH:  # NaN too
+                return bound, t
+    return bound, problem.T + 1
+
+
+def _check_reach(problem: ControlProblem) -> None:
+    bound, t = reach_bound(problem)
+    if t <= problem.T:
+        raise ValueError(f"system: its states can grow to {bound:.3g} in magnitude by step {t} of T = {problem.T} "
+                         f"(from x0, with controls within their bounds; a bound by the norms of A^t and B); "
+                         f"at most {MAX_REACH:g}: rescale A, B, x0 or shorten T")
 
 
 def problem_to_dict(problem: ControlProblem) -> dict[str, Any]:

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import stl
 from infra.provenance import stdout_to_stderr
@@ -54,12 +56,19 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
+#: study solve says it is building above this horizon (stl.problem.MAX_T caps it)
+LONG_BUILD_T = 100
+
+
 def cmd_solve(args: argparse.Namespace) -> int:
     from stl.systems import ControlProblem
 
     problem = _problem(args) or ControlProblem()
     phi = stl.parse(args.formula)
     regions = _regions(args)
+    if problem.T > LONG_BUILD_T:  # the build is silent and grows with T squared: say so first
+        print(f"study solve: building the oracle's programs for T = {problem.T} (their size grows with T "
+              f"squared; seconds at T = 100, minutes at T = 300)...", file=sys.stderr, flush=True)
     with stdout_to_stderr():
         from oracle.certify import certify
 
@@ -383,6 +392,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _quiet_numerics() -> Iterator[None]:
+    """No numpy floating-point warning (with its source line) reaches the terminal: the commands
+    report bad numbers themselves. Only the reporting changes, never a value."""
+    import numpy as np
+
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
+
+
 def _prog(args: argparse.Namespace) -> str:
     """The command as its messages name it: ``study check``, ``study plot learning-curves``."""
     return " ".join(["study", *(w for w in (args.command, getattr(args, "figure", None)) if w)])
@@ -395,7 +415,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         prog = _prog(args)
-        code = args.func(args)
+        with _quiet_numerics():
+            code = args.func(args)
     except UsageError as e:
         print(str(e), file=sys.stderr)
         return 2

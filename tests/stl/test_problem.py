@@ -98,6 +98,38 @@ def test_bad_linear_systems_name_the_field(system: dict, needle: str) -> None:
         problem_from_dict({"system": {k: v for k, v in base.items() if k != "B"}})
 
 
+@pytest.mark.parametrize("change, needle", [
+    ({"system": {"kind": "linear", "A": [[1e300, 0], [0, 1]], "B": [[1], [0]], "u_min": [-1], "u_max": [1]},
+      "x0": [0, 0]}, "system.A[0][0] must be at most 1e+06 in magnitude, got 1e+300"),
+    ({"system": {"kind": "unicycle", "v_max": 2e6}}, "system.v_max must be at most 1e+06"),
+    ({"workspace": [0, 5, -1e7, 5]}, "workspace[2] must be at most 1e+06"),
+    ({"x0": [0, 0, -1e9]}, "x0[2] must be at most 1e+06"),
+    # each entry small, but 10^t x0 passes 1e15 at step 15
+    ({"system": {"kind": "linear", "A": [[10, 0], [0, 1]], "B": [[1], [0]], "u_min": [-1], "u_max": [1]},
+      "x0": [1, 0], "T": 20}, "states can grow to 1.11e+15 in magnitude by step 15 of T = 20"),
+    ({"T": 501}, "T must be an integer in 1..500"),
+    ({"T": 10_000}, "the oracle's programs grow with T squared"),
+])
+def test_magnitudes_and_horizons_that_overflow_or_hang_are_refused(change: dict, needle: str) -> None:
+    with pytest.raises(ValueError) as err:
+        problem_from_dict({**UNICYCLE, **change})
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_reach_bound_admits_stable_and_slow_systems_at_the_longest_horizon() -> None:
+    from stl.problem import MAX_REACH, MAX_T, reach_bound
+
+    c, s = math.cos(0.3), math.sin(0.3)  # a rotation: |A| entrywise would grow as 1.25^t, A^t does not
+    for system in ({"kind": "linear", "A": [[c, -s], [s, c]], "B": [[1], [0]], "u_min": [-1], "u_max": [1]},
+                   {"kind": "double_integrator", "dt": 1.0, "u_max": 1.0}):
+        problem = problem_from_dict({"system": system, "T": MAX_T})
+        bound, t = reach_bound(problem)
+        assert t == MAX_T + 1 and 0 < bound < MAX_REACH
+    # the double integrator from rest: ||B|| = 1 and ||A^k|| = 1 + k, so the bound is sum_{k<10} (1 + k)
+    assert reach_bound(problem_from_dict({"system": {"kind": "double_integrator"}, "T": 10}))[0] == 55.0
+    assert reach_bound(ControlProblem()) == (0.0, 17)  # the unicycle is not linear
+
+
 def test_unreadable_files_name_the_file(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="cannot read problem file"):
         load_problem(tmp_path / "missing.json")

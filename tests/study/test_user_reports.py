@@ -151,3 +151,40 @@ def test_control_plot_writes_the_format_its_suffix_names(capsys: pytest.CaptureF
     for bad in ("p.jpg", "p"):
         refused(*cli_run(capsys, *argv, "--plot", str(tmp_path / bad)), "control", "the suffix must be one of")
         assert not (tmp_path / bad).exists()
+
+
+# ---- problem files: magnitudes, horizons; no numpy warning on the terminal ----
+
+
+def test_a_huge_matrix_entry_is_refused_before_the_solver(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    problem = tmp_path / "big.json"
+    problem.write_text(json.dumps({"system": {"kind": "linear", "A": [[1e300, 0], [0, 1]], "B": [[1, 0], [0, 1]],
+                                              "u_min": [-1, -1], "u_max": [1, 1]}, "T": 10, "x0": [1, 0]}))
+    refused(*cli_run(capsys, "solve", "F[0,5] in(0,1,0,1)", "--problem", str(problem)), "solve",
+            "system.A[0][0] must be at most 1e+06 in magnitude")
+
+
+def test_no_numpy_warning_reaches_the_terminal(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    import warnings
+
+    huge = tmp_path / "huge.csv"
+    huge.write_text("1.7e308,0,0\n1,1,0\n")  # q_x - x0 overflows
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        code, out, err = cli_run(capsys, "check", "in(-1.7e308,1,0,1)", "--trajectory", str(huge), "--json")
+    assert code == 0 and strict_json(out) == {"robustness": -1.7e308}
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)] and "Warning" not in err
+
+
+def test_solve_says_it_is_building_a_long_horizon(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    import oracle.certify
+    from oracle.result import OracleResult, OracleStatus
+
+    monkeypatch.setattr(oracle.certify, "certify", lambda *a, **k: OracleResult(OracleStatus.UNKNOWN, reason="stub"))
+    for T, says in ((cli.LONG_BUILD_T, False), (cli.LONG_BUILD_T + 1, True)):
+        problem = tmp_path / f"T{T}.json"
+        problem.write_text(json.dumps({"system": {"kind": "double_integrator"}, "T": T}))
+        code, out, err = cli_run(capsys, "solve", "F[0,5] in(0,1,0,1)", "--problem", str(problem), "--json")
+        assert code == 0 and strict_json(out)["status"] == "unknown"
+        assert (f"study solve: building the oracle's programs for T = {T}" in err) == says, err
