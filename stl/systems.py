@@ -329,8 +329,9 @@ class ControlProblem:
 
     def check_horizon(self, phi: Formula) -> None:
         """Synthesis needs the whole formula decided within T steps."""
-        if phi.horizon > self.T:
-            raise ValueError(f"formula horizon {phi.horizon} exceeds the problem horizon T = {self.T}: {phi}")
+        if phi.horizon > self.T:  # (robustness of a given trajectory cuts windows at its end instead)
+            raise ValueError(f"formula horizon {phi.horizon} exceeds the problem horizon T = {self.T} (synthesis "
+                             f"needs horizon <= T; only study check cuts windows at a trajectory's end): {phi}")
 
     @property
     def has_state_bounds(self) -> bool:

@@ -176,6 +176,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     early = options.checked_early(args, "evaluate", model.cfg.hypotheses, k)
     io.check_dataset_problem(args.dataset, model.problem)
     specs = load_specs(args.dataset)
+    io.check_specs_fit(specs, model.problem, args.dataset)
     frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early)
     res = summarize(frame)
     lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
@@ -329,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("solve", help="the oracle on one specification", description="Certify one specification: an NLP looks for a witness (exact robustness > 0), a MILP relaxation for an infeasibility proof and an upper bound.")
+    p = sub.add_parser("solve", help="the oracle on one specification", description="Certify one specification: an NLP looks for a witness (exact robustness > 0), a MILP relaxation for an infeasibility proof and an upper bound. The formula's horizon must be at most the problem's T (study check, by contrast, cuts windows at the trajectory's end). Exit 0 for every completed solve, feasible, infeasible or unknown alike.")
     p.add_argument("formula", help="STL formula text, regions by name")
     p.add_argument("--regions", metavar="FILE", help='JSON regions file {"A": [x0, x1, y0, y1], ...}')
     p.add_argument("--best", action="store_true", help="run the full beta continuation for near-optimal robustness")

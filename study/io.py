@@ -128,6 +128,16 @@ def check_dataset_problem(path: str | Path, problem: Any) -> None:
                          f"(see {manifest.name}); evaluate on a set made for it (study dataset --problem)")
 
 
+def check_specs_fit(specs: Any, problem: Any, path: str | Path) -> None:
+    """Every spec of a dataset within the problem: its horizon at most T. ValueError naming the
+    file and the row (numbered from 1 over the data rows, as :func:`neural.data.load_specs` does)."""
+    for i, phi in enumerate(specs.formulas, start=1):
+        try:
+            problem.check_horizon(phi)
+        except ValueError as e:
+            raise ValueError(f"dataset {path}, row {i}: {e}") from None
+
+
 def demonstrations(per_group: int, workers: int | None, quiet: bool, problem: Any = None,
                     folder: Path = Path("data")) -> str:
     """Certified training specifications with the oracle's controls (seed 1, apart from the test sets)."""

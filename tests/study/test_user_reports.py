@@ -188,3 +188,22 @@ def test_solve_says_it_is_building_a_long_horizon(capsys: pytest.CaptureFixture[
         code, out, err = cli_run(capsys, "solve", "F[0,5] in(0,1,0,1)", "--problem", str(problem), "--json")
         assert code == 0 and strict_json(out)["status"] == "unknown"
         assert (f"study solve: building the oracle's programs for T = {T}" in err) == says, err
+
+
+# ---- horizons: check cuts windows, synthesis refuses, a dataset's row is named ----
+
+
+def test_solve_refuses_a_long_horizon_and_says_check_cuts_windows(capsys: pytest.CaptureFixture[str],
+                                                                  traj: Path) -> None:
+    refused(*cli_run(capsys, "solve", "F[0,17] in(0,1,0,1)"), "solve",
+            "formula horizon 17 exceeds the problem horizon T = 16 (synthesis needs horizon <= T; only study check "
+            "cuts windows at a trajectory's end)")
+    assert cli_run(capsys, "check", "F[0,17] in(0,1,0,1)", "--trajectory", str(traj))[0] == 0  # cut at step 1
+
+
+def test_a_long_horizon_in_a_csv_dataset_names_the_file_and_row(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                                                checkpoints: dict[int, Path]) -> None:
+    data = tmp_path / "long.csv"
+    data.write_text('formula,regions\n"F[0,5] in(A)","{""A"": [0,1,0,1]}"\n"F[0,20] in(A)","{""A"": [0,1,0,1]}"\n')
+    refused(*cli_run(capsys, "evaluate", "--model", str(checkpoints[1]), "--dataset", str(data)), "evaluate",
+            f"dataset {data}, row 2: formula horizon 20 exceeds the problem horizon T = 16")
