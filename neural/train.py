@@ -101,9 +101,10 @@ class Trainer:
     def __init__(self, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: str | Path, progress: bool,
                  problem: ControlProblem) -> None:
         self.cfg, self.out = cfg, Path(out_dir)
-        self.out.mkdir(parents=True, exist_ok=True)
         if cfg.device == "cuda" and not torch.cuda.is_available():
             raise ValueError("device cuda was asked for but torch sees no CUDA device")
+        self.eval_specs = held_out_specs(cfg.eval_set, problem)  # refused before anything is written
+        self.out.mkdir(parents=True, exist_ok=True)
         torch.set_num_threads(cfg.threads)
         self.ckpt_path, self.log_path = self.out / "checkpoint.pt", self.out / "log.csv"
         for path in (self.ckpt_path, self.log_path, self.out / "config.json"):  # left by a killed run
@@ -124,13 +125,6 @@ class Trainer:
         self.opt = adam(self.model.parameters(), cfg)
         if opt_state is not None:
             self.opt.load_state_dict(opt_state)
-        self.eval_specs = load_specs(cfg.eval_set)
-        try:
-            for f in self.eval_specs.formulas:
-                self.model.problem.check_horizon(f)
-        except ValueError as e:
-            raise ValueError(f"held-out set {cfg.eval_set} does not fit the problem: {e}; pass an eval set "
-                             f"made for it (study dataset --problem)") from None
         # the templates at the problem's horizon and workspace
         self.sampler = dataclasses.replace(self.model.problem.sampler(), fg_window=cfg.fg_window)
         self.pool = pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
@@ -298,6 +292,21 @@ class Trainer:
             self.bar.set_postfix(success=f"{res['success_rate']:.3f}", rho=f"{res['mean_robustness']:.3f}",
                                  phase=self.phase)
         return row
+
+
+def held_out_specs(path: str, problem: ControlProblem) -> Any:
+    """The held-out set (a SpecSet), every spec within the problem's horizon; ValueError otherwise."""
+    try:
+        specs = load_specs(path)
+    except ValueError as e:
+        raise ValueError(f"held-out set (eval_set): {e}") from None
+    try:
+        for f in specs.formulas:
+            problem.check_horizon(f)
+    except ValueError as e:
+        raise ValueError(f"held-out set {path} does not fit the problem: {e}; pass an eval set "
+                         f"made for it (study dataset --problem)") from None
+    return specs
 
 
 def train(model_cfg: ModelConfig, cfg: TrainConfig, out_dir: str | Path, progress: bool = True,

@@ -7,6 +7,7 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 
 from stl import templates
 
@@ -140,7 +141,18 @@ def same_training(a: TrainConfig | None, b: TrainConfig) -> bool:
         blank = {f: getattr(TrainConfig, f) for f in _IMITATION_FIELDS}
         a, b = dataclasses.replace(a, **blank), dataclasses.replace(b, **blank)
     how = {"compile": False, "prefetch": False}  # how, not what: a run may resume with or without them
-    return dataclasses.replace(a, **how) == dataclasses.replace(b, **how)
+    a, b = dataclasses.replace(a, **how, **_resolved(a)), dataclasses.replace(b, **how, **_resolved(b))
+    return a == b
+
+
+#: fields that name files: the same file under two spellings is the same setting
+_PATH_FIELDS = ("eval_set", "demonstrations", "train_pool", "init_from")
+
+
+def _resolved(cfg: TrainConfig) -> dict[str, str]:
+    """The path fields made absolute (a run recorded data/dev.parquet; study train now passes the
+    repository's absolute path: from the repository's root, the same file)."""
+    return {f: str(Path(getattr(cfg, f)).resolve()) for f in _PATH_FIELDS if getattr(cfg, f) is not None}
 
 
 def train_config_from_json(text: str) -> TrainConfig | None:

@@ -145,15 +145,27 @@ def cmd_train(args: argparse.Namespace) -> int:
     model_kw.setdefault("space_scale", float(problem.workspace[1] - problem.workspace[0]))
     reads = reads_demonstrations(*(train_kw.get(f, getattr(TrainConfig, f))
                                    for f in ("objective", "imitation_iterations", "imitation_weight")))
-    if reads and train_kw.get("demonstrations") is None:
-        folder = Path(io.problem_data_path(args.problem, "data/x")).parent
-        train_kw["demonstrations"] = io.demonstrations(args.demo_per_type, args.workers, args.json, problem, folder)
+    generate = reads and train_kw.get("demonstrations") is None
+    eval_given = "eval_set" in train_kw
+    if not eval_given:  # the repository's held-out set, wherever the command runs
+        train_kw["eval_set"] = str(io.repo_path(TrainConfig.eval_set))
+    # everything is checked before anything is written (demonstrations, the run directory)
     try:
-        cfg = TrainConfig(**train_kw)
+        cfg = TrainConfig(**{**train_kw, **({"demonstrations": "(generated)"} if generate else {})})
         model_cfg = dataclasses.replace(base, **model_kw)
     except ValueError as e:
         raise UsageError(f"study train: {e}") from None
-    if problem != ControlProblem() and "eval_set" not in train_kw:
+    if cfg.iterations < 1 and not (cfg.objective == "oracle" and cfg.imitation_iterations > 0):
+        raise UsageError(f"study train: --iterations must be >= 1 (0 only after an imitation phase: --objective "
+                         f"oracle with --imitation-iterations >= 1), got {cfg.iterations}")
+    from neural.train import held_out_specs
+
+    held_out_specs(cfg.eval_set, problem)
+    if generate:
+        folder = Path(io.problem_data_path(args.problem, "data/x")).parent
+        cfg = dataclasses.replace(cfg, demonstrations=io.demonstrations(args.demo_per_type, args.workers, args.json,
+                                                                        problem, folder))
+    if problem != ControlProblem() and not eval_given:
         print(f"study train: note: the held-out set is {cfg.eval_set}, made for the paper's problem; pass "
               f"--eval-set with a set made for this one (study dataset --problem)", file=sys.stderr)
     out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -105,10 +106,20 @@ def read_problem(path: str | Path) -> Any:
     return load_problem(path)
 
 
+#: the repository's root (the package is installed in place: ``pip install -e .``)
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def repo_path(path: str | Path) -> Path:
+    """One of the repository's own files (``data/dev.parquet``), wherever the command runs."""
+    return REPO_ROOT / path
+
+
 def problem_data_path(problem_file: str | None, path: str) -> str:
-    """Where a set goes by default: ``path`` for the paper's problem, ``data/STEM/NAME`` for a
-    problem file (so the paper's sets in data/ are never overwritten)."""
-    return str(Path("data") / Path(problem_file).stem / Path(path).name) if problem_file else path
+    """Where a set goes by default, in the repository's data/ wherever the command runs: ``path``
+    for the paper's problem, ``data/STEM/NAME`` for a problem file (so the paper's sets in data/
+    are never overwritten)."""
+    return str(repo_path(Path("data") / Path(problem_file).stem / Path(path).name if problem_file else path))
 
 
 def check_dataset_problem(path: str | Path, problem: Any) -> None:
@@ -146,6 +157,8 @@ def demonstrations(per_group: int, workers: int | None, quiet: bool, problem: An
     from stl.systems import ControlProblem
 
     out = folder / f"train_demos_{per_group}"
+    print(f"study train: the oracle's demonstrations ({per_group} per type, seed 1) go to {out}.parquet "
+          f"(a complete set there is reused)", file=sys.stderr, flush=True)
     with stdout_to_stderr():
         generate(DatasetConfig(groups="main", per_group=per_group, seed=1), out, workers=workers, progress=not quiet,
                  problem=problem or ControlProblem())

@@ -207,3 +207,24 @@ def test_training_with_hard_specs_resumes_exactly_and_leaves_the_default_draws(t
     assert [s.variant for s in batch] == [trainer.variants[i].id for i in trainer._batch_variants]
     plain = Trainer(MODEL, _cfg(iterations=12), tmp_path / "c", False, ControlProblem())
     assert plain.hard is None and len(plain._next_batch()) == 54
+
+
+def test_a_run_resumes_when_its_files_are_named_another_way(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Runs recorded the relative data/dev.parquet; study train now passes the repository's absolute path."""
+    from neural.train_config import same_training
+
+    root = Path(__file__).resolve().parents[2]
+    monkeypatch.chdir(root)
+    relative = TrainConfig(eval_set="data/dev.parquet", objective="oracle", demonstrations="data/train_demos_40.parquet")
+    absolute = TrainConfig(eval_set=str(root / "data/dev.parquet"), objective="oracle",
+                           demonstrations=str(root / "data" / "train_demos_40.parquet"))
+    assert same_training(relative, absolute)
+    assert not same_training(relative, TrainConfig(eval_set=str(tmp_path / "dev.parquet"), objective="oracle",
+                                                   demonstrations=absolute.demonstrations))
+
+
+def test_a_refused_run_writes_no_directory(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="held-out set"):
+        train(ModelConfig(encoder="tree", encoder_hidden=8), TrainConfig(iterations=1, eval_set=str(tmp_path / "no.parquet")),
+              tmp_path / "run", progress=False)
+    assert not (tmp_path / "run").exists()

@@ -207,3 +207,60 @@ def test_a_long_horizon_in_a_csv_dataset_names_the_file_and_row(capsys: pytest.C
     data.write_text('formula,regions\n"F[0,5] in(A)","{""A"": [0,1,0,1]}"\n"F[0,20] in(A)","{""A"": [0,1,0,1]}"\n')
     refused(*cli_run(capsys, "evaluate", "--model", str(checkpoints[1]), "--dataset", str(data)), "evaluate",
             f"dataset {data}, row 2: formula horizon 20 exceeds the problem horizon T = 16")
+
+
+# ---- study train: defaults that do not depend on the directory; a refused run writes nothing ----
+
+
+def test_train_outside_the_repository_reads_its_held_out_set(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, out, err = cli_run(capsys, "train", "--iterations", "1", "--model", "tree", "--encoder-hidden", "8",
+                             "--out", "run", "--json")
+    assert code == 0, err
+    assert strict_json(out)["finished"] and (tmp_path / "run" / "checkpoint.pt").exists()
+    recorded = json.loads((tmp_path / "run" / "config.json").read_text())["train"]["eval_set"]
+    assert Path(recorded) == io.REPO_ROOT / "data" / "dev.parquet"
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--iterations", "0"], "--iterations must be >= 1 (0 only after an imitation phase"),
+    (["--iterations", "-1"], "iterations must be positive"),
+    (["--eval-set", "nothere.parquet"], "held-out set (eval_set): dataset nothere.parquet does not exist"),
+    (["--eval-set", "{long}"], "does not fit the problem: formula horizon 20 exceeds"),
+    (["--objective", "oracle", "--eval-set", "nothere.parquet"], "nothere.parquet does not exist"),
+    (["--objective", "oracle", "--lr", "-1"], "lr and beta must be positive"),
+])
+def test_a_refused_train_writes_nothing(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                        monkeypatch: pytest.MonkeyPatch, argv: list[str], needle: str) -> None:
+    import oracle.dataset
+
+    monkeypatch.setattr(oracle.dataset, "generate", lambda *a, **k: pytest.fail("demonstrations generated"))
+    long = tmp_path / "long.csv"
+    long.write_text('formula,regions\n"F[0,20] in(A)","{""A"": [0,1,0,1]}"\n')
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    refused(*cli_run(capsys, "train", *[a.replace("{long}", str(long)) for a in argv], "--out", "run"), "train",
+            needle)
+    assert list(work.iterdir()) == []
+
+
+def test_train_says_where_generated_demonstrations_go(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    import oracle.dataset
+
+    went = []
+
+    def generate(cfg: Any, out: Path, **kw: Any) -> None:
+        went.append(Path(out))
+        raise ValueError("stopped here")  # the test stops before the oracle runs
+
+    monkeypatch.setattr(oracle.dataset, "generate", generate)
+    monkeypatch.chdir(tmp_path)
+    code, out, err = cli_run(capsys, "train", "--objective", "oracle", "--demo-per-type", "3", "--out", "run")
+    want = io.REPO_ROOT / "data" / "train_demos_3"
+    assert code == 2 and went == [want] and err.splitlines() == [
+        f"study train: the oracle's demonstrations (3 per type, seed 1) go to {want}.parquet (a complete set there "
+        f"is reused)", "study train: stopped here"]
+    assert list(tmp_path.iterdir()) == []
