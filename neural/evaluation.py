@@ -17,7 +17,7 @@ from neural.refine import refine as refine_batch
 
 def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_states: bool = False,
              refine: RefineConfig | None = None, hypotheses: int | None = None,
-             early: int | None = None) -> pd.DataFrame:
+             early: int | None = None, progress: bool = False) -> pd.DataFrame:
     """Exact robustness of the controller's rollouts: one row per spec (robustness, success).
 
     A multi-hypothesis controller rolls out its first ``hypotheses`` (default all) and keeps
@@ -29,6 +29,7 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     whose refined controls were kept). A problem with state bounds adds ``within_bounds``, and
     success (the network's too) needs it. ``early``: :func:`neural.propose.propose`'s (the first
     ``early`` hypotheses, all only where none of them succeeds); not with ``refine``.
+    ``progress``: a bar of the refinement's steps on stderr (with ``refine``).
     """
     if early is not None and refine is not None:
         raise ValueError("early applies to the network alone, not with refine")
@@ -36,11 +37,13 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     model.eval()
     bounded = model.problem.has_state_bounds
     out, first, first_ok, picked, texts, within = [], [], [], [], [], []
+    bar = _refine_bar(refine.steps * -(-len(specs) // batch_size)) if progress and refine is not None else None
     for lo in range(0, len(specs), batch_size):
         fs = list(specs.formulas[lo:lo + batch_size])
         rs = list(specs.regions[lo:lo + batch_size])
         if refine is not None:
-            res = refine_batch(model, fs, rs, refine, batch_size=batch_size, hypotheses=hypotheses)
+            res = refine_batch(model, fs, rs, refine, batch_size=batch_size, hypotheses=hypotheses,
+                               on_step=None if bar is None else lambda: bar.update(1))
             states = res.states
             out.append(res.robustness)
             first.append(res.initial_robustness)
@@ -57,6 +60,8 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
         if bounded:
             within += [model.problem.admits(x) for x in states]
     model.train(was_training)
+    if bar is not None:
+        bar.close()
     rho = np.concatenate(out) if out else np.zeros(0)
     frame = specs.frame.assign(robustness=rho, success=rho > 0)
     if bounded:
@@ -67,6 +72,14 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
         frame = frame.assign(network_robustness=np.concatenate(first) if first else np.zeros(0),
                              network_success=np.concatenate(first_ok) if first_ok else np.zeros(0, dtype=bool))
     return frame.assign(neural_states=texts) if with_states else frame
+
+
+def _refine_bar(total: int) -> Any:
+    import sys
+
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="step", desc="refining", file=sys.stderr, dynamic_ncols=True)
 
 
 def summarize(frame: pd.DataFrame) -> dict[str, Any]:

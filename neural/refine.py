@@ -23,7 +23,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -101,8 +101,10 @@ class Refined:
 
 
 def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-                    controls: np.ndarray | torch.Tensor, cfg: RefineConfig = RefineConfig()) -> Refined:
-    """Refine proposed controls (B, T, m) for B specifications, all at once; see the module."""
+                    controls: np.ndarray | torch.Tensor, cfg: RefineConfig = RefineConfig(),
+                    on_step: Callable[[], None] | None = None) -> Refined:
+    """Refine proposed controls (B, T, m) for B specifications, all at once; see the module.
+    ``on_step``: called after every gradient step (a progress bar)."""
     system = problem.system
     u0 = torch.as_tensor(np.asarray(controls, dtype=np.float64) if not isinstance(controls, torch.Tensor)
                          else controls.detach().double())
@@ -156,6 +158,8 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
         if not bool(torch.isfinite(z.grad).all()):
             raise ValueError(f"refinement stopped at step {k}: the smooth robustness gradient is not finite")
         opt.step()
+        if on_step is not None:
+            on_step()
         if k % cfg.check_every == 0 or k == cfg.steps:
             u, x, r = score()
             better = r > best_rho
@@ -171,7 +175,8 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
 
 
 def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-                    proposal: Proposal, cfg: RefineConfig = RefineConfig()) -> Refined:
+                    proposal: Proposal, cfg: RefineConfig = RefineConfig(),
+                   on_step: Callable[[], None] | None = None) -> Refined:
     """Refine a :class:`~neural.propose.Proposal` of B specs: its chosen controls, or with
     ``cfg.starts`` > 1 each spec's best ``starts`` proposals side by side (``proposal.ranked``,
     from ``propose(..., top=starts)``), each spec keeping the best of its refined starts.
@@ -182,13 +187,13 @@ def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     B = len(formulas)
     s = 1 if cfg.starts == 1 or proposal.ranked is None else proposal.ranked.shape[1]
     if s == 1:
-        out = refine_controls(problem, formulas, regions, proposal.controls, cfg)
+        out = refine_controls(problem, formulas, regions, proposal.controls, cfg, on_step)
         return dataclasses.replace(out, hypothesis=proposal.chosen)
     if proposal.ranked_controls is None or proposal.ranked_controls.shape[0] != B:
         raise ValueError(f"the proposal ranks no controls for {B} specifications")
     rep = [i for i in range(B) for _ in range(s)]  # row b * s + j: spec b's j-th best proposal
     out = refine_controls(problem, [formulas[i] for i in rep], [regions[i] for i in rep],
-                          proposal.ranked_controls.reshape(B * s, *proposal.ranked_controls.shape[2:]), cfg)
+                          proposal.ranked_controls.reshape(B * s, *proposal.ranked_controls.shape[2:]), cfg, on_step)
     trace = out.trace.reshape(len(out.trace), B, s)  # best so far per row, capped by any bound margin
     pick = trace[-1].argmax(axis=1)  # the score refine_controls kept by; ties -> the better-ranked start
     rows = np.arange(B) * s + pick
@@ -199,10 +204,11 @@ def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], re
 
 
 def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-           cfg: RefineConfig = RefineConfig(), batch_size: int = 1024, hypotheses: int | None = None) -> Refined:
+           cfg: RefineConfig = RefineConfig(), batch_size: int = 1024, hypotheses: int | None = None,
+           on_step: Callable[[], None] | None = None) -> Refined:
     """The controller proposes (no gradient; the best of its first ``hypotheses``, default all,
     by exact robustness; with ``cfg.starts`` > 1 its best ``starts``), then
-    :func:`refine_proposal`, in batches of ``batch_size`` specs."""
+    :func:`refine_proposal`, in batches of ``batch_size`` specs (``on_step``: after every step)."""
     parts: list[Refined] = []
     was_training = model.training
     model.eval()
@@ -210,7 +216,7 @@ def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Seque
         for start in range(0, len(formulas), batch_size):
             fs, rs = list(formulas[start:start + batch_size]), list(regions[start:start + batch_size])
             proposal = propose(model, fs, rs, hypotheses, top=cfg.starts)
-            parts.append(refine_proposal(model.problem, fs, rs, proposal, cfg))
+            parts.append(refine_proposal(model.problem, fs, rs, proposal, cfg, on_step))
     finally:
         model.train(was_training)
     if not parts:

@@ -189,7 +189,8 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     io.check_dataset_problem(args.dataset, model.problem)
     specs = load_specs(args.dataset)
     io.check_specs_fit(specs, model.problem, args.dataset)
-    frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early)
+    frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early,
+                     progress=not args.json and sys.stderr.isatty())  # a bar for the refinement's steps
     res = summarize(frame)
     lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
     if model.cfg.hypotheses > 1:

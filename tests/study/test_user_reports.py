@@ -264,3 +264,25 @@ def test_train_says_where_generated_demonstrations_go(capsys: pytest.CaptureFixt
         f"study train: the oracle's demonstrations (3 per type, seed 1) go to {want}.parquet (a complete set there "
         f"is reused)", "study train: stopped here"]
     assert list(tmp_path.iterdir()) == []
+
+
+# ---- evaluate --refine shows its steps ----
+
+
+def test_evaluate_refine_shows_a_progress_bar_on_a_terminal(capsys: pytest.CaptureFixture[str], tmp_path: Path,
+                                                            monkeypatch: pytest.MonkeyPatch,
+                                                            checkpoints: dict[int, Path]) -> None:
+    import sys
+
+    import pandas as pd
+
+    data = tmp_path / "dev.csv"
+    pd.read_parquet(io.repo_path("data/dev.parquet"))[["formula", "regions"]].head(4).to_csv(data, index=False)
+    argv = ["evaluate", "--model", str(checkpoints[1]), "--dataset", str(data), "--refine", "5"]
+    code, out, err = cli_run(capsys, *argv)
+    assert code == 0 and "refining" not in err  # not a terminal: no bar
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    code, out, err = cli_run(capsys, *argv)
+    assert code == 0 and "refining" in err and "5/5" in err, err
+    code, out, err = cli_run(capsys, *argv, "--json")
+    assert code == 0 and "refining" not in err and strict_json(out)["refine_steps"] == 5
