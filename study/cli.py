@@ -161,6 +161,11 @@ def cmd_train(args: argparse.Namespace) -> int:
     from neural.train import held_out_specs
 
     held_out_specs(cfg.eval_set, problem)
+    given_files = {"demonstrations": cfg.demonstrations if reads and not generate else None,
+                   "train_pool": cfg.train_pool, "init_from": cfg.init_from}
+    for name, path in given_files.items():
+        if path is not None and not Path(path).exists():
+            raise UsageError(f"study train: --{name.replace('_', '-')} {path} does not exist")
     if generate:
         folder = Path(io.problem_data_path(args.problem, "data/x")).parent
         cfg = dataclasses.replace(cfg, demonstrations=io.demonstrations(args.demo_per_type, args.workers, args.json,

@@ -230,6 +230,9 @@ def test_train_outside_the_repository_reads_its_held_out_set(capsys: pytest.Capt
     (["--eval-set", "{long}"], "does not fit the problem: formula horizon 20 exceeds"),
     (["--objective", "oracle", "--eval-set", "nothere.parquet"], "nothere.parquet does not exist"),
     (["--objective", "oracle", "--lr", "-1"], "lr and beta must be positive"),
+    (["--objective", "oracle", "--demonstrations", "none.parquet"], "--demonstrations none.parquet does not exist"),
+    (["--train-pool", "none.parquet"], "--train-pool none.parquet does not exist"),
+    (["--init-from", "runs/none"], "--init-from runs/none does not exist"),
 ])
 def test_a_refused_train_writes_nothing(capsys: pytest.CaptureFixture[str], tmp_path: Path,
                                         monkeypatch: pytest.MonkeyPatch, argv: list[str], needle: str) -> None:
