@@ -101,6 +101,11 @@ def answered(run: Run) -> dict:
     return json.loads(run.out)
 
 
+def json_number_is(got: object, want: float) -> bool:
+    """A --json number against the exact value: within 1e-12, or null for a non-finite one."""
+    return got is None if not math.isfinite(want) else got == pytest.approx(want, rel=1e-12, abs=1e-12)
+
+
 def write_csv(path: Path, states: np.ndarray, header: bool = False) -> Path:
     rows = [",".join(repr(float(v)) for v in row) for row in states]
     path.write_text(("qx,qy,theta\n" if header else "") + "\n".join(rows) + "\n")
@@ -193,14 +198,17 @@ def test_check_valid_input_gives_the_exact_number(work: Path, phi, regions, stat
                          "--regions", regs, "--json"))
     want = naive_signal(phi, states, regions)[0]
     assert set(got) == {"robustness"}
-    assert got["robustness"] == pytest.approx(want, rel=1e-12, abs=1e-12)
+    assert json_number_is(got["robustness"], want), (got, want)
 
 
 def test_check_huge_interval_on_a_short_trace(work: Path) -> None:
     traj = write_csv(work / "short.csv", np.array([[0.0, 0, 0], [2.5, 0, 0], [1.0, 0, 0]]))
     for text, want in [("F[0,1000000000] x[0] > 1", 1.5), ("G[0,1000000000] x[0] > 1", -1.0),
                        ("F[5,1000000000] x[0] > 1", -math.inf), ("G[999999999,1000000000] x[0] > 1", math.inf)]:
-        assert answered(study("check", text, "--trajectory", traj, "--json"))["robustness"] == want
+        got = answered(study("check", text, "--trajectory", traj, "--json"))["robustness"]
+        assert got == (want if math.isfinite(want) else None)  # --json: non-finite is null
+        text_out = study("check", text, "--trajectory", traj)
+        assert text_out.code == 0 and text_out.out.startswith(f"robustness: {want:.6g} ("), text_out  # the sign
     refused(study("check", "F[0,1000000001] x[0] > 1", "--trajectory", traj), "exceeds the limit")
     refused(study("check", "F[0," + "9" * 5000 + "] x[0] > 1", "--trajectory", traj), "exceeds the limit")
 
@@ -329,7 +337,7 @@ def test_horizon_beyond_T_is_refused_for_synthesis_and_monitored_by_check(work: 
     refused(study("control", text, "--model", ckpt, "--regions", regs), f"horizon {long.horizon} exceeds")
     traj = write_csv(work / "traj.csv", states)
     got = answered(study("check", text, "--trajectory", traj, "--regions", regs, "--json"))
-    assert got["robustness"] == pytest.approx(naive_signal(long, states, regions)[0], rel=1e-12, abs=1e-12)
+    assert json_number_is(got["robustness"], naive_signal(long, states, regions)[0]), got
 
 
 DEEP = {
@@ -471,7 +479,7 @@ def test_control_numbers_are_those_of_the_returned_trajectory(work: Path, ckpt: 
     assert np.abs(controls[:, 0]).max() <= 1.5 + 1e-6 and np.abs(controls[:, 1]).max() <= math.pi / 2 + 1e-6
     np.testing.assert_allclose(rollout(Unicycle(), controls), states, atol=1e-4)  # float32 rollout
     want = naive_signal(phi, states, regions)[0]
-    assert got["robustness"] == pytest.approx(want, rel=1e-12, abs=1e-12)
+    assert json_number_is(got["robustness"], want), (got["robustness"], want)
     assert got["satisfied"] == (want > 0)
 
 
