@@ -111,8 +111,15 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 
 
 def repo_path(path: str | Path) -> Path:
-    """One of the repository's own files (``data/dev.parquet``), wherever the command runs."""
-    return REPO_ROOT / path
+    """One of the repository's own files (``data/dev.parquet``), wherever the command runs: as
+    given when the current directory is the repository's root (so runs record the same text as
+    ever), else absolute."""
+    p = Path(path)
+    try:
+        at_root = Path.cwd().resolve() == REPO_ROOT
+    except OSError:  # the current directory was removed
+        at_root = False
+    return p if at_root or p.is_absolute() else REPO_ROOT / p
 
 
 def problem_data_path(problem_file: str | None, path: str) -> str:

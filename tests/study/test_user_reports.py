@@ -289,3 +289,11 @@ def test_evaluate_refine_shows_a_progress_bar_on_a_terminal(capsys: pytest.Captu
     assert code == 0 and "refining" in err and "5/5" in err, err
     code, out, err = cli_run(capsys, *argv, "--json")
     assert code == 0 and "refining" not in err and strict_json(out)["refine_steps"] == 5
+
+
+def test_repo_paths_are_the_same_file_wherever_the_command_runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(io.REPO_ROOT)  # at the root: the text runs have always recorded
+    assert io.repo_path("data/dev.parquet") == Path("data/dev.parquet")
+    monkeypatch.chdir(tmp_path)
+    assert io.repo_path("data/dev.parquet") == io.REPO_ROOT / "data" / "dev.parquet"
+    assert Path(io.problem_data_path("p/lin.json", "data/test_main")) == io.REPO_ROOT / "data" / "lin" / "test_main"
