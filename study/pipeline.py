@@ -12,7 +12,6 @@ beside it) and PNG figures (:mod:`study.report`).
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import Any
