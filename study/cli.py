@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import stl
 from infra.provenance import stdout_to_stderr
@@ -22,8 +24,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _emit(args: argparse.Namespace, payload: dict[str, Any], text: str) -> None:
-    if args.json:
-        print(json.dumps(payload))
+    if args.json:  # one rule for every command: NaN and +-inf become null
+        print(io.json_line(payload))
     else:
         print(text)
 
@@ -50,8 +52,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     states = io.read_trajectory(args.trajectory)
     rho = stl.robustness(phi, states, regions)
     verdict = "satisfied" if rho > 0 else "violated"
-    _emit(args, {"robustness": rho}, f"robustness: {rho:.6g} ({verdict})")
+    _emit(args, {"robustness": rho}, f"robustness: {rho + 0.0:.6g} ({verdict})")  # + 0.0: -0 prints as 0
     return 0
+
+
+#: study solve says it is building above this horizon (stl.problem.MAX_T caps it)
+LONG_BUILD_T = 100
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -60,6 +66,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
     problem = _problem(args) or ControlProblem()
     phi = stl.parse(args.formula)
     regions = _regions(args)
+    if problem.T > LONG_BUILD_T:  # the build is silent and grows with T squared: say so first
+        print(f"study solve: building the oracle's programs for T = {problem.T} (their size grows with T "
+              f"squared; seconds at T = 100, minutes at T = 300)...", file=sys.stderr, flush=True)
     with stdout_to_stderr():
         from oracle.certify import certify
 
@@ -136,15 +145,32 @@ def cmd_train(args: argparse.Namespace) -> int:
     model_kw.setdefault("space_scale", float(problem.workspace[1] - problem.workspace[0]))
     reads = reads_demonstrations(*(train_kw.get(f, getattr(TrainConfig, f))
                                    for f in ("objective", "imitation_iterations", "imitation_weight")))
-    if reads and train_kw.get("demonstrations") is None:
-        folder = Path(io.problem_data_path(args.problem, "data/x")).parent
-        train_kw["demonstrations"] = io.demonstrations(args.demo_per_type, args.workers, args.json, problem, folder)
+    generate = reads and train_kw.get("demonstrations") is None
+    eval_given = "eval_set" in train_kw
+    if not eval_given:  # the repository's held-out set, wherever the command runs
+        train_kw["eval_set"] = str(io.repo_path(TrainConfig.eval_set))
+    # everything is checked before anything is written (demonstrations, the run directory)
     try:
-        cfg = TrainConfig(**train_kw)
+        cfg = TrainConfig(**{**train_kw, **({"demonstrations": "(generated)"} if generate else {})})
         model_cfg = dataclasses.replace(base, **model_kw)
     except ValueError as e:
         raise UsageError(f"study train: {e}") from None
-    if problem != ControlProblem() and "eval_set" not in train_kw:
+    if cfg.iterations < 1 and not (cfg.objective == "oracle" and cfg.imitation_iterations > 0):
+        raise UsageError(f"study train: --iterations must be >= 1 (0 only after an imitation phase: --objective "
+                         f"oracle with --imitation-iterations >= 1), got {cfg.iterations}")
+    from neural.train import held_out_specs
+
+    held_out_specs(cfg.eval_set, problem)
+    given_files = {"demonstrations": cfg.demonstrations if reads and not generate else None,
+                   "train_pool": cfg.train_pool, "init_from": cfg.init_from}
+    for name, path in given_files.items():
+        if path is not None and not Path(path).exists():
+            raise UsageError(f"study train: --{name.replace('_', '-')} {path} does not exist")
+    if generate:
+        folder = Path(io.problem_data_path(args.problem, "data/x")).parent
+        cfg = dataclasses.replace(cfg, demonstrations=io.demonstrations(args.demo_per_type, args.workers, args.json,
+                                                                        problem, folder))
+    if problem != ControlProblem() and not eval_given:
         print(f"study train: note: the held-out set is {cfg.eval_set}, made for the paper's problem; pass "
               f"--eval-set with a set made for this one (study dataset --problem)", file=sys.stderr)
     out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
@@ -167,11 +193,13 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     rcfg = options.refine_config(args, "evaluate")
     model, _ = load_checkpoint(args.model, problem=_problem(args))
     model, k = options.checked_hypotheses(args, model, "evaluate")
-    early = options.checked_early(args, "evaluate")
+    early = options.checked_early(args, "evaluate", model.cfg.hypotheses, k)
     io.check_dataset_problem(args.dataset, model.problem)
     io.check_dataset_manifest(args.dataset)
     specs = load_specs(args.dataset)
-    frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early)
+    io.check_specs_fit(specs, model.problem, args.dataset)
+    frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early,
+                     progress=not args.json and sys.stderr.isatty())  # a bar for the refinement's steps
     res = summarize(frame)
     lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
     if model.cfg.hypotheses > 1:
@@ -246,6 +274,10 @@ def cmd_control(args: argparse.Namespace) -> int:
 
     if not math.isfinite(args.c) or args.max_steps < 0:
         raise UsageError(f"study control: --c must be finite and --max-steps >= 0, got {args.c} and {args.max_steps}")
+    if args.plot:  # before any work: the suffix picks the format
+        from study.plots import figure_format
+
+        figure_format(args.plot)
     problem = _problem(args)
     phi = stl.parse(args.formula)
     regions = _regions(args)
@@ -258,7 +290,7 @@ def cmd_control(args: argparse.Namespace) -> int:
                          f"controller's {system.kind} has components 0..{system.state_dim - 1} only")
     model, k = options.checked_hypotheses(args, model, "control")
     rcfg = options.refine_config(args, "control")
-    early = options.checked_early(args, "control")
+    early = options.checked_early(args, "control", model.cfg.hypotheses, k)
     steps, refine_steps = 0, 0
     if args.adapt:
         steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)
@@ -280,6 +312,8 @@ def cmd_control(args: argparse.Namespace) -> int:
                "states": states.tolist(), "adaptation_steps": steps, "refine_steps": refine_steps}
     if model.problem.has_state_bounds:
         payload["within_bounds"] = within
+    if args.plot:
+        payload["plot"] = str(args.plot)
     if model.cfg.hypotheses > 1:
         scores = [None if math.isnan(r) else r for r in prop.all_robustness[0].tolist()]  # None: not rolled out
         payload.update(hypothesis=chosen, hypotheses=k, hypothesis_robustness=scores,
@@ -291,7 +325,8 @@ def cmd_control(args: argparse.Namespace) -> int:
           + ("" if within else ", leaves the state bounds")
           + f"\ncontrols {_labels(system.control_labels)}: " + json.dumps(controls.round(4).tolist())
           + f"\nstates {_labels(_STATE_TEXT.get(system.kind, system.state_labels))}: "
-          + json.dumps(states.round(4).tolist()))
+          + json.dumps(states.round(4).tolist())
+          + (f"\nplot: {args.plot}" if args.plot else ""))
     return 0
 
 
@@ -311,8 +346,9 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_plot_learning_curves(args: argparse.Namespace) -> int:
-    from study.plots import plot_learning_curves, read_training_logs
+    from study.plots import figure_format, plot_learning_curves, read_training_logs
 
+    figure_format(args.out)
     logs = read_training_logs(args.log)
     plot_learning_curves(logs, args.out, args.title)
     _emit(args, {"out": args.out, "curves": len(logs)}, f"wrote {args.out} ({len(logs)} curves)")
@@ -347,7 +383,7 @@ def _add_plot(sub: Any) -> None:
                                      "wall-clock minutes, from their log.csv (results/learning_curves/).")
     p.add_argument("--log", nargs=2, action="append", required=True, metavar=("FILE", "LABEL"),
                    help="a training log.csv and its legend label (repeat for each curve)")
-    p.add_argument("--out", required=True, metavar="FILE", help="PNG file to write")
+    p.add_argument("--out", required=True, metavar="FILE", help="figure file to write: .png, .pdf or .svg (the suffix picks the format)")
     p.add_argument("--title", default="", help="figure title")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_plot_learning_curves)
@@ -364,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("solve", help="the oracle on one specification", description="Certify one specification: an NLP looks for a witness (exact robustness > 0), a MILP relaxation for an infeasibility proof and an upper bound.")
+    p = sub.add_parser("solve", help="the oracle on one specification", description="Certify one specification: an NLP looks for a witness (exact robustness > 0), a MILP relaxation for an infeasibility proof and an upper bound. The formula's horizon must be at most the problem's T (study check, by contrast, cuts windows at the trajectory's end). Exit 0 for every completed solve, feasible, infeasible or unknown alike.")
     p.add_argument("formula", help="STL formula text, regions by name")
     p.add_argument("--regions", metavar="FILE", help='JSON regions file {"A": [x0, x1, y0, y1], ...}')
     p.add_argument("--best", action="store_true", help="run the full beta continuation for near-optimal robustness")
@@ -407,7 +443,7 @@ def build_parser() -> argparse.ArgumentParser:
     options.problem_option(p, "the checkpoint's own problem is used; a different one is refused")
     options.hypotheses_option(p)
     options.refine_options(p)
-    p.add_argument("--plot", metavar="FILE", help="write a PNG of the trajectory over the regions")
+    p.add_argument("--plot", metavar="FILE", help="write a figure of the trajectory over the regions: .png, .pdf or .svg (the suffix picks the format)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_control)
 
@@ -428,26 +464,46 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
+def _quiet_numerics() -> Iterator[None]:
+    """No numpy floating-point warning (with its source line) reaches the terminal: the commands
+    report bad numbers themselves. Only the reporting changes, never a value."""
+    import numpy as np
+
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        yield
+
+
+def _prog(args: argparse.Namespace) -> str:
+    """The command as its messages name it: ``study check``, ``study plot learning-curves``."""
+    return " ".join(["study", *(w for w in (args.command, getattr(args, "figure", None)) if w)])
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run one command. Exit status: 0 done; 2 bad input, an output that cannot be written or
-    is in use by another study process (one line on stderr); 130 interrupted by SIGINT, 143
-    by SIGTERM (128 + the signal, as a shell reports it), after which the same command resumes."""
+    """Run one command. Every error message is one line that starts with ``study COMMAND: ``
+    (``study: `` before a command). Exit status: 0 done; 2 bad input, an output that cannot be
+    written or is in use by another study process; 130 interrupted by SIGINT, 143 by SIGTERM
+    (128 + the signal, as a shell reports it), after which the same command resumes."""
     from infra.signals import Terminated, terminate_as_interrupt
 
     parser = build_parser()
+    prog = "study"
     try:
         with terminate_as_interrupt():  # SIGTERM unwinds like Ctrl-C: checkpoints, journals, pools
             args = parser.parse_args(argv)
-            code = args.func(args)
+            prog = _prog(args)
+            with _quiet_numerics():
+                code = args.func(args)
     except UsageError as e:
         print(str(e), file=sys.stderr)
         return 2
     except (ValueError, OSError) as e:  # ParseError is a ValueError
         msg = " ".join(str(e).split())
-        print(f"study: error: {msg}", file=sys.stderr)
+        print(f"{prog}: {msg}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as e:
-        print(f"study: {'terminated' if isinstance(e, Terminated) else 'interrupted'}; "
+        print(f"{prog}: {'terminated' if isinstance(e, Terminated) else 'interrupted'}; "
               f"run the same command again to resume", file=sys.stderr)
         return 143 if isinstance(e, Terminated) else 130
     return int(code or 0)

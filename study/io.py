@@ -5,12 +5,36 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from stl.syntax import Box, regions_from_json
+
+
+def finite_json(obj: Any) -> Any:
+    """``obj`` with every non-finite float (NaN, +-inf, numpy's too) replaced by None, for JSON
+    output: ``json.dumps(finite_json(x), allow_nan=False)`` is always valid JSON."""
+    if isinstance(obj, dict):
+        return {k: finite_json(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_json(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return finite_json(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def json_line(payload: Any) -> str:
+    """A command's ``--json`` output: one JSON object, non-finite numbers as ``null``."""
+    return json.dumps(finite_json(payload), allow_nan=False)
 
 
 def read_regions(path: str | Path) -> dict[str, Box]:
@@ -21,9 +45,16 @@ def read_regions(path: str | Path) -> dict[str, Box]:
     except (OSError, ValueError) as e:  # ValueError: a NUL in the path, or bytes that are not UTF-8
         raise ValueError(f"cannot read regions file {p}: {getattr(e, 'strerror', None) or e}") from None
     try:
-        return regions_from_json(text)
+        regions = regions_from_json(text)
     except ValueError as e:
         raise ValueError(f"regions file {p}: {e}") from None
+    from stl.parser import is_name
+
+    bad = next((k for k in regions if not is_name(k)), None)
+    if bad is not None:
+        raise ValueError(f"regions file {p}: region name {bad!r} cannot appear in a formula (in(NAME): letters, "
+                         f"digits and _, not starting with a digit)")
+    return regions
 
 
 def read_trajectory(path: str | Path) -> np.ndarray:
@@ -75,10 +106,27 @@ def read_problem(path: str | Path) -> Any:
     return load_problem(path)
 
 
+#: the repository's root (the package is installed in place: ``pip install -e .``)
+REPO_ROOT = Path(__file__).resolve().parents[1]
+
+
+def repo_path(path: str | Path) -> Path:
+    """One of the repository's own files (``data/dev.parquet``), wherever the command runs: as
+    given when the current directory is the repository's root (so runs record the same text as
+    ever), else absolute."""
+    p = Path(path)
+    try:
+        at_root = Path.cwd().resolve() == REPO_ROOT
+    except OSError:  # the current directory was removed
+        at_root = False
+    return p if at_root or p.is_absolute() else REPO_ROOT / p
+
+
 def problem_data_path(problem_file: str | None, path: str) -> str:
-    """Where a set goes by default: ``path`` for the paper's problem, ``data/STEM/NAME`` for a
-    problem file (so the paper's sets in data/ are never overwritten)."""
-    return str(Path("data") / Path(problem_file).stem / Path(path).name) if problem_file else path
+    """Where a set goes by default, in the repository's data/ wherever the command runs: ``path``
+    for the paper's problem, ``data/STEM/NAME`` for a problem file (so the paper's sets in data/
+    are never overwritten)."""
+    return str(repo_path(Path("data") / Path(problem_file).stem / Path(path).name if problem_file else path))
 
 
 def check_dataset_problem(path: str | Path, problem: Any) -> None:
@@ -116,6 +164,16 @@ def check_dataset_manifest(path: str | Path) -> None:
                          f"truncated or changed since it was made); make it again with study dataset")
 
 
+def check_specs_fit(specs: Any, problem: Any, path: str | Path) -> None:
+    """Every spec of a dataset within the problem: its horizon at most T. ValueError naming the
+    file and the row (numbered from 1 over the data rows, as :func:`neural.data.load_specs` does)."""
+    for i, phi in enumerate(specs.formulas, start=1):
+        try:
+            problem.check_horizon(phi)
+        except ValueError as e:
+            raise ValueError(f"dataset {path}, row {i}: {e}") from None
+
+
 def demonstrations(per_group: int, workers: int | None, quiet: bool, problem: Any = None,
                     folder: Path = Path("data")) -> str:
     """Certified training specifications with the oracle's controls (seed 1, apart from the test sets)."""
@@ -124,6 +182,8 @@ def demonstrations(per_group: int, workers: int | None, quiet: bool, problem: An
     from stl.systems import ControlProblem
 
     out = folder / f"train_demos_{per_group}"
+    print(f"study train: the oracle's demonstrations ({per_group} per type, seed 1) go to {out}.parquet "
+          f"(a complete set there is reused)", file=sys.stderr, flush=True)
     with stdout_to_stderr():
         generate(DatasetConfig(groups="main", per_group=per_group, seed=1), out, workers=workers, progress=not quiet,
                  problem=problem or ControlProblem())

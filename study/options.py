@@ -13,6 +13,7 @@ import argparse
 import ast
 import functools
 import importlib.util
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -90,6 +91,15 @@ def converter(f: FieldDoc) -> Callable[[str], Any] | None:
     return convert
 
 
+_ROLE = re.compile(r":[a-z]+:`~?([^`]+)`")  # :class:`X`, :data:`~m.X` -> X
+_LITERAL = re.compile(r"``([^`]+)``")  # ``x`` -> x
+
+
+def plain_text(doc: str) -> str:
+    """A docstring's reST markup (roles, double backticks) stripped, for ``--help``."""
+    return _LITERAL.sub(r"\1", _ROLE.sub(r"\1", doc))
+
+
 def _show(value: Any) -> str:
     return "none" if value is None else ("on" if value else "off") if isinstance(value, bool) else str(value)
 
@@ -103,10 +113,11 @@ def add_options(parser: argparse.ArgumentParser, fields: Sequence[FieldDoc], *,
     choices, notes = choices or {}, notes or {}
     for f in fields:
         convert = converter(f)
+        doc = plain_text(f.doc)
         if f.name in notes:
-            help_text = f"{f.doc} ({notes[f.name]})"
+            help_text = f"{doc} ({notes[f.name]})"
         else:
-            help_text = f.doc + ("" if f.default is NO_DEFAULT else f" (default {_show(f.default)})")
+            help_text = doc + ("" if f.default is NO_DEFAULT else f" (default {_show(f.default)})")
         kwargs: dict[str, Any] = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text.replace("%", "%%")}
         if convert is None:
             kwargs["action"] = argparse.BooleanOptionalAction
@@ -203,8 +214,9 @@ def train_fields() -> tuple[list[FieldDoc], list[FieldDoc]]:
     return list(field_docs(*TRAIN_FIELDS)), model
 
 
-def checked_early(args: argparse.Namespace, command: str) -> int | None:
-    """--early E: a positive integer, for the network alone (not with --refine); None without it."""
+def checked_early(args: argparse.Namespace, command: str, trained: int, k: int) -> int | None:
+    """--early E: a positive integer below the ``k`` hypotheses in use of a controller trained with
+    ``trained`` > 1, for the network alone (not with --refine); None without it."""
     early = getattr(args, "early", None)
     if early is None:
         return None
@@ -212,6 +224,11 @@ def checked_early(args: argparse.Namespace, command: str) -> int | None:
         raise UsageError(f"study {command}: --early must be a positive integer, got {early}")
     if getattr(args, "refine", 0):
         raise UsageError(f"study {command}: --early applies to the network alone, not with --refine")
+    if trained < 2:
+        raise UsageError(f"study {command}: --early needs a multi-hypothesis controller; this one has one hypothesis")
+    if early >= k:
+        raise UsageError(f"study {command}: --early must be below the {k} hypotheses in use (it rolls out the "
+                         f"first E, then all {k} where they fail), got {early}")
     return early
 
 

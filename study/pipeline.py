@@ -12,7 +12,6 @@ beside it) and PNG figures (:mod:`study.report`).
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -155,7 +154,9 @@ def _report(ctx: Context, started: float, ran: list[str], skipped: list[str], js
                        best_refined_success=float(tr.iloc[0].success))
     ctx.log(f"  report: {ctx.out / 'report.md'} ({seconds:.0f} s)")
     if json_output:
-        print(json.dumps(summary))
+        from study.io import json_line
+
+        print(json_line(summary))
     return summary
 
 

@@ -118,7 +118,7 @@ def test_a_busy_output_is_refused_with_one_line(args: list[str], output: str, is
     out = tmp_path / output
     with _held(out, is_dir) as pid:
         assert main([*args, "--out", str(out)]) == 2
-        assert _error(capsys) == (f"study: error: {out} is in use by another study process (pid {pid}); "
+        assert _error(capsys) == (f"study {args[0]}: {out} is in use by another study process (pid {pid}); "
                                   f"wait for it to finish or use another --out")
     assert not [f for f in (out if is_dir else tmp_path).iterdir() if not f.name.endswith(".lock")]
 
@@ -230,7 +230,7 @@ def test_a_full_disk_at_a_checkpoint(short_run: Path, tmp_path: Path, capsys: py
                                      monkeypatch: pytest.MonkeyPatch) -> None:
     run = tmp_path / "run"
     line = _partial_run(run, capsys, monkeypatch)
-    assert line == f"study: error: cannot write {run / 'checkpoint.pt'}: No space left on device"
+    assert line == f"study train: cannot write {run / 'checkpoint.pt'}: No space left on device"
     assert not list(run.glob(".*.tmp"))
     assert main([*SHORT, "--out", str(run)]) == 0
     _same_run(short_run, run)
@@ -243,7 +243,7 @@ def test_a_read_only_run_directory(short_run: Path, tmp_path: Path, capsys: pyte
     with _read_only(run, monkeypatch):
         assert main([*SHORT, "--out", str(run)]) == 2
     # the first write of the resumed run: the log cut back to the checkpoint (its row 20 went past it)
-    assert _error(capsys) == f"study: error: cannot write {run / 'log.csv'}: Permission denied"
+    assert _error(capsys) == f"study train: cannot write {run / 'log.csv'}: Permission denied"
     _, payload = load_checkpoint(run / "checkpoint.pt")
     assert payload["state"]["iteration"] == 10
     assert main([*SHORT, "--out", str(run)]) == 0
@@ -273,7 +273,7 @@ def test_a_full_disk_at_the_journal(small_set: Path, tmp_path: Path, capsys: pyt
     with monkeypatch.context() as m:  # the journal syncs each line: the header, attempt 1, then a full disk
         m.setattr(os, "fsync", _fsync_full_after(2))
         assert main([*DATASET, "--out", str(out)]) == 2
-    assert _error(capsys) == f"study: error: cannot write {_journal(out)}: No space left on device"
+    assert _error(capsys) == f"study dataset: cannot write {_journal(out)}: No space left on device"
     assert not out.with_suffix(".parquet").exists()
     assert main([*DATASET, "--out", str(out)]) == 0
     _same_set(small_set, out)
@@ -285,7 +285,7 @@ def test_a_full_disk_at_the_dataset_file(small_set: Path, tmp_path: Path, capsys
     with monkeypatch.context() as m:
         m.setattr(pd.DataFrame, "to_parquet", _full_after(0, _temp_of("set.parquet"), on_self=False)(pd.DataFrame.to_parquet))
         assert main([*DATASET, "--out", str(out)]) == 2
-    assert _error(capsys) == f"study: error: cannot write {out.with_suffix('.parquet')}: No space left on device"
+    assert _error(capsys) == f"study dataset: cannot write {out.with_suffix('.parquet')}: No space left on device"
     assert _journal(out).exists() and not list(tmp_path.glob(".*.tmp"))
     assert main([*DATASET, "--out", str(out)]) == 0
     _same_set(small_set, out)
@@ -302,7 +302,7 @@ def test_a_read_only_dataset_directory(small_set: Path, tmp_path: Path, capsys: 
     capsys.readouterr()
     with _read_only(out.parent, monkeypatch):
         assert main([*DATASET, "--out", str(out)]) == 2
-    assert _error(capsys) == f"study: error: cannot write {out.with_suffix('.parquet')}: Permission denied"
+    assert _error(capsys) == f"study dataset: cannot write {out.with_suffix('.parquet')}: Permission denied"
     assert main([*DATASET, "--out", str(out)]) == 0
     _same_set(small_set, out)
     assert load_manifest(out)["generation"]["attempts_run"] == 0
@@ -344,7 +344,7 @@ def test_train_stops_at_a_checkpoint_and_resumes_exactly(sig: int, code: int, wo
     proc = _start([*LONG, "--out", str(run)])
     _wait_for(lambda: _lines(run / "log.csv") >= 2, proc)  # one held-out evaluation logged (iteration 20)
     rc, err = _signal(proc, sig)
-    assert rc == code and err.splitlines()[-1] == f"study: {word}; run the same command again to resume"
+    assert rc == code and err.splitlines()[-1] == f"study train: {word}; run the same command again to resume"
     _, payload = load_checkpoint(run / "checkpoint.pt")
     it = payload["state"]["iteration"]
     assert 20 <= it < 120 and it >= pd.read_csv(run / "log.csv").iteration.max()  # saved where it stopped
@@ -370,7 +370,7 @@ def test_dataset_stops_and_the_rerun_gives_the_same_rows(sig: int, code: int, wo
     proc = _start(args)
     _wait_for(lambda: _lines(_journal(out)) >= 2, proc)  # the header and one attempt
     rc, err = _signal(proc, sig)
-    assert rc == code and err.splitlines()[-1] == f"study: {word}; run the same command again to resume"
+    assert rc == code and err.splitlines()[-1] == f"study dataset: {word}; run the same command again to resume"
     journal = _journal(out).read_text()
     assert "Interrupt" not in journal  # no attempt a signal cut short was journaled as a failed solve
     assert main([*args[:-1], str(out)]) == 0
@@ -385,14 +385,14 @@ def test_run_stops_on_sigterm_then_a_full_disk_at_the_report_then_finishes(
     proc = _start(args)
     _wait_for(lambda: (out / "runs" / "seq_attn_paper_s0" / "log.csv").exists(), proc, timeout=300)
     rc, err = _signal(proc, signal.SIGTERM)
-    assert rc == 143 and err.splitlines()[-1] == "study: terminated; run the same command again to resume"
+    assert rc == 143 and err.splitlines()[-1] == "study run: terminated; run the same command again to resume"
     for marker in out.glob("*.done.json"):  # whatever finished says so in a whole file
         assert "key" in json.loads(marker.read_text())
     assert not (out / "train.done.json").exists() and not list(out.rglob(".*.tmp"))
     with monkeypatch.context() as m:
         m.setattr(Path, "write_text", _full_after(0, _temp_of("report.md"))(Path.write_text))
         assert main(args) == 2
-    assert _error(capsys) == f"study: error: cannot write {out / 'report.md'}: No space left on device"
+    assert _error(capsys) == f"study run: cannot write {out / 'report.md'}: No space left on device"
     assert main(args) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["ran"] == [] and "Table II analog" in (out / "report.md").read_text()  # only the report redone
@@ -494,7 +494,8 @@ def test_a_bad_dataset_is_one_line_naming_it(fault: str, command: str, checkpoin
     else:
         args = [*TRAIN[:-3], "--eval-set", str(path), "--iterations", "2", "--out", str(tmp_path / "run"), "--json"]
     assert main(args) == 2
-    assert _error(capsys).startswith("study: error: " + want.format(path=path))
+    prefix = "study evaluate: " if command == "evaluate" else "study train: held-out set (eval_set): "
+    assert _error(capsys).startswith(prefix + want.format(path=path))
 
 
 def _nan_weight(ckpt: Path, tmp: Path) -> tuple[Path, str]:
@@ -528,14 +529,14 @@ def test_a_bad_checkpoint_is_one_line_naming_it(fault: str, checkpoint: Path, tm
     if fault == "other problem":
         args += ["--problem", str(ROOT / "benchmarks" / "problems" / "double_integrator.json")]
     assert main(args) == 2
-    assert _error(capsys).startswith("study: error: " + want)
+    assert _error(capsys).startswith("study evaluate: " + want)
 
 
 def test_a_dataset_of_another_problem_is_refused(checkpoint: Path, capsys: pytest.CaptureFixture[str]) -> None:
     other = sorted((ROOT / "data" / "double_integrator").glob("*.manifest.json"))[0]
     path = other.with_name(other.name.removesuffix(".manifest.json") + ".parquet")
     assert main(["evaluate", "--model", str(checkpoint), "--dataset", str(path), "--json"]) == 2
-    assert _error(capsys).startswith(f"study: error: dataset {path} was made for another problem")
+    assert _error(capsys).startswith(f"study evaluate: dataset {path} was made for another problem")
 
 
 def test_resuming_a_run_of_another_model_is_refused(checkpoint: Path, tmp_path: Path,
@@ -544,5 +545,5 @@ def test_resuming_a_run_of_another_model_is_refused(checkpoint: Path, tmp_path: 
     shutil.copytree(checkpoint.parent, run)
     args = [*TRAIN, "--iterations", "2", "--eval-every", "2", "--out", str(run)]
     assert main([*args[:2], "gnn_attn", *args[3:]]) == 2
-    assert _error(capsys) == (f"study: error: {run / 'checkpoint.pt'} was trained with other settings; "
+    assert _error(capsys) == (f"study train: {run / 'checkpoint.pt'} was trained with other settings; "
                               f"use another --out to start afresh")
