@@ -161,6 +161,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     from neural.train import held_out_specs
 
     held_out_specs(cfg.eval_set, problem)
+    try:
+        io.check_dataset_manifest(cfg.eval_set)
+    except ValueError as e:
+        raise ValueError(f"held-out set (eval_set): {e}") from None
     given_files = {"demonstrations": cfg.demonstrations if reads and not generate else None,
                    "train_pool": cfg.train_pool, "init_from": cfg.init_from}
     for name, path in given_files.items():
@@ -174,7 +178,6 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"study train: note: the held-out set is {cfg.eval_set}, made for the paper's problem; pass "
               f"--eval-set with a set made for this one (study dataset --problem)", file=sys.stderr)
     out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
-    io.check_dataset_manifest(cfg.eval_set)
     summary = train(model_cfg, cfg, out, progress=not args.json, problem=problem)
     ev = summary.get("last_eval") or {}
     _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
