@@ -17,6 +17,7 @@ problem has them). The network's compute per step is timed at batch 1 on the fir
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
@@ -197,3 +198,72 @@ def starts_of(frame: pd.DataFrame, problem: ControlProblem, where: object = "the
             raise ValueError(f"{where}: row {i}: x0 must be a list of {n} finite numbers, got {str(v)[:60]}")
         out[i] = x
     return out
+
+
+# ------------------------------------------------------------ the study's stage ----
+
+
+def plant_disturbance(problem: ControlProblem) -> Disturbance:
+    """The problem's disturbance, or where it has none unit gaussian noise on the position (state
+    components 0 and 1), so that a scale is the noise's standard deviation."""
+    if problem.disturbance is not None:
+        return problem.disturbance
+    n = problem.system.state_dim
+    return Disturbance("gaussian", tuple(1.0 if i < 2 else 0.0 for i in range(n)))
+
+
+def open_loop_success(problem: ControlProblem, specs: SpecSet, plans: Sequence[np.ndarray], x0: np.ndarray,
+                      unit: np.ndarray, scale: float) -> float:
+    """Success of the replayed plans under ``scale`` times the unit draws ``unit`` (P, E, T, n)."""
+    P, E, T, n = unit.shape
+    states = rollout(problem.system, np.repeat(np.stack(plans), E, axis=0), np.repeat(x0, E, axis=0),
+                     scale * unit.reshape(P * E, T, n))
+    fs = [f for f in specs.formulas for _ in range(E)]
+    rs = [r for r in specs.regions for _ in range(E)]
+    rho = stl.robustness_batch(fs, states, rs)
+    if problem.has_state_bounds:
+        rho = np.minimum(rho, problem.bound_margins(states))
+    return float(np.mean(rho > 0))
+
+
+def calibrate_scales(problem: ControlProblem, specs: SpecSet, plans: Sequence[np.ndarray], x0: np.ndarray,
+                     cfg: ClosedLoopConfig, drops: Sequence[float], steps: int = 20) -> list[float]:
+    """For each drop d, the disturbance scale at which the oracle's replayed plans lose about d of
+    their success without disturbance, on the evaluation's own draws (bisection; the draws scale
+    linearly, so one set of unit draws serves every scale)."""
+    P, T, n = len(specs), problem.T, problem.system.state_dim
+    unit = draws(plant_disturbance(problem), P, T, n, ClosedLoopConfig(episodes=cfg.episodes, scale=1.0, seed=cfg.seed))
+    base = open_loop_success(problem, specs, plans, x0, unit, 0.0)
+    hi = 1.0
+    while open_loop_success(problem, specs, plans, x0, unit, hi) > base - max(drops) and hi < 1e3:
+        hi *= 2
+    out = []
+    for d in drops:
+        lo_s, hi_s = 0.0, hi
+        for _ in range(steps):
+            mid = (lo_s + hi_s) / 2
+            lo_s, hi_s = (mid, hi_s) if open_loop_success(problem, specs, plans, x0, unit, mid) > base - d else (lo_s, mid)
+        out.append(round(hi_s, 4))
+    return out
+
+
+def closed_loop_table(model: Any, specs: SpecSet, problem: ControlProblem, cfg: ClosedLoopConfig,
+                      drops: Sequence[float], x0: np.ndarray | None = None,
+                      plans: Sequence[np.ndarray] | None = None, executor: Executor | None = None,
+                      progress: Callable[[str], None] | None = None) -> pd.DataFrame:
+    """One row per (scale, controller): scale 0 and the scales where the replayed plans lose each
+    of ``drops``; success, mean robustness and per-step compute."""
+    P, n = len(specs), problem.system.state_dim
+    x0 = np.broadcast_to(np.asarray(problem.system.x0, np.float64), (P, n)).copy() if x0 is None else np.asarray(x0)
+    if plans is None or any(p is None for p in plans):
+        raise ValueError("closed loop: every pair needs its certified controls")
+    plant = dataclasses.replace(problem, disturbance=plant_disturbance(problem))
+    scales = [0.0, *calibrate_scales(plant, specs, plans, x0, cfg, drops)]
+    rows = []
+    for scale, drop in zip(scales, [0.0, *drops]):
+        if progress:
+            progress(f"  closed loop at disturbance scale {scale:g} (open loop loses about {drop:g})")
+        res = evaluate_closed_loop(model, specs, plant, dataclasses.replace(cfg, scale=scale), x0=x0, plans=plans,
+                                   executor=executor)
+        rows += [{"scale": scale, "target_drop": drop, "controller": name, **v} for name, v in res.items()]
+    return pd.DataFrame(rows)

@@ -141,7 +141,9 @@ def _report(ctx: Context, started: float, ran: list[str], skipped: list[str], js
 
     tables = {**ctx.tables, **refined_tables(ctx.refined)}
     figs = figures(ctx.out, ctx.runs, ctx.evals, ctx.best_run) + attention_figure(ctx.out, ctx.runs, ctx.sets["main"])
-    extras = {"warm_start": _summarize_warm_start(ctx.out), "adaptation": pd.read_csv(ctx.out / "adaptation.csv")}
+    extras = {"warm_start": _summarize_warm_start(ctx.out), "adaptation": pd.read_csv(ctx.out / "adaptation.csv"),
+              "closed_loop": pd.read_csv(ctx.out / "closed_loop.csv")}
+    figs.append("closed_loop.png")
     seconds = time.perf_counter() - started
     runtime = pd.read_csv(ctx.out / "runtime.csv")
     write_report(ctx.out, ctx.cfg, tables, runtime, ctx.markers.info("runtime").get("machine", "?"), figs,

@@ -183,6 +183,31 @@ def plot_refinement_curves(curves: "object", path: str | Path, title: str = "") 
     save_figure(fig, path, title)
 
 
+def plot_closed_loop(table: "object", path: str | Path, title: str = "") -> None:
+    """Success against disturbance scale per controller, and each controller's median compute per
+    control step. ``table``: :func:`study.closed_loop.closed_loop_table`'s rows."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), gridspec_kw={"width_ratios": [3, 2]})
+    for name, g in table.groupby("controller", sort=False):
+        g = g.sort_values("scale")
+        axes[0].plot(g.scale, g.success_rate, marker="o", label=name)
+    axes[0].set_xlabel("disturbance scale")
+    axes[0].set_ylabel("success (exact robustness > 0 of the realised trajectory)")
+    axes[0].set_ylim(-0.02, 1.02)
+    axes[0].grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    steps = table[table.step_ms_median > 0].groupby("controller", sort=False).step_ms_median.median()
+    axes[1].bar(steps.index, steps.values)
+    axes[1].set_yscale("log")
+    axes[1].set_ylabel("compute per control step, ms (median, batch 1)")
+    axes[1].grid(alpha=0.3, axis="y")
+    save_figure(fig, path, title)
+
+
 def plot_hypotheses_sweep(sweep: "object", path: str | Path, title: str = "") -> None:
     """Success (T1-T4) and batch-1 latency against the hypotheses used, one line per trained K (k
     beyond K: hypotheses sampled around the learned ones).

@@ -60,13 +60,20 @@ class StudyConfig:
     refine_starts: int = 1
     """... from each spec's this many best proposals, side by side (RefineConfig.starts; a
     single-hypothesis controller has one)"""
+    closed_loop_pairs: int = 40
+    """closed loop (study.closed_loop): certified T1-T4 pairs, spread over the types"""
+    closed_loop_episodes: int = 2
+    """... disturbance draws per pair (the same for every controller)"""
+    closed_loop_drops: tuple[float, ...] = (0.1, 0.3, 0.5)
+    """... the disturbance levels: where the oracle's replayed plans lose about this much success"""
     seed: int = 0
 
 
 PRESETS = {
     "tiny": StudyConfig("tiny", iterations=3, imitation_iterations=2, eval_every=3, eval_per_group=2,
                         models=("seq_attn", "tree"), multi_hypothesis=("tree",), hypotheses=2, parallel=1,
-                        warm_start_specs=2, adaptation_specs=1, adaptation_steps=3, refine_steps=3),
+                        warm_start_specs=2, adaptation_specs=1, adaptation_steps=3, refine_steps=3,
+                        closed_loop_pairs=3, closed_loop_episodes=1),
     "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50),
     # the oracle-guided budget comes from results/learning_curves (README there): 3000 imitation
     # steps on 150 demonstrations per type, then 8000 robustness steps with lr 1e-3 cosine to 1e-4;
@@ -74,7 +81,8 @@ PRESETS = {
     # 4000 reached 0.760 +- 0.009: results/paper/README.md), evaluated every 500
     "paper": StudyConfig("paper", iterations=8000, imitation_iterations=3000, eval_every=250, seeds=3,
                          oracle_iterations=8000, oracle_lr=1e-3, oracle_lr_final=1e-4,
-                         multi_hypothesis=("tree_attn",), hypotheses=4, multi_iterations=4000, multi_eval_every=500),
+                         multi_hypothesis=("tree_attn",), hypotheses=4, multi_iterations=4000, multi_eval_every=500,
+                         closed_loop_pairs=95, closed_loop_episodes=3),
 }
 
 

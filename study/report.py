@@ -52,6 +52,16 @@ def _refined_rows(per_type: pd.DataFrame) -> pd.DataFrame:
     return wide.reset_index()
 
 
+def closed_loop_summary(table: pd.DataFrame) -> pd.DataFrame:
+    """Success per disturbance scale (rows) and controller (columns), then each controller's median
+    compute per control step."""
+    success = table.pivot_table(index=["scale", "target_drop"], columns="controller", values="success_rate",
+                                sort=False).reset_index()
+    steps = table.groupby("controller", sort=False).step_ms_median.median()
+    row = {"scale": "ms per step", "target_drop": "", **{c: round(v, 4) for c, v in steps.items()}}
+    return pd.concat([success, pd.DataFrame([row])], ignore_index=True)
+
+
 def write_report(out: Path, cfg: Any, tables: dict[str, pd.DataFrame], runtime: pd.DataFrame, machine: str,
                  figures: list[str], seconds: float, extras: dict[str, pd.DataFrame]) -> None:
     """Every table as CSV, and ``report.md``: the template filled with the tables in markdown."""
@@ -68,6 +78,7 @@ def write_report(out: Path, cfg: Any, tables: dict[str, pd.DataFrame], runtime: 
         no_network=NO_NETWORK, refined_per_type=_md(_refined_rows(tables["refined_per_type"])),
         runtime=runtime.to_markdown(index=False, floatfmt=".4g"), warm_start=_md(extras["warm_start"]),
         adaptation=_md(adaptation_summary(extras["adaptation"])), adaptation_steps=cfg.adaptation_steps,
+        closed_loop=_md(closed_loop_summary(extras["closed_loop"])),
         figures="\n".join(f"![{f}]({f})" for f in figures))
     write_text(out / "report.md", text)
 

@@ -7,7 +7,10 @@
    (:mod:`neural.refine`), and the same refinement from zero controls (no network);
 4. ``runtime``  - the oracle's time per spec against the network's, with and without refinement;
 5. ``extras``   - the neural warm start of the NLP, adaptation against training from
-   scratch (:mod:`study.extras`).
+   scratch (:mod:`study.extras`);
+6. ``closed_loop`` - the best model's feedback and per-step re-selection against the oracle's
+   replayed plan and its MPC, on the same disturbance draws, at disturbance levels where the
+   replayed plan loses 0.1, 0.3 and 0.5 (:mod:`study.closed_loop`).
 
 A new stage is one more function here: decorate it with :func:`study.registry.stage`,
 naming the config fields it reads and the stages it follows.
@@ -228,3 +231,32 @@ def compare_extras(ctx: StageContext) -> dict[str, Any]:
                     c=0.05, max_steps=ctx.cfg.adaptation_steps)
     atomic_write(ctx.out / "adaptation.csv", lambda p: ad.to_csv(p, index=False))
     return {}
+
+
+# ----------------------------------------------------------- closed loop ----
+
+
+@stage("closed_loop", fields=("closed_loop_pairs", "closed_loop_episodes", "closed_loop_drops", "seed"),
+       after=("evaluate",),
+       outputs=("closed_loop.csv", "closed_loop.png"))
+def compare_closed_loop(ctx: StageContext) -> dict[str, Any]:
+    """``closed_loop.csv`` (per disturbance scale and controller) and its figure."""
+    from neural.checkpoint import load_checkpoint
+    from neural.data import load_specs
+    from study.closed_loop import ClosedLoopConfig, closed_loop_table, plans_of, starts_of
+    from study.plots import plot_closed_loop
+
+    specs = load_specs(ctx.sets["main"])
+    order = specs.frame.reset_index().groupby("group", sort=False).cumcount().sort_values(kind="stable").index
+    specs = specs.take(order[:ctx.cfg.closed_loop_pairs])
+    model, _ = load_checkpoint(ctx.best_ckpt)
+    cfg = ClosedLoopConfig(episodes=ctx.cfg.closed_loop_episodes, seed=ctx.cfg.seed)
+    ctx.log(f"  closed loop: {ctx.best_run} on {len(specs)} pairs x {cfg.episodes} episodes")
+    with stdout_to_stderr():
+        table = closed_loop_table(model, specs, ctx.problem, cfg, ctx.cfg.closed_loop_drops,
+                                  x0=starts_of(specs.frame, ctx.problem), plans=plans_of(specs.frame),
+                                  executor=ctx.pool, progress=ctx.log)
+    table.insert(0, "model", ctx.best_run)
+    atomic_write(ctx.out / "closed_loop.csv", lambda p: table.to_csv(p, index=False))
+    plot_closed_loop(table, ctx.out / "closed_loop.png", f"{ctx.best_run}: success under disturbance")
+    return {"scales": sorted(set(table.scale))}
