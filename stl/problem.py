@@ -16,6 +16,14 @@ four. ``T`` defaults to 16, ``x0`` to zeros, ``workspace`` to [0, 5, 0, 5]; ``x_
 ``x_max`` (per state component, ``null`` for none) are optional. Anything else, a number
 that is not finite, a shape that does not fit, ``u_min >= u_max``, an ``x0`` outside the
 state bounds: ValueError naming the field (``study`` turns it into one line and exit code 2).
+
+Uncertainty (CONTRACT, "Starts, disturbances and the closed loop"): ``x0`` may instead be a start
+distribution ``{"uniform": {"low": [...], "high": [...]}}`` (one entry per state component,
+``low == high`` allowed) -> ``ControlProblem.start`` (:class:`stl.systems.StartBox`), the box
+inside the state bounds, and ``system.x0`` its centre. An optional ``disturbance``,
+``{"kind": "gaussian", "std": [...]}`` or ``{"kind": "uniform", "bound": [...]}`` (one entry >= 0
+per state component) -> ``ControlProblem.disturbance``. Without either the problem is what it
+was, and :func:`problem_to_dict` writes neither key.
 """
 
 from __future__ import annotations
@@ -25,14 +33,16 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from stl.systems import HORIZON, SYSTEMS, ControlProblem, DoubleIntegrator, LinearSystem, Unicycle
+from stl.systems import (
+    DISTURBANCES, HORIZON, SYSTEMS, ControlProblem, Disturbance, DoubleIntegrator, LinearSystem, StartBox, Unicycle,
+)
 
 #: Horizons a problem file may ask for (the NLP and the MILP grow with T).
 MAX_T = 10_000
 #: State and control dimensions a linear system may have.
 MAX_DIM = 64
 
-_TOP = ("system", "T", "x0", "workspace", "x_min", "x_max")
+_TOP = ("system", "T", "x0", "workspace", "x_min", "x_max", "disturbance")
 _PARAMS = {"unicycle": ("v_max", "omega_max", "dt"), "double_integrator": ("dt", "u_max"),
            "linear": ("A", "B", "u_min", "u_max")}
 
@@ -121,8 +131,43 @@ def _system(d: Any, x0: Any) -> Any:
             if not a_ < b_:
                 raise ValueError(f"system.u_min[{j}] = {a_:g} must be below system.u_max[{j}] = {b_:g}")
         build = lambda x: LinearSystem(a, b, lo, hi, x)  # noqa: E731
-    start = (0.0,) * n if x0 is None else _vector(x0, "x0", n)
+    start = (0.0,) * n if x0 is None else (_start_box(x0, n).centre if isinstance(x0, dict) else _vector(x0, "x0", n))
     return build(start)
+
+
+def _start_box(d: Any, n: int) -> StartBox:
+    """``x0`` as a start distribution ``{"uniform": {"low": [...], "high": [...]}}``."""
+    if not isinstance(d, dict) or set(d) != {"uniform"} or not isinstance(d["uniform"], dict):
+        raise ValueError('x0 must be a list of numbers or {"uniform": {"low": [...], "high": [...]}}, got '
+                         f"{json.dumps(d)[:60]}")
+    box = d["uniform"]
+    _keys(box, ("low", "high"), "x0.uniform")
+    missing = [k for k in ("low", "high") if k not in box]
+    if missing:
+        raise ValueError(f"x0.uniform needs {' and '.join(missing)}")
+    low, high = _vector(box["low"], "x0.uniform.low", n), _vector(box["high"], "x0.uniform.high", n)
+    for i, (a, b) in enumerate(zip(low, high)):
+        if not a <= b:
+            raise ValueError(f"x0.uniform.low[{i}] = {a:g} must not be above x0.uniform.high[{i}] = {b:g}")
+    return StartBox(low, high)
+
+
+def _disturbance(d: Any, n: int) -> Disturbance:
+    """``{"kind": "gaussian", "std": [...]}`` or ``{"kind": "uniform", "bound": [...]}``."""
+    if not isinstance(d, dict):
+        raise ValueError('disturbance must be an object such as {"kind": "gaussian", "std": [...]}')
+    kind = d.get("kind")
+    if kind not in DISTURBANCES:
+        raise ValueError(f"unknown disturbance kind {json.dumps(kind)}; choose from {', '.join(DISTURBANCES)}")
+    name = DISTURBANCES[kind]
+    _keys(d, ("kind", name), f"disturbance {kind}")
+    if name not in d:
+        raise ValueError(f"a {kind} disturbance needs {name} (one entry per state component)")
+    scale = _vector(d[name], f"disturbance.{name}", n)
+    for i, v in enumerate(scale):
+        if v < 0:
+            raise ValueError(f"disturbance.{name}[{i}] must be >= 0, got {v:g}")
+    return Disturbance(kind, scale)
 
 
 def problem_from_dict(d: Any) -> ControlProblem:
@@ -146,11 +191,17 @@ def problem_from_dict(d: Any) -> ControlProblem:
         x_min = None
     if x_max is not None and all(v == math.inf for v in x_max):
         x_max = None
-    problem = ControlProblem(system=system, T=T, workspace=ws, x_min=x_min, x_max=x_max)  # type: ignore[arg-type]
+    start = _start_box(d["x0"], n) if isinstance(d.get("x0"), dict) else None
+    disturbance = _disturbance(d["disturbance"], n) if d.get("disturbance") is not None else None
+    problem = ControlProblem(system=system, T=T, workspace=ws, x_min=x_min, x_max=x_max,  # type: ignore[arg-type]
+                             start=start, disturbance=disturbance)
     lo, hi = problem.state_bounds()
     for i in range(n):
         if not lo[i] < hi[i]:
             raise ValueError(f"x_min[{i}] = {lo[i]:g} must be below x_max[{i}] = {hi[i]:g}")
+        if start is not None and not (lo[i] <= start.low[i] and start.high[i] <= hi[i]):
+            raise ValueError(f"the x0 box's component {i}, [{start.low[i]:g}, {start.high[i]:g}], leaves the "
+                             f"state bounds [{lo[i]:g}, {hi[i]:g}]")
         if not lo[i] <= system.x0[i] <= hi[i]:
             raise ValueError(f"x0[{i}] = {system.x0[i]:g} lies outside the state bounds [{lo[i]:g}, {hi[i]:g}]")
     return problem
@@ -164,6 +215,10 @@ def problem_to_dict(problem: ControlProblem) -> dict[str, Any]:
         bound = getattr(problem, name)
         if bound is not None:
             out[name] = [v if math.isfinite(v) else None for v in bound]
+    if problem.start is not None:  # the keys only where set: a problem without them writes what it did
+        out["x0"] = problem.start.to_dict()
+    if problem.disturbance is not None:
+        out["disturbance"] = problem.disturbance.to_dict()
     return out
 
 
@@ -186,4 +241,7 @@ def load_problem(path: str | Path) -> ControlProblem:
 
 def describe(problem: ControlProblem) -> str:
     """One line: kind, T, x0 (for messages)."""
+    if problem.start is not None:
+        start = f"x0 uniform in [{list(problem.start.low)}, {list(problem.start.high)}]"
+        return f"{problem.system.kind} (T = {problem.T}, {start})"
     return f"{problem.system.kind} (T = {problem.T}, x0 = {list(problem.system.x0)})"

@@ -24,7 +24,7 @@ A system is a plug-in: one frozen dataclass with
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import SimpleNamespace
 from typing import Any, ClassVar, Sequence
 
@@ -326,6 +326,14 @@ class StartBox:
         u = rng.random(lo.shape if count is None else (count, *lo.shape))
         return lo + u * (hi - lo)
 
+    @property
+    def centre(self) -> tuple[float, ...]:
+        """(n,) the box's centre (a problem's ``system.x0`` when it has this start distribution)."""
+        return tuple((a + b) / 2 for a, b in zip(self.low, self.high))
+
+    def contains(self, x: Sequence[float]) -> bool:
+        return len(x) == len(self.low) and all(a <= v <= b for a, v, b in zip(self.low, x, self.high))
+
     def to_dict(self) -> dict[str, Any]:
         return {"uniform": {"low": list(self.low), "high": list(self.high)}}
 
@@ -381,6 +389,15 @@ class ControlProblem:
     """the start distribution; None: always ``system.x0``"""
     disturbance: Disturbance | None = None
     """the additive disturbance after each step; None: none (the nominal model)"""
+
+    def starting_at(self, x0: Sequence[float]) -> "ControlProblem":
+        """This problem with the system's start replaced by ``x0`` (n,) (one draw of ``start``: the
+        oracle certifies the pair (x0, phi) on it); ValueError unless x0 has n finite entries."""
+        start = tuple(float(v) for v in np.asarray(x0, dtype=np.float64).reshape(-1))
+        if len(start) != self.system.state_dim or not all(math.isfinite(v) for v in start):
+            raise ValueError(f"x0 must be {self.system.state_dim} finite numbers (one per state component), "
+                             f"got {list(start)}")
+        return replace(self, system=replace(self.system, x0=start))
 
     def check_horizon(self, phi: Formula) -> None:
         """Synthesis needs the whole formula decided within T steps."""

@@ -177,3 +177,73 @@ def test_state_bounds_admit_and_measure_violations() -> None:
     assert ControlProblem().admits(np.full((2, 3), 1e9))  # no bounds: everything
     lo, hi = problem.state_bounds(inside=1e-6)
     assert lo[2] == pytest.approx(-1 + 1e-6) and hi[3] == pytest.approx(1 - 1e-6) and lo[0] == -math.inf
+
+
+# ---- uncertainty: a start distribution and a disturbance (CONTRACT, "Starts, disturbances") ----
+
+BOX = {"uniform": {"low": [0, 0, -0.5], "high": [1, 1, 0.5]}}
+
+
+def test_a_start_box_and_a_disturbance_parse_and_round_trip() -> None:
+    from stl.systems import Disturbance, StartBox
+
+    problem = problem_from_dict({**UNICYCLE, "x0": BOX, "disturbance": {"kind": "gaussian", "std": [0.1, 0.1, 0]}})
+    assert problem.start == StartBox((0.0, 0.0, -0.5), (1.0, 1.0, 0.5))
+    assert problem.system.x0 == (0.5, 0.5, 0.0)  # the box's centre
+    assert problem.disturbance == Disturbance("gaussian", (0.1, 0.1, 0.0))
+    d = problem_to_dict(problem)
+    assert d["x0"] == {"uniform": {"low": [0.0, 0.0, -0.5], "high": [1.0, 1.0, 0.5]}}
+    assert d["disturbance"] == {"kind": "gaussian", "std": [0.1, 0.1, 0.0]}
+    assert problem_from_dict(json.loads(json.dumps(d))) == problem
+    uniform = problem_from_dict({**DOUBLE_INTEGRATOR, "x0": {"uniform": {"low": [1, 1, 0, 0], "high": [1, 2, 0, 0]}},
+                                 "disturbance": {"kind": "uniform", "bound": [0.05, 0.05, 0, 0]}})
+    assert uniform.disturbance.kind == "uniform" and uniform.system.x0 == (1.0, 1.5, 0.0, 0.0)
+    assert problem_from_dict(problem_to_dict(uniform)) == uniform
+    # without them: no new keys, the same object as before
+    assert set(problem_to_dict(problem_from_dict(UNICYCLE))) == {"system", "T", "x0", "workspace"}
+    assert problem_from_dict(UNICYCLE).start is None and problem_from_dict(UNICYCLE).disturbance is None
+
+
+def test_a_start_box_samples_inside_and_a_problem_moves_its_start() -> None:
+    problem = problem_from_dict({**UNICYCLE, "x0": BOX})
+    x = problem.start.sample(np.random.default_rng(0), 500)
+    assert x.shape == (500, 3) and (x >= [0, 0, -0.5]).all() and (x <= [1, 1, 0.5]).all()
+    moved = problem.starting_at(x[0])
+    assert moved.system.x0 == tuple(x[0]) and moved.start == problem.start and moved.T == problem.T
+    with pytest.raises(ValueError, match="x0 must be 3 finite numbers"):
+        problem.starting_at([0, 0])
+    with pytest.raises(ValueError, match="x0 must be 3 finite numbers"):
+        problem.starting_at([0, 0, float("nan")])
+
+
+@pytest.mark.parametrize("change, needle", [
+    ({"x0": {"uniform": {"low": [0, 0, 0], "high": [1, 1]}}}, "x0.uniform.high must have 3 entries"),
+    ({"x0": {"uniform": {"low": [0, float("nan"), 0], "high": [1, 1, 1]}}}, "x0.uniform.low[1] must be finite"),
+    ({"x0": {"uniform": {"low": [0, 2, 0], "high": [1, 1, 1]}}}, "x0.uniform.low[1] = 2 must not be above"),
+    ({"x0": {"uniform": {"low": [0, 0, 0]}}}, "x0.uniform needs high"),
+    ({"x0": {"uniform": {"low": [0, 0, 0], "high": [1, 1, 1], "mode": 0}}}, "x0.uniform has unknown field(s) mode"),
+    ({"x0": {"gaussian": {"mean": [0, 0, 0]}}}, "x0 must be a list of numbers or"),
+    ({"x0": {"uniform": {"low": [0, 0, 0], "high": [1, 1, 1]}}, "x_max": [0.5, None, None]},
+     "the x0 box's component 0, [0, 1], leaves the state bounds"),
+    ({"disturbance": {"kind": "gaussian", "std": [0.1, -0.1, 0]}}, "disturbance.std[1] must be >= 0"),
+    ({"disturbance": {"kind": "gaussian", "std": [0.1, 0.1]}}, "disturbance.std must have 3 entries"),
+    ({"disturbance": {"kind": "gaussian", "std": [0.1, float("nan"), 0]}}, "disturbance.std[1] must be finite"),
+    ({"disturbance": {"kind": "gaussian", "bound": [0.1, 0.1, 0]}}, "disturbance gaussian has unknown field(s) bound"),
+    ({"disturbance": {"kind": "uniform"}}, "a uniform disturbance needs bound"),
+    ({"disturbance": {"kind": "laplace", "scale": [1, 1, 1]}}, 'unknown disturbance kind "laplace"'),
+    ({"disturbance": [0.1, 0.1, 0]}, "disturbance must be an object"),
+])
+def test_bad_uncertainty_names_the_field(change: dict, needle: str) -> None:
+    with pytest.raises(ValueError) as err:
+        problem_from_dict({**UNICYCLE, **change})
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_the_committed_x0_box_problem_loads() -> None:
+    problem = load_problem(Path(__file__).parents[2] / "benchmarks/problems/unicycle_x0box.json")
+    assert isinstance(problem.system, Unicycle) and problem.T == 16 and problem.workspace == (0.0, 5.0, 0.0, 5.0)
+    assert (problem.system.v_max, problem.system.omega_max, problem.system.dt) == (1.5, 1.5708, 1.0)
+    assert problem.start.low == (0.0, 0.0, -math.pi / 4) and problem.start.high == (1.0, 1.0, math.pi / 4)
+    assert problem.system.x0 == (0.5, 0.5, 0.0)
+    assert problem.disturbance.kind == "gaussian" and problem.disturbance.scale == (0.15, 0.15, 0.0)
+    assert problem_from_dict(problem_to_dict(problem)) == problem
