@@ -1,7 +1,9 @@
 """Specifications from files: the sets controllers are evaluated on, and oracle demonstrations.
 
 A dataset is a Parquet (or CSV) file with at least ``formula`` and ``regions`` columns
-(README, "Datasets"); demonstrations add the oracle's ``controls`` and ``states``.
+(README, "Datasets"); demonstrations add the oracle's ``controls`` and ``states``. A set made
+for a problem with a start distribution adds ``x0``, each row's start (a JSON list; CONTRACT,
+"Starts, disturbances and the closed loop"): its rollouts start there (:attr:`SpecSet.x0`).
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ class SpecSet:
     formulas: tuple[stl.Formula, ...]
     regions: tuple[dict[str, tuple[float, float, float, float]], ...]
     frame: pd.DataFrame
+    x0: np.ndarray | None = None
+    """(N, n) float64 each row's start (the ``x0`` column), or None: the system's x0 for all"""
 
     def __len__(self) -> int:
         return len(self.formulas)
@@ -34,14 +38,16 @@ class SpecSet:
         """The specs at these positions, in this order."""
         idx = [int(i) for i in indices]
         return SpecSet(tuple(self.formulas[i] for i in idx), tuple(self.regions[i] for i in idx),
-                       self.frame.iloc[idx].reset_index(drop=True))
+                       self.frame.iloc[idx].reset_index(drop=True), None if self.x0 is None else self.x0[idx])
 
 
-def load_specs(path: str | Path, limit: int | None = None) -> SpecSet:
+def load_specs(path: str | Path, limit: int | None = None, state_dim: int | None = None) -> SpecSet:
     """A dataset file (Parquet, or CSV) with at least ``formula`` and ``regions`` columns.
 
     Every row must hold formula text, a regions map (JSON text or a mapping) naming every
-    region its formula uses, and text in ``type`` when that column is present.
+    region its formula uses, and text in ``type`` when that column is present. An ``x0`` column
+    gives each row's start: a JSON list (or a list) of finite numbers, as many in every row
+    (``state_dim`` of them, when given).
     """
     p = Path(path)
     try:
@@ -75,7 +81,45 @@ def load_specs(path: str | Path, limit: int | None = None) -> SpecSet:
                 raise ValueError(f"type must be text, got {type(types.iloc[i - 1]).__name__}")
         except (ValueError, TypeError) as e:
             raise ValueError(f"dataset {p}, row {i}: {e}") from None
-    return SpecSet(tuple(formulas), tuple(regions), df.reset_index(drop=True))
+    x0 = _starts(p, df["x0"], state_dim) if "x0" in df else None
+    return SpecSet(tuple(formulas), tuple(regions), df.reset_index(drop=True), x0)
+
+
+def _starts(p: Path, column: pd.Series, state_dim: int | None) -> np.ndarray:
+    """(N, n) the ``x0`` column's starts; ValueError naming the file and the row."""
+    rows: list[np.ndarray] = []
+    for i, value in enumerate(column, start=1):
+        try:
+            value = json.loads(value) if isinstance(value, str) else value
+            arr = np.asarray(value) if isinstance(value, (list, tuple, np.ndarray)) else np.zeros((0, 0))
+        except (TypeError, ValueError):
+            arr = np.zeros((0, 0))
+        n = state_dim if state_dim is not None else (len(rows[0]) if rows else None)
+        if arr.ndim != 1 or arr.dtype.kind not in "iuf" or not np.isfinite(arr).all() or not arr.size \
+                or (n is not None and arr.size != n):
+            want = f"{n} finite numbers" if n is not None else "a list of finite numbers"
+            raise ValueError(f"dataset {p}, row {i}: x0 must be {want} (a JSON list, one per state component), "
+                             f"got {str(value)[:60]}")
+        rows.append(arr.astype(np.float64))
+    return np.stack(rows)
+
+
+def check_starts(specs: SpecSet, problem: ControlProblem, where: str = "the dataset") -> None:
+    """Whether a set's own starts suit a controller for ``problem``: each has one entry per state
+    component; a problem without a start distribution was trained from ``system.x0`` alone, so
+    rows that start elsewhere are refused (rows at ``system.x0`` are as good as none)."""
+    if specs.x0 is None:
+        return
+    n = problem.system.state_dim
+    if specs.x0.shape[1] != n:
+        raise ValueError(f"{where} gives x0 with {specs.x0.shape[1]} entries; the controller's "
+                         f"{problem.system.kind} has {n} state components")
+    if problem.start is None:
+        off = np.flatnonzero(np.any(specs.x0 != np.asarray(problem.system.x0, np.float64), axis=1))
+        if off.size:
+            raise ValueError(f"{where} gives each row its own x0 (row {off[0] + 1}: {specs.x0[off[0]].tolist()}), but "
+                             f"the controller's problem has no start distribution: it was trained from x0 = "
+                             f"{list(problem.system.x0)} only; use a controller trained for the set's problem")
 
 
 class Demonstrations(NamedTuple):

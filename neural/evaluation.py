@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from neural.data import SpecSet
+from neural.data import SpecSet, check_starts
 from neural.model import STLController
 from neural.propose import propose
 from neural.refine import RefineConfig
@@ -28,10 +28,13 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     proposal's own, and ``network_success`` (with ``refine.starts`` > 1, ``hypothesis`` is the one
     whose refined controls were kept). A problem with state bounds adds ``within_bounds``, and
     success (the network's too) needs it. ``early``: :func:`neural.propose.propose`'s (the first
-    ``early`` hypotheses, all only where none of them succeeds); not with ``refine``.
+    ``early`` hypotheses, all only where none of them succeeds); not with ``refine``. A set with
+    its own starts (``specs.x0``) rolls each spec out from its x0 (:func:`neural.data.check_starts`
+    refuses them for a controller trained without a start distribution).
     """
     if early is not None and refine is not None:
         raise ValueError("early applies to the network alone, not with refine")
+    check_starts(specs, model.problem)
     was_training = model.training
     model.eval()
     bounded = model.problem.has_state_bounds
@@ -39,8 +42,9 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     for lo in range(0, len(specs), batch_size):
         fs = list(specs.formulas[lo:lo + batch_size])
         rs = list(specs.regions[lo:lo + batch_size])
+        xs = None if specs.x0 is None else specs.x0[lo:lo + batch_size]
         if refine is not None:
-            res = refine_batch(model, fs, rs, refine, batch_size=batch_size, hypotheses=hypotheses)
+            res = refine_batch(model, fs, rs, refine, batch_size=batch_size, hypotheses=hypotheses, x0=xs)
             states = res.states
             out.append(res.robustness)
             first.append(res.initial_robustness)
@@ -48,7 +52,7 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
                             else (res.initial_robustness > 0) & res.initial_within)
             picked.append(res.hypothesis)
         else:
-            prop = propose(model, fs, rs, hypotheses, early=early)
+            prop = propose(model, fs, rs, hypotheses, early=early, x0=xs)
             states = prop.states
             out.append(prop.robustness)
             picked.append(prop.chosen)

@@ -92,12 +92,12 @@ def robustness_loss(model: STLController, batch: "list[templates.Specification] 
 
 def robustness_terms(model: STLController, batch: "list[templates.Specification] | PreparedBatch", beta: float,
                      cfg: TrainConfig, smooth: Callable[[Plan, torch.Tensor, float], torch.Tensor] | None = None,
-                     ) -> tuple[torch.Tensor, torch.Tensor]:
+                     x0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`robustness_loss` and each spec's best smooth robustness over its K rollouts (B,),
-    detached."""
+    detached. ``x0`` (B, n): each spec's start (None: the system's x0)."""
     k = model.cfg.hypotheses
     prep = batch if isinstance(batch, PreparedBatch) else prepare_batch(model, batch, on_device=smooth is not None)
-    roll = model(prep.encoded)
+    roll = model(prep.encoded) if x0 is None else model(prep.encoded, x0=x0)
     if smooth is None:
         rho = smooth_torch.robustness_batch(prep.plan, roll.states, beta=beta)
     else:
@@ -120,17 +120,19 @@ def imitation_loss(model: STLController, demo: Demonstrations, rng: np.random.Ge
     teacher: the decoder is fed the demonstrated states (B, T+1, n) and its controls are
     matched, scaled by the control range. free: the controller rolls out on its own and its
     state features (positions / workspace, sin and cos of the heading) are matched. Over K
-    hypotheses, each demonstration pulls its nearest hypothesis (relaxed WTA).
+    hypotheses, each demonstration pulls its nearest hypothesis (relaxed WTA). On a problem with
+    a start distribution each rollout starts where its demonstration does (its first state).
     """
     idx = rng.choice(len(demo.specs), size=min(cfg.imitation_batch, len(demo.specs)), replace=False)
     batch = model.prepare([demo.specs.formulas[i] for i in idx], [demo.specs.regions[i] for i in idx])
     k, b = model.cfg.hypotheses, len(idx)
+    start = {} if model.problem.start is None else {"x0": demo.states[idx][:, 0]}  # the oracle's own x0
     if cfg.imitation_mode == "teacher":
-        roll = model(batch, teacher_states=demo.states[idx])
+        roll = model(batch, teacher_states=demo.states[idx], **start)
         scale = (model.u_max - model.u_min) / 2
         err = ((roll.controls.view(b, k, *roll.controls.shape[1:]) - demo.controls[idx][:, None]) / scale) ** 2
     else:
-        roll = model(batch)
+        roll = model(batch, **start)
         n = roll.states.shape[-1]
         mine = model.features(roll.states[:, 1:].reshape(-1, n)).view(b, k, -1)
         theirs = model.features(demo.states[idx][:, 1:].reshape(-1, n)).view(b, 1, -1)

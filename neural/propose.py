@@ -58,7 +58,7 @@ class Proposal:
 
 def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
             hypotheses: int | None = None, batch: object | None = None, fast: bool = True,
-            top: int = 1, early: int | None = None) -> Proposal:
+            top: int = 1, early: int | None = None, x0: np.ndarray | None = None) -> Proposal:
     """Roll out the first ``hypotheses`` (default all) of each spec, keep the best; no gradient.
 
     ``batch``: the already prepared encoder input of these formulas (skips :meth:`prepare`).
@@ -71,6 +71,8 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     ``early`` rollouts where one of those succeeds, but a satisfied spec keeps the best of the first
     ``early``, not of all k. ``all_robustness`` is NaN for the hypotheses not rolled out; ``top``
     must then be at most ``early``. None (or ``early >= k``): all k for every spec.
+    ``x0`` (B, n): each spec's start (a set's ``x0`` column); None: the system's x0. Given, the
+    rollouts take the model's own torch pass (:mod:`neural.fast` is built for the system's x0).
     """
     if len(formulas) != len(regions):
         raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
@@ -86,16 +88,21 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     for f in formulas:
         model.problem.check_horizon(f)
     B = len(formulas)
+    if x0 is not None:
+        x0 = np.asarray(x0, dtype=np.float64)
+        if x0.shape != (B, model.problem.system.state_dim) or not np.isfinite(x0).all():
+            raise ValueError(f"x0 must be ({B}, {model.problem.system.state_dim}) finite starts, got {x0.shape}")
     if early is None or early >= k:
-        controls, states, rho, score = _scored(model, formulas, regions, k, batch, fast)
+        controls, states, rho, score = _scored(model, formulas, regions, k, batch, fast, x0)
     else:
-        first = _scored(model, formulas, regions, early, batch, fast)
+        first = _scored(model, formulas, regions, early, batch, fast, x0)
         controls, states, rho, score = (np.full((B, k) + a.shape[2:], np.nan) for a in first)
         for full, part in zip((controls, states, rho, score), first):
             full[:, :early] = part
         rest = np.flatnonzero(first[3].max(axis=1) <= 0)  # no rollout satisfies: all k for these
         if rest.size:
-            more = _scored(model, [formulas[i] for i in rest], [regions[i] for i in rest], k, None, fast)
+            more = _scored(model, [formulas[i] for i in rest], [regions[i] for i in rest], k, None, fast,
+                           None if x0 is None else x0[rest])
             for full, part in zip((controls, states, rho, score), more):
                 full[rest] = part
     ranked = np.argsort(-score, axis=1, kind="stable")[:, :min(top, k)]  # ties -> the lower index first; NaN last
@@ -106,12 +113,13 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
 
 
 def _scored(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], k: int,
-            batch: object | None, fast: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            batch: object | None, fast: bool, x0: np.ndarray | None = None,
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """controls (B, k, T, m), states (B, k, T+1, n) float64 of the first k hypotheses, their exact
     robustness (B, k) and their score (B, k): the robustness capped by the bound margin where the
     problem has state bounds (< 0 outside them)."""
     runner = None
-    if fast and fast_applies(model):
+    if fast and fast_applies(model) and x0 is None:
         try:
             runner = fast_rollout(model)
         except ValueError:  # an architecture the fast path does not know (a new encoder): the model's own pass
@@ -120,8 +128,10 @@ def _scored(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
         roll = runner(runner.prepare(formulas, regions) if batch is None else batch, hypotheses=k, numpy=True)
         states, controls = roll.states.astype(np.float64), roll.controls.astype(np.float64)
     else:
+        start = None if x0 is None else torch.as_tensor(x0, dtype=model.x0.dtype, device=model.x0.device)
         with torch.no_grad():
-            roll = model(model.prepare(formulas, regions) if batch is None else batch, hypotheses=k)
+            roll = model(model.prepare(formulas, regions) if batch is None else batch, hypotheses=k,
+                         **({} if start is None else {"x0": start}))
         states = roll.states.double().cpu().numpy()
         controls = roll.controls.double().cpu().numpy()
     B = len(formulas)

@@ -101,8 +101,10 @@ class Refined:
 
 
 def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-                    controls: np.ndarray | torch.Tensor, cfg: RefineConfig = RefineConfig()) -> Refined:
-    """Refine proposed controls (B, T, m) for B specifications, all at once; see the module."""
+                    controls: np.ndarray | torch.Tensor, cfg: RefineConfig = RefineConfig(),
+                    x0: np.ndarray | None = None) -> Refined:
+    """Refine proposed controls (B, T, m) for B specifications, all at once; see the module.
+    ``x0`` (B, n): each specification's start (None: the system's x0)."""
     system = problem.system
     u0 = torch.as_tensor(np.asarray(controls, dtype=np.float64) if not isinstance(controls, torch.Tensor)
                          else controls.detach().double())
@@ -113,6 +115,11 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
         raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
     if not bool(torch.isfinite(u0).all()):
         raise ValueError("proposed controls must be finite")
+    if x0 is not None:
+        x0 = np.asarray(x0, dtype=np.float64)
+        if x0.shape != (len(formulas), system.state_dim) or not np.isfinite(x0).all():
+            raise ValueError(f"x0 must be ({len(formulas)}, {system.state_dim}) finite starts, got {x0.shape}")
+    x0_torch = None if x0 is None else torch.as_tensor(x0, dtype=torch.float32)
     for f in formulas:
         problem.check_horizon(f)
     lo = torch.tensor(system.u_min, dtype=torch.float32)
@@ -133,7 +140,7 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
         """The current controls (B, T, m), their rollouts and exact robustness (float64); with state
         bounds, the robustness is capped by the bound margin (< 0 outside them) for the choice."""
         u = bounded(z).detach().double().numpy()
-        x = rollout(system, u)
+        x = rollout(system, u, x0)
         r = stl.robustness_batch(plan, x)
         return u, x, np.minimum(r, problem.bound_margins(x)) if has_bounds else r
 
@@ -146,7 +153,7 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
     for k in range(1, cfg.steps + 1):
         if cfg.until is not None and bool((best_rho >= cfg.until).all()):
             break
-        states = rollout(system, bounded(z))
+        states = rollout(system, bounded(z), x0_torch)
         rho = smooth_torch.robustness_batch(smooth_plan, states, beta=cfg.beta)
         if has_bounds:  # the state bounds as one more conjunct, smoothly
             rho = problem.smooth_within_bounds(rho, states, cfg.beta)
@@ -171,24 +178,26 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
 
 
 def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-                    proposal: Proposal, cfg: RefineConfig = RefineConfig()) -> Refined:
+                    proposal: Proposal, cfg: RefineConfig = RefineConfig(), x0: np.ndarray | None = None) -> Refined:
     """Refine a :class:`~neural.propose.Proposal` of B specs: its chosen controls, or with
     ``cfg.starts`` > 1 each spec's best ``starts`` proposals side by side (``proposal.ranked``,
     from ``propose(..., top=starts)``), each spec keeping the best of its refined starts.
 
     With several starts, ``initial_robustness`` is the best-ranked proposal's, the trace is each spec's
-    best over its starts, and ``until`` waits for every start of the batch.
+    best over its starts, and ``until`` waits for every start of the batch. ``x0`` (B, n): each
+    spec's start (None: the system's x0).
     """
     B = len(formulas)
     s = 1 if cfg.starts == 1 or proposal.ranked is None else proposal.ranked.shape[1]
     if s == 1:
-        out = refine_controls(problem, formulas, regions, proposal.controls, cfg)
+        out = refine_controls(problem, formulas, regions, proposal.controls, cfg, x0)
         return dataclasses.replace(out, hypothesis=proposal.chosen)
     if proposal.ranked_controls is None or proposal.ranked_controls.shape[0] != B:
         raise ValueError(f"the proposal ranks no controls for {B} specifications")
     rep = [i for i in range(B) for _ in range(s)]  # row b * s + j: spec b's j-th best proposal
     out = refine_controls(problem, [formulas[i] for i in rep], [regions[i] for i in rep],
-                          proposal.ranked_controls.reshape(B * s, *proposal.ranked_controls.shape[2:]), cfg)
+                          proposal.ranked_controls.reshape(B * s, *proposal.ranked_controls.shape[2:]), cfg,
+                          None if x0 is None else np.repeat(np.asarray(x0, dtype=np.float64), s, axis=0))
     trace = out.trace.reshape(len(out.trace), B, s)  # best so far per row, capped by any bound margin
     pick = trace[-1].argmax(axis=1)  # the score refine_controls kept by; ties -> the better-ranked start
     rows = np.arange(B) * s + pick
@@ -199,18 +208,20 @@ def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], re
 
 
 def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-           cfg: RefineConfig = RefineConfig(), batch_size: int = 1024, hypotheses: int | None = None) -> Refined:
+           cfg: RefineConfig = RefineConfig(), batch_size: int = 1024, hypotheses: int | None = None,
+           x0: np.ndarray | None = None) -> Refined:
     """The controller proposes (no gradient; the best of its first ``hypotheses``, default all,
     by exact robustness; with ``cfg.starts`` > 1 its best ``starts``), then
-    :func:`refine_proposal`, in batches of ``batch_size`` specs."""
+    :func:`refine_proposal`, in batches of ``batch_size`` specs; ``x0`` (B, n): each spec's start."""
     parts: list[Refined] = []
     was_training = model.training
     model.eval()
     try:
         for start in range(0, len(formulas), batch_size):
             fs, rs = list(formulas[start:start + batch_size]), list(regions[start:start + batch_size])
-            proposal = propose(model, fs, rs, hypotheses, top=cfg.starts)
-            parts.append(refine_proposal(model.problem, fs, rs, proposal, cfg))
+            xs = None if x0 is None else np.asarray(x0, dtype=np.float64)[start:start + batch_size]
+            proposal = propose(model, fs, rs, hypotheses, top=cfg.starts, x0=xs)
+            parts.append(refine_proposal(model.problem, fs, rs, proposal, cfg, xs))
     finally:
         model.train(was_training)
     if not parts:

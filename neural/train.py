@@ -22,6 +22,13 @@ set is scored with *exact* robustness and a row is appended to ``log.csv``. A
 checkpoint (weights, both configs, optimiser and RNG states) is written atomically every
 ``checkpoint_every`` iterations and at the end; a rerun with the same configs resumes.
 ``compile`` and ``prefetch`` switch on the step's fast paths (:mod:`neural.train_fast`).
+
+A problem with a start distribution (``ControlProblem.start``) trains on pairs (x0, phi), as the
+paper's Algorithm 1 states it: every robustness step draws each spec's x0 from the box, from a
+generator of its own (``SeedSequence(seed, spawn_key=(START_STREAM,))``, saved in the checkpoint
+beside the specs' one), and rolls out from it; imitation starts each demonstration's rollout at
+its own first state (where the oracle's trajectory starts). Without one, nothing of this runs:
+the same draws in the same order as before.
 """
 
 from __future__ import annotations
@@ -39,7 +46,7 @@ import numpy as np
 import torch
 
 from neural.checkpoint import load_checkpoint, save_checkpoint, trim_log
-from neural.data import load_demonstrations, load_specs, pool_by_variant
+from neural.data import check_starts, load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
 from neural.losses import (
     EncodedBatch, PreparedBatch, encode_batch, finish_batch, imitation_loss, robustness_terms,
@@ -56,6 +63,8 @@ from stl.systems import ControlProblem
 
 #: a hypothesis counts as live when it wins at least this share of the held-out specs
 LIVE_SHARE = 0.05
+#: the spawn key of the start draws' generator (the specs' generator is the seed's own)
+START_STREAM = 1
 
 
 class HardVariants:
@@ -111,6 +120,8 @@ class Trainer:
         torch.manual_seed(cfg.seed)
         self.model = STLController(model_cfg, problem).to(cfg.device)
         self.rng = np.random.default_rng(cfg.seed)
+        self.start_rng = (np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(START_STREAM,)))
+                          if problem.start is not None else None)  # a resumed run restores its state
         self.variants = templates.variants(templates.TRAIN_TEMPLATES)
         self.hard = HardVariants(len(self.variants)) if cfg.hard_specs else None  # a resumed run restores its rates
         self.phase, self.it, self.elapsed, opt_state = self._resume(model_cfg, problem)
@@ -126,6 +137,7 @@ class Trainer:
             self.opt.load_state_dict(opt_state)
         self.eval_specs = load_specs(cfg.eval_set)
         try:
+            check_starts(self.eval_specs, self.model.problem, f"held-out set {cfg.eval_set}")
             for f in self.eval_specs.formulas:
                 self.model.problem.check_horizon(f)
         except ValueError as e:
@@ -154,6 +166,8 @@ class Trainer:
         st = payload["state"]
         self.rng.bit_generator.state = json.loads(st["numpy_rng"])
         torch.set_rng_state(st["torch_rng"])
+        if self.start_rng is not None and "start_rng" in st:
+            self.start_rng.bit_generator.state = json.loads(st["start_rng"])
         if self.hard is not None and "hard_rate" in st:
             self.hard = HardVariants(len(self.variants), json.loads(st["hard_rate"]))
         trim_log(self.log_path, _PHASES, st["phase"], int(st["iteration"]))
@@ -182,7 +196,11 @@ class Trainer:
         def robust(it: int) -> torch.Tensor:
             batch = self._next_batch()
             self._set_lr(lr_at(cfg, it))
-            loss, best = robustness_terms(model, batch, beta_at(cfg, it), cfg, self.smooth)
+            if self.start_rng is None:  # the paper's fixed x0
+                loss, best = robustness_terms(model, batch, beta_at(cfg, it), cfg, self.smooth)
+            else:
+                loss, best = robustness_terms(model, batch, beta_at(cfg, it), cfg, self.smooth,
+                                              x0=self._starts(batch))
             if self.hard is not None:
                 self.hard.observe(self._batch_variants, best.cpu().numpy())
             if self.demo is not None and cfg.imitation_weight > 0:
@@ -190,6 +208,12 @@ class Trainer:
             return loss
         out.append(Phase("robustness", cfg.iterations, robust))
         return out
+
+    def _starts(self, batch: list[templates.Specification] | PreparedBatch) -> torch.Tensor:
+        """(B, n) one start per spec of the batch, drawn from the problem's start distribution."""
+        size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
+        x0 = self.model.problem.start.sample(self.start_rng, size)  # type: ignore[union-attr]
+        return torch.as_tensor(x0, dtype=self.model.x0.dtype, device=self.model.x0.device)
 
     def _draw(self, v: templates.Variant, rng: np.random.Generator | None = None) -> templates.Specification:
         """One training spec of variant ``v``: sampled afresh, or drawn from the certified pool."""
@@ -274,7 +298,8 @@ class Trainer:
         return {"optimizer": self.opt.state_dict(), "numpy_rng": json.dumps(self.rng.bit_generator.state),
                 "torch_rng": torch.get_rng_state(), "phase": self.phase, "iteration": self.it,
                 "elapsed_s": time.perf_counter() - self.t_start,
-                **({"hard_rate": json.dumps(self.hard.rate.tolist())} if self.hard is not None else {})}
+                **({"hard_rate": json.dumps(self.hard.rate.tolist())} if self.hard is not None else {}),
+                **({"start_rng": json.dumps(self.start_rng.bit_generator.state)} if self.start_rng is not None else {})}
 
     def _save(self) -> None:
         save_checkpoint(self.ckpt_path, self.model, self.cfg, self._state())

@@ -18,6 +18,12 @@ specifications come from the templates sampled for that problem (its horizon and
 workspace, :meth:`~stl.systems.ControlProblem.sampler`), and the manifest records the
 problem (:func:`problem_record`).
 
+A problem with a start distribution (``ControlProblem.start``) makes pairs (x0, phi): attempt
+``i`` of group ``g`` also draws its x0 from the box, from its own generator,
+``SeedSequence(seed, spawn_key=(g, i, START_STREAM))``, so the specifications drawn are the ones a
+fixed start gives, and the oracle certifies phi from that x0 (``problem.starting_at(x0)``). Such
+a set has one more column, ``x0``: each row's start as a JSON list (text).
+
 The oracle runs the path the committed sets in ``data/`` were made with
 (:data:`DATASET_NLP`, ``prove_before_restarts=False``): every solve to IPOPT's
 convergence and every restart before the relaxation. #14's stop-at-witness path gives the
@@ -59,6 +65,8 @@ DATASET_NLP = NLPConfig(stop_at_witness=False)
 #: NLPConfig fields added after the committed sets were made, with the value that reproduces
 #: them: left out of the recorded settings while they hold it (so those manifests stay current).
 LATER_NLP_FIELDS = {"stop_at_witness": False}
+#: the last spawn-key word of an attempt's start draw (its specification's key has two words)
+START_STREAM = 1
 #: How manifests record the paper's problem (its repr when the committed sets were made; kept
 #: verbatim, so fields added to ControlProblem since do not make those sets stale).
 PAPER_PROBLEM_RECORD = ("ControlProblem(system=Unicycle(dt=1.0, v_max=1.5, omega_max=1.5707963267948966, "
@@ -146,6 +154,11 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
     spec = templates.sample_spec(variant, rng, problem.sampler())
     record: dict[str, Any] = {"group": group.name, "group_index": group_index, "attempt": attempt,
                               **spec.to_record(), "seed": cfg.seed}
+    if problem.start is not None:  # the pair (x0, phi): x0 from its own stream, the spec's draws untouched
+        x0 = problem.start.sample(np.random.default_rng(
+            np.random.SeedSequence(cfg.seed, spawn_key=(group_index, attempt, START_STREAM))))
+        problem = problem.starting_at(x0)
+        record["x0"] = json.dumps([float(v) for v in problem.system.x0])
     t0 = time.perf_counter()
     try:
         res = certify(spec.formula, spec.regions_dict, problem, nlp=_oracle(), bound=True,
@@ -377,7 +390,10 @@ ATTEMPT_COLUMNS = ["group", "attempt", "formula", "regions", "template", "varian
 
 
 def _frame(records: Iterable[dict[str, Any]], columns: Sequence[str]) -> pd.DataFrame:
-    df = pd.DataFrame(list(records))
+    records = list(records)
+    if any("x0" in r for r in records):  # pairs (x0, phi): a set without a start distribution has no x0 column
+        columns = [*columns, "x0"]
+    df = pd.DataFrame(records)
     for c in columns:
         if c not in df:
             df[c] = None

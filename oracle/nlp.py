@@ -19,6 +19,11 @@ numpy check as every other solution, so the screen only decides where to stop, n
 is certified. IPOPT converges in a median of about 30 iterations; a witness shows up
 within the first few (`benchmarks/bench_oracle.py`). ``best=True`` runs every solve to
 convergence on both paths, with the same iterates.
+
+A problem with a start distribution (``ControlProblem.start``) is certified from one start per
+call: the caller passes ``problem.starting_at(x0)``. Its NLPs take x_0 as n more parameters
+(after the boxes), so one build serves every start (the cache key is the problem with its start
+at the box's centre); a problem without one keeps x_0 a constant, as before.
 """
 
 from __future__ import annotations
@@ -219,7 +224,8 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNL
     else:
         form, bounds = phi, []
     names = tuple(region_names(phi))
-    P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names))
+    free_start = problem.start is not None  # x_0 is the last n parameters
+    P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names) + (n if free_start else 0))
     beta = P[0]
     slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
     off = 1 + 2 * len(bounds)
@@ -230,7 +236,8 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig) -> _BuiltNL
     # ---- decision variables: controls and states after x_0 (multiple shooting) ----
     U = ca.SX.sym("U", T, m)
     Xf = ca.SX.sym("X", T, n)
-    X = ca.vertcat(ca.DM(np.asarray(system.x0, dtype=float)).T, Xf)  # (T+1, n), x_0 fixed
+    start = P[P.shape[0] - n:].T if free_start else ca.DM(np.asarray(system.x0, dtype=float)).T
+    X = ca.vertcat(start, Xf)  # (T+1, n), x_0 fixed (a parameter with a start distribution)
 
     # ---- dynamic constraints ----
     cm = math_for("casadi")
@@ -284,7 +291,8 @@ def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool) -> ca
     m = system.control_dim
     form, bounds = skeleton(phi) if parametric else (phi, [])
     names = tuple(region_names(phi))
-    P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names))
+    n, free_start = system.state_dim, problem.start is not None
+    P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names) + (n if free_start else 0))
     slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
     off = 1 + 2 * len(bounds)
     boxes: dict[str, Box] = {
@@ -292,7 +300,8 @@ def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool) -> ca
     }
     U = ca.SX.sym("U", T, m)
     cm = math_for("casadi")
-    x, rows = tuple(ca.SX(v) for v in system.x0), []
+    x = tuple(P[P.shape[0] - n + i] for i in range(n)) if free_start else tuple(ca.SX(v) for v in system.x0)
+    rows = []
     for k in range(T + 1):
         rows.append(ca.horzcat(*x))
         if k < T:
@@ -306,6 +315,14 @@ def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool) -> ca
         if margins:
             exact = ca.fmin(exact, ca.mmin(ca.vertcat(*margins)))  # on or past a bound: <= 0
     return ca.Function("stl_screen", [U, P], [exact])
+
+
+def _build_key(problem: ControlProblem) -> ControlProblem:
+    """The problem as a cache key: with a start distribution, x_0 is a parameter, so every start
+    shares the build of the problem at the box's centre."""
+    if problem.start is None:
+        return problem
+    return problem.starting_at(problem.start.centre)
 
 
 # --------------------------------------------------------------- oracle ----
@@ -324,7 +341,7 @@ class NLPOracle:
         self._cache.clear()
 
     def _get(self, phi: Formula, problem: ControlProblem) -> _BuiltNLP:
-        key = (structure_key(phi) if self.config.parametric else str(phi), problem)
+        key = (structure_key(phi) if self.config.parametric else str(phi), _build_key(problem))
         built = self._cache.get(key)
         if built is None:
             built = _build(phi, problem, self.config)
@@ -413,6 +430,8 @@ class NLPOracle:
         built = self._get(phi, problem)
         _, bounds = skeleton(phi) if built.parametric else (None, [])
         p_tail = [v for ab in bounds for v in ab] + [v for k in built.regions for v in regs[k]]
+        if problem.start is not None:  # the start is a parameter of the built NLP
+            p_tail += [float(v) for v in system.x0]
         u_lo, u_hi = np.asarray(system.u_min, dtype=float), np.asarray(system.u_max, dtype=float)
         zeros_g = np.zeros(built.n_g)
         watch = built.watch

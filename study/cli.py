@@ -166,7 +166,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     model, k = options.checked_hypotheses(args, model, "evaluate")
     early = options.checked_early(args, "evaluate")
     io.check_dataset_problem(args.dataset, model.problem)
-    specs = load_specs(args.dataset)
+    specs = load_specs(args.dataset, state_dim=model.problem.system.state_dim)
     frame = evaluate(model, specs, refine=rcfg, hypotheses=k, early=early)
     res = summarize(frame)
     lines = [f"success rate {res['success_rate']:.3f}, mean robustness {res['mean_robustness']:.3f}, n = {res['n']}"]
@@ -207,16 +207,18 @@ def cmd_control(args: argparse.Namespace) -> int:
     model, k = options.checked_hypotheses(args, model, "control")
     rcfg = options.refine_config(args, "control")
     early = options.checked_early(args, "control")
+    x0 = _start(args, model.problem)
     steps, refine_steps = 0, 0
     if args.adapt:
-        steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps)
-    prop = propose(model, [phi], [regions], k, top=1 if rcfg is None else rcfg.starts, early=early)
+        steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps, x0=x0)
+    prop = propose(model, [phi], [regions], k, top=1 if rcfg is None else rcfg.starts, early=early,
+                   x0=None if x0 is None else [x0])
     chosen = refined_from = int(prop.chosen[0])
     controls, states = prop.controls[0], prop.states[0]
     if rcfg is not None:
         from neural.refine import refine_proposal
 
-        res = refine_proposal(model.problem, [phi], [regions], prop, rcfg)
+        res = refine_proposal(model.problem, [phi], [regions], prop, rcfg, None if x0 is None else [x0])
         controls, states, refine_steps, refined_from = res.controls[0], res.states[0], res.steps, int(res.hypothesis[0])
     rho = float(stl.robustness(phi, states, regions))
     if args.plot:
@@ -241,6 +243,33 @@ def cmd_control(args: argparse.Namespace) -> int:
           + f"\nstates {_labels(_STATE_TEXT.get(system.kind, system.state_labels))}: "
           + json.dumps(states.round(4).tolist()))
     return 0
+
+
+def _start(args: argparse.Namespace, problem: Any) -> list[float] | None:
+    """study control's --x0 (a JSON list, one number per state component), checked against the
+    controller's problem: within its state bounds; a controller trained without a start
+    distribution only from its own x0 (the rule ``study evaluate`` applies to a set's x0 column)."""
+    if getattr(args, "x0", None) is None:
+        return None
+    n = problem.system.state_dim
+    try:
+        x0 = json.loads(args.x0)
+    except json.JSONDecodeError as e:
+        raise UsageError(f"study control: --x0 must be a JSON list of {n} numbers: {e}") from None
+    if not (isinstance(x0, list) and len(x0) == n
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in x0)):
+        raise UsageError(f"study control: --x0 must be a JSON list of {n} finite numbers (one per state "
+                         f"component), got {args.x0}")
+    x0 = [float(v) for v in x0]
+    lo, hi = problem.state_bounds()
+    outside = [i for i in range(n) if not lo[i] <= x0[i] <= hi[i]]
+    if outside:
+        i = outside[0]
+        raise UsageError(f"study control: --x0[{i}] = {x0[i]:g} lies outside the state bounds [{lo[i]:g}, {hi[i]:g}]")
+    if problem.start is None and tuple(x0) != tuple(problem.system.x0):
+        raise UsageError(f"study control: --x0: the controller's problem has no start distribution: it was trained "
+                         f"from x0 = {list(problem.system.x0)} only")
+    return x0
 
 
 #: the unicycle's state labels as study control has always printed them
@@ -355,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     options.hypotheses_option(p)
     options.refine_options(p)
     p.add_argument("--plot", metavar="FILE", help="write a PNG of the trajectory over the regions")
+    p.add_argument("--x0", metavar="JSON", default=None,
+                   help='the start, a JSON list such as "[0.5, 0.5, 0]" (default the problem\'s x0; one that '
+                        'differs needs a controller trained with a start distribution)')
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_control)
 
