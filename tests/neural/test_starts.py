@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from neural.checkpoint import load_checkpoint
-from neural.data import Demonstrations, check_starts, load_demonstrations, load_specs
+from neural.data import check_starts, load_demonstrations, load_specs
 from neural.evaluation import evaluate
 from neural.losses import imitation_loss
 from neural.model import ModelConfig, STLController
