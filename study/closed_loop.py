@@ -183,22 +183,6 @@ def plans_of(frame: pd.DataFrame) -> list[np.ndarray | None] | None:
     return [one(v) for v in frame["controls"]]
 
 
-def starts_of(frame: pd.DataFrame, problem: ControlProblem, where: object = "the dataset") -> np.ndarray | None:
-    """(P, n) each row's ``x0`` (a JSON list, or a sequence), or None without that column."""
-    if "x0" not in frame:
-        return None
-    n = problem.system.state_dim
-    out = np.empty((len(frame), n))
-    for i, v in enumerate(frame["x0"]):
-        try:
-            x = np.asarray(json.loads(v) if isinstance(v, str) else v, np.float64)
-        except (TypeError, ValueError):
-            x = np.empty(0)
-        if x.shape != (n,) or not np.isfinite(x).all():
-            raise ValueError(f"{where}: row {i}: x0 must be a list of {n} finite numbers, got {str(v)[:60]}")
-        out[i] = x
-    return out
-
 
 # ------------------------------------------------------------ the study's stage ----
 

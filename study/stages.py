@@ -243,10 +243,10 @@ def compare_closed_loop(ctx: StageContext) -> dict[str, Any]:
     """``closed_loop.csv`` (per disturbance scale and controller) and its figure."""
     from neural.checkpoint import load_checkpoint
     from neural.data import load_specs
-    from study.closed_loop import ClosedLoopConfig, closed_loop_table, plans_of, starts_of
+    from study.closed_loop import ClosedLoopConfig, closed_loop_table, plans_of
     from study.plots import plot_closed_loop
 
-    specs = load_specs(ctx.sets["main"])
+    specs = load_specs(ctx.sets["main"], state_dim=ctx.problem.system.state_dim)
     order = specs.frame.reset_index().groupby("group", sort=False).cumcount().sort_values(kind="stable").index
     specs = specs.take(order[:ctx.cfg.closed_loop_pairs])
     model, _ = load_checkpoint(ctx.best_ckpt)
@@ -254,7 +254,7 @@ def compare_closed_loop(ctx: StageContext) -> dict[str, Any]:
     ctx.log(f"  closed loop: {ctx.best_run} on {len(specs)} pairs x {cfg.episodes} episodes")
     with stdout_to_stderr():
         table = closed_loop_table(model, specs, ctx.problem, cfg, ctx.cfg.closed_loop_drops,
-                                  x0=starts_of(specs.frame, ctx.problem), plans=plans_of(specs.frame),
+                                  x0=specs.x0, plans=plans_of(specs.frame),
                                   executor=ctx.pool, progress=ctx.log)
     table.insert(0, "model", ctx.best_run)
     atomic_write(ctx.out / "closed_loop.csv", lambda p: table.to_csv(p, index=False))
