@@ -258,7 +258,8 @@ def _evaluate_closed_loop(args: argparse.Namespace) -> int:
         executor = make_executor("local", args.workers)
     try:
         out = evaluate_closed_loop(model, specs, plant, cfg, x0=specs.x0,
-                                   plans=plans, executor=executor,
+                                   plans=plans, mapper=None if executor is None else
+                                   lambda fn, tasks: list(executor.map(fn, tasks)),
                                    progress=None if args.json else lambda m: print(m, file=sys.stderr))
     finally:
         if executor is not None:

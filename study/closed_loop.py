@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -119,13 +118,14 @@ def _mpc_pair(task: tuple[str, dict, ControlProblem, np.ndarray, np.ndarray, np.
 
 def evaluate_closed_loop(model: Any, specs: SpecSet, problem: ControlProblem, cfg: ClosedLoopConfig,
                          x0: np.ndarray | None = None, plans: Sequence[np.ndarray | None] | None = None,
-                         executor: Executor | None = None,
+                         mapper: Callable[[Callable[[Any], Any], list], list] | None = None,
                          progress: Callable[[str], None] | None = None) -> dict[str, dict[str, Any]]:
     """Run the configured controllers on every pair; one summary per controller (JSON-able).
 
     ``x0`` (P, n): each pair's start (default the system's); ``plans``: each pair's certified
     controls (T, m), which ``open_loop`` and ``mpc`` need (pairs without one are refused).
-    ``problem``: the plant (its disturbance, times ``cfg.scale``)."""
+    ``problem``: the plant (its disturbance, times ``cfg.scale``). ``mapper(fn, tasks)``: where the
+    MPC's pairs run (the study's executor; default here, one after another)."""
     P, T, n = len(specs), problem.T, problem.system.state_dim
     if P == 0:
         raise ValueError("closed loop: the dataset has no pairs")
@@ -162,7 +162,7 @@ def evaluate_closed_loop(model: Any, specs: SpecSet, problem: ControlProblem, cf
         say(f"closed loop: mpc, {P} pairs x {cfg.episodes} episodes ({P * cfg.episodes * T} re-plans)")
         tasks = [(str(f), r, problem, x0[i], plans[i], noise[i], cfg.mpc)
                  for i, (f, r) in enumerate(zip(specs.formulas, specs.regions))]
-        results = list(executor.map(_mpc_pair, tasks)) if executor is not None else [_mpc_pair(t) for t in tasks]
+        results = mapper(_mpc_pair, tasks) if mapper is not None else [_mpc_pair(t) for t in tasks]
         rho = np.array([[r for r, _, _ in eps] for eps in results])
         states = np.array([[s for _, s, _ in eps] for eps in results]).reshape(P * cfg.episodes, T + 1, n)
         rho = np.minimum(rho.ravel(), bounds(states))
@@ -233,8 +233,8 @@ def calibrate_scales(problem: ControlProblem, specs: SpecSet, plans: Sequence[np
 
 def closed_loop_table(model: Any, specs: SpecSet, problem: ControlProblem, cfg: ClosedLoopConfig,
                       drops: Sequence[float], x0: np.ndarray | None = None,
-                      plans: Sequence[np.ndarray] | None = None, executor: Executor | None = None,
-                      progress: Callable[[str], None] | None = None) -> pd.DataFrame:
+                      plans: Sequence[np.ndarray] | None = None,
+                      mapper: Callable[[Callable[[Any], Any], list], list] | None = None, progress: Callable[[str], None] | None = None) -> pd.DataFrame:
     """One row per (scale, controller): scale 0 and the scales where the replayed plans lose each
     of ``drops``; success, mean robustness and per-step compute."""
     P, n = len(specs), problem.system.state_dim
@@ -248,6 +248,6 @@ def closed_loop_table(model: Any, specs: SpecSet, problem: ControlProblem, cfg: 
         if progress:
             progress(f"  closed loop at disturbance scale {scale:g} (open loop loses about {drop:g})")
         res = evaluate_closed_loop(model, specs, plant, dataclasses.replace(cfg, scale=scale), x0=x0, plans=plans,
-                                   executor=executor)
+                                   mapper=mapper)
         rows += [{"scale": scale, "target_drop": drop, "controller": name, **v} for name, v in res.items()]
     return pd.DataFrame(rows)

@@ -255,7 +255,7 @@ def compare_closed_loop(ctx: StageContext) -> dict[str, Any]:
     with stdout_to_stderr():
         table = closed_loop_table(model, specs, ctx.problem, cfg, ctx.cfg.closed_loop_drops,
                                   x0=specs.x0, plans=plans_of(specs.frame),
-                                  executor=ctx.pool, progress=ctx.log)
+                                  mapper=ctx.map, progress=ctx.log)
     table.insert(0, "model", ctx.best_run)
     atomic_write(ctx.out / "closed_loop.csv", lambda p: table.to_csv(p, index=False))
     plot_closed_loop(table, ctx.out / "closed_loop.png", f"{ctx.best_run}: success under disturbance")
