@@ -4,7 +4,7 @@ PYTHON ?= python3
 VENV := .venv
 STAMP := $(VENV)/.installed
 
-.PHONY: run test test-long test-all bench stlpy-env clean-venv
+.PHONY: run test test-long test-all bench stlpy-env stlpy-core-env clean-venv
 
 $(STAMP): requirements.lock pyproject.toml
 	test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -43,6 +43,17 @@ $(STLPY_VENV)/.installed: benchmarks/scenarios/stlpy-requirements.txt
 	test -x $(STLPY_VENV)/bin/python || $(PYTHON) -m venv $(STLPY_VENV)
 	$(STLPY_VENV)/bin/python -m pip install -q --upgrade pip
 	$(STLPY_VENV)/bin/python -m pip install -q -r benchmarks/scenarios/stlpy-requirements.txt
+	touch $@
+
+# stlpy 0.3.0 without solvers (pins: benchmarks/scenarios/stlpy-core-requirements.txt): all that
+# tests/benchmarks/test_scenarios.py's stlpy robustness cases need; .ci/run builds it (a minute).
+STLPY_CORE_VENV := .venv-stlpy-core
+
+stlpy-core-env: $(STLPY_CORE_VENV)/.installed
+
+$(STLPY_CORE_VENV)/.installed: benchmarks/scenarios/stlpy-core-requirements.txt
+	test -x $(STLPY_CORE_VENV)/bin/python || $(PYTHON) -m venv $(STLPY_CORE_VENV)
+	$(STLPY_CORE_VENV)/bin/python -m pip install -q -r benchmarks/scenarios/stlpy-core-requirements.txt
 	touch $@
 
 clean-venv:

@@ -4,8 +4,8 @@ agrees with a naive loop of stlpy's definitions; the random instances are stlpy'
 exact MILP's witness on the smallest scenario re-simulates to positive robustness.
 
 The slow tier adds the exact MILP's witness, the oracle on the three quicker scenarios at their
-default horizon, the benchmark script end to end, and (with stlpy's environment, ``make
-stlpy-env``) stlpy's own robustness on random and region-visiting trajectories.
+default horizon, the benchmark script end to end, and (with an stlpy environment, ``make
+stlpy-core-env`` or ``make stlpy-env``) stlpy's own robustness on random and region-visiting trajectories.
 """
 
 from __future__ import annotations
@@ -205,14 +205,16 @@ def test_bench_scenarios_runs_end_to_end(tmp_path: Path) -> None:
 
 
 def _stlpy_python() -> str | None:
-    for cand in (os.environ.get("STLPY_PYTHON"), str(REPO / ".venv-stlpy" / "bin" / "python")):
+    """STLPY_PYTHON, else `make stlpy-env`'s interpreter, else `make stlpy-core-env`'s (stlpy alone, as CI builds)."""
+    for cand in (os.environ.get("STLPY_PYTHON"), str(REPO / ".venv-stlpy" / "bin" / "python"),
+                 str(REPO / ".venv-stlpy-core" / "bin" / "python")):
         if cand and Path(cand).is_file():
             return cand
     return None
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(_stlpy_python() is None, reason="no stlpy environment (make stlpy-env)")
+@pytest.mark.skipif(_stlpy_python() is None, reason="no stlpy environment (make stlpy-core-env or make stlpy-env)")
 @pytest.mark.parametrize("name,T,files", [c for c in CASES if c[1] <= 50], ids=[f"{n}-T{T}" for n, T, _ in CASES
                                                                                if T <= 50])
 def test_stlpy_gives_the_same_robustness(name: str, T: int, files: dict[str, str]) -> None:
