@@ -17,18 +17,21 @@ run: $(STAMP)
 	$(VENV)/bin/study run
 
 # Test tiers (markers in pyproject.toml): `make test` is the default tier (a few minutes);
-# `make test TIER=e2e` (or slow, crash, ray, or an expression) runs one other tier;
+# `make test TIER=e2e` (or slow, crash, ray, fuzz, or an expression) runs one other tier;
 # `make test-long` runs every tier the default leaves out; `make test-all` runs everything.
-LONG_TIERS := slow or e2e or crash or ray
+# The order is random (pytest-randomly, seed in the header); PYTEST_ARGS passes more options:
+# `make test PYTEST_ARGS=--randomly-seed=N` repeats an order, `PYTEST_ARGS='-p no:randomly'` keeps file order.
+LONG_TIERS := slow or e2e or crash or ray or fuzz
+PYTEST_ARGS ?=
 
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest -q $(if $(TIER),-m '$(TIER)')
+	$(VENV)/bin/python -m pytest -q $(if $(TIER),-m '$(TIER)') $(PYTEST_ARGS)
 
 test-long: $(STAMP)
-	$(VENV)/bin/python -m pytest -q -m '$(LONG_TIERS)'
+	$(VENV)/bin/python -m pytest -q -m '$(LONG_TIERS)' $(PYTEST_ARGS)
 
 test-all: $(STAMP)
-	$(VENV)/bin/python -m pytest -q -m ''
+	$(VENV)/bin/python -m pytest -q -m '' $(PYTEST_ARGS)
 
 bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_robustness.py

@@ -1,0 +1,99 @@
+"""Session-wide hooks: the skip gate CI runs under, and the fuzz tier's count table.
+
+* ``STUDY_CI_STRICT_SKIPS=1`` (set by ``.ci/run``): a skipped test whose node id matches no
+  entry of ``tests/skip_allowlist.txt`` fails the session, listed with its reason; a silent
+  skip (a missing environment, a missing package) would otherwise pass CI unnoticed.
+* Tests that count generated inputs add to :func:`fuzz_counts`; the terminal summary prints
+  the table (inputs per kind and outcome), so CI logs show how many ran.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from collections import Counter
+from pathlib import Path
+
+import pytest
+
+ALLOWLIST = Path(__file__).with_name("skip_allowlist.txt")
+STRICT_ENV = "STUDY_CI_STRICT_SKIPS"
+
+_counts: Counter[tuple[str, str]] = Counter()
+_skips: list[tuple[str, str]] = []  # (node id, reason)
+
+
+def fuzz_counts() -> Counter[tuple[str, str]]:
+    """(input kind, outcome) -> number of inputs run this session (the summary prints it)."""
+    return _counts
+
+
+def read_allowlist(path: Path = ALLOWLIST) -> list[tuple[re.Pattern[str], str]]:
+    """(node id pattern, reason) per entry; ValueError for an entry without a reason."""
+    entries = []
+    for n, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        if not line.strip() or line.lstrip().startswith("#"):
+            continue
+        pattern, sep, reason = line.partition(" | ")
+        if not sep or not pattern.strip() or not reason.strip():
+            raise ValueError(f"{path.name} line {n}: expected 'PATTERN | REASON', got {line!r}")
+        regex = ".*".join(re.escape(part) for part in pattern.strip().split("*"))
+        entries.append((re.compile(regex + r"\Z"), reason.strip()))
+    return entries
+
+
+def _skip_reason(report: pytest.TestReport | pytest.CollectReport) -> str:
+    longrepr = report.longrepr
+    if isinstance(longrepr, tuple) and len(longrepr) == 3:
+        return str(longrepr[2]).removeprefix("Skipped: ")
+    return str(longrepr)
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.skipped and not hasattr(report, "wasxfail"):
+        _skips.append((report.nodeid, _skip_reason(report)))
+
+
+def pytest_collectreport(report: pytest.CollectReport) -> None:
+    if report.skipped:  # a module-level importorskip
+        _skips.append((report.nodeid, _skip_reason(report)))
+
+
+def _unlisted() -> list[tuple[str, str]]:
+    allowed = read_allowlist()
+    return [(node, why) for node, why in _skips if not any(p.match(node) for p, _ in allowed)]
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    if os.environ.get(STRICT_ENV) == "1" and _unlisted() and exitstatus == pytest.ExitCode.OK:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    if _counts:
+        kinds = sorted({k for k, _ in _counts})
+        outcomes = sorted({o for _, o in _counts})
+        width = max(len(k) for k in [*kinds, "input kind", "total"])
+        terminalreporter.section("fuzz inputs run")
+        terminalreporter.write_line(f"{'input kind':<{width}}  " + "  ".join(f"{o:>8}" for o in outcomes)
+                                    + f"  {'total':>8}")
+        for k in kinds:
+            row = [_counts[k, o] for o in outcomes]
+            terminalreporter.write_line(f"{k:<{width}}  " + "  ".join(f"{v:>8}" for v in row) + f"  {sum(row):>8}")
+        col = [sum(_counts[k, o] for k in kinds) for o in outcomes]
+        terminalreporter.write_line(f"{'total':<{width}}  " + "  ".join(f"{v:>8}" for v in col)
+                                    + f"  {sum(col):>8}")
+    if os.environ.get(STRICT_ENV) == "1":
+        unlisted = _unlisted()
+        if unlisted:
+            terminalreporter.section("skips not on tests/skip_allowlist.txt", red=True)
+            for node, why in unlisted:
+                terminalreporter.write_line(f"{node}: {why}", red=True)
+            terminalreporter.write_line(f"{STRICT_ENV}=1: the {len(unlisted)} skip(s) above fail this run; "
+                                        "install what they need in .ci/run or list them with a reason", red=True)
+
+
+@pytest.fixture(scope="session")
+def fuzz_counter() -> Counter[tuple[str, str]]:
+    """The session's (input kind, outcome) counter, printed at the end (see the module docstring)."""
+    return _counts
