@@ -88,7 +88,7 @@ def _system(d: Any, x0: Any) -> Any:
     if not isinstance(d, dict):
         raise ValueError("problem field system must be an object with a kind")
     kind = d.get("kind")
-    if kind not in SYSTEMS:
+    if not isinstance(kind, str) or kind not in SYSTEMS:  # a list or an object is no kind (and unhashable)
         raise ValueError(f"unknown system kind {json.dumps(kind)}; choose from {', '.join(SYSTEMS)}")
     _keys(d, ("kind", *_PARAMS[kind]), f"system {kind}")
     if kind == "unicycle":

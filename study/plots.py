@@ -99,7 +99,8 @@ def plot_learning_curves(logs: Mapping[str, "object"], path: str | Path, title: 
     for ax in axes:
         ax.set_xlabel("wall-clock minutes (1 thread)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[1]:  # empty labels ('') draw no legend (and no matplotlib warning)
+            ax.legend(fontsize=8)
     save_figure(fig, path, title)
 
 

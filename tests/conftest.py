@@ -73,16 +73,20 @@ def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Co
     if _counts:
         kinds = sorted({k for k, _ in _counts})
         outcomes = sorted({o for _, o in _counts})
-        width = max(len(k) for k in [*kinds, "input kind", "total"])
+        first = max(len(k) for k in [*kinds, "input kind"])
+        widths = [max(8, len(o)) for o in outcomes]
         terminalreporter.section("fuzz inputs run")
-        terminalreporter.write_line(f"{'input kind':<{width}}  " + "  ".join(f"{o:>8}" for o in outcomes)
-                                    + f"  {'total':>8}")
+
+        def line(label: str, cells: list[object], total: object) -> None:
+            terminalreporter.write_line(f"{label:<{first}}  " + "  ".join(f"{c:>{w}}" for c, w in zip(cells, widths))
+                                        + f"  {total:>8}")
+
+        line("input kind", outcomes, "total")
         for k in kinds:
             row = [_counts[k, o] for o in outcomes]
-            terminalreporter.write_line(f"{k:<{width}}  " + "  ".join(f"{v:>8}" for v in row) + f"  {sum(row):>8}")
+            line(k, row, sum(row))
         col = [sum(_counts[k, o] for k in kinds) for o in outcomes]
-        terminalreporter.write_line(f"{'total':<{width}}  " + "  ".join(f"{v:>8}" for v in col)
-                                    + f"  {sum(col):>8}")
+        line("total", col, sum(col))
     if os.environ.get(STRICT_ENV) == "1":
         unlisted = _unlisted()
         if unlisted:
