@@ -3,8 +3,9 @@
 * ``STUDY_CI_STRICT_SKIPS=1`` (set by ``.ci/run``): a skipped test whose node id matches no
   entry of ``tests/skip_allowlist.txt`` fails the session, listed with its reason; a silent
   skip (a missing environment, a missing package) would otherwise pass CI unnoticed.
-* Tests that count generated inputs add to :func:`fuzz_counts`; the terminal summary prints
-  the table (inputs per kind and outcome), so CI logs show how many ran.
+* Tests that count generated inputs add to the ``fuzz_counter`` fixture; the terminal summary
+  prints the table (inputs per kind and outcome), so CI logs show how many ran.
+* With pytest-randomly active, the summary repeats its seed (``-q`` hides the header that has it).
 """
 
 from __future__ import annotations
@@ -21,11 +22,6 @@ STRICT_ENV = "STUDY_CI_STRICT_SKIPS"
 
 _counts: Counter[tuple[str, str]] = Counter()
 _skips: list[tuple[str, str]] = []  # (node id, reason)
-
-
-def fuzz_counts() -> Counter[tuple[str, str]]:
-    """(input kind, outcome) -> number of inputs run this session (the summary prints it)."""
-    return _counts
 
 
 def read_allowlist(path: Path = ALLOWLIST) -> list[tuple[re.Pattern[str], str]]:
@@ -70,6 +66,10 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
 
 
 def pytest_terminal_summary(terminalreporter, exitstatus: int, config: pytest.Config) -> None:
+    seed = getattr(config.option, "randomly_seed", None) if config.pluginmanager.hasplugin("randomly") else None
+    if isinstance(seed, int):  # the header says it too, but -q (make test) hides the header
+        terminalreporter.write_line(f"random test order: Using --randomly-seed={seed} (the same order again: "
+                                    f"make test PYTEST_ARGS=--randomly-seed={seed}; file order: -p no:randomly)")
     if _counts:
         kinds = sorted({k for k, _ in _counts})
         outcomes = sorted({o for _, o in _counts})

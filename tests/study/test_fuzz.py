@@ -680,3 +680,22 @@ def test_a_real_process_gives_one_line_and_exit_2(tmp_path: Path) -> None:
                               cwd=ROOT)
         assert proc.returncode == 2 and proc.stdout == ""
         assert len(proc.stderr.splitlines()) == 1 and "Traceback" not in proc.stderr, proc.stderr
+
+
+# ------------------------------------------- found by the fuzz tier (test_fuzz_scale.py) ----
+
+
+@pytest.mark.parametrize("kind", [["unicycle"], {"name": "unicycle"}, 3, None, True])
+def test_a_problem_file_whose_kind_is_not_a_name_is_refused(work: Path, kind: object) -> None:
+    """A list or an object as the system kind raised TypeError (unhashable) before it was checked."""
+    path = write_json(work / "kind.json", {"system": {"kind": kind}, "T": 3})
+    refused(study("solve", "F[0,2] in(A)", "--problem", path), "problem file", "unknown system kind")
+
+
+def test_learning_curves_with_an_empty_label_print_no_warning(work: Path) -> None:
+    """An empty LABEL drew a legend with no entries, and matplotlib warned on stderr."""
+    log = work / "log.csv"
+    log.write_text("iteration,wall_s,success_rate,mean_robustness\n0,1.0,0.5,0.1\n1,2.0,0.6,0.2\n")
+    run = study("plot", "learning-curves", "--log", log, "", "--out", work / "curves.png", "--json")
+    assert answered(run) == {"out": str(work / "curves.png"), "curves": 1}
+    assert run.err == ""
