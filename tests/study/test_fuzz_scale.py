@@ -439,13 +439,19 @@ def test_problem_files(work: Path, files: dict[str, Path], fuzz_counter: Counter
     """Problem files: mutated problems of every system kind; read by solve, evaluate and train.
 
     solve gets a formula that does not parse, so a problem that loads is answered by exit 2 before
-    any oracle work; evaluate compares it with the checkpoint's; train builds a model on it and
-    stops at the held-out set, which the working directory lacks.
+    any oracle work, except for a few problems drawn with T <= 3 that still load with T <= 3: the
+    oracle solves a tiny formula on them; evaluate compares the problem with the checkpoint's;
+    train builds a model on it and stops at the held-out set, which the working directory lacks.
     """
+    from stl.problem import load_problem
+
     rng, fuzz = rng_for("problem"), Fuzz("problem", fuzz_counter)
     path = work / "problem.json"
     for i in range(count("problem")):
         base = BASE_PROBLEMS[int(rng.integers(0, len(BASE_PROBLEMS)))]
+        oracle = rng.random() < 0.06  # a short horizon: a problem that loads goes to the oracle
+        if oracle:
+            base = {**base, "T": int(rng.integers(1, 4))}
         u = rng.random()
         if u < 0.85:
             path.write_bytes(_hostile_bytes(json_text(mutate_json(base, rng), rng)))
@@ -454,7 +460,15 @@ def test_problem_files(work: Path, files: dict[str, Path], fuzz_counter: Counter
         else:
             path.write_text(json.dumps(base))
         v = rng.random()
-        if v < 0.8:
+        if oracle:
+            try:
+                loaded = load_problem(path)
+            except (ValueError, OverflowError):  # refused (OverflowError: KNOWN's problem-huge-int)
+                loaded = None
+            tiny = loaded is not None and loaded.T <= 3 and loaded.system.state_dim <= 6
+            formula = str(rng.choice(["F[0,1] x[0] > 0.1", "G[0,1] in(-1, 5, -1, 5)", "x[1] < 2"]))
+            args = ["solve", formula if tiny else "F[0,", "--problem", path, "--milp-time-limit", "5"]
+        elif v < 0.8:
             args = ["solve", "F[0,2] in(A) &", "--problem", path]
         elif v < 0.93:
             args = ["evaluate", "--model", files["ckpt"], "--dataset", files["tiny"], "--problem", path]
