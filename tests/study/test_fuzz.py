@@ -8,7 +8,9 @@ overlapping, trajectories shorter than the formula's horizon), must give the num
 independent computation gives: :func:`strategies.naive_signal` (plain loops, no shared
 code), a re-simulation of the returned controls, a per-row rollout of the controller.
 
-Everything is written under pytest's temporary directories; data/ is only read.
+Everything is written under pytest's temporary directories; data/ is only read. The fuzz tier
+(test_fuzz_scale.py, ``make test TIER=fuzz``) runs over 10,000 more generated inputs for the
+contract alone (exit code, one stderr line, JSON); what it found is kept at the end of this file.
 """
 
 from __future__ import annotations

@@ -547,10 +547,9 @@ def test_dataset_files(work: Path, files: dict[str, Path], fuzz_counter: Counter
         frame = _mutate_frame(base, rng).map(_utf8)  # a file holds UTF-8: no lone surrogates
         try:
             frame.to_parquet(path, index=False) if suffix == ".parquet" else frame.to_csv(path, index=False)
-        except (ValueError, TypeError, OverflowError) as e:  # pyarrow cannot write a column of mixed types
+        except (ValueError, TypeError, OverflowError):  # pyarrow cannot write a column of mixed types
             if suffix != ".parquet":
                 raise
-            del e
             frame.astype(str).to_parquet(path, index=False)
         if rng.random() < 0.25:
             path.write_bytes(mutate_bytes(path.read_bytes(), rng))
