@@ -189,8 +189,8 @@ class Fuzz:
 
     def check(self) -> None:
         if self.failures:
-            pytest.fail(f"{len(self.failures)}+ {self.kind} inputs broke the contract:\n\n" + "\n\n".join(self.failures),
-                        pytrace=False)
+            pytest.fail(f"{len(self.failures)}+ {self.kind} inputs broke the contract:\n\n"
+                        + "\n\n".join(self.failures), pytrace=False)
 
 
 def _quote(a: str) -> str:
@@ -728,6 +728,8 @@ def test_real_processes(work: Path, files: dict[str, Path], fuzz_counter: Counte
         fuzz_counter["subprocess", "FAILED" if problem and not known else f"known:{known}" if known
                      else f"exit {proc.returncode}"] += 1
         if problem and not known:
-            failures.append(f"{cmd}\n  -> {problem}\n  stderr: {r.err[-600:]!r}")
+            line = " ".join(_quote(a) for a in argv)
+            failures.append(f"study {line} (a subprocess)\n  -> {problem}\n  stderr: {r.err[-600:]!r}")
     if failures:
-        pytest.fail(f"{len(failures)} real processes broke the contract:\n\n" + "\n\n".join(failures[:12]), pytrace=False)
+        pytest.fail(f"{len(failures)} real processes broke the contract:\n\n" + "\n\n".join(failures[:12]),
+                    pytrace=False)
