@@ -57,6 +57,9 @@ _PARAMS = {"unicycle": ("v_max", "omega_max", "dt"), "double_integrator": ("dt",
 def _number(value: Any, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{where} must be a number, got {json.dumps(value)}")
+    if isinstance(value, int) and abs(value) > MAX_MAGNITUDE:  # before isfinite: a huge int overflows a float
+        raise ValueError(f"{where} must be at most {MAX_MAGNITUDE:g} in magnitude, got an integer of "
+                         f"{len(str(abs(value)))} digits")
     if not math.isfinite(value):
         raise ValueError(f"{where} must be finite, got {value}")
     if abs(value) > MAX_MAGNITUDE:
@@ -166,7 +169,7 @@ def _disturbance(d: Any, n: int) -> Disturbance:
     if not isinstance(d, dict):
         raise ValueError('disturbance must be an object such as {"kind": "gaussian", "std": [...]}')
     kind = d.get("kind")
-    if kind not in DISTURBANCES:
+    if not isinstance(kind, str) or kind not in DISTURBANCES:
         raise ValueError(f"unknown disturbance kind {json.dumps(kind)}; choose from {', '.join(DISTURBANCES)}")
     name = DISTURBANCES[kind]
     _keys(d, ("kind", name), f"disturbance {kind}")

@@ -279,3 +279,19 @@ def test_the_committed_x0_box_problem_loads() -> None:
     assert problem.system.x0 == (0.5, 0.5, 0.0)
     assert problem.disturbance.kind == "gaussian" and problem.disturbance.scale == (0.15, 0.15, 0.0)
     assert problem_from_dict(problem_to_dict(problem)) == problem
+
+
+def test_an_integer_beyond_a_floats_range_is_refused_naming_the_field() -> None:
+    from stl.problem import problem_from_dict
+
+    for field, value in (("x0", [10 ** 400, 0, 0]), ("workspace", [0, 10 ** 400, 0, 5])):
+        with pytest.raises(ValueError, match=rf"{field}\[\d\] must be at most .* an integer of \d+ digits"):
+            problem_from_dict({"system": {"kind": "unicycle"}, field: value})
+
+
+def test_a_disturbance_kind_that_is_not_text_is_refused() -> None:  # found by the fuzz tier
+    from stl.problem import problem_from_dict
+
+    for kind in (["gaussian"], {"a": 1}, 3, None):
+        with pytest.raises(ValueError, match="unknown disturbance kind"):
+            problem_from_dict({"system": {"kind": "unicycle"}, "disturbance": {"kind": kind, "std": [0, 0, 0]}})

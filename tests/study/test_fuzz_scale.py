@@ -68,15 +68,8 @@ LIMIT_S = 30.0
 # Inputs whose failure is a known CLI validation issue fixed elsewhere (issue #37's list of
 # validation items). Each: (id, the item, a predicate on (argv, Result)). A matching failure
 # counts as "known" instead of failing; remove an entry once its fix is in and this passes.
-KNOWN: list[tuple[str, str, Callable[[list[str], "Result"], bool]]] = [
-    # "non-finite JSON output -> null": `check 'false' --json` prints {"robustness": -Infinity}
-    ("nonfinite-json", "--json prints NaN / Infinity where null is meant",
-     lambda argv, r: r.code == 0 and not r.crash and any(c in r.out for c in ("NaN", "Infinity"))),
-    # "huge matrix entries in problem files refused": an integer past float's range anywhere in a
-    # problem file (x0, workspace, A, ...) raises OverflowError in stl.problem._number's isfinite
-    ("problem-huge-int", "a problem file's integer beyond float range raises OverflowError",
-     lambda argv, r: "--problem" in argv and "OverflowError: int too large to convert to float" in r.crash),
-]
+#: (name, what, match) of known issues an input may hit, counted apart; none is open
+KNOWN: list[tuple[str, str, Callable[[list[str], "Result"], bool]]] = []
 
 
 # ------------------------------------------------------------------ driver ----
