@@ -110,11 +110,12 @@ class Trainer:
     """One training run in ``out_dir``: builds or resumes the model, then runs its phases."""
 
     def __init__(self, model_cfg: ModelConfig, cfg: TrainConfig, out_dir: str | Path, progress: bool,
-                 problem: ControlProblem) -> None:
+                 problem: ControlProblem, eval_specs: Any = None) -> None:
         self.cfg, self.out = cfg, Path(out_dir)
         if cfg.device == "cuda" and not torch.cuda.is_available():
             raise ValueError("device cuda was asked for but torch sees no CUDA device")
-        self.eval_specs = held_out_specs(cfg.eval_set, problem)  # refused before anything is written
+        # refused before anything is written (``eval_specs``: already read and checked)
+        self.eval_specs = held_out_specs(cfg.eval_set, problem) if eval_specs is None else eval_specs
         self.out.mkdir(parents=True, exist_ok=True)
         torch.set_num_threads(cfg.threads)
         self.ckpt_path, self.log_path = self.out / "checkpoint.pt", self.out / "log.csv"
@@ -348,8 +349,9 @@ def train(model_cfg: ModelConfig, cfg: TrainConfig, out_dir: str | Path, progres
     training into ``out_dir`` meanwhile is refused (:class:`infra.lock.OutputInUse`).
     """
     # one process per run directory; a signal stops the run at an iteration's end, checkpointed
+    eval_specs = held_out_specs(cfg.eval_set, problem)  # a refused run writes nothing, not even its lock
     with output_lock(out_dir), deferred_interrupts() as interrupted:
-        trainer = Trainer(model_cfg, cfg, out_dir, progress, problem)
+        trainer = Trainer(model_cfg, cfg, out_dir, progress, problem, eval_specs)
         trainer.interrupted = interrupted
         return trainer.run(stop_after)
 

@@ -88,7 +88,7 @@ def test_study_stage_keys_follow_their_declared_fields() -> None:
 
     base = PRESETS["quick"]
     keys = stage_keys(base, "data")
-    assert list(keys) == ["dataset", "train", "evaluate", "refine", "runtime", "extras"]
+    assert list(keys) == ["dataset", "train", "evaluate", "refine", "runtime", "extras", "closed_loop"]
 
     def changed(**changes: Any) -> set[str]:
         other = stage_keys(dataclasses.replace(base, **changes), "data")
@@ -97,7 +97,8 @@ def test_study_stage_keys_follow_their_declared_fields() -> None:
     assert changed(warm_start_specs=3) == {"extras"}
     assert changed(refine_steps=9) == {"refine", "runtime"}
     assert changed(parallel=5, preset="other") == set()  # the executor's width does not change results
-    assert changed(iterations=9) == {"train", "evaluate", "refine", "runtime", "extras"}
+    assert changed(iterations=9) == {"train", "evaluate", "refine", "runtime", "extras", "closed_loop"}
+    assert changed(closed_loop_episodes=5) == {"closed_loop"}
     assert {n for n, k in stage_keys(base, "other data").items() if k != keys[n]} == set(keys)
     assert changed(refine_starts=4) == {"refine", "runtime"}
 
