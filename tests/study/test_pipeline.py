@@ -26,7 +26,7 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 @pytest.mark.e2e
 def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None:
     out, summary = tiny
-    assert summary["ran"] == ["train", "evaluate", "refine", "extras"] and summary["runs"] == 4
+    assert summary["ran"] == ["train", "evaluate", "refine", "extras", "closed_loop"] and summary["runs"] == 4
     for name in ("report.md", "config.json", "table_ii.csv", "table_vii.csv", "table_vi.csv", "oracle_gap.csv",
                  "oracle_gap_per_type.csv", "runtime.csv", "training_curves.png", "gallery.png",
                  "evaluations.parquet", "warm_start_runs.csv", "adaptation.csv", "attention_seq_attn.png",
@@ -63,7 +63,7 @@ def test_second_run_skips_finished_stages(tiny: tuple[Path, dict]) -> None:
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     again = json.loads(proc.stdout)
-    assert again["skipped"] == ["train", "evaluate", "refine", "extras"] and again["ran"] == []
+    assert again["skipped"] == ["train", "evaluate", "refine", "extras", "closed_loop"] and again["ran"] == []
 
 
 def test_tables_compute_gap_and_paper_columns() -> None:
