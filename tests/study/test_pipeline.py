@@ -31,11 +31,13 @@ def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None
                  "oracle_gap_per_type.csv", "runtime.csv", "training_curves.png", "gallery.png",
                  "evaluations.parquet", "warm_start_runs.csv", "adaptation.csv", "attention_seq_attn.png",
                  "refined.parquet", "refined.csv", "refined_per_type.csv", "refined_extra.csv",
-                 "refine_curves.csv", "refinement_curves.png", "table_vii_oracle.csv"):
+                 "refine_curves.csv", "refinement_curves.png", "table_vii_oracle.csv", "closed_loop.csv",
+                 "closed_loop.png"):
         assert (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     assert "tiny smoke run" in report and "Table II analog" in report and "Oracle gap" in report
     assert "test-time refinement" in report and "refinement steps: one spec" in report
+    assert "Closed loop under disturbance" in report and "ms per step" in report
     refined = pd.read_parquet(out / "refined.parquet")
     evals = pd.read_parquet(out / "evaluations.parquet")
     # every run and the no-network baseline, on both sets; refinement never ends below its start
