@@ -30,8 +30,9 @@ import stl  # noqa: E402
 from neural.checkpoint import load_checkpoint  # noqa: E402
 from neural.data import load_specs  # noqa: E402
 from neural.propose import propose  # noqa: E402
+from stl.regions import check_regions  # noqa: E402
 from stl.semantics import compile_plan  # noqa: E402
-from stl.syntax import And, Formula, Or, check_regions  # noqa: E402
+from stl.syntax import And, Formula, Or
 
 
 def dnf_clauses(phi: Formula) -> list[Formula]:

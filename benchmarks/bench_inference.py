@@ -45,8 +45,8 @@ if "NUMBA_CACHE_DIR" not in os.environ:  # before numba: a fresh cache, so its c
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import math  # noqa: E402
-import statistics  # noqa: E402
 import shutil  # noqa: E402
+import statistics  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from types import SimpleNamespace  # noqa: E402
@@ -57,7 +57,10 @@ import torch  # noqa: E402
 
 from neural import fast as nf  # noqa: E402
 from neural.model import PAPER_MODELS, STLController  # noqa: E402
-from stl import templates  # noqa: E402
+from specs import (
+    sampler,
+    templates,  # noqa: E402
+)
 
 
 class _Oracle:
@@ -325,13 +328,13 @@ def main() -> None:
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
     variants = templates.variants()
-    one = [templates.sample_spec(variants[i % len(variants)], rng) for i in range(args.specs)]
-    big = [templates.sample_spec(variants[i % len(variants)], rng) for i in range(args.big)]
+    one = [sampler.sample_spec(variants[i % len(variants)], rng) for i in range(args.specs)]
+    big = [sampler.sample_spec(variants[i % len(variants)], rng) for i in range(args.big)]
     # the oracle's specs: its own draws, after 54 that warm its parametric NLPs
     oracle = None
     if args.oracle_specs:
-        warm = [templates.sample_spec(v, rng) for v in variants]
-        oracle = _Oracle(warm, [templates.sample_spec(variants[i % len(variants)], rng)
+        warm = [sampler.sample_spec(v, rng) for v in variants]
+        oracle = _Oracle(warm, [sampler.sample_spec(variants[i % len(variants)], rng)
                                 for i in range(args.oracle_specs)])
     every = max(1, len(one) // max(args.oracle_specs, 1))
     # path, batch, ms per spec, ratio to present, ratio to the oracle, compile s
@@ -409,7 +412,7 @@ def main() -> None:
     print(f"\ntree_attn, batch 1 (ms): present {p['present']:.3f} = prepare {p['prepare']:.3f} + encoder "
           f"{p['prepare+encoder'] - p['prepare']:.3f} + decoder (prepare + encoder "
           f"{100 * p['prepare+encoder'] / p['present']:.0f}%); fast {p['fast']:.3f}, of which fast.prepare "
-          f"(stl.encoding) {p['fast.prepare']:.3f} ({100 * p['fast.prepare'] / p['fast']:.0f}%)")
+          f"(neural.encoding) {p['fast.prepare']:.3f} ({100 * p['fast.prepare'] / p['fast']:.0f}%)")
     forward = (bp['present'] - bp['prepare']) / (bp['fast'] - bp['fast.prepare'])
     print(f"tree_attn, batch {args.big} (ms per spec): present {bp['present']:.4f} (prepare {bp['prepare']:.4f}), "
           f"fast {bp['fast']:.4f} (fast.prepare {bp['fast.prepare']:.4f}); without the preparing {forward:.1f}x")

@@ -20,7 +20,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from neural.model import PAPER_MODELS, STLController  # noqa: E402
-from stl import smooth_torch, templates  # noqa: E402
+from specs import sampler, templates
+from stl import smooth_torch  # noqa: E402
 
 
 def timed(fn, repeat: int) -> float:
@@ -40,7 +41,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
-    specs = templates.sample_batch(None, rng)  # one per variant: 54
+    specs = sampler.sample_batch(None, rng)  # one per variant: 54
     formulas, regions = [s.formula for s in specs], [s.regions_dict for s in specs]
     print(f"training step = forward + backward on {len(specs)} specs (one per variant), 1 thread")
     print(f"{'model':<10} {'batched ms':>11} {'loop ms':>9} {'speed-up':>9}")
@@ -66,7 +67,7 @@ def main() -> None:
 
     print("\ninference (no grad), tree_attn")
     model = STLController(PAPER_MODELS["tree_attn"]).eval()
-    big = [templates.sample_spec(templates.variants()[i % 54], rng) for i in range(1000)]
+    big = [sampler.sample_spec(templates.variants()[i % 54], rng) for i in range(1000)]
     with torch.no_grad():
         t1 = timed(lambda: model(model.prepare(big[:1])), 50)
         t1000 = timed(lambda: model(model.prepare(big)), 5)

@@ -38,11 +38,14 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from control.problem import ControlProblem  # noqa: E402
 from oracle.certify import certify  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
-from stl import templates  # noqa: E402
-from stl.systems import ControlProblem  # noqa: E402
+from specs import (
+    sampler,
+    templates,  # noqa: E402
+)
 
 HEADER = (f"{'oracle':<44} {'cert':>9} {'med':>8} {'p90':>8} {'mean(all)':>9} {'iters':>6} {'rob':>6} "
           f"{'x med':>6} {'x pair':>6}")
@@ -92,7 +95,7 @@ def main() -> None:
 
     rng = np.random.default_rng(args.seed)
     vs = templates.variants(templates.TEMPLATE_NAMES if args.templates == "all" else templates.TRAIN_TEMPLATES)
-    specs = [templates.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(args.specs)]
+    specs = [sampler.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(args.specs)]
     problem = ControlProblem()
 
     full = NLPOracle(NLPConfig(stop_at_witness=False))

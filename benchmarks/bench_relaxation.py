@@ -14,9 +14,10 @@ from collections import Counter
 import numpy as np
 
 import stl
+from control.systems import HORIZON, Unicycle, rollout
 from oracle.relaxation import relaxation_bound
-from stl.systems import HORIZON, Unicycle, rollout
-from stl.templates import TRAIN_TEMPLATES, EXTRA_TEMPLATES, sample_spec, variants
+from specs.sampler import sample_spec
+from specs.templates import EXTRA_TEMPLATES, TRAIN_TEMPLATES, variants
 
 
 def main() -> None:

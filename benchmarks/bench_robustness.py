@@ -21,10 +21,11 @@ import rtamt  # noqa: E402
 import torch  # noqa: E402
 
 import stl  # noqa: E402
-from stl import smooth_torch, templates  # noqa: E402
+from control.systems import HORIZON, Unicycle, rollout  # noqa: E402
+from specs import sampler
+from stl import smooth_torch  # noqa: E402
 from stl.rtamt_syntax import to_rtamt  # noqa: E402
 from stl.semantics import compile_plan  # noqa: E402
-from stl.systems import HORIZON, Unicycle, rollout  # noqa: E402
 
 
 def timed(fn, repeat: int) -> float:
@@ -45,7 +46,7 @@ def random_states(rng: np.random.Generator, count: int) -> np.ndarray:
 
 
 def bench_exact(n_traj: int, rtamt_samples: int, rng: np.random.Generator) -> list[tuple[str, str]]:
-    specs = templates.sample_batch(None, rng)[:50]
+    specs = sampler.sample_batch(None, rng)[:50]
     states = random_states(rng, n_traj)
     t0 = time.perf_counter()
     for s in specs:
@@ -76,7 +77,7 @@ def bench_exact(n_traj: int, rtamt_samples: int, rng: np.random.Generator) -> li
 
 
 def bench_smooth(rng: np.random.Generator, beta: float = 10.0) -> list[tuple[str, str]]:
-    specs = templates.sample_batch(None, rng)  # one per variant: 54
+    specs = sampler.sample_batch(None, rng)  # one per variant: 54
     formulas = [s.formula for s in specs]
     regions = [s.regions_dict for s in specs]
     x = torch.tensor(random_states(rng, len(specs)), dtype=torch.float32, requires_grad=True)

@@ -76,9 +76,10 @@ class Case:
 
 def _case_inputs(name: str, T: int) -> tuple[Any, dict, Any]:
     """(formula, regions, problem) from the committed files, or built for a horizon without them."""
-    import stl
-    from stl.problem import load_problem, problem_from_dict
     from stlpy_scenarios import scenarios
+
+    import stl
+    from control.files import load_problem, problem_from_dict
 
     sc = scenarios()[name]
     problem_file, formula_file = (SCENARIOS / p for p in sc.files(T))
@@ -99,9 +100,9 @@ def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float, m
 
     import oracle.certify as certify_module
     import stl
+    from control.systems import rollout
     from oracle.nlp import NLPConfig, NLPOracle
     from oracle.relaxation import relaxation_bound
-    from stl.systems import rollout
 
     milp_calls: list[tuple[Any, float]] = []
 
@@ -196,7 +197,7 @@ def _subprocess_json(cmd: list[str], req: dict, timeout: float) -> tuple[dict[st
 def judge_stlpy(name: str, T: int, answer: dict[str, Any]) -> dict[str, Any]:
     """stlpy's answer judged our way: its controls re-simulated, exact robustness, state bounds."""
     import stl
-    from stl.systems import rollout
+    from control.systems import rollout
 
     row: dict[str, Any] = {"status": answer.get("status"), "stlpy_rho": answer.get("rho"),
                            "time_s": answer.get("wall_s"), "reason": answer.get("error", answer.get("reason", ""))}

@@ -33,7 +33,7 @@ from neural.losses import encode_batch, finish_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
 from neural.train_config import TrainConfig
 from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
-from stl import templates
+from specs import sampler, templates
 
 PATHS = ("eager", "eager+prefetch", "compiled", "compiled+prefetch")
 
@@ -58,8 +58,8 @@ def main() -> None:
         smooth = compile_for_training(model) if cfg.compile else None
         runs[path] = (model, adam(model.parameters(), cfg), cfg, smooth, np.random.default_rng(0))  # the trainer's
 
-    def draw(per: int, rng: np.random.Generator) -> list[templates.Specification]:
-        return [templates.sample_spec(v, rng) for v in variants for _ in range(per)]
+    def draw(per: int, rng: np.random.Generator) -> list[sampler.Specification]:
+        return [sampler.sample_spec(v, rng) for v in variants for _ in range(per)]
 
     def step(path: str, per: int) -> None:
         model, opt, cfg, smooth, rng = runs[path]

@@ -3,7 +3,7 @@ resumable state.
 
 Loaded with ``torch.load(weights_only=True)``, so a file that carries code is refused; the
 weights are checked against the config's shapes before anything is built from them. The
-problem is stored as its problem-file object (:func:`stl.problem.problem_to_dict`); a
+problem is stored as its problem-file object (:func:`control.files.problem_to_dict`); a
 checkpoint written before problems were stored has none and is the paper's problem.
 """
 
@@ -19,10 +19,10 @@ from typing import Any, Sequence
 
 import torch
 
-from neural.model import STLController, model_config_from_dict
+from control.files import describe, problem_from_dict, problem_to_dict
+from control.problem import ControlProblem
 from infra.provenance import atomic_write
-from stl.problem import describe, problem_from_dict, problem_to_dict
-from stl.systems import ControlProblem
+from neural.model import STLController, model_config_from_dict
 
 CHECKPOINT_FORMAT = "stl-controller/1"
 

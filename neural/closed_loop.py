@@ -27,8 +27,8 @@ import torch
 
 import stl
 from neural.model import STLController
+from stl.regions import check_regions
 from stl.semantics import compile_plan, repeat_plan
-from stl.syntax import check_regions
 
 
 @dataclass(frozen=True)

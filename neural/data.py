@@ -18,7 +18,8 @@ import pandas as pd
 import torch
 
 import stl
-from stl.systems import ControlProblem
+from control.problem import ControlProblem
+from specs import sampler, templates
 
 
 @dataclass(frozen=True)
@@ -70,12 +71,12 @@ def load_specs(path: str | Path, limit: int | None = None, state_dim: int | None
         try:
             phi = stl.parse(row.formula)
             if isinstance(row.regions, str):
-                regs = stl.syntax.regions_from_json(row.regions)
+                regs = stl.regions.regions_from_json(row.regions)
             elif isinstance(row.regions, Mapping):
                 regs = row.regions
             else:
                 raise ValueError(f"regions must be a JSON object as text, got {type(row.regions).__name__}")
-            regions.append(stl.syntax.regions_for(phi, regs))
+            regions.append(stl.regions.regions_for(phi, regs))
             formulas.append(phi)
             if types is not None and not isinstance(types.iloc[i - 1], str):
                 raise ValueError(f"type must be text, got {type(types.iloc[i - 1]).__name__}")
@@ -154,19 +155,19 @@ def load_demonstrations(path: str | Path, device: str = "cpu", problem: ControlP
     return Demonstrations(specs, out["controls"], out["states"])
 
 
-def pool_by_variant(path: str | Path, variants: "Sequence[templates.Variant]") -> "dict[str, list[templates.Specification]]":
+def pool_by_variant(path: str | Path, variants: "Sequence[templates.Variant]") -> "dict[str, list[sampler.Specification]]":
     """The feasible rows of a certified dataset as Specifications, by variant id (TrainConfig.train_pool);
     every variant of ``variants`` must have one."""
-    from stl import templates
+    from specs import templates
     specs = load_specs(path)
     frame = specs.frame
     if "variant" not in frame:
         raise ValueError(f"training pool {path} needs a variant column (a `study dataset` output)")
     feasible = frame["status"] == "feasible" if "status" in frame else np.ones(len(frame), bool)
-    pool: dict[str, list[templates.Specification]] = {}
+    pool: dict[str, list[sampler.Specification]] = {}
     for i in np.flatnonzero(np.asarray(feasible)):
         v = str(frame["variant"].iloc[i])
-        pool.setdefault(v, []).append(templates.specification(specs.formulas[i], specs.regions[i], variant=v))
+        pool.setdefault(v, []).append(sampler.specification(specs.formulas[i], specs.regions[i], variant=v))
     missing = [v.id for v in variants if v.id not in pool]
     if missing:
         raise ValueError(f"training pool {path} has no feasible spec of {len(missing)} variant(s), "

@@ -15,9 +15,10 @@ import torch
 
 from neural.data import Demonstrations
 from neural.model import STLController
-from stl import smooth_torch, templates
+from specs import sampler
+from stl import smooth_torch
+from stl.regions import check_regions
 from stl.semantics import Plan, compile_plan, repeat_plan
-from stl.syntax import check_regions
 
 if TYPE_CHECKING:
     from neural.train_config import TrainConfig
@@ -59,7 +60,7 @@ class PreparedBatch:
     """the same on the model's device (:func:`stl.smooth_torch.plan_to_torch`), for a compiled objective"""
 
 
-def encode_batch(model: STLController, specs: "list[templates.Specification]") -> EncodedBatch:
+def encode_batch(model: STLController, specs: "list[sampler.Specification]") -> EncodedBatch:
     """The numpy half of :func:`prepare_batch`: encode the formulas and compile their plan."""
     plan = repeat_plan(compile_plan([s.formula for s in specs], [check_regions(s.regions_dict) for s in specs]),
                        model.cfg.hypotheses)
@@ -72,12 +73,12 @@ def finish_batch(model: STLController, batch: EncodedBatch, on_device: bool = Fa
                          smooth_torch.plan_to_torch(batch.plan, model.u_min.device) if on_device else None)
 
 
-def prepare_batch(model: STLController, specs: "list[templates.Specification]", on_device: bool = False) -> PreparedBatch:
+def prepare_batch(model: STLController, specs: "list[sampler.Specification]", on_device: bool = False) -> PreparedBatch:
     """The per-spec work of :func:`robustness_loss`: encode the formulas and compile their plan."""
     return finish_batch(model, encode_batch(model, specs), on_device)
 
 
-def robustness_loss(model: STLController, batch: "list[templates.Specification] | PreparedBatch", beta: float,
+def robustness_loss(model: STLController, batch: "list[sampler.Specification] | PreparedBatch", beta: float,
                     cfg: TrainConfig, smooth: Callable[[Plan, torch.Tensor, float], torch.Tensor] | None = None,
                     ) -> torch.Tensor:
     """Negative mean smooth robustness of the rollouts (scalar); over K hypotheses, relaxed WTA.
@@ -90,7 +91,7 @@ def robustness_loss(model: STLController, batch: "list[templates.Specification] 
     return robustness_terms(model, batch, beta, cfg, smooth)[0]
 
 
-def robustness_terms(model: STLController, batch: "list[templates.Specification] | PreparedBatch", beta: float,
+def robustness_terms(model: STLController, batch: "list[sampler.Specification] | PreparedBatch", beta: float,
                      cfg: TrainConfig, smooth: Callable[[Plan, torch.Tensor, float], torch.Tensor] | None = None,
                      x0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`robustness_loss` and each spec's best smooth robustness over its K rollouts (B,),

@@ -8,7 +8,7 @@ as in the paper's experiment)::
     u_t  = u_min + (u_max - u_min) / 2 * (tanh(W2 [h~_t, z_t]) + 1)
     x_{t+1} = f(x_t, u_t)                                    the system's own torch step
 
-``phi(x)`` is the system's own feature map (``system.features``, :mod:`stl.systems`): for
+``phi(x)`` is the system's own feature map (``system.features``, :mod:`control.systems`): for
 the unicycle the paper's ``(q_x / 5, q_y / 5, sin theta, cos theta)`` (positions scaled by
 the workspace, heading as its sine and cosine); the double integrator and linear systems
 map the positions (components 0, 1) to [0, 1] across the workspace and keep the rest.
@@ -27,13 +27,20 @@ from typing import Any, NamedTuple, Sequence
 import torch
 from torch import nn
 
+from control.problem import ControlProblem
+from control.systems import math_for
 from neural.attention import Attention
 from neural.encoders.base import EncoderOutput, FormulaEncoder
+from neural.encoding import RegionsArg
 from neural.model_config import (  # noqa: F401  (the config lives beside the model; importable from here)
-    MAX_GNN_STEPS, MAX_HYPOTHESES, PAPER_MODELS, RELATIVE_DIM, ModelConfig, model_config_for, model_config_from_dict,
+    MAX_GNN_STEPS,
+    MAX_HYPOTHESES,
+    PAPER_MODELS,
+    RELATIVE_DIM,
+    ModelConfig,
+    model_config_for,
+    model_config_from_dict,
 )
-from stl.encoding import RegionsArg
-from stl.systems import ControlProblem, math_for
 
 
 def build_encoder(cfg: ModelConfig) -> FormulaEncoder:

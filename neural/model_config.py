@@ -8,9 +8,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from stl.encoding import EncodingConfig
-from stl.systems import HORIZON
-
+from control.systems import HORIZON
+from neural.encoding import EncodingConfig
 
 #: GNN aggregation steps a config may ask for (the paper uses K = 3).
 MAX_GNN_STEPS = 100
@@ -97,7 +96,7 @@ class ModelConfig:
         return EncodingConfig(self.time_scale, self.space_scale)
 
 
-#: The paper's six models, by the names of stl.templates.PAPER_MODEL_LABELS.
+#: The paper's six models, by the names of specs.templates.PAPER_MODEL_LABELS.
 PAPER_MODELS = {f"{e}{'_attn' if a else ''}": ModelConfig(encoder=e, attention=a)
                 for e in ("seq", "gnn", "tree") for a in (False, True)}
 

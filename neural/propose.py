@@ -23,12 +23,11 @@ import torch
 from torch import nn
 
 import stl
+from control.systems import Unicycle
 from neural.fast import fast_rollout
 from neural.model import MAX_HYPOTHESES, STLController
+from stl.regions import check_regions
 from stl.semantics import compile_plan, repeat_plan
-from stl.syntax import check_regions
-from stl.systems import Unicycle
-
 
 #: the default spread of :func:`with_sampled_hypotheses`, chosen on the training specifications
 #: (``benchmarks/bench_hypotheses.py --samples``; results/hypotheses/README.md)

@@ -29,12 +29,13 @@ import numpy as np
 import torch
 
 import stl
-from stl import smooth_torch
+from control.problem import ControlProblem
+from control.systems import rollout
 from neural.model import STLController
 from neural.propose import Proposal, propose
+from stl import smooth_torch
+from stl.regions import check_regions
 from stl.semantics import compile_plan
-from stl.syntax import check_regions
-from stl.systems import ControlProblem, rollout
 
 
 @dataclass(frozen=True)

@@ -45,23 +45,35 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
+from control.problem import ControlProblem
+from infra.lock import output_lock
+from infra.provenance import atomic_write, git_revision, remove_stale_temps, writing
+from infra.signals import deferred_interrupts
 from neural.checkpoint import load_checkpoint, save_checkpoint, trim_log
 from neural.data import check_starts, load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
 from neural.losses import (
-    EncodedBatch, PreparedBatch, encode_batch, finish_batch, imitation_loss, robustness_terms,
+    EncodedBatch,
+    PreparedBatch,
+    encode_batch,
+    finish_batch,
+    imitation_loss,
+    robustness_terms,
 )
 from neural.model import ModelConfig, STLController
+from neural.propose import win_shares
 from neural.train_config import (
-    HARD_DECAY, HARD_FLOOR, TrainConfig, beta_at, lr_at, same_training, train_config_from_json,
+    HARD_DECAY,
+    HARD_FLOOR,
+    TrainConfig,
+    beta_at,
+    lr_at,
+    same_training,
+    train_config_from_json,
 )
 from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
-from neural.propose import win_shares
-from stl import templates
-from infra.lock import output_lock
-from infra.provenance import atomic_write, git_revision, remove_stale_temps, writing
-from infra.signals import deferred_interrupts
-from stl.systems import ControlProblem
+from specs import sampler, templates
+from specs.sampler import sampler_for
 
 #: a hypothesis counts as live when it wins at least this share of the held-out specs
 LIVE_SHARE = 0.05
@@ -140,7 +152,7 @@ class Trainer:
         if opt_state is not None:
             self.opt.load_state_dict(opt_state)
         # the templates at the problem's horizon and workspace
-        self.sampler = dataclasses.replace(self.model.problem.sampler(), fg_window=cfg.fg_window)
+        self.sampler = dataclasses.replace(sampler_for(self.model.problem), fg_window=cfg.fg_window)
         self.pool = pool_by_variant(cfg.train_pool, self.variants) if cfg.train_pool else None
         self._batch_variants = np.empty(0, dtype=np.int64)
         need_demo = self.phase == "imitation" or (cfg.objective == "oracle" and cfg.imitation_weight > 0)
@@ -207,21 +219,21 @@ class Trainer:
         out.append(Phase("robustness", cfg.iterations, robust))
         return out
 
-    def _starts(self, batch: list[templates.Specification] | PreparedBatch) -> torch.Tensor:
+    def _starts(self, batch: list[sampler.Specification] | PreparedBatch) -> torch.Tensor:
         """(B, n) one start per spec of the batch, drawn from the problem's start distribution."""
         size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
         x0 = self.model.problem.start.sample(self.start_rng, size)  # type: ignore[union-attr]
         return torch.as_tensor(x0, dtype=self.model.x0.dtype, device=self.model.x0.device)
 
-    def _draw(self, v: templates.Variant, rng: np.random.Generator | None = None) -> templates.Specification:
+    def _draw(self, v: templates.Variant, rng: np.random.Generator | None = None) -> sampler.Specification:
         """One training spec of variant ``v``: sampled afresh, or drawn from the certified pool."""
         rng = self.rng if rng is None else rng
         if self.pool is None:
-            return templates.sample_spec(v, rng, self.sampler)
+            return sampler.sample_spec(v, rng, self.sampler)
         rows = self.pool[v.id]
         return rows[int(rng.integers(len(rows)))]
 
-    def _next_batch(self) -> list[templates.Specification] | PreparedBatch:
+    def _next_batch(self) -> list[sampler.Specification] | PreparedBatch:
         """The robustness step's specs (one per variant, specs_per_variant times, then the
         ``hard_specs``), drawn here or taken from the prefetch process, whose generator state the
         trainer then adopts. Hard specs depend on the last step, so they are never drawn ahead."""

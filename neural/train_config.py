@@ -9,8 +9,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from stl import templates
-
+from specs import templates
 
 #: ``TrainConfig.hard_specs``: the running failure rate's decay per iteration (about 20 iterations'
 #: memory) and the floor added to every variant's rate, so that every variant can be drawn.

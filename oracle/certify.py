@@ -22,11 +22,11 @@ from typing import Mapping, Sequence
 import numpy as np
 
 import stl
+from control.problem import ControlProblem
 from oracle.nlp import NLPOracle
 from oracle.relaxation import LIMIT_STATUS, MILP_TIME_LIMIT_S, RelaxationResult, relaxation_bound, relaxation_for
 from oracle.result import OracleResult, OracleStatus
 from stl.syntax import Formula
-from stl.systems import ControlProblem
 
 #: an exact program's witness this close to its proven bound is the optimum for ``best``:
 #: the NLP, which could improve on it by at most this much, is skipped

@@ -13,9 +13,9 @@ flushed), so a killed run resumes where it stopped and loses at most the solves 
 flight. Outputs (written atomically): ``NAME.parquet`` (certified specifications),
 ``NAME.attempts.parquet`` (every attempt of the prefix) and ``NAME.manifest.json``.
 
-A set is made for one :class:`~stl.systems.ControlProblem` (default: the paper's); its
+A set is made for one :class:`~control.problem.ControlProblem` (default: the paper's); its
 specifications come from the templates sampled for that problem (its horizon and
-workspace, :meth:`~stl.systems.ControlProblem.sampler`), and the manifest records the
+workspace, :meth:`~control.problem.ControlProblem.sampler`), and the manifest records the
 problem (:func:`problem_record`).
 
 A problem with a start distribution (``ControlProblem.start``) makes pairs (x0, phi): attempt
@@ -51,15 +51,16 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from oracle.certify import certify
-from oracle.nlp import NLPConfig, NLPOracle
-from oracle.result import OracleStatus
-from stl import templates
+from control.files import problem_to_dict
+from control.problem import ControlProblem
 from infra.lock import output_lock
 from infra.provenance import atomic_write, git_revision, remove_stale_temps, writing
 from infra.signals import deferred_interrupts
-from stl.problem import problem_to_dict
-from stl.systems import ControlProblem
+from oracle.certify import certify
+from oracle.nlp import NLPConfig, NLPOracle
+from oracle.result import OracleStatus
+from specs import paper_tables, sampler, templates, type_keys
+from specs.sampler import sampler_for
 
 #: Bump when the meaning of an attempt changes, so old journals are not reused.
 FORMAT_VERSION = 1
@@ -70,16 +71,10 @@ DATASET_NLP = NLPConfig(stop_at_witness=False)
 LATER_NLP_FIELDS = {"stop_at_witness": False}
 #: the last spawn-key word of an attempt's start draw (its specification's key has two words)
 START_STREAM = 1
-#: How manifests record the paper's problem (its repr when the committed sets were made; kept
-#: verbatim, so fields added to ControlProblem since do not make those sets stale).
-PAPER_PROBLEM_RECORD = ("ControlProblem(system=Unicycle(dt=1.0, v_max=1.5, omega_max=1.5707963267948966, "
-                        "x0=(0.0, 0.0, 0.0), state_dim=3, control_dim=2), T=16, workspace=(0.0, 5.0, 0.0, 5.0))")
-
-
-def problem_record(problem: ControlProblem) -> str | dict[str, Any]:
-    """The manifest's record of a problem: :data:`PAPER_PROBLEM_RECORD` for the paper's, else its
-    problem-file object (:func:`stl.problem.problem_to_dict`)."""
-    return PAPER_PROBLEM_RECORD if problem == ControlProblem() else problem_to_dict(problem)
+def problem_record(problem: ControlProblem) -> dict[str, Any]:
+    """The manifest's record of a problem: its problem file's object (:func:`control.files.problem_to_dict`),
+    the paper's included."""
+    return problem_to_dict(problem)
 
 
 def nlp_record(config: NLPConfig = DATASET_NLP) -> dict[str, Any]:
@@ -105,7 +100,7 @@ def paper_groups(which: str) -> tuple[Group, ...]:
     if which in ("main", "all"):
         by_row: dict[int, list[str]] = {}
         for v in templates.variants(templates.TRAIN_TEMPLATES):
-            by_row.setdefault(templates.paper_type(v.type_key).row, []).append(v.id)
+            by_row.setdefault(paper_tables.paper_type(type_keys.variant_key(v)).row, []).append(v.id)
         out += [Group(f"row{row:02d}", tuple(ids)) for row, ids in sorted(by_row.items())]
     if which in ("extra", "all"):
         out += [Group(t, tuple(v.id for v in templates.variants((t,)))) for t in templates.EXTRA_TEMPLATES]
@@ -154,7 +149,7 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
     ss = np.random.SeedSequence(cfg.seed, spawn_key=(group_index, attempt))
     rng = np.random.default_rng(ss)
     variant = group.variant_ids[int(rng.integers(len(group.variant_ids)))]
-    spec = templates.sample_spec(variant, rng, problem.sampler())
+    spec = sampler.sample_spec(variant, rng, sampler_for(problem))
     record: dict[str, Any] = {"group": group.name, "group_index": group_index, "attempt": attempt,
                               **spec.to_record(), "seed": cfg.seed}
     if problem.start is not None:  # the pair (x0, phi): x0 from its own stream, the spec's draws untouched

@@ -20,9 +20,11 @@ from typing import Mapping, Sequence
 import numpy as np
 
 import stl
+from control.problem import ControlProblem
+from control.systems import NUMPY, rollout
 from oracle.nlp import NLPConfig, _build, _BuiltNLP, skeleton, structure_key
-from stl.syntax import Box, Formula, regions_for
-from stl.systems import NUMPY, ControlProblem, rollout
+from stl.regions import regions_for
+from stl.syntax import Box, Formula
 
 
 @dataclass(frozen=True)

@@ -39,13 +39,14 @@ import casadi as ca
 import numpy as np
 
 import stl
+from control.problem import ControlProblem
+from control.systems import Unicycle, math_for, rollout
 from oracle.result import OracleResult, OracleStatus
+from stl.measures import max_state_index, region_names
+from stl.regions import regions_for
 from stl.semantics import evaluate_tree
 from stl.smooth_casadi import SmoothCasadi
-from stl.syntax import (
-    Always, And, Box, Eventually, Formula, Not, Or, Until, Visitor, max_state_index, region_names, regions_for,
-)
-from stl.systems import ControlProblem, Unicycle, math_for, rollout
+from stl.syntax import Always, And, Box, Eventually, Formula, Not, Or, Until, Visitor
 
 #: F/G bounds at or above this are slot markers of a structure skeleton, not real steps.
 SLOT_MARK = 1_000_000

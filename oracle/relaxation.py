@@ -58,11 +58,12 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 import stl
+from control.problem import ControlProblem
+from control.systems import Unicycle, rollout
 from oracle.milp import LIMIT_STATUS, Expr, Model, Value, solve
 from oracle.result import OracleStatus
 from oracle.stl_milp import check_formula, coarsened, encode
 from stl.syntax import Box, Compare, Formula
-from stl.systems import ControlProblem, Unicycle, rollout
 
 #: Added to the solver's bound on the optimum (covers feasibility/integrality tolerances).
 BOUND_MARGIN = 1e-5

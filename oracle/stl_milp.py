@@ -50,10 +50,24 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from oracle.milp import Expr, Model, Value, neg
+from stl.measures import check_depth
+from stl.regions import regions_for
 from stl.semantics import halfspaces, window_steps
 from stl.syntax import (
-    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
-    check_depth, regions_for,
+    Always,
+    And,
+    Box,
+    Compare,
+    Eventually,
+    FalseF,
+    Formula,
+    InBox,
+    InRegion,
+    Not,
+    Or,
+    TrueF,
+    Until,
+    Visitor,
 )
 
 _Key = tuple[Formula, int, int]  # (node, step, polarity)

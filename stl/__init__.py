@@ -5,11 +5,25 @@ and smooth CasADi (``stl.smooth_casadi``); the last two are imported on demand.
 """
 
 from stl.exact import robustness, robustness_batch, robustness_signal
+from stl.measures import depth, max_state_index, region_names
 from stl.parser import ParseError, parse
 from stl.printer import to_text
+from stl.regions import check_regions
 from stl.syntax import (
-    MAX_DEPTH, Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or,
-    TrueF, Until, check_box, check_regions, depth, max_state_index, region_names,
+    MAX_DEPTH,
+    Always,
+    And,
+    Compare,
+    Eventually,
+    FalseF,
+    Formula,
+    InBox,
+    InRegion,
+    Not,
+    Or,
+    TrueF,
+    Until,
+    check_box,
 )
 
 __all__ = [

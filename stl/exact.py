@@ -6,8 +6,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from stl.measures import max_state_index
+from stl.regions import check_regions, regions_for
 from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree, window_steps
-from stl.syntax import Formula, check_regions, max_state_index, regions_for
+from stl.syntax import Formula
 
 
 class ExactNumpy:

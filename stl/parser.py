@@ -10,9 +10,21 @@ import math
 import re
 from dataclasses import dataclass
 
+from stl.measures import depth
 from stl.syntax import (
-    MAX_DEPTH, Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or,
-    TrueF, Until, depth,
+    MAX_DEPTH,
+    Always,
+    And,
+    Compare,
+    Eventually,
+    FalseF,
+    Formula,
+    InBox,
+    InRegion,
+    Not,
+    Or,
+    TrueF,
+    Until,
 )
 
 #: Interval bounds above this are refused (they exceed any horizon and int64 masks).

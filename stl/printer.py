@@ -7,7 +7,7 @@ atoms each have their own case.
 
 from __future__ import annotations
 
-from stl.syntax import Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, bare_operand, node_info
+from stl.syntax import PRINTER, Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, bare_operand, node_info
 
 
 def format_number(v: float) -> str:
@@ -53,3 +53,6 @@ def to_text(phi: Formula) -> str:
         left, right = phi.children
         return f"{_operand(left, phi)} {info.symbol}{interval} {_operand(right, phi)}"
     raise TypeError(f"no text form for {type(phi).__name__} (arity {info.arity})")
+
+
+PRINTER.append(to_text)  # str(phi) (stl.syntax.Formula.__str__)

@@ -26,7 +26,8 @@ from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from stl.syntax import MAX_DEPTH, Box, Compare, Formula, InBox, InRegion, Visitor, check_depth, node_info
+from stl.measures import check_depth
+from stl.syntax import MAX_DEPTH, Box, Compare, Formula, InBox, InRegion, Visitor, node_info
 
 Signal = Any  # backend array, rows x L
 

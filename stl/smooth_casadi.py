@@ -12,9 +12,11 @@ import casadi as ca
 import numpy as np
 
 from stl.exact import check_step
+from stl.measures import max_state_index
+from stl.regions import regions_for
 from stl.semantics import evaluate_tree, window_steps
 from stl.smooth_torch import BIG
-from stl.syntax import Formula, max_state_index, regions_for
+from stl.syntax import Formula
 
 
 def _is_symbolic(v: Any) -> bool:

@@ -15,8 +15,10 @@ import numpy as np
 import torch
 
 from stl.exact import check_step
+from stl.measures import max_state_index
+from stl.regions import check_regions, regions_for
 from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree
-from stl.syntax import Formula, check_regions, max_state_index, regions_for
+from stl.syntax import Formula
 
 #: Stand-in for infinity inside log-sum-exp and torch.where.
 BIG = 1e6

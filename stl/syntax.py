@@ -12,18 +12,20 @@ therefore fails loudly in every place not yet taught about it.
 
 from __future__ import annotations
 
-import json
 import math
 import numbers
 from collections import abc
 from dataclasses import dataclass
-from typing import Any, ClassVar, Iterator, Mapping, Sequence, Union
+from typing import Any, Callable, ClassVar, Iterator, Sequence, Union
 
 #: Deepest nesting any entry point accepts; keeps every recursive walk far from
 #: Python's recursion limit (the parser reports deeper input as a ParseError).
 MAX_DEPTH = 100
 
 Box = tuple[float, float, float, float]
+#: the canonical printer, ``[stl.printer.to_text]``: registered by :mod:`stl.printer` (which the
+#: package imports), so that the syntax never imports the printer that reads it
+PRINTER: list[Callable[["Formula"], str]] = []
 
 
 class Formula:
@@ -41,9 +43,7 @@ class Formula:
         raise NotImplementedError(type(self).__name__)
 
     def __str__(self) -> str:
-        from stl.printer import to_text
-
-        return to_text(self)
+        return PRINTER[0](self)
 
     def walk(self) -> Iterator["Formula"]:
         """Pre-order traversal, iterative (safe for deep formulas)."""
@@ -395,80 +395,3 @@ def check_box(box: Sequence[float], what: str) -> Box:
     if x0 > x1 or y0 > y1:
         raise ValueError(f"{what} {list(vals)} is empty: need x0 <= x1 and y0 <= y1")
     return vals  # type: ignore[return-value]
-
-
-def check_regions(regions: Mapping[str, Sequence[float]] | None) -> dict[str, Box]:
-    """Validate a regions map ``{name: (x0, x1, y0, y1)}``."""
-    if regions is None:
-        return {}
-    if not isinstance(regions, abc.Mapping):  # collections.abc's: typing's isinstance is ~1 us slower
-        raise ValueError(f"regions must be a mapping name -> [x0, x1, y0, y1], got {type(regions).__name__}")
-    return {str(k): check_box(v, f"region {k!r}") for k, v in regions.items()}
-
-
-def regions_from_json(text: str) -> dict[str, Box]:
-    """A regions map from JSON text ``{"A": [x0, x1, y0, y1], ...}``; a name given twice is refused."""
-
-    def unique(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-        out: dict[str, Any] = {}
-        for key, value in pairs:
-            if key in out:
-                raise ValueError(f"region {key!r} is given twice")
-            out[key] = value
-        return out
-
-    try:
-        data = json.loads(text, object_pairs_hook=unique)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"regions are not valid JSON: {e.msg} at line {e.lineno}") from None
-    # other ValueErrors (a name twice, an integer of more than 4300 digits) pass through
-    if not isinstance(data, dict):
-        raise ValueError('regions must be a JSON object {"A": [x0, x1, y0, y1], ...}')
-    return check_regions(data)
-
-
-def regions_for(phi: Formula, regions: Mapping[str, Sequence[float]] | None) -> dict[str, Box]:
-    """Validate ``regions`` and check it names every region ``phi`` uses."""
-    checked = check_regions(regions)
-    missing = [n for n in region_names(phi) if n not in checked]
-    if missing:
-        known = ", ".join(sorted(checked)) or "none given"
-        raise ValueError(f"unknown region {missing[0]!r} (regions: {known})")
-    return checked
-
-
-def depth(phi: Formula) -> int:
-    """Nesting depth (an atom has depth 1), computed without recursion."""
-    best = 0
-    stack = [(phi, 1)]
-    while stack:
-        node, d = stack.pop()
-        best = max(best, d)
-        stack.extend((c, d + 1) for c in node.children)
-    return best
-
-
-def check_depth(phi: Formula) -> None:
-    d = depth(phi)
-    if d > MAX_DEPTH:
-        raise ValueError(f"formula nests {d} levels deep; at most {MAX_DEPTH} are supported")
-
-
-def region_names(phi: Formula) -> list[str]:
-    """Region names in order of first appearance."""
-    seen: dict[str, None] = {}
-    for node in phi.walk():
-        if isinstance(node, InRegion):
-            seen.setdefault(node.name, None)
-    return list(seen)
-
-
-def max_state_index(phi: Formula) -> int:
-    """Largest state component the formula reads (positions are 0 and 1); -1 if none."""
-    best = -1
-    for node in phi.walk():
-        if isinstance(node, (InRegion, InBox)):
-            best = max(best, 1)
-        elif isinstance(node, Compare):
-            best = max(best, node.index)
-    return best

@@ -28,6 +28,8 @@ from typing import Any
 
 import pandas as pd
 
+from specs.sampler import sampler_for
+
 OUT = Path("results/ablation")
 HARD_ROWS = ("row06", "row09", "row11", "row14", "row17")
 """Table VII rows where every paper-objective model is at about 0 (results/paper/table_vii.csv)."""
@@ -85,7 +87,8 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
 
 def problem_for(f: Factor) -> Any:
     """The factor's control problem (the paper's unless the |omega| bound changes)."""
-    from stl.systems import ControlProblem, Unicycle
+    from control.problem import ControlProblem
+    from control.systems import Unicycle
 
     if f.omega_max is None:
         return ControlProblem()
@@ -117,16 +120,15 @@ def fig3_subset(per_type: int, out: Path = OUT, seed: int = 0) -> Path:
     """
     import numpy as np
 
+    from control.problem import ControlProblem
     from oracle.certify import certify
     from oracle.dataset import paper_groups
-    from stl import templates
-    from stl.systems import ControlProblem
 
     path = out / f"test_fig3_{per_type}.parquet"
     if path.exists():
         return path
     problem = ControlProblem()
-    sampler = dataclasses.replace(problem.sampler(), fg_window="figure")
+    sampler = dataclasses.replace(sampler_for(problem), fg_window="figure")
     groups = {g.name: g for g in paper_groups("main")}
     kept, tried = [], []
     for gi, name in enumerate(FIG3_ROWS):
@@ -134,7 +136,7 @@ def fig3_subset(per_type: int, out: Path = OUT, seed: int = 0) -> Path:
         while n_ok < per_type and attempt < 20 * per_type:
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(name[3:]), attempt)))
             variant = group.variant_ids[int(rng.integers(len(group.variant_ids)))]
-            spec = templates.sample_spec(variant, rng, sampler)
+            spec = sampler.sample_spec(variant, rng, sampler)
             res = certify(spec.formula, spec.regions_dict, problem, bound=True, rng=rng)
             tried.append({"group": name, "attempt": attempt, "status": res.status.value})
             if res.status.value == "feasible":
@@ -256,8 +258,9 @@ def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi, 2 * ma
     (the recorded status is the default bound's, pi/2). A spec feasible under pi/2 stays feasible
     under a looser bound (the same witness), so only the others are certified again.
     """
+    from control.problem import ControlProblem
+    from control.systems import Unicycle
     from oracle.certify import certify
-    from stl.systems import ControlProblem, Unicycle
     from study.presets import PRESETS
 
     attempts = pd.read_parquet(PRESETS["paper"].test_main + ".attempts.parquet")
@@ -307,16 +310,16 @@ def diagnose(checkpoint: str | Path, per_type: int = 50, betas: tuple[float, ...
     ``X & (Y | Z)``: ``network_conjunct`` and ``network_disjunction``, the share of rollouts
     that satisfy the lone conjunct X and the disjunction (Y | Z) on their own.
     """
-    import numpy as np
     import torch
 
     import stl
+    from control.systems import rollout
     from neural.checkpoint import load_checkpoint
     from neural.data import load_demonstrations
     from stl import smooth_torch
+    from stl.regions import check_regions
     from stl.semantics import compile_plan
-    from stl.syntax import And, Or, check_regions
-    from stl.systems import rollout
+    from stl.syntax import And, Or
 
     model, _ = load_checkpoint(checkpoint)
     demo = load_demonstrations(eval_subset(per_type, out)["main"], problem=model.problem)

@@ -56,12 +56,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0
 
 
-#: study solve says it is building above this horizon (stl.problem.MAX_T caps it)
+#: study solve says it is building above this horizon (control.files.MAX_T caps it)
 LONG_BUILD_T = 100
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
-    from stl.systems import ControlProblem
+    from control.problem import ControlProblem
 
     problem = _problem(args) or ControlProblem()
     phi = stl.parse(args.formula)
@@ -96,7 +96,7 @@ DATASET_SETS = {
 
 
 def cmd_dataset(args: argparse.Namespace) -> int:
-    from stl.systems import ControlProblem
+    from control.problem import ControlProblem
 
     groups, per_group, default_out = DATASET_SETS[args.set]
     if args.per_group is not None:
@@ -127,11 +127,10 @@ def cmd_dataset(args: argparse.Namespace) -> int:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from control.problem import ControlProblem
     from neural.model import model_config_for
     from neural.train import train
     from neural.train_config import TrainConfig, reads_demonstrations
-
-    from stl.systems import ControlProblem
 
     try:
         base = model_config_for(args.model)
@@ -285,12 +284,12 @@ def cmd_control(args: argparse.Namespace) -> int:
     problem = _problem(args)
     phi = stl.parse(args.formula)
     regions = _regions(args)
-    stl.syntax.regions_for(phi, regions)
+    stl.regions.regions_for(phi, regions)
     model, _ = load_checkpoint(args.model, problem=problem)
     model.problem.check_horizon(phi)
     system = model.problem.system
-    if stl.syntax.max_state_index(phi) >= system.state_dim:
-        raise ValueError(f"the formula reads state component {stl.syntax.max_state_index(phi)}; the "
+    if stl.measures.max_state_index(phi) >= system.state_dim:
+        raise ValueError(f"the formula reads state component {stl.measures.max_state_index(phi)}; the "
                          f"controller's {system.kind} has components 0..{system.state_dim - 1} only")
     model, k = options.checked_hypotheses(args, model, "control")
     rcfg = options.refine_config(args, "control")

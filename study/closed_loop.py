@@ -26,10 +26,12 @@ import numpy as np
 import pandas as pd
 
 import stl
+from control.problem import ControlProblem
+from control.systems import rollout
+from control.uncertainty import Disturbance
 from neural.closed_loop import ClosedLoop, feedback, reselect
 from neural.data import SpecSet
 from oracle.mpc import MPCConfig, ShrinkingHorizonMPC
-from stl.systems import ControlProblem, Disturbance, rollout
 
 CONTROLLERS = ("feedback", "reselect", "open_loop", "mpc")
 

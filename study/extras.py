@@ -24,8 +24,8 @@ from neural.adapt import adapt
 from neural.data import SpecSet
 from neural.model import STLController
 from neural.propose import propose
+from neural.sequences import token_texts
 from oracle.nlp import NLPOracle
-from stl.encoding import token_texts
 from study.plots import save_figure
 
 

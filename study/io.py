@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from stl.syntax import Box, regions_from_json
+from stl.regions import regions_from_json
+from stl.syntax import Box
 
 
 def finite_json(obj: Any) -> Any:
@@ -100,8 +101,8 @@ def _is_number(cell: str) -> bool:
 
 
 def read_problem(path: str | Path) -> Any:
-    """A problem file (README, "Problem files") as a :class:`stl.systems.ControlProblem`."""
-    from stl.problem import load_problem
+    """A problem file (README, "Problem files") as a :class:`control.problem.ControlProblem`."""
+    from control.files import load_problem
 
     return load_problem(path)
 
@@ -132,8 +133,8 @@ def problem_data_path(problem_file: str | None, path: str) -> str:
 def check_dataset_problem(path: str | Path, problem: Any) -> None:
     """A set made by ``study dataset`` records its problem in the manifest beside it: ValueError
     unless it is ``problem``. (A set without a manifest is checked spec by spec: horizon, components.)"""
+    from control.files import describe
     from oracle.dataset import problem_record
-    from stl.problem import describe
 
     p = Path(path)
     manifest = p.with_name(p.stem.removesuffix(".attempts") + ".manifest.json")
@@ -177,9 +178,9 @@ def check_specs_fit(specs: Any, problem: Any, path: str | Path) -> None:
 def demonstrations(per_group: int, workers: int | None, quiet: bool, problem: Any = None,
                     folder: Path = Path("data")) -> str:
     """Certified training specifications with the oracle's controls (seed 1, apart from the test sets)."""
+    from control.problem import ControlProblem
     from infra.provenance import stdout_to_stderr
     from oracle.dataset import DatasetConfig, generate
-    from stl.systems import ControlProblem
 
     out = folder / f"train_demos_{per_group}"
     print(f"study train: the oracle's demonstrations ({per_group} per type, seed 1) go to {out}.parquet "

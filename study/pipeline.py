@@ -18,10 +18,10 @@ from typing import Any
 
 import pandas as pd
 
+from control.files import problem_to_dict
+from control.problem import ControlProblem
 from infra.lock import output_lock
 from infra.provenance import atomic_write, git_revision, stdout_to_stderr, write_json
-from stl.problem import problem_to_dict
-from stl.systems import ControlProblem
 from study import stages
 from study.presets import StudyConfig, preset_config
 from study.registry import Context, digest, run_stages

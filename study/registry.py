@@ -29,6 +29,7 @@ from types import SimpleNamespace
 from typing import Any, Callable, Iterable
 
 from infra.provenance import write_json
+from specs import paper_tables
 from study.presets import StudyConfig
 
 DATASET = "dataset"
@@ -132,7 +133,7 @@ class Context:
     def __init__(self, cfg: StudyConfig, out: Path, *, runs: list[dict[str, Any]], pool: Any = None,
                  quiet: bool = False, force: bool = False) -> None:
         self.cfg, self.out, self.runs, self.pool, self.quiet = cfg, out, runs, pool, quiet
-        from stl.systems import ControlProblem
+        from control.problem import ControlProblem
 
         self.problem = ControlProblem()
         """the synthesis problem (``study run --problem``); part of ``data_key`` when not the paper's"""
@@ -160,11 +161,10 @@ class Context:
         """The evaluate stage's per-spec frame, with each main-set row's Table VII label."""
         import pandas as pd
 
-        from stl import templates
 
         evals = pd.read_parquet(self.out / "evaluations.parquet")
         main_rows = evals.set == "main"
-        evals.loc[main_rows, "row_label"] = evals.loc[main_rows, "type"].map(lambda k: templates.paper_type(k).label)
+        evals.loc[main_rows, "row_label"] = evals.loc[main_rows, "type"].map(lambda k: paper_tables.paper_type(k).label)
         return evals
 
     @cached_property

@@ -53,10 +53,10 @@ def train_one(args: tuple) -> dict[str, Any]:
     run, cfg, run_dir, eval_set = args[:4]
     import dataclasses
 
+    from control.problem import ControlProblem
     from neural.model import PAPER_MODELS
     from neural.train import train
     from neural.train_config import TrainConfig
-    from stl.systems import ControlProblem
 
     problem = args[4] if len(args) > 4 else ControlProblem()
 
@@ -138,7 +138,7 @@ def refine_one(args: tuple) -> dict[str, Any]:
     specs = load_specs(path)
     rcfg = refine_config(cfg, starts=ckpt is not None)
     if ckpt is None:
-        from stl.systems import ControlProblem
+        from control.problem import ControlProblem
 
         problem = args[3] if len(args) > 3 else ControlProblem()
         zeros = np.zeros((len(specs), problem.T, problem.system.control_dim))

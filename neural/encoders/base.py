@@ -7,7 +7,7 @@ from typing import Any, NamedTuple, Sequence
 import torch
 from torch import nn
 
-from stl.encoding import COL_BOX, COL_TAU, EncodingConfig, RegionsArg
+from neural.encoding import COL_BOX, COL_TAU, EncodingConfig, RegionsArg
 
 
 class EncoderOutput(NamedTuple):
@@ -37,7 +37,7 @@ class FormulaEncoder(nn.Module):
         return self.to_input(self.encode(items, regions, config), device)
 
     def encode(self, items: Sequence[Any], regions: RegionsArg = None, config: EncodingConfig | None = None) -> Any:
-        """The numpy half of :meth:`prepare`: ``stl.encoding``'s batch (no tensors, so it pickles
+        """The numpy half of :meth:`prepare`: ``neural.encoding``'s batch (no tensors, so it pickles
         cheaply, e.g. from a prefetch process)."""
         raise NotImplementedError
 

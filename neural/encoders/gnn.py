@@ -6,7 +6,7 @@
     h_G       = max_i  W_4 hbar_{K,i}                     (element-wise max over the formula's nodes)
 
 ``N_in(i)`` are the children (subformulas, interval and predicate nodes) of operator i:
-edges run child -> operator only, as in the paper. Relations ``r`` (``stl.encoding``):
+edges run child -> operator only, as in the paper. Relations ``r`` (``neural.encoding``):
 0 plain, 1 interval -> temporal operator, 2 left and 3 right operand of until. ``W_2``
 and ``W_{r,3}`` are shared over the K steps; ``hbar_{0,i} = [h_{0,i}; h_{0,i}]``.
 ``summary`` is ``h_G``, ``memory`` the final node embeddings ``h_{K,i}``.
@@ -23,10 +23,9 @@ from typing import Any, Callable, Sequence
 import torch
 from torch import nn
 
+from neural.batches import GraphBatch
 from neural.encoders.base import EncoderOutput, FormulaEncoder, to_tensor
-from stl.encoding import (
-    DEFAULT_CONFIG, NUM_RELATIONS, VECTOR_DIM, EncodingConfig, GraphBatch, RegionsArg, encode_graphs,
-)
+from neural.encoding import DEFAULT_CONFIG, NUM_RELATIONS, VECTOR_DIM, EncodingConfig, RegionsArg, encode_graphs
 
 
 @dataclass(frozen=True)

@@ -13,8 +13,10 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
+from neural.batches import SequenceBatch
 from neural.encoders.base import EncoderOutput, FormulaEncoder, to_tensor
-from stl.encoding import DEFAULT_CONFIG, VECTOR_DIM, EncodingConfig, RegionsArg, SequenceBatch, encode_sequences
+from neural.encoding import DEFAULT_CONFIG, VECTOR_DIM, EncodingConfig, RegionsArg
+from neural.sequences import encode_sequences
 
 
 @dataclass(frozen=True)

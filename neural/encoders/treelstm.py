@@ -27,9 +27,16 @@ import numpy as np
 import torch
 from torch import nn
 
+from neural.batches import TreeBatch
 from neural.encoders.base import EncoderOutput, FormulaEncoder, boxes_from_vectors, to_tensor
-from stl.encoding import (
-    DEFAULT_CONFIG, REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT, VECTOR_DIM, EncodingConfig, RegionsArg, TreeBatch,
+from neural.encoding import (
+    DEFAULT_CONFIG,
+    REL_PLAIN,
+    REL_UNTIL_LEFT,
+    REL_UNTIL_RIGHT,
+    VECTOR_DIM,
+    EncodingConfig,
+    RegionsArg,
     encode_trees,
 )
 
@@ -82,7 +89,7 @@ class OrderedLevel:
 
 @dataclass(frozen=True)
 class LevelOrder:
-    """The batch's nodes renumbered height by height (:attr:`stl.encoding.TreeBatch.level_order`),
+    """The batch's nodes renumbered height by height (:attr:`neural.batches.TreeBatch.level_order`),
     as the hoisted Tree-LSTM reads them (:meth:`TreeLSTMEncoder._forward_hoisted`): every height's
     children are a few contiguous slices of the lower heights' rows, so nothing is gathered or
     scattered across the batch but the last read of root and memory."""

@@ -80,13 +80,15 @@ import numpy as np
 import torch
 from torch import nn
 
+from control.systems import Unicycle, math_for
+from neural.attention import Attention
+from neural.batches import GraphBatch, SequenceBatch, TreeBatch
 from neural.encoders.gnn import GraphEncoder, GraphInput
 from neural.encoders.sequential import SequenceInput, SequentialEncoder
 from neural.encoders.treelstm import TreeInput, TreeLSTMEncoder
-from neural.attention import Attention
+from neural.encoding import encode_graphs, encode_trees
 from neural.model import STLController
-from stl.encoding import GraphBatch, SequenceBatch, TreeBatch, encode_graphs, encode_sequences, encode_trees
-from stl.systems import Unicycle, math_for
+from neural.sequences import encode_sequences
 
 #: Decoder rows (B * k) up to which the output map and dynamics run on Python floats.
 SCALAR_ROWS = 4
@@ -115,10 +117,10 @@ NO_SHIFT_BOUND = 60.0
 
 # the package's modules read the thresholds above through this module, so they come after them;
 # the private names stay importable from here (the tests and benchmarks/bench_inference.py use them)
+from neural.fast import jit  # noqa: E402
 from neural.fast.decode import SCALAR_MATH, _decode_numpy, _decode_torch  # noqa: E402, F401
 from neural.fast.encode import _ENCODERS, _encode_gnn, _encode_seq, _encode_tree, _torch_memory  # noqa: E402, F401
 from neural.fast.weights import _TorchWeights, _Weights  # noqa: E402
-from neural.fast import jit  # noqa: E402
 
 
 class FastResult(NamedTuple):
@@ -192,7 +194,7 @@ class FastRollout:
         return model
 
     def prepare(self, items: Any, regions: Any = None) -> Any:
-        """Formulas / Specifications -> this path's input: ``stl.encoding``'s numpy batch on the
+        """Formulas / Specifications -> this path's input: ``neural.encoding``'s numpy batch on the
         CPU (no tensors made), ``model.prepare``'s elsewhere."""
         model = self._model()  # only the device matters here (the weights are checked at the call)
         if model is None:

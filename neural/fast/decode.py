@@ -13,15 +13,15 @@ import numpy as np
 import torch
 
 import neural.fast as nf  # the thresholds, read at call time: setting neural.fast.SCALAR_ROWS reaches here
+from control.systems import math_for
 from neural.fast.weights import _HALF, _TorchWeights, _Weights
-from stl.systems import math_for
 
 
 def _scalar_sinc(z: float) -> float:
     return math.sin(z) / z if z != 0.0 else 1.0
 
 
-#: ``stl.systems`` math on Python floats (the unnormalised sinc, as the other namespaces).
+#: ``control.systems`` math on Python floats (the unnormalised sinc, as the other namespaces).
 SCALAR_MATH = SimpleNamespace(sin=math.sin, cos=math.cos, sinc=_scalar_sinc)
 _NUMPY_MATH = math_for("numpy")
 

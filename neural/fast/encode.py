@@ -1,5 +1,5 @@
 """The numpy encoders of :mod:`neural.fast`: the model's tree, GNN and sequence encoders on
-:class:`_Weights`. Each takes the model's input or ``stl.encoding``'s batch and gives
+:class:`_Weights`. Each takes the model's input or ``neural.encoding``'s batch and gives
 
     summary (B, He), nodes (M, He), index (B, Nmax) into nodes, mask (B, Nmax).
 """
@@ -12,12 +12,12 @@ import numpy as np
 import torch
 
 import neural.fast as nf  # the thresholds, read at call time: setting neural.fast.BIG_ROWS reaches here
+from neural.batches import GraphBatch, SequenceBatch, TreeBatch
 from neural.encoders.gnn import GraphInput
 from neural.encoders.sequential import SequenceInput
 from neural.encoders.treelstm import TreeInput, relation_rows
+from neural.encoding import NUM_RELATIONS
 from neural.fast.weights import _HALF, _Weights
-from stl.encoding import NUM_RELATIONS, GraphBatch, SequenceBatch, TreeBatch
-
 
 
 def _mm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -49,7 +49,7 @@ def _index_add(target: np.ndarray, index: np.ndarray, values: np.ndarray) -> np.
 
 def _tree_levels(b: TreeInput | TreeBatch) -> tuple[Any, ...]:
     """features, root, index, mask and the levels bottom up, each (nodes, child, local parent,
-    relation row), of the model's input or stl.encoding's batch."""
+    relation row), of the model's input or neural.encoding's batch."""
     if isinstance(b, TreeInput):
         feats, root, index, mask = b.features.numpy(), b.root.numpy(), b.node_index.numpy(), b.mask.numpy()
         levels = [(lv.nodes.numpy(), lv.child.numpy(), lv.local_parent.numpy(), lv.relation.numpy())

@@ -54,13 +54,29 @@ from typing import Any
 import numpy as np
 
 from neural.encoders.treelstm import RELATION_ROW, bad_relations
+
 # AVAILABLE, SMALL_DOT, _tanh_all, _product_all and small_products are read from here too
 from neural.fast.jit_encode import _encode, _encode_words, _plan
 from neural.fast.kernels import (  # noqa: F401
-    _F32, ALIGN, AVAILABLE, LINE, SMALL_DOT, U, _inline, _jit, _product, _product_all, _take, _tanh32,
-    _tanh_all, _view1, _view2, _view3, packed, small_products,
+    _F32,
+    ALIGN,
+    AVAILABLE,
+    LINE,
+    SMALL_DOT,
+    U,
+    _inline,
+    _jit,
+    _product,
+    _product_all,
+    _take,
+    _tanh32,
+    _tanh_all,
+    _view1,
+    _view2,
+    _view3,
+    packed,
+    small_products,
 )
-
 
 #: Rows decoded side by side (one read of each weight row serves them all): up to SMALL_DOT of them
 #: by the few-row kernels, more by BLAS (at 1000 specs the decoder took 18 against 24 ms with blocks
@@ -216,7 +232,7 @@ def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarr
                     u0 = u_mid[0] + u_scale[0] * np.tanh(hq[rr, 0])
                     u1 = u_mid[1] + u_scale[1] * np.tanh(hq[rr, 1])
                 controls[r, t, 0], controls[r, t, 1] = u0, u1
-                v, om = float(u0), float(u1)  # stl.systems.Unicycle.step, written out
+                v, om = float(u0), float(u1)  # control.systems.Unicycle.step, written out
                 qx, qy, th = xs[rr, 0], xs[rr, 1], xs[rr, 2]
                 half = om * (dt / 2)
                 chord = v * dt * (np.sin(half) / half if half != 0.0 else 1.0)
@@ -315,7 +331,7 @@ _NO_WORK = np.zeros(0, np.float32)
 
 
 def rollout_tree(args: JitWeights, batch: Any, k: int, small: bool) -> tuple[np.ndarray, np.ndarray]:
-    """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on ``stl.encoding``'s TreeBatch
+    """controls (B*k, T, 2), states (B*k, T+1, 3) float32 of a tree controller on ``neural.encoding``'s TreeBatch
     (:func:`supports`); ``small``: few-row products by :func:`_dot` / :func:`_axpy` (:func:`small_products`)."""
     work = getattr(_WORK, "buf", _NO_WORK)
     controls, states, ok, used = _encode_rollout(batch.features, batch.child, batch.parent, batch.relation,

@@ -12,9 +12,9 @@ import neural.fast as nf  # the thresholds, read at use: setting neural.fast.NO_
 from neural.encoders.gnn import GraphEncoder
 from neural.encoders.sequential import SequentialEncoder
 from neural.encoders.treelstm import TreeLSTMEncoder
+from neural.encoding import NUM_RELATIONS
 from neural.fast.kernels import aligned
 from neural.model import STLController
-from stl.encoding import NUM_RELATIONS
 
 #: A 0-d array: numpy ops on it cost half what they cost on a Python float (no conversion).
 _HALF = np.array(0.5, np.float32)

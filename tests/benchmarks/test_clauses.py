@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 import stl
-from stl import templates
+from specs import sampler, templates
 
 _spec = importlib.util.spec_from_file_location("bench_clauses", Path(__file__).parents[2] / "benchmarks" / "bench_clauses.py")
 bench_clauses = importlib.util.module_from_spec(_spec)
@@ -18,7 +18,7 @@ _spec.loader.exec_module(bench_clauses)  # type: ignore[union-attr]
 def test_the_best_clause_has_the_formulas_robustness_on_every_template() -> None:
     rng = np.random.default_rng(5)
     for v in templates.variants(templates.TRAIN_TEMPLATES):
-        spec = templates.sample_spec(v, rng)
+        spec = sampler.sample_spec(v, rng)
         clauses = bench_clauses.dnf_clauses(spec.formula)
         assert 1 <= len(clauses) <= 3 and all("|" not in str(c) for c in clauses)
         assert (len(clauses) > 1) == ("|" in str(spec.formula))

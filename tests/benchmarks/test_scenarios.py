@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 import stl
-from stl.problem import load_problem
-from stl.systems import LinearSystem, rollout
+from control.files import load_problem
+from control.systems import LinearSystem, rollout
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "benchmarks" / "scenarios"
@@ -133,7 +133,7 @@ def _reach_avoid() -> tuple[stl.Formula, dict, object]:
 
 
 def _simulate(system, controls) -> np.ndarray:
-    """The system's own step, in numpy (stl.systems.rollout would import torch: seconds)."""
+    """The system's own step, in numpy (control.systems.rollout would import torch: seconds)."""
     x = [tuple(system.x0)]
     for u in controls:
         x.append(system.step(x[-1], tuple(u)))

@@ -12,17 +12,19 @@ import pandas as pd
 import pytest
 import torch
 
+import control.systems
 import stl
+from control.files import problem_from_dict
+from control.problem import ControlProblem
+from control.systems import DoubleIntegrator, LinearSystem, rollout
 from neural.checkpoint import load_checkpoint, save_checkpoint
 from neural.model import ModelConfig, STLController
 from neural.propose import fast_applies, propose
 from neural.refine import RefineConfig, refine_controls
-from stl import templates
-from stl.problem import problem_from_dict
-from stl.systems import ControlProblem, DoubleIntegrator, LinearSystem, rollout
+from specs import sampler
 
 SMALL = ModelConfig(encoder="seq", attention=True, encoder_hidden=16, embed_dim=8, decoder_hidden=8)
-SPECS = templates.sample_batch(None, np.random.default_rng(4))[:5]
+SPECS = sampler.sample_batch(None, np.random.default_rng(4))[:5]
 LINEAR_FILE = {
     "system": {"kind": "linear", "A": [[1, 0, 0.5], [0, 1, 0.5], [0, 0, 1]],
                "B": [[0, 0, 0], [0, 0, 0.1], [1, 0, 0]], "u_min": [-0.5, -1, 0], "u_max": [0.5, 1, 2]},
@@ -49,7 +51,7 @@ def test_the_rollout_is_the_systems_with_its_features(kind: str) -> None:
     # what the decoder reads is the system's own map, e.g. no heading for the double integrator
     x = roll.states[:, 3]
     want = torch.stack(system.features(tuple(x[:, i] for i in range(system.state_dim)), problem.workspace,
-                                       stl.systems.math_for("torch")), -1)
+                                       control.systems.math_for("torch")), -1)
     torch.testing.assert_close(model.features(x), want, rtol=0, atol=0)
     assert fast_applies(model) == (kind == "unicycle")
     prop = propose(model, [s.formula for s in SPECS], [s.regions_dict for s in SPECS])
@@ -86,7 +88,7 @@ def test_an_older_checkpoint_without_a_problem_is_the_papers_or_the_callers(tmp_
     del payload["problem"]  # as written before checkpoints stored their problem
     torch.save(payload, tmp_path / "old.pt")
     assert load_checkpoint(tmp_path / "old.pt")[0].problem == ControlProblem()
-    wider = ControlProblem(system=stl.systems.Unicycle(omega_max=np.pi))  # the caller's word for it (resume)
+    wider = ControlProblem(system=control.systems.Unicycle(omega_max=np.pi))  # the caller's word for it (resume)
     assert load_checkpoint(tmp_path / "old.pt", problem=wider)[0].problem == wider
     payload["problem"] = '{"system": {"kind": "boat"}}'
     torch.save(payload, tmp_path / "bad.pt")
@@ -99,7 +101,7 @@ def test_the_committed_checkpoints_load_unchanged() -> None:
                            cwd=Path(__file__).parents[2]).stdout.split()
     if not paths:
         pytest.skip("no committed checkpoints in this checkout")
-    from stl.problem import load_problem
+    from control.files import load_problem
     from study.ablation import FACTORS, problem_for
 
     root = Path(__file__).parents[2]
@@ -145,7 +147,7 @@ def test_training_on_a_bounded_problem_learns_to_keep_to_its_bounds() -> None:
     from neural.losses import robustness_loss
     from neural.train_config import TrainConfig
 
-    spec = templates.Specification(stl.parse("F[0,6] in(1.5, 5.5, 1.5, 5.5)"), (), "t", "v", "t")
+    spec = sampler.Specification(stl.parse("F[0,6] in(1.5, 5.5, 1.5, 5.5)"), (), "t", "v", "t")
     out = {}
     for name, problem in (("bounded", LINEAR), ("free", ControlProblem(LINEAR.system, LINEAR.T))):
         torch.manual_seed(0)
@@ -185,7 +187,7 @@ def test_the_networks_own_success_under_refinement_needs_the_state_bounds(starts
     tight = problem_from_dict({**LINEAR_FILE, "x_min": [None, None, -0.01], "x_max": [None, None, 0.01]})
     torch.manual_seed(1)
     model = STLController(dataclasses.replace(SMALL, hypotheses=4), tight)
-    easy = [templates.Specification(stl.parse(f"G[0,16] in(-{w}, {w}, -{w}, {w})"), (), "t", "v", "t")
+    easy = [sampler.Specification(stl.parse(f"G[0,16] in(-{w}, {w}, -{w}, {w})"), (), "t", "v", "t")
             for w in (20, 40, 60)]  # satisfied by almost any rollout: the bounds decide them
     chosen = list(SPECS) + easy
     specs = SpecSet(tuple(s.formula for s in chosen), tuple(s.regions_dict for s in chosen),

@@ -7,13 +7,13 @@ import pytest
 import torch
 
 import stl
+from control.systems import rollout
 from neural.closed_loop import feedback, reselect
 from neural.model import ModelConfig, STLController
 from neural.propose import propose
-from stl import templates
-from stl.systems import rollout
+from specs import sampler
 
-SPECS = templates.sample_batch(None, np.random.default_rng(7))[:6]
+SPECS = sampler.sample_batch(None, np.random.default_rng(7))[:6]
 FS, RS = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
 
 

@@ -10,10 +10,16 @@ import pytest
 import torch
 
 from neural.encoders import (
-    EncoderOutput, FormulaEncoder, GraphEncoder, SequentialEncoder, TreeLSTMEncoder, build_encoder,
+    EncoderOutput,
+    FormulaEncoder,
+    GraphEncoder,
+    SequentialEncoder,
+    TreeLSTMEncoder,
+    build_encoder,
 )
-from stl.encoding import encode_graphs, encode_sequences, encode_trees
-from stl.templates import Specification, sample_batch, specification
+from neural.encoding import encode_graphs, encode_trees
+from neural.sequences import encode_sequences
+from specs.sampler import Specification, sample_batch, specification
 
 REGIONS = {"A": (0.5, 2.0, 1.0, 2.5), "B": (3.0, 4.5, 0.0, 1.5), "C": (2.0, 3.5, 3.0, 4.5)}
 #: Formulas the templates lack: until (both relations), negation, a deep chain, a lone leaf.

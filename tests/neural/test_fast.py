@@ -13,15 +13,17 @@ import pytest
 import torch
 from torch import nn
 
+import neural.encoding
 import neural.fast as nf
 import stl
+from control.problem import ControlProblem
+from control.systems import DoubleIntegrator
 from neural.encoders.treelstm import relation_rows
 from neural.fast import FastRollout, fast_rollout
 from neural.model import PAPER_MODELS, ModelConfig, STLController
-from stl import templates
-from stl.systems import ControlProblem, DoubleIntegrator
+from specs import sampler
 
-SPECS = templates.sample_batch(None, np.random.default_rng(3))[:6]
+SPECS = sampler.sample_batch(None, np.random.default_rng(3))[:6]
 # an until formula, so the Tree-LSTM's until-operand relations are exercised too
 UNTIL = (stl.parse("!in(C) U[0,12] in(A) & F[2,9] in(B)"),
          {"A": (3.0, 4.0, 3.0, 4.0), "B": (1.0, 2.0, 0.0, 1.5), "C": (1.5, 2.5, 1.5, 2.5)})
@@ -219,7 +221,7 @@ def test_the_compiled_tree_rollout_equals_forward_and_the_numpy_path(monkeypatch
 @needs_numba
 def test_the_compiled_rollout_of_many_specs_equals_forward(monkeypatch: pytest.MonkeyPatch) -> None:
     # more specs than jit.SMALL_DOT: their spec vectors come from one product, not row by row
-    specs = [s for seed in (5, 6) for s in templates.sample_batch(None, np.random.default_rng(seed))]
+    specs = [s for seed in (5, 6) for s in sampler.sample_batch(None, np.random.default_rng(seed))]
     assert len(specs) > nf.jit.SMALL_DOT
     model = _model(PAPER_MODELS["tree_attn"])
     calls = []
@@ -233,7 +235,7 @@ def test_the_compiled_rollout_of_many_specs_equals_forward(monkeypatch: pytest.M
 def test_the_compiled_rollout_reuses_its_workspace_whatever_it_holds(monkeypatch: pytest.MonkeyPatch) -> None:
     model = _model(PAPER_MODELS["tree_attn"])
     fast = fast_rollout(model)
-    big = [s for seed in (5, 6) for s in templates.sample_batch(None, np.random.default_rng(seed))]
+    big = [s for seed in (5, 6) for s in sampler.sample_batch(None, np.random.default_rng(seed))]
     monkeypatch.setattr(nf.jit, "_WORK", threading.local())  # this thread's: none yet
     small_batch, big_batch = fast.prepare(FORMULAS, REGIONS), fast.prepare(big)
     fresh = fast(small_batch, numpy=True)  # from an empty workspace
@@ -333,7 +335,7 @@ def test_the_compiled_rollout_refuses_a_relation_the_tree_lstm_has_no_row_for() 
     batch = fast.prepare(FORMULAS, REGIONS)
     assert fast._jit and batch.relation.size
     fast(batch)  # the batch as encoded rolls out
-    odd = dataclasses.replace(batch, relation=np.where(np.arange(batch.relation.size) == 2, stl.encoding.REL_INTERVAL,
+    odd = dataclasses.replace(batch, relation=np.where(np.arange(batch.relation.size) == 2, neural.encoding.REL_INTERVAL,
                                                        batch.relation))
     with pytest.raises(ValueError, match="tree relations must be in"):
         fast(odd)

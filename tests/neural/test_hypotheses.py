@@ -17,9 +17,9 @@ from neural.model import PAPER_MODELS, ModelConfig, STLController
 from neural.propose import propose, win_shares
 from neural.train import train
 from neural.train_config import TrainConfig
-from stl import templates
+from specs import sampler
 
-SPECS = templates.sample_batch(None, np.random.default_rng(5))[:10]
+SPECS = sampler.sample_batch(None, np.random.default_rng(5))[:10]
 SMALL = ModelConfig(encoder="tree", attention=True, encoder_hidden=32, embed_dim=16, hypotheses=3)
 
 

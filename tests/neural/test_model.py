@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
+from control.systems import Unicycle, rollout
 from neural.model import PAPER_MODELS, ModelConfig, STLController
-from stl import templates
-from stl.systems import Unicycle, rollout
+from specs import sampler
 
-SPECS = templates.sample_batch(None, np.random.default_rng(3))[:12]
+SPECS = sampler.sample_batch(None, np.random.default_rng(3))[:12]
 
 
 @pytest.fixture(params=sorted(PAPER_MODELS))
@@ -169,7 +169,7 @@ STEER = dataclasses_replace(REL, steer=True)
 
 
 def test_steer_needs_relative_attention_and_a_system_that_steers() -> None:
-    from stl.problem import problem_from_dict
+    from control.files import problem_from_dict
 
     with pytest.raises(ValueError, match="steer needs relative_attention"):
         ModelConfig(steer=True)
@@ -191,10 +191,10 @@ def test_steer_needs_relative_attention_and_a_system_that_steers() -> None:
 
 
 @pytest.mark.parametrize("system, x", [(Unicycle(), (1.0, 2.0, 0.3)),
-                                       (__import__("stl.systems", fromlist=["DoubleIntegrator"]).DoubleIntegrator(),
+                                       (__import__("control.systems", fromlist=["DoubleIntegrator"]).DoubleIntegrator(),
                                         (1.0, 2.0, 0.2, -0.1))])
 def test_steer_is_one_function_for_numpy_and_torch(system, x) -> None:
-    from stl.systems import NUMPY, math_for
+    from control.systems import NUMPY, math_for
 
     target = (3.0, 1.0)
     ref = system.steer(x, target, NUMPY)
@@ -239,11 +239,11 @@ def stl_parse(text: str):
 
 
 def test_starts_and_noise_feed_the_rollout_and_the_decoder_reads_the_measured_state() -> None:
-    from stl.systems import Unicycle, rollout
+    from control.systems import Unicycle, rollout
 
     torch.manual_seed(0)
     model = STLController(ModelConfig(encoder="tree", encoder_hidden=16, embed_dim=8, hypotheses=2))
-    specs = templates.sample_batch(None, np.random.default_rng(1))[:4]
+    specs = sampler.sample_batch(None, np.random.default_rng(1))[:4]
     batch = model.prepare(specs)
     x0 = torch.tensor([[0.5, 0.2, 0.3], [0.0, 1.0, -0.5], [1.0, 1.0, 0.0], [0.2, 0.8, 0.7]])
     noise = 0.1 * torch.randn(4, 16, 3)

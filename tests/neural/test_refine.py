@@ -7,13 +7,14 @@ import pytest
 import torch
 
 import stl
+from control.problem import ControlProblem
+from control.systems import Unicycle, rollout
+from neural.data import load_specs
+from neural.evaluation import evaluate
 from neural.model import ModelConfig, STLController
 from neural.propose import propose
 from neural.refine import RefineConfig, refine, refine_controls, refine_proposal
-from neural.data import load_specs
-from neural.evaluation import evaluate
-from stl import templates
-from stl.systems import ControlProblem, Unicycle, rollout
+from specs import sampler, templates
 
 PROBLEM = ControlProblem()
 
@@ -21,7 +22,7 @@ PROBLEM = ControlProblem()
 def _specs(n: int, seed: int = 0) -> tuple[list, list]:
     rng = np.random.default_rng(seed)
     variants = templates.variants(templates.TRAIN_TEMPLATES)
-    specs = [templates.sample_spec(variants[i % len(variants)], rng) for i in range(n)]
+    specs = [sampler.sample_spec(variants[i % len(variants)], rng) for i in range(n)]
     return [s.formula for s in specs], [s.regions_dict for s in specs]
 
 

@@ -13,6 +13,9 @@ import pandas as pd
 import pytest
 import torch
 
+from control.files import problem_from_dict
+from control.problem import ControlProblem
+from control.systems import rollout
 from neural.checkpoint import load_checkpoint
 from neural.data import check_starts, load_demonstrations, load_specs
 from neural.evaluation import evaluate
@@ -22,8 +25,6 @@ from neural.propose import propose
 from neural.refine import RefineConfig, refine
 from neural.train import train
 from neural.train_config import TrainConfig
-from stl.problem import problem_from_dict
-from stl.systems import ControlProblem, rollout
 
 DEV = "data/dev.parquet"
 MODEL = ModelConfig(encoder="seq", attention=True, encoder_hidden=32, embed_dim=16)

@@ -12,11 +12,11 @@ import pytest
 import torch
 
 import stl
-from neural.model import ModelConfig, STLController
 from neural.adapt import adapt
 from neural.checkpoint import load_checkpoint, save_checkpoint
 from neural.data import load_specs
 from neural.evaluation import evaluate
+from neural.model import ModelConfig, STLController
 from neural.train import train
 from neural.train_config import TrainConfig
 
@@ -190,8 +190,8 @@ def test_hard_variants_follow_the_failures_of_the_training_batches() -> None:
 
 
 def test_training_with_hard_specs_resumes_exactly_and_leaves_the_default_draws(tmp_path: Path) -> None:
+    from control.problem import ControlProblem
     from neural.train import Trainer
-    from stl.systems import ControlProblem
 
     cfg = _cfg(iterations=12, hard_specs=8, checkpoint_every=5, eval_every=12)
     a = train(MODEL, cfg, tmp_path / "a", progress=False)

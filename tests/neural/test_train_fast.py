@@ -19,7 +19,8 @@ from neural.model import PAPER_MODELS, ModelConfig, STLController
 from neural.train import train
 from neural.train_config import TrainConfig
 from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals, hoisted
-from stl import parse, templates
+from specs import sampler
+from stl import parse
 
 DEV = "data/dev.parquet"
 MODEL = ModelConfig(encoder="tree", attention=True, encoder_hidden=32, embed_dim=16)
@@ -139,7 +140,7 @@ def test_the_compiled_objective_and_gradients_match_the_default_path(config: Mod
     # the second batch reuses the compiled graphs (new numbers, same shapes); the next ones anneal
     # beta, as beta_start != beta_end does: the objective is compiled once more, for beta as a symbol
     for beta in (10.0, 10.0, 4.5, 27.25, 80.0):
-        specs = templates.sample_batch(None, rng)
+        specs = sampler.sample_batch(None, rng)
         losses = []
         for model, fn in ((eager, None), (fast, smooth)):
             model.zero_grad()
@@ -176,7 +177,7 @@ def test_the_fast_paths_adam_is_fused_and_makes_the_default_update() -> None:
         for m, opt in ((a, fast), (b, plain)):
             torch.manual_seed(step)
             opt.zero_grad()
-            (m(m.prepare(templates.sample_batch(None, np.random.default_rng(step))[:6])).states ** 2).mean().backward()
+            (m(m.prepare(sampler.sample_batch(None, np.random.default_rng(step))[:6])).states ** 2).mean().backward()
             opt.step()
     for (name, p), q in zip(a.named_parameters(), b.parameters()):
         torch.testing.assert_close(p, q, atol=1e-5, rtol=1e-4, msg=name)
@@ -190,7 +191,7 @@ def test_the_fused_adams_steps_reach_the_inference_fast_path() -> None:
 
     torch.manual_seed(0)
     model = STLController(MODEL)
-    specs = templates.sample_batch(None, np.random.default_rng(0))[:3]
+    specs = sampler.sample_batch(None, np.random.default_rng(0))[:3]
     fast = fast_rollout(model)
     before = fast(fast.prepare(specs)).controls.clone()
     opt = adam(model.parameters(), _cfg(compile=True))
@@ -216,7 +217,7 @@ def test_the_hoisted_decoder_and_tree_encoder_compute_the_default_functions(cfg:
     model = STLController(cfg)
     decode, forward = hoisted(model)
     until = [parse("!in(1, 2, 1, 2) U[0,4] in(3, 4, 3, 4)"), parse("F[0,10] (in(0,1,0,1) U[2,6] (in(2,3,2,3) & !in(1,2,3,4)))")]
-    batch = model.prepare(templates.sample_batch(None, np.random.default_rng(5))[:12] + until)  # every relation
+    batch = model.prepare(sampler.sample_batch(None, np.random.default_rng(5))[:12] + until)  # every relation
     results = []
     for hoist in (False, True):
         if hoist:

@@ -13,9 +13,9 @@ from neural.losses import robustness_loss
 from neural.model import PAPER_MODELS, ModelConfig, STLController
 from neural.train_config import TrainConfig
 from neural.widen import main, widen_decoder
-from stl import templates
+from specs import sampler
 
-SPECS = templates.sample_batch(None, np.random.default_rng(5))[:8]
+SPECS = sampler.sample_batch(None, np.random.default_rng(5))[:8]
 SMALL = dict(encoder_hidden=32, embed_dim=16)
 
 

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 import stl
+from control.systems import Unicycle, rollout
 from oracle.certify import certify
 from oracle.nlp import NLPOracle
 from oracle.result import OracleStatus
-from stl.systems import Unicycle, rollout
 
 
 @pytest.fixture(scope="module")

@@ -9,9 +9,9 @@ import pandas as pd
 import pytest
 
 import stl
+from control.systems import Unicycle, rollout
 from oracle.dataset import DatasetConfig, generate, load_manifest, paper_groups, run_attempt
-from stl import templates
-from stl.systems import Unicycle, rollout
+from specs import templates
 
 CFG = DatasetConfig(groups="extra", per_group=2, seed=7)
 

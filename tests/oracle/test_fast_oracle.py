@@ -11,15 +11,19 @@ import pytest
 ca = pytest.importorskip("casadi")
 
 import stl  # noqa: E402
+from control.problem import ControlProblem  # noqa: E402
+from control.systems import rollout
 from oracle import certify as certify_module  # noqa: E402
 from oracle import nlp  # noqa: E402
 from oracle.certify import certify  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle, skeleton  # noqa: E402
 from oracle.relaxation import relaxation_bound  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
-from stl import templates  # noqa: E402
-from stl.syntax import region_names  # noqa: E402
-from stl.systems import ControlProblem, rollout  # noqa: E402
+from specs import (
+    sampler,
+    templates,  # noqa: E402
+)
+from stl.measures import region_names  # noqa: E402
 
 PROBLEM = ControlProblem()
 SYS = PROBLEM.system
@@ -40,7 +44,7 @@ INFEASIBLE = [
 def _sampled(n: int, seed: int) -> list[tuple[str, dict]]:
     rng = np.random.default_rng(seed)
     vs = templates.variants(templates.TEMPLATE_NAMES)
-    specs = [templates.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(n)]
+    specs = [sampler.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(n)]
     return [(str(s.formula), s.regions_dict) for s in specs]
 
 

@@ -9,13 +9,15 @@ import numpy as np
 import pytest
 
 import stl
+from control.files import problem_from_dict
+from control.problem import ControlProblem
+from control.systems import DoubleIntegrator, rollout
 from oracle.certify import certify
+from control.files import problem_to_dict
 from oracle.dataset import DatasetConfig, is_current, paper_groups, problem_record, run_attempt
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.relaxation import TARGET_GAP, RelaxationResult, relaxation_bound
 from oracle.result import OracleResult, OracleStatus
-from stl.problem import problem_from_dict
-from stl.systems import ControlProblem, DoubleIntegrator, rollout
 
 DI = ControlProblem(system=DoubleIntegrator(), T=12, workspace=(0.0, 10.0, 0.0, 10.0))
 #: a planar double integrator written out as a linear system, its speed bounded by 0.6 per axis
@@ -86,7 +88,7 @@ def test_an_attempt_on_another_problem_samples_for_it_and_records_it() -> None:
     if rec["status"] == "feasible":
         assert np.asarray(rec["controls"]).shape == (10, 2) and np.asarray(rec["states"]).shape == (11, 4)
     assert problem_record(small)["system"]["kind"] == "double_integrator"
-    assert isinstance(problem_record(ControlProblem()), str)  # the paper's: its old repr, verbatim
+    assert problem_record(ControlProblem()) == problem_to_dict(ControlProblem())  # the paper's as a problem file too
 
 
 def test_the_committed_sets_are_current() -> None:
@@ -96,7 +98,7 @@ def test_the_committed_sets_are_current() -> None:
     for path, (groups, per_group, seed) in sets.items():
         assert is_current(path, DatasetConfig(groups=groups, per_group=per_group, seed=seed)), path
     assert not is_current("data/dev", DatasetConfig(groups="all", per_group=5), DI)  # another problem
-    from stl.problem import load_problem
+    from control.files import load_problem
 
     di = load_problem("benchmarks/problems/double_integrator.json")  # the double-integrator controller's sets
     for path, per_group, seed in (("data/double_integrator/test_main", 25, 0),

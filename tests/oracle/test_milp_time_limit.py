@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import stl
+from control.files import problem_from_dict
+from control.systems import rollout
 from oracle.certify import certify
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.relaxation import LIMIT_STATUS, relaxation_bound
 from oracle.result import OracleStatus
-from stl.problem import problem_from_dict
-from stl.systems import rollout
 
 #: stlpy's DoubleIntegrator(2) (p' = p + v, v' = v + u) with the bounds of its examples
 STLPY_DI = problem_from_dict({

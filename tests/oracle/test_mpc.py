@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 import stl
+from control.problem import ControlProblem
+from control.systems import rollout
 from oracle.certify import certify
 from oracle.mpc import MPCConfig, ShrinkingHorizonMPC
-from stl.systems import ControlProblem, rollout
 
 PHI = stl.parse("F[4,9] in(A) & G[12,16] in(B)")
 REGIONS = {"A": (1.5, 3.0, 0.5, 2.0), "B": (3.0, 4.5, 3.0, 4.5)}

@@ -10,11 +10,13 @@ import pytest
 ca = pytest.importorskip("casadi")
 
 import stl  # noqa: E402
+from control.problem import ControlProblem  # noqa: E402
+from control.systems import rollout
 from oracle import nlp  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle, skeleton, structure_key  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
-from stl import smooth_casadi, templates  # noqa: E402
-from stl.systems import ControlProblem, rollout  # noqa: E402
+from specs import sampler, templates
+from stl import smooth_casadi  # noqa: E402
 
 PROBLEM = ControlProblem()
 SYS = PROBLEM.system
@@ -55,7 +57,7 @@ def test_reachable_region_is_certified(oracle):
 def test_sampled_template_specs_mostly_certified(oracle):
     rng = np.random.default_rng(2024)
     vs = templates.variants(templates.TRAIN_TEMPLATES)
-    specs = [templates.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(20)]
+    specs = [sampler.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(20)]
     n_ok = 0
     for spec in specs:
         r = oracle.solve(spec.formula, spec.regions_dict)
@@ -90,7 +92,7 @@ def test_infeasible_specs_are_never_feasible(oracle, text, regions):
 def test_parametric_reuse_matches_fresh_and_literal_builds():
     rng = np.random.default_rng(7)
     v = templates.variant_by_id("T1/F,G,F/and,or")
-    specs = [templates.sample_spec(v, rng) for _ in range(3)]
+    specs = [sampler.sample_spec(v, rng) for _ in range(3)]
     assert len({structure_key(s.formula) for s in specs}) == 1
     shared = NLPOracle()
     for s in specs:

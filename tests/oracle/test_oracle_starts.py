@@ -11,12 +11,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from control.files import problem_from_dict
+from control.problem import ControlProblem
+from control.systems import Unicycle
 from oracle.certify import certify
 from oracle.dataset import DatasetConfig, generate, run_attempt
 from oracle.nlp import NLPOracle
 from oracle.result import OracleStatus
-from stl.problem import problem_from_dict
-from stl.systems import ControlProblem, Unicycle
 
 BOX = problem_from_dict({"system": {"kind": "unicycle"}, "x0": {"uniform": {"low": [0, 0, -0.5], "high": [1, 1, 0.5]}}})
 FAR = {"A": (4.0, 5.0, 4.0, 5.0)}

@@ -9,15 +9,19 @@ import numpy as np
 import pytest
 
 import stl
+from control.problem import ControlProblem
+from control.systems import Unicycle, rollout
 from oracle.relaxation import (
-    BOUND_MARGIN, RelaxationResult, milp_robustness, prove_infeasible, relaxation_bound,
+    BOUND_MARGIN,
+    RelaxationResult,
+    milp_robustness,
+    prove_infeasible,
+    relaxation_bound,
 )
 from oracle.result import OracleStatus
-from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
-)
-from stl.systems import ControlProblem, Unicycle, rollout
-from stl.templates import sample_spec, variants
+from specs.sampler import sample_spec
+from specs.templates import variants
+from stl.syntax import Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until
 
 UNICYCLE = Unicycle()
 

@@ -78,9 +78,10 @@ def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_for
     """Merged operators, caps and the targeted search on random formulas through a double
     integrator's dynamics: the program's bound is never below a witness the NLP finds, and its
     own witness re-simulates to the robustness it reports, within that bound."""
+    from control.problem import ControlProblem
+    from control.systems import DoubleIntegrator, rollout
     from oracle.nlp import NLPConfig, NLPOracle
     from oracle.relaxation import relaxation_bound
-    from stl.systems import ControlProblem, DoubleIntegrator, rollout
     from tests.oracle.test_relaxation import _random_formula
 
     problem = ControlProblem(system=DoubleIntegrator(), T=8, workspace=(-2.0, 6.0, -2.0, 6.0))

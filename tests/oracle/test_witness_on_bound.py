@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 
 import stl
+from control.files import problem_from_dict
+from control.systems import rollout
 from oracle import relaxation
 from oracle.relaxation import relaxation_bound
 from oracle.result import OracleStatus
 from oracle.stl_milp import check_formula
-from stl.problem import problem_from_dict
-from stl.systems import rollout
 
 #: stlpy's DoubleIntegrator(2) with p_x <= 2: the goal G reaches past it, so the best robustness,
 #: 0.5, is reached only on the bound p_x = 2 (with p_y = 1 on G's centre line), by hand

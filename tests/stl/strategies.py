@@ -26,10 +26,23 @@ from typing import Mapping, Sequence
 import numpy as np
 from hypothesis import strategies as st
 
+from control.systems import HORIZON as T
 from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
+    Always,
+    And,
+    Compare,
+    Eventually,
+    FalseF,
+    Formula,
+    InBox,
+    InRegion,
+    Not,
+    Or,
+    TrueF,
+    Until,
+    Visitor,
 )
-from stl.systems import HORIZON as T
+
 STATE_DIM = 3
 REGION_NAMES = ("A", "B", "C")
 #: Largest lower interval bound drawn; nested windows often run past the end of a T = 16 trace.

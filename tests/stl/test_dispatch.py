@@ -14,16 +14,28 @@ from typing import Callable, ClassVar
 import numpy as np
 import pytest
 import torch
+from strategies import alt_text, naive_signal
 
 import stl
-from stl import encoding, smooth_torch, syntax, templates
+from neural import encoding, sequences
+from specs import type_keys
+from stl import smooth_torch, syntax
 from stl.printer import to_text
 from stl.rtamt_syntax import to_rtamt
 from stl.semantics import KINDS, compile_plan, halfspaces, kind_of
 from stl.syntax import (
-    LOOSE, NODE_CLASSES, PREFIX, TIGHT, And, Formula, InRegion, NodeInfo, Visitor, bare_operand, node_info,
+    LOOSE,
+    NODE_CLASSES,
+    PREFIX,
+    TIGHT,
+    And,
+    Formula,
+    InRegion,
+    NodeInfo,
+    Visitor,
+    bare_operand,
+    node_info,
 )
-from strategies import alt_text, naive_signal
 
 REGIONS = {"A": (0.0, 1.0, 0.0, 1.0)}
 STATES = np.zeros((5, 3))
@@ -162,11 +174,11 @@ def _places() -> dict[str, Callable[[Formula], object]]:
         "smooth torch batch": lambda phi: smooth_torch.robustness_batch(
             [phi], torch.as_tensor(STATES[None]), REGIONS, 10.0),
         "smooth casadi": casadi_robustness,
-        "type key": templates.type_key,
-        "sequences": lambda phi: encoding.encode_sequences(phi, REGIONS),
+        "type key": type_keys.type_key,
+        "sequences": lambda phi: sequences.encode_sequences(phi, REGIONS),
         "trees": lambda phi: encoding.encode_trees(phi, REGIONS),
         "graphs": lambda phi: encoding.encode_graphs(phi, REGIONS),
-        "token texts": encoding.token_texts,
+        "token texts": sequences.token_texts,
         "rtamt text": lambda phi: to_rtamt(phi, REGIONS, 5),
         "naive reference": lambda phi: naive_signal(phi, STATES, REGIONS),
         "alternative text": lambda phi: alt_text(phi, np.random.default_rng(0)),

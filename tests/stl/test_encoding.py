@@ -1,4 +1,4 @@
-"""Table I vectors, sequences, trees and graphs (stl/encoding.py)."""
+"""Table I vectors, sequences, trees and graphs (neural/encoding.py)."""
 
 from __future__ import annotations
 
@@ -7,16 +7,25 @@ import sys
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+import neural.encoding as enc
 import stl
-import stl.encoding as enc
-from stl.encoding import (
-    REL_INTERVAL, REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT, TOK_PAD, EncodingConfig,
-    encode_graphs, encode_sequences, encode_trees, token_texts,
+from neural.encoding import (
+    REL_INTERVAL,
+    REL_PLAIN,
+    REL_UNTIL_LEFT,
+    REL_UNTIL_RIGHT,
+    TOK_PAD,
+    EncodingConfig,
+    encode_graphs,
+    encode_trees,
 )
+from neural.sequences import encode_sequences, token_texts
+from specs.sampler import sample_batch
+from specs.templates import variants
 from stl.parser import tokenize
-from stl.templates import sample_batch, variants
 
 RAW = EncodingConfig(time_scale=1.0, space_scale=1.0)
 EXAMPLE = "(F[0,2] in(A)) & (G[4,7] in(B))"
@@ -340,7 +349,7 @@ def test_deep_formula_is_encoded_without_recursion() -> None:
 
 
 def test_encoding_does_not_import_torch() -> None:
-    code = "import sys, stl.encoding; sys.exit('torch' in sys.modules)"
+    code = "import sys, neural.encoding; sys.exit('torch' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 
 

@@ -14,15 +14,19 @@ import pytest
 import torch
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
+from strategies import (
+    REGION_NAMES,
+    T,
+    alt_text,
+    formulas,
+    random_formula,
+    random_regions,
+    random_trajectories,
+)
 
 import stl
 from stl import smooth_torch
-from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
-)
-from strategies import (
-    REGION_NAMES, T, alt_text, formulas, random_formula, random_regions, random_trajectories,
-)
+from stl.syntax import Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until
 
 A, B, C = InRegion("A"), InRegion("B"), InRegion("C")
 

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 import torch
 
-from stl.problem import load_problem, problem_from_dict, problem_to_dict
-from stl.systems import (
-    NUMPY, SYSTEMS, ControlProblem, DoubleIntegrator, LinearSystem, Unicycle, math_for, rollout,
-)
+from control.files import load_problem, problem_from_dict, problem_to_dict
+from control.problem import ControlProblem
+from control.systems import NUMPY, SYSTEMS, DoubleIntegrator, LinearSystem, Unicycle, math_for, rollout
+from specs.sampler import sampler_for
 
 ca = pytest.importorskip("casadi")
 
@@ -51,7 +51,7 @@ def test_the_paper_problem_is_the_default_and_defaults_fill_in() -> None:
     assert problem_from_dict({"system": {"kind": "unicycle"}}) == paper  # T, x0, workspace, parameters
     assert problem_from_dict({"system": {"kind": "linear", "A": [[1, 0], [0, 1]], "B": [[1], [0]], "u_min": [-1],
                                          "u_max": [1]}, "x_min": [None, None]}).x_min is None  # all null: none
-    assert paper.sampler() == type(paper.sampler())()  # the paper's templates sampled as always
+    assert sampler_for(paper) == type(sampler_for(paper))()  # the paper's templates sampled as always
 
 
 @pytest.mark.parametrize("change, needle", [
@@ -117,7 +117,7 @@ def test_magnitudes_and_horizons_that_overflow_or_hang_are_refused(change: dict,
 
 
 def test_the_reach_bound_admits_stable_and_slow_systems_at_the_longest_horizon() -> None:
-    from stl.problem import MAX_REACH, MAX_T, reach_bound
+    from control.files import MAX_REACH, MAX_T, reach_bound
 
     c, s = math.cos(0.3), math.sin(0.3)  # a rotation: |A| entrywise would grow as 1.25^t, A^t does not
     for system in ({"kind": "linear", "A": [[c, -s], [s, c]], "B": [[1], [0]], "u_min": [-1], "u_max": [1]},
@@ -217,7 +217,7 @@ BOX = {"uniform": {"low": [0, 0, -0.5], "high": [1, 1, 0.5]}}
 
 
 def test_a_start_box_and_a_disturbance_parse_and_round_trip() -> None:
-    from stl.systems import Disturbance, StartBox
+    from control.uncertainty import Disturbance, StartBox
 
     problem = problem_from_dict({**UNICYCLE, "x0": BOX, "disturbance": {"kind": "gaussian", "std": [0.1, 0.1, 0]}})
     assert problem.start == StartBox((0.0, 0.0, -0.5), (1.0, 1.0, 0.5))
@@ -282,7 +282,7 @@ def test_the_committed_x0_box_problem_loads() -> None:
 
 
 def test_an_integer_beyond_a_floats_range_is_refused_naming_the_field() -> None:
-    from stl.problem import problem_from_dict
+    from control.files import problem_from_dict
 
     for field, value in (("x0", [10 ** 400, 0, 0]), ("workspace", [0, 10 ** 400, 0, 5])):
         with pytest.raises(ValueError, match=rf"{field}\[\d\] must be at most .* an integer of \d+ digits"):
@@ -290,7 +290,7 @@ def test_an_integer_beyond_a_floats_range_is_refused_naming_the_field() -> None:
 
 
 def test_a_disturbance_kind_that_is_not_text_is_refused() -> None:  # found by the fuzz tier
-    from stl.problem import problem_from_dict
+    from control.files import problem_from_dict
 
     for kind in (["gaussian"], {"a": 1}, 3, None):
         with pytest.raises(ValueError, match="unknown disturbance kind"):

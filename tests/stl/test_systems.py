@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 import torch
 
+from control.problem import ControlProblem
+from control.systems import DoubleIntegrator, Unicycle, math_for, rollout
 from stl import parse
-from stl.systems import ControlProblem, DoubleIntegrator, Unicycle, math_for, rollout
 
 ca = pytest.importorskip("casadi")
 mpmath = pytest.importorskip("mpmath")

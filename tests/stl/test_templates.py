@@ -1,4 +1,4 @@
-"""Templates, variants, type keys, the paper's tables and the sampler (stl/templates.py)."""
+"""Templates, variants, type keys, the paper's tables and the sampler (specs/templates.py)."""
 
 from __future__ import annotations
 
@@ -8,16 +8,33 @@ import random
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import stl
-from stl.syntax import Always, And, Eventually, Formula, InRegion, Not, Or, Until
-from stl.templates import (
-    PAPER_MODELS, PAPER_ROW_BY_KEY, PAPER_TABLE_II, PAPER_TABLE_VI, PAPER_TABLE_VII, PAPER_TYPES,
-    SamplerConfig, Specification, Variant, count_classes, equivalence_counts, interval_pairs,
-    label_formula, paper_type, sample_batch, sample_regions, sample_spec, specification, type_key,
-    variant_by_id, variants,
+from specs import type_keys
+from specs.paper_tables import (
+    PAPER_MODELS,
+    PAPER_ROW_BY_KEY,
+    PAPER_TABLE_II,
+    PAPER_TABLE_VI,
+    PAPER_TABLE_VII,
+    PAPER_TYPES,
+    label_formula,
+    paper_type,
 )
+from specs.sampler import (
+    SamplerConfig,
+    Specification,
+    interval_pairs,
+    sample_batch,
+    sample_regions,
+    sample_spec,
+    specification,
+)
+from specs.templates import Variant, variant_by_id, variants
+from specs.type_keys import count_classes, equivalence_counts, type_key
+from stl.syntax import Always, And, Eventually, Formula, InRegion, Not, Or, Until
 
 ALL = ("T1", "T2", "T3", "T4", "T'1", "T'2", "T'3")
 
@@ -84,7 +101,7 @@ def test_all_variants_print_and_parse_back() -> None:
 
 
 def test_54_variants_map_onto_the_19_paper_types() -> None:
-    keys = [v.type_key for v in variants()]
+    keys = [type_keys.variant_key(v) for v in variants()]
     assert set(keys) == {t.key for t in PAPER_TYPES}
     assert len(PAPER_TYPES) == 19 and [t.row for t in PAPER_TYPES] == list(range(1, 20))
     assert len(PAPER_ROW_BY_KEY) == 19
@@ -103,7 +120,7 @@ def test_54_variants_map_onto_the_19_paper_types() -> None:
     ("T4/FG,FG,FG/or,or", 19),
 ])
 def test_variants_land_in_the_paper_row(variant_id: str, row: int) -> None:
-    assert paper_type(variant_by_id(variant_id).type_key).row == row
+    assert paper_type(type_keys.variant_key(variant_by_id(variant_id))).row == row
 
 
 def test_paper_examples_of_collectively_displayed_types() -> None:
@@ -124,9 +141,9 @@ def test_paper_row_keys_by_hand() -> None:
 
 
 def test_extra_templates_type_counts() -> None:
-    assert len({v.type_key for v in variants(["T'1"])}) == 2
-    assert len({v.type_key for v in variants(["T'2"])}) == 6  # the paper's 6
-    assert len({v.type_key for v in variants(["T'3"])}) == 11
+    assert len({type_keys.variant_key(v) for v in variants(["T'1"])}) == 2
+    assert len({type_keys.variant_key(v) for v in variants(["T'2"])}) == 6  # the paper's 6
+    assert len({type_keys.variant_key(v) for v in variants(["T'3"])}) == 11
     with pytest.raises(ValueError, match="not one of the paper's 19"):
         paper_type(variants(["T'1"])[0].type_key)
 
@@ -247,7 +264,7 @@ def test_equivalence_counts_of_the_paper_templates() -> None:
 def test_skeleton_counting_agrees_with_type_keys(templates: tuple[str, ...]) -> None:
     """Two implementations of 'up to commutativity and associativity' give the same classes."""
     vs = variants(templates)
-    assert count_classes(vs, ("and", "or"), ("and", "or")) == len({v.type_key for v in vs})
+    assert count_classes(vs, ("and", "or"), ("and", "or")) == len({type_keys.variant_key(v) for v in vs})
     assert count_classes(vs, (), ()) == len(vs)  # no equivalence: one class per variant
 
 
@@ -296,7 +313,7 @@ def _check_spec(spec: Specification, cfg: SamplerConfig = SamplerConfig()) -> No
     T = cfg.horizon
     assert spec.formula.horizon <= T
     v = variant_by_id(spec.variant)
-    assert spec.template == v.template and spec.type == v.type_key == type_key(spec.formula)
+    assert spec.template == v.template and spec.type == type_keys.variant_key(v) == type_key(spec.formula)
     assert [n for n, _ in spec.regions] == list(v.region_names) == stl.region_names(spec.formula)
     lo, hi = cfg.workspace
     boxes = [b for _, b in spec.regions]

@@ -9,7 +9,7 @@ import pytest
 from neural.model import PAPER_MODELS
 from neural.train import Trainer
 from neural.train_config import TrainConfig
-from stl import templates
+from specs import paper_tables, type_keys
 from study import ablation
 
 
@@ -35,4 +35,4 @@ def test_the_fg_window_factor_reaches_the_training_sampler(tmp_path: Path, windo
     fg = next(v for v in trainer.variants if v.leaves == ("FG", "FG", "FG"))
     text = str(trainer._draw(fg).formula)
     assert ("G[16,16]" in text) is stay_at_end
-    assert templates.paper_type(fg.type_key).row in (17, 18, 19)
+    assert paper_tables.paper_type(type_keys.variant_key(fg)).row in (17, 18, 19)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import stl
-from stl.systems import Unicycle, rollout
+from control.systems import Unicycle, rollout
 
 STUDY = [sys.executable, "-m", "study.cli"]
 

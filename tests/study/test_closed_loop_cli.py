@@ -11,10 +11,10 @@ import pytest
 import torch
 
 import study.closed_loop as cl
+from control.uncertainty import Disturbance
 from neural.checkpoint import save_checkpoint
 from neural.model import ModelConfig, STLController
 from study.cli import main
-from stl.systems import Disturbance
 
 REPO = Path(__file__).parents[2]
 

@@ -37,11 +37,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import stl
-from neural.model import ModelConfig
+from control.systems import Unicycle, rollout
 from neural.checkpoint import load_checkpoint, save_checkpoint
+from neural.model import ModelConfig
 from oracle.dataset import load_manifest
 from stl.syntax import Always, And, Eventually, InBox, InRegion, Not, Or, Until
-from stl.systems import Unicycle, rollout
 from study.cli import main
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "stl"))

@@ -436,7 +436,7 @@ def test_problem_files(work: Path, files: dict[str, Path], fuzz_counter: Counter
     oracle solves a tiny formula on them; evaluate compares the problem with the checkpoint's;
     train builds a model on it and stops at the held-out set, which the working directory lacks.
     """
-    from stl.problem import load_problem
+    from control.files import load_problem
 
     rng, fuzz = rng_for("problem"), Fuzz("problem", fuzz_counter)
     path = work / "problem.json"

@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from stl import templates
+from specs import paper_tables, templates
 from study.tables import build_tables
 
 
@@ -75,7 +75,7 @@ def test_tables_compute_gap_and_paper_columns() -> None:
                      "upper_bound": 0.75})
     t = build_tables(pd.DataFrame(rows + [{**rows[0], "set": "extra", "template": "T'1"}]))
     t2 = t["table_ii"].iloc[0]
-    assert t2.success == 0.5 and t2.seeds == 2 and t2.paper_success == templates.PAPER_TABLE_II["tree_attn"][1]
+    assert t2.success == 0.5 and t2.seeds == 2 and t2.paper_success == paper_tables.PAPER_TABLE_II["tree_attn"][1]
     gap = t["oracle_gap"].iloc[0]
     assert gap.gap == pytest.approx((0.5 - 0.6 + -0.1 - 0.6) / 2) and gap.within_0_1 == 0.5
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import stl
-from stl.problem import load_problem
-from stl.systems import rollout
+from control.files import load_problem
+from control.systems import rollout
 from study.cli import main
 
 PROBLEMS = {

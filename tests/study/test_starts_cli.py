@@ -12,10 +12,11 @@ import pandas as pd
 import pytest
 import torch
 
+from control.files import load_problem
+from control.problem import ControlProblem
+from control.systems import rollout
 from neural.checkpoint import save_checkpoint
 from neural.model import ModelConfig, STLController
-from stl.problem import load_problem
-from stl.systems import ControlProblem, rollout
 from study.cli import main
 
 BOX_FILE = Path(__file__).parents[2] / "benchmarks/problems/unicycle_x0box.json"

@@ -16,11 +16,11 @@ import time
 sys.path.insert(0, "benchmarks")
 sys.path.insert(0, "benchmarks/scenarios")
 import numpy as np  # noqa: E402
-
-import stl  # noqa: E402
 import stlpy_scenarios as S  # noqa: E402
+
 import oracle.relaxation as R  # noqa: E402
-from stl.problem import problem_from_dict  # noqa: E402
+import stl  # noqa: E402
+from control.files import problem_from_dict  # noqa: E402
 
 LIMIT_S = 20.0
 

@@ -1,12 +1,20 @@
 """The compiled training step with beta annealed per step: the smooth robustness compiled (now) against eager (before), one process, interleaved."""
-import copy, statistics, time, numpy as np, torch
+import copy
+import statistics
+import time
+
+import numpy as np
+import torch
+
 torch.set_num_threads(1)
+import dataclasses
+
 from neural.losses import prepare_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
 from neural.train_config import TrainConfig
 from neural.train_fast import adam, compile_for_training
-from stl import templates
-import dataclasses
+from specs import sampler, templates
+
 cfgm = dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=16)
 torch.manual_seed(0)
 base = STLController(cfgm)
@@ -20,7 +28,7 @@ variants = templates.variants(templates.TRAIN_TEMPLATES)
 rng = np.random.default_rng(0)
 ts = {k: [] for k in runs}
 for it in range(60):
-    specs = [templates.sample_spec(v, rng) for v in variants]
+    specs = [sampler.sample_spec(v, rng) for v in variants]
     beta = 10.0 + 30.0 * it / 60
     for name, (m, smooth, opt) in runs.items():
         prep = prepare_batch(m, specs, on_device=smooth is not None)

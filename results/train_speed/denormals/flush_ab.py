@@ -2,13 +2,21 @@
 
     .venv/bin/python results/train_speed/denormals/flush_ab.py K   # from the repository root
 """
-import statistics, sys, time, numpy as np, torch, dataclasses
+import dataclasses
+import statistics
+import sys
+import time
+
+import numpy as np
+import torch
+
 torch.set_num_threads(1)
 from neural.losses import prepare_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
 from neural.train_config import TrainConfig
 from neural.train_fast import adam, compile_for_training
-from stl import templates
+from specs import sampler, templates
+
 K = int(sys.argv[1])
 torch.manual_seed(0)
 m = STLController(dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=K))
@@ -20,7 +28,7 @@ rng = np.random.default_rng(0)
 for beta in (10.0, 40.0):
     ts = {False: [], True: []}
     for it in range(24):
-        specs = [templates.sample_spec(v, rng) for v in variants]
+        specs = [sampler.sample_spec(v, rng) for v in variants]
         prep = prepare_batch(m, specs, on_device=True)
         for flush in (False, True):
             torch.set_flush_denormal(flush)

@@ -1,14 +1,20 @@
-import time, numpy as np, torch, dataclasses
+import dataclasses
+import time
+
+import numpy as np
+import torch
+
 torch.set_num_threads(1)
 from neural.losses import prepare_batch, robustness_loss
 from neural.model import PAPER_MODELS, STLController
 from neural.train_config import TrainConfig
-from stl import templates
+from specs import sampler, templates
+
 torch.manual_seed(0)
 m = STLController(dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=16))
 variants = templates.variants(templates.TRAIN_TEMPLATES)
 rng = np.random.default_rng(0)
-specs = [templates.sample_spec(v, rng) for v in variants]
+specs = [sampler.sample_spec(v, rng) for v in variants]
 prep = prepare_batch(m, specs)
 cfg = TrainConfig()
 for flush in (False, True):

@@ -6,7 +6,7 @@ rollout, the numpy re-simulation and the CasADi dynamics constraints.
 
 A system is a plug-in: one frozen dataclass with
 
-* ``kind`` (its name in problem files, :mod:`stl.problem`), ``state_dim``, ``control_dim``,
+* ``kind`` (its name in problem files, :mod:`control.files`), ``state_dim``, ``control_dim``,
   ``x0``, ``u_min`` / ``u_max`` (per control component) and ``to_dict()``;
 * ``step(x, u, m)``: the dynamics (above);
 * ``state_labels`` / ``control_labels``: what the components are called in output;
@@ -24,13 +24,11 @@ A system is a plug-in: one frozen dataclass with
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from types import SimpleNamespace
 from typing import Any, ClassVar, Sequence
 
 import numpy as np
-
-from stl.syntax import Formula
 
 #: The paper's horizon T: 16 controls, 17 states. The one source of T = 16.
 HORIZON = 16
@@ -209,7 +207,7 @@ class LinearSystem:
     """A discrete-time linear system ``x' = A x + B u``, ``u_min <= u <= u_max`` per component.
 
     Shapes: ``A`` (n, n), ``B`` (n, m), as tuples of rows (hashable); ``u_min``, ``u_max`` (m,);
-    ``x0`` (n,). :mod:`stl.problem` checks them; the constructor checks only the shapes.
+    ``x0`` (n,). :mod:`control.files` checks them; the constructor checks only the shapes.
     """
 
     A: tuple[tuple[float, ...], ...]
@@ -310,163 +308,3 @@ def rollout(system: System, controls: Any, x0: Any = None, noise: Any = None) ->
         states.append(x)
     stacked = [xp.stack(s, -1) for s in states]
     return xp.stack(stacked, -2)
-
-
-# ------------------------------------------------------ uncertainty ----
-
-
-@dataclass(frozen=True)
-class StartBox:
-    """A start distribution: x0 uniform in the box [low, high], per state component (low == high
-    allowed: that component is fixed)."""
-
-    low: tuple[float, ...]
-    high: tuple[float, ...]
-
-    def sample(self, rng: np.random.Generator, count: int | None = None) -> np.ndarray:
-        """(n,) one start, or (count, n)."""
-        lo, hi = np.asarray(self.low, np.float64), np.asarray(self.high, np.float64)
-        u = rng.random(lo.shape if count is None else (count, *lo.shape))
-        return lo + u * (hi - lo)
-
-    @property
-    def centre(self) -> tuple[float, ...]:
-        """(n,) the box's centre (a problem's ``system.x0`` when it has this start distribution)."""
-        return tuple((a + b) / 2 for a, b in zip(self.low, self.high))
-
-    def contains(self, x: Sequence[float]) -> bool:
-        return len(x) == len(self.low) and all(a <= v <= b for a, v, b in zip(self.low, x, self.high))
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"uniform": {"low": list(self.low), "high": list(self.high)}}
-
-
-#: disturbance kinds and the name of their per-component parameter in problem files
-DISTURBANCES = {"gaussian": "std", "uniform": "bound"}
-
-
-@dataclass(frozen=True)
-class Disturbance:
-    """An additive disturbance w_t after each step, x_{t+1} = f(x_t, u_t) + w_t: gaussian with
-    standard deviation ``scale`` or uniform in [-scale, scale], per state component."""
-
-    kind: str
-    scale: tuple[float, ...]
-
-    def __post_init__(self) -> None:
-        if self.kind not in DISTURBANCES:
-            raise ValueError(f"unknown disturbance kind {self.kind!r}; choose from {', '.join(DISTURBANCES)}")
-
-    def sample(self, rng: np.random.Generator, lead: tuple[int, ...], factor: float = 1.0) -> np.ndarray:
-        """(*lead, n) draws, each component times ``factor`` (a disturbance scale)."""
-        s = factor * np.asarray(self.scale, np.float64)
-        shape = (*lead, len(self.scale))
-        if self.kind == "gaussian":
-            return rng.standard_normal(shape) * s
-        return rng.uniform(-1.0, 1.0, shape) * s
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, DISTURBANCES[self.kind]: list(self.scale)}
-
-
-# ---------------------------------------------------------- problem ----
-
-
-@dataclass(frozen=True)
-class ControlProblem:
-    """A synthesis problem: a system (with its start ``system.x0``), a horizon T (T controls,
-    T+1 states), the workspace the specifications' regions live in, optional hard state
-    bounds, and optionally a start distribution (x0 drawn per specification; ``system.x0`` then
-    is its centre) and a disturbance. The defaults are the paper's problem; :mod:`stl.problem`
-    reads one from a file.
-    """
-
-    system: System = field(default_factory=Unicycle)
-    T: int = HORIZON
-    workspace: tuple[float, float, float, float] = (0.0, 5.0, 0.0, 5.0)
-    x_min: tuple[float, ...] | None = None
-    """per state component, -inf for none; None: no lower bounds at all"""
-    x_max: tuple[float, ...] | None = None
-    """per state component, +inf for none; None: no upper bounds at all"""
-    start: StartBox | None = None
-    """the start distribution; None: always ``system.x0``"""
-    disturbance: Disturbance | None = None
-    """the additive disturbance after each step; None: none (the nominal model)"""
-
-    def starting_at(self, x0: Sequence[float]) -> "ControlProblem":
-        """This problem with the system's start replaced by ``x0`` (n,) (one draw of ``start``: the
-        oracle certifies the pair (x0, phi) on it); ValueError unless x0 has n finite entries."""
-        start = tuple(float(v) for v in np.asarray(x0, dtype=np.float64).reshape(-1))
-        if len(start) != self.system.state_dim or not all(math.isfinite(v) for v in start):
-            raise ValueError(f"x0 must be {self.system.state_dim} finite numbers (one per state component), "
-                             f"got {list(start)}")
-        return replace(self, system=replace(self.system, x0=start))
-
-    def check_horizon(self, phi: Formula) -> None:
-        """Synthesis needs the whole formula decided within T steps."""
-        if phi.horizon > self.T:  # (robustness of a given trajectory cuts windows at its end instead)
-            raise ValueError(f"formula horizon {phi.horizon} exceeds the problem horizon T = {self.T} (synthesis "
-                             f"needs horizon <= T; only study check cuts windows at a trajectory's end): {phi}")
-
-    @property
-    def has_state_bounds(self) -> bool:
-        return self.x_min is not None or self.x_max is not None
-
-    def state_bounds(self, inside: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """(n,) lower and upper state bounds, +-inf where there are none; ``inside``: each finite
-        bound moved this far inwards, relative to max(1, |bound|) (a solver's tolerance margin)."""
-        n = self.system.state_dim
-        lo = np.full(n, -np.inf) if self.x_min is None else np.asarray(self.x_min, dtype=np.float64)
-        hi = np.full(n, np.inf) if self.x_max is None else np.asarray(self.x_max, dtype=np.float64)
-        if inside:
-            lo = lo + inside * np.maximum(1.0, np.abs(np.where(np.isfinite(lo), lo, 0.0)))
-            hi = hi - inside * np.maximum(1.0, np.abs(np.where(np.isfinite(hi), hi, 0.0)))
-        return lo, hi
-
-    def bound_violation(self, states: Any) -> float:
-        """How far states (..., n) leave the state bounds (0.0 inside them, or without bounds)."""
-        if not self.has_state_bounds:
-            return 0.0
-        x = np.asarray(states, dtype=np.float64)
-        lo, hi = self.state_bounds()
-        return float(max(np.max(lo - x, initial=0.0), np.max(x - hi, initial=0.0)))
-
-    def _margin_terms(self, states: Any, cat: Any, as_array: Any) -> Any:
-        """(B, M) every finite state bound's margin at steps 1..T (x_0 is given) of ``states``
-        (B, T+1, n), with the array library's ``cat`` and ``as_array`` (numpy or torch)."""
-        lo, hi = self.state_bounds()
-        lo_i, hi_i = np.flatnonzero(np.isfinite(lo)), np.flatnonzero(np.isfinite(hi))
-        b = states.shape[0]
-        return cat([(states[:, 1:, lo_i] - as_array(lo[lo_i])).reshape(b, -1),
-                    (as_array(hi[hi_i]) - states[:, 1:, hi_i]).reshape(b, -1)], 1)
-
-    def bound_margins(self, states: np.ndarray) -> np.ndarray:
-        """(B,) each rollout's (B, T+1, n) smallest margin to the finite state bounds over steps
-        1..T (x_0 is given): negative outside them, +inf without any."""
-        x = np.asarray(states, dtype=np.float64)
-        m = self._margin_terms(x, np.concatenate, np.asarray)
-        return m.min(1) if m.shape[1] else np.full(len(x), np.inf)
-
-    def smooth_within_bounds(self, rho: Any, states: Any, beta: float) -> Any:
-        """The state bounds as one more smooth conjunct: (B,) the log-sum-exp minimum (temperature
-        ``beta``) of ``rho`` (B,) and every finite bound margin of ``states`` (B, T+1, n) over steps
-        1..T, as torch tensors; ``rho`` itself without bounds."""
-        import torch
-
-        m = self._margin_terms(states, torch.cat,
-                               lambda v: torch.as_tensor(v, dtype=states.dtype, device=states.device))
-        if not m.shape[1]:
-            return rho
-        return -torch.logsumexp(-beta * torch.cat([rho[:, None], m], 1), 1) / beta
-
-    def admits(self, states: Any) -> bool:
-        """Whether a trajectory respects the state bounds (always, without bounds)."""
-        return self.bound_violation(states) == 0.0
-
-    def sampler(self) -> Any:
-        """The template sampler for this problem: its horizon, regions inside its workspace (the
-        square both axes share). The paper's problem gives the paper's sampler."""
-        from stl.templates import SamplerConfig
-
-        x0, x1, y0, y1 = self.workspace
-        return SamplerConfig(horizon=self.T, workspace=(max(x0, y0), min(x1, y1)))

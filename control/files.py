@@ -1,5 +1,5 @@
 """Problem files: one synthesis problem as JSON (README, "Problem files"), to and from
-:class:`stl.systems.ControlProblem`.
+:class:`control.problem.ControlProblem`.
 
 ```json
 {"system": {"kind": "unicycle", "v_max": 1.5, "omega_max": 1.5708, "dt": 1.0},
@@ -19,7 +19,7 @@ state bounds: ValueError naming the field (``study`` turns it into one line and 
 
 Uncertainty (CONTRACT, "Starts, disturbances and the closed loop"): ``x0`` may instead be a start
 distribution ``{"uniform": {"low": [...], "high": [...]}}`` (one entry per state component,
-``low == high`` allowed) -> ``ControlProblem.start`` (:class:`stl.systems.StartBox`), the box
+``low == high`` allowed) -> ``ControlProblem.start`` (:class:`control.uncertainty.StartBox`), the box
 inside the state bounds, and ``system.x0`` its centre. An optional ``disturbance``,
 ``{"kind": "gaussian", "std": [...]}`` or ``{"kind": "uniform", "bound": [...]}`` (one entry >= 0
 per state component) -> ``ControlProblem.disturbance``. Without either the problem is what it
@@ -33,9 +33,9 @@ import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from stl.systems import (
-    DISTURBANCES, HORIZON, SYSTEMS, ControlProblem, Disturbance, DoubleIntegrator, LinearSystem, StartBox, Unicycle,
-)
+from control.problem import ControlProblem
+from control.systems import HORIZON, SYSTEMS, DoubleIntegrator, LinearSystem, Unicycle
+from control.uncertainty import DISTURBANCES, Disturbance, StartBox
 
 #: Horizons a problem file may ask for. The oracle's NLP grows with T squared (its F/G windows have
 #: their bounds as parameters, so every window reads every later step: the build takes about 3 s at

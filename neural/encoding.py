@@ -6,7 +6,7 @@ Every element gets the paper's Table I vector of 14 numbers::
     8, 9   interval [tau, tau'] / time_scale
     10..13 box [a, b, c, d] (x0, x1, y0, y1) / space_scale   for  x_t in [a,b] x [c,d]
 
-Scaling (:class:`EncodingConfig`): times are divided by T = 16 (``stl.systems.HORIZON``)
+Scaling (:class:`EncodingConfig`): times are divided by T = 16 (``control.systems.HORIZON``)
 and coordinates by the workspace size 5, so every entry lies in [0, 1] for the paper's
 specifications; use scales of 1.0 for the raw numbers of Table I. Predicates other than
 boxes (``x[i] > c``, ``true``, ``false``) are outside the paper's vocabulary and raise
@@ -29,7 +29,6 @@ left before right), so ``root == offsets``.
 
 from __future__ import annotations
 
-import functools
 import itertools
 from collections import abc
 from dataclasses import dataclass
@@ -37,12 +36,12 @@ from typing import Mapping, Sequence, Union
 
 import numpy as np
 
+from control.systems import HORIZON
+from neural.batches import GraphBatch, TreeBatch
+from specs.sampler import Specification
 from stl.parser import parse
-from stl.syntax import (
-    Box, Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, bare_operand, check_regions, node_info,
-)
-from stl.systems import HORIZON
-from stl.templates import Specification
+from stl.regions import check_regions
+from stl.syntax import Box, Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, node_info
 
 VECTOR_DIM = 14
 COL_NOT, COL_AND, COL_OR, COL_F, COL_G, COL_U, COL_LPAREN, COL_RPAREN = range(8)
@@ -79,156 +78,7 @@ class EncodingConfig:
 
 
 DEFAULT_CONFIG = EncodingConfig()
-
-
-# ------------------------------------------------------------- batches ----
-
-
-@dataclass(frozen=True)
-class SequenceBatch:
-    """Padded token sequences.
-
-    Shapes: ``features`` (B, N_max, 14) float32; ``lengths`` (B,) int64; ``mask``
-    (B, N_max) bool, True on real tokens; ``kinds`` (B, N_max) int64 token codes
-    (``TOK_*``), ``TOK_PAD`` on padding. Padding rows are zero.
-    """
-
-    features: np.ndarray
-    lengths: np.ndarray
-    mask: np.ndarray
-    kinds: np.ndarray
-
-    @property
-    def batch_size(self) -> int:
-        return int(self.lengths.shape[0])
-
-
-@dataclass(frozen=True)
-class TreeBatch:
-    """Formula trees flattened over the batch (N nodes, E = N - B edges).
-
-    Shapes: ``features`` (N, 14) float32; ``kinds`` (N,) int64 (one-hot column or
-    ``NODE_PREDICATE``); ``child``, ``parent``, ``relation`` (E,) int64; ``batch`` (N,)
-    formula index; ``height`` (N,) (leaves 0, a node one above its highest child);
-    ``levels[h]`` node indices of height h (leaves first) and ``level_edges[h]`` the edge
-    indices whose parent has height h, so a Tree-LSTM can run level by level over the
-    whole batch; ``root`` and ``offsets`` (B,) (equal: pre-order); ``sizes`` (B,);
-    ``node_index`` (B, N_max) int64, a formula's nodes in order, padded with 0 where
-    ``node_mask`` (B, N_max) is False. ``height``, ``levels`` and ``level_edges`` are worked out
-    on first use (a rollout node by node in reverse pre-order needs none of them).
-    """
-
-    features: np.ndarray
-    kinds: np.ndarray
-    child: np.ndarray
-    parent: np.ndarray
-    relation: np.ndarray
-    batch: np.ndarray
-    root: np.ndarray
-    offsets: np.ndarray
-    sizes: np.ndarray
-    node_index: np.ndarray
-    node_mask: np.ndarray
-
-    @property
-    def batch_size(self) -> int:
-        return int(self.root.shape[0])
-
-    @functools.cached_property
-    def height(self) -> np.ndarray:
-        # Pre-order puts every child after its parent, so one reverse sweep over the edges
-        # (sorted by child, i.e. edge order) settles heights bottom-up.
-        h = [0] * self.features.shape[0]
-        for c, p in zip(reversed(self.child.tolist()), reversed(self.parent.tolist())):
-            if h[c] + 1 > h[p]:
-                h[p] = h[c] + 1
-        return np.asarray(h, dtype=np.int64)
-
-    @functools.cached_property
-    def levels(self) -> tuple[np.ndarray, ...]:
-        return _groups(self.height, self._n_levels)
-
-    @functools.cached_property
-    def level_edges(self) -> tuple[np.ndarray, ...]:
-        return _groups(self.height[self.parent] if self.parent.size else self.parent, self._n_levels)
-
-    @functools.cached_property
-    def level_order(self) -> LevelLayout:
-        """The nodes renumbered height by height so that each height's children are a few
-        contiguous runs of the lower heights' rows (:class:`LevelLayout`; the hoisted
-        Tree-LSTM's layout). Within a height, nodes are sorted by their parent's height and then
-        by their edge's rank among that parent height's edges, which are sorted by child height;
-        so the children of height h's edges at height j are one run, in edge order. Roots last."""
-        n = self.features.shape[0]
-        key_height = np.full(n, self._n_levels, dtype=np.int64)
-        key_rank = np.arange(n, dtype=np.int64)
-        edges = []
-        for h, e in enumerate(self.level_edges):
-            e = e[np.argsort(self.height[self.child[e]], kind="stable")]
-            edges.append(e)
-            key_height[self.child[e]] = h
-            key_rank[self.child[e]] = np.arange(e.size)
-        per_height = [nodes[np.lexsort((key_rank[nodes], key_height[nodes]))] for nodes in self.levels]
-        order = np.concatenate(per_height) if per_height else np.zeros(0, dtype=np.int64)
-        position, local = np.empty(n, dtype=np.int64), np.empty(n, dtype=np.int64)
-        position[order] = np.arange(n)
-        for nodes in per_height:
-            local[nodes] = np.arange(nodes.size)
-        pieces = []
-        for e in edges[1:]:
-            child = self.child[e]
-            runs = []
-            for j in np.unique(self.height[child]):
-                rows = local[child[self.height[child] == j]]
-                runs.append((int(j), int(rows[0]), int(rows[-1]) + 1))
-            pieces.append(tuple(runs))
-        return LevelLayout(order, position, local, tuple(edges[1:]), tuple(pieces))
-
-    @property
-    def _n_levels(self) -> int:
-        return int(self.height.max()) + 1 if self.height.size else 0
-
-
-@dataclass(frozen=True)
-class LevelLayout:
-    """:attr:`TreeBatch.level_order`. ``order`` (N,) new row -> node and ``position`` (N,) node ->
-    new row; ``local`` (N,) a node's row within its height; per height h >= 1, ``edges[h-1]`` its
-    edge indices sorted by child height and ``pieces[h-1]`` their children as (height, start,
-    stop) runs of rows within those heights, in edge order."""
-
-    order: np.ndarray
-    position: np.ndarray
-    local: np.ndarray
-    edges: tuple[np.ndarray, ...]
-    pieces: tuple[tuple[tuple[int, int, int], ...], ...]
-
-
-@dataclass(frozen=True)
-class GraphBatch:
-    """Formula graphs in PyTorch Geometric layout (N nodes, E = N - B edges).
-
-    Shapes: ``features`` (N, 14) float32; ``kinds`` (N,) int64 (one-hot column,
-    ``NODE_INTERVAL`` or ``NODE_PREDICATE``); ``edge_index`` (2, E) int64, row 0 the
-    child (source), row 1 its operator (target); ``edge_type`` (E,) ``REL_*``; ``batch``
-    (N,); ``root``, ``offsets``, ``sizes`` (B,); ``node_index`` (B, N_max) padded with 0
-    where ``node_mask`` (B, N_max) is False. Edges run child -> parent only; a layer
-    that wants messages both ways adds the reverse edges itself.
-    """
-
-    features: np.ndarray
-    kinds: np.ndarray
-    edge_index: np.ndarray
-    edge_type: np.ndarray
-    batch: np.ndarray
-    root: np.ndarray
-    offsets: np.ndarray
-    sizes: np.ndarray
-    node_index: np.ndarray
-    node_mask: np.ndarray
-
-    @property
-    def batch_size(self) -> int:
-        return int(self.root.shape[0])
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 # ---------------------------------------------------------------- input ----
@@ -297,55 +147,6 @@ def _operator_token(phi: Formula) -> int:
     return _TOKEN_OF_SYMBOL[symbol]
 
 
-def _operand(phi: Formula, parent: Formula) -> list:
-    """The printer's bracket rule (:func:`stl.syntax.bare_operand`) as tokens."""
-    return [phi] if bare_operand(phi, parent) else [TOK_LPAREN, phi, TOK_RPAREN]
-
-
-def _tokens(phi: Formula) -> list[tuple[int, object]]:
-    """Tokens of ``str(phi)`` in order: (code, None | (a, b) | predicate node). Iterative."""
-    out: list[tuple[int, object]] = []
-    stack: list = [phi]
-    while stack:
-        x = stack.pop()
-        if isinstance(x, int):
-            out.append((x, None))
-            continue
-        if isinstance(x, tuple):
-            out.append((TOK_INTERVAL, x))
-            continue
-        info = node_info(x)
-        if info.arity == 0:
-            out.append((TOK_PREDICATE, x))
-            continue
-        head = [_operator_token(x)] + ([(x.a, x.b)] if info.temporal else [])
-        if info.arity == 1:
-            seq = head + _operand(x.children[0], x)
-        else:
-            left, right = x.children
-            seq = _operand(left, x) + head + _operand(right, x)
-        stack.extend(reversed(seq))
-    return out
-
-
-def token_texts(phi: Formula) -> list[str]:
-    """Text of each sequence token (for plots of attention weights): ``['F', '[0,2]', 'in(A)']``."""
-    texts = []
-    for code, payload in _tokens(phi):
-        if code == TOK_INTERVAL:
-            texts.append(f"[{payload[0]},{payload[1]}]")  # type: ignore[index]
-        elif code == TOK_PREDICATE:
-            texts.append(str(payload))
-        else:
-            texts.append(TOKEN_TEXT[code])
-    return texts
-
-
-_FLOAT32_MAX = float(np.finfo(np.float32).max)
-
-
-#: Nodes up to which :func:`_features` writes the rows in Python (batch 1 at inference: numpy's
-#: per-call cost dominates there; ~5 against ~13 us for 8 nodes); above, in numpy. The same floats.
 SMALL_FEATURES = 32
 
 
@@ -405,50 +206,6 @@ def _padded_layout(sizes: np.ndarray, offsets: np.ndarray, batch: np.ndarray) ->
     index[batch, pos] = nodes
     mask[batch, pos] = True
     return index, mask
-
-
-# ------------------------------------------------------------ sequences ----
-
-
-def encode_sequences(items: Item | Sequence[Item], regions: RegionsArg = None,
-                     config: EncodingConfig = DEFAULT_CONFIG) -> SequenceBatch:
-    """Token sequences of the canonical texts, padded to the longest: see :class:`SequenceBatch`."""
-    pairs = _resolve(items, regions)
-    kinds: list[int] = []
-    onehot: list[int] = []
-    iv: list = []
-    box: list = []
-    lengths = np.zeros(len(pairs), dtype=np.int64)
-    for b, (phi, regs) in enumerate(pairs):
-        toks = _tokens(phi)
-        lengths[b] = len(toks)
-        for code, payload in toks:
-            kinds.append(code)
-            if code == TOK_INTERVAL:
-                onehot.append(-1)
-                iv.append(payload)
-                box.append(_ZERO4)
-            elif code == TOK_PREDICATE:
-                onehot.append(-1)
-                iv.append(_ZERO2)
-                box.append(_BOX_OF.visit(payload, regs))
-            else:
-                onehot.append(code)
-                iv.append(_ZERO2)
-                box.append(_ZERO4)
-    flat = _features(onehot, iv, box, config)
-    n_b = lengths.size
-    n_max = int(lengths.max()) if n_b else 0
-    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]) if n_b else lengths
-    row = np.repeat(np.arange(n_b), lengths)
-    col = np.arange(flat.shape[0]) - np.repeat(starts, lengths)
-    features = np.zeros((n_b, n_max, VECTOR_DIM), dtype=np.float32)
-    features[row, col] = flat
-    mask = np.zeros((n_b, n_max), dtype=bool)
-    mask[row, col] = True
-    kind_arr = np.full((n_b, n_max), TOK_PAD, dtype=np.int64)
-    kind_arr[row, col] = kinds
-    return SequenceBatch(features, lengths, mask, kind_arr)
 
 
 # ---------------------------------------------------------- trees, graphs ----
@@ -582,13 +339,6 @@ def _common_batch(pairs, interval_nodes: bool, config: EncodingConfig):
     return (features, np.asarray(kinds, dtype=np.int64), np.asarray(child, dtype=np.int64),
             np.asarray(parent, dtype=np.int64), np.asarray(rel, dtype=np.int64), batch, offsets, sizes,
             node_index, node_mask)
-
-
-def _groups(key: np.ndarray, n_groups: int) -> tuple[np.ndarray, ...]:
-    """``(flatnonzero(key == g) for g in range(n_groups))``, from one stable sort."""
-    order = np.argsort(key, kind="stable")
-    ends = np.cumsum(np.bincount(key, minlength=n_groups)).tolist() if key.size else [0] * n_groups
-    return tuple(order[a:b] for a, b in zip([0] + ends[:-1], ends))
 
 
 def encode_trees(items: Item | Sequence[Item], regions: RegionsArg = None,

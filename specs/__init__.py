@@ -1,0 +1,3 @@
+"""Specification families: the paper's templates (:mod:`specs.templates`), their type keys
+(:mod:`specs.type_keys`), the paper's published tables (:mod:`specs.paper_tables`) and drawing
+specifications seeded by key (:mod:`specs.sampler`)."""
