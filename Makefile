@@ -37,7 +37,7 @@ bench: $(STAMP)
 	$(VENV)/bin/python benchmarks/bench_robustness.py
 
 # stlpy 0.3.0 and its solvers in an environment of their own, for
-# `benchmarks/bench_scenarios.py --stlpy` (pins: benchmarks/scenarios/stlpy-requirements.txt).
+# `python -m benchmarks.bench_scenarios --stlpy` (pins: benchmarks/scenarios/stlpy-requirements.txt).
 STLPY_VENV := .venv-stlpy
 
 stlpy-env: $(STLPY_VENV)/.installed

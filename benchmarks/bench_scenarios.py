@@ -1,6 +1,6 @@
 """stlpy's benchmark scenarios (benchmarks/scenarios/): our oracle on each, and stlpy's own solvers beside it.
 
-    .venv/bin/python benchmarks/bench_scenarios.py [--scenarios EitherOr,MultiTarget] [--horizons default,25]
+    .venv/bin/python -m benchmarks.bench_scenarios [--scenarios EitherOr,MultiTarget] [--horizons default,25]
         [--out results/scenarios] [--mode best|fast] [--timeout 600] [--milp-time-limit 60] [--stlpy-timeout 120]
         [--no-stlpy | --stlpy PYTHON] [--stlpy-solvers scipy,gurobi,drake_snopt,drake_ipopt,drake_bnb]
 
@@ -30,7 +30,7 @@ bounds it never saw. Times are wall times of set-up plus solve, imports excluded
 
 Writes ``scenarios.csv``, ``scenarios.md`` (tables, targets), ``scaling.png`` (our time against T)
 and ``run.json`` (arguments, git revision, machine) under ``--out``; the CSV after every case.
-``bench_scenarios.py --render DIR`` writes the tables and the figure again from DIR's CSV.
+``python -m benchmarks.bench_scenarios --render DIR`` writes the tables and the figure again from DIR's CSV.
 """
 
 from __future__ import annotations
@@ -52,8 +52,6 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "benchmarks" / "scenarios"
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(SCENARIOS))
 
 #: The scenarios whose horizon the benchmark sweeps, and the sweep.
 SWEPT = ("EitherOr", "NarrowPassage", "MultiTarget")
@@ -78,7 +76,7 @@ def _case_inputs(name: str, T: int) -> tuple[Any, dict, Any]:
     """(formula, regions, problem) from the committed files, or built for a horizon without them."""
     import stl
     from stl.problem import load_problem, problem_from_dict
-    from stlpy_scenarios import scenarios
+    from benchmarks.scenarios.stlpy_scenarios import scenarios
 
     sc = scenarios()[name]
     problem_file, formula_file = (SCENARIOS / p for p in sc.files(T))
@@ -182,7 +180,7 @@ def _worker() -> None:
 def _subprocess_json(cmd: list[str], req: dict, timeout: float) -> tuple[dict[str, Any], float]:
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, input=json.dumps(req), capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(cmd, input=json.dumps(req), capture_output=True, text=True, timeout=timeout, cwd=REPO)
     except subprocess.TimeoutExpired:
         return {"status": "timeout", "reason": f"killed after {timeout:g} s"}, time.perf_counter() - t0
     wall = time.perf_counter() - t0
@@ -373,7 +371,7 @@ def read_rows(path: Path) -> list[dict[str, Any]]:
 
 
 def cases(scenario_arg: str | None, horizon_arg: str | None) -> list[Case]:
-    from stlpy_scenarios import scenarios
+    from benchmarks.scenarios.stlpy_scenarios import scenarios
 
     all_sc = scenarios()
     names = list(all_sc) if not scenario_arg else [s.strip() for s in scenario_arg.split(",") if s.strip()]
@@ -431,7 +429,7 @@ def main() -> None:
     for case in todo:
         req = {"scenario": case.scenario, "T": case.T, "milp_time_limit": args.milp_time_limit,
                "nlp_time_limit": args.nlp_time_limit, "mode": args.mode}
-        ans, _ = _subprocess_json([sys.executable, str(Path(__file__).resolve()), "--worker"], req, args.timeout)
+        ans, _ = _subprocess_json([sys.executable, "-m", "benchmarks.bench_scenarios", "--worker"], req, args.timeout)
         row = {"scenario": case.scenario, "T": case.T, "solver": "ours", **ans}
         row["succeeded"] = bool(ans.get("status") == "feasible" and ans.get("in_bounds")
                                 and (ans.get("recheck") or 0) > 0) if ans.get("status") == "feasible" else \

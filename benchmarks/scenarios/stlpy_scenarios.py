@@ -316,5 +316,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(ROOT.parents[1]))
     main()

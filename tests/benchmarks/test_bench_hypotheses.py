@@ -1,5 +1,5 @@
 """benchmarks/bench_hypotheses.py: a row per (model, samples, k, early), early exit keeping all k's
-success, and results/hypotheses/wide_scratch/seeds.py's tables of those rows."""
+success, and experiments/hypotheses/wide_scratch/seeds.py's tables of those rows."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 import pandas as pd
 import torch
 
+from experiments.hypotheses.wide_scratch import seeds
 from neural.checkpoint import save_checkpoint
 from neural.model import ModelConfig, STLController
 
@@ -23,7 +24,6 @@ def _load(name: str, path: Path):  # noqa: ANN202
 
 
 bench = _load("bench_hypotheses", ROOT / "benchmarks" / "bench_hypotheses.py")
-seeds = _load("wide_scratch_seeds", ROOT / "results" / "hypotheses" / "wide_scratch" / "seeds.py")
 
 
 def test_sampled_hypotheses_with_early_exit_keep_the_success_of_all_of_them(tmp_path: Path) -> None:

@@ -1,4 +1,4 @@
-"""results/hypotheses/recipe.sh: its seven phases carry the committed tenth-round runs' settings."""
+"""experiments/hypotheses/recipe.sh: its seven phases carry the committed tenth-round runs' settings."""
 
 from __future__ import annotations
 
@@ -29,7 +29,7 @@ OVERRIDDEN = ("compile", "eval_set", "init_from")  # by the smoke test's extra o
 @pytest.mark.e2e
 def test_the_recipe_chains_the_committed_phases(tmp_path: Path) -> None:
     scale = 4000
-    out = subprocess.run(["bash", "results/hypotheses/recipe.sh", "0", str(tmp_path), str(scale), "--no-compile",
+    out = subprocess.run(["bash", "experiments/hypotheses/recipe.sh", "0", str(tmp_path), str(scale), "--no-compile",
                           "--eval-set", "data/dev.parquet"], capture_output=True, text=True, timeout=600,
                          env={"PYTHON": sys.executable, "PATH": "/usr/bin:/bin"})
     assert out.returncode == 0, out.stderr[-2000:]
@@ -51,5 +51,5 @@ def test_the_recipe_chains_the_committed_phases(tmp_path: Path) -> None:
 
 def test_the_recipe_refuses_bad_arguments(tmp_path: Path) -> None:
     for args in ([], ["x", str(tmp_path)], ["0", str(tmp_path), "0"]):
-        out = subprocess.run(["bash", "results/hypotheses/recipe.sh", *args], capture_output=True, text=True)
+        out = subprocess.run(["bash", "experiments/hypotheses/recipe.sh", *args], capture_output=True, text=True)
         assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr

@@ -191,7 +191,7 @@ def test_the_oracle_answers_the_quicker_scenarios_at_their_default_horizon(name:
 @pytest.mark.slow
 def test_bench_scenarios_runs_end_to_end(tmp_path: Path) -> None:
     out = tmp_path / "bench"
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_scenarios.py"), "--scenarios",
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_scenarios", "--scenarios",
                            "ReachAvoid", "--out", str(out), "--no-stlpy"],
                           capture_output=True, text=True, timeout=600, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]

@@ -2,7 +2,7 @@
 MILP started from the NLP's best point (``relaxation_bound(start=...)``) and without a start,
 alternately, each with the same HiGHS time limit.
 
-    .venv/bin/python results/scenarios/mip_start/ab.py [--limit 120] [--horizons 25 50] > results/scenarios/mip_start/ab.jsonl
+    .venv/bin/python -m experiments.scenarios.mip_start.ab [--limit 120] [--horizons 25 50] > results/scenarios/mip_start/ab.jsonl
 
 The NLP point is certify's: ``NLPOracle.solve(best=True)`` (the full beta continuation, then the
 restarts), with a wall-time limit generous enough that IPOPT stops on its own criteria.
@@ -12,16 +12,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[3]
-sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks"), str(ROOT / "benchmarks" / "scenarios")]
-
-from bench_scenarios import _case_inputs  # noqa: E402
-from oracle.nlp import NLPConfig, NLPOracle  # noqa: E402
-from oracle.relaxation import relaxation_bound  # noqa: E402
+from benchmarks.bench_scenarios import _case_inputs
+from oracle.nlp import NLPConfig, NLPOracle
+from oracle.relaxation import relaxation_bound
 
 
 def main() -> None:

@@ -2,7 +2,7 @@
 process, alternating per case.
 
     git show 730aa17:oracle/certify.py > /tmp/certify_old.py
-    .venv/bin/python results/scenarios/exact_first/ab.py ReachAvoid:10 ReachAvoid:25 ReachAvoid:50 \
+    .venv/bin/python -m experiments.scenarios.exact_first.ab ReachAvoid:10 ReachAvoid:25 ReachAvoid:50 \
         EitherOr:20 NarrowPassage:25 RandomMultitarget:25 DoorPuzzle:25 > results/scenarios/exact_first/ab.jsonl
 
 Each argument: scenario:T (stlpy's scenarios, benchmarks/scenarios/; HiGHS limit 60 s, certify's default).
@@ -14,14 +14,11 @@ import json
 import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[3]
-for sub in ("", "benchmarks", "benchmarks/scenarios"):
-    sys.path.insert(0, str(REPO / sub))
-import stl  # noqa: E402
-from bench_scenarios import _case_inputs  # noqa: E402
-from oracle.nlp import NLPOracle  # noqa: E402
+import stl
+from benchmarks.bench_scenarios import _case_inputs
+from experiments import REPO
+from oracle.nlp import NLPOracle
 
 
 def load(name: str, path: str):

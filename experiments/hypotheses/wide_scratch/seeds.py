@@ -1,6 +1,6 @@
 """The three seeds of the 64-unit recipe against issue #11's targets: per seed and their mean.
 
-    .venv/bin/python results/hypotheses/wide_scratch/seeds.py results/hypotheses/wide_scratch/eval_seeds
+    .venv/bin/python -m experiments.hypotheses.wide_scratch.seeds results/hypotheses/wide_scratch/eval_seeds
 
 Reads ``bench_hypotheses.py``'s ``sweep.csv``, ``per_type.csv`` and ``refined.csv`` in that folder
 (its models: the K = 1 baseline and the seeds' ``7_pool`` runs) and writes ``seeds.md`` beside them.

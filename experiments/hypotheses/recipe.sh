@@ -3,7 +3,7 @@
 # phases that its committed run directories record, chained by --init-from
 # (results/hypotheses/runs/tree_attn_h16_d300_im6000*_oracle_sSEED/config.json, seed 0, 1 or 2).
 #
-#   results/hypotheses/recipe.sh SEED OUT [SCALE [EXTRA...]]
+#   experiments/hypotheses/recipe.sh SEED OUT [SCALE [EXTRA...]]
 #
 # SEED   the run's seed; the phases use SEED, SEED, SEED+10, ..., SEED+50 as the committed runs did
 # OUT    a directory for the phases' runs: OUT/1_im6000, OUT/2_cont8000, ..., OUT/7_pool (the model)

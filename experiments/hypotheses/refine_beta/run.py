@@ -1,4 +1,7 @@
-"""Refinement's beta (10 default, 40, 80: the models' last training beta) on the committed and independent sets."""
+"""Refinement's beta (10 default, 40, 80: the models' last training beta) on the committed and independent sets.
+
+    .venv/bin/python -m experiments.hypotheses.refine_beta.run   # writes results/hypotheses/refine_beta/refine_beta.csv
+"""
 import sys, torch, pandas as pd
 from pathlib import Path
 from neural.checkpoint import load_checkpoint

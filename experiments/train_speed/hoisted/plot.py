@@ -1,11 +1,12 @@
-"""The figures of this folder from its runs' logs: ``.venv/bin/python results/train_speed/hoisted/plot.py``."""
+"""The figures of this folder from its runs' logs: ``.venv/bin/python -m experiments.train_speed.hoisted.plot``."""
 from pathlib import Path
 
 import pandas as pd
 
+from experiments import RESULTS
 from study.plots import plot_learning_curves, plot_training_curves
 
-here = Path(__file__).parent
+here = RESULTS / "train_speed" / "hoisted"
 runs = {"default path": "eager", "compile (hoisted) + prefetch": "fast"}
 logs = {f"{label}, seed {s}": pd.read_csv(here / f"{name}{'' if s == 0 else f'_s{s}'}" / "log.csv")
         for s in (0, 1) for label, name in runs.items()}

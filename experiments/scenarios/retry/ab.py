@@ -1,18 +1,14 @@
 """The witness retry before and after 223733f, in one process, alternating per case (MILP level: relaxation_bound only).
 
     git show 7d7a7c1:oracle/relaxation.py > /tmp/relaxation_old.py
-    .venv/bin/python results/scenarios/retry/ab.py oracle/relaxation.py ReachAvoid:25:60 ReachAvoid:50:60 \
+    .venv/bin/python -m experiments.scenarios.retry.ab oracle/relaxation.py ReachAvoid:25:60 ReachAvoid:50:60 \
         EitherOr:20:60 NarrowPassage:25:60 MultiTarget:25:60 DoorPuzzle:25:60 SteppingStones:15:60
 
 Each argument: scenario:T:HiGHS time limit (s). One JSON line per case and code: wall s, status, witness,
 robustness, bound, and every solve (HiGHS s, status, milp or lp).
 """
 import importlib.util, sys, time, json
-from pathlib import Path
-REPO = Path(__file__).resolve().parents[3]
-for sub in ("", "benchmarks", "benchmarks/scenarios"):
-    sys.path.insert(0, str(REPO / sub))
-from bench_scenarios import _case_inputs
+from benchmarks.bench_scenarios import _case_inputs
 def load(name, path):
     spec = importlib.util.spec_from_file_location(name, path); m = importlib.util.module_from_spec(spec)
     sys.modules[name] = m; spec.loader.exec_module(m); return m

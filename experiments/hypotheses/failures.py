@@ -1,6 +1,6 @@
 """Why the network alone fails the four G-over-disjunction rows: which part of the formula fails.
 
-    .venv/bin/python results/hypotheses/failures.py RUN [RUN ...] > results/hypotheses/failures.csv
+    .venv/bin/python -m experiments.hypotheses.failures RUN [RUN ...] > results/hypotheses/failures.csv
 
 Rows 6, 9, 11 and 14 of Table VII are ``L & (D1 | D2)`` (L, D1, D2 an F or G leaf). For every
 spec of those rows in the certified T1-T4 set that RUN's network alone (all its hypotheses, exact
@@ -18,9 +18,8 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import torch  # noqa: E402
 
-REPO = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(REPO))
 import stl  # noqa: E402
+from experiments import REPO  # noqa: E402
 from neural.checkpoint import load_checkpoint  # noqa: E402
 from neural.data import load_specs  # noqa: E402
 from neural.propose import propose  # noqa: E402

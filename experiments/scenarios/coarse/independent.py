@@ -6,21 +6,19 @@ given (comma-separated steps, "" for none: the search before) runs through
 (HiGHS limit 20 s per solve). ``--fresh``: the next seeds instead (as many instances, none shared
 with the first set, on which the grids were chosen).
 
-    .venv/bin/python results/scenarios/coarse/independent.py "" 3,2 > results/scenarios/coarse/independent.txt
-    .venv/bin/python results/scenarios/coarse/independent.py --fresh "" 3,2 > results/scenarios/coarse/fresh.txt
+    .venv/bin/python -m experiments.scenarios.coarse.independent "" 3,2 > results/scenarios/coarse/independent.txt
+    .venv/bin/python -m experiments.scenarios.coarse.independent --fresh "" 3,2 > results/scenarios/coarse/fresh.txt
 """
 import math
 import sys
 import time
 
-sys.path.insert(0, "benchmarks")
-sys.path.insert(0, "benchmarks/scenarios")
-import numpy as np  # noqa: E402
+import numpy as np
 
-import stl  # noqa: E402
-import stlpy_scenarios as S  # noqa: E402
-import oracle.relaxation as R  # noqa: E402
-from stl.problem import problem_from_dict  # noqa: E402
+import stl
+import benchmarks.scenarios.stlpy_scenarios as S
+import oracle.relaxation as R
+from stl.problem import problem_from_dict
 
 LIMIT_S = 20.0
 

@@ -3,15 +3,12 @@
 targeted search) and coarse/ (and its coarse grids first), from their scenarios.csv files; the
 figure is targeted/plot.py's, with one more run.
 
-    .venv/bin/python results/scenarios/coarse/plot.py   # writes results/scenarios/coarse/scaling.png
+    .venv/bin/python -m experiments.scenarios.coarse.plot   # writes results/scenarios/coarse/scaling.png
 """
-import importlib.util
-from pathlib import Path
+from experiments import RESULTS
+from experiments.scenarios.targeted import plot as targeted_plot
 
-HERE = Path(__file__).parent
-_spec = importlib.util.spec_from_file_location("targeted_plot", HERE.parent / "targeted" / "plot.py")
-targeted_plot = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(targeted_plot)
+HERE = RESULTS / "scenarios" / "coarse"
 
 RUNS = targeted_plot.RUNS | {"coarse/ (and coarse grids first)": ["coarse/T25_50", "coarse/T100"]}
 

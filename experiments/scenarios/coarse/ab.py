@@ -4,15 +4,13 @@ grid (``()``: the search before, HiGHS with an objective bound on the whole prog
 ``oracle.relaxation.relaxation_bound`` (the witness polish included), alternated per case in one
 process, ``REPS`` times each; every time printed.
 
-    .venv/bin/python results/scenarios/coarse/ab.py [REPS] > results/scenarios/coarse/ab.txt
+    .venv/bin/python -m experiments.scenarios.coarse.ab [REPS] > results/scenarios/coarse/ab.txt
 """
 import sys
 import time
 
-sys.path.insert(0, "benchmarks")
-sys.path.insert(0, "benchmarks/scenarios")
-import bench_scenarios as bs  # noqa: E402
-import oracle.relaxation as R  # noqa: E402
+import benchmarks.bench_scenarios as bs
+import oracle.relaxation as R
 
 CASES = [("ReachAvoid", 10), ("ReachAvoid", 25), ("ReachAvoid", 50), ("EitherOr", 20), ("EitherOr", 25),
          ("EitherOr", 50), ("EitherOr", 100), ("NarrowPassage", 25), ("NarrowPassage", 50), ("NarrowPassage", 100),

@@ -2,7 +2,7 @@
 (an earlier encoding, with the NLP) against merged/ (merged operators and box caps) and targeted/
 (and the targeted search), from their scenarios.csv files.
 
-    .venv/bin/python results/scenarios/targeted/plot.py   # writes results/scenarios/targeted/scaling.png
+    .venv/bin/python -m experiments.scenarios.targeted.plot   # writes results/scenarios/targeted/scaling.png
 """
 from pathlib import Path
 
@@ -12,7 +12,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-HERE = Path(__file__).parent
+from experiments import RESULTS  # noqa: E402
+
+HERE = RESULTS / "scenarios" / "targeted"
 RUNS = {"sweep/ (the encoding before)": ["sweep"], "merged/ (merged operators, box caps)": ["merged/T25_50", "merged/T100"],
         "targeted/ (and the targeted search)": ["targeted/T25_50", "targeted/T100"]}
 SCENARIOS = ("EitherOr", "NarrowPassage", "MultiTarget")

@@ -3,13 +3,12 @@ program (root >= target as a row, no objective, HiGHS's cut pool limited to POOL
 binaries fixed that maximises the root again. Both through oracle.relaxation.relaxation_bound (the
 witness polish included), twice each, the best time printed.
 
-    .venv/bin/python results/scenarios/targeted_feasibility/ab.py 10,100 > results/scenarios/targeted_feasibility/ab.txt
+    .venv/bin/python -m experiments.scenarios.targeted_feasibility.ab 10,100 > results/scenarios/targeted_feasibility/ab.txt
 """
 import sys
 import time
-sys.path.insert(0, "benchmarks"); sys.path.insert(0, "benchmarks/scenarios")
 import highspy
-import bench_scenarios as bs
+import benchmarks.bench_scenarios as bs
 import oracle.relaxation as R
 import oracle.milp as M
 from oracle.milp import solve

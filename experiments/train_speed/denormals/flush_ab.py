@@ -1,6 +1,6 @@
 """The compiled training step (K = 16 and K = 1), flush-to-zero off/on interleaved, at beta 10 and 40.
 
-    .venv/bin/python results/train_speed/denormals/flush_ab.py K   # from the repository root
+    .venv/bin/python -m experiments.train_speed.denormals.flush_ab K   # from the repository root
 """
 import statistics, sys, time, numpy as np, torch, dataclasses
 torch.set_num_threads(1)

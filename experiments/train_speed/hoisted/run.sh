@@ -17,4 +17,4 @@ for seed in 0 1; do
     .venv/bin/python -m study.cli train "${common[@]}" --seed "$seed" --compile --prefetch --out "$here/fast$tail"
 done
 rm -f "$here"/*/checkpoint.pt
-.venv/bin/python "$here/plot.py"
+.venv/bin/python -m experiments.train_speed.hoisted.plot

@@ -6,7 +6,7 @@ single-hypothesis runs of 8000 and 16000 steps (results/learning_curves, ninth a
 and the one-seed pilot of the same recipe with a 64-unit decoder from scratch (wide_scratch/), as
 far as it went. Reads only committed logs.
 
-    .venv/bin/python results/hypotheses/phases.py   # writes results/hypotheses/phases.png
+    .venv/bin/python -m experiments.hypotheses.phases   # writes results/hypotheses/phases.png
 """
 from pathlib import Path
 
@@ -16,7 +16,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 
-HERE = Path(__file__).resolve().parent
+from experiments import RESULTS  # noqa: E402
+
+HERE = RESULTS / "hypotheses"
 CURVES = HERE.parent / "learning_curves"
 PHASES = ("tree_attn_h16_d300_im6000_oracle", "tree_attn_h16_d300_im6000_cont8000_oracle",
           "tree_attn_h16_d300_im6000_cont16000_oracle", "tree_attn_h16_d300_im6000_cont24000_oracle",
@@ -26,7 +28,7 @@ K1 = {"K = 1, 8000 steps": "tree_attn_oracle_demos300_im6000_s{}.log.csv",
       "K = 1, 16000 steps": "tree_attn_oracle_demos300_im6000_r16000_s{}.log.csv"}
 
 
-#: the pilot's phases (results/hypotheses/recipe.sh's names), in order
+#: the pilot's phases (experiments/hypotheses/recipe.sh's names), in order
 WIDE = ("1_im6000", "2_cont8000", "3_cont16000", "4_cont24000", "5_b40", "6_b80", "7_pool")
 
 
