@@ -3,13 +3,14 @@
 Every factor is the paper preset's paper-objective training of one model (``tree_attn``
 unless named) with one setting changed; the base seed is 0, the budget 8000 iterations.
 Each run is scored on the first ``--per-type`` certified specs of every type of both test
-sets. Commands (``python -m study.ablation --help``)::
+sets. Commands (``study ablation --help``; its parser is study/cli.py's, and
+``python -m study.ablation ...`` is an alias of ``study ablation ...``)::
 
-    python -m study.ablation list                    # the factors
-    python -m study.ablation train NAME [NAME ...]   # train (resumes a killed run)
-    python -m study.ablation evaluate                # per_type.csv, summary.csv, hard_rows.png
-    python -m study.ablation feasibility             # re-certify the test subset under each |omega| bound
-    python -m study.ablation diagnose --model CKPT   # does the smooth objective prefer the witness?
+    study ablation list                    # the factors
+    study ablation train NAME [NAME ...]   # train (resumes a killed run)
+    study ablation evaluate                # per_type.csv, summary.csv, hard_rows.png
+    study ablation feasibility             # re-certify the test subset under each |omega| bound
+    study ablation diagnose --model CKPT   # does the smooth objective prefer the witness?
 
 Runs live in ``results/ablation/runs/NAME`` (config.json, log.csv, checkpoint.pt).
 """
@@ -356,35 +357,32 @@ def diagnose(checkpoint: str | Path, per_type: int = 50, betas: tuple[float, ...
     return table
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m study.ablation", description=__doc__.split("\n\n")[0])
-    sub = p.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("list", help="the factors")
-    t = sub.add_parser("train", help="train factors (resumes)")
-    t.add_argument("names", nargs="+", choices=list(FACTORS))
-    t.add_argument("--no-progress", action="store_true")
-    t.add_argument("--fast", action="store_true", help="the training fast paths (torch.compile, prefetch)")
-    for name in ("evaluate", "feasibility"):
-        sub.add_parser(name)
-    d = sub.add_parser("diagnose", help="smooth objective vs the oracle's witness, per type")
-    d.add_argument("--model", required=True, help="a paper-objective checkpoint")
-    d.add_argument("--steps", type=int, default=200)
-    for s in sub.choices.values():
-        s.add_argument("--per-type", type=int, default=50, help="specs per type of each test set (default 50)")
-    a = p.parse_args(argv)
-    if a.cmd == "list":
+def run(args: argparse.Namespace) -> int:
+    """One step of ``study ablation`` (its parser: study/cli.py), its result on stdout."""
+    if args.ablation_step == "list":
         for f in FACTORS.values():
             print(f"{f.name:14s} {f.model:10s} {f.doc}")
-    elif a.cmd == "train":
-        for name in a.names:
-            print(json.dumps({name: train_factor(name, a.per_type, progress=not a.no_progress, fast=a.fast)}, default=str))
-    elif a.cmd == "evaluate":
-        print(evaluate_factors(a.per_type).to_string(index=False))
-    elif a.cmd == "diagnose":
-        print(diagnose(a.model, a.per_type, steps=a.steps).to_string(index=False))
+    elif args.ablation_step == "train":
+        unknown = [n for n in args.names if n not in FACTORS]
+        if unknown:
+            raise ValueError(f"no factor {unknown[0]!r}; the factors: {', '.join(FACTORS)}")
+        for name in args.names:
+            print(json.dumps({name: train_factor(name, args.per_type, progress=not args.no_progress, fast=args.fast)},
+                             default=str))
+    elif args.ablation_step == "evaluate":
+        print(evaluate_factors(args.per_type).to_string(index=False))
+    elif args.ablation_step == "diagnose":
+        print(diagnose(args.model, args.per_type, steps=args.steps).to_string(index=False))
     else:
-        print(feasibility(a.per_type).to_string())
+        print(feasibility(args.per_type).to_string())
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m study.ablation ARGS``: an alias of ``study ablation ARGS``."""
+    from study.cli import main as study_main
+
+    return study_main(["ablation", *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import warnings
 from typing import Any, Iterator, Sequence
 
 from study import options
-from study.commands import (DATASET_SETS, cmd_check, cmd_control, cmd_dataset, cmd_evaluate,
+from study.commands import (DATASET_SETS, cmd_ablation, cmd_check, cmd_control, cmd_dataset, cmd_evaluate,
                             cmd_plot_learning_curves, cmd_run, cmd_solve, cmd_train)
 from study.commands import LONG_BUILD_T  # noqa: F401  (importable from here, as before the commands moved)
 from study.options import UsageError
@@ -52,6 +52,28 @@ def _add_plot(sub: Any) -> None:
     p.add_argument("--title", default="", help="figure title")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.set_defaults(func=cmd_plot_learning_curves)
+
+
+def _add_ablation(sub: Any) -> None:
+    """study ablation STEP: the reproduction ablation (study/ablation.py). A factor's name is checked
+    when the step runs, so that parsing never imports the ablation (and pandas)."""
+    p = sub.add_parser("ablation", help="the reproduction ablation (results/ablation/)",
+                       description="The reproduction ablation (issue #12): one factor at a time from the paper "
+                                   "preset; runs in results/ablation/runs/NAME (study/ablation.py).")
+    steps = p.add_subparsers(dest="ablation_step", required=True, parser_class=_Parser)
+    steps.add_parser("list", help="the factors")
+    t = steps.add_parser("train", help="train factors (resumes)")
+    t.add_argument("names", nargs="+", metavar="NAME", help="a factor (study ablation list names them)")
+    t.add_argument("--no-progress", action="store_true")
+    t.add_argument("--fast", action="store_true", help="the training fast paths (torch.compile, prefetch)")
+    steps.add_parser("evaluate", help="per_type.csv, summary.csv, hard_rows.png")
+    steps.add_parser("feasibility", help="re-certify the test subset under each |omega| bound")
+    d = steps.add_parser("diagnose", help="smooth objective vs the oracle's witness, per type")
+    d.add_argument("--model", required=True, help="a paper-objective checkpoint")
+    d.add_argument("--steps", type=int, default=200)
+    for s in steps.choices.values():
+        s.add_argument("--per-type", type=int, default=50, help="specs per type of each test set (default 50)")
+    p.set_defaults(func=cmd_ablation)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -129,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
     options.executor_options(p, "the dataset's attempts and the training runs")
     p.set_defaults(func=cmd_run)
     _add_plot(sub)
+    _add_ablation(sub)
     return parser
 
 
@@ -145,7 +168,8 @@ def _quiet_numerics() -> Iterator[None]:
 
 def _prog(args: argparse.Namespace) -> str:
     """The command as its messages name it: ``study check``, ``study plot learning-curves``."""
-    return " ".join(["study", *(w for w in (args.command, getattr(args, "figure", None)) if w)])
+    words = (args.command, getattr(args, "figure", None), getattr(args, "ablation_step", None))
+    return " ".join(["study", *(w for w in words if w)])
 
 
 def main(argv: Sequence[str] | None = None) -> int:

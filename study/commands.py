@@ -381,3 +381,10 @@ def cmd_plot_learning_curves(args: argparse.Namespace) -> int:
     _emit(args, {"out": args.out, "curves": len(logs)}, f"wrote {args.out} ({len(logs)} curves)")
     return 0
 
+
+
+def cmd_ablation(args: argparse.Namespace) -> int:
+    """study ablation STEP: the reproduction ablation's steps, in study/ablation.py."""
+    from study import ablation
+
+    return ablation.run(args)

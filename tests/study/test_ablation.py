@@ -36,3 +36,16 @@ def test_the_fg_window_factor_reaches_the_training_sampler(tmp_path: Path, windo
     text = str(trainer._draw(fg).formula)
     assert ("G[16,16]" in text) is stay_at_end
     assert templates.paper_type(fg.type_key).row in (17, 18, 19)
+
+
+def test_study_ablation_is_a_subcommand_and_python_m_study_ablation_its_alias(capsys: pytest.CaptureFixture[str]) -> None:
+    from study.cli import main
+
+    assert main(["ablation", "list"]) == 0
+    listed = capsys.readouterr().out
+    assert [line.split()[0] for line in listed.splitlines()] == list(ablation.FACTORS)
+    assert ablation.main(["list"]) == 0 and capsys.readouterr().out == listed
+    assert main(["ablation", "train", "no_such_factor"]) == 2  # checked before anything is trained
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("study ablation train: no factor 'no_such_factor'"), err
+    assert main(["ablation"]) == 2 and len(capsys.readouterr().err.strip().splitlines()) == 1
