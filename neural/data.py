@@ -158,7 +158,6 @@ def load_demonstrations(path: str | Path, device: str = "cpu", problem: ControlP
 def pool_by_variant(path: str | Path, variants: "Sequence[templates.Variant]") -> "dict[str, list[sampler.Specification]]":
     """The feasible rows of a certified dataset as Specifications, by variant id (TrainConfig.train_pool);
     every variant of ``variants`` must have one."""
-    from specs import templates
     specs = load_specs(path)
     frame = specs.frame
     if "variant" not in frame:

@@ -1,25 +1,29 @@
 """The witness retry before and after 223733f, in one process, alternating per case (MILP level: relaxation_bound only).
 
     git show 7d7a7c1:oracle/relaxation.py > /tmp/relaxation_old.py
-    .venv/bin/python results/scenarios/retry/ab.py oracle/relaxation.py ReachAvoid:25:60 ReachAvoid:50:60 \
+    .venv/bin/python -m experiments.scenarios.retry.ab oracle/relaxation.py ReachAvoid:25:60 ReachAvoid:50:60 \
         EitherOr:20:60 NarrowPassage:25:60 MultiTarget:25:60 DoorPuzzle:25:60 SteppingStones:15:60
 
 Each argument: scenario:T:HiGHS time limit (s). One JSON line per case and code: wall s, status, witness,
 robustness, bound, and every solve (HiGHS s, status, milp or lp).
 """
-import importlib.util, sys, time, json
-from pathlib import Path
-REPO = Path(__file__).resolve().parents[3]
-for sub in ("", "benchmarks", "benchmarks/scenarios"):
-    sys.path.insert(0, str(REPO / sub))
-from bench_scenarios import _case_inputs
+import importlib.util
+import json
+import sys
+import time
+
+from benchmarks.bench_scenarios import _case_inputs
+
+
 def load(name, path):
     spec = importlib.util.spec_from_file_location(name, path); m = importlib.util.module_from_spec(spec)
     sys.modules[name] = m; spec.loader.exec_module(m); return m
 old = load("relax_old", "/tmp/relaxation_old.py"); new = load("relax_new", sys.argv[1])
 cases = [(c.split(":")[0], int(c.split(":")[1]), float(c.split(":")[2])) for c in sys.argv[2:]]
-import stl
 from dataclasses import replace
+
+import stl
+
 for mod in (old, new):  # warm-up
     _, _, p = _case_inputs("ReachAvoid", 10); mod.relaxation_bound(stl.parse("F[0,2] x[0] > 1.5"), {}, replace(p, T=2))
 for name, T, lim in cases:

@@ -1,10 +1,18 @@
-"""Refinement's beta (10 default, 40, 80: the models' last training beta) on the committed and independent sets."""
-import sys, torch, pandas as pd
+"""Refinement's beta (10 default, 40, 80: the models' last training beta) on the committed and independent sets.
+
+    .venv/bin/python -m experiments.hypotheses.refine_beta.run   # writes results/hypotheses/refine_beta/refine_beta.csv
+"""
+import sys
 from pathlib import Path
+
+import pandas as pd
+import torch
+
 from neural.checkpoint import load_checkpoint
 from neural.data import load_specs
 from neural.propose import with_sampled_hypotheses
 from neural.refine import RefineConfig, refine
+
 torch.set_num_threads(1)
 sets = []
 for tag, main, extra in [("committed", "data/test_main.parquet", "data/test_extra.parquet"),
