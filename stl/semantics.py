@@ -196,6 +196,54 @@ class Plan:
     max_index: int  # largest state component read; -1 if none
 
 
+def _preorder(phi: Formula, base: int) -> tuple[list[Formula], list[list[int]], list[int]]:
+    """One formula's nodes in pre-order (each occurrence of a subformula its own node), each node's
+    children as flat ids (``base`` + pre-order index) and each node's height, iteratively."""
+    nodes: list[Formula] = []
+    kids_of: list[list[int]] = []
+    work: list[tuple[Formula, int]] = [(phi, -1)]
+    while work:
+        node, parent = work.pop()
+        my = len(nodes)
+        nodes.append(node)
+        kids_of.append([])
+        if parent >= 0:
+            kids_of[parent].append(base + my)
+        children = node.children
+        if children:
+            work.extend((c, my) for c in reversed(children))
+    heights = [0] * len(nodes)
+    for my in range(len(nodes) - 1, -1, -1):  # children come after their parent
+        kids = kids_of[my]
+        if kids:
+            heights[my] = 1 + max(heights[k - base] for k in kids)
+    if heights[0] + 1 > MAX_DEPTH:
+        check_depth(phi)  # its error
+    return nodes, kids_of, heights
+
+
+def _group(kind: str, start: int, nodes: list[Formula], children: list[list[int]], formula: list[int],
+           region_list: Sequence[Mapping[str, Box]]) -> "Group":
+    """The :class:`Group` of one (height, kind): its nodes, their children's global ids and formulas."""
+    info = node_info(nodes[0])  # one kind, one arity
+    arity, rows = info.arity, len(nodes)
+    kids = np.array(children, dtype=np.int64).reshape(rows, arity)
+    if info.temporal:
+        ab = np.array([(n.a, n.b) for n in nodes], dtype=np.int64)  # type: ignore[attr-defined]
+    else:
+        ab = np.zeros((rows, 2), dtype=np.int64)
+    traj = np.array(formula, dtype=np.int64)
+    if kind in ("box", "cmp"):
+        hs = [halfspaces(n, region_list[f]) for n, f in zip(nodes, formula)]
+        hs_index = np.array([[h[0] for h in row] for row in hs], dtype=np.int64)
+        hs_sign = np.array([[h[1] for h in row] for row in hs], dtype=np.float64)
+        hs_offset = np.array([[h[2] for h in row] for row in hs], dtype=np.float64)
+    else:
+        hs_index = np.zeros((rows, 0), dtype=np.int64)
+        hs_sign = hs_offset = np.zeros((rows, 0), dtype=np.float64)
+    return Group(kind, start, kids, ab[:, 0], ab[:, 1], traj, hs_index, hs_sign, hs_offset)
+
+
 def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box]] | Mapping[str, Box] | None) -> Plan:
     """Lay out the nodes of many formulas by (height, kind) for :func:`evaluate_plan`.
 
@@ -216,29 +264,9 @@ def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box
     roots_flat: list[int] = []
     kinds: dict[type, str] = {}  # node class -> kind_of, looked up once per class
     for f, phi in enumerate(formulas):
-        # iterative pre-order; each occurrence of a subformula is its own node
         base = len(flat_nodes)
         roots_flat.append(base)
-        nodes: list[Formula] = []
-        kids_of: list[list[int]] = []
-        work: list[tuple[Formula, int]] = [(phi, -1)]
-        while work:
-            node, parent = work.pop()
-            my = len(nodes)
-            nodes.append(node)
-            kids_of.append([])
-            if parent >= 0:
-                kids_of[parent].append(base + my)
-            children = node.children
-            if children:
-                work.extend((c, my) for c in reversed(children))
-        heights = [0] * len(nodes)
-        for my in range(len(nodes) - 1, -1, -1):  # children come after their parent
-            kids = kids_of[my]
-            if kids:
-                heights[my] = 1 + max(heights[k - base] for k in kids)
-        if heights[0] + 1 > MAX_DEPTH:
-            check_depth(phi)  # its error
+        nodes, kids_of, heights = _preorder(phi, base)
         for my, node in enumerate(nodes):
             kind = kinds.get(type(node))
             if kind is None:
@@ -258,24 +286,11 @@ def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box
         for i in entries:
             global_id[i] = next_id
             next_id += 1
-        info = node_info(flat_nodes[entries[0]])  # one kind, one arity
-        arity, rows = info.arity, len(entries)
-        children = np.array([[global_id[k] for k in flat_kids[i]] for i in entries], dtype=np.int64).reshape(rows, arity)
-        if info.temporal:
-            ab = np.array([(flat_nodes[i].a, flat_nodes[i].b) for i in entries], dtype=np.int64)  # type: ignore[attr-defined]
-        else:
-            ab = np.zeros((rows, 2), dtype=np.int64)
-        traj = np.array([flat_formula[i] for i in entries], dtype=np.int64)
-        if kind in ("box", "cmp"):
-            hs = [halfspaces(flat_nodes[i], region_list[flat_formula[i]]) for i in entries]
-            hs_index = np.array([[h[0] for h in row] for row in hs], dtype=np.int64)
-            hs_sign = np.array([[h[1] for h in row] for row in hs], dtype=np.float64)
-            hs_offset = np.array([[h[2] for h in row] for row in hs], dtype=np.float64)
-            max_index = max(max_index, int(hs_index.max()))
-        else:
-            hs_index = np.zeros((rows, 0), dtype=np.int64)
-            hs_sign = hs_offset = np.zeros((rows, 0), dtype=np.float64)
-        groups.append(Group(kind, start, children, ab[:, 0], ab[:, 1], traj, hs_index, hs_sign, hs_offset))
+        group = _group(kind, start, [flat_nodes[i] for i in entries], [[global_id[k] for k in flat_kids[i]] for i in entries],
+                       [flat_formula[i] for i in entries], region_list)
+        if group.hs_index.size:
+            max_index = max(max_index, int(group.hs_index.max()))
+        groups.append(group)
     roots = np.array([global_id[r] for r in roots_flat], dtype=np.int64)
     return Plan(tuple(groups), roots, max_index)
 

@@ -113,6 +113,7 @@ def _attention_views(w: _Weights, nodes: np.ndarray, index: np.ndarray, mask: np
     return keys, kb, sc, memaug, hq[:, None, m:], sc[:, None, :], nd[:, None, :]
 
 
+# over 80 lines on purpose: the T steps in one frame, where a call per step costs more than some of its operations
 def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarray, index: np.ndarray,
                   mask: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """The decoder rollout on B*k rows: controls (B*k, T, m), states (B*k, T+1, n) float32.

@@ -85,6 +85,7 @@ from neural.fast.kernels import (  # noqa: F401
 BLOCK = 128
 
 
+# over 80 lines on purpose: one compiled loop nest (numba), where every split would be a call per step
 @_jit
 def _rollout(h: np.ndarray, roots: np.ndarray, index: np.ndarray, mask: np.ndarray, k: int,
              w_spec: np.ndarray, b0: np.ndarray, emb: np.ndarray, w0: np.ndarray, lo0: int, w1: np.ndarray,

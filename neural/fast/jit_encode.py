@@ -77,6 +77,7 @@ def _encode_words(n: int, he: int, s1: int, mx: int, until: bool) -> int:
     return (2 * n * he + 2 * ni * he + (ni if until else 1) * 3 * he + mx * 9 * he) + 10 * LINE
 
 
+# over 80 lines on purpose: one compiled loop nest (numba), where every split would be a call per level
 @_jit
 def _encode(feats: np.ndarray, parent: np.ndarray, row: np.ndarray, order: np.ndarray, start: np.ndarray,
             slot: np.ndarray, s1: int, mx: int, until: bool, w_iou: np.ndarray, w_f: np.ndarray,

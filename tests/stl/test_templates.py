@@ -145,7 +145,7 @@ def test_extra_templates_type_counts() -> None:
     assert len({type_keys.variant_key(v) for v in variants(["T'2"])}) == 6  # the paper's 6
     assert len({type_keys.variant_key(v) for v in variants(["T'3"])}) == 11
     with pytest.raises(ValueError, match="not one of the paper's 19"):
-        paper_type(variants(["T'1"])[0].type_key)
+        paper_type(type_keys.variant_key(variants(["T'1"])[0]))
 
 
 def test_type_key_examples_and_distinctions() -> None:

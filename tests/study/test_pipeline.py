@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from specs import paper_tables, templates
+from specs import paper_tables, templates, type_keys
 from study.tables import build_tables
 
 
@@ -26,16 +26,18 @@ def tiny(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
 @pytest.mark.e2e
 def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None:
     out, summary = tiny
-    assert summary["ran"] == ["train", "evaluate", "refine", "extras"] and summary["runs"] == 4
+    assert summary["ran"] == ["train", "evaluate", "refine", "extras", "closed_loop"] and summary["runs"] == 4
     for name in ("report.md", "config.json", "table_ii.csv", "table_vii.csv", "table_vi.csv", "oracle_gap.csv",
                  "oracle_gap_per_type.csv", "runtime.csv", "training_curves.png", "gallery.png",
                  "evaluations.parquet", "warm_start_runs.csv", "adaptation.csv", "attention_seq_attn.png",
                  "refined.parquet", "refined.csv", "refined_per_type.csv", "refined_extra.csv",
-                 "refine_curves.csv", "refinement_curves.png", "table_vii_oracle.csv"):
+                 "refine_curves.csv", "refinement_curves.png", "table_vii_oracle.csv", "closed_loop.csv",
+                 "closed_loop.png"):
         assert (out / name).stat().st_size > 0, name
     report = (out / "report.md").read_text()
     assert "tiny smoke run" in report and "Table II analog" in report and "Oracle gap" in report
     assert "test-time refinement" in report and "refinement steps: one spec" in report
+    assert "Closed loop under disturbance" in report and "ms per step" in report
     refined = pd.read_parquet(out / "refined.parquet")
     evals = pd.read_parquet(out / "evaluations.parquet")
     # every run and the no-network baseline, on both sets; refinement never ends below its start
@@ -63,11 +65,11 @@ def test_second_run_skips_finished_stages(tiny: tuple[Path, dict]) -> None:
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     again = json.loads(proc.stdout)
-    assert again["skipped"] == ["train", "evaluate", "refine", "extras"] and again["ran"] == []
+    assert again["skipped"] == ["train", "evaluate", "refine", "extras", "closed_loop"] and again["ran"] == []
 
 
 def test_tables_compute_gap_and_paper_columns() -> None:
-    key = templates.variants()[0].type_key
+    key = type_keys.variant_key(templates.variants()[0])
     rows = []
     for seed, rho in ((0, 0.5), (1, -0.1)):
         rows.append({"set": "main", "type": key, "template": "T1", "model": "tree_attn", "objective": "paper",
@@ -118,7 +120,7 @@ def test_best_of_seeds_keeps_each_specs_best_rollout() -> None:
 def test_refined_tables_compare_network_refined_and_oracle() -> None:
     from study.tables import NO_NETWORK, refined_tables
 
-    key = templates.variants()[0].type_key
+    key = type_keys.variant_key(templates.variants()[0])
     rows = []
     # two seeds x two specs; oracle 0.7 on both; proposals fail one spec, refinement fixes it on seed 0
     for model, objective, seed, props, refs in (("tree_attn", "oracle", 0, (0.2, -0.3), (0.65, 0.5)),
