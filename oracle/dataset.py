@@ -25,7 +25,8 @@ fixed start gives, and the oracle certifies phi from that x0 (``problem.starting
 a set has one more column, ``x0``: each row's start as a JSON list (text).
 
 The oracle runs the path the committed sets in ``data/`` were made with
-(:data:`DATASET_NLP`, ``prove_before_restarts=False``): every solve to IPOPT's
+(:data:`DATASET_NLP`, :attr:`~oracle.certify.CertifyStrategy.RESTARTS_FIRST`, the default
+:class:`~oracle.relaxation.RelaxationConfig`): every solve to IPOPT's
 convergence and every restart before the relaxation. #14's stop-at-witness path gives the
 same statuses but, where the first start finds no witness, weaker witnesses from the
 restarts (measured on ``data/dev``), so it would not reproduce those sets.
@@ -51,7 +52,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import pandas as pd
 
-from oracle.certify import certify
+from oracle.certify import CertifyStrategy, certify
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.result import OracleStatus
 from stl import templates
@@ -165,7 +166,7 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
     t0 = time.perf_counter()
     try:
         res = certify(spec.formula, spec.regions_dict, problem, nlp=_oracle(), bound=True,
-                      best=cfg.best, rng=rng, prove_before_restarts=False)
+                      best=cfg.best, rng=rng, strategy=CertifyStrategy.RESTARTS_FIRST)
     except Exception as exc:  # never let one spec kill the batch
         record.update(status=OracleStatus.UNKNOWN.value, reason=f"{type(exc).__name__}: {exc}",
                       solve_time_s=time.perf_counter() - t0)
@@ -181,7 +182,7 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
         iterations=res.iterations,
         starts=res.starts,
         solver_status=res.solver_status,
-        relaxation_status=res.extras.get("relaxation_status", ""),
+        relaxation_status=res.relaxation.status.value if res.relaxation is not None else "",
         reason=res.reason,
     )
     return record

@@ -1,7 +1,7 @@
 """The oracle as online MPC: at every step the NLP re-plans the remaining controls from the
 measured state, the past fixed (shrinking horizon).
 
-One parametric NLP per formula structure, the NLP oracle's own (:func:`oracle.nlp._build` with
+One parametric NLP per formula structure, the NLP oracle's own (:func:`oracle.nlp_build._build` with
 ``disturbed``): x_0 and a disturbance W (T, n) are parameters, x_{k+1} = f(x_k, u_k) + W_k. At
 step t the realised disturbances W_k = x_{k+1} - f(x_k, u_k) of the steps taken so far and the
 applied controls (fixed by equal bounds) make the NLP's trajectory the measured one up to x_t;
@@ -20,7 +20,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 import stl
-from oracle.nlp import NLPConfig, _build, _BuiltNLP, skeleton, structure_key
+from oracle.nlp import NLPConfig
+from oracle.nlp_build import _build, _BuiltNLP, skeleton, structure_key
 from stl.syntax import Box, Formula, regions_for
 from stl.systems import NUMPY, ControlProblem, rollout
 

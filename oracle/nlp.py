@@ -29,28 +29,21 @@ at the box's centre); a problem without one keeps x_0 a constant, as before.
 from __future__ import annotations
 
 import math
-import re
 import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
-import casadi as ca
 import numpy as np
 
 import stl
-from oracle.result import OracleResult, OracleStatus
-from stl.semantics import evaluate_tree
-from stl.smooth_casadi import SmoothCasadi
-from stl.syntax import (
-    Always, And, Box, Eventually, Formula, Not, Or, Until, Visitor, max_state_index, region_names, regions_for,
+from oracle.nlp_build import (  # noqa: F401 (SLOT_MARK, STATE_MARGIN: re-exported)
+    SLOT_MARK, STATE_MARGIN, _build, _build_key, _build_screen, _BuiltNLP, skeleton, structure_key,
 )
-from stl.systems import ControlProblem, Unicycle, math_for, rollout
+from oracle.result import NLPDiagnostics, OracleResult, OracleStatus
+from stl.syntax import Box, Formula, max_state_index, region_names, regions_for
+from stl.systems import ControlProblem, Unicycle, rollout
 
-#: F/G bounds at or above this are slot markers of a structure skeleton, not real steps.
-SLOT_MARK = 1_000_000
-#: Hard state bounds are imposed this far inside (relative to max(1, |bound|)) in the NLP.
-STATE_MARGIN = 1e-6
 
 
 @dataclass(frozen=True)
@@ -86,248 +79,6 @@ class NLPConfig:
             raise ValueError(f"betas must be positive, got {self.betas!r}")
         if self.restarts < 0 or self.max_iter < 0:
             raise ValueError("restarts and max_iter must be >= 0")
-
-
-# ------------------------------------------------------------ structure ----
-
-
-class _Skeleton(Visitor):
-    """Rebuilds a formula with slot markers for its F/G intervals, collecting the bounds."""
-
-    def __init__(self) -> None:
-        self.bounds: list[tuple[int, int]] = []
-
-    def visit_Eventually(self, node: Eventually | Always) -> Formula:
-        slot = SLOT_MARK + len(self.bounds)
-        self.bounds.append((node.a, node.b))
-        return type(node)(slot, slot, self.visit(node.arg))
-
-    visit_Always = visit_Eventually
-
-    def visit_Not(self, node: Not) -> Formula:
-        return Not(self.visit(node.arg))
-
-    def visit_And(self, node: And | Or) -> Formula:
-        return type(node)(self.visit(node.left), self.visit(node.right))
-
-    visit_Or = visit_And
-
-    def visit_Until(self, node: Until) -> Formula:
-        return Until(node.a, node.b, self.visit(node.left), self.visit(node.right))
-
-    def visit_TrueF(self, node: Formula) -> Formula:
-        return node
-
-    visit_FalseF = visit_InRegion = visit_InBox = visit_Compare = visit_TrueF
-
-
-def skeleton(phi: Formula) -> tuple[Formula, list[tuple[int, int]]]:
-    """The formula with every F/G interval replaced by slot markers, and the bounds by slot.
-
-    Until keeps its literal interval: its rule unrolls over the interval's steps, so it
-    belongs to the structure. Region names stay (their boxes are parameters by name).
-    """
-    rebuild = _Skeleton()
-    return rebuild.visit(phi), rebuild.bounds
-
-
-def structure_key(phi: Formula) -> str:
-    """Canonical text with F/G intervals abstracted: ``(F[_,_] in(A)) & (G[_,_] in(B))``."""
-    skel, _ = skeleton(phi)
-    return re.sub(r"\[1\d{6},1\d{6}\]", "[_,_]", str(skel))  # markers are 1_000_000 + slot
-
-
-class _SlotOps(SmoothCasadi):
-    """SmoothCasadi whose marker windows read their bounds from symbolic slots."""
-
-    def __init__(self, beta: Any, slots: Sequence[tuple[Any, Any]]) -> None:
-        super().__init__(beta)
-        self.slots = list(slots)
-
-    def window(self, x: Any, a: Any, b: Any, mode: str) -> Any:
-        if isinstance(a, int) and a >= SLOT_MARK:
-            sa, sb = self.slots[a - SLOT_MARK]
-            return super().window(x, sa, sb, mode)
-        return super().window(x, a, b, mode)
-
-
-class _IterateWatch(ca.Callback):
-    """IPOPT's iteration callback: hands every iterate's x to ``check`` while one is set; a True
-    answer stops the solve (IPOPT returns ``User_Requested_Stop`` with that iterate).
-
-    The solver keeps only a C++ reference, so the watch lives in its :class:`_BuiltNLP`. It
-    also holds the structure's screen (:func:`_build_screen`), built on the first solve that
-    stops at a witness (a process that only runs ``best`` solves never builds one).
-    """
-
-    def __init__(self, n_x: int, n_g: int, n_p: int) -> None:
-        ca.Callback.__init__(self)
-        self._dims = {"x": n_x, "f": 1, "g": n_g, "lam_x": n_x, "lam_g": n_g, "lam_p": n_p}
-        self.check: Callable[[np.ndarray], bool] | None = None
-        self.screen: Callable[[np.ndarray, np.ndarray], Any] | None = None
-        self.screen_build_time_s = 0.0
-        self.construct("stl_nlp_watch", {})
-
-    def get_n_in(self) -> int:
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self) -> int:
-        return 1
-
-    def get_name_in(self, i: int) -> str:
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i: int) -> str:
-        return "stop"
-
-    def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense(self._dims[ca.nlpsol_out(i)], 1)
-
-    def eval(self, arg: Sequence[Any]) -> list[float]:
-        check = self.check
-        return [1.0 if check is not None and check(np.asarray(arg[0], dtype=float).ravel()) else 0.0]
-
-
-class _ExactSlotOps(_SlotOps):
-    """The exact semantics (max and min, no temperature) on the same symbolic windows: the
-    iterate screen. The +-big stand-ins replace numpy's +-inf, which keeps every sign."""
-
-    def _lse(self, v: Any, sign: float) -> Any:
-        return sign * ca.mmax(sign * v)
-
-    def max2(self, x: Any, y: Any) -> Any:
-        return ca.fmax(x, y)
-
-
-@dataclass(frozen=True)
-class _BuiltNLP:
-    """One IPOPT solver and how to fill its parameters p = [beta, (a_j, b_j)..., boxes...]."""
-
-    solver: ca.Function
-    parametric: bool
-    n_slots: int
-    regions: tuple[str, ...]
-    lbx: np.ndarray
-    ubx: np.ndarray
-    n_g: int
-    build_time_s: float
-    watch: _IterateWatch | None = None
-    """The iteration callback (``stop_at_witness``), else None."""
-
-
-def _build(phi: Formula, problem: ControlProblem, config: NLPConfig, disturbed: bool = False) -> _BuiltNLP:
-    """The NLP of ``phi`` on ``problem``. ``disturbed`` (the MPC's, :mod:`oracle.mpc`): x_0 and a
-    disturbance W (T, n), x_{k+1} = f(x_k, u_k) + W_k, are parameters too, after the others."""
-    t0 = time.perf_counter()
-    system, T = problem.system, problem.T
-    n, m = system.state_dim, system.control_dim
-    if config.parametric:
-        form, bounds = skeleton(phi)
-    else:
-        form, bounds = phi, []
-    names = tuple(region_names(phi))
-    n_p = 1 + 2 * len(bounds) + 4 * len(names)
-    free_start = disturbed or problem.start is not None  # x_0: the n parameters after the others
-    P = ca.SX.sym("p", n_p + (n if free_start else 0) + (T * n if disturbed else 0))
-    beta = P[0]
-    slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
-    off = 1 + 2 * len(bounds)
-    boxes: dict[str, Box] = {
-        name: tuple(P[off + 4 * i + k] for k in range(4)) for i, name in enumerate(names)  # type: ignore[misc]
-    }
-
-    # ---- decision variables: controls and states after x_0 (multiple shooting) ----
-    U = ca.SX.sym("U", T, m)
-    Xf = ca.SX.sym("X", T, n)
-    start = P[n_p:n_p + n].T if free_start else ca.DM(np.asarray(system.x0, dtype=float)).T
-    X = ca.vertcat(start, Xf)  # (T+1, n), x_0 fixed (a parameter with a start distribution, or for the MPC)
-
-    # ---- dynamic constraints ----
-    cm = math_for("casadi")
-    defects = []
-    for k in range(T):
-        nxt = system.step(tuple(X[k, i] for i in range(n)), tuple(U[k, j] for j in range(m)), cm)
-        if disturbed:  # W_k, row-major after x_0
-            nxt = tuple(v + P[n_p + n * (k + 1) + i] for i, v in enumerate(nxt))
-        defects.append(ca.horzcat(*nxt) - X[k + 1, :])
-    g = ca.vec(ca.vertcat(*defects))
-
-    # ---- objective: smooth robustness at t = 0 ----
-    rho = evaluate_tree(form, X, _SlotOps(beta, slots), boxes)[0, 0]
-    w = ca.vertcat(ca.vec(U), ca.vec(Xf))
-
-    # ---- bounds: controls from the system config, states free or within the problem's bounds ----
-    lo = np.repeat(np.asarray(system.u_min, dtype=float), T)  # column-major vec(U)
-    hi = np.repeat(np.asarray(system.u_max, dtype=float), T)
-    if problem.has_state_bounds:  # kept a hair inside, so the re-simulated witness stays within them
-        x_lo, x_hi = problem.state_bounds(inside=STATE_MARGIN)
-        lbx = np.concatenate([lo, np.repeat(x_lo, T)])
-        ubx = np.concatenate([hi, np.repeat(x_hi, T)])
-    else:
-        lbx = np.concatenate([lo, np.full(T * n, -np.inf)])
-        ubx = np.concatenate([hi, np.full(T * n, np.inf)])
-
-    opts = {
-        "print_time": False,
-        "ipopt.print_level": 0,
-        "ipopt.sb": "yes",
-        "ipopt.tol": config.tol,
-        "ipopt.max_iter": config.max_iter,
-        "ipopt.max_wall_time": config.time_limit_s,
-        # the continuation hands each solve the previous primal-dual point
-        "ipopt.warm_start_init_point": "yes",
-        "error_on_fail": False,
-    }
-    watch = None
-    if config.stop_at_witness:
-        watch = _IterateWatch(int(w.shape[0]), int(g.shape[0]), int(P.shape[0]))
-        opts["iteration_callback"] = watch
-    solver = ca.nlpsol("stl_nlp", "ipopt", {"x": w, "p": P, "f": -rho, "g": g}, opts)
-    return _BuiltNLP(solver, config.parametric, len(bounds), names, lbx, ubx, int(g.shape[0]),
-                     time.perf_counter() - t0, watch)
-
-
-def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool) -> ca.Function:
-    """(controls (T, m), p) -> exact robustness of the controls' single-shooting rollout, with the
-    system's own step (CasADi math) and the NLP's parameter layout p: the iteration callback's
-    screen. It only decides where a solve stops; a witness is still judged by the numpy rollout
-    and :func:`stl.robustness`."""
-    system, T = problem.system, problem.T
-    m = system.control_dim
-    form, bounds = skeleton(phi) if parametric else (phi, [])
-    names = tuple(region_names(phi))
-    n, free_start = system.state_dim, problem.start is not None
-    P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names) + (n if free_start else 0))
-    slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
-    off = 1 + 2 * len(bounds)
-    boxes: dict[str, Box] = {
-        name: tuple(P[off + 4 * i + k] for k in range(4)) for i, name in enumerate(names)  # type: ignore[misc]
-    }
-    U = ca.SX.sym("U", T, m)
-    cm = math_for("casadi")
-    x = tuple(P[P.shape[0] - n + i] for i in range(n)) if free_start else tuple(ca.SX(v) for v in system.x0)
-    rows = []
-    for k in range(T + 1):
-        rows.append(ca.horzcat(*x))
-        if k < T:
-            x = tuple(system.step(x, tuple(U[k, j] for j in range(m)), cm))
-    exact = evaluate_tree(form, ca.vertcat(*rows), _ExactSlotOps(P[0], slots), boxes)[0, 0]
-    if problem.has_state_bounds:  # a rollout that leaves the bounds is no witness: screen it out
-        x_lo, x_hi = problem.state_bounds()
-        margins = [v for row in rows[1:] for i in range(system.state_dim)
-                   for v in ((row[i] - x_lo[i]) if np.isfinite(x_lo[i]) else None,
-                             (x_hi[i] - row[i]) if np.isfinite(x_hi[i]) else None) if v is not None]
-        if margins:
-            exact = ca.fmin(exact, ca.mmin(ca.vertcat(*margins)))  # on or past a bound: <= 0
-    return ca.Function("stl_screen", [U, P], [exact])
-
-
-def _build_key(problem: ControlProblem) -> ControlProblem:
-    """The problem as a cache key: with a start distribution, x_0 is a parameter, so every start
-    shares the build of the problem at the box's centre."""
-    if problem.start is None:
-        return problem
-    return problem.starting_at(problem.start.centre)
 
 
 # --------------------------------------------------------------- oracle ----
@@ -430,31 +181,20 @@ class NLPOracle:
                init: np.ndarray | None, best: bool, n_starts: int, gen: np.random.Generator,
                t0: float) -> OracleResult:
         cfg = self.config
-        system, T = problem.system, problem.T
-        m = system.control_dim
+        system = problem.system
         built = self._get(phi, problem)
         _, bounds = skeleton(phi) if built.parametric else (None, [])
         p_tail = [v for ab in bounds for v in ab] + [v for k in built.regions for v in regs[k]]
         if problem.start is not None:  # the start is a parameter of the built NLP
             p_tail += [float(v) for v in system.x0]
         u_lo, u_hi = np.asarray(system.u_min, dtype=float), np.asarray(system.u_max, dtype=float)
-        zeros_g = np.zeros(built.n_g)
         watch = built.watch
         stop_early = cfg.stop_at_witness and not best and watch is not None
         if stop_early and watch.screen is None:  # type: ignore[union-attr]
             ts = time.perf_counter()
             watch.screen = _build_screen(phi, problem, built.parametric)  # type: ignore[union-attr]
             watch.screen_build_time_s = time.perf_counter() - ts  # type: ignore[union-attr]
-        p_screen = np.array([cfg.betas[0], *p_tail])  # beta is unused by the exact screen
-
-        def is_witness(w: np.ndarray) -> bool:
-            """The callback's screen of an iterate; an error here must neither stop nor crash the
-            solve (where it stops, the returned point is judged again below, by numpy)."""
-            try:
-                u = np.clip(w[: T * m].reshape(m, T).T, u_lo, u_hi)
-                return float(watch.screen(u, p_screen)) > 0  # type: ignore[union-attr,misc]
-            except Exception:
-                return False
+        is_witness = _screen(watch, problem, np.array([cfg.betas[0], *p_tail]))  # beta is unused by the screen
 
         best_res: dict[str, Any] | None = None
         iterations, used, errors = 0, 0, []
@@ -474,79 +214,114 @@ class NLPOracle:
                     best_res = {"robustness": rob0, "smooth_robustness": None, "controls": u0, "states": states0,
                                 "solver_status": "", "beta": None, "start": i, "witness": "guess", "admitted": True}
                     break
-            x0 = states0[1:]
-            w0 = np.concatenate([u0.T.ravel(), x0.T.ravel()])
-            lam_x, lam_g = np.zeros_like(w0), zeros_g
-            for beta in cfg.betas:
-                if stop_early:
-                    watch.check = is_witness  # type: ignore[union-attr]
-                try:
-                    sol = built.solver(x0=w0, p=np.array([beta, *p_tail]), lbx=built.lbx, ubx=built.ubx,
-                                       lbg=zeros_g, ubg=zeros_g, lam_x0=lam_x, lam_g0=lam_g)
-                    stats = built.solver.stats()
-                except Exception as exc:  # IPOPT or CasADi raising mid-solve
-                    errors.append(f"{type(exc).__name__}: {exc}")
-                    break
-                finally:
-                    if watch is not None:
-                        watch.check = None
-                iterations += int(stats.get("iter_count", 0))
-                status = str(stats.get("return_status", "unknown"))
-                w = np.asarray(sol["x"], dtype=float).ravel()
-                f = float(sol["f"])
-                if not (np.isfinite(w).all() and math.isfinite(f)):
-                    errors.append(f"NaN in the solution at beta={beta} ({status})")
-                    break
-                controls = np.clip(w[: T * m].reshape(m, T).T, u_lo, u_hi)
-                states = rollout(system, controls)
-                rob = float(stl.robustness(phi, states, regs))
-                if not math.isfinite(rob) and not np.isinf(rob):
-                    errors.append(f"exact robustness is NaN at beta={beta}")
-                    break
-                admitted = problem.admits(states)  # within the state bounds (always, without any)
-                if best_res is None or (admitted, rob) > (best_res["admitted"], best_res["robustness"]):
-                    best_res = {"robustness": rob, "smooth_robustness": -f, "controls": controls,
-                                "states": states, "solver_status": status, "beta": beta, "start": i,
-                                "witness": "iterate" if status == "User_Requested_Stop" else "solution",
-                                "admitted": admitted}
-                if rob > 0 and admitted and not best:
-                    break
-                if status in ("Maximum_WallTime_Exceeded", "Invalid_Number_Detected"):
-                    errors.append(f"{status} at beta={beta}")
-                    break
-                w0 = w
-                lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
-                lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
+            best_res, more = self._continuation(built, phi, regs, problem, u0, states0, i, p_tail, best_res,
+                                                best, is_witness if stop_early else None, errors)
+            iterations += more
             if best_res is not None and best_res["robustness"] > 0 and best_res["admitted"] and not best:
                 break
+        return _answer(built, phi, problem, best_res, iterations, used, errors, time.perf_counter() - t0)
 
-        elapsed = time.perf_counter() - t0
-        extras: dict[str, Any] = {"build_time_s": built.build_time_s, "structure": structure_key(phi)}
-        if watch is not None and watch.screen is not None:
-            extras["screen_build_time_s"] = watch.screen_build_time_s
-        if best_res is None:
-            return OracleResult(OracleStatus.UNKNOWN, solve_time_s=elapsed, iterations=iterations, starts=used,
-                                solver_status="", reason="; ".join(errors) or "no solve finished",
-                                extras=extras)
-        extras.update(beta=best_res["beta"], best_start=best_res["start"])
-        feasible = best_res["robustness"] > 0 and best_res["admitted"]
-        if feasible:  # where the witness came from: the guess, an iterate (stopped there), a solution
-            extras["witness_from"] = best_res["witness"]
-        if feasible:
-            reason = ""
-        elif not best_res["admitted"]:
-            reason = (f"no witness: every trajectory found leaves the state bounds (by up to "
-                      f"{problem.bound_violation(best_res['states']):.3g}) after {used} start(s)")
-        else:
-            reason = "no witness: best exact robustness " \
-                f"{best_res['robustness']:.4g} <= 0 after {used} start(s) (IPOPT: {best_res['solver_status']})"
-        if errors and not feasible:
-            reason += "; " + "; ".join(errors)
-        return OracleResult(
-            OracleStatus.FEASIBLE if feasible else OracleStatus.UNKNOWN,
-            robustness=best_res["robustness"], smooth_robustness=best_res["smooth_robustness"],
-            controls=best_res["controls"], states=best_res["states"], solve_time_s=elapsed,
-            iterations=iterations, starts=used, solver_status=best_res["solver_status"],
-            reason=reason, extras=extras,
-        )
+    def _continuation(self, built: _BuiltNLP, phi: Formula, regs: dict[str, Box], problem: ControlProblem,
+                      u0: np.ndarray, states0: np.ndarray, i: int, p_tail: list[float],
+                      best_res: dict[str, Any] | None, best: bool, is_witness: Callable[[np.ndarray], bool] | None,
+                      errors: list[str]) -> tuple[dict[str, Any] | None, int]:
+        """Start ``i``'s beta continuation from the guess ``u0`` (T, m) with its rollout ``states0``:
+        the best point so far (kept where none is better) and IPOPT's iterations. ``is_witness``: the
+        iterate screen that stops a solve (None: every solve to convergence). Errors are appended."""
+        system, T = problem.system, problem.T
+        m = system.control_dim
+        u_lo, u_hi = np.asarray(system.u_min, dtype=float), np.asarray(system.u_max, dtype=float)
+        zeros_g = np.zeros(built.n_g)
+        watch = built.watch
+        iterations = 0
+        w0 = np.concatenate([u0.T.ravel(), states0[1:].T.ravel()])
+        lam_x, lam_g = np.zeros_like(w0), zeros_g
+        for beta in self.config.betas:
+            if is_witness is not None:
+                watch.check = is_witness  # type: ignore[union-attr]
+            try:
+                sol = built.solver(x0=w0, p=np.array([beta, *p_tail]), lbx=built.lbx, ubx=built.ubx,
+                                   lbg=zeros_g, ubg=zeros_g, lam_x0=lam_x, lam_g0=lam_g)
+                stats = built.solver.stats()
+            except Exception as exc:  # IPOPT or CasADi raising mid-solve
+                errors.append(f"{type(exc).__name__}: {exc}")
+                break
+            finally:
+                if watch is not None:
+                    watch.check = None
+            iterations += int(stats.get("iter_count", 0))
+            status = str(stats.get("return_status", "unknown"))
+            w = np.asarray(sol["x"], dtype=float).ravel()
+            f = float(sol["f"])
+            if not (np.isfinite(w).all() and math.isfinite(f)):
+                errors.append(f"NaN in the solution at beta={beta} ({status})")
+                break
+            controls = np.clip(w[: T * m].reshape(m, T).T, u_lo, u_hi)
+            states = rollout(system, controls)
+            rob = float(stl.robustness(phi, states, regs))
+            if not math.isfinite(rob) and not np.isinf(rob):
+                errors.append(f"exact robustness is NaN at beta={beta}")
+                break
+            admitted = problem.admits(states)  # within the state bounds (always, without any)
+            if best_res is None or (admitted, rob) > (best_res["admitted"], best_res["robustness"]):
+                best_res = {"robustness": rob, "smooth_robustness": -f, "controls": controls,
+                            "states": states, "solver_status": status, "beta": beta, "start": i,
+                            "witness": "iterate" if status == "User_Requested_Stop" else "solution",
+                            "admitted": admitted}
+            if rob > 0 and admitted and not best:
+                break
+            if status in ("Maximum_WallTime_Exceeded", "Invalid_Number_Detected"):
+                errors.append(f"{status} at beta={beta}")
+                break
+            w0 = w
+            lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
+            lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
+        return best_res, iterations
 
+
+def _screen(watch: Any, problem: ControlProblem, p_screen: np.ndarray) -> Callable[[np.ndarray], bool]:
+    """The callback's screen of an iterate (its exact robustness > 0)."""
+    T, m = problem.T, problem.system.control_dim
+    u_lo, u_hi = np.asarray(problem.system.u_min, dtype=float), np.asarray(problem.system.u_max, dtype=float)
+
+    def is_witness(w: np.ndarray) -> bool:
+        """An error here must neither stop nor crash the solve (where it stops, the returned point
+        is judged again, by numpy)."""
+        try:
+            u = np.clip(w[: T * m].reshape(m, T).T, u_lo, u_hi)
+            return float(watch.screen(u, p_screen)) > 0
+        except Exception:
+            return False
+
+    return is_witness
+
+
+def _answer(built: _BuiltNLP, phi: Formula, problem: ControlProblem, best_res: dict[str, Any] | None,
+            iterations: int, used: int, errors: list[str], elapsed: float) -> OracleResult:
+    """The call's result from its best point (None: no solve finished)."""
+    watch = built.watch
+    diagnostics = NLPDiagnostics(built.build_time_s, structure_key(phi),
+                                 watch.screen_build_time_s if watch is not None and watch.screen is not None else None)
+    if best_res is None:
+        return OracleResult(OracleStatus.UNKNOWN, solve_time_s=elapsed, iterations=iterations, starts=used,
+                            solver_status="", reason="; ".join(errors) or "no solve finished", nlp=diagnostics)
+    feasible = best_res["robustness"] > 0 and best_res["admitted"]
+    if feasible:
+        reason = ""
+    elif not best_res["admitted"]:
+        reason = (f"no witness: every trajectory found leaves the state bounds (by up to "
+                  f"{problem.bound_violation(best_res['states']):.3g}) after {used} start(s)")
+    else:
+        reason = "no witness: best exact robustness " \
+            f"{best_res['robustness']:.4g} <= 0 after {used} start(s) (IPOPT: {best_res['solver_status']})"
+    if errors and not feasible:
+        reason += "; " + "; ".join(errors)
+    return OracleResult(
+        OracleStatus.FEASIBLE if feasible else OracleStatus.UNKNOWN,
+        robustness=best_res["robustness"], smooth_robustness=best_res["smooth_robustness"],
+        controls=best_res["controls"], states=best_res["states"], solve_time_s=elapsed,
+        iterations=iterations, starts=used, solver_status=best_res["solver_status"],
+        reason=reason, nlp=diagnostics, best_start=best_res["start"], beta=best_res["beta"],
+        # where the witness came from: the guess, an iterate (stopped there), a solution
+        witness_from=best_res["witness"] if feasible else None,
+    )

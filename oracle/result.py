@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -20,6 +20,32 @@ class OracleStatus(str, enum.Enum):
 
 def _finite_or_none(v: float | None) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
+
+
+@dataclass(frozen=True)
+class NLPDiagnostics:
+    """How the NLP's answer was made (recorded, not used by any decision)."""
+
+    build_time_s: float
+    """seconds spent building the NLP this call used (0 where it was cached)"""
+    structure: str
+    """the formula's structure key (:func:`oracle.nlp.structure_key`): the built NLP it shares"""
+    screen_build_time_s: float | None = None
+    """seconds spent building the witness screen, None where the call had none"""
+
+
+@dataclass(frozen=True)
+class RelaxationSummary:
+    """The MILP relaxation's verdict as one oracle call saw it (:class:`oracle.relaxation.RelaxationResult`)."""
+
+    status: OracleStatus
+    time_s: float
+    """seconds over every MILP solve of the call"""
+    reason: str
+    solver_status: str
+    """HiGHS's status (``optimal``, ``user_limit``, ...)"""
+    exact: bool = False
+    """the program encodes the system exactly (a linear system)"""
 
 
 @dataclass(frozen=True)
@@ -50,15 +76,28 @@ class OracleResult:
     """Why the status is ``unknown`` (a crash, NaN, time-out, no witness); '' otherwise."""
     upper_bound: float | None = None
     """A proven upper bound on the best robustness (the MILP relaxation), if any."""
-    extras: dict[str, Any] = field(default_factory=dict)
-    """Anything else worth recording (beta reached, build time, ...); JSON-serialisable."""
+    nlp: NLPDiagnostics | None = None
+    """How the NLP ran; None where it did not (or crashed)."""
+    best_start: int | None = None
+    """The start (0 = the first guess) that produced ``controls``; None where no NLP solve finished."""
+    beta: float | None = None
+    """The beta of the solve that produced ``controls``; None for a guess that needed no solve."""
+    witness_from: str | None = None
+    """Where the witness came from: ``guess``, ``iterate`` (a solve stopped there), ``solution``
+    (the NLP's) or ``milp`` (an exact MILP's); None without one."""
+    relaxation: RelaxationSummary | None = None
+    """The MILP relaxation's verdict; None where it did not run."""
+    nlp_skipped: bool = False
+    """An exact MILP settled the spec before the NLP ran."""
+    milp_start: str | None = None
+    """``nlp``: the exact MILP started from the NLP's best point (a MIP start); None otherwise."""
 
     @property
     def certified(self) -> bool:
         return self.status is OracleStatus.FEASIBLE
 
     def to_json(self) -> dict[str, Any]:
-        """The ``study solve --json`` object (README, CLI) plus extras (non-finite numbers become null)."""
+        """The ``study solve --json`` object (README, CLI) plus :attr:`extras` (non-finite numbers become null)."""
         out: dict[str, Any] = {
             "status": self.status.value,
             "robustness": _finite_or_none(self.robustness),
@@ -73,4 +112,31 @@ class OracleResult:
             "upper_bound": _finite_or_none(self.upper_bound),
         }
         out.update(self.extras)
+        return out
+
+    @property
+    def extras(self) -> dict[str, Any]:
+        """The diagnostics fields as the JSON object's extra keys (``nlp_skipped``, ``build_time_s``,
+        ``structure``, ``screen_build_time_s``, ``beta``, ``best_start``, ``witness_from``,
+        ``relaxation_status``, ``relaxation_time_s``, ``relaxation_reason``, ``relaxation_solver_status``,
+        ``relaxation_exact``, ``milp_start``), each only where it applies."""
+        out: dict[str, Any] = {}
+        if self.nlp_skipped:
+            out["nlp_skipped"] = True
+        if self.nlp is not None:
+            out.update(build_time_s=self.nlp.build_time_s, structure=self.nlp.structure)
+            if self.nlp.screen_build_time_s is not None:
+                out["screen_build_time_s"] = self.nlp.screen_build_time_s
+        if self.best_start is not None:
+            out.update(beta=self.beta, best_start=self.best_start)
+        if self.witness_from is not None:
+            out["witness_from"] = self.witness_from
+        if self.relaxation is not None:
+            r = self.relaxation
+            out.update(relaxation_status=r.status.value, relaxation_time_s=r.time_s, relaxation_reason=r.reason,
+                       relaxation_solver_status=r.solver_status)
+            if r.exact:
+                out["relaxation_exact"] = True
+        if self.milp_start is not None:
+            out["milp_start"] = self.milp_start
         return out

@@ -71,8 +71,13 @@ def cmd_solve(args: argparse.Namespace) -> int:
               f"squared; seconds at T = 100, minutes at T = 300)...", file=sys.stderr, flush=True)
     with stdout_to_stderr():
         from oracle.certify import certify
+        from oracle.relaxation import RelaxationConfig
 
-        result = certify(phi, regions, problem, best=args.best, milp_time_limit_s=args.milp_time_limit)
+        try:
+            relaxation = RelaxationConfig(time_limit_s=args.milp_time_limit)
+        except ValueError as e:
+            raise UsageError(f"study solve: --milp-time-limit: {e}") from None
+        result = certify(phi, regions, problem, best=args.best, relaxation=relaxation)
     payload = result.to_json()
     rho = payload["robustness"]
     lines = [f"status: {payload['status']}",

@@ -13,7 +13,7 @@ ca = pytest.importorskip("casadi")
 import stl  # noqa: E402
 from oracle import certify as certify_module  # noqa: E402
 from oracle import nlp  # noqa: E402
-from oracle.certify import certify  # noqa: E402
+from oracle.certify import CertifyStrategy, certify  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle, skeleton  # noqa: E402
 from oracle.relaxation import relaxation_bound  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
@@ -73,18 +73,18 @@ def test_defaults_are_the_fast_paths() -> None:
     import inspect
 
     assert NLPConfig().stop_at_witness is True
-    assert inspect.signature(certify).parameters["prove_before_restarts"].default is True
+    assert inspect.signature(certify).parameters["strategy"].default is CertifyStrategy.PROVE_FIRST
 
 
 @pytest.mark.parametrize("text,regions", SPECS)
 def test_both_paths_agree_and_fast_witnesses_verify(fast, full, text, regions):
     quick = certify(text, regions, nlp=fast, bound=False)
-    slow = certify(text, regions, nlp=full, bound=False, prove_before_restarts=False)
+    slow = certify(text, regions, nlp=full, bound=False, strategy=CertifyStrategy.RESTARTS_FIRST)
     assert quick.status == slow.status, (quick, slow)
     if quick.certified:
         assert_witness(quick, text, regions)
         assert_witness(slow, text, regions)
-        assert quick.extras["witness_from"] in ("guess", "iterate", "solution")
+        assert quick.witness_from in ("guess", "iterate", "solution")
         assert quick.iterations <= slow.iterations
     if (text, regions) in FEASIBLE:
         assert quick.certified
@@ -97,7 +97,7 @@ def test_stops_at_an_iterate(fast, full):
     text, regions = FEASIBLE[1]
     quick, slow = fast.solve(text, regions), full.solve(text, regions)
     assert_witness(quick, text, regions)
-    assert quick.extras["witness_from"] == "iterate" and quick.solver_status == "User_Requested_Stop"
+    assert quick.witness_from == "iterate" and quick.solver_status == "User_Requested_Stop"
     assert 0 < quick.iterations < slow.iterations
     assert slow.solver_status == "Solve_Succeeded" and quick.robustness <= slow.robustness + 1e-9
 
@@ -129,7 +129,7 @@ def test_a_raising_screen_only_loses_the_early_stop(monkeypatch):
     text, regions = FEASIBLE[1]
     r = NLPOracle().solve(text, regions)
     assert_witness(r, text, regions)
-    assert r.solver_status == "Solve_Succeeded" and r.extras["witness_from"] == "solution"
+    assert r.solver_status == "Solve_Succeeded" and r.witness_from == "solution"
 
 
 @pytest.mark.parametrize("text", [
@@ -165,8 +165,8 @@ def test_restarts_are_the_same_starts_when_no_proof(monkeypatch):
     text, regions = INFEASIBLE[2]
     cfg = NLPConfig(restarts=2, seed=5)
     split = certify(text, regions, nlp=NLPOracle(cfg), bound=False)
-    whole = certify(text, regions, nlp=NLPOracle(cfg), bound=False, prove_before_restarts=False)
+    whole = certify(text, regions, nlp=NLPOracle(cfg), bound=False, strategy=CertifyStrategy.RESTARTS_FIRST)
     assert split.status is whole.status is OracleStatus.UNKNOWN
     assert split.starts == whole.starts == 3 and split.iterations == whole.iterations
     np.testing.assert_array_equal(split.controls, whole.controls)
-    assert split.robustness == whole.robustness and split.extras["best_start"] == whole.extras["best_start"]
+    assert split.robustness == whole.robustness and split.best_start == whole.best_start

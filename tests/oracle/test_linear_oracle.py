@@ -12,7 +12,9 @@ import stl
 from oracle.certify import certify
 from oracle.dataset import DatasetConfig, is_current, paper_groups, problem_record, run_attempt
 from oracle.nlp import NLPConfig, NLPOracle
-from oracle.relaxation import TARGET_GAP, RelaxationResult, relaxation_bound
+from oracle.relaxation import RelaxationConfig, RelaxationResult, relaxation_bound
+
+TARGET_GAP = RelaxationConfig().target_gap
 from oracle.result import OracleResult, OracleStatus
 from stl.problem import problem_from_dict
 from stl.systems import ControlProblem, DoubleIntegrator, rollout
@@ -49,12 +51,12 @@ def test_the_exact_milp_gives_the_optimum_and_a_witness(problem: ControlProblem)
     assert relax.upper_bound - TARGET_GAP <= relax.robustness <= relax.upper_bound
     assert relax.robustness == pytest.approx(0.5, abs=TARGET_GAP) and relax.upper_bound == pytest.approx(0.5, abs=1e-4)
     res = certify(REACH, REGIONS, problem)
-    assert res.status is OracleStatus.FEASIBLE and res.extras.get("relaxation_exact")
+    assert res.status is OracleStatus.FEASIBLE and res.relaxation.exact
     _check_witness(problem, REACH, res)
     # the MILP's optimum replaces a weaker NLP witness (started from the NLP's point, HiGHS may end at
     # another optimal vertex, whose witness the polish moves inside the bounds by up to its margin)
     assert res.robustness >= relax.upper_bound - 1e-4
-    assert res.extras["witness_from"] == "milp"
+    assert res.witness_from == "milp"
 
 
 def test_the_exact_milp_proves_infeasibility_and_state_bounds_count() -> None:
@@ -62,7 +64,7 @@ def test_the_exact_milp_proves_infeasibility_and_state_bounds_count() -> None:
     assert certify(far, REGIONS, DI).status is OracleStatus.FEASIBLE
     res = certify(far, REGIONS, BOUNDED)  # ... but not at speed <= 0.6 (at most 0.3 + 0.6 * 3 = 2.1 m)
     assert res.status is OracleStatus.INFEASIBLE and res.upper_bound <= 0
-    assert res.extras["relaxation_status"] == "infeasible"
+    assert res.relaxation.status is OracleStatus.INFEASIBLE
     # the NLP alone respects the bounds too: no witness of another kind can slip through
     nlp = NLPOracle(NLPConfig(restarts=1)).solve(far, REGIONS, BOUNDED)
     assert nlp.status is OracleStatus.UNKNOWN
@@ -119,7 +121,7 @@ class _CountingNLP(NLPOracle):
 def test_best_on_an_exact_program_skips_the_nlp_once_the_milp_settles_it() -> None:
     nlp = _CountingNLP()
     res = certify(REACH, REGIONS, BOUNDED, nlp=nlp, best=True, bound=True)
-    assert nlp.calls == 0 and res.extras["nlp_skipped"] and res.extras["witness_from"] == "milp"
+    assert nlp.calls == 0 and res.nlp_skipped and res.witness_from == "milp"
     _check_witness(BOUNDED, REACH, res)
     assert res.upper_bound - 1e-3 <= res.robustness <= res.upper_bound  # the optimum, within the gap
     # the NLP-first path reaches no more than that (the optimum is 0.5)
@@ -177,18 +179,18 @@ def test_a_milp_stopped_at_its_limit_runs_once_more_from_the_nlp_point(monkeypat
         controls = np.zeros((STLPY_DI.T, 2))
     nlp = _FixedNLP(controls, MULTI, MULTI_REGIONS, STLPY_DI)
     assert (nlp.rho > 0) is nlp_witness
-    res = certify(MULTI, MULTI_REGIONS, STLPY_DI, nlp=nlp, best=True, bound=True, milp_time_limit_s=LIMIT_S)
-    assert nlp.calls >= 1 and "nlp_skipped" not in res.extras
+    res = certify(MULTI, MULTI_REGIONS, STLPY_DI, nlp=nlp, best=True, bound=True, relaxation=RelaxationConfig(time_limit_s=LIMIT_S))
+    assert nlp.calls >= 1 and not res.nlp_skipped
     first, first_start = calls[0]
     assert first_start is None and first.status is OracleStatus.UNKNOWN  # the MILP first, stopped at its limit
     if nlp_witness:
         assert len(calls) == 1 and res.upper_bound == first.proven_bound  # kept, not solved again
-        assert res.certified and "milp_start" not in res.extras
+        assert res.certified and res.milp_start is None
     else:
         assert len(calls) == 2 and calls[1][1] is controls  # once more, from the NLP's point
-        assert res.extras["milp_start"] == "nlp"
+        assert res.milp_start == "nlp"
         second = calls[1][0]
-        assert res.extras["relaxation_time_s"] == pytest.approx(first.solve_time_s + second.solve_time_s)
+        assert res.relaxation.time_s == pytest.approx(first.solve_time_s + second.solve_time_s)
         assert res.upper_bound is not None and res.upper_bound >= 0.5 - 1e-6  # a bound still: 0.5 is reachable
 
 
@@ -196,8 +198,8 @@ def test_the_milp_after_the_nlp_starts_from_its_point(monkeypatch) -> None:
     calls = _recording(monkeypatch)
     controls = np.zeros((BOUNDED.T, 2))  # no witness: the MILP must find one from this start
     res = certify(REACH, REGIONS, BOUNDED, nlp=_FixedNLP(controls, REACH, REGIONS, BOUNDED), bound=True)
-    assert len(calls) == 1 and calls[0][1] is controls and res.extras["milp_start"] == "nlp"
-    assert res.certified and res.extras["witness_from"] == "milp"
+    assert len(calls) == 1 and calls[0][1] is controls and res.milp_start == "nlp"
+    assert res.certified and res.witness_from == "milp"
     _check_witness(BOUNDED, REACH, res)
     # the unicycle's relaxation takes no start
     calls.clear()
@@ -206,7 +208,7 @@ def test_the_milp_after_the_nlp_starts_from_its_point(monkeypatch) -> None:
 
 
 def test_a_start_gives_highs_the_programs_point_at_those_controls(monkeypatch) -> None:
-    import oracle.relaxation as relaxation
+    import oracle.search as relaxation
 
     seen = []
     real = relaxation.solve
@@ -252,23 +254,23 @@ def test_the_targeted_search_falls_back_to_the_whole_search_where_its_target_is_
     """Inside both A and B: the boxes' overlap is 0.4 wide, so the optimum is 0.2, below the linear
     relaxation's bound (each box alone allows 0.5): no point reaches the target, and the whole
     search that follows gives the optimum that the search without a target gives."""
-    from oracle import relaxation
+    from oracle import search as relaxation
 
     phi = stl.parse("F[0,4] (in(A) & in(B))")
     regions = {"A": (3.7, 4.7, 1.4, 2.4), "B": (4.3, 5.7, 0.9, 2.1)}
     seen: list[tuple[str, float | None]] = []
-    real = relaxation._targeted
+    real = relaxation.targeted
 
     def spy(*args, **kwargs):
         out = real(*args, **kwargs)
         seen.append(out[:2])
         return out
 
-    monkeypatch.setattr(relaxation, "_targeted", spy)
+    monkeypatch.setattr(relaxation, "targeted", spy)
     res = relaxation_bound(phi, regions, DI)
     assert seen == [("", None)]  # the target was not reached
     assert res.status is OracleStatus.FEASIBLE and res.robustness == pytest.approx(0.2, abs=1e-6)
-    monkeypatch.setattr(relaxation, "_targeted", lambda *args, **kwargs: ("", None, 0.0))  # no target
+    monkeypatch.setattr(relaxation, "targeted", lambda *args, **kwargs: ("", None, 0.0))  # no target
     plain = relaxation_bound(phi, regions, DI)
     assert plain.robustness == pytest.approx(res.robustness, abs=1e-6)
     assert plain.upper_bound == pytest.approx(res.upper_bound, abs=1e-6)
@@ -300,7 +302,7 @@ def test_a_target_is_reached_only_by_points_at_least_as_good() -> None:
 
 def _spy_coarse(monkeypatch) -> list[bool]:
     """Records, per coarse program solved (the one solve given a cut pool), whether it gave a point."""
-    from oracle import relaxation
+    from oracle import search as relaxation
 
     found: list[bool] = []
     real = relaxation.solve
@@ -323,11 +325,11 @@ def _spy_coarse(monkeypatch) -> list[bool]:
 def test_the_coarse_grid_gives_the_optimum_of_the_whole_search(monkeypatch, text: str) -> None:
     """The targeted search tries a coarser time grid first; its answer is the optimum the search
     without a target gives (up to the target's gap), with the same bound."""
-    from oracle import relaxation
+    from oracle import search as relaxation
 
     regions = REGIONS | {"C": (4.5, 5.5, 2.0, 6.5)}
     phi = stl.parse(text)
-    monkeypatch.setattr(relaxation, "_targeted", lambda *args, **kwargs: ("", None, 0.0))
+    monkeypatch.setattr(relaxation, "targeted", lambda *args, **kwargs: ("", None, 0.0))
     plain = relaxation_bound(phi, regions, DI)
     monkeypatch.undo()
     found = _spy_coarse(monkeypatch)
@@ -341,7 +343,7 @@ def test_the_coarse_grid_gives_the_optimum_of_the_whole_search(monkeypatch, text
 def test_where_the_coarse_grid_misses_the_target_the_whole_program_is_searched(monkeypatch) -> None:
     """A is worth 0.5 at step 1 but must be left by step 3, so the coarse grid (step 1's operand
     dropped) has no point at the target; the targeted search on the whole program then finds it."""
-    from oracle import relaxation
+    from oracle import search as relaxation
 
     phi = stl.parse("(F[1,1] in(A) | F[3,3] in(A)) & G[3,3] !in(A)")
     regions = {"A": (-0.5, 0.5, -0.5, 0.5)}
@@ -350,7 +352,7 @@ def test_where_the_coarse_grid_misses_the_target_the_whole_program_is_searched(m
     res = relaxation_bound(phi, regions, problem)
     assert found and not any(found)  # every coarse grid missed
     monkeypatch.undo()
-    monkeypatch.setattr(relaxation, "_targeted", lambda *args, **kwargs: ("", None, 0.0))
+    monkeypatch.setattr(relaxation, "targeted", lambda *args, **kwargs: ("", None, 0.0))
     plain = relaxation_bound(phi, regions, problem)
     assert res.status is plain.status is OracleStatus.FEASIBLE
     assert res.robustness == pytest.approx(plain.robustness, abs=TARGET_GAP + 1e-6)

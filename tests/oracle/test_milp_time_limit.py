@@ -11,7 +11,7 @@ import pytest
 import stl
 from oracle.certify import certify
 from oracle.nlp import NLPConfig, NLPOracle
-from oracle.relaxation import LIMIT_STATUS, relaxation_bound
+from oracle.relaxation import LIMIT_STATUS, RelaxationConfig, relaxation_bound
 from oracle.result import OracleStatus
 from stl.problem import problem_from_dict
 from stl.systems import rollout
@@ -34,17 +34,17 @@ LIMIT_S = 0.2
 
 @pytest.mark.parametrize("limit", [0, 0.0, -1.0, math.nan, "60", None, True])
 def test_a_bad_milp_time_limit_is_a_usage_error(limit: object) -> None:
-    with pytest.raises(ValueError, match="milp_time_limit_s must be a positive number"):
-        certify("F[0,3] in(A)", {"A": (0, 1, 0, 1)}, milp_time_limit_s=limit)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="time_limit_s must be a positive number"):
+        RelaxationConfig(time_limit_s=limit)  # type: ignore[arg-type]
 
 
 def test_the_time_limit_reaches_highs_and_its_dual_bound_is_kept() -> None:
     nlp = NLPOracle(NLPConfig(restarts=0))
-    res = certify(MULTI, REGIONS, STLPY_DI, nlp=nlp, bound=True, milp_time_limit_s=LIMIT_S)
+    res = certify(MULTI, REGIONS, STLPY_DI, nlp=nlp, bound=True, relaxation=RelaxationConfig(time_limit_s=LIMIT_S))
     # HiGHS stopped at the limit (per solve; the witness retry may add a second): the limit reached it
-    assert res.extras["relaxation_solver_status"] == LIMIT_STATUS, res.extras["relaxation_reason"]
-    assert res.extras["relaxation_status"] == OracleStatus.UNKNOWN.value
-    assert res.extras["relaxation_time_s"] < 10 * LIMIT_S
+    assert res.relaxation.solver_status == LIMIT_STATUS, res.relaxation.reason
+    assert res.relaxation.status is OracleStatus.UNKNOWN
+    assert res.relaxation.time_s < 10 * LIMIT_S
     # the dual bound comes back, and it bounds every trajectory: the witness, and random controls'
     assert res.upper_bound is not None and math.isfinite(res.upper_bound)
     gen = np.random.default_rng(0)

@@ -10,7 +10,7 @@ import pytest
 ca = pytest.importorskip("casadi")
 
 import stl  # noqa: E402
-from oracle import nlp  # noqa: E402
+from oracle import nlp, nlp_build  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle, skeleton, structure_key  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
 from stl import smooth_casadi, templates  # noqa: E402
@@ -43,12 +43,12 @@ def test_reachable_region_is_certified(oracle):
     r = oracle.solve("F[0,16] in(A)", regions)
     assert_witness(r, "F[0,16] in(A)", regions)
     assert r.reason == "" and r.starts >= 1
-    assert r.extras["witness_from"] == "guess" and r.iterations == 0  # the default guess reaches A
+    assert r.witness_from == "guess" and r.iterations == 0  # the default guess reaches A
     # the robustness of F in(A) cannot exceed half the side
     assert r.robustness <= 0.5 + 1e-9
     full = NLPOracle(NLPConfig(stop_at_witness=False)).solve("F[0,16] in(A)", regions)
     assert_witness(full, "F[0,16] in(A)", regions)
-    assert full.iterations > 0 and full.solver_status == "Solve_Succeeded" and full.extras["witness_from"] == "solution"
+    assert full.iterations > 0 and full.solver_status == "Solve_Succeeded" and full.witness_from == "solution"
     assert r.robustness <= full.robustness <= 0.5 + 1e-9
 
 
@@ -114,7 +114,7 @@ def test_symbolic_window_equals_int_window():
         ref = float(smooth_casadi.robustness(phi, x, regions, 7.0))
         skel, bounds = skeleton(phi)
         slots = [(ca.SX.sym(f"a{j}"), ca.SX.sym(f"b{j}")) for j in range(len(bounds))]
-        expr = stl.semantics.evaluate_tree(skel, X, nlp._SlotOps(7.0, slots), regions)[0, 0]
+        expr = stl.semantics.evaluate_tree(skel, X, nlp_build._SlotOps(7.0, slots), regions)[0, 0]
         syms = [s for ab in slots for s in ab]
         f = ca.Function("f", [X, *syms], [expr])
         got = float(f(x, *[v for ab in bounds for v in ab]))

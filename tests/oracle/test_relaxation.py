@@ -10,7 +10,7 @@ import pytest
 
 import stl
 from oracle.relaxation import (
-    BOUND_MARGIN, RelaxationResult, milp_robustness, prove_infeasible, relaxation_bound,
+    BOUND_MARGIN, RelaxationConfig, RelaxationResult, milp_robustness, prove_infeasible, relaxation_bound,
 )
 from oracle.result import OracleStatus
 from stl.syntax import (
@@ -113,7 +113,7 @@ def test_bound_is_never_below_a_unicycle_witness() -> None:
     for _ in range(30):
         spec = sample_spec(vs[int(rng.integers(len(vs)))], rng)
         best = float(np.max(stl.robustness(spec.formula, states, spec.regions_dict)))
-        res = relaxation_bound(spec.formula, spec.regions_dict, time_limit_s=20.0)
+        res = relaxation_bound(spec.formula, spec.regions_dict, config=RelaxationConfig(time_limit_s=20.0))
         assert res.status in ("feasible", "infeasible"), res
         assert res.upper_bound >= best, (spec.text, spec.regions, res, best)
         if best > 0:
@@ -126,8 +126,8 @@ def test_polygon_with_few_sides_is_still_an_outer_bound() -> None:
     # a square (4 sides) circumscribing the disk is coarse but still contains every step
     phi = stl.parse("F[0,3] in(A)")
     regions = {"A": (3, 4, 3, 4)}
-    coarse = relaxation_bound(phi, regions, polygon_sides=4)
-    fine = relaxation_bound(phi, regions, polygon_sides=64)
+    coarse = relaxation_bound(phi, regions, config=RelaxationConfig(polygon_sides=4))
+    fine = relaxation_bound(phi, regions, config=RelaxationConfig(polygon_sides=64))
     best = float(np.max(stl.robustness(phi, random_rollouts(512, np.random.default_rng(5)), regions)))
     assert coarse.upper_bound >= fine.upper_bound - 1e-9 >= best - 1e-9
     # straight along the diagonal for 3 steps reaches 4.5 / sqrt(2) = 3.18 per coordinate
@@ -209,8 +209,8 @@ def test_monotone_and_exact_encodings_give_the_same_bound() -> None:
     vs = variants(("T1", "T2"))
     for _ in range(4):
         spec = sample_spec(vs[int(rng.integers(len(vs)))], rng)
-        a = relaxation_bound(spec.formula, spec.regions_dict, encoding="monotone")
-        b = relaxation_bound(spec.formula, spec.regions_dict, encoding="exact")
+        a = relaxation_bound(spec.formula, spec.regions_dict, config=RelaxationConfig(encoding="monotone"))
+        b = relaxation_bound(spec.formula, spec.regions_dict, config=RelaxationConfig(encoding="exact"))
         assert a.upper_bound == pytest.approx(b.upper_bound, abs=1e-5), spec.text
 
 
@@ -231,12 +231,12 @@ def test_usage_errors_raise_value_error() -> None:
     with pytest.raises(ValueError, match="no MILP relaxation for the system _OtherCar"):
         relaxation_bound(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)}, ControlProblem(system=_OtherCar()))
     with pytest.raises(ValueError, match="polygon_sides"):
-        relaxation_bound(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)}, polygon_sides=2)
+        RelaxationConfig(polygon_sides=2)
 
 
 def test_a_time_limit_without_a_bound_is_an_error_not_a_proof() -> None:
     spec = sample_spec(variants(("T3",))[0], np.random.default_rng(0))
-    res = relaxation_bound(spec.formula, spec.regions_dict, time_limit_s=1e-4)
+    res = relaxation_bound(spec.formula, spec.regions_dict, config=RelaxationConfig(time_limit_s=1e-4))
     # the unicycle satisfies it (drive into C, park): a stopped solve must never claim a proof
     assert res.status in (OracleStatus.UNKNOWN, OracleStatus.FEASIBLE), res
     if res.status is OracleStatus.UNKNOWN:

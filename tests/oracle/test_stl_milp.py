@@ -79,7 +79,7 @@ def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_for
     integrator's dynamics: the program's bound is never below a witness the NLP finds, and its
     own witness re-simulates to the robustness it reports, within that bound."""
     from oracle.nlp import NLPConfig, NLPOracle
-    from oracle.relaxation import relaxation_bound
+    from oracle.relaxation import RelaxationConfig, relaxation_bound
     from stl.systems import ControlProblem, DoubleIntegrator, rollout
     from tests.oracle.test_relaxation import _random_formula
 
@@ -93,7 +93,7 @@ def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_for
         if phi.horizon > problem.T or isinstance(phi, (stl.syntax.TrueF, stl.syntax.FalseF)):
             continue
         checked += 1
-        relax = relaxation_bound(phi, regions, problem, time_limit_s=20.0)
+        relax = relaxation_bound(phi, regions, problem, RelaxationConfig(time_limit_s=20.0))
         found = nlp.solve(phi, regions, problem, best=True)  # near the optimum: a bound below it shows
         if found.certified and relax.upper_bound is not None:
             assert relax.upper_bound >= found.robustness - 1e-6, (str(phi), relax.upper_bound, found.robustness)

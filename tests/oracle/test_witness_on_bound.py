@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import stl
-from oracle import relaxation
-from oracle.relaxation import relaxation_bound
+from oracle import relaxation, search
+from oracle.relaxation import RelaxationConfig, relaxation_bound
 from oracle.result import OracleStatus
 from oracle.stl_milp import check_formula
 from stl.problem import problem_from_dict
@@ -39,11 +39,10 @@ def test_the_polish_keeps_the_solutions_choices_and_steps_inside() -> None:
     dyn = relaxation.relaxation_for(WALL.system)
     lo, hi = dyn.bounds(WALL, 16)
     x_lo, x_hi = WALL.state_bounds()
-    prog = relaxation._program(PHI, regs, WALL, dyn, np.maximum(lo, x_lo), np.minimum(hi, x_hi), 16, 60.0,
-                               "monotone")
+    prog = search.program(PHI, regs, WALL, dyn, np.maximum(lo, x_lo), np.minimum(hi, x_hi), RelaxationConfig())
     assert prog.status == "optimal" and prog.bound == pytest.approx(0.5, abs=1e-6)
     in_lo, in_hi = WALL.state_bounds(inside=1e-3)  # a margin large enough to see
-    polished = relaxation._polish(prog, in_lo, in_hi, 60.0)
+    polished = search.polish(prog, in_lo, in_hi, 60.0)
     assert polished.status == "optimal" and polished.controls is not None
     states = rollout(WALL.system, polished.controls)
     assert (states[1:] >= in_lo - 1e-7).all() and (states[1:] <= in_hi + 1e-7).all()
@@ -63,26 +62,26 @@ RA_PHI = stl.parse("G[0,25] !in(O) & F[0,25] in(G)")
 
 def test_a_point_a_hair_past_a_bound_is_polished_by_an_lp_not_a_second_milp(monkeypatch) -> None:
     # the whole search's point (the targeted search's may sit inside the bounds: nothing to polish)
-    monkeypatch.setattr(relaxation, "_targeted", lambda *args, **kwargs: ("", None, 0.0))
+    monkeypatch.setattr(search, "targeted", lambda *args, **kwargs: ("", None, 0.0))
     regs = check_formula(RA_PHI, RA_REGIONS, 4, "linear")
     dyn = relaxation.relaxation_for(REACH_AVOID.system)
     lo, hi = dyn.bounds(REACH_AVOID, 16)
     x_lo, x_hi = REACH_AVOID.state_bounds()
-    prog = relaxation._program(RA_PHI, regs, REACH_AVOID, dyn, np.maximum(lo, x_lo), np.minimum(hi, x_hi), 16,
-                               60.0, "monotone")
+    prog = search.program(RA_PHI, regs, REACH_AVOID, dyn, np.maximum(lo, x_lo), np.minimum(hi, x_hi),
+                          RelaxationConfig())
     states = rollout(REACH_AVOID.system, np.clip(prog.controls, -0.5, 0.5))
     # the point's objective is its robustness (the exact program pins every value it reads)
     assert prog.objective == pytest.approx(stl.robustness(RA_PHI, states, RA_REGIONS), abs=1e-6)
     if REACH_AVOID.admits(states):
         pytest.skip("this HiGHS's point re-simulates within the bounds: nothing to polish")
     solves: list[bool] = []  # a spy: each solve, and whether its binaries were fixed (an LP)
-    real = relaxation.solve
+    real = search.solve
 
     def spy(*args, **kwargs):
         solves.append(kwargs.get("fix_binaries", args[5] if len(args) > 5 else None) is not None)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(relaxation, "solve", spy)
+    monkeypatch.setattr(search, "solve", spy)
     res = relaxation_bound(RA_PHI, RA_REGIONS, REACH_AVOID)
     assert res.status is OracleStatus.FEASIBLE and res.has_witness, res.reason
     states = rollout(REACH_AVOID.system, res.controls)

@@ -116,7 +116,7 @@ def test_solve_proves_infeasible_and_rejects_long_horizon(tmp_path: Path) -> Non
     out = run("solve", "F[0,17] in(A)", "--regions", str(path))
     assert out.returncode == 2 and "horizon 17" in out.stderr and len(out.stderr.strip().splitlines()) == 1
     out = run("solve", "G[0,2] in(A)", "--regions", str(path), "--milp-time-limit", "0")
-    assert out.returncode == 2 and "milp_time_limit_s" in out.stderr and len(out.stderr.strip().splitlines()) == 1
+    assert out.returncode == 2 and "--milp-time-limit: time_limit_s must be a positive" in out.stderr and len(out.stderr.strip().splitlines()) == 1
 
 
 @pytest.mark.e2e
