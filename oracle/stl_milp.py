@@ -107,6 +107,33 @@ def _operands(node: Formula, t: int, last: int) -> tuple[str, list[tuple[Formula
     return None
 
 
+class _Reads(Visitor):
+    """The values a node's value at step ``t`` under polarity ``pol`` reads: ``[(child, step, polarity)]``
+    (one case per node class, so a node class without one raises instead of reading nothing)."""
+
+    def __init__(self, last: int) -> None:
+        self.last = last
+
+    def _none(self, node: Formula, t: int, pol: int) -> list[_Key]:
+        return []
+
+    visit_TrueF = visit_FalseF = visit_InRegion = visit_InBox = visit_Compare = _none
+
+    def visit_Not(self, node: Not, t: int, pol: int) -> list[_Key]:
+        return [(node.arg, t, -pol)]
+
+    def _nary(self, node: Formula, t: int, pol: int) -> list[_Key]:
+        _, operands = _operands(node, t, self.last)  # type: ignore[misc]
+        return [(child, s, pol) for child, s in operands]
+
+    visit_And = visit_Or = visit_Eventually = visit_Always = _nary
+
+    def visit_Until(self, node: Until, t: int, pol: int) -> list[_Key]:
+        window = window_steps(t, 0, node.b, self.last)
+        return [(node.left, t1, pol) for t1 in window] + \
+            [(node.right, t1, pol) for t1 in window if t1 >= t + node.a]
+
+
 class Encoder(Visitor):
     """The robustness of a node at step ``t`` under polarity ``pol``, as a MILP value.
 
@@ -132,25 +159,14 @@ class Encoder(Visitor):
         return self.value(phi, 0, 1)
 
     # ---- how often each value is read, so that a node read once can be merged into its reader ----
-    def _reads(self, node: Formula, t: int, pol: int) -> list[_Key]:
-        ops = _operands(node, t, self.last)
-        if ops is not None:
-            return [(child, s, pol) for child, s in ops[1]]
-        if isinstance(node, Not):
-            return [(node.arg, t, -pol)]
-        if isinstance(node, Until):
-            window = window_steps(t, 0, node.b, self.last)
-            return [(node.left, t1, pol) for t1 in window] + \
-                [(node.right, t1, pol) for t1 in window if t1 >= t + node.a]
-        return []
-
     def _count(self, node: Formula, t: int, pol: int) -> None:
+        reads = _Reads(self.last)
         stack = [(node, t, pol)]
         while stack:
             key = stack.pop()
             self.uses[key] += 1
             if self.uses[key] == 1:
-                stack.extend(self._reads(*key))
+                stack.extend(reads.visit(*key))
 
     def _merged(self, node: Formula, t: int, pol: int, kind: str) -> list[tuple[Value, int]]:
         """Values (with the steps they are read at) whose ``kind`` (max or min) is the node's value:
