@@ -5,7 +5,7 @@
 Prints tables; nothing here is a test. Everything runs in one process on the same specs,
 the two paths interleaved spec by spec (alternating which goes first), so that their ratio
 holds on a loaded machine. "full" is the path before #14 (``NLPConfig(stop_at_witness=False)``,
-``certify(..., prove_before_restarts=False)``); "fast" the defaults. Rows:
+``certify(..., strategy=CertifyStrategy.RESTARTS_FIRST)``); "fast" the defaults. Rows:
 
 * ``solve``: the NLP alone (``NLPOracle.solve``, as ``study solve`` and dataset generation
   call it), on a cold cache (build time included where it happened) and on a warm one; then
@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from oracle.certify import certify  # noqa: E402
+from oracle.certify import CertifyStrategy, certify  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
 from stl import templates  # noqa: E402
@@ -111,11 +111,11 @@ def main() -> None:
 
     # ---- the whole oracle call: study solve (certify) and dataset generation (certify best) ----
     cert = interleaved(specs, {
-        "full": lambda s: certify(s.formula, s.regions_dict, problem, nlp=full, prove_before_restarts=False),
+        "full": lambda s: certify(s.formula, s.regions_dict, problem, nlp=full, strategy=CertifyStrategy.RESTARTS_FIRST),
         "fast": lambda s: certify(s.formula, s.regions_dict, problem, nlp=fast)})
     best = interleaved(specs, {
         "full": lambda s: certify(s.formula, s.regions_dict, problem, nlp=full, best=True,
-                                  rng=0, prove_before_restarts=False),
+                                  rng=0, strategy=CertifyStrategy.RESTARTS_FIRST),
         "fast": lambda s: certify(s.formula, s.regions_dict, problem, nlp=fast, best=True, rng=0)})
 
     print(f"# {platform.processor() or platform.machine()}, python {platform.python_version()}, "

@@ -17,7 +17,7 @@ by re-simulating the controls), the MILP's upper bound, wall time of the call, w
 answered (``NLP``: the NLP's witness was kept; ``MILP``: the MILP's witness beat it or stood
 alone; ``MILP proof``: infeasible), and each part's own status, robustness and time. The parts
 are seen through a recording NLPOracle and a recording stand-in for ``relaxation_bound`` in
-the worker; ``--milp-time-limit`` reaches HiGHS through ``certify(..., milp_time_limit_s=...)``
+the worker; ``--milp-time-limit`` reaches HiGHS through ``certify(..., relaxation=RelaxationConfig(time_limit_s=...))``
 (per solve: the exact program's witness retry is a second one). A time-limited MILP's bound is
 HiGHS's dual bound.
 
@@ -100,7 +100,7 @@ def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float, m
     import oracle.certify as certify_module
     import stl
     from oracle.nlp import NLPConfig, NLPOracle
-    from oracle.relaxation import relaxation_bound
+    from oracle.relaxation import RelaxationConfig, relaxation_bound
     from stl.systems import rollout
 
     milp_calls: list[tuple[Any, float]] = []
@@ -134,7 +134,7 @@ def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float, m
     t0 = time.perf_counter()
     best = mode == "best"
     res = certify_module.certify(phi, regions, problem, nlp=nlp, best=best, bound=best,
-                                 milp_time_limit_s=milp_time_limit)
+                                 relaxation=RelaxationConfig(time_limit_s=milp_time_limit))
     wall = time.perf_counter() - t0
 
     out: dict[str, Any] = {"status": res.status.value, "robustness": _finite(res.robustness),

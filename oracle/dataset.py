@@ -37,12 +37,11 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import signal
 import sys
 import time
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
 from multiprocessing import get_context
@@ -53,12 +52,12 @@ import numpy as np
 import pandas as pd
 
 from oracle.certify import CertifyStrategy, certify
+from oracle.dataset_journal import GroupState, Journal, Schedule, read_journal, run_pool, run_serial
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.result import OracleStatus
 from stl import templates
 from infra.lock import output_lock
-from infra.provenance import atomic_write, git_revision, remove_stale_temps, writing
-from infra.signals import deferred_interrupts
+from infra.provenance import atomic_write, git_revision, remove_stale_temps
 from stl.problem import problem_to_dict
 from stl.systems import ControlProblem
 
@@ -178,9 +177,7 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
         upper_bound=res.upper_bound,
         controls=None if res.controls is None else np.asarray(res.controls).tolist(),
         states=None if res.states is None else np.asarray(res.states).tolist(),
-        solve_time_s=res.solve_time_s,
-        iterations=res.iterations,
-        starts=res.starts,
+        solve_time_s=res.solve_time_s, iterations=res.iterations, starts=res.starts,
         solver_status=res.solver_status,
         relaxation_status=res.relaxation.status.value if res.relaxation is not None else "",
         reason=res.reason,
@@ -197,7 +194,7 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-# ----------------------------------------------------------------- journal ----
+# ------------------------------------------------- settings and the run ----
 
 
 def _settings(cfg: DatasetConfig, problem: ControlProblem = ControlProblem()) -> dict[str, Any]:
@@ -211,67 +208,6 @@ def is_current(out: str | Path, cfg: DatasetConfig, problem: ControlProblem = Co
     """Whether the set ``out`` (a path without suffix) is complete, intact and made with these
     settings, so :func:`generate` returns it as it is."""
     return _finished(Path(out), _settings(cfg, problem)) is not None
-
-
-def _read_journal(path: Path, settings: dict[str, Any]) -> dict[tuple[int, int], dict[str, Any]]:
-    done: dict[tuple[int, int], dict[str, Any]] = {}
-    if not path.exists():
-        return done
-    with path.open() as fh:
-        lines = fh.read().split("\n")
-    try:
-        header = json.loads(lines[0])
-    except json.JSONDecodeError:
-        raise ValueError(f"journal {path} is corrupt (bad header); delete it to start over") from None
-    if header.get("settings") != settings:
-        raise ValueError(f"journal {path} was written with other settings; delete it or use another --out")
-    for line in lines[1:]:
-        if not line.strip():
-            continue
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # a line cut by a kill: that attempt is simply redone
-        done[(int(rec["group_index"]), int(rec["attempt"]))] = rec
-    return done
-
-
-class _Journal:
-    def __init__(self, path: Path, settings: dict[str, Any]) -> None:
-        self.path = path
-        with writing(path):  # a read-only or full output: one line naming the journal
-            path.parent.mkdir(parents=True, exist_ok=True)
-            new = not path.exists()
-            self.fh = path.open("a")
-            if new:
-                self.write({"settings": settings})
-            else:
-                self.fh.write("\n")  # end a line a kill may have cut short
-
-    def write(self, obj: dict[str, Any]) -> None:
-        with writing(self.path):  # a line cut by a full disk is skipped on resume, as a killed run's
-            self.fh.write(json.dumps(obj) + "\n")
-            self.fh.flush()
-            os.fsync(self.fh.fileno())
-
-    def close(self) -> None:
-        self.fh.close()
-
-
-# --------------------------------------------------------------- scheduling ----
-
-
-@dataclass
-class _GroupState:
-    kept: int = 0  # certified within the contiguous finished prefix
-    prefix: int = 0  # attempts 0..prefix-1 are finished
-    scheduled: int = 0  # attempts 0..scheduled-1 have been handed out
-
-    def advance(self, done: dict[tuple[int, int], dict[str, Any]], g: int, need: int) -> None:
-        while self.kept < need and (g, self.prefix) in done:
-            if done[(g, self.prefix)]["status"] == OracleStatus.FEASIBLE.value:
-                self.kept += 1
-            self.prefix += 1
 
 
 def generate(
@@ -308,86 +244,33 @@ def _generate(cfg: DatasetConfig, out: Path, workers: int | None, progress: bool
     existing = _finished(out, settings)
     if existing is not None:
         return existing
-    done = _read_journal(journal_path, settings)
-    states = [_GroupState() for _ in groups]
-    cap = cfg.per_group * cfg.max_attempts_factor
-    for g, st in enumerate(states):
-        st.advance(done, g, cfg.per_group)
-        st.scheduled = st.prefix
+    done = read_journal(journal_path, settings)
+    schedule = Schedule(len(groups), cfg.per_group, cfg.per_group * cfg.max_attempts_factor, done)
     resumed = len(done)
-
-    def open_groups() -> list[int]:
-        return [g for g, st in enumerate(states) if st.kept < cfg.per_group and st.prefix < cap]
-
-    def next_tasks(limit: int) -> list[tuple[int, int]]:
-        """Hand out unfinished attempts round-robin over the groups still short."""
-        tasks: list[tuple[int, int]] = []
-        active = open_groups()
-        while active and len(tasks) < limit:
-            for g in list(active):
-                st = states[g]
-                while (g, st.scheduled) in done:
-                    st.scheduled += 1
-                # run ahead only by the attempts the group is expected to still need
-                rate = (st.kept + 1) / (st.prefix + 2)
-                allowed = math.ceil((cfg.per_group - st.kept) / rate)
-                if st.scheduled >= cap or st.scheduled - st.prefix >= allowed:
-                    active.remove(g)
-                    continue
-                tasks.append((g, st.scheduled))
-                st.scheduled += 1
-                if len(tasks) >= limit:
-                    break
-        return tasks
-
-    bar = _progress(progress, len(groups) * cfg.per_group, sum(st.kept for st in states))
-    journal = _Journal(journal_path, settings)
+    bar = _progress(progress, len(groups) * cfg.per_group, schedule.kept)
+    journal = Journal(journal_path, settings)
     started = time.perf_counter()
     ran = 0
 
     def finish(rec: dict[str, Any]) -> None:
         nonlocal ran
         ran += 1
-        key = (int(rec["group_index"]), int(rec["attempt"]))
-        done[key] = rec
         journal.write(rec)
-        before = sum(st.kept for st in states)
-        for g, st in enumerate(states):
-            st.advance(done, g, cfg.per_group)
+        more = schedule.record(rec)
         if bar is not None:
-            bar.update(sum(st.kept for st in states) - before)
+            bar.update(more)
             bar.set_postfix(attempts=len(done), workers=workers)
         if on_record is not None:
             on_record(rec)
 
     try:
         if workers == 1 and executor is None:
-            # IPOPT turns a Ctrl-C inside a solve into a failed solve: hold signals to the end of
-            # the attempt, and journal no attempt a signal came during (the rerun redoes it)
-            with deferred_interrupts() as interrupted:
-                while not interrupted():
-                    tasks = next_tasks(1)
-                    if not tasks:
-                        break
-                    rec = run_attempt(cfg, *tasks[0], problem)
-                    if not interrupted():
-                        finish(rec)
+            run_serial(schedule, lambda task: run_attempt(cfg, *task, problem), finish)
         else:
-            # the workers ignore SIGINT (a solve it reached would be a wrong record): this process
-            # stops on it, and the attempts in flight are not journaled
             pool = executor or ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
                                                    initializer=_ignore_interrupts)
             try:
-                pending: dict[Future, tuple[int, int]] = {}
-                while True:
-                    for task in next_tasks(2 * workers - len(pending)):
-                        pending[pool.submit(_run_task, (cfg, *task, problem))] = task
-                    if not pending:
-                        break
-                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for fut in finished:
-                        del pending[fut]
-                        finish(fut.result())
+                run_pool(schedule, pool, workers, lambda ex, task: ex.submit(_run_task, (cfg, *task, problem)), finish)
             finally:
                 if executor is None:
                     pool.shutdown(cancel_futures=True)
@@ -396,7 +279,8 @@ def _generate(cfg: DatasetConfig, out: Path, workers: int | None, progress: bool
         if bar is not None:
             bar.close()
     wall = time.perf_counter() - started
-    return _write_outputs(cfg, groups, states, done, out, workers, wall, ran, resumed, journal_path, settings)
+    return _write_outputs(cfg, groups, schedule.states, done, out, workers, wall, ran, resumed, journal_path,
+                          settings)
 
 
 def _progress(enabled: bool, total: int, initial: int) -> Any:
@@ -435,7 +319,7 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _write_outputs(cfg: DatasetConfig, groups: Sequence[Group], states: Sequence[_GroupState],
+def _write_outputs(cfg: DatasetConfig, groups: Sequence[Group], states: Sequence[GroupState],
                    done: dict[tuple[int, int], dict[str, Any]], out: Path, workers: int, wall: float,
                    ran: int, resumed: int, journal_path: Path, settings: dict[str, Any]) -> dict[str, Any]:
     kept_rows, attempt_rows, per_group = [], [], {}

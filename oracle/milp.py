@@ -181,42 +181,20 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
     root (HiGHS's objective bound: every node that cannot reach it is pruned). Only a point in
     ``solution`` whose root reaches it means anything then: HiGHS may end "optimal" with a point
     below it and a bound that is no bound, so the caller checks the point and ignores the status
-    and the bound (:func:`oracle.relaxation._targeted`). ``gap``: the absolute gap at which HiGHS
+    and the bound (:func:`oracle.search.targeted`). ``gap``: the absolute gap at which HiGHS
     stops (its incumbent that close to its dual bound). ``cut_pool``: HiGHS's soft limit on its cut
     pool (``mip_pool_soft_limit``), None for its default."""
     try:
         import highspy
     except ImportError:
         return "solver_error: highspy not installed", None, 0.0
-    n = len(model.lo)
     binary = np.array(model.binary, dtype=bool)
     var_lo, var_hi = (model.lo, model.hi) if lo_hi is None else lo_hi
     lo, hi = np.array(var_lo, dtype=np.float64), np.array(var_hi, dtype=np.float64)
     if fix_binaries is not None:
         lo[binary] = hi[binary] = np.round(np.asarray(fix_binaries, dtype=np.float64)[binary])
     is_mip = fix_binaries is None and not relax and bool(binary.any())
-    inf = highspy.kHighsInf
-    starts, index, value, row_lo, row_hi = [0], [], [], [], []
-    for coeffs, rhs, is_eq in model.rows:
-        index.extend(coeffs.keys())
-        value.extend(coeffs.values())
-        starts.append(len(index))
-        row_lo.append(rhs if is_eq else -inf)
-        row_hi.append(rhs)
-    cost = np.zeros(n)
-    for j, v in root.coeffs.items():
-        cost[j] -= v  # HiGHS minimises -root
-    lp = highspy.HighsLp()
-    lp.num_col_, lp.num_row_ = n, len(model.rows)
-    lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lo, hi
-    lp.row_lower_, lp.row_upper_ = np.array(row_lo, dtype=np.float64), np.array(row_hi, dtype=np.float64)
-    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
-    lp.a_matrix_.start_ = np.array(starts, dtype=np.int32)
-    lp.a_matrix_.index_ = np.array(index, dtype=np.int32)
-    lp.a_matrix_.value_ = np.array(value, dtype=np.float64)
-    if is_mip:
-        kinds = (highspy.HighsVarType.kContinuous, highspy.HighsVarType.kInteger)
-        lp.integrality_ = [kinds[int(b)] for b in binary]
+    lp = _highs_lp(highspy, model, root, lo, hi, binary if is_mip else None)
     h = highspy.Highs()
     begin = time.perf_counter()
     try:
@@ -238,6 +216,12 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
     except Exception as exc:  # solver trouble is a result, not a crash
         return f"solver_error: {type(exc).__name__}: {exc}", None, time.perf_counter() - begin
     elapsed = time.perf_counter() - begin
+    return (*_read(highspy, h, root, is_mip, solution), elapsed)
+
+
+def _read(highspy: Any, h: Any, root: Expr, is_mip: bool,
+          solution: list[np.ndarray] | None) -> tuple[str, float | None]:
+    """A finished HiGHS run's (status, bound) as :func:`solve` gives them; its point into ``solution``."""
     model_status = h.getModelStatus()
     S = highspy.HighsModelStatus
     limits = (S.kTimeLimit, S.kIterationLimit, S.kSolutionLimit, S.kObjectiveBound, S.kObjectiveTarget,
@@ -251,7 +235,7 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
     elif model_status in limits:
         status = LIMIT_STATUS
     else:
-        return f"solver_error: HiGHS {h.modelStatusToString(model_status)}", None, elapsed
+        return f"solver_error: HiGHS {h.modelStatusToString(model_status)}", None
     info = h.getInfo()
     bound: float | None = None
     if status == "optimal":
@@ -265,4 +249,34 @@ def solve(model: Model, root: Expr, time_limit_s: float, solution: list[np.ndarr
         bound += root.const
     if solution is not None and info.primal_solution_status == 2:  # kSolutionStatusFeasible
         solution.append(np.asarray(h.getSolution().col_value, dtype=np.float64))
-    return status, bound, elapsed
+    return status, bound
+
+
+def _highs_lp(highspy: Any, model: Model, root: Expr, lo: np.ndarray, hi: np.ndarray,
+              binary: np.ndarray | None) -> Any:
+    """The model as a HiGHS LP (rowwise) minimising ``-root`` over the variable bounds ``lo``/``hi``;
+    ``binary`` (a mask by variable id): those variables integer, None for none (an LP)."""
+    inf = highspy.kHighsInf
+    starts, index, value, row_lo, row_hi = [0], [], [], [], []
+    for coeffs, rhs, is_eq in model.rows:
+        index.extend(coeffs.keys())
+        value.extend(coeffs.values())
+        starts.append(len(index))
+        row_lo.append(rhs if is_eq else -inf)
+        row_hi.append(rhs)
+    n = len(model.lo)
+    cost = np.zeros(n)
+    for j, v in root.coeffs.items():
+        cost[j] -= v  # HiGHS minimises -root
+    lp = highspy.HighsLp()
+    lp.num_col_, lp.num_row_ = n, len(model.rows)
+    lp.col_cost_, lp.col_lower_, lp.col_upper_ = cost, lo, hi
+    lp.row_lower_, lp.row_upper_ = np.array(row_lo, dtype=np.float64), np.array(row_hi, dtype=np.float64)
+    lp.a_matrix_.format_ = highspy.MatrixFormat.kRowwise
+    lp.a_matrix_.start_ = np.array(starts, dtype=np.int32)
+    lp.a_matrix_.index_ = np.array(index, dtype=np.int32)
+    lp.a_matrix_.value_ = np.array(value, dtype=np.float64)
+    if binary is not None:
+        kinds = (highspy.HighsVarType.kContinuous, highspy.HighsVarType.kInteger)
+        lp.integrality_ = [kinds[int(b)] for b in binary]
+    return lp

@@ -164,7 +164,7 @@ def test_the_exact_milps_witness_on_reach_avoid_resimulates() -> None:
     assert rho > 0 and problem.admits(states)
     # the optimum: 0.5 is the most a 1 x 1 goal allows, and the obstacle can be passed by that much
     # (HiGHS's optimum may sit on a speed bound, and the witness retry's LPs move it inside by up to
-    # oracle.relaxation.POLISH_MARGINS, which costs robustness of that order)
+    # oracle.relaxation.RelaxationConfig.polish_margins, which costs robustness of that order)
     assert rho == pytest.approx(0.5, abs=1e-4) and relax.upper_bound >= rho
     assert relax.upper_bound == pytest.approx(0.5, abs=1e-4)
 

@@ -55,7 +55,7 @@ def instances(fresh: bool = False):
 def main() -> None:
     args = sys.argv[1:]
     fresh = "--fresh" in args
-    ladders = [tuple(int(x) for x in arg.split(",") if x) for arg in args if arg != "--fresh"] or [(), R.COARSE_GRIDS]
+    ladders = [tuple(int(x) for x in arg.split(",") if x) for arg in args if arg != "--fresh"] or [(), R.RelaxationConfig().coarse_grids]
     warm = S.reach_avoid()
     R.relaxation_bound(stl.parse(warm.formula()), dict(warm.regions), problem_from_dict(warm.problem()))
     names = [str(g) if g else "none" for g in ladders]
@@ -67,9 +67,8 @@ def main() -> None:
         phi, problem = stl.parse(text), problem_from_dict(prob)
         row, results = [], []
         for grids in ladders:
-            R.COARSE_GRIDS = grids
             t0 = time.perf_counter()
-            r = R.relaxation_bound(phi, regs, problem, time_limit_s=LIMIT_S)
+            r = R.relaxation_bound(phi, regs, problem, R.RelaxationConfig(time_limit_s=LIMIT_S, coarse_grids=grids))
             row.append(time.perf_counter() - t0)
             results.append(r)
         first = results[0]

@@ -21,7 +21,7 @@ sys.path[:0] = [str(ROOT), str(ROOT / "benchmarks"), str(ROOT / "benchmarks" / "
 
 from bench_scenarios import _case_inputs  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle  # noqa: E402
-from oracle.relaxation import relaxation_bound  # noqa: E402
+from oracle.relaxation import RelaxationConfig, relaxation_bound  # noqa: E402
 
 
 def main() -> None:
@@ -39,7 +39,7 @@ def main() -> None:
                "nlp_s": round(time.perf_counter() - t0, 2), "limit_s": args.limit}
         for name, start in (("with_start", nlp.controls), ("no_start", None)):
             t0 = time.perf_counter()
-            res = relaxation_bound(phi, regions, problem, time_limit_s=args.limit, start=start)
+            res = relaxation_bound(phi, regions, problem, RelaxationConfig(time_limit_s=args.limit), start=start)
             row[name] = {"status": res.status.value, "robustness": res.robustness, "bound": res.proven_bound,
                          "witness": res.has_witness, "s": round(time.perf_counter() - t0, 2)}
         print(json.dumps(row), flush=True)

@@ -11,14 +11,16 @@ sys.path.insert(0, "benchmarks"); sys.path.insert(0, "benchmarks/scenarios")
 import highspy
 import bench_scenarios as bs
 import oracle.relaxation as R
+import oracle.search as search
 import oracle.milp as M
 from oracle.milp import solve
 
-def targeted_feas(model, root, time_limit_s, solution, pool):
+def targeted_feas(model, root, config, solution, pool):
+    time_limit_s = config.time_limit_s
     status, lp_bound, seconds = solve(model, root, time_limit_s, relax=True)
-    if status != "optimal" or lp_bound is None or lp_bound <= R.TARGET_GAP:
+    if status != "optimal" or lp_bound is None or lp_bound <= config.target_gap:
         return "", None, seconds
-    target = lp_bound - R.TARGET_GAP
+    target = lp_bound - config.target_gap
     model.rows.append(({k: -c for k, c in root.coeffs.items()}, -(target + 1e-6 - root.const), False))
     zero = M.Expr({}, root.const, root.lo, root.hi)
     try:
@@ -48,7 +50,7 @@ def solve_opts(model, root, tl, solution, pool):
     finally:
         highspy.Highs = _orig_highs
 
-orig = R._targeted
+orig = search.targeted
 cases = [("MultiTarget", 25), ("NarrowPassage", 50), ("NarrowPassage", 25), ("EitherOr", 50), ("MultiTarget", 50),
          ("RandomMultitarget", 25), ("DoorPuzzle", 25), ("ReachAvoid", 25), ("ReachAvoid", 50), ("EitherOr", 20), ("EitherOr", 25),
          ("ReachAvoid", 10), ("MultiTarget", 100), ("NarrowPassage", 100), ("EitherOr", 100), ("DoorPuzzle", 50), ("RandomMultitarget", 50)]
@@ -58,9 +60,9 @@ for name, T in cases:
     res = {}
     for rep in range(2):
         for lab in ["now"] + [f"feas{p}" for p in pools]:
-            R._targeted = orig if lab == "now" else (lambda m, r, tl, s, p=int(lab[4:]): targeted_feas(m, r, tl, s, p))
-            t0 = time.perf_counter(); r = R.relaxation_bound(phi, regions, problem, time_limit_s=60); dt = time.perf_counter() - t0
+            search.targeted = orig if lab == "now" else (lambda m, r, c, s, p=int(lab[4:]): targeted_feas(m, r, c, s, p))
+            t0 = time.perf_counter(); r = R.relaxation_bound(phi, regions, problem, R.RelaxationConfig(time_limit_s=60)); dt = time.perf_counter() - t0
             res.setdefault(lab, []).append((dt, r.robustness, r.upper_bound, r.status.value))
-    R._targeted = orig
+    search.targeted = orig
     line = "  ".join(f"{k}: {min(d for d,_,_,_ in v):.2f}s rob {v[0][1]:.5f}" for k, v in res.items())
     print(f"{name:18s} T={T:3d} {line}", flush=True)
