@@ -3,8 +3,7 @@
 Every factor is the paper preset's paper-objective training of one model (``tree_attn``
 unless named) with one setting changed; the base seed is 0, the budget 8000 iterations.
 Each run is scored on the first ``--per-type`` certified specs of every type of both test
-sets. Commands (``study ablation --help``; its parser is study/cli.py's, and
-``python -m study.ablation ...`` is an alias of ``study ablation ...``)::
+sets. Commands (``study ablation --help``; its parser is study/cli.py's)::
 
     study ablation list                    # the factors
     study ablation train NAME [NAME ...]   # train (resumes a killed run)
@@ -379,14 +378,3 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(feasibility(args.per_type).to_string())
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """``python -m study.ablation ARGS``: an alias of ``study ablation ARGS``."""
-    from study.cli import main as study_main
-
-    return study_main(["ablation", *(sys.argv[1:] if argv is None else argv)])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -5,6 +5,9 @@ test_relaxation.py (``milp_robustness``); these tests pin what the rules save.""
 
 from __future__ import annotations
 
+import dataclasses
+from typing import ClassVar
+
 import numpy as np
 import pytest
 
@@ -12,6 +15,7 @@ import stl
 from oracle.milp import solve
 from oracle.stl_milp import check_formula, coarsened, encode, pair_cap
 from stl.semantics import halfspaces
+from stl.syntax import PREFIX, And, Formula, InRegion, NodeInfo
 
 REGIONS = {"A": (0.0, 1.0, 0.0, 3.0), "B": (2.0, 4.0, 2.0, 4.0)}  # half-widths 0.5 and 1
 
@@ -81,7 +85,7 @@ def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_for
     from control.problem import ControlProblem
     from control.systems import DoubleIntegrator, rollout
     from oracle.nlp import NLPConfig, NLPOracle
-    from oracle.relaxation import relaxation_bound
+    from oracle.relaxation import RelaxationConfig, relaxation_bound
     from tests.oracle.test_relaxation import _random_formula
 
     problem = ControlProblem(system=DoubleIntegrator(), T=8, workspace=(-2.0, 6.0, -2.0, 6.0))
@@ -94,7 +98,7 @@ def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_for
         if phi.horizon > problem.T or isinstance(phi, (stl.syntax.TrueF, stl.syntax.FalseF)):
             continue
         checked += 1
-        relax = relaxation_bound(phi, regions, problem, time_limit_s=20.0)
+        relax = relaxation_bound(phi, regions, problem, RelaxationConfig(time_limit_s=20.0))
         found = nlp.solve(phi, regions, problem, best=True)  # near the optimum: a bound below it shows
         if found.certified and relax.upper_bound is not None:
             assert relax.upper_bound >= found.robustness - 1e-6, (str(phi), relax.upper_bound, found.robustness)
@@ -143,3 +147,35 @@ def test_a_choice_at_one_step_repeats_the_choice_at_the_grid_step_before() -> No
     whole: list = []
     solve(enc.model, enc.root, 10.0, whole, fix_binaries=x)  # the coarse point's choices fit the program
     assert whole and enc.root.at(whole[0]) == pytest.approx(bound, abs=1e-6)
+
+
+
+
+@dataclasses.dataclass(frozen=True, slots=True)
+class _Next(Formula):
+    """A node class the encoder has no case for."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("X", 1, "X", temporal=True, binding=PREFIX)
+
+    a: int
+    b: int
+    arg: Formula
+
+    @property
+    def children(self) -> tuple[Formula, ...]:
+        return (self.arg,)
+
+    @property
+    def horizon(self) -> int:
+        return self.b + self.arg.horizon
+
+
+def test_the_read_count_raises_for_an_unhandled_node_class() -> None:
+    """The count of each value's reads dispatches through the strict visitor: a node class it has
+    no case for raises instead of reading nothing (and so never being merged or shared)."""
+    from oracle.stl_milp import _Reads
+
+    node = _Next(0, 2, InRegion("A"))
+    with pytest.raises(TypeError, match="_Next"):
+        _Reads(16).visit(node, 0, 1)
+    assert _Reads(16).visit(And(InRegion("A"), node), 0, 1) == [(InRegion("A"), 0, 1), (node, 0, 1)]

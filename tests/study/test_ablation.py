@@ -38,13 +38,12 @@ def test_the_fg_window_factor_reaches_the_training_sampler(tmp_path: Path, windo
     assert paper_tables.paper_type(type_keys.variant_key(fg)).row in (17, 18, 19)
 
 
-def test_study_ablation_is_a_subcommand_and_python_m_study_ablation_its_alias(capsys: pytest.CaptureFixture[str]) -> None:
+def test_study_ablation_is_a_subcommand(capsys: pytest.CaptureFixture[str]) -> None:
     from study.cli import main
 
     assert main(["ablation", "list"]) == 0
     listed = capsys.readouterr().out
     assert [line.split()[0] for line in listed.splitlines()] == list(ablation.FACTORS)
-    assert ablation.main(["list"]) == 0 and capsys.readouterr().out == listed
     assert main(["ablation", "train", "no_such_factor"]) == 2  # checked before anything is trained
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("study ablation train: no factor 'no_such_factor'"), err
