@@ -277,7 +277,7 @@ def _tree_single(phi: Formula, regs: Mapping[str, Box], config: EncodingConfig):
     """:func:`_common`'s arrays for one tree (batch 1 at inference, where the Python and numpy
     calls are the cost): :func:`_nodes`' walk writing :func:`_features`' rows as it goes, and every
     integer array a slice of one buffer (the edges' children are 1..n-1: pre-order). The same arrays
-    as :func:`_common_batch`'s (``tests/stl/test_encoding.py``), in about 14 against 27 us for 8 nodes."""
+    as :func:`_common_batch`'s (``tests/neural/test_encoding.py``), in about 14 against 27 us for 8 nodes."""
     ts, ss, top = config.time_scale, config.space_scale, _FLOAT32_MAX
     kinds: list[int] = []
     parent: list[int] = []

@@ -22,7 +22,7 @@ literal; 45 with associativity of ``or`` across templates (T1 (or,or) is T2 (or,
 and associativity per template / across. 50 arises only when ``and`` alone commutes
 (per template), and that rule gives 7, not the paper's 6, for T'2 (6 needs ``or`` to
 commute too, which takes T1-T4 to 42 or fewer). So no one equivalence gives the paper's
-50 and 6 together (``tests/stl/test_templates.py`` checks all 33 counts). Across
+50 and 6 together (``tests/specs/test_templates.py`` checks all 33 counts). Across
 templates and up to commutativity and associativity there are exactly 19 types, the 19
 rows of the paper's Table VII (:data:`PAPER_TYPES`). Training samples one
 specification per literal variant; evaluation groups by the 19 types (:func:`type_key`).
