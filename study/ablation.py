@@ -3,13 +3,13 @@
 Every factor is the paper preset's paper-objective training of one model (``tree_attn``
 unless named) with one setting changed; the base seed is 0, the budget 8000 iterations.
 Each run is scored on the first ``--per-type`` certified specs of every type of both test
-sets. Commands (``python -m study.ablation --help``)::
+sets. Commands (``study ablation --help``; its parser is study/cli.py's)::
 
-    python -m study.ablation list                    # the factors
-    python -m study.ablation train NAME [NAME ...]   # train (resumes a killed run)
-    python -m study.ablation evaluate                # per_type.csv, summary.csv, hard_rows.png
-    python -m study.ablation feasibility             # re-certify the test subset under each |omega| bound
-    python -m study.ablation diagnose --model CKPT   # does the smooth objective prefer the witness?
+    study ablation list                    # the factors
+    study ablation train NAME [NAME ...]   # train (resumes a killed run)
+    study ablation evaluate                # per_type.csv, summary.csv, hard_rows.png
+    study ablation feasibility             # re-certify the test subset under each |omega| bound
+    study ablation diagnose --model CKPT   # does the smooth objective prefer the witness?
 
 Runs live in ``results/ablation/runs/NAME`` (config.json, log.csv, checkpoint.pt).
 """
@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
+from specs.sampler import sampler_for
 
 OUT = Path("results/ablation")
 HARD_ROWS = ("row06", "row09", "row11", "row14", "row17")
@@ -85,7 +87,8 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
 
 def problem_for(f: Factor) -> Any:
     """The factor's control problem (the paper's unless the |omega| bound changes)."""
-    from stl.systems import ControlProblem, Unicycle
+    from control.problem import ControlProblem
+    from control.systems import Unicycle
 
     if f.omega_max is None:
         return ControlProblem()
@@ -117,16 +120,15 @@ def fig3_subset(per_type: int, out: Path = OUT, seed: int = 0) -> Path:
     """
     import numpy as np
 
+    from control.problem import ControlProblem
     from oracle.certify import certify
     from oracle.dataset import paper_groups
-    from stl import templates
-    from stl.systems import ControlProblem
 
     path = out / f"test_fig3_{per_type}.parquet"
     if path.exists():
         return path
     problem = ControlProblem()
-    sampler = dataclasses.replace(problem.sampler(), fg_window="figure")
+    sampler = dataclasses.replace(sampler_for(problem), fg_window="figure")
     groups = {g.name: g for g in paper_groups("main")}
     kept, tried = [], []
     for gi, name in enumerate(FIG3_ROWS):
@@ -134,7 +136,7 @@ def fig3_subset(per_type: int, out: Path = OUT, seed: int = 0) -> Path:
         while n_ok < per_type and attempt < 20 * per_type:
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(name[3:]), attempt)))
             variant = group.variant_ids[int(rng.integers(len(group.variant_ids)))]
-            spec = templates.sample_spec(variant, rng, sampler)
+            spec = sampler.sample_spec(variant, rng, sampler)
             res = certify(spec.formula, spec.regions_dict, problem, bound=True, rng=rng)
             tried.append({"group": name, "attempt": attempt, "status": res.status.value})
             if res.status.value == "feasible":
@@ -256,8 +258,9 @@ def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi, 2 * ma
     (the recorded status is the default bound's, pi/2). A spec feasible under pi/2 stays feasible
     under a looser bound (the same witness), so only the others are certified again.
     """
+    from control.problem import ControlProblem
+    from control.systems import Unicycle
     from oracle.certify import certify
-    from stl.systems import ControlProblem, Unicycle
     from study.presets import PRESETS
 
     attempts = pd.read_parquet(PRESETS["paper"].test_main + ".attempts.parquet")
@@ -307,16 +310,16 @@ def diagnose(checkpoint: str | Path, per_type: int = 50, betas: tuple[float, ...
     ``X & (Y | Z)``: ``network_conjunct`` and ``network_disjunction``, the share of rollouts
     that satisfy the lone conjunct X and the disjunction (Y | Z) on their own.
     """
-    import numpy as np
     import torch
 
     import stl
+    from control.systems import rollout
     from neural.checkpoint import load_checkpoint
     from neural.data import load_demonstrations
     from stl import smooth_torch
+    from stl.regions import check_regions
     from stl.semantics import compile_plan
-    from stl.syntax import And, Or, check_regions
-    from stl.systems import rollout
+    from stl.syntax import And, Or
 
     model, _ = load_checkpoint(checkpoint)
     demo = load_demonstrations(eval_subset(per_type, out)["main"], problem=model.problem)
@@ -356,36 +359,22 @@ def diagnose(checkpoint: str | Path, per_type: int = 50, betas: tuple[float, ...
     return table
 
 
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m study.ablation", description=__doc__.split("\n\n")[0])
-    sub = p.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("list", help="the factors")
-    t = sub.add_parser("train", help="train factors (resumes)")
-    t.add_argument("names", nargs="+", choices=list(FACTORS))
-    t.add_argument("--no-progress", action="store_true")
-    t.add_argument("--fast", action="store_true", help="the training fast paths (torch.compile, prefetch)")
-    for name in ("evaluate", "feasibility"):
-        sub.add_parser(name)
-    d = sub.add_parser("diagnose", help="smooth objective vs the oracle's witness, per type")
-    d.add_argument("--model", required=True, help="a paper-objective checkpoint")
-    d.add_argument("--steps", type=int, default=200)
-    for s in sub.choices.values():
-        s.add_argument("--per-type", type=int, default=50, help="specs per type of each test set (default 50)")
-    a = p.parse_args(argv)
-    if a.cmd == "list":
+def run(args: argparse.Namespace) -> int:
+    """One step of ``study ablation`` (its parser: study/cli.py), its result on stdout."""
+    if args.ablation_step == "list":
         for f in FACTORS.values():
             print(f"{f.name:14s} {f.model:10s} {f.doc}")
-    elif a.cmd == "train":
-        for name in a.names:
-            print(json.dumps({name: train_factor(name, a.per_type, progress=not a.no_progress, fast=a.fast)}, default=str))
-    elif a.cmd == "evaluate":
-        print(evaluate_factors(a.per_type).to_string(index=False))
-    elif a.cmd == "diagnose":
-        print(diagnose(a.model, a.per_type, steps=a.steps).to_string(index=False))
+    elif args.ablation_step == "train":
+        unknown = [n for n in args.names if n not in FACTORS]
+        if unknown:
+            raise ValueError(f"no factor {unknown[0]!r}; the factors: {', '.join(FACTORS)}")
+        for name in args.names:
+            print(json.dumps({name: train_factor(name, args.per_type, progress=not args.no_progress, fast=args.fast)},
+                             default=str))
+    elif args.ablation_step == "evaluate":
+        print(evaluate_factors(args.per_type).to_string(index=False))
+    elif args.ablation_step == "diagnose":
+        print(diagnose(args.model, args.per_type, steps=args.steps).to_string(index=False))
     else:
-        print(feasibility(a.per_type).to_string())
+        print(feasibility(args.per_type).to_string())
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

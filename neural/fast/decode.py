@@ -13,15 +13,15 @@ import numpy as np
 import torch
 
 import neural.fast as nf  # the thresholds, read at call time: setting neural.fast.SCALAR_ROWS reaches here
+from control.systems import math_for
 from neural.fast.weights import _HALF, _TorchWeights, _Weights
-from stl.systems import math_for
 
 
 def _scalar_sinc(z: float) -> float:
     return math.sin(z) / z if z != 0.0 else 1.0
 
 
-#: ``stl.systems`` math on Python floats (the unnormalised sinc, as the other namespaces).
+#: ``control.systems`` math on Python floats (the unnormalised sinc, as the other namespaces).
 SCALAR_MATH = SimpleNamespace(sin=math.sin, cos=math.cos, sinc=_scalar_sinc)
 _NUMPY_MATH = math_for("numpy")
 
@@ -113,6 +113,7 @@ def _attention_views(w: _Weights, nodes: np.ndarray, index: np.ndarray, mask: np
     return keys, kb, sc, memaug, hq[:, None, m:], sc[:, None, :], nd[:, None, :]
 
 
+# over 80 lines on purpose: the T steps in one frame, where a call per step costs more than some of its operations
 def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarray, index: np.ndarray,
                   mask: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """The decoder rollout on B*k rows: controls (B*k, T, m), states (B*k, T+1, n) float32.

@@ -22,8 +22,8 @@ import numpy as np
 import pytest
 
 import stl
-from stl.problem import load_problem
-from stl.systems import LinearSystem, rollout
+from control.files import load_problem
+from control.systems import LinearSystem, rollout
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "benchmarks" / "scenarios"
@@ -133,7 +133,7 @@ def _reach_avoid() -> tuple[stl.Formula, dict, object]:
 
 
 def _simulate(system, controls) -> np.ndarray:
-    """The system's own step, in numpy (stl.systems.rollout would import torch: seconds)."""
+    """The system's own step, in numpy (control.systems.rollout would import torch: seconds)."""
     x = [tuple(system.x0)]
     for u in controls:
         x.append(system.step(x[-1], tuple(u)))
@@ -164,7 +164,7 @@ def test_the_exact_milps_witness_on_reach_avoid_resimulates() -> None:
     assert rho > 0 and problem.admits(states)
     # the optimum: 0.5 is the most a 1 x 1 goal allows, and the obstacle can be passed by that much
     # (HiGHS's optimum may sit on a speed bound, and the witness retry's LPs move it inside by up to
-    # oracle.relaxation.POLISH_MARGINS, which costs robustness of that order)
+    # oracle.relaxation.RelaxationConfig.polish_margins, which costs robustness of that order)
     assert rho == pytest.approx(0.5, abs=1e-4) and relax.upper_bound >= rho
     assert relax.upper_bound == pytest.approx(0.5, abs=1e-4)
 
@@ -191,7 +191,7 @@ def test_the_oracle_answers_the_quicker_scenarios_at_their_default_horizon(name:
 @pytest.mark.slow
 def test_bench_scenarios_runs_end_to_end(tmp_path: Path) -> None:
     out = tmp_path / "bench"
-    proc = subprocess.run([sys.executable, str(REPO / "benchmarks" / "bench_scenarios.py"), "--scenarios",
+    proc = subprocess.run([sys.executable, "-m", "benchmarks.bench_scenarios", "--scenarios",
                            "ReachAvoid", "--out", str(out), "--no-stlpy"],
                           capture_output=True, text=True, timeout=600, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]

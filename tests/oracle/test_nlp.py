@@ -10,11 +10,13 @@ import pytest
 ca = pytest.importorskip("casadi")
 
 import stl  # noqa: E402
-from oracle import nlp  # noqa: E402
+from control.problem import ControlProblem  # noqa: E402
+from control.systems import rollout
+from oracle import nlp, nlp_build  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle, skeleton, structure_key  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
-from stl import smooth_casadi, templates  # noqa: E402
-from stl.systems import ControlProblem, rollout  # noqa: E402
+from specs import sampler, templates
+from stl import smooth_casadi  # noqa: E402
 
 PROBLEM = ControlProblem()
 SYS = PROBLEM.system
@@ -43,19 +45,19 @@ def test_reachable_region_is_certified(oracle):
     r = oracle.solve("F[0,16] in(A)", regions)
     assert_witness(r, "F[0,16] in(A)", regions)
     assert r.reason == "" and r.starts >= 1
-    assert r.extras["witness_from"] == "guess" and r.iterations == 0  # the default guess reaches A
+    assert r.witness_from == "guess" and r.iterations == 0  # the default guess reaches A
     # the robustness of F in(A) cannot exceed half the side
     assert r.robustness <= 0.5 + 1e-9
     full = NLPOracle(NLPConfig(stop_at_witness=False)).solve("F[0,16] in(A)", regions)
     assert_witness(full, "F[0,16] in(A)", regions)
-    assert full.iterations > 0 and full.solver_status == "Solve_Succeeded" and full.extras["witness_from"] == "solution"
+    assert full.iterations > 0 and full.solver_status == "Solve_Succeeded" and full.witness_from == "solution"
     assert r.robustness <= full.robustness <= 0.5 + 1e-9
 
 
 def test_sampled_template_specs_mostly_certified(oracle):
     rng = np.random.default_rng(2024)
     vs = templates.variants(templates.TRAIN_TEMPLATES)
-    specs = [templates.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(20)]
+    specs = [sampler.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(20)]
     n_ok = 0
     for spec in specs:
         r = oracle.solve(spec.formula, spec.regions_dict)
@@ -90,7 +92,7 @@ def test_infeasible_specs_are_never_feasible(oracle, text, regions):
 def test_parametric_reuse_matches_fresh_and_literal_builds():
     rng = np.random.default_rng(7)
     v = templates.variant_by_id("T1/F,G,F/and,or")
-    specs = [templates.sample_spec(v, rng) for _ in range(3)]
+    specs = [sampler.sample_spec(v, rng) for _ in range(3)]
     assert len({structure_key(s.formula) for s in specs}) == 1
     shared = NLPOracle()
     for s in specs:
@@ -114,7 +116,7 @@ def test_symbolic_window_equals_int_window():
         ref = float(smooth_casadi.robustness(phi, x, regions, 7.0))
         skel, bounds = skeleton(phi)
         slots = [(ca.SX.sym(f"a{j}"), ca.SX.sym(f"b{j}")) for j in range(len(bounds))]
-        expr = stl.semantics.evaluate_tree(skel, X, nlp._SlotOps(7.0, slots), regions)[0, 0]
+        expr = stl.semantics.evaluate_tree(skel, X, nlp_build._SlotOps(7.0, slots), regions)[0, 0]
         syms = [s for ab in slots for s in ab]
         f = ca.Function("f", [X, *syms], [expr])
         got = float(f(x, *[v for ab in bounds for v in ab]))

@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from stl import templates
+from specs import paper_tables, templates, type_keys
 from study.tables import build_tables
 
 
@@ -69,7 +69,7 @@ def test_second_run_skips_finished_stages(tiny: tuple[Path, dict]) -> None:
 
 
 def test_tables_compute_gap_and_paper_columns() -> None:
-    key = templates.variants()[0].type_key
+    key = type_keys.variant_key(templates.variants()[0])
     rows = []
     for seed, rho in ((0, 0.5), (1, -0.1)):
         rows.append({"set": "main", "type": key, "template": "T1", "model": "tree_attn", "objective": "paper",
@@ -77,7 +77,7 @@ def test_tables_compute_gap_and_paper_columns() -> None:
                      "upper_bound": 0.75})
     t = build_tables(pd.DataFrame(rows + [{**rows[0], "set": "extra", "template": "T'1"}]))
     t2 = t["table_ii"].iloc[0]
-    assert t2.success == 0.5 and t2.seeds == 2 and t2.paper_success == templates.PAPER_TABLE_II["tree_attn"][1]
+    assert t2.success == 0.5 and t2.seeds == 2 and t2.paper_success == paper_tables.PAPER_TABLE_II["tree_attn"][1]
     gap = t["oracle_gap"].iloc[0]
     assert gap.gap == pytest.approx((0.5 - 0.6 + -0.1 - 0.6) / 2) and gap.within_0_1 == 0.5
 
@@ -120,7 +120,7 @@ def test_best_of_seeds_keeps_each_specs_best_rollout() -> None:
 def test_refined_tables_compare_network_refined_and_oracle() -> None:
     from study.tables import NO_NETWORK, refined_tables
 
-    key = templates.variants()[0].type_key
+    key = type_keys.variant_key(templates.variants()[0])
     rows = []
     # two seeds x two specs; oracle 0.7 on both; proposals fail one spec, refinement fixes it on seed 0
     for model, objective, seed, props, refs in (("tree_attn", "oracle", 0, (0.2, -0.3), (0.65, 0.5)),
