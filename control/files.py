@@ -1,4 +1,4 @@
-"""Problem files: one synthesis problem as JSON (README, "Problem files"), to and from
+"""Problem files: one synthesis problem as JSON (README, "Problems"; every field: docs/cli.md, "Problem files in full"), to and from
 :class:`control.problem.ControlProblem`.
 
 ```json
@@ -17,7 +17,7 @@ four. ``T`` defaults to 16, ``x0`` to zeros, ``workspace`` to [0, 5, 0, 5]; ``x_
 that is not finite, a shape that does not fit, ``u_min >= u_max``, an ``x0`` outside the
 state bounds: ValueError naming the field (``study`` turns it into one line and exit code 2).
 
-Uncertainty (CONTRACT, "Starts, disturbances and the closed loop"): ``x0`` may instead be a start
+Uncertainty (README, "Problems"): ``x0`` may instead be a start
 distribution ``{"uniform": {"low": [...], "high": [...]}}`` (one entry per state component,
 ``low == high`` allowed) -> ``ControlProblem.start`` (:class:`control.uncertainty.StartBox`), the box
 inside the state bounds, and ``system.x0`` its centre. An optional ``disturbance``,

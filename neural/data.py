@@ -1,9 +1,9 @@
 """Specifications from files: the sets controllers are evaluated on, and oracle demonstrations.
 
 A dataset is a Parquet (or CSV) file with at least ``formula`` and ``regions`` columns
-(README, "Datasets"); demonstrations add the oracle's ``controls`` and ``states``. A set made
-for a problem with a start distribution adds ``x0``, each row's start (a JSON list; CONTRACT,
-"Starts, disturbances and the closed loop"): its rollouts start there (:attr:`SpecSet.x0`).
+(README, "File formats"); demonstrations add the oracle's ``controls`` and ``states``. A set made
+for a problem with a start distribution adds ``x0``, each row's start (a JSON list; README,
+"Problems"): its rollouts start there (:attr:`SpecSet.x0`).
 """
 
 from __future__ import annotations

@@ -161,7 +161,7 @@ def _leaf(kind: str, bound: LeafBound, name: str, horizon: int, fg_window: str =
         if not 0 <= tau <= horizon:
             raise ValueError(f"FG leaf needs 0 <= tau <= {horizon}, got {tau}")
         stay = Eventually(0, horizon - tau, Always(0, tau, region))
-        # F[0,T] G[0,tau] with windows cut at T, written within the horizon T (CONTRACT: synthesis
+        # F[0,T] G[0,tau] with windows cut at T, written within the horizon T (README, "Formulas": synthesis
         # refuses horizon > T): a stay that starts after T - tau is cut to [t, T], and the
         # weakest of those, in A at T, is the only one not already covered by the full stay
         return Or(stay, Always(horizon, horizon, region)) if fg_window == "figure" else stay

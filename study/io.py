@@ -101,7 +101,7 @@ def _is_number(cell: str) -> bool:
 
 
 def read_problem(path: str | Path) -> Any:
-    """A problem file (README, "Problem files") as a :class:`control.problem.ControlProblem`."""
+    """A problem file (README, "Problems"; every field: docs/cli.md, "Problem files in full") as a :class:`control.problem.ControlProblem`."""
     from control.files import load_problem
 
     return load_problem(path)

@@ -197,8 +197,8 @@ def closed_loop_options(p: argparse.ArgumentParser) -> None:
 
 def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:
     p.add_argument("--problem", metavar="FILE", default=None,
-                   help="a problem file (JSON: system, T, x0, workspace, optional x_min/x_max; README, "
-                        "Problem files); default: the paper's unicycle problem" + (f"; {note}" if note else ""))
+                   help="a problem file (JSON: system, T, x0 (a vector or a start box), workspace, optional x_min/x_max and "
+                        "disturbance; README, Problems); default: the paper's unicycle problem" + (f"; {note}" if note else ""))
 
 
 #: study train's options: every TrainConfig field, and every ModelConfig field but the two --model sets

@@ -8,7 +8,7 @@ script (``examples/*.py``: regions, horizon, ``x0``, control and state bounds), 
 README.md beside this file explains. :func:`formula_text` scales a formula to any horizon the
 way stlpy's constructor does (its ``T`` argument). :func:`write` puts, per scenario,
 
-* ``<slug>/problem.json``: a problem file (CONTRACT, "Problem files"), stlpy's DoubleIntegrator
+* ``<slug>/problem.json``: a problem file (README, "Problems"), stlpy's DoubleIntegrator
   as a ``linear`` system (stlpy's A, B: *not* our exact ``double_integrator``);
 * ``<slug>/regions.json``: the named boxes (a regions file);
 * ``<slug>/formula.stl``: the formula at the default horizon, canonical text, one line;

@@ -1,4 +1,4 @@
-"""Problem files (README, "Problem files") and the systems they name: parsing, round trips,
+"""Problem files (README, "Problems"; every field: docs/cli.md, "Problem files in full") and the systems they name: parsing, round trips,
 one clear error per bad field; the linear system's step against A x + B u in every backend."""
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from specs.sampler import sampler_for
 
 ca = pytest.importorskip("casadi")
 
-#: The CONTRACT's three examples, filled in.
+#: The README's problem-file examples, filled in.
 UNICYCLE = {"system": {"kind": "unicycle", "v_max": 1.5, "omega_max": 1.5708, "dt": 1.0},
             "T": 16, "x0": [0, 0, 0], "workspace": [0, 5, 0, 5]}
 DOUBLE_INTEGRATOR = {"system": {"kind": "double_integrator", "dt": 1.0, "u_max": 1.0},
@@ -211,7 +211,7 @@ def test_state_bounds_admit_and_measure_violations() -> None:
     assert lo[2] == pytest.approx(-1 + 1e-6) and hi[3] == pytest.approx(1 - 1e-6) and lo[0] == -math.inf
 
 
-# ---- uncertainty: a start distribution and a disturbance (CONTRACT, "Starts, disturbances") ----
+# ---- uncertainty: a start distribution and a disturbance (README, "Problems") ----
 
 BOX = {"uniform": {"low": [0, 0, -0.5], "high": [1, 1, 0.5]}}
 

@@ -1,4 +1,4 @@
-"""Starts per specification (CONTRACT, "Starts, disturbances and the closed loop"): a set's x0
+"""Starts per specification (README, "Problems"): a set's x0
 column, rollouts from it (propose, evaluate, refine), and training on pairs (x0, phi) when the
 problem has a start distribution; without one, nothing changes."""
 

@@ -1,6 +1,5 @@
 """Pairs (x0, phi): the oracle certifies a specification from a start given per call, and a set
-made for a problem with a start distribution draws x0 per attempt (CONTRACT, "Starts,
-disturbances and the closed loop")."""
+made for a problem with a start distribution draws x0 per attempt (README, "Problems")."""
 
 from __future__ import annotations
 

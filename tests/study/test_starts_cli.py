@@ -1,5 +1,4 @@
-"""`study evaluate` on a set with an x0 column and `study control --x0` (CONTRACT, "Starts,
-disturbances and the closed loop"); bad uncertainty in a problem file exits 2 with one line.
+"""`study evaluate` on a set with an x0 column and `study control --x0` (README, "Problems"); bad uncertainty in a problem file exits 2 with one line.
 Run in-process (study.cli.main), as the commands' parsing and checks are what is tested."""
 
 from __future__ import annotations
