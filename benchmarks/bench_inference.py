@@ -57,10 +57,7 @@ import torch  # noqa: E402
 
 from neural import fast as nf  # noqa: E402
 from neural.model import PAPER_MODELS, STLController  # noqa: E402
-from specs import (
-    sampler,
-    templates,  # noqa: E402
-)
+from specs import sampler, templates  # noqa: E402
 
 
 class _Oracle:

@@ -38,10 +38,7 @@ from control.problem import ControlProblem  # noqa: E402
 from oracle.certify import CertifyStrategy, certify  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
-from specs import (
-    sampler,
-    templates,  # noqa: E402
-)
+from specs import sampler, templates  # noqa: E402
 
 HEADER = (f"{'oracle':<44} {'cert':>9} {'med':>8} {'p90':>8} {'mean(all)':>9} {'iters':>6} {'rob':>6} "
           f"{'x med':>6} {'x pair':>6}")

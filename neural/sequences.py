@@ -9,23 +9,8 @@ import numpy as np
 
 from neural.batches import SequenceBatch
 from neural.encoding import (
-    _BOX_OF,
-    _ZERO2,
-    _ZERO4,
-    DEFAULT_CONFIG,
-    TOK_INTERVAL,
-    TOK_LPAREN,
-    TOK_PAD,
-    TOK_PREDICATE,
-    TOK_RPAREN,
-    TOKEN_TEXT,
-    VECTOR_DIM,
-    EncodingConfig,
-    Item,
-    RegionsArg,
-    _features,
-    _operator_token,
-    _resolve,
+    _BOX_OF, _ZERO2, _ZERO4, DEFAULT_CONFIG, TOK_INTERVAL, TOK_LPAREN, TOK_PAD, TOK_PREDICATE, TOK_RPAREN, TOKEN_TEXT,
+    VECTOR_DIM, EncodingConfig, Item, RegionsArg, _features, _operator_token, _resolve,
 )
 from stl.syntax import Formula, bare_operand, node_info
 

@@ -52,24 +52,11 @@ from infra.signals import deferred_interrupts
 from neural.checkpoint import load_checkpoint, save_checkpoint, trim_log
 from neural.data import check_starts, load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
-from neural.losses import (
-    EncodedBatch,
-    PreparedBatch,
-    encode_batch,
-    finish_batch,
-    imitation_loss,
-    robustness_terms,
-)
+from neural.losses import EncodedBatch, PreparedBatch, encode_batch, finish_batch, imitation_loss, robustness_terms
 from neural.model import ModelConfig, STLController
 from neural.propose import win_shares
 from neural.train_config import (
-    HARD_DECAY,
-    HARD_FLOOR,
-    TrainConfig,
-    beta_at,
-    lr_at,
-    same_training,
-    train_config_from_json,
+    HARD_DECAY, HARD_FLOOR, TrainConfig, beta_at, lr_at, same_training, train_config_from_json,
 )
 from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
 from specs import sampler, templates

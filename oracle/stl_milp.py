@@ -54,20 +54,7 @@ from stl.measures import check_depth
 from stl.regions import regions_for
 from stl.semantics import halfspaces, window_steps
 from stl.syntax import (
-    Always,
-    And,
-    Box,
-    Compare,
-    Eventually,
-    FalseF,
-    Formula,
-    InBox,
-    InRegion,
-    Not,
-    Or,
-    TrueF,
-    Until,
-    Visitor,
+    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
 )
 
 _Key = tuple[Formula, int, int]  # (node, step, polarity)

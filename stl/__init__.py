@@ -10,20 +10,7 @@ from stl.parser import ParseError, parse
 from stl.printer import to_text
 from stl.regions import check_regions
 from stl.syntax import (
-    MAX_DEPTH,
-    Always,
-    And,
-    Compare,
-    Eventually,
-    FalseF,
-    Formula,
-    InBox,
-    InRegion,
-    Not,
-    Or,
-    TrueF,
-    Until,
-    check_box,
+    MAX_DEPTH, Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, check_box,
 )
 
 __all__ = [

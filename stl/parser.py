@@ -12,19 +12,7 @@ from dataclasses import dataclass
 
 from stl.measures import depth
 from stl.syntax import (
-    MAX_DEPTH,
-    Always,
-    And,
-    Compare,
-    Eventually,
-    FalseF,
-    Formula,
-    InBox,
-    InRegion,
-    Not,
-    Or,
-    TrueF,
-    Until,
+    MAX_DEPTH, Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
 )
 
 #: Interval bounds above this are refused (they exceed any horizon and int64 masks).

@@ -16,20 +16,7 @@ from __future__ import annotations
 from typing import Mapping, Sequence
 
 from stl.syntax import (
-    Always,
-    And,
-    Compare,
-    Eventually,
-    FalseF,
-    Formula,
-    InBox,
-    InRegion,
-    Not,
-    Or,
-    TrueF,
-    Until,
-    Visitor,
-    node_info,
+    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor, node_info,
 )
 
 #: rtamt's words for the operators whose cases are shared, by kind.

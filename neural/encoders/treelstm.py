@@ -30,14 +30,7 @@ from torch import nn
 from neural.batches import TreeBatch
 from neural.encoders.base import EncoderOutput, FormulaEncoder, boxes_from_vectors, to_tensor
 from neural.encoding import (
-    DEFAULT_CONFIG,
-    REL_PLAIN,
-    REL_UNTIL_LEFT,
-    REL_UNTIL_RIGHT,
-    VECTOR_DIM,
-    EncodingConfig,
-    RegionsArg,
-    encode_trees,
+    DEFAULT_CONFIG, REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT, VECTOR_DIM, EncodingConfig, RegionsArg, encode_trees,
 )
 
 #: Tree relation (``REL_*``) -> row of the stacked ``W_r``; trees have no interval edges.

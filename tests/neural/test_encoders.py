@@ -10,12 +10,7 @@ import pytest
 import torch
 
 from neural.encoders import (
-    EncoderOutput,
-    FormulaEncoder,
-    GraphEncoder,
-    SequentialEncoder,
-    TreeLSTMEncoder,
-    build_encoder,
+    EncoderOutput, FormulaEncoder, GraphEncoder, SequentialEncoder, TreeLSTMEncoder, build_encoder,
 )
 from neural.encoding import encode_graphs, encode_trees
 from neural.sequences import encode_sequences

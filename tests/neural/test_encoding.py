@@ -13,14 +13,7 @@ from hypothesis import strategies as st
 import neural.encoding as enc
 import stl
 from neural.encoding import (
-    REL_INTERVAL,
-    REL_PLAIN,
-    REL_UNTIL_LEFT,
-    REL_UNTIL_RIGHT,
-    TOK_PAD,
-    EncodingConfig,
-    encode_graphs,
-    encode_trees,
+    REL_INTERVAL, REL_PLAIN, REL_UNTIL_LEFT, REL_UNTIL_RIGHT, TOK_PAD, EncodingConfig, encode_graphs, encode_trees,
 )
 from neural.sequences import encode_sequences, token_texts
 from specs.sampler import sample_batch

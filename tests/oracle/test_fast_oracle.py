@@ -19,10 +19,7 @@ from oracle.certify import CertifyStrategy, certify  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle, skeleton  # noqa: E402
 from oracle.relaxation import relaxation_bound  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
-from specs import (
-    sampler,
-    templates,  # noqa: E402
-)
+from specs import sampler, templates  # noqa: E402
 from stl.measures import region_names  # noqa: E402
 
 PROBLEM = ControlProblem()

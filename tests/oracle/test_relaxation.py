@@ -12,12 +12,7 @@ import stl
 from control.problem import ControlProblem
 from control.systems import Unicycle, rollout
 from oracle.relaxation import (
-    BOUND_MARGIN,
-    RelaxationConfig,
-    RelaxationResult,
-    milp_robustness,
-    prove_infeasible,
-    relaxation_bound,
+    BOUND_MARGIN, RelaxationConfig, RelaxationResult, milp_robustness, prove_infeasible, relaxation_bound,
 )
 from oracle.result import OracleStatus
 from specs.sampler import sample_spec

@@ -5,8 +5,6 @@ test_relaxation.py (``milp_robustness``); these tests pin what the rules save.""
 
 from __future__ import annotations
 
-import dataclasses
-from typing import ClassVar
 
 import numpy as np
 import pytest
@@ -15,7 +13,7 @@ import stl
 from oracle.milp import solve
 from oracle.stl_milp import check_formula, coarsened, encode, pair_cap
 from stl.semantics import halfspaces
-from stl.syntax import PREFIX, And, Formula, InRegion, NodeInfo
+from stl.syntax import And, Eventually, InRegion
 
 REGIONS = {"A": (0.0, 1.0, 0.0, 3.0), "B": (2.0, 4.0, 2.0, 4.0)}  # half-widths 0.5 and 1
 
@@ -149,33 +147,10 @@ def test_a_choice_at_one_step_repeats_the_choice_at_the_grid_step_before() -> No
     assert whole and enc.root.at(whole[0]) == pytest.approx(bound, abs=1e-6)
 
 
-
-
-@dataclasses.dataclass(frozen=True, slots=True)
-class _Next(Formula):
-    """A node class the encoder has no case for."""
-
-    info: ClassVar[NodeInfo] = NodeInfo("X", 1, "X", temporal=True, binding=PREFIX)
-
-    a: int
-    b: int
-    arg: Formula
-
-    @property
-    def children(self) -> tuple[Formula, ...]:
-        return (self.arg,)
-
-    @property
-    def horizon(self) -> int:
-        return self.b + self.arg.horizon
-
-
-def test_the_read_count_raises_for_an_unhandled_node_class() -> None:
-    """The count of each value's reads dispatches through the strict visitor: a node class it has
-    no case for raises instead of reading nothing (and so never being merged or shared)."""
+def test_the_read_count_lists_an_operators_operands() -> None:
+    """The count of each value's reads dispatches through the strict visitor (a node class it has no
+    case for raises: tests/stl/test_dispatch.py, "milp read counts")."""
     from oracle.stl_milp import _Reads
 
-    node = _Next(0, 2, InRegion("A"))
-    with pytest.raises(TypeError, match="_Next"):
-        _Reads(16).visit(node, 0, 1)
+    node = Eventually(0, 2, InRegion("B"))
     assert _Reads(16).visit(And(InRegion("A"), node), 0, 1) == [(InRegion("A"), 0, 1), (node, 0, 1)]

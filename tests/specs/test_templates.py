@@ -14,23 +14,11 @@ from hypothesis import strategies as st
 import stl
 from specs import type_keys
 from specs.paper_tables import (
-    PAPER_MODELS,
-    PAPER_ROW_BY_KEY,
-    PAPER_TABLE_II,
-    PAPER_TABLE_VI,
-    PAPER_TABLE_VII,
-    PAPER_TYPES,
-    label_formula,
+    PAPER_MODELS, PAPER_ROW_BY_KEY, PAPER_TABLE_II, PAPER_TABLE_VI, PAPER_TABLE_VII, PAPER_TYPES, label_formula,
     paper_type,
 )
 from specs.sampler import (
-    SamplerConfig,
-    Specification,
-    interval_pairs,
-    sample_batch,
-    sample_regions,
-    sample_spec,
-    specification,
+    SamplerConfig, Specification, interval_pairs, sample_batch, sample_regions, sample_spec, specification,
 )
 from specs.templates import Variant, variant_by_id, variants
 from specs.type_keys import count_classes, equivalence_counts, type_key

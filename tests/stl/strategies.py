@@ -28,19 +28,7 @@ from hypothesis import strategies as st
 
 from control.systems import HORIZON as T
 from stl.syntax import (
-    Always,
-    And,
-    Compare,
-    Eventually,
-    FalseF,
-    Formula,
-    InBox,
-    InRegion,
-    Not,
-    Or,
-    TrueF,
-    Until,
-    Visitor,
+    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
 )
 
 STATE_DIM = 3

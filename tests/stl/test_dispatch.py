@@ -24,17 +24,7 @@ from stl.printer import to_text
 from stl.rtamt_syntax import to_rtamt
 from stl.semantics import KINDS, compile_plan, halfspaces, kind_of
 from stl.syntax import (
-    LOOSE,
-    NODE_CLASSES,
-    PREFIX,
-    TIGHT,
-    And,
-    Formula,
-    InRegion,
-    NodeInfo,
-    Visitor,
-    bare_operand,
-    node_info,
+    LOOSE, NODE_CLASSES, PREFIX, TIGHT, And, Formula, InRegion, NodeInfo, Visitor, bare_operand, node_info,
 )
 
 REGIONS = {"A": (0.0, 1.0, 0.0, 1.0)}
@@ -182,7 +172,14 @@ def _places() -> dict[str, Callable[[Formula], object]]:
         "rtamt text": lambda phi: to_rtamt(phi, REGIONS, 5),
         "naive reference": lambda phi: naive_signal(phi, STATES, REGIONS),
         "alternative text": lambda phi: alt_text(phi, np.random.default_rng(0)),
+        "milp read counts": lambda phi: [_milp_reads(16).visit(node, 0, 1) for node in phi.walk()],
     }
+
+
+def _milp_reads(T: int):  # noqa: ANN202  (oracle.stl_milp's count of each value's reads: a strict visitor)
+    from oracle.stl_milp import _Reads
+
+    return _Reads(T)
 
 
 PLACES = _places()

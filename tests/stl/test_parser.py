@@ -14,15 +14,7 @@ import pytest
 import torch
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
-from strategies import (
-    REGION_NAMES,
-    T,
-    alt_text,
-    formulas,
-    random_formula,
-    random_regions,
-    random_trajectories,
-)
+from strategies import REGION_NAMES, T, alt_text, formulas, random_formula, random_regions, random_trajectories
 
 import stl
 from stl import smooth_torch

@@ -318,11 +318,8 @@ def json_text(obj: Any, rng: np.random.Generator) -> str:
 
 
 @pytest.fixture(scope="module", autouse=True)
-def one_thread() -> Iterator[None]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+def one_thread(one_torch_thread: None) -> None:
+    """Tiny models run fastest on one thread, above all on a loaded machine (training sets 1 too)."""
 
 
 @pytest.fixture()
