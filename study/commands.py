@@ -248,12 +248,15 @@ def _evaluate_closed_loop(args: argparse.Namespace) -> int:
     cfg = dc.replace(cfg, hypotheses=k)
     io.check_dataset_problem(args.dataset, model.problem)
     specs = load_specs(args.dataset, state_dim=plant.system.state_dim)
+    if specs.x0 is not None and model.problem.start is None and not args.json:  # measured, not refused
+        print(f"study evaluate: note: the controller trained from x0 = {list(model.problem.system.x0)} only; the "
+              f"pairs start from their own x0", file=sys.stderr)
     plans = plans_of(specs.frame) if {"open_loop", "mpc"} & set(cfg.controllers) else None
     executor = None
-    if args.workers > 1 and "mpc" in cfg.controllers:
+    if (args.workers > 1 or args.executor != "local" or args.address) and "mpc" in cfg.controllers:
         from study.executor import make_executor
 
-        executor = make_executor("local", args.workers)
+        executor = make_executor(args.executor, args.workers, args.address)
     try:
         out = evaluate_closed_loop(model, specs, plant, cfg, x0=specs.x0,
                                    plans=plans, mapper=None if executor is None else

@@ -193,6 +193,10 @@ def closed_loop_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--controllers", default=",".join(("feedback", "reselect", "open_loop", "mpc")), metavar="LIST",
                    help="comma-separated subset of feedback,reselect,open_loop,mpc (default all)")
     g.add_argument("--workers", type=int, default=1, metavar="N", help="processes for the MPC's episodes (default 1)")
+    g.add_argument("--executor", choices=["local", "ray"], default="local",
+                   help="where the MPC's episodes run: local processes (default) or Ray")
+    g.add_argument("--address", metavar="ADDR", default=None,
+                   help="with --executor ray: a running Ray cluster (HOST:PORT or auto); default: start one here")
 
 
 def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:

@@ -75,3 +75,22 @@ def test_ray_training_sweep_equals_local(pool: RayExecutor, tmp_path: Path) -> N
         wb = torch.load(b["checkpoint"], weights_only=True)["weights"]
         assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
         assert a["last_eval"]["success_rate"] == b["last_eval"]["success_rate"]
+
+
+@pytest.mark.ray
+def test_ray_mpc_episodes_equal_local(pool: RayExecutor) -> None:
+    """The closed loop's MPC pairs on Ray give what they give here (a budget IPOPT never reaches)."""
+    from control.problem import ControlProblem
+    from control.uncertainty import Disturbance
+    from neural.data import load_specs
+    from oracle.mpc import MPCConfig
+    from study.closed_loop import ClosedLoopConfig, evaluate_closed_loop, plans_of
+
+    specs = load_specs(Path(__file__).resolve().parents[2] / "data" / "dev.parquet").take([0, 7, 40])
+    plant = ControlProblem(disturbance=Disturbance("gaussian", (0.2, 0.2, 0.0)))
+    cfg = ClosedLoopConfig(episodes=2, controllers=("mpc",), mpc=MPCConfig(step_budget_s=30.0))
+    here = evaluate_closed_loop(None, specs, plant, cfg, plans=plans_of(specs.frame))["mpc"]
+    there = evaluate_closed_loop(None, specs, plant, cfg, plans=plans_of(specs.frame),
+                                 mapper=lambda fn, tasks: list(pool.map(fn, tasks)))["mpc"]
+    assert {k: here[k] for k in ("success_rate", "mean_robustness", "episodes")} == \
+        {k: there[k] for k in ("success_rate", "mean_robustness", "episodes")}
