@@ -23,6 +23,7 @@ from stl import smooth_torch, syntax
 from stl.printer import to_text
 from stl.rtamt_syntax import to_rtamt
 from stl.semantics import KINDS, compile_plan, halfspaces, kind_of
+from stl.stlcgpp_syntax import to_stlcgpp
 from stl.syntax import (
     LOOSE, NODE_CLASSES, PREFIX, TIGHT, And, Formula, InRegion, NodeInfo, Visitor, bare_operand, node_info,
 )
@@ -170,6 +171,7 @@ def _places() -> dict[str, Callable[[Formula], object]]:
         "graphs": lambda phi: encoding.encode_graphs(phi, REGIONS),
         "token texts": sequences.token_texts,
         "rtamt text": lambda phi: to_rtamt(phi, REGIONS, 5),
+        "stlcg++ modules": lambda phi: to_stlcgpp(phi, REGIONS),
         "naive reference": lambda phi: naive_signal(phi, STATES, REGIONS),
         "alternative text": lambda phi: alt_text(phi, np.random.default_rng(0)),
         "milp read counts": lambda phi: [_milp_reads(16).visit(node, 0, 1) for node in phi.walk()],
