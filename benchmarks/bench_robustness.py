@@ -1,8 +1,13 @@
-"""Robustness speed: ours vs rtamt (exact), and batched vs per-formula smooth torch.
+"""Robustness speed: ours vs rtamt (exact), batched vs per-formula smooth torch, and ours vs stlcg++.
 
     .venv/bin/python benchmarks/bench_robustness.py [--trajectories 10000] [--rtamt-samples 20]
+        [--stlcgpp-batch B [B ...]] [--stlcgpp-lengths 16 64 128] [--stlcgpp-only]
 
-Prints a table; nothing here is a test. Ratios are measured in the same process.
+Prints tables; nothing here is a test. Ratios are measured in the same process. The stlcg++
+table times smooth robustness at t = 0 (log-sum-exp, the same beta) of one formula on B
+trajectories, ours batched (``stl.smooth_torch.robustness`` on (B, T+1, n)) and stlcg++
+(``stlcgpp`` 0.0.2, which evaluates one signal) under ``torch.vmap``: forward alone (the graph
+built, as in training) and forward + backward (d/d(states)). Their values are checked equal first.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from specs import sampler
 from stl import smooth_torch  # noqa: E402
 from stl.rtamt_syntax import to_rtamt  # noqa: E402
 from stl.semantics import compile_plan  # noqa: E402
+from stl.stlcgpp_syntax import to_stlcgpp  # noqa: E402
 
 
 def timed(fn, repeat: int) -> float:
@@ -39,9 +45,9 @@ def timed(fn, repeat: int) -> float:
     return statistics.median(times)
 
 
-def random_states(rng: np.random.Generator, count: int) -> np.ndarray:
+def random_states(rng: np.random.Generator, count: int, horizon: int = HORIZON) -> np.ndarray:
     sys_ = Unicycle()
-    controls = rng.uniform(sys_.u_min, sys_.u_max, size=(count, HORIZON, 2))
+    controls = rng.uniform(sys_.u_min, sys_.u_max, size=(count, horizon, 2))
     return rollout(sys_, controls)
 
 
@@ -103,19 +109,78 @@ def bench_smooth(rng: np.random.Generator, beta: float = 10.0) -> list[tuple[str
     ]
 
 
+#: the stlcg++ comparison's formulas: the issue's until, and an F/G formula
+STLCGPP_FORMULAS = ("x[0] > 2 U[0,20] x[1] > 2", "F[0,10] G[0,5] in(1, 3, 1, 3)")
+
+
+def default_batch(T: int) -> int:
+    """Trajectories per stlcg++ row: 4096 up to T = 16, fewer beyond, as memory grows with B * T^2
+    (stlcg++'s until at T = 128 needs ~10 MB per trajectory with its backward; results/robustness)."""
+    return 4096 if T <= 16 else 1024 if T <= 64 else 256
+
+
+def bench_stlcgpp(lengths: list[int], batches: list[int], repeat: int, rng: np.random.Generator,
+                  beta: float = 10.0) -> list[tuple[str, ...]]:
+    """(formula, T, B, ours fwd, stlcg++ fwd, ratio, ours fwd+bwd, stlcg++ fwd+bwd, ratio) rows;
+    ``batches[i]`` trajectories at ``lengths[i]``."""
+    rows = []
+    for text in STLCGPP_FORMULAS:
+        phi = stl.parse(text)
+        f = to_stlcgpp(phi)
+        kw = {"approx_method": "logsumexp", "temperature": beta}
+        for T, batch in zip(lengths, batches):
+            x = torch.tensor(random_states(rng, batch, T), dtype=torch.float32, requires_grad=True)
+
+            def ours() -> torch.Tensor:
+                return smooth_torch.robustness(phi, x, None, beta)
+
+            def theirs() -> torch.Tensor:
+                return torch.vmap(lambda s: f.robustness(s, **kw))(x)
+
+            # the same numbers first (float32): the comparison is of equal work
+            torch.testing.assert_close(ours(), theirs(), rtol=1e-4, atol=1e-4)
+            times = []
+            for fn in (ours, theirs):
+                forward = timed(fn, repeat)
+                backward = timed(lambda: fn().sum().backward(), repeat)
+                times.append((forward, backward))
+            (of, ob), (sf, sb) = times
+            rows.append((text, str(T), str(batch), f"{of:.3f}", f"{sf:.3f}", f"{sf / of:.1f}x",
+                         f"{ob:.3f}", f"{sb:.3f}", f"{sb / ob:.1f}x"))
+            print("  ".join(rows[-1]), flush=True)  # progress: the long rows take minutes
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--trajectories", type=int, default=10000)
     ap.add_argument("--rtamt-samples", type=int, default=20, help="trajectories per formula timed with rtamt")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--stlcgpp-batch", type=int, nargs="+", default=None,
+                    help="trajectories per stlcg++ row: one number, or one per length (default: default_batch(T))")
+    ap.add_argument("--stlcgpp-lengths", type=int, nargs="+", default=[16, 64, 128], help="T of the stlcg++ rows")
+    ap.add_argument("--stlcgpp-repeat", type=int, default=3, help="timed calls per measurement (median), after a warm-up")
+    ap.add_argument("--stlcgpp-only", action="store_true", help="only the stlcg++ table")
     args = ap.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
-    rows = bench_exact(args.trajectories, args.rtamt_samples, rng) + bench_smooth(rng)
     print(f"machine: {platform.machine()} {platform.processor() or ''}, torch {torch.__version__}, 1 thread")
-    width = max(len(k) for k, _ in rows)
-    for k, v in rows:
-        print(f"{k:<{width}}  {v}")
+    if not args.stlcgpp_only:
+        rows = bench_exact(args.trajectories, args.rtamt_samples, rng) + bench_smooth(rng)
+        width = max(len(k) for k, _ in rows)
+        for k, v in rows:
+            print(f"{k:<{width}}  {v}")
+    print("\nsmooth robustness, ours (batched) vs stlcg++ (torch.vmap), seconds (median):", flush=True)
+    batches = args.stlcgpp_batch or [default_batch(T) for T in args.stlcgpp_lengths]
+    batches = batches * len(args.stlcgpp_lengths) if len(batches) == 1 else batches
+    if len(batches) != len(args.stlcgpp_lengths):
+        ap.error(f"--stlcgpp-batch: one number or {len(args.stlcgpp_lengths)}, got {len(batches)}")
+    table = bench_stlcgpp(args.stlcgpp_lengths, batches, args.stlcgpp_repeat, rng)
+    head = ("formula", "T", "B", "ours fwd", "stlcg++ fwd", "stlcg++ / ours", "ours fwd+bwd", "stlcg++ fwd+bwd",
+            "stlcg++ / ours")
+    print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
+    for row in table:
+        print("| " + " | ".join(row) + " |")
 
 
 if __name__ == "__main__":
