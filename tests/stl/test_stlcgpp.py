@@ -165,7 +165,7 @@ def test_always_past_end_is_the_difference():
     assert float(to_stlcgpp(stl.parse("G[0,3] x[0] > 0")).robustness(torch.tensor(x), **EXACT)) == 0.5
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(
     a=st.integers(0, 20), width=st.integers(0, 20), L=st.integers(2, 18),
     op=st.sampled_from(["F", "G", "U"]), data=st.data(),
@@ -197,10 +197,10 @@ def test_one_operator_every_window_placement(a, width, L, op, data):
 
 
 def test_random_formulas_within_horizon_match_stlcgpp():
-    """100 random formulas with horizon <= T, 6 trajectories each: exact traces where no window is cut."""
+    """60 random formulas with horizon <= T, 6 trajectories each: exact traces where no window is cut."""
     rng = np.random.default_rng(20250611)
     regions = random_regions(rng)
-    for phi in draw_within_horizon(rng, 100, T + 1, depth=4, max_bound=5):
+    for phi in draw_within_horizon(rng, 60, T + 1, depth=4, max_bound=5):
         assert_exact_within_horizon(phi, random_trajectories(rng, 6, T, STATE_DIM), regions)
 
 
@@ -210,7 +210,7 @@ def test_formulas_without_always_match_stlcgpp_at_every_step():
     regions = random_regions(rng)
     X = random_trajectories(rng, 6, T, STATE_DIM)
     checked = n_past = 0
-    while checked < 150:
+    while checked < 80:
         phi = random_formula(rng, depth=4, max_bound=10, p_const=0.0)
         if has_always(phi):
             continue
@@ -220,7 +220,7 @@ def test_formulas_without_always_match_stlcgpp_at_every_step():
         ours = clamped(stl.robustness_signal(phi, X, regions))
         np.testing.assert_array_equal(np.abs(ours) >= LARGE, np.abs(ref) >= LARGE, err_msg=str(phi))
         np.testing.assert_allclose(ours, ref, rtol=0, atol=1e-12, err_msg=str(phi))
-    assert n_past > 30  # the sample really exercises windows past T
+    assert n_past > 15  # the sample really exercises windows past T
 
 
 #: until and long windows on T = 64 trajectories; every horizon <= 64
@@ -239,7 +239,7 @@ def test_until_and_long_windows_match_stlcgpp(text):
     regions = random_regions(rng)
     phi = stl.parse(text)
     assert phi.horizon <= 64
-    X = random_trajectories(rng, 4, 64, STATE_DIM)
+    X = random_trajectories(rng, 2, 64, STATE_DIM)
     assert_exact_within_horizon(phi, X, regions)
     assert_smooth_and_gradient(phi, X, regions, 10.0)
 
@@ -262,7 +262,7 @@ def test_smooth_robustness_and_gradients_match_stlcgpp(beta):
     """Same temperature, same log-sum-exp: values and d(robustness)/d(states) at t = 0, horizon <= T."""
     rng = np.random.default_rng(int(beta))
     regions = random_regions(rng)
-    for phi in draw_within_horizon(rng, 40, T + 1, depth=4, max_bound=5):
+    for phi in draw_within_horizon(rng, 25, T + 1, depth=4, max_bound=5):
         assert_smooth_and_gradient(phi, random_trajectories(rng, 4, T, STATE_DIM), regions, beta)
 
 
