@@ -151,7 +151,11 @@ def test_the_first_command_finishes_while_a_second_is_refused(kind: str, tmp_pat
         args = [*DATASET, "--per-group", "3", "--out", str(out)]
     first = _start(args)
     _wait_for(_holds(lock, first), first)
-    second = subprocess.run([*STUDY, *args], capture_output=True, text=True, cwd=ROOT, env=ENV, timeout=120)
+    os.kill(first.pid, signal.SIGSTOP)  # the first holds its lock, stopped, until the second is done: no race
+    try:
+        second = subprocess.run([*STUDY, *args], capture_output=True, text=True, cwd=ROOT, env=ENV, timeout=120)
+    finally:
+        os.kill(first.pid, signal.SIGCONT)
     assert second.returncode == 2 and second.stderr.count("\n") == 1
     assert f"is in use by another study process (pid {first.pid})" in second.stderr
     assert first.wait(timeout=300) == 0, first.stderr.read() if first.stderr else ""
