@@ -40,6 +40,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
+    revision = git_revision()  # before this run's outputs (tracked files) change the tree
     model, _ = load_checkpoint(args.model)
     problem = read_problem(args.problem) if args.problem else model.problem
     specs = load_specs(args.dataset, state_dim=problem.system.state_dim)
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> None:
     table.insert(0, "model", args.model)
     table.to_csv(out / "closed_loop.csv", index=False)
     plot_closed_loop(table, out / "closed_loop.png", f"{Path(args.model).parent.name}: success under disturbance")
-    write_json(out / "config.json", {"args": vars(args), "pairs": len(specs), "revision": git_revision(),
+    write_json(out / "config.json", {"args": vars(args), "pairs": len(specs), "revision": revision,
                                      "machine": f"{platform.processor() or platform.machine()}, {platform.system()}",
                                      "wall_s": round(time.perf_counter() - t0, 1), "mpc": cfg.mpc.__dict__})
     print(table.to_string(index=False))
