@@ -112,6 +112,8 @@ def test_the_committed_checkpoints_load_unchanged() -> None:
             expected = problem_for(FACTORS[Path(path).parent.name])
         elif path.startswith("results/double_integrator/"):
             expected = load_problem(root / "benchmarks/problems/double_integrator.json")
+        elif path.startswith("results/closed_loop/runs/x0box"):
+            expected = load_problem(root / "benchmarks/problems/unicycle_x0box.json")
         assert model.problem == expected, path
 
 
