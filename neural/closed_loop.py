@@ -82,8 +82,8 @@ def _take(value: object, rows: torch.Tensor) -> object:
 
 @torch.no_grad()
 def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], x0: np.ndarray,
-             noise: np.ndarray, hypotheses: int | None = None, reselect: bool = True) -> ClosedLoop:
-    """B episodes, spec b from x0[b] (B, n) under noise[b] (B, T, n). ``reselect`` False: the
+             noise: np.ndarray, hypotheses: int | None = None, every_step: bool = True) -> ClosedLoop:
+    """B episodes, spec b from x0[b] (B, n) under noise[b] (B, T, n). ``every_step`` False: the
     hypothesis chosen at step 0 is kept to the end (:func:`feedback`)."""
     T = model.problem.T
     x, w = _tensors(model, x0, noise)
@@ -94,7 +94,8 @@ def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Seq
     spec, memory, mask, emb, boxes, k = model.decoder_inputs(batch, hypotheses)
     plan = model.decoder_plan(spec, memory, mask, emb, boxes)
     carry = model.decoder_carry(plan)
-    scoring = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
+    plan_1 = compile_plan(list(formulas), [check_regions(r) for r in regions])  # the formulas, once
+    scoring = repeat_plan(plan_1, k)
     prefix, applied, chosen = [x], [], np.zeros((B, T), np.int64)
     rows = torch.arange(B, device=x.device) * k
     step_s = np.zeros(T)
@@ -102,7 +103,7 @@ def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Seq
         t0 = time.perf_counter()
         xr = x.repeat_interleave(k, 0)
         u_all, carry, _ = model.decoder_step(plan, carry, t, xr)  # every hypothesis reads the measured x_t
-        if t == 0 or reselect:
+        if t == 0 or every_step:
             # ---- each hypothesis's nominal continuation from x_t, ranked with the measured prefix ----
             xs, c, xp = [], carry, _plant(model, xr, u_all, None)
             xs.append(xp)
@@ -116,7 +117,7 @@ def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Seq
             chosen[:, t:] = best[:, None]
             pick = rows + torch.as_tensor(best, device=x.device)
         u = u_all[pick]
-        if t == 0 and not reselect and k > 1:  # feedback: the chosen hypothesis's rows alone from here on
+        if t == 0 and not every_step and k > 1:  # feedback: the chosen hypothesis's rows alone from here on
             plan, carry, k = _take(plan, pick), _take(carry, pick), 1
             pick = torch.arange(B, device=x.device)
         x = _plant(model, x, u, w[:, t])
@@ -124,7 +125,7 @@ def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Seq
         applied.append(u)
         step_s[t] = time.perf_counter() - t0
     states = torch.stack(prefix, 1).double().cpu().numpy()
-    rho = stl.robustness_batch(compile_plan(list(formulas), [check_regions(r) for r in regions]), states)
+    rho = stl.robustness_batch(plan_1, states)
     return ClosedLoop(torch.stack(applied, 1).double().cpu().numpy(), states, rho, chosen, step_s)
 
 
@@ -132,4 +133,4 @@ def feedback(model: STLController, formulas: Sequence[stl.Formula], regions: Seq
              noise: np.ndarray, hypotheses: int | None = None) -> ClosedLoop:
     """B episodes of the hypothesis chosen at step 0 (by its nominal rollout from x0), the
     decoder reading the measured state at every step."""
-    return reselect(model, formulas, regions, x0, noise, hypotheses, reselect=False)
+    return reselect(model, formulas, regions, x0, noise, hypotheses, every_step=False)
