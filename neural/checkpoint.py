@@ -21,7 +21,7 @@ import torch
 
 from control.files import describe, problem_from_dict, problem_to_dict
 from control.problem import ControlProblem
-from infra.provenance import atomic_write
+from infra.provenance import atomic_write, writing
 from neural.model import STLController, model_config_from_dict
 
 CHECKPOINT_FORMAT = "stl-controller/1"
@@ -123,6 +123,24 @@ def _check_weights(p: Path, weights: Any, needed: dict[str, torch.Tensor]) -> No
                              f"expected {tuple(ref.shape)}")
         if ref.is_floating_point() and not (w.is_floating_point() and bool(torch.isfinite(w).all())):
             raise ValueError(f"checkpoint {p} is corrupt: weight {name!r} is not finite floating point ({w.dtype})")
+
+
+def append_log_row(path: Path, row: dict[str, Any]) -> None:
+    """Append ``row`` to the CSV log at ``path``; a kill never leaves it empty or headerless.
+
+    The first row is written with its header through :func:`atomic_write`; each later row is one
+    ``write`` of a whole line, and a line cut short by a kill is dropped by :func:`trim_log`.
+    """
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(row))
+    if not path.exists():
+        w.writeheader()
+        w.writerow(row)
+        atomic_write(path, lambda tmp: tmp.write_text(buf.getvalue()))
+        return
+    w.writerow(row)
+    with writing(path), path.open("a", newline="") as fh:
+        fh.write(buf.getvalue())
 
 
 def trim_log(path: Path, phases: Sequence[str], phase: str, it: int) -> None:

@@ -33,7 +33,6 @@ the same draws in the same order as before.
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import sys
@@ -47,9 +46,9 @@ import torch
 
 from control.problem import ControlProblem
 from infra.lock import output_lock
-from infra.provenance import atomic_write, git_revision, remove_stale_temps, writing
+from infra.provenance import atomic_write, git_revision, remove_stale_temps
 from infra.signals import deferred_interrupts
-from neural.checkpoint import load_checkpoint, save_checkpoint, trim_log
+from neural.checkpoint import append_log_row, load_checkpoint, save_checkpoint, trim_log
 from neural.data import check_starts, load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
 from neural.losses import EncodedBatch, PreparedBatch, encode_batch, finish_batch, imitation_loss, robustness_terms
@@ -310,12 +309,7 @@ class Trainer:
         k = self.model.cfg.hypotheses
         if k > 1:  # a column only multi-hypothesis logs have: the paper's logs keep their shape
             row["live_hypotheses"] = int((win_shares(frame["hypothesis"].to_numpy(), k) >= LIVE_SHARE).sum())
-        new = not self.log_path.exists()
-        with writing(self.log_path), self.log_path.open("a", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=list(row))
-            if new:
-                w.writeheader()
-            w.writerow(row)
+        append_log_row(self.log_path, row)
         if self.bar is not None:
             self.bar.set_postfix(success=f"{res['success_rate']:.3f}", rho=f"{res['mean_robustness']:.3f}",
                                  phase=self.phase)

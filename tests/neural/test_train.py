@@ -13,7 +13,7 @@ import torch
 
 import stl
 from neural.adapt import adapt
-from neural.checkpoint import load_checkpoint, save_checkpoint
+from neural.checkpoint import append_log_row, load_checkpoint, save_checkpoint, trim_log
 from neural.data import load_specs
 from neural.evaluation import evaluate
 from neural.model import ModelConfig, STLController
@@ -99,6 +99,23 @@ def test_oracle_objective_imitates_then_trains(tmp_path: Path) -> None:
     imit = log[log.phase == "imitation"]
     assert summary["finished"] and len(imit) >= 2
     assert imit.loss.iloc[-1] < imit.loss.iloc[0]
+
+
+def test_the_log_is_never_left_empty_and_a_cut_row_is_dropped(tmp_path: Path,
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    log = tmp_path / "log.csv"
+    with monkeypatch.context() as m:  # a kill before the first row lands: no file, not an empty one
+        m.setattr(os, "replace", lambda *a: (_ for _ in ()).throw(KeyboardInterrupt()))
+        with pytest.raises(KeyboardInterrupt):
+            append_log_row(log, {"phase": "robustness", "iteration": 0, "loss": 1.0})
+    assert not log.exists() and not list(tmp_path.iterdir())
+    for it in (0, 5):
+        append_log_row(log, {"phase": "robustness", "iteration": it, "loss": 1.0 / (it + 1)})
+    assert pd.read_csv(log).iteration.tolist() == [0, 5]
+    with log.open("a") as fh:  # a row cut off by a kill
+        fh.write("robustness,10")
+    trim_log(log, ["robustness"], "robustness", 10)
+    assert pd.read_csv(log).iteration.tolist() == [0, 5]
 
 
 def test_checkpoint_round_trip(tmp_path: Path) -> None:
