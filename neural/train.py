@@ -273,7 +273,7 @@ class Trainer:
             self._save()
         finished = self.phase == "robustness" and self.it >= self.cfg.iterations
         return {"checkpoint": str(self.ckpt_path), "log": str(self.log_path), "finished": finished,
-                "phase": self.phase, "iteration": self.it, "wall_s": round(time.perf_counter() - self.t_start, 2),
+                "phase": self.phase, "iteration": self.it, "steps_run": done_now, "wall_s": round(time.perf_counter() - self.t_start, 2),
                 "last_eval": last_row}
 
     def _step(self, phase: Phase) -> float:

@@ -41,6 +41,8 @@ def _add_train(sub: Any) -> None:
     options.add_options(p, train_fields, choices=options.TRAIN_CHOICES, notes=options.TRAIN_NOTES)
     options.add_options(p.add_argument_group("the model (ModelConfig; --model sets its encoder and attention)"),
                         model_fields)
+    p.add_argument("--schedule", metavar="NAME|FILE", default=None, help="train in phases, each from the last one's weights, as one run that resumes where it stopped: a named schedule (recipe: the 16-hypothesis controller; wide: the same with a 64-unit decoder, the best one) or a schedule file (JSON; neural/schedule.py). Its settings override the defaults; an option it sets may not be given")
+    p.add_argument("--schedule-scale", type=int, default=1, metavar="N", help="divide every iteration count of the schedule by N, rounded up (a trial of it; default 1)")
     p.add_argument("--demo-per-type", type=int, default=40, metavar="N", help="oracle objective: demonstrations per type when generated (default 40)")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="oracle workers when generating demonstrations")
     p.add_argument("--out", metavar="DIR", default=None, help="run directory (default runs/MODEL_OBJECTIVE_sSEED)")

@@ -138,6 +138,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     problem = _problem(args) or ControlProblem()
     train_fields, model_fields = options.train_fields()
     train_kw, model_kw = options.given(args, train_fields), options.given(args, model_fields)
+    schedule = _schedule(args, train_kw, model_kw)
+    if schedule is not None:
+        base = dataclasses.replace(base, **dict(schedule.model))
+        train_kw.update(schedule.train)
     # the formula encoding's scales follow the problem unless given (the paper's: 16 and 5, the defaults)
     model_kw.setdefault("time_scale", float(problem.T))
     model_kw.setdefault("space_scale", float(problem.workspace[1] - problem.workspace[0]))
@@ -175,13 +179,47 @@ def cmd_train(args: argparse.Namespace) -> int:
     if problem != ControlProblem() and not eval_given:
         print(f"study train: note: the held-out set is {cfg.eval_set}, made for the paper's problem; pass "
               f"--eval-set with a set made for this one (study dataset --problem)", file=sys.stderr)
-    out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
-    summary = train(model_cfg, cfg, out, progress=not args.json, problem=problem)
+    if schedule is not None:
+        from neural.schedule import check_schedule, train_schedule
+
+        try:
+            check_schedule(schedule, cfg, args.schedule_scale)
+        except ValueError as e:
+            raise UsageError(f"study train: --schedule: {e}") from None
+        out = args.out or f"runs/{schedule.name}_s{cfg.seed}"
+        summary = train_schedule(model_cfg, cfg, schedule, out, args.schedule_scale, progress=not args.json,
+                                 problem=problem)
+    else:
+        out = args.out or f"runs/{args.model}_{cfg.objective}_s{cfg.seed}"
+        summary = train(model_cfg, cfg, out, progress=not args.json, problem=problem)
     ev = summary.get("last_eval") or {}
     _emit(args, summary, f"checkpoint: {summary['checkpoint']}  (iteration {summary['iteration']}, "
           f"{summary['wall_s']:.0f} s; held-out success {ev.get('success_rate', float('nan')):.3f}, "
           f"mean robustness {ev.get('mean_robustness', float('nan')):.3f})")
     return 0
+
+
+def _schedule(args: argparse.Namespace, train_kw: dict[str, Any], model_kw: dict[str, Any]) -> Any:
+    """--schedule's Schedule (None without it); an option that it sets, given too, is a usage error."""
+    if args.schedule is None:
+        if args.schedule_scale != 1:
+            raise UsageError("study train: --schedule-scale needs --schedule")
+        return None
+    from neural.schedule import load_schedule
+
+    try:
+        schedule = load_schedule(args.schedule)
+    except ValueError as e:
+        raise UsageError(f"study train: --schedule: {e}") from None
+    sets = {**dict(schedule.model), **dict(schedule.train), **{k: v for p in schedule.phases for k, v in p.settings}}
+    how = {f: train_kw.pop(f) for f in ("compile", "prefetch") if f in train_kw}  # how, not what: the line wins
+    schedule = dataclasses.replace(schedule, train=tuple(sorted({**dict(schedule.train), **how}.items())))
+    both = sorted(set(sets) & (set(train_kw) | set(model_kw)))
+    if both:
+        flags = ", ".join("--" + f.replace("_", "-") for f in both)
+        raise UsageError(f"study train: {flags}: set by schedule {schedule.name}; leave it out or edit a copy of "
+                         f"the schedule file (--compile and --prefetch may be given)")
+    return schedule
 
 
 def cmd_evaluate(args: argparse.Namespace) -> int:
