@@ -185,7 +185,7 @@ def train_schedule(model_cfg: ModelConfig, base: TrainConfig, schedule: Schedule
 
     configs, out = check_schedule(schedule, base, scale), Path(out)
     record = _record(schedule, model_cfg, base, scale)
-    with output_lock(out / "phases"):
+    with output_lock(out):
         stored = out / "schedule.json"
         if stored.exists() and json.loads(stored.read_text()) != json.loads(json.dumps(record)):
             raise ValueError(f"{out} was trained with another schedule, scale or model; use another --out")

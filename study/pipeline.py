@@ -22,9 +22,10 @@ from control.files import problem_to_dict
 from control.problem import ControlProblem
 from infra.lock import output_lock
 from infra.provenance import atomic_write, git_revision, stdout_to_stderr, write_json
-from study import stages
+from study import stages  # noqa: F401 (importing it registers the stages)
 from study.presets import StudyConfig, preset_config
 from study.registry import Context, digest, run_stages
+from study.training import training_runs
 
 
 def run_study(preset: str = "quick", out: str | Path | None = None, seed: int = 0, json_output: bool = False,
@@ -120,7 +121,7 @@ def _run(cfg: StudyConfig, preset: str, out: str | Path | None, json_output: boo
     for tmp in out_dir.glob(".*.tmp"):  # half-written by a killed run (see infra.provenance.atomic_write)
         tmp.unlink(missing_ok=True)
     started = time.perf_counter()
-    runs = [{**r, "run_dir": str(out_dir / "runs" / r["name"])} for r in stages.training_runs(cfg)]
+    runs = [{**r, "run_dir": str(out_dir / "runs" / r["name"])} for r in training_runs(cfg)]
     ctx = Context(cfg, out_dir, runs=runs, pool=ray_pool, quiet=json_output, force=force)
     ctx.problem = problem
     ctx.log(f"study run: preset {preset}, writing {out_dir}/")

@@ -39,6 +39,12 @@ class StudyConfig:
     """... robustness iterations after imitation (None: the oracle-guided runs')"""
     multi_eval_every: int | None = None
     """... iterations between their held-out evaluations (None: ``eval_every``)"""
+    multi_schedule: str | None = None
+    """... trained by this schedule instead (neural/schedules/NAME.json, which sets their hypotheses,
+    decoder and phases; reported as MODEL_NAME); the paper's problem reads the schedule's own files,
+    another problem the study's demonstrations"""
+    multi_schedule_scale: int = 1
+    """... with its iteration counts divided by this (rounded up)"""
     parallel: int = 2
     """trainings at once (one torch thread each)"""
     warm_start_specs: int = 40
@@ -71,17 +77,19 @@ class StudyConfig:
 
 PRESETS = {
     "tiny": StudyConfig("tiny", iterations=3, imitation_iterations=2, eval_every=3, eval_per_group=2,
-                        models=("seq_attn", "tree"), multi_hypothesis=("tree",), hypotheses=2, parallel=1,
+                        models=("seq_attn", "tree"), multi_hypothesis=("tree",), multi_schedule="small",
+                        multi_schedule_scale=100, parallel=1,
                         warm_start_specs=2, adaptation_specs=1, adaptation_steps=3, refine_steps=3,
                         closed_loop_pairs=3, closed_loop_episodes=1),
-    "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50),
+    "quick": StudyConfig("quick", iterations=600, imitation_iterations=200, eval_every=150, eval_per_group=50,
+                         multi_hypothesis=("tree_attn",), multi_schedule="small"),
     # the oracle-guided budget comes from results/learning_curves (README there): 3000 imitation
     # steps on 150 demonstrations per type, then 8000 robustness steps with lr 1e-3 cosine to 1e-4;
-    # the 4-hypothesis tree_attn has the same recipe with 4000 robustness steps (a K = 1 run with
-    # 4000 reached 0.760 +- 0.009: results/paper/README.md), evaluated every 500
+    # the multi-hypothesis tree_attn is the project's best controller: the wide schedule (16
+    # hypotheses, 64-unit decoder, seven phases; results/hypotheses/wide_scratch), evaluated every 500
     "paper": StudyConfig("paper", iterations=8000, imitation_iterations=3000, eval_every=250, seeds=3,
                          oracle_iterations=8000, oracle_lr=1e-3, oracle_lr_final=1e-4,
-                         multi_hypothesis=("tree_attn",), hypotheses=4, multi_iterations=4000, multi_eval_every=500,
+                         multi_hypothesis=("tree_attn",), multi_schedule="wide", multi_eval_every=500,
                          closed_loop_pairs=95, closed_loop_episodes=3),
 }
 

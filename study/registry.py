@@ -212,6 +212,7 @@ class StageContext:
         self._ctx, self._stage, self._follows = ctx, st, follows
         self.cfg = DeclaredConfig(**{f: getattr(ctx.cfg, f) for f in st.fields})
         self.out, self.log, self.map, self.parallel = ctx.out, ctx.log, ctx.map, ctx.cfg.parallel
+        self.quiet = ctx.quiet  # whether the stage may print progress
 
     def __getattr__(self, name: str) -> Any:
         need = self._NEEDS.get(name)

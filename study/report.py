@@ -62,6 +62,28 @@ def closed_loop_summary(table: pd.DataFrame) -> pd.DataFrame:
     return pd.concat([success, pd.DataFrame([row])], ignore_index=True)
 
 
+def headline(tables: dict[str, pd.DataFrame]) -> pd.DataFrame:
+    """The best controller (highest mean T1-T4 success, network alone) in one row: T1-T4, each of
+    T'1-T'3, its worst Table VII row and its robustness gap to the oracle."""
+    t2 = tables["table_ii"]
+    best = t2.loc[t2.success.idxmax()]
+    model, objective = best["model"], best["objective"]
+    row: dict[str, Any] = {"model": model, "objective": objective, "seeds": int(best["seeds"]),
+                           "T1-T4": _fmt(best["success"], best["success_ci"])}
+    t6 = tables["table_vi"]
+    for _, r in t6[(t6.model == model) & (t6.objective == objective)].iterrows():
+        row[r["template"]] = f"{r['success']:.3f}"
+    per_type = tables["table_vii_oracle" if objective == "oracle" else "table_vii"]
+    if model in per_type:
+        worst = per_type.loc[per_type[model].idxmin()]
+        row["worst Table VII row"] = f"{worst[model]:.3f} (row {worst['row']})"
+    gap = tables["oracle_gap"]
+    g = gap[(gap.model == model) & (gap.objective == objective)]
+    if len(g):
+        row["gap to the oracle"] = f"{g.gap.iloc[0]:.3f}"
+    return pd.DataFrame([row])
+
+
 def write_report(out: Path, cfg: Any, tables: dict[str, pd.DataFrame], runtime: pd.DataFrame, machine: str,
                  figures: list[str], seconds: float, extras: dict[str, pd.DataFrame]) -> None:
     """Every table as CSV, and ``report.md``: the template filled with the tables in markdown."""
@@ -71,7 +93,7 @@ def write_report(out: Path, cfg: Any, tables: dict[str, pd.DataFrame], runtime: 
     template = files("study").joinpath("report_template.md").read_text(encoding="utf-8")
     text = template.format(
         preset=cfg.preset, note=NOTES.get(cfg.preset, ""), revision=git_revision(), minutes=f"{seconds / 60:.1f}",
-        machine=machine, config=json.dumps(dataclasses.asdict(cfg)), table_ii=_md(t2),
+        machine=machine, config=json.dumps(dataclasses.asdict(cfg)), headline=_md(headline(tables)), table_ii=_md(t2),
         findings=_md(tables["findings"]), best_of_seeds=_md(tables["best_of_seeds"]),
         table_vii=_md(tables["table_vii"]), table_vii_oracle=_md(tables["table_vii_oracle"]), table_vi=_md(tables["table_vi"]), oracle_gap=_md(tables["oracle_gap"]),
         refined=_md(_refined_md(tables["refined"])), refine_steps=cfg.refine_steps, refine_lr=cfg.refine_lr,

@@ -25,70 +25,30 @@ import numpy as np
 import pandas as pd
 
 from infra.provenance import atomic_write, stdout_to_stderr
+from study.progress import RunTarget, TrainingProgress
 from study.registry import DATASET, StageContext, stage
 from study.tables import NO_NETWORK
-
-
-def training_runs(cfg: Any) -> list[dict[str, Any]]:
-    """The sweep: every model with the paper objective and the oracle-guided ones, for each seed."""
-    runs = []
-    for seed in range(cfg.seed, cfg.seed + cfg.seeds):
-        for m in cfg.models:
-            runs.append({"name": f"{m}_paper_s{seed}", "model": m, "objective": "paper", "seed": seed})
-        for m in cfg.oracle_guided:
-            runs.append({"name": f"{m}_oracle_s{seed}", "model": m, "objective": "oracle", "seed": seed})
-        for m in cfg.multi_hypothesis:
-            k = cfg.hypotheses
-            runs.append({"name": f"{m}_h{k}_oracle_s{seed}", "model": f"{m}_h{k}", "base": m, "hypotheses": k,
-                         "objective": "oracle", "seed": seed})
-    return runs
+from study.training import run_iterations, train_one
 
 
 # ----------------------------------------------------------------- train ----
-
-
-def train_one(args: tuple) -> dict[str, Any]:
-    """One training run (a task for the executor): ``(run, cfg, run_dir, eval_set[, problem])`` -> its
-    summary (without a problem: the paper's)."""
-    run, cfg, run_dir, eval_set = args[:4]
-    import dataclasses
-
-    from control.problem import ControlProblem
-    from neural.model import PAPER_MODELS
-    from neural.train import train
-    from neural.train_config import TrainConfig
-
-    problem = args[4] if len(args) > 4 else ControlProblem()
-
-    oracle = run["objective"] == "oracle"
-    multi = "hypotheses" in run
-    iterations = (cfg.multi_iterations if multi and cfg.multi_iterations else None) or (
-        cfg.oracle_iterations if oracle else None) or cfg.iterations
-    schedule = ({"iterations": iterations, "lr": cfg.oracle_lr, "lr_final": cfg.oracle_lr_final,
-                 "demonstrations": cfg.demonstrations + ".parquet", "imitation_iterations": cfg.imitation_iterations}
-                if oracle else {"iterations": iterations})
-    every = (cfg.multi_eval_every if multi else None) or cfg.eval_every
-    tcfg = TrainConfig(objective=run["objective"], seed=run["seed"], eval_every=every,
-                       checkpoint_every=max(every, 50), eval_set=eval_set, **schedule)
-    model_cfg = PAPER_MODELS[run.get("base", run["model"])]
-    if multi:
-        model_cfg = dataclasses.replace(model_cfg, hypotheses=run["hypotheses"])
-    if problem != ControlProblem():  # the encoding's scales follow the problem (the paper's: the defaults)
-        model_cfg = dataclasses.replace(model_cfg, time_scale=float(problem.T),
-                                        space_scale=float(problem.workspace[1] - problem.workspace[0]))
-    summary = train(model_cfg, tcfg, run_dir, progress=False, problem=problem)
-    return {**run, **summary}
 
 
 @stage("train", after=(DATASET,),
        fields=("seed", "seeds", "models", "oracle_guided", "iterations", "imitation_iterations", "eval_every",
                "oracle_iterations", "oracle_lr", "oracle_lr_final", "demonstrations", "demo_per_group",
                "test_main", "eval_per_group", "multi_hypothesis", "hypotheses", "multi_iterations",
-               "multi_eval_every"))
+               "multi_eval_every", "multi_schedule", "multi_schedule_scale"))
 def train_all(ctx: StageContext) -> dict[str, Any]:
     """Every training run; each writes its checkpoint and log under ``runs/NAME``."""
     ctx.log(f"  training {len(ctx.runs)} runs, {ctx.parallel} at once")
-    results = ctx.map(train_one, [(r, ctx.cfg, r["run_dir"], ctx.sets["main"], ctx.problem) for r in ctx.runs])
+    targets = [RunTarget(Path(r["run_dir"]), run_iterations(r, ctx.cfg, ctx.sets["main"])) for r in ctx.runs]
+    tasks = [(r, ctx.cfg, r["run_dir"], ctx.sets["main"], ctx.problem) for r in ctx.runs]
+    if ctx.quiet:
+        results = ctx.map(train_one, tasks)
+    else:
+        with TrainingProgress(targets):
+            results = ctx.map(train_one, tasks)
     for res in results:
         ctx.log(f"    {res['name']}: {res['wall_s']:.0f} s")
     return {"runs": [r["name"] for r in ctx.runs]}

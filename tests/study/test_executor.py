@@ -12,7 +12,7 @@ import torch
 from oracle.dataset import DatasetConfig, generate
 from study.executor import RayExecutor, executor_width, make_executor
 from study.presets import PRESETS
-from study.stages import train_one, training_runs
+from study.training import train_one, training_runs
 
 ray = pytest.importorskip("ray")
 
