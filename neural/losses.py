@@ -93,12 +93,18 @@ def robustness_loss(model: STLController, batch: "list[sampler.Specification] | 
 
 def robustness_terms(model: STLController, batch: "list[sampler.Specification] | PreparedBatch", beta: float,
                      cfg: TrainConfig, smooth: Callable[[Plan, torch.Tensor, float], torch.Tensor] | None = None,
-                     x0: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+                     x0: torch.Tensor | None = None, noise: torch.Tensor | None = None
+                     ) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`robustness_loss` and each spec's best smooth robustness over its K rollouts (B,),
-    detached. ``x0`` (B, n): each spec's start (None: the system's x0)."""
+    detached. ``x0`` (B, n): each spec's start (None: the system's x0); ``noise`` (B, T, n): a
+    disturbance after each step, read back by the decoder (None: none)."""
     k = model.cfg.hypotheses
     prep = batch if isinstance(batch, PreparedBatch) else prepare_batch(model, batch, on_device=smooth is not None)
-    roll = model(prep.encoded) if x0 is None else model(prep.encoded, x0=x0)
+    if x0 is None and noise is None:  # the paper's path, exactly as it was
+        roll = model(prep.encoded)
+    else:
+        roll = model(prep.encoded, **({"x0": x0} if x0 is not None else {}),
+                     **({"noise": noise} if noise is not None else {}))
     if smooth is None:
         rho = smooth_torch.robustness_batch(prep.plan, roll.states, beta=beta)
     else:

@@ -65,6 +65,8 @@ from specs.sampler import sampler_for
 LIVE_SHARE = 0.05
 #: the spawn key of the start draws' generator (the specs' generator is the seed's own)
 START_STREAM = 1
+#: ... and the training disturbance's (``TrainConfig.train_disturbance``)
+NOISE_STREAM = 2
 
 
 class HardVariants:
@@ -124,6 +126,8 @@ class Trainer:
         self.rng = np.random.default_rng(cfg.seed)
         self.start_rng = (np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(START_STREAM,)))
                           if problem.start is not None else None)  # a resumed run restores its state
+        self.noise_rng = (np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(NOISE_STREAM,)))
+                          if cfg.train_disturbance > 0 else None)
         self.variants = templates.variants(templates.TRAIN_TEMPLATES)
         self.hard = HardVariants(len(self.variants)) if cfg.hard_specs else None  # a resumed run restores its rates
         self.phase, self.it, self.elapsed, opt_state = self._resume(model_cfg, problem)
@@ -164,6 +168,8 @@ class Trainer:
         torch.set_rng_state(st["torch_rng"])
         if self.start_rng is not None and "start_rng" in st:
             self.start_rng.bit_generator.state = json.loads(st["start_rng"])
+        if self.noise_rng is not None and "noise_rng" in st:
+            self.noise_rng.bit_generator.state = json.loads(st["noise_rng"])
         if self.hard is not None and "hard_rate" in st:
             self.hard = HardVariants(len(self.variants), json.loads(st["hard_rate"]))
         trim_log(self.log_path, _PHASES, st["phase"], int(st["iteration"]))
@@ -192,11 +198,12 @@ class Trainer:
         def robust(it: int) -> torch.Tensor:
             batch = self._next_batch()
             self._set_lr(lr_at(cfg, it))
-            if self.start_rng is None:  # the paper's fixed x0
+            if self.start_rng is None and self.noise_rng is None:  # the paper's fixed x0
                 loss, best = robustness_terms(model, batch, beta_at(cfg, it), cfg, self.smooth)
             else:
-                loss, best = robustness_terms(model, batch, beta_at(cfg, it), cfg, self.smooth,
-                                              x0=self._starts(batch))
+                x0 = self._starts(batch) if self.start_rng is not None else None
+                loss, best = robustness_terms(model, batch, beta_at(cfg, it), cfg, self.smooth, x0=x0,
+                                              noise=self._noise(batch))
             if self.hard is not None:
                 self.hard.observe(self._batch_variants, best.cpu().numpy())
             if self.demo is not None and cfg.imitation_weight > 0:
@@ -210,6 +217,15 @@ class Trainer:
         size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
         x0 = self.model.problem.start.sample(self.start_rng, size)  # type: ignore[union-attr]
         return torch.as_tensor(x0, dtype=self.model.x0.dtype, device=self.model.x0.device)
+
+    def _noise(self, batch: list[sampler.Specification] | PreparedBatch) -> torch.Tensor | None:
+        """(B, T, n) the problem's disturbance times ``train_disturbance`` per spec, or None without it."""
+        if self.noise_rng is None:
+            return None
+        size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
+        problem = self.model.problem
+        w = problem.disturbance.sample(self.noise_rng, (size, problem.T), self.cfg.train_disturbance)  # type: ignore[union-attr]
+        return torch.as_tensor(w, dtype=self.model.x0.dtype, device=self.model.x0.device)
 
     def _draw(self, v: templates.Variant, rng: np.random.Generator | None = None) -> sampler.Specification:
         """One training spec of variant ``v``: sampled afresh, or drawn from the certified pool."""
@@ -295,7 +311,8 @@ class Trainer:
                 "torch_rng": torch.get_rng_state(), "phase": self.phase, "iteration": self.it,
                 "elapsed_s": time.perf_counter() - self.t_start,
                 **({"hard_rate": json.dumps(self.hard.rate.tolist())} if self.hard is not None else {}),
-                **({"start_rng": json.dumps(self.start_rng.bit_generator.state)} if self.start_rng is not None else {})}
+                **({"start_rng": json.dumps(self.start_rng.bit_generator.state)} if self.start_rng is not None else {}),
+                **({"noise_rng": json.dumps(self.noise_rng.bit_generator.state)} if self.noise_rng is not None else {})}
 
     def _save(self) -> None:
         save_checkpoint(self.ckpt_path, self.model, self.cfg, self._state())
@@ -343,6 +360,8 @@ def train(model_cfg: ModelConfig, cfg: TrainConfig, out_dir: str | Path, progres
     """
     # one process per run directory; a signal stops the run at an iteration's end, checkpointed
     eval_specs = held_out_specs(cfg.eval_set, problem)  # a refused run writes nothing, not even its lock
+    if cfg.train_disturbance > 0 and problem.disturbance is None:
+        raise ValueError("train_disturbance needs a problem with a disturbance (a problem file's disturbance)")
     with output_lock(out_dir), deferred_interrupts() as interrupted:
         trainer = Trainer(model_cfg, cfg, out_dir, progress, problem, eval_specs)
         trainer.interrupted = interrupted

@@ -86,6 +86,10 @@ class TrainConfig:
     each variant's recent failure rate on the training batches themselves (a running mean, decay
     :data:`HARD_DECAY` per iteration, of the share of its specs whose best rollout has smooth
     robustness < 0, plus :data:`HARD_FLOOR`); 0: none (the paper's uniform batches)"""
+    train_disturbance: float = 0.0
+    """robustness phase: the problem's disturbance, times this scale, added after each step of every
+    training rollout, which the decoder reads back (domain randomisation for the closed loop; its own
+    seeded generator); 0: none. Needs a problem with a disturbance"""
     init_from: str | None = None
     """if set, a fresh run starts from this checkpoint's weights instead of a random draw (its model
     settings and problem must be the run's; the optimiser and schedules start afresh), e.g. to go on
@@ -111,6 +115,8 @@ class TrainConfig:
             raise ValueError(f"imitation_mode must be one of teacher, free, got {self.imitation_mode!r}")
         if not (isinstance(self.wta_epsilon, (int, float)) and 0 <= self.wta_epsilon < 1):
             raise ValueError(f"wta_epsilon must be in [0, 1), got {self.wta_epsilon!r}")
+        if not (isinstance(self.train_disturbance, (int, float)) and 0 <= self.train_disturbance < math.inf):
+            raise ValueError(f"train_disturbance must be a finite scale >= 0, got {self.train_disturbance!r}")
         if not (self.imitation_weight >= 0 and (self.rho_cap is None or self.rho_cap > 0)):
             raise ValueError("imitation_weight must be non-negative and rho_cap positive")
         if not (self.lr > 0 and self.beta_start > 0 and self.beta_end > 0 and self.clip >= 0):

@@ -126,7 +126,8 @@ def test_training_draws_a_start_per_spec_and_resumes_exactly(tmp_path: Path) -> 
 
     terms = train_module.robustness_terms
 
-    def spy(model, batch, beta, cfg, smooth=None, x0=None):  # type: ignore[no-untyped-def]
+    def spy(model, batch, beta, cfg, smooth=None, x0=None, noise=None):  # type: ignore[no-untyped-def]
+        assert noise is None  # no training disturbance asked for
         starts.append(None if x0 is None else x0.numpy().copy())
         return terms(model, batch, beta, cfg, smooth, x0=x0)
 
@@ -151,3 +152,40 @@ def test_training_draws_a_start_per_spec_and_resumes_exactly(tmp_path: Path) -> 
     assert load_checkpoint(a["checkpoint"])[0].problem == BOX  # the checkpoint stores the start distribution
     with pytest.raises(ValueError, match="no start distribution"):
         train(MODEL, _cfg(str(path)), tmp_path / "refused", progress=False)
+
+
+NOISY = problem_from_dict({"system": {"kind": "unicycle"}, "x0": [0, 0, 0],
+                           "disturbance": {"kind": "gaussian", "std": [0.1, 0.2, 0.0]}})
+
+
+def test_training_under_disturbance_draws_noise_per_spec_and_resumes_exactly(tmp_path: Path) -> None:
+    import neural.train as train_module
+
+    terms, seen = train_module.robustness_terms, []
+
+    def spy(model, batch, beta, cfg, smooth=None, x0=None, noise=None):  # type: ignore[no-untyped-def]
+        seen.append(None if noise is None else noise.numpy().copy())
+        return terms(model, batch, beta, cfg, smooth, x0=x0, noise=noise)
+
+    train_module.robustness_terms = spy
+    try:
+        a = train(MODEL, _cfg(DEV, train_disturbance=2.0), tmp_path / "a", progress=False, problem=NOISY)
+        assert len(seen) == 4 and all(w is not None and w.shape == (54, 16, 3) for w in seen)
+        w = np.concatenate(seen)
+        assert np.all(w[..., 2] == 0) and abs(w[..., 1].std() / w[..., 0].std() - 2) < 0.1  # std [0.1, 0.2, 0] x 2
+        assert abs(w[..., 0].std() - 0.2) < 0.01 and not np.array_equal(seen[0], seen[1])
+        train(MODEL, _cfg(DEV, train_disturbance=2.0), tmp_path / "b", progress=False, problem=NOISY, stop_after=3)
+        b = train(MODEL, _cfg(DEV, train_disturbance=2.0), tmp_path / "b", progress=False, problem=NOISY)
+        np.testing.assert_array_equal(seen[-1], seen[3])  # the resumed last step drew the same disturbance
+        seen.clear()
+        c = train(MODEL, _cfg(DEV), tmp_path / "c", progress=False, problem=NOISY)
+        assert seen == [None] * 4  # no training disturbance: none drawn
+    finally:
+        train_module.robustness_terms = terms
+    wa, wb, wc = (load_checkpoint(s["checkpoint"], problem=NOISY)[0].state_dict() for s in (a, b, c))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa) and not all(torch.equal(wa[k], wc[k]) for k in wa)
+    with pytest.raises(ValueError, match="needs a problem with a disturbance"):
+        train(MODEL, _cfg(DEV, train_disturbance=1.0), tmp_path / "d", progress=False, problem=BOX)
+    assert not (tmp_path / "d").exists()  # refused before anything is written
+    with pytest.raises(ValueError, match="train_disturbance must be"):
+        _cfg(DEV, train_disturbance=-1.0)
