@@ -23,7 +23,6 @@ import torch
 from torch import nn
 
 import stl
-from control.systems import Unicycle
 from neural.fast import fast_rollout
 from neural.model import MAX_HYPOTHESES, STLController
 from stl.regions import check_regions
@@ -62,8 +61,8 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
 
     ``batch``: the already prepared encoder input of these formulas (skips :meth:`prepare`).
     ``fast``: the rollout by :mod:`neural.fast` (the same numbers to 1e-5, several times
-    faster) where it knows the architecture and the system (the unicycle only, see
-    :func:`fast_applies`); False: the model's own torch forward pass.
+    faster) where it knows the architecture (any system: the unicycle's step and features written
+    out, another system's its own), from the problem's x0; False: the model's own torch forward pass.
     ``top``: also rank each spec's ``top`` best hypotheses (``Proposal.ranked``; at most k are).
     ``early``: roll out the first ``early`` hypotheses, and all k only for the specs none of them
     satisfies (score <= 0): every spec succeeds exactly where it does with all k, at the cost of
@@ -118,7 +117,7 @@ def _scored(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     robustness (B, k) and their score (B, k): the robustness capped by the bound margin where the
     problem has state bounds (< 0 outside them)."""
     runner = None
-    if fast and fast_applies(model) and x0 is None:
+    if fast and x0 is None:
         try:
             runner = fast_rollout(model)
         except ValueError:  # an architecture the fast path does not know (a new encoder): the model's own pass
@@ -173,13 +172,6 @@ def with_sampled_hypotheses(model: STLController, samples: int, spread: float = 
     wide.hypothesis_embedding = nn.Parameter(torch.cat([learned, extra]), requires_grad=False)
     wide.cfg = dataclasses.replace(model.cfg, hypotheses=K + samples)
     return wide
-
-
-def fast_applies(model: STLController) -> bool:
-    """Whether :mod:`neural.fast` may roll this model out: it writes the unicycle's feature map
-    (q_x / s, q_y / s, sin, cos) into its decoder for any 4-component state and reads no other
-    system's ``features``, so every other system takes the model's own torch pass."""
-    return isinstance(model.problem.system, Unicycle)
 
 
 def win_shares(chosen: np.ndarray, k: int) -> np.ndarray:

@@ -80,7 +80,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from control.systems import Unicycle, math_for
+from control.systems import math_for
 from neural.attention import Attention
 from neural.batches import GraphBatch, SequenceBatch, TreeBatch
 from neural.encoders.gnn import GraphEncoder, GraphInput
@@ -153,8 +153,6 @@ class FastRollout:
                 raise ValueError(f"the fast path does not know module {name or 'model'!r} ({type(mod).__name__})")
         if model.cfg.relative_attention:
             raise ValueError("the fast path does not know relative_attention")
-        if not isinstance(model.problem.system, Unicycle):  # its feature map is written in for the unicycle only
-            raise ValueError(f"the fast path rolls out unicycle controllers only, not {type(model.problem.system).__name__}")
         self._model = weakref.ref(model)  # not a strong reference: fast_rollout's cache is keyed by the model
         self.cfg, self.problem = model.cfg, model.problem
         self._torch_math = math_for("torch")

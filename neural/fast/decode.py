@@ -49,11 +49,7 @@ def _buffer(w: _Weights, rows: int) -> np.ndarray:
     z = np.zeros((rows, w.width), np.float32)
     z[:, 0] = 1.0
     z[:, -1] = 1.0
-    x0 = w.x0
-    if w.unicycle:
-        z[:, phi:phi + 4] = (x0[0], x0[1], math.sin(x0[2]), math.cos(x0[2]))
-    else:
-        z[:, phi:phi + w.F] = x0
+    z[:, phi:phi + w.F] = w.x0_phi
     return z
 
 
@@ -122,7 +118,7 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
     T, m, F, phi = w.T, w.m, w.F, w.phi
     base, index, mask = _rows(w, summary, index, mask, k)
     rows = base.shape[0]
-    one = rows == 1  # one row: 1-d views, the base as a weight row
+    one = rows == 1 and w.unicycle  # one row: 1-d views, the base as a weight row (its step on floats)
     # np.dot throughout: a third of np.matmul's overhead
     tanh, multiply = np.tanh, np.multiply
     z = _buffer(w, rows)
@@ -133,7 +129,7 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
     buf, hq, nd, top_in = _top_views(w, z, one)
     if att:
         keys, kb, sc, memaug, query, sc3, nd3 = _attention_views(w, nodes, index, mask, hq, nd, one)
-    scalar = rows <= nf.SCALAR_ROWS
+    scalar = rows <= nf.SCALAR_ROWS and w.unicycle  # Python floats: the unicycle's step and features written out
     if scalar:
         x_rows = [tuple(float(v) for v in x0) for _ in range(rows)]
         u_list: list[list[tuple[float, ...]]] = [[] for _ in range(rows)]
@@ -196,7 +192,7 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
                 x = step(s_list[r][-1], u, SCALAR_MATH)
                 u_list[r].append(u)
                 s_list[r].append(x)
-                zphi[r] = (x[0], x[1], math.sin(x[2]), math.cos(x[2])) if w.unicycle else x
+                zphi[r] = (x[0], x[1], math.sin(x[2]), math.cos(x[2]))
         else:
             if att:
                 pre = nd[:, :m] / nd[:, m:]
@@ -215,8 +211,9 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
                 z[:, phi:phi + 2] = st[:, :2]
                 np.sin(st[:, 2], out=z[:, phi + 2])
                 np.cos(st[:, 2], out=z[:, phi + 3])
-            else:
-                z[:, phi:phi + F] = st
+            else:  # the system's own feature map, on the float32 states the rows carry
+                for i, f in enumerate(system.features(tuple(st[:, i] for i in range(w.n)), w.workspace, _NUMPY_MATH)):
+                    z[:, phi + i] = f
     if scalar:
         return np.asarray(u_list, np.float32), np.asarray(s_list, np.float32)
     return controls, states
@@ -292,5 +289,6 @@ def _decode_torch(w: _Weights, tw: _TorchWeights, system: Any, math_ns: Any, sum
             z[:, phi + 2] = torch.sin(st[:, 2])
             z[:, phi + 3] = torch.cos(st[:, 2])
         else:
-            z[:, phi:phi + F] = st
+            for i, f in enumerate(system.features(tuple(st[:, i] for i in range(w.n)), w.workspace, math_ns)):
+                z[:, phi + i] = f
     return controls, states

@@ -347,5 +347,5 @@ def rollout_tree(args: JitWeights, batch: Any, k: int, small: bool) -> tuple[np.
 
 def supports(w: Any) -> bool:
     """Whether :func:`rollout_tree` rolls this controller out: numba present, a tree encoder,
-    two decoder layers (the system is the unicycle: ``FastRollout`` takes no other)."""
-    return AVAILABLE and w.encoder == "tree" and len(w.layers) == 2
+    two decoder layers, the unicycle (its step and features are written into :func:`_rollout`)."""
+    return AVAILABLE and w.encoder == "tree" and len(w.layers) == 2 and w.unicycle

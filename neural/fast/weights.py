@@ -9,6 +9,7 @@ import numpy as np
 import torch
 
 import neural.fast as nf  # the thresholds, read at use: setting neural.fast.NO_SHIFT_BOUND reaches here
+from control.systems import Unicycle, math_for
 from neural.encoders.gnn import GraphEncoder
 from neural.encoders.sequential import SequentialEncoder
 from neural.encoders.treelstm import TreeLSTMEncoder
@@ -44,8 +45,10 @@ class _Weights:
         cfg, system = model.cfg, model.problem.system
         self.H, self.L, self.T = cfg.decoder_hidden, cfg.decoder_layers, model.problem.T
         self.m, self.n, self.F = system.control_dim, system.state_dim, model.feature_dim
-        # phi = (q_x / s, q_y / s, sin x_2, cos x_2): the unicycle's features (FastRollout takes no other system)
-        self.unicycle = model.feature_dim == 4
+        # the unicycle's phi = (q_x / s, q_y / s, sin x_2, cos x_2) is written out in the decoders; any
+        # other system's is its own ``features`` map, called on the rows' states at every step
+        self.unicycle = isinstance(system, Unicycle)
+        self.system, self.workspace = system, tuple(model.problem.workspace)
         self._decoder_layers(model)
         self._top(model)
         enc = model.encoder
@@ -119,6 +122,9 @@ class _Weights:
         u_min, u_max = _np(model.u_min), _np(model.u_max)
         self.u_scale, self.u_mid = aligned((u_max - u_min) / 2), aligned((u_max + u_min) / 2)
         self.x0 = aligned(_np(model.x0))
+        x0 = [float(v) for v in self.x0]
+        self.x0_phi = np.asarray((x0[0], x0[1], math.sin(x0[2]), math.cos(x0[2])) if self.unicycle
+                                 else self.system.features(x0, self.workspace, math_for("numpy")), np.float32)
 
     def _tree(self, enc: TreeLSTMEncoder) -> None:
         self.encoder, He = "tree", enc.hidden
@@ -186,5 +192,4 @@ class _TorchWeights:
         if w.attention:
             self.w_mem, self.b_mem, self.w_score = t(w.w_mem), t(w.b_mem), t(w.w_score)
         self.u_scale, self.u_mid, self.x0 = t(w.u_scale), t(w.u_mid), t(w.x0)
-        self.x0_phi = t(np.asarray([w.x0[0], w.x0[1], math.sin(w.x0[2]), math.cos(w.x0[2])], np.float32)
-                        if w.unicycle else w.x0)
+        self.x0_phi = t(w.x0_phi)

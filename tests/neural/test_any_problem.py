@@ -19,7 +19,7 @@ from control.problem import ControlProblem
 from control.systems import DoubleIntegrator, LinearSystem, rollout
 from neural.checkpoint import load_checkpoint, save_checkpoint
 from neural.model import ModelConfig, STLController
-from neural.propose import fast_applies, propose
+from neural.propose import propose
 from neural.refine import RefineConfig, refine_controls
 from specs import sampler
 
@@ -53,8 +53,7 @@ def test_the_rollout_is_the_systems_with_its_features(kind: str) -> None:
     want = torch.stack(system.features(tuple(x[:, i] for i in range(system.state_dim)), problem.workspace,
                                        control.systems.math_for("torch")), -1)
     torch.testing.assert_close(model.features(x), want, rtol=0, atol=0)
-    assert fast_applies(model) == (kind == "unicycle")
-    prop = propose(model, [s.formula for s in SPECS], [s.regions_dict for s in SPECS])
+    prop = propose(model, [s.formula for s in SPECS], [s.regions_dict for s in SPECS])  # neural.fast, any system
     np.testing.assert_allclose(prop.states, roll.states.double().numpy(), atol=1e-5)
 
 

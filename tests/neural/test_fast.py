@@ -17,7 +17,7 @@ import neural.encoding
 import neural.fast as nf
 import stl
 from control.problem import ControlProblem
-from control.systems import DoubleIntegrator
+from control.systems import DoubleIntegrator, LinearSystem
 from neural.encoders.treelstm import relation_rows
 from neural.fast import FastRollout, fast_rollout
 from neural.model import PAPER_MODELS, ModelConfig, STLController
@@ -75,22 +75,29 @@ def test_fast_equals_forward_with_hypotheses(n: int, k: int | None) -> None:
     ModelConfig(encoder="gnn", attention=True, time_input=True, decoder_layers=3, hypotheses=2, **SMALL),
     ModelConfig(encoder="seq", attention=False, decoder_layers=1, **SMALL),
 ])
-def test_fast_equals_forward_for_other_configs_and_systems(cfg: ModelConfig) -> None:
+def test_fast_equals_forward_for_other_configs(cfg: ModelConfig) -> None:
     _check(_model(cfg), 7)
-    # neural.fast writes the unicycle's feature map for any 4-component state: propose() gives every
-    # other system the model's own torch pass (issue #13), so its proposals are forward's exactly
-    from neural.propose import fast_applies, propose
 
-    di = _model(cfg, problem=ControlProblem(system=DoubleIntegrator()))
-    assert not fast_applies(di) and fast_applies(_model(cfg))
-    with pytest.raises(ValueError, match="unicycle controllers only"):
-        fast_rollout(di)
-    with torch.no_grad():
-        ref = di(di.prepare(FORMULAS, REGIONS))
-    got = propose(di, FORMULAS, REGIONS)
-    k = cfg.hypotheses
-    rows = np.arange(len(FORMULAS)) * k + got.chosen
-    np.testing.assert_array_equal(got.states, ref.states.double().numpy()[rows])
+
+LINEAR = LinearSystem(A=((1.0, 0.0, 0.5), (0.0, 1.0, 0.0), (0.0, 0.0, 0.9)), B=((0.5, 0.0), (0.0, 0.5), (0.1, 0.2)),
+                      u_min=(-1.0, -1.0), u_max=(1.0, 1.0), x0=(0.3, 0.6, 0.9))
+
+
+@pytest.mark.parametrize("system", [DoubleIntegrator(x0=(0.3, 0.6, 0.1, -0.2)), LINEAR],
+                         ids=["double_integrator", "linear"])
+@pytest.mark.parametrize("cfg", [dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=2), PAPER_MODELS["gnn"],
+                                 ModelConfig(encoder="seq", attention=True, **SMALL)], ids=["tree_attn_h2", "gnn", "seq"])
+def test_fast_equals_forward_on_every_system_kind(monkeypatch: pytest.MonkeyPatch, system: object,
+                                                  cfg: ModelConfig) -> None:
+    # the system's own feature map and step, in numpy (few rows and many) and torch (many rows)
+    problem = ControlProblem(system=system, T=12, workspace=(0.0, 4.0, -1.0, 3.0))
+    model = _model(cfg, problem=problem)
+    assert fast_rollout(model)._jit is None  # the compiled rollout is the unicycle's alone
+    for n in (1, 7):
+        _check(model, n)
+    monkeypatch.setattr(nf, "NUMPY_ROWS", 0)
+    fast_rollout(model)._tw = None
+    _check(model, 7)
 
 
 @pytest.mark.parametrize("name", ["tree_attn", "gnn_attn", "seq"])
