@@ -8,7 +8,7 @@ import numpy as np
 
 from stl.measures import max_state_index
 from stl.regions import check_regions, regions_for
-from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree, window_steps
+from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree, until_recursion, window_steps
 from stl.syntax import Formula
 
 
@@ -61,6 +61,9 @@ class ExactNumpy:
         if np.ndim(keep) == 0:
             return x if keep else self.const(x, fill)
         return np.where(np.asarray(keep)[:, None], x, fill)
+
+    def until(self, p: np.ndarray, q: np.ndarray, a: Any, b: Any, length: int) -> np.ndarray:
+        return until_recursion(p, q, a, b, self, length)
 
     # ---- tree driver ----
     def length(self, states: np.ndarray) -> int:

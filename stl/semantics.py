@@ -2,8 +2,8 @@
 
 A backend is an :class:`Ops` instance: exact numpy (:mod:`stl.exact`), smooth
 torch (:mod:`stl.smooth_torch`) and smooth CasADi (:mod:`stl.smooth_casadi`).
-The operator rules below (:func:`apply_operator`, :func:`predicate_signal`) are
-the only place that says what each STL operator means to a backend (the MILP
+The operator rules below (:func:`apply_operator`, :func:`predicate_signal`,
+:func:`until_recursion`) are the only place that says what each STL operator means to a backend (the MILP
 relaxation in :mod:`oracle.relaxation` writes them as constraints, step by step, with
 the same :func:`window_steps`; it says there why); two drivers apply them:
 
@@ -46,6 +46,8 @@ class Ops(Protocol):
         """``y[t] = max|min of x[s]`` over :func:`window_steps`; empty -> neg_inf|pos_inf."""
     def keep_rows(self, x: Signal, keep: Any, fill: float) -> Signal:
         """Rows where ``keep`` is false become ``fill`` (``keep`` bool or per-row bools)."""
+    def until(self, p: Signal, q: Signal, a: Any, b: Any, length: int) -> Signal:
+        """``p U[a,b] q``: :func:`until_recursion` on this backend, or a fused form of it."""
 
 
 # ------------------------------------------------------------ the rules ----
@@ -117,17 +119,35 @@ def apply_operator(kind: str, kids: Sequence[Signal], a: Any, b: Any, ops: Ops, 
     if kind == "G":
         return ops.window(kids[0], a, b, "min")
     if kind == "U":
-        # max over t1 = t + k, k in [a, b], of min(q(t1), min over [t, t1] of p).
-        p, q = kids
-        acc = ops.const(q, ops.neg_inf)
-        for k in range(length):
-            keep = (a <= k) & (k <= b)
-            if keep is False or (isinstance(keep, np.bool_) and not keep):
-                continue
-            term = ops.min2(ops.window(q, k, k, "max"), ops.window(p, 0, k, "min"))
-            acc = ops.max2(acc, ops.keep_rows(term, keep, ops.neg_inf))
-        return acc
+        return ops.until(kids[0], kids[1], a, b, length)
     raise TypeError(f"no rule for operator kind {kind!r}")
+
+
+def last_offset(b: Any, length: int) -> int:
+    """The largest window offset ``k = t1 - t`` that a bound ``b`` (int or per-row array) reaches
+    on a signal of ``length`` steps: ``min(max(b), length - 1)``."""
+    return min(int(b if isinstance(b, int) else b.max()), length - 1)
+
+
+def until_recursion(p: Signal, q: Signal, a: Any, b: Any, ops: Ops, length: int) -> Signal:
+    """``p U[a,b] q``: max over ``t1 = t + k``, ``k in [a, b]``, of min(q(t1), min over [t, t1] of p).
+
+    A recursion over the offset ``k``, O(b) signal operations: the running prefix
+    ``P_k(t) = min(P_{k-1}(t), p(t + k))``, ``P_0 = p``, and ``R(t) = max over k in [a, b]
+    of min(q(t + k), P_k(t))``. ``ops.window(x, k, k, mode)`` is ``x(t + k)``, the stand-in past
+    ``T``: a window is cut at ``T`` and an empty one gives ``neg_inf``. Signals (rows, L).
+    """
+    prefix = p
+    acc = ops.const(q, ops.neg_inf)
+    for k in range(last_offset(b, length) + 1):
+        if k:
+            prefix = ops.min2(prefix, ops.window(p, k, k, "min"))
+        keep = (a <= k) & (k <= b)
+        if keep is False or (isinstance(keep, np.bool_) and not keep):
+            continue
+        term = ops.min2(ops.window(q, k, k, "max"), prefix)
+        acc = ops.max2(acc, ops.keep_rows(term, keep, ops.neg_inf))
+    return acc
 
 
 def _interval(node: Formula) -> tuple[int, int]:

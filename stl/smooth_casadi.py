@@ -14,7 +14,7 @@ import numpy as np
 from stl.exact import check_step
 from stl.measures import max_state_index
 from stl.regions import regions_for
-from stl.semantics import evaluate_tree, window_steps
+from stl.semantics import evaluate_tree, until_recursion, window_steps
 from stl.smooth_torch import BIG
 from stl.syntax import Formula
 
@@ -68,6 +68,9 @@ class SmoothCasadi:
         last = x.shape[1] - 1
         if _is_symbolic(a) or _is_symbolic(b):
             return self._symbolic_window(x, a, b, sign, fill)
+        if int(a) == int(b):  # one step: x(t + a), the stand-in past T (the until's shift)
+            k = int(a)
+            return ca.horzcat(x[0, k:], ca.DM(np.full((1, min(k, last + 1)), fill))) if k else x
         cols = []
         for t in range(last + 1):
             steps = window_steps(t, int(a), int(b), last)
@@ -94,6 +97,9 @@ class SmoothCasadi:
         if _is_symbolic(keep):
             return ca.if_else(keep, x, self.const(x, fill))
         return x if bool(keep) else self.const(x, fill)
+
+    def until(self, p: Any, q: Any, a: Any, b: Any, length: int) -> Any:
+        return until_recursion(p, q, a, b, self, length)
 
     def length(self, states: Any) -> int:
         return states.shape[0]

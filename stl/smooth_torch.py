@@ -19,6 +19,7 @@ from stl.measures import max_state_index
 from stl.regions import check_regions, regions_for
 from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree
 from stl.syntax import Formula
+from stl.until_torch import smooth_until
 
 #: Stand-in for infinity inside log-sum-exp and torch.where.
 BIG = 1e6
@@ -61,21 +62,27 @@ class SmoothTorch:
         return self._offsets[key]
 
     def window(self, x: torch.Tensor, a: Any, b: Any, mode: str) -> torch.Tensor:
+        if mode not in ("max", "min"):
+            raise ValueError(f"unknown window mode {mode!r}")
+        sign, fill = (1.0, self.neg_inf) if mode == "max" else (-1.0, self.pos_inf)
+        if isinstance(a, int) and a == b:  # one step: x(t + a), past T (and beyond the stand-in) the stand-in
+            shifted = torch.nn.functional.pad(x[..., a:], (0, min(a, x.shape[-1])), value=fill) if a else x
+            return shifted.clamp_min(fill) if mode == "max" else shifted.clamp_max(fill)
         offset = self._offset(x.shape[-1], x.device)
         if isinstance(a, int):
             mask = (offset >= a) & (offset <= b)  # (L, L)
         else:
             mask = (offset >= a[:, None, None]) & (offset <= b[:, None, None])  # (R, L, L)
-        if mode == "max":
-            sign, fill = 1.0, self.neg_inf
-        elif mode == "min":
-            sign, fill = -1.0, self.pos_inf
-        else:
-            raise ValueError(f"unknown window mode {mode!r}")
         vals = sign * torch.where(mask, x.unsqueeze(-2), fill)
         out = sign * torch.logsumexp(self.beta * vals, dim=-1) / self.beta
         # an empty window, or one holding only the stand-in, gives exactly the stand-in
         return torch.where(vals.amax(dim=-1) <= -self.pos_inf, fill, out)
+
+    def until(self, p: torch.Tensor, q: torch.Tensor, a: Any, b: Any, length: int) -> torch.Tensor:
+        """:func:`stl.semantics.until_recursion`, fused (:mod:`stl.until_torch`): (rows, L) or (L,)."""
+        if p.ndim == 1:
+            return self.until(p[None], q[None], a, b, length)[0]
+        return smooth_until(p, q, a, b, self.beta, self.pos_inf)
 
     def keep_rows(self, x: torch.Tensor, keep: Any, fill: float) -> torch.Tensor:
         if isinstance(keep, bool):
