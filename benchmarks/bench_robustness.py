@@ -1,7 +1,7 @@
 """Robustness speed: ours vs rtamt (exact), batched vs per-formula smooth torch, and ours vs stlcg++.
 
     .venv/bin/python benchmarks/bench_robustness.py [--trajectories 10000] [--rtamt-samples 20]
-        [--stlcgpp-batch B [B ...]] [--stlcgpp-lengths 16 64 128] [--stlcgpp-only]
+        [--stlcgpp-batch B [B ...]] [--stlcgpp-lengths 16 64 128] [--stlcgpp-only] [--ours-only]
 
 Prints tables; nothing here is a test. Ratios are measured in the same process. The stlcg++
 table times smooth robustness at t = 0 (log-sum-exp, the same beta) of one formula on B
@@ -109,20 +109,27 @@ def bench_smooth(rng: np.random.Generator, beta: float = 10.0) -> list[tuple[str
     ]
 
 
+def _ratio(theirs: float, ours: float) -> str:
+    """``theirs / ours`` as ``12x`` or ``1.3x``."""
+    r = theirs / ours
+    return f"{r:.0f}x" if r >= 10 else f"{r:.1f}x"
+
+
 #: the stlcg++ comparison's formulas: the issue's until, and an F/G formula
 STLCGPP_FORMULAS = ("x[0] > 2 U[0,20] x[1] > 2", "F[0,10] G[0,5] in(1, 3, 1, 3)")
 
 
 def default_batch(T: int) -> int:
-    """Trajectories per stlcg++ row: 4096 up to T = 16, fewer beyond, as memory grows with B * T^2
-    (stlcg++'s until at T = 128 needs ~10 MB per trajectory with its backward; results/robustness)."""
+    """Trajectories per stlcg++ row: 4096 up to T = 16, fewer beyond, as stlcg++'s memory grows with
+    B * T^2 (its until at T = 128 needs ~10 MB per trajectory with its backward; results/robustness)."""
     return 4096 if T <= 16 else 1024 if T <= 64 else 256
 
 
 def bench_stlcgpp(lengths: list[int], batches: list[int], repeat: int, rng: np.random.Generator,
-                  beta: float = 10.0) -> list[tuple[str, ...]]:
+                  beta: float = 10.0, ours_only: bool = False) -> list[tuple[str, ...]]:
     """(formula, T, B, ours fwd, stlcg++ fwd, ratio, ours fwd+bwd, stlcg++ fwd+bwd, ratio) rows;
-    ``batches[i]`` trajectories at ``lengths[i]``."""
+    ``batches[i]`` trajectories at ``lengths[i]``. ``ours_only``: stlcg++'s entries are "-" (ours at
+    a B whose stlcg++ graph would not fit in memory)."""
     rows = []
     for text in STLCGPP_FORMULAS:
         phi = stl.parse(text)
@@ -137,16 +144,20 @@ def bench_stlcgpp(lengths: list[int], batches: list[int], repeat: int, rng: np.r
             def theirs() -> torch.Tensor:
                 return torch.vmap(lambda s: f.robustness(s, **kw))(x)
 
-            # the same numbers first (float32): the comparison is of equal work
-            torch.testing.assert_close(ours(), theirs(), rtol=1e-4, atol=1e-4)
             times = []
-            for fn in (ours, theirs):
+            for fn in (ours,) if ours_only else (ours, theirs):
+                if not ours_only:  # the same numbers first (float32): the comparison is of equal work
+                    torch.testing.assert_close(ours(), theirs(), rtol=1e-4, atol=1e-4)
                 forward = timed(fn, repeat)
                 backward = timed(lambda: fn().sum().backward(), repeat)
                 times.append((forward, backward))
-            (of, ob), (sf, sb) = times
-            rows.append((text, str(T), str(batch), f"{of:.3f}", f"{sf:.3f}", f"{sf / of:.1f}x",
-                         f"{ob:.3f}", f"{sb:.3f}", f"{sb / ob:.1f}x"))
+            (of, ob) = times[0]
+            if ours_only:
+                rows.append((text, str(T), str(batch), f"{of:.4f}", "-", "-", f"{ob:.4f}", "-", "-"))
+            else:
+                (sf, sb) = times[1]
+                rows.append((text, str(T), str(batch), f"{of:.4f}", f"{sf:.3f}", _ratio(sf, of),
+                             f"{ob:.4f}", f"{sb:.3f}", _ratio(sb, ob)))
             print("  ".join(rows[-1]), flush=True)  # progress: the long rows take minutes
     return rows
 
@@ -161,6 +172,8 @@ def main() -> None:
     ap.add_argument("--stlcgpp-lengths", type=int, nargs="+", default=[16, 64, 128], help="T of the stlcg++ rows")
     ap.add_argument("--stlcgpp-repeat", type=int, default=3, help="timed calls per measurement (median), after a warm-up")
     ap.add_argument("--stlcgpp-only", action="store_true", help="only the stlcg++ table")
+    ap.add_argument("--ours-only", action="store_true",
+                    help="in the stlcg++ table, time ours alone (a B too large for stlcg++'s memory)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(args.seed)
@@ -175,7 +188,7 @@ def main() -> None:
     batches = batches * len(args.stlcgpp_lengths) if len(batches) == 1 else batches
     if len(batches) != len(args.stlcgpp_lengths):
         ap.error(f"--stlcgpp-batch: one number or {len(args.stlcgpp_lengths)}, got {len(batches)}")
-    table = bench_stlcgpp(args.stlcgpp_lengths, batches, args.stlcgpp_repeat, rng)
+    table = bench_stlcgpp(args.stlcgpp_lengths, batches, args.stlcgpp_repeat, rng, ours_only=args.ours_only)
     head = ("formula", "T", "B", "ours fwd", "stlcg++ fwd", "stlcg++ / ours", "ours fwd+bwd", "stlcg++ fwd+bwd",
             "stlcg++ / ours")
     print("\n| " + " | ".join(head) + " |\n|" + "---|" * len(head))
