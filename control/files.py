@@ -6,13 +6,16 @@
  "T": 16, "x0": [0, 0, 0], "workspace": [0, 5, 0, 5]}
 {"system": {"kind": "double_integrator", "dt": 1.0, "u_max": 1.0},
  "T": 20, "x0": [0, 0, 0, 0], "workspace": [0, 10, 0, 10]}
+{"system": {"kind": "dubins", "dt": 0.5, "omega_max": 1, "a_max": 1, "v_min": -0.01, "v_max": 2.0},
+ "T": 64, "x0": [0, 0, 0, 0], "workspace": [-5, 5, -5, 5]}
 {"system": {"kind": "linear", "A": [[...]], "B": [[...]], "u_min": [...], "u_max": [...]},
  "T": 25, "x0": [...], "x_min": [...], "x_max": [...], "workspace": [x0, x1, y0, y1]}
 ```
 
 ``system`` is required; a unicycle's or double integrator's parameters default to the
-paper's (``v_max`` 1.5, ``omega_max`` pi/2, ``dt`` 1, ``u_max`` 1), a linear system needs all
-four. ``T`` defaults to 16, ``x0`` to zeros, ``workspace`` to [0, 5, 0, 5]; ``x_min`` /
+paper's (``v_max`` 1.5, ``omega_max`` pi/2, ``dt`` 1, ``u_max`` 1), a Dubins car's to TeLoGraF's
+(``dt`` 0.5, ``omega_max`` 1, ``a_max`` 1, ``v_min`` -0.01, ``v_max`` 2; ``v_min < v_max``), a
+linear system needs all four. ``T`` defaults to 16, ``x0`` to zeros, ``workspace`` to [0, 5, 0, 5]; ``x_min`` /
 ``x_max`` (per state component, ``null`` for none) are optional. Anything else, a number
 that is not finite, a shape that does not fit, ``u_min >= u_max``, an ``x0`` outside the
 state bounds: ValueError naming the field (``study`` turns it into one line and exit code 2).
@@ -34,7 +37,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from control.problem import ControlProblem
-from control.systems import HORIZON, SYSTEMS, DoubleIntegrator, LinearSystem, Unicycle
+from control.systems import HORIZON, SYSTEMS, DoubleIntegrator, Dubins, LinearSystem, Unicycle
 from control.uncertainty import DISTURBANCES, Disturbance, StartBox
 
 #: Horizons a problem file may ask for. The oracle's NLP grows with T squared (its F/G windows have
@@ -51,7 +54,7 @@ MAX_REACH = 1e15
 
 _TOP = ("system", "T", "x0", "workspace", "x_min", "x_max", "disturbance")
 _PARAMS = {"unicycle": ("v_max", "omega_max", "dt"), "double_integrator": ("dt", "u_max"),
-           "linear": ("A", "B", "u_min", "u_max")}
+           "dubins": ("dt", "omega_max", "a_max", "v_min", "v_max"), "linear": ("A", "B", "u_min", "u_max")}
 
 
 def _number(value: Any, where: str) -> float:
@@ -122,6 +125,10 @@ def _system(d: Any, x0: Any) -> Any:
         dt = _positive(d.get("dt", 1.0), "system.dt")
         a_max = _positive(d.get("u_max", 1.0), "system.u_max")
         build = lambda x: DoubleIntegrator(dt=dt, a_max=a_max, x0=x)  # noqa: E731
+    elif kind == "dubins":
+        n = 4
+        params = _dubins_params(d)
+        build = lambda x: Dubins(x0=x, **params)  # noqa: E731
     else:
         missing = [k for k in _PARAMS[kind] if k not in d]
         if missing:
@@ -145,6 +152,17 @@ def _system(d: Any, x0: Any) -> Any:
         build = lambda x: LinearSystem(a, b, lo, hi, x)  # noqa: E731
     start = (0.0,) * n if x0 is None else (_start_box(x0, n).centre if isinstance(x0, dict) else _vector(x0, "x0", n))
     return build(start)
+
+
+def _dubins_params(d: Mapping[str, Any]) -> dict[str, float]:
+    """A Dubins car's parameters given in ``d`` (the rest default): dt, omega_max, a_max positive,
+    v_min below v_max (either may be negative)."""
+    params = {k: _positive(d[k], f"system.{k}") for k in ("dt", "omega_max", "a_max") if k in d}
+    params.update({k: _number(d[k], f"system.{k}") for k in ("v_min", "v_max") if k in d})
+    lo, hi = params.get("v_min", Dubins.v_min), params.get("v_max", Dubins.v_max)
+    if not lo < hi:
+        raise ValueError(f"system.v_min = {lo:g} must be below system.v_max = {hi:g}")
+    return params
 
 
 def _start_box(d: Any, n: int) -> StartBox:
