@@ -16,7 +16,7 @@ import control.systems
 import stl
 from control.files import problem_from_dict
 from control.problem import ControlProblem
-from control.systems import DoubleIntegrator, LinearSystem, rollout
+from control.systems import DoubleIntegrator, Dubins, LinearSystem, rollout
 from neural.checkpoint import load_checkpoint, save_checkpoint
 from neural.model import ModelConfig, STLController
 from neural.propose import fast_applies, propose
@@ -31,7 +31,7 @@ LINEAR_FILE = {
     "T": 16, "x0": [0.5, 0.5, 0], "x_min": [None, None, -1], "x_max": [None, None, 1]}
 LINEAR = problem_from_dict(LINEAR_FILE)
 PROBLEMS = {"unicycle": ControlProblem(), "double_integrator": ControlProblem(system=DoubleIntegrator()),
-            "linear": LINEAR}
+            "dubins": ControlProblem(system=Dubins(x0=(0.5, 0.5, 3.0, 0.5))), "linear": LINEAR}
 
 
 @pytest.mark.parametrize("kind", sorted(PROBLEMS))

@@ -22,6 +22,8 @@ PROBLEMS = {
                  "T": 16, "x0": [0.5, 0.5, 0.3], "workspace": [0, 5, 0, 5]},
     "double_integrator": {"system": {"kind": "double_integrator", "dt": 1.0, "u_max": 0.5},
                           "T": 16, "x0": [0, 0, 0, 0], "workspace": [0, 5, 0, 5]},
+    "dubins": {"system": {"kind": "dubins", "dt": 0.5, "omega_max": 1, "a_max": 1, "v_min": -0.01, "v_max": 2.0},
+               "T": 16, "x0": [0.5, 0.5, 0.3, 0.5], "workspace": [0, 5, 0, 5]},
     "linear": {"system": {"kind": "linear", "A": [[1, 0, 1], [0, 1, 0], [0, 0, 1]], "B": [[0, 0], [0, 1], [1, 0]],
                           "u_min": [-0.5, -0.6], "u_max": [0.5, 0.6]},
                "T": 18, "x0": [0, 0, 0], "x_min": [None, None, -0.8], "x_max": [None, None, 0.8],
@@ -108,6 +110,7 @@ def test_solve_train_control_for_each_kind(files: dict[str, Path], tmp_path: Pat
     ({"system": {"kind": "linear", "A": [[1, 0], [0, 1]], "B": [[1], [0]], "u_min": [1], "u_max": [-1]}},
      "u_min[0] = 1 must be below"),
     ({"system": {"kind": "double_integrator", "dt": "NaN"}}, "system.dt must be a number"),
+    ({"system": {"kind": "dubins", "v_min": 3}}, "system.v_min = 3 must be below system.v_max = 2"),
 ])
 @pytest.mark.parametrize("command", ["solve", "dataset", "train", "evaluate", "control", "run"])
 def test_a_bad_problem_file_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str], d: dict,
