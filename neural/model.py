@@ -10,8 +10,10 @@ as in the paper's experiment)::
 
 ``phi(x)`` is the system's own feature map (``system.features``, :mod:`control.systems`): for
 the unicycle the paper's ``(q_x / 5, q_y / 5, sin theta, cos theta)`` (positions scaled by
-the workspace, heading as its sine and cosine); the double integrator and linear systems
-map the positions (components 0, 1) to [0, 1] across the workspace and keep the rest.
+the workspace, heading as its sine and cosine); the Dubins car maps its positions to [0, 1]
+across the workspace, its heading to its sine and cosine and its speed by its largest bound; the
+double integrator and linear systems map the positions (components 0, 1) to [0, 1] across the
+workspace and keep the rest.
 
 Multi-hypothesis controllers (``hypotheses = K > 1``, our extension): one encoding, K
 rollouts. Hypothesis k has a learned embedding e_k fed to the decoder at every step beside
