@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Mapping, Sequence
 import numpy as np
 
 from control.systems import HORIZON
+from specs.spec import Spec
 from specs.templates import LeafBound, Variant, check_fg_window, variant_by_id, variants
 from specs.type_keys import type_key, variant_key
 from stl.measures import region_names
@@ -61,23 +62,13 @@ class SamplerConfig:
 
 
 @dataclass(frozen=True)
-class Specification:
-    """A sampled specification: the formula (regions by name) and the regions it names."""
+class Specification(Spec):
+    """A sampled specification: a :class:`~specs.spec.Spec` with the template, variant and type
+    key it was drawn from."""
 
-    formula: Formula
-    regions: tuple[tuple[str, Box], ...]
-    template: str
-    variant: str
-    type: str
-
-    @property
-    def regions_dict(self) -> dict[str, Box]:
-        return dict(self.regions)
-
-    @property
-    def text(self) -> str:
-        """Canonical text of the formula (README, Formulas)."""
-        return str(self.formula)
+    template: str = ""
+    variant: str = ""
+    type: str = ""
 
     def to_record(self) -> dict[str, str]:
         """Dataset columns: formula, regions (JSON text), template, variant, type."""
