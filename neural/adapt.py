@@ -2,32 +2,30 @@
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import torch
 
 import stl
 from neural.model import STLController
 from neural.propose import propose
+from specs.spec import Spec
 from stl import smooth_torch
 
 
-def adapt(model: STLController, formula: stl.Formula, regions: dict, c: float = 0.05, max_steps: int = 200,
-          lr: float = 1e-3, beta: float = 10.0, decoder_only: bool = True,
-          x0: Sequence[float] | None = None) -> tuple[int, float]:
+def adapt(model: STLController, spec: Spec, c: float = 0.05, max_steps: int = 200, lr: float = 1e-3,
+          beta: float = 10.0, decoder_only: bool = True) -> tuple[int, float]:
     """Algorithm 1's adaptation: fine-tune the decoder until exact robustness >= c.
 
     ``decoder_only=False`` trains every parameter (training on one spec from scratch,
     given a fresh model). Returns (steps used, final exact robustness); the model is
     changed in place. A multi-hypothesis controller adapts the hypothesis it would propose.
-    ``x0`` (n,): the start to roll out from (None: the system's x0).
+    ``spec.x0`` (n,): the start to roll out from (None: the system's x0).
     """
+    formula, regions, x0 = spec.formula, spec.regions_dict, spec.x0
     model.problem.check_horizon(formula)
     opt = torch.optim.Adam(model.decoder_parameters() if decoder_only else model.parameters(), lr=lr)
-    batch = model.prepare([formula], [regions])
+    batch = model.prepare([spec])
     start = {} if x0 is None else {"x0": torch.as_tensor([list(x0)], dtype=model.x0.dtype, device=model.x0.device)}
-    pick = propose(model, [formula], [regions], batch=batch,
-                   x0=None if x0 is None else [list(x0)]).chosen if model.cfg.hypotheses > 1 else None
+    pick = propose(model, [spec], batch=batch).chosen if model.cfg.hypotheses > 1 else None
 
     def exact() -> float:
         with torch.no_grad():

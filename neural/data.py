@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 import pandas as pd
@@ -20,6 +21,7 @@ import torch
 import stl
 from control.problem import ControlProblem
 from specs import sampler, templates
+from specs.spec import Spec, spec_list
 
 
 @dataclass(frozen=True)
@@ -34,6 +36,11 @@ class SpecSet:
 
     def __len__(self) -> int:
         return len(self.formulas)
+
+    @cached_property
+    def specs(self) -> tuple[Spec, ...]:
+        """The rows as :class:`~specs.spec.Spec` values, each with its start where the set has an ``x0``."""
+        return tuple(spec_list(self.formulas, self.regions, self.x0))
 
     def take(self, indices: Any) -> "SpecSet":
         """The specs at these positions, in this order."""
@@ -69,15 +76,9 @@ def load_specs(path: str | Path, limit: int | None = None, state_dim: int | None
     types = df["type"] if "type" in df else None
     for i, row in enumerate(df.itertuples(index=False), start=1):
         try:
-            phi = stl.parse(row.formula)
-            if isinstance(row.regions, str):
-                regs = stl.regions.regions_from_json(row.regions)
-            elif isinstance(row.regions, Mapping):
-                regs = row.regions
-            else:
-                raise ValueError(f"regions must be a JSON object as text, got {type(row.regions).__name__}")
-            regions.append(stl.regions.regions_for(phi, regs))
-            formulas.append(phi)
+            spec = Spec.from_row(row.formula, row.regions)
+            regions.append(spec.regions_dict)
+            formulas.append(spec.formula)
             if types is not None and not isinstance(types.iloc[i - 1], str):
                 raise ValueError(f"type must be text, got {type(types.iloc[i - 1]).__name__}")
         except (ValueError, TypeError) as e:

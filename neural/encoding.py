@@ -38,7 +38,7 @@ import numpy as np
 
 from control.systems import HORIZON
 from neural.batches import GraphBatch, TreeBatch
-from specs.sampler import Specification
+from specs.spec import Spec
 from stl.parser import parse
 from stl.regions import check_regions
 from stl.syntax import Box, Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, node_info
@@ -59,7 +59,7 @@ NUM_RELATIONS = 4
 #: Node kinds of trees and graphs: the operator's one-hot column, or these.
 NODE_INTERVAL, NODE_PREDICATE = TOK_INTERVAL, TOK_PREDICATE
 
-Item = Union[Specification, Formula, str]
+Item = Union[Spec, Formula, str]
 RegionsArg = Union[Mapping[str, Sequence[float]], Sequence[Mapping[str, Sequence[float]]], None]
 
 
@@ -85,9 +85,9 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def _resolve(items: Item | Sequence[Item], regions: RegionsArg) -> list[tuple[Formula, Mapping[str, Box]]]:
-    """Pairs (formula, regions). A Specification brings its own regions; ``regions`` is
+    """Pairs (formula, regions). A Spec brings its own regions; ``regions`` is
     one map for every bare formula, or one map per item."""
-    if isinstance(items, (Specification, Formula, str)):
+    if isinstance(items, (Spec, Formula, str)):
         items = [items]
     items = list(items)
     if regions is None or isinstance(regions, abc.Mapping):
@@ -100,14 +100,14 @@ def _resolve(items: Item | Sequence[Item], regions: RegionsArg) -> list[tuple[Fo
         per_item = [check_regions(r) for r in regions]
     out: list[tuple[Formula, Mapping[str, Box]]] = []
     for item, regs in zip(items, per_item):
-        if isinstance(item, Specification):
+        if isinstance(item, Spec):
             out.append((item.formula, item.regions_dict))
         elif isinstance(item, Formula):
             out.append((item, regs))
         elif isinstance(item, str):
             out.append((parse(item), regs))
         else:
-            raise ValueError(f"cannot encode a {type(item).__name__}; expected a Specification, Formula or text")
+            raise ValueError(f"cannot encode a {type(item).__name__}; expected a Spec, Formula or text")
     return out  # every walk below is iterative, so any depth is fine
 
 

@@ -42,11 +42,9 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
     out, first, first_ok, picked, texts, within = [], [], [], [], [], []
     bar = _refine_bar(refine.steps * -(-len(specs) // batch_size)) if progress and refine is not None else None
     for lo in range(0, len(specs), batch_size):
-        fs = list(specs.formulas[lo:lo + batch_size])
-        rs = list(specs.regions[lo:lo + batch_size])
-        xs = None if specs.x0 is None else specs.x0[lo:lo + batch_size]
+        part = list(specs.specs[lo:lo + batch_size])
         if refine is not None:
-            res = refine_batch(model, fs, rs, refine, batch_size=batch_size, hypotheses=hypotheses, x0=xs,
+            res = refine_batch(model, part, refine, batch_size=batch_size, hypotheses=hypotheses,
                                on_step=None if bar is None else lambda: bar.update(1))
             states = res.states
             out.append(res.robustness)
@@ -55,7 +53,7 @@ def evaluate(model: STLController, specs: SpecSet, batch_size: int = 512, with_s
                             else (res.initial_robustness > 0) & res.initial_within)
             picked.append(res.hypothesis)
         else:
-            prop = propose(model, fs, rs, hypotheses, early=early, x0=xs)
+            prop = propose(model, part, hypotheses, early=early)
             states = prop.states
             out.append(prop.robustness)
             picked.append(prop.chosen)

@@ -26,7 +26,7 @@ import stl
 from control.systems import Unicycle
 from neural.fast import fast_rollout
 from neural.model import MAX_HYPOTHESES, STLController
-from stl.regions import check_regions
+from specs.spec import Spec, starts_of
 from stl.semantics import compile_plan, repeat_plan
 
 #: the default spread of :func:`with_sampled_hypotheses`, chosen on the training specifications
@@ -55,12 +55,11 @@ class Proposal:
     """(B, top, T, m) float64, their controls"""
 
 
-def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-            hypotheses: int | None = None, batch: object | None = None, fast: bool = True,
-            top: int = 1, early: int | None = None, x0: np.ndarray | None = None) -> Proposal:
+def propose(model: STLController, specs: Sequence[Spec], hypotheses: int | None = None,
+            batch: object | None = None, fast: bool = True, top: int = 1, early: int | None = None) -> Proposal:
     """Roll out the first ``hypotheses`` (default all) of each spec, keep the best; no gradient.
 
-    ``batch``: the already prepared encoder input of these formulas (skips :meth:`prepare`).
+    ``batch``: the already prepared encoder input of these specs (skips :meth:`prepare`).
     ``fast``: the rollout by :mod:`neural.fast` (the same numbers to 1e-5, several times
     faster) where it knows the architecture and the system (the unicycle only, see
     :func:`fast_applies`); False: the model's own torch forward pass.
@@ -70,13 +69,13 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     ``early`` rollouts where one of those succeeds, but a satisfied spec keeps the best of the first
     ``early``, not of all k. ``all_robustness`` is NaN for the hypotheses not rolled out; ``top``
     must then be at most ``early``. None (or ``early >= k``): all k for every spec.
-    ``x0`` (B, n): each spec's start (a set's ``x0`` column); None: the system's x0. Given, the
-    rollouts take the model's own torch pass (:mod:`neural.fast` is built for the system's x0).
+    Each spec's ``x0`` is its start (a set's ``x0`` column; every spec has one or none); None: the
+    system's x0. Given, the rollouts take the model's own torch pass (:mod:`neural.fast` is built for
+    the system's x0).
     """
-    if len(formulas) != len(regions):
-        raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
-    if not formulas:
+    if not specs:
         raise ValueError("nothing to propose for: no specifications")
+    x0 = starts_of(specs)
     k = model.cfg.hypotheses if hypotheses is None else hypotheses
     if not (isinstance(top, int) and not isinstance(top, bool) and top >= 1):
         raise ValueError(f"top must be a positive integer, got {top!r}")
@@ -84,24 +83,23 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
         raise ValueError(f"early must be a positive integer or None, got {early!r}")
     if early is not None and early < k and top > early:
         raise ValueError(f"top ({top}) must be at most early ({early}): a spec may have only early rollouts")
-    for f in formulas:
-        model.problem.check_horizon(f)
-    B = len(formulas)
+    for s in specs:
+        model.problem.check_horizon(s.formula)
+    B = len(specs)
     if x0 is not None:
         x0 = np.asarray(x0, dtype=np.float64)
         if x0.shape != (B, model.problem.system.state_dim) or not np.isfinite(x0).all():
             raise ValueError(f"x0 must be ({B}, {model.problem.system.state_dim}) finite starts, got {x0.shape}")
     if early is None or early >= k:
-        controls, states, rho, score = _scored(model, formulas, regions, k, batch, fast, x0)
+        controls, states, rho, score = _scored(model, specs, k, batch, fast, x0)
     else:
-        first = _scored(model, formulas, regions, early, batch, fast, x0)
+        first = _scored(model, specs, early, batch, fast, x0)
         controls, states, rho, score = (np.full((B, k) + a.shape[2:], np.nan) for a in first)
         for full, part in zip((controls, states, rho, score), first):
             full[:, :early] = part
         rest = np.flatnonzero(first[3].max(axis=1) <= 0)  # no rollout satisfies: all k for these
         if rest.size:
-            more = _scored(model, [formulas[i] for i in rest], [regions[i] for i in rest], k, None, fast,
-                           None if x0 is None else x0[rest])
+            more = _scored(model, [specs[i] for i in rest], k, None, fast, None if x0 is None else x0[rest])
             for full, part in zip((controls, states, rho, score), more):
                 full[rest] = part
     ranked = np.argsort(-score, axis=1, kind="stable")[:, :min(top, k)]  # ties -> the lower index first; NaN last
@@ -111,9 +109,8 @@ def propose(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
                     ranked, controls[spec[:, None], ranked])
 
 
-def _scored(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], k: int,
-            batch: object | None, fast: bool, x0: np.ndarray | None = None,
-            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _scored(model: STLController, specs: Sequence[Spec], k: int, batch: object | None, fast: bool,
+            x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """controls (B, k, T, m), states (B, k, T+1, n) float64 of the first k hypotheses, their exact
     robustness (B, k) and their score (B, k): the robustness capped by the bound margin where the
     problem has state bounds (< 0 outside them)."""
@@ -124,20 +121,21 @@ def _scored(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
         except ValueError:  # an architecture the fast path does not know (a new encoder): the model's own pass
             runner = None
     if runner is not None:
-        roll = runner(runner.prepare(formulas, regions) if batch is None else batch, hypotheses=k, numpy=True)
+        roll = runner(runner.prepare(specs) if batch is None else batch, hypotheses=k, numpy=True)
         states, controls = roll.states.astype(np.float64), roll.controls.astype(np.float64)
     else:
         start = None if x0 is None else torch.as_tensor(x0, dtype=model.x0.dtype, device=model.x0.device)
         with torch.no_grad():
-            roll = model(model.prepare(formulas, regions) if batch is None else batch, hypotheses=k,
+            roll = model(model.prepare(specs) if batch is None else batch, hypotheses=k,
                          **({} if start is None else {"x0": start}))
         states = roll.states.double().cpu().numpy()
         controls = roll.controls.double().cpu().numpy()
-    B = len(formulas)
+    B = len(specs)
     if B == 1:  # one formula: its tree on the k rollouts costs less than compiling a plan
-        rho = np.asarray(stl.robustness(formulas[0], states, regions[0]), dtype=np.float64).reshape(1, k)
+        rho = np.asarray(stl.robustness(specs[0].formula, states, specs[0].regions_dict),
+                         dtype=np.float64).reshape(1, k)
     else:
-        plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
+        plan = repeat_plan(compile_plan([s.formula for s in specs], [s.regions_dict for s in specs]), k)
         rho = stl.robustness_batch(plan, states).reshape(B, k)
     score = rho if not model.problem.has_state_bounds else \
         np.minimum(rho, model.problem.bound_margins(states).reshape(B, k))  # < 0 outside the bounds

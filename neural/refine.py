@@ -33,8 +33,8 @@ from control.problem import ControlProblem
 from control.systems import rollout
 from neural.model import STLController
 from neural.propose import Proposal, propose
+from specs.spec import Spec, starts_of
 from stl import smooth_torch
-from stl.regions import check_regions
 from stl.semantics import compile_plan
 
 
@@ -101,29 +101,26 @@ class Refined:
     problem without them)"""
 
 
-def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-                    controls: np.ndarray | torch.Tensor, cfg: RefineConfig = RefineConfig(),
-                    on_step: Callable[[], None] | None = None, x0: np.ndarray | None = None) -> Refined:
+def refine_controls(problem: ControlProblem, specs: Sequence[Spec], controls: np.ndarray | torch.Tensor,
+                    cfg: RefineConfig = RefineConfig(), on_step: Callable[[], None] | None = None) -> Refined:
     """Refine proposed controls (B, T, m) for B specifications, all at once; see the module.
-    ``on_step``: called after every gradient step (a progress bar). ``x0`` (B, n): each
-    specification's start (None: the system's x0)."""
+    ``on_step``: called after every gradient step (a progress bar). Each spec's ``x0`` is its start
+    (every spec has one or none; none: the system's x0)."""
     system = problem.system
+    starts = starts_of(specs)
+    x0 = None if starts is None else np.asarray(starts, dtype=np.float64)
     u0 = torch.as_tensor(np.asarray(controls, dtype=np.float64) if not isinstance(controls, torch.Tensor)
                          else controls.detach().double())
-    if u0.ndim != 3 or u0.shape[0] != len(formulas) or u0.shape[1:] != (problem.T, system.control_dim):
-        raise ValueError(f"controls must have shape ({len(formulas)}, {problem.T}, {system.control_dim}), "
+    if u0.ndim != 3 or u0.shape[0] != len(specs) or u0.shape[1:] != (problem.T, system.control_dim):
+        raise ValueError(f"controls must have shape ({len(specs)}, {problem.T}, {system.control_dim}), "
                          f"got {tuple(u0.shape)}")
-    if len(regions) != len(formulas):
-        raise ValueError(f"{len(formulas)} formulas but {len(regions)} regions maps")
     if not bool(torch.isfinite(u0).all()):
         raise ValueError("proposed controls must be finite")
-    if x0 is not None:
-        x0 = np.asarray(x0, dtype=np.float64)
-        if x0.shape != (len(formulas), system.state_dim) or not np.isfinite(x0).all():
-            raise ValueError(f"x0 must be ({len(formulas)}, {system.state_dim}) finite starts, got {x0.shape}")
+    if x0 is not None and x0.shape != (len(specs), system.state_dim):
+        raise ValueError(f"x0 must be ({len(specs)}, {system.state_dim}) finite starts, got {x0.shape}")
     x0_torch = None if x0 is None else torch.as_tensor(x0, dtype=torch.float32)
-    for f in formulas:
-        problem.check_horizon(f)
+    for s in specs:
+        problem.check_horizon(s.formula)
     lo = torch.tensor(system.u_min, dtype=torch.float32)
     hi = torch.tensor(system.u_max, dtype=torch.float32)
     scaled = ((u0.float() - lo) / (hi - lo) * 2 - 1).clamp(-1 + 1e-4, 1 - 1e-4)
@@ -133,7 +130,7 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
         return lo + (hi - lo) / 2 * (torch.tanh(zz) + 1)
 
     # compile the batch's formulas once for the exact and the smooth semantics
-    plan = compile_plan(list(formulas), [check_regions(r) for r in regions])
+    plan = compile_plan([s.formula for s in specs], [s.regions_dict for s in specs])
     smooth_plan = smooth_torch.plan_to_torch(plan)
 
     has_bounds = problem.has_state_bounds
@@ -181,28 +178,27 @@ def refine_controls(problem: ControlProblem, formulas: Sequence[stl.Formula], re
                    initial_within=first_within)
 
 
-def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-                    proposal: Proposal, cfg: RefineConfig = RefineConfig(),
-                    on_step: Callable[[], None] | None = None, x0: np.ndarray | None = None) -> Refined:
+def refine_proposal(problem: ControlProblem, specs: Sequence[Spec], proposal: Proposal,
+                    cfg: RefineConfig = RefineConfig(), on_step: Callable[[], None] | None = None) -> Refined:
     """Refine a :class:`~neural.propose.Proposal` of B specs: its chosen controls, or with
     ``cfg.starts`` > 1 each spec's best ``starts`` proposals side by side (``proposal.ranked``,
     from ``propose(..., top=starts)``), each spec keeping the best of its refined starts.
 
     With several starts, ``initial_robustness`` is the best-ranked proposal's, the trace is each spec's
-    best over its starts, and ``until`` waits for every start of the batch. ``x0`` (B, n): each
-    spec's start (None: the system's x0).
+    best over its starts, and ``until`` waits for every start of the batch. Each spec's ``x0``
+    is its start (none: the system's x0).
     """
-    B = len(formulas)
+    B = len(specs)
     s = 1 if cfg.starts == 1 or proposal.ranked is None else proposal.ranked.shape[1]
     if s == 1:
-        out = refine_controls(problem, formulas, regions, proposal.controls, cfg, on_step=on_step, x0=x0)
+        out = refine_controls(problem, specs, proposal.controls, cfg, on_step=on_step)
         return dataclasses.replace(out, hypothesis=proposal.chosen)
     if proposal.ranked_controls is None or proposal.ranked_controls.shape[0] != B:
         raise ValueError(f"the proposal ranks no controls for {B} specifications")
     rep = [i for i in range(B) for _ in range(s)]  # row b * s + j: spec b's j-th best proposal
-    out = refine_controls(problem, [formulas[i] for i in rep], [regions[i] for i in rep],
+    out = refine_controls(problem, [specs[i] for i in rep],
                           proposal.ranked_controls.reshape(B * s, *proposal.ranked_controls.shape[2:]), cfg,
-                          on_step=on_step, x0=None if x0 is None else np.repeat(np.asarray(x0, dtype=np.float64), s, axis=0))
+                          on_step=on_step)
     trace = out.trace.reshape(len(out.trace), B, s)  # best so far per row, capped by any bound margin
     pick = trace[-1].argmax(axis=1)  # the score refine_controls kept by; ties -> the better-ranked start
     rows = np.arange(B) * s + pick
@@ -212,22 +208,21 @@ def refine_proposal(problem: ControlProblem, formulas: Sequence[stl.Formula], re
                    initial_within=None if out.initial_within is None else out.initial_within.reshape(B, s)[:, 0])
 
 
-def refine(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
-           cfg: RefineConfig = RefineConfig(), batch_size: int = 1024, hypotheses: int | None = None,
-           on_step: Callable[[], None] | None = None, x0: np.ndarray | None = None) -> Refined:
+def refine(model: STLController, specs: Sequence[Spec], cfg: RefineConfig = RefineConfig(),
+           batch_size: int = 1024, hypotheses: int | None = None,
+           on_step: Callable[[], None] | None = None) -> Refined:
     """The controller proposes (no gradient; the best of its first ``hypotheses``, default all,
     by exact robustness; with ``cfg.starts`` > 1 its best ``starts``), then
     :func:`refine_proposal`, in batches of ``batch_size`` specs (``on_step``: after every step);
-    ``x0`` (B, n): each spec's start."""
+    each spec's ``x0`` is its start."""
     parts: list[Refined] = []
     was_training = model.training
     model.eval()
     try:
-        for start in range(0, len(formulas), batch_size):
-            fs, rs = list(formulas[start:start + batch_size]), list(regions[start:start + batch_size])
-            xs = None if x0 is None else np.asarray(x0, dtype=np.float64)[start:start + batch_size]
-            proposal = propose(model, fs, rs, hypotheses, top=cfg.starts, x0=xs)
-            parts.append(refine_proposal(model.problem, fs, rs, proposal, cfg, on_step=on_step, x0=xs))
+        for start in range(0, len(specs), batch_size):
+            part = list(specs[start:start + batch_size])
+            proposal = propose(model, part, hypotheses, top=cfg.starts)
+            parts.append(refine_proposal(model.problem, part, proposal, cfg, on_step=on_step))
     finally:
         model.train(was_training)
     if not parts:

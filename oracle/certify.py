@@ -23,16 +23,14 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import replace
-from typing import Mapping, Sequence
 
 import numpy as np
 
-import stl
 from control.problem import ControlProblem
 from oracle.nlp import NLPOracle
 from oracle.relaxation import LIMIT_STATUS, RelaxationConfig, RelaxationResult, relaxation_bound, relaxation_for
 from oracle.result import OracleResult, OracleStatus, RelaxationSummary
-from stl.syntax import Formula
+from specs.spec import Spec
 
 #: an exact program's witness this close to its proven bound is the optimum for ``best``:
 #: the NLP, which could improve on it by at most this much, is skipped
@@ -51,8 +49,7 @@ class CertifyStrategy(str, enum.Enum):
 
 
 def certify(
-    formula: Formula | str,
-    regions: Mapping[str, Sequence[float]] | None,
+    spec: Spec,
     problem: ControlProblem = ControlProblem(),
     nlp: NLPOracle | None = None,
     bound: bool = True,
@@ -61,7 +58,7 @@ def certify(
     strategy: CertifyStrategy = CertifyStrategy.PROVE_FIRST,
     relaxation: RelaxationConfig = RelaxationConfig(),
 ) -> OracleResult:
-    """Certify one specification.
+    """Certify one specification (from its start ``spec.x0`` where it has one).
 
     ``feasible`` carries an exact witness (from the NLP); ``infeasible`` a proof (the
     relaxation has no trajectory with robustness > 0); anything else is ``unknown``.
@@ -84,17 +81,19 @@ def certify(
     if not isinstance(relaxation, RelaxationConfig):
         raise ValueError(f"relaxation must be a RelaxationConfig, got {type(relaxation).__name__}")
     strategy = CertifyStrategy(strategy)
-    phi = stl.parse(formula) if isinstance(formula, str) else formula
+    if not isinstance(spec, Spec):
+        raise ValueError(f"expected a specs.Spec, got {type(spec).__name__}")
+    problem = spec.started(problem)
     oracle = nlp if nlp is not None else NLPOracle()
     gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
         oracle.config.seed if rng is None else rng)
     exact = relaxation_for(problem.system).exact
     relax = None
     if best and bound and exact:
-        relax = relaxation_bound(phi, regions, problem, config=relaxation)
+        relax = relaxation_bound(spec, problem, config=relaxation)
         if relax.proved_infeasible or _settled(relax):
             return _combine(OracleResult(OracleStatus.UNKNOWN, reason="no NLP run", nlp_skipped=True), relax)
-    call = _Call(phi, regions, problem, oracle, gen, relaxation, exact)
+    call = _Call(spec, problem, oracle, gen, relaxation, exact)
     if strategy is CertifyStrategy.RESTARTS_FIRST:
         return call.restarts_first(best, bound, relax)
     return call.prove_first(best, bound, relax)
@@ -103,21 +102,21 @@ def certify(
 class _Call:
     """One certify call's inputs, shared by the two strategies."""
 
-    def __init__(self, phi: Formula, regions: Mapping[str, Sequence[float]] | None, problem: ControlProblem,
-                 oracle: NLPOracle, gen: np.random.Generator, config: RelaxationConfig, exact: bool) -> None:
-        self.phi, self.regions, self.problem, self.oracle, self.gen = phi, regions, problem, oracle, gen
+    def __init__(self, spec: Spec, problem: ControlProblem, oracle: NLPOracle, gen: np.random.Generator,
+                 config: RelaxationConfig, exact: bool) -> None:
+        self.spec, self.problem, self.oracle, self.gen = spec, problem, oracle, gen
         self.config, self.exact = config, exact
         self.started: list[np.ndarray] = []  # the controls an exact program was started from
 
     def nlp(self, **kwargs) -> OracleResult:
-        return self.oracle.solve(self.phi, self.regions, self.problem, rng=self.gen, **kwargs)
+        return self.oracle.solve(self.spec, self.problem, rng=self.gen, **kwargs)
 
     def program(self, result: OracleResult | None = None) -> RelaxationResult:
         """The MILP, from the NLP's best point where the program is exact (and ``result`` given)."""
         start = result.controls if result is not None and self.exact else None
         if start is not None:
             self.started.append(start)
-        return relaxation_bound(self.phi, self.regions, self.problem, config=self.config, start=start)
+        return relaxation_bound(self.spec, self.problem, config=self.config, start=start)
 
     def restarts_first(self, best: bool, bound: bool, relax: RelaxationResult | None) -> OracleResult:
         """:attr:`CertifyStrategy.RESTARTS_FIRST`: every start, then the relaxation (no MIP start)."""

@@ -159,7 +159,7 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
         record["x0"] = json.dumps([float(v) for v in problem.system.x0])
     t0 = time.perf_counter()
     try:
-        res = certify(spec.formula, spec.regions_dict, problem, nlp=_oracle(), bound=True,
+        res = certify(spec, problem, nlp=_oracle(), bound=True,
                       best=cfg.best, rng=rng, strategy=CertifyStrategy.RESTARTS_FIRST)
     except Exception as exc:  # never let one spec kill the batch
         record.update(status=OracleStatus.UNKNOWN.value, reason=f"{type(exc).__name__}: {exc}",

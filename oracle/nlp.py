@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 import time
 from collections import OrderedDict
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
@@ -50,8 +50,8 @@ from oracle.nlp_build import (  # noqa: F401 (SLOT_MARK, STATE_MARGIN: re-export
     structure_key,
 )
 from oracle.result import NLPDiagnostics, OracleResult, OracleStatus
+from specs.spec import Spec
 from stl.measures import max_state_index, region_names
-from stl.regions import regions_for
 from stl.syntax import Box, Formula
 
 # --------------------------------------------------------------- oracle ----
@@ -82,12 +82,12 @@ class NLPOracle:
             self._cache.move_to_end(key)
         return built
 
-    def default_guess(self, phi: Formula, regions: Mapping[str, Box], problem: ControlProblem) -> np.ndarray:
+    def default_guess(self, spec: Spec, problem: ControlProblem) -> np.ndarray:
         """A deterministic (T, m) guess: turn once towards the centroid of the named regions, then
         drive at the speed that reaches it by T/2 (zero controls sit on a saddle: no gradient in omega)."""
         system, T = problem.system, problem.T
         u = np.zeros((T, system.control_dim))
-        names = region_names(phi)
+        names, regions = region_names(spec.formula), spec.regions_dict
         if not isinstance(system, Unicycle):  # no saddle at zero for these: the middle of the bounds
             return np.broadcast_to((np.asarray(system.u_min, float) + np.asarray(system.u_max, float)) / 2,
                                    (T, system.control_dim)).copy()
@@ -109,15 +109,14 @@ class NLPOracle:
 
     def solve(
         self,
-        formula: Formula | str,
-        regions: Mapping[str, Sequence[float]] | None,
+        spec: Spec,
         problem: ControlProblem = ControlProblem(),
         init_controls: np.ndarray | None = None,
         best: bool = False,
         starts: int | None = None,
         rng: np.random.Generator | int | None = None,
     ) -> OracleResult:
-        """Search for a witness of ``formula`` (regions by name) on ``problem``.
+        """Search for a witness of ``spec`` on ``problem`` (from ``spec.x0`` where it has one).
 
         ``init_controls`` (T, m): the first guess (default :meth:`default_guess`). Random
         restarts follow while no witness is found. ``best``: run every beta of every start
@@ -128,9 +127,10 @@ class NLPOracle:
         shape) raise ValueError; solver trouble never raises: it gives ``unknown`` with the reason.
         """
         t0 = time.perf_counter()
-        phi = stl.parse(formula) if isinstance(formula, str) else formula
+        if not isinstance(spec, Spec):
+            raise ValueError(f"expected a specs.Spec, got {type(spec).__name__}")
+        phi, regs, problem = spec.formula, spec.regions_dict, spec.started(problem)
         problem.check_horizon(phi)
-        regs = regions_for(phi, regions)
         if max_state_index(phi) >= problem.system.state_dim:  # a usage error, not a solver crash
             raise ValueError(f"the formula reads state component {max_state_index(phi)}; the system has "
                              f"components 0..{problem.system.state_dim - 1} only")
@@ -145,15 +145,15 @@ class NLPOracle:
         gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(
             self.config.seed if rng is None else rng)  # never global random state
         try:
-            return self._solve(phi, regs, problem, init_controls, best, n_starts, gen, t0)
+            return self._solve(spec, regs, problem, init_controls, best, n_starts, gen, t0)
         except Exception as exc:  # a crash must not kill a batch
             return OracleResult(OracleStatus.UNKNOWN, solve_time_s=time.perf_counter() - t0,
                                 reason=f"solver crashed: {type(exc).__name__}: {exc}")
 
-    def _solve(self, phi: Formula, regs: dict[str, Box], problem: ControlProblem,
+    def _solve(self, spec: Spec, regs: dict[str, Box], problem: ControlProblem,
                init: np.ndarray | None, best: bool, n_starts: int, gen: np.random.Generator,
                t0: float) -> OracleResult:
-        cfg = self.config
+        cfg, phi = self.config, spec.formula
         system = problem.system
         built = self._get(phi, problem)
         _, bounds = skeleton(phi) if built.parametric else (None, [])
@@ -177,7 +177,7 @@ class NLPOracle:
                 break
             used += 1
             if i == 0:
-                u0 = self.default_guess(phi, regs, problem) if init is None else np.clip(init, u_lo, u_hi)
+                u0 = self.default_guess(spec, problem) if init is None else np.clip(init, u_lo, u_hi)
             else:
                 u0 = self.random_guess(problem, gen)
             states0 = rollout(system, u0)

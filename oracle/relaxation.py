@@ -55,7 +55,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -66,6 +66,7 @@ from oracle.relaxations import LINEAR, RELAXATIONS, SystemRelaxation, relaxation
 from oracle.result import OracleStatus
 from oracle.search import Program, Witness, program, witness, witness_inside
 from oracle.stl_milp import check_formula, encode
+from specs.spec import Spec
 from stl.syntax import Box, Compare, Formula
 
 __all__ = ["BOUND_MARGIN", "ENCODINGS", "LIMIT_STATUS", "LINEAR", "RELAXATIONS", "RelaxationConfig",
@@ -137,10 +138,10 @@ class RelaxationResult:
 # ------------------------------------------------------------ API ----
 
 
-def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
-                     problem: ControlProblem = ControlProblem(), config: RelaxationConfig = RelaxationConfig(),
-                     start: np.ndarray | None = None) -> RelaxationResult:
-    """Upper-bound the best robustness a controller of ``problem`` can reach on ``formula``.
+def relaxation_bound(spec: Spec, problem: ControlProblem = ControlProblem(),
+                     config: RelaxationConfig = RelaxationConfig(), start: np.ndarray | None = None) -> RelaxationResult:
+    """Upper-bound the best robustness a controller of ``problem`` (from ``spec.x0`` where it has
+    one) can reach on ``spec``.
 
     ``INFEASIBLE`` only with a proof (the program's bound is ``<= 0``). For a linear system the
     program is exact: its optimal controls, when re-simulated they have exact robustness > 0
@@ -162,8 +163,9 @@ def relaxation_bound(formula: Formula, regions: Mapping[str, Sequence[float]] | 
     lacks, a system with no relaxation, a start of the wrong shape, a config that is not a
     RelaxationConfig) raise ValueError; solver trouble gives status ``UNKNOWN``.
     """
+    regs = check_formula(spec, problem.system.state_dim, problem.system.kind)
+    problem, formula = spec.started(problem), spec.formula
     system = problem.system
-    regs = check_formula(formula, regions, system.state_dim, system.kind)
     problem.check_horizon(formula)
     dynamics = relaxation_for(system)
     if not isinstance(config, RelaxationConfig):
@@ -233,14 +235,12 @@ def _verdict(formula: Formula, regs: Mapping[str, Box], problem: ControlProblem,
                             f"the relaxation reaches robustness {bound:.6g} > 0 (not a proof)", n_bin, n_rows)
 
 
-def prove_infeasible(formula: Formula, regions: Mapping[str, Sequence[float]] | None = None,
-                     problem: ControlProblem = ControlProblem(), **kwargs: Any) -> bool:
+def prove_infeasible(spec: Spec, problem: ControlProblem = ControlProblem(), **kwargs: Any) -> bool:
     """True only when :func:`relaxation_bound` proves no controller reaches robustness > 0."""
-    return relaxation_bound(formula, regions, problem, **kwargs).proved_infeasible
+    return relaxation_bound(spec, problem, **kwargs).proved_infeasible
 
 
-def milp_robustness(formula: Formula, states: Any, regions: Mapping[str, Sequence[float]] | None = None,
-                    encoding: str = "exact", sense: str = "max", slack: float = 1.0,
+def milp_robustness(spec: Spec, states: Any, encoding: str = "exact", sense: str = "max", slack: float = 1.0,
                     time_limit_s: float = 60.0) -> float:
     """The MILP encoding's root robustness with the states fixed to ``states`` (T+1, 2 or 3).
 
@@ -250,7 +250,8 @@ def milp_robustness(formula: Formula, states: Any, regions: Mapping[str, Sequenc
     are the given states ``+- slack``, so big-M constants are exercised, not degenerate.
     Raises RuntimeError when the solver gives no optimum.
     """
-    regs = check_formula(formula, regions)
+    regs = check_formula(spec)
+    formula = spec.formula
     arr = np.asarray(states, dtype=np.float64)
     if arr.ndim != 2 or arr.shape[1] not in (2, 3) or not np.isfinite(arr).all():
         raise ValueError(f"states must be a finite array (T+1, 2 or 3), got shape {arr.shape}")

@@ -50,8 +50,8 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from oracle.milp import Expr, Model, Value, neg
+from specs.spec import Spec
 from stl.measures import check_depth
-from stl.regions import regions_for
 from stl.semantics import halfspaces, window_steps
 from stl.syntax import (
     Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
@@ -71,14 +71,14 @@ class Encoded:
     """(T+1, n) variable ids"""
 
 
-def check_formula(phi: Formula, regions: Mapping[str, Sequence[float]] | None, state_dim: int = 3,
-                  kind: str = "unicycle") -> dict[str, Box]:
-    """The formula's regions as boxes; ValueError for a bad formula, an unknown region or a
+def check_formula(spec: Spec, state_dim: int = 3, kind: str = "unicycle") -> dict[str, Box]:
+    """The spec's regions as boxes; ValueError for a bad spec, a formula nested too deep or a
     predicate on a state component the system (``state_dim`` components, ``kind``) lacks."""
-    if not isinstance(phi, Formula):
-        raise ValueError(f"expected an stl.Formula, got {type(phi).__name__}")
+    if not isinstance(spec, Spec):
+        raise ValueError(f"expected a specs.Spec, got {type(spec).__name__}")
+    phi = spec.formula
     check_depth(phi)
-    regs = regions_for(phi, regions)
+    regs = spec.regions_dict
     for node in phi.walk():
         if isinstance(node, Compare) and node.index >= state_dim:
             raise ValueError(f"predicate {node} reads state component {node.index}; "

@@ -29,6 +29,7 @@ from typing import Any
 import pandas as pd
 
 from specs.sampler import sampler_for
+from specs.spec import Spec
 
 OUT = Path("results/ablation")
 HARD_ROWS = ("row06", "row09", "row11", "row14", "row17")
@@ -137,7 +138,7 @@ def fig3_subset(per_type: int, out: Path = OUT, seed: int = 0) -> Path:
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(int(name[3:]), attempt)))
             variant = group.variant_ids[int(rng.integers(len(group.variant_ids)))]
             spec = sampler.sample_spec(variant, rng, sampler)
-            res = certify(spec.formula, spec.regions_dict, problem, bound=True, rng=rng)
+            res = certify(spec, problem, bound=True, rng=rng)
             tried.append({"group": name, "attempt": attempt, "status": res.status.value})
             if res.status.value == "feasible":
                 kept.append({**spec.to_record(), "group": name, "status": "feasible", "robustness": res.robustness})
@@ -278,7 +279,7 @@ def feasibility(per_type: int = 50, bounds: tuple[float, ...] = (math.pi, 2 * ma
             if r.status == "feasible":  # a witness under pi/2 is one under any looser bound
                 status = "feasible"
             else:
-                status = certify(r.formula, json.loads(r.regions), problem, bound=False, rng=0).status.value
+                status = certify(Spec(r.formula, json.loads(r.regions)), problem, bound=False, rng=0).status.value
             rows.append({"omega_max": b, "group": r.group, "type": r.type, "attempt": r.attempt,
                          "status": status, "recorded_status": r.status})
             if (i + 1) % 100 == 0:

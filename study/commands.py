@@ -13,6 +13,7 @@ from typing import Any, Sequence
 
 import stl
 from infra.provenance import stdout_to_stderr
+from specs.spec import Spec
 from study import io, options
 from study.options import UsageError
 
@@ -71,7 +72,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
             relaxation = RelaxationConfig(time_limit_s=args.milp_time_limit)
         except ValueError as e:
             raise UsageError(f"study solve: --milp-time-limit: {e}") from None
-        result = certify(phi, regions, problem, best=args.best, relaxation=relaxation)
+        result = certify(Spec(phi, regions), problem, best=args.best, relaxation=relaxation)
     payload = result.to_json()
     rho = payload["robustness"]
     lines = [f"status: {payload['status']}",
@@ -286,7 +287,7 @@ def cmd_control(args: argparse.Namespace) -> int:
     problem = _problem(args)
     phi = stl.parse(args.formula)
     regions = _regions(args)
-    stl.regions.regions_for(phi, regions)
+    spec = Spec(phi, regions)
     model, _ = load_checkpoint(args.model, problem=problem)
     model.problem.check_horizon(phi)
     system = model.problem.system
@@ -296,18 +297,17 @@ def cmd_control(args: argparse.Namespace) -> int:
     model, k = options.checked_hypotheses(args, model, "control")
     rcfg = options.refine_config(args, "control")
     early = options.checked_early(args, "control", model.cfg.hypotheses, k)
-    x0 = _start(args, model.problem)
+    spec = dataclasses.replace(spec, x0=_start(args, model.problem))
     steps, refine_steps = 0, 0
     if args.adapt:
-        steps, _ = adapt(model, phi, regions, c=args.c, max_steps=args.max_steps, x0=x0)
-    prop = propose(model, [phi], [regions], k, top=1 if rcfg is None else rcfg.starts, early=early,
-                   x0=None if x0 is None else [x0])
+        steps, _ = adapt(model, spec, c=args.c, max_steps=args.max_steps)
+    prop = propose(model, [spec], k, top=1 if rcfg is None else rcfg.starts, early=early)
     chosen = refined_from = int(prop.chosen[0])
     controls, states = prop.controls[0], prop.states[0]
     if rcfg is not None:
         from neural.refine import refine_proposal
 
-        res = refine_proposal(model.problem, [phi], [regions], prop, rcfg, None if x0 is None else [x0])
+        res = refine_proposal(model.problem, [spec], prop, rcfg)
         controls, states, refine_steps, refined_from = res.controls[0], res.states[0], res.steps, int(res.hypothesis[0])
     rho = float(stl.robustness(phi, states, regions))
     if args.plot:

@@ -26,6 +26,7 @@ from neural.model import STLController
 from neural.propose import propose
 from neural.sequences import token_texts
 from oracle.nlp import NLPOracle
+from specs.spec import Spec, spec_list
 from study.plots import save_figure
 
 
@@ -33,15 +34,15 @@ def warm_start(model: STLController, specs: SpecSet, limit: int) -> pd.DataFrame
     """One row per spec and start: certified, exact robustness, solve time."""
     oracle = NLPOracle()
     n = min(limit, len(specs))
-    fs, rs = list(specs.formulas[:n]), list(specs.regions[:n])
-    guesses = propose(model, fs, rs).controls  # a multi-hypothesis controller: its best hypothesis
-    for f, r in zip(fs, rs):  # build every structure's NLP first: time solves, not builds
-        oracle.solve(f, r, model.problem, starts=1)
+    batch = spec_list(specs.formulas[:n], specs.regions[:n])  # from the system's x0, as the guesses
+    guesses = propose(model, batch).controls  # a multi-hypothesis controller: its best hypothesis
+    for spec in batch:  # build every structure's NLP first: time solves, not builds
+        oracle.solve(spec, model.problem, starts=1)
     rows = []
-    for i, (f, r) in enumerate(zip(fs, rs)):
+    for i, spec in enumerate(batch):
         for start, init in (("oracle default guess", None), ("neural controls", guesses[i])):
             for mode, best in (("certify", False), ("near-optimal", True)):
-                res = oracle.solve(f, r, model.problem, init_controls=init, best=best, starts=1 if best else None)
+                res = oracle.solve(spec, model.problem, init_controls=init, best=best, starts=1 if best else None)
                 rows.append({"spec": i, "start": start, "mode": mode, "certified": res.certified,
                              "robustness": res.robustness, "solve_time_s": res.solve_time_s})
     return pd.DataFrame(rows)
@@ -58,16 +59,16 @@ def adaptation(model_path: str, load: Any, specs: SpecSet, failed: np.ndarray, l
     """Steps to robustness >= c: adapting the trained decoder vs a fresh controller from scratch."""
     rows = []
     for i in np.flatnonzero(failed)[:limit]:
-        f, r = specs.formulas[i], specs.regions[i]
+        spec = Spec(specs.formulas[i], specs.regions[i])
         model, _ = load(model_path)
         t0 = time.perf_counter()
-        steps, rho = adapt(model, f, r, c=c, max_steps=max_steps)
+        steps, rho = adapt(model, spec, c=c, max_steps=max_steps)
         t_adapt = time.perf_counter() - t0
         torch.manual_seed(seed)
         fresh = STLController(model.cfg, model.problem)
         t0 = time.perf_counter()
-        s_steps, s_rho = adapt(fresh, f, r, c=c, max_steps=max_steps, decoder_only=False)
-        rows.append({"spec": int(i), "formula": str(f), "adapt_steps": steps, "adapt_reached": rho >= c,
+        s_steps, s_rho = adapt(fresh, spec, c=c, max_steps=max_steps, decoder_only=False)
+        rows.append({"spec": int(i), "formula": spec.text, "adapt_steps": steps, "adapt_reached": rho >= c,
                      "adapt_s": t_adapt, "scratch_steps": s_steps, "scratch_reached": s_rho >= c,
                      "scratch_s": time.perf_counter() - t0})
     return pd.DataFrame(rows)

@@ -79,10 +79,11 @@ def _measure(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | None,
 def _network_times(model: Any, specs: Any) -> tuple[float, float]:
     """(seconds for one spec, seconds per spec in one batch) of propose: forward + exact check."""
     from neural.propose import propose
+    from specs.spec import spec_list
 
-    fs, rs = list(specs.formulas), list(specs.regions)
-    one = _timed(lambda: propose(model, fs[:1], rs[:1]), 30)
-    many = _timed(lambda: propose(model, fs, rs), 3) / len(fs)
+    batch = spec_list(specs.formulas, specs.regions)  # the paper's sets: no x0 column
+    one = _timed(lambda: propose(model, batch[:1]), 30)
+    many = _timed(lambda: propose(model, batch), 3) / len(batch)
     return one, many
 
 
@@ -91,19 +92,21 @@ def _refine_rows(cfg: Any, model: Any, full: Any, specs: Any, refined: pd.DataFr
     """Network + refinement: batch 1 timed here, batched from the refine stage, and refinement until
     robustness >= 0.05 one spec at a time on specs spread over the groups."""
     from neural.refine import refine
+    from specs.spec import spec_list
     from study.presets import refine_config
 
     rcfg = refine_config(cfg)
     n1 = min(5, len(specs))
-    refine(model, specs.formulas[:1], specs.regions[:1], rcfg)  # warm up, as _timed() does
+    some, every = spec_list(specs.formulas, specs.regions), spec_list(full.formulas, full.regions)
+    refine(model, some[:1], rcfg)  # warm up, as _timed() does
     t0 = time.perf_counter()
     for i in range(n1):
-        refine(model, specs.formulas[i:i + 1], specs.regions[i:i + 1], rcfg)
+        refine(model, some[i:i + 1], rcfg)
     ref_one = (time.perf_counter() - t0) / n1
     spread = full.frame.groupby("group", sort=False).head(2).index if "group" in full.frame else range(len(full))
     until = dataclasses.replace(rcfg, until=0.05)
     t0 = time.perf_counter()
-    fast = [refine(model, full.formulas[i:i + 1], full.regions[i:i + 1], until) for i in spread]
+    fast = [refine(model, every[i:i + 1], until) for i in spread]
     fast_one = (time.perf_counter() - t0) / len(fast)
     reached = float(np.mean([f.robustness[0] >= 0.05 for f in fast]))
     median_steps = float(np.median([f.steps for f in fast]))
