@@ -30,6 +30,7 @@ import stl  # noqa: E402
 from neural.checkpoint import load_checkpoint  # noqa: E402
 from neural.data import load_specs  # noqa: E402
 from neural.propose import propose  # noqa: E402
+from specs.spec import spec_list
 from stl.regions import check_regions  # noqa: E402
 from stl.semantics import compile_plan  # noqa: E402
 from stl.syntax import And, Formula, Or
@@ -51,7 +52,7 @@ def clause_success(checkpoint: str, dataset: str) -> pd.DataFrame:
     model.eval()
     specs = load_specs(dataset)
     formulas, regions = list(specs.formulas), list(specs.regions)
-    own = propose(model, formulas, regions)
+    own = propose(model, spec_list(formulas, regions))
     best = own.robustness.copy()
     owner, rows = [], []
     for i, phi in enumerate(formulas):
@@ -60,7 +61,7 @@ def clause_success(checkpoint: str, dataset: str) -> pd.DataFrame:
             owner += [i] * len(clauses)
             rows += clauses
     if rows:
-        roll = propose(model, rows, [regions[i] for i in owner])
+        roll = propose(model, spec_list(rows, [regions[i] for i in owner]))
         plan = compile_plan([formulas[i] for i in owner], [check_regions(regions[i]) for i in owner])
         rho = stl.robustness_batch(plan, roll.states)  # each clause's rollout judged on its spec
         np.maximum.at(best, np.array(owner), rho)

@@ -55,6 +55,7 @@ from neural.checkpoint import load_checkpoint  # noqa: E402
 from neural.data import load_specs  # noqa: E402
 from neural.evaluation import evaluate  # noqa: E402
 from neural.propose import propose, win_shares, with_sampled_hypotheses  # noqa: E402
+from specs.spec import Spec, spec_list
 
 
 #: bins of the oracle's robustness of a spec (the most a 1.5 x 1.5 region allows is 0.75)
@@ -90,7 +91,7 @@ def _latencies(variants: list, specs, n: int, batch: int,  # noqa: ANN001
     n = len(fs) - 5
     for model, k, early in variants:  # warm-up (the fast path's weights are built, and compiled, on a first call)
         for i in range(5):
-            propose(model, [fs[i]], [rs[i]], k, early=early)
+            propose(model, [Spec(fs[i], rs[i])], k, early=early)
     one: list[list[float]] = [[] for _ in variants]
     plain: list[list[float]] = [[] for _ in variants]
     for i in range(5, 5 + n):
@@ -98,7 +99,7 @@ def _latencies(variants: list, specs, n: int, batch: int,  # noqa: ANN001
             for path, times in ((contextlib.nullcontext, one[j]), (nf.numpy_path, plain[j])):
                 with path():
                     t0 = time.perf_counter()
-                    propose(model, [fs[i]], [rs[i]], k, early=early)
+                    propose(model, [Spec(fs[i], rs[i])], k, early=early)
                     times.append(time.perf_counter() - t0)
     alone = [float("inf")] * len(variants)
     for r in range(rounds):
@@ -107,7 +108,7 @@ def _latencies(variants: list, specs, n: int, batch: int,  # noqa: ANN001
             times = []
             for i in range(n + 5):  # the first 5: this variant's weights and code back in the caches
                 t0 = time.perf_counter()
-                propose(model, [fs[i]], [rs[i]], k, early=early)
+                propose(model, [Spec(fs[i], rs[i])], k, early=early)
                 times.append(time.perf_counter() - t0)
             alone[j] = min(alone[j], statistics.median(times[5:]))
     b = min(batch, len(specs))
@@ -115,7 +116,7 @@ def _latencies(variants: list, specs, n: int, batch: int,  # noqa: ANN001
     for _ in range(rounds):
         for j, (model, k, early) in enumerate(variants):
             t0 = time.perf_counter()
-            propose(model, list(specs.formulas[:b]), list(specs.regions[:b]), k, early=early)
+            propose(model, spec_list(specs.formulas[:b], specs.regions[:b]), k, early=early)
             best[j] = min(best[j], (time.perf_counter() - t0) / b)
     return [(statistics.median(o), statistics.median(p), bt, a) for o, p, bt, a in zip(one, plain, best, alone)]
 

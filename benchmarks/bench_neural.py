@@ -78,8 +78,8 @@ def main() -> None:
 
         oracle = NLPOracle()
         for s in big[: min(54, args.oracle_specs)]:  # build the parametric NLPs first
-            oracle.solve(s.formula, s.regions_dict)
-        times = [oracle.solve(s.formula, s.regions_dict).solve_time_s for s in big[54:54 + args.oracle_specs]]
+            oracle.solve(s)
+        times = [oracle.solve(s).solve_time_s for s in big[54:54 + args.oracle_specs]]
         print(f"oracle (NLP, warm cache, to first witness): median {statistics.median(times) * 1e3:.1f} ms per spec")
 
 

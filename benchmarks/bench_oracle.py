@@ -95,24 +95,24 @@ def main() -> None:
     fast = NLPOracle(NLPConfig())
 
     # ---- the NLP alone: cold cache (builds on first sight of a structure), then warm ----
-    cold = interleaved(specs, {"full": lambda s: full.solve(s.formula, s.regions_dict),
-                               "fast": lambda s: fast.solve(s.formula, s.regions_dict)})
-    warm = interleaved(specs, {"full": lambda s: full.solve(s.formula, s.regions_dict),
-                               "fast": lambda s: fast.solve(s.formula, s.regions_dict)})
+    cold = interleaved(specs, {"full": lambda s: full.solve(s),
+                               "fast": lambda s: fast.solve(s)})
+    warm = interleaved(specs, {"full": lambda s: full.solve(s),
+                               "fast": lambda s: fast.solve(s)})
     lit = NLPOracle(NLPConfig(parametric=False, stop_at_witness=False))
     rebuilt = []
     for s in specs:
         lit.clear_cache()
-        rebuilt.append(lit.solve(s.formula, s.regions_dict))
+        rebuilt.append(lit.solve(s))
 
     # ---- the whole oracle call: study solve (certify) and dataset generation (certify best) ----
     cert = interleaved(specs, {
-        "full": lambda s: certify(s.formula, s.regions_dict, problem, nlp=full, strategy=CertifyStrategy.RESTARTS_FIRST),
-        "fast": lambda s: certify(s.formula, s.regions_dict, problem, nlp=fast)})
+        "full": lambda s: certify(s, problem, nlp=full, strategy=CertifyStrategy.RESTARTS_FIRST),
+        "fast": lambda s: certify(s, problem, nlp=fast)})
     best = interleaved(specs, {
-        "full": lambda s: certify(s.formula, s.regions_dict, problem, nlp=full, best=True,
+        "full": lambda s: certify(s, problem, nlp=full, best=True,
                                   rng=0, strategy=CertifyStrategy.RESTARTS_FIRST),
-        "fast": lambda s: certify(s.formula, s.regions_dict, problem, nlp=fast, best=True, rng=0)})
+        "fast": lambda s: certify(s, problem, nlp=fast, best=True, rng=0)})
 
     print(f"# {platform.processor() or platform.machine()}, python {platform.python_version()}, "
           f"{args.specs} sampled specs ({args.templates} variants, seed {args.seed}); times per spec, ms")
@@ -163,8 +163,8 @@ def main() -> None:
     sub = specs[: args.best_subset]
     gaps, t1, t8 = [], [], []
     for s in sub:
-        one = fast.solve(s.formula, s.regions_dict, best=True, starts=1)
-        eight = fast.solve(s.formula, s.regions_dict, best=True, starts=8)
+        one = fast.solve(s, best=True, starts=1)
+        eight = fast.solve(s, best=True, starts=8)
         t1.append(one.solve_time_s)
         t8.append(eight.solve_time_s)
         if one.robustness is not None and eight.robustness is not None:

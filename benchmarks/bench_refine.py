@@ -26,6 +26,7 @@ import torch  # noqa: E402
 from neural.refine import RefineConfig, refine, refine_controls  # noqa: E402
 from neural.checkpoint import load_checkpoint  # noqa: E402
 from neural.data import load_specs  # noqa: E402
+from specs.spec import spec_list
 
 
 def main() -> None:
@@ -47,9 +48,9 @@ def main() -> None:
     with torch.no_grad():
         model(model.prepare(list(specs.formulas), list(specs.regions)))
     proposal_s = time.perf_counter() - t0
-    runs = {"network proposal": refine(model, specs.formulas, specs.regions, cfg)}
+    runs = {"network proposal": refine(model, spec_list(specs.formulas, specs.regions), cfg)}
     zeros = np.zeros((len(specs), model.problem.T, model.problem.system.control_dim))
-    runs["zero controls"] = refine_controls(model.problem, specs.formulas, specs.regions, zeros, cfg)
+    runs["zero controls"] = refine_controls(model.problem, spec_list(specs.formulas, specs.regions), zeros, cfg)
     for name, res in runs.items():
         per_step = res.seconds / max(args.steps, 1)
         rows = [{"step": k, "success": float((r > 0).mean()), "mean_robustness": float(r.mean()),

@@ -30,6 +30,7 @@ from neural.checkpoint import load_checkpoint  # noqa: E402
 from neural.data import load_specs  # noqa: E402
 from neural.propose import with_sampled_hypotheses  # noqa: E402
 from neural.refine import RefineConfig, refine  # noqa: E402
+from specs.spec import spec_list
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> None:
         for starts in args.starts:
             cfg = RefineConfig(steps=args.steps, check_every=args.check_every, starts=starts)
             for name, specs in sets:
-                res = refine(model, list(specs.formulas), list(specs.regions), cfg, batch_size=1024)
+                res = refine(model, spec_list(specs.formulas, specs.regions), cfg, batch_size=1024)
                 for step, rho in zip(res.trace_steps, res.trace):
                     rows.append({"model": p.name if p.is_dir() else p.parent.name, "k": model.cfg.hypotheses,
                                  "starts": starts, "set": name, "n": len(specs), "step": step,

@@ -38,7 +38,7 @@ def main() -> None:
         spec = sample_spec(vs[int(rng.integers(len(vs)))], rng)
         best = float(np.max(stl.robustness(spec.formula, states, spec.regions_dict)))
         t0 = time.perf_counter()
-        r = relaxation_bound(spec.formula, spec.regions_dict)
+        r = relaxation_bound(spec)
         wall.append(time.perf_counter() - t0)
         solver.append(r.solve_time_s)
         statuses[r.status.value] += 1

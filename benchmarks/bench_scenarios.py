@@ -50,6 +50,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.scenario_report import SWEPT, _fmt, read_rows, write_outputs
+from specs.spec import Spec
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = REPO / "benchmarks" / "scenarios"
@@ -123,12 +124,12 @@ def run_ours(name: str, T: int, milp_time_limit: float, nlp_time_limit: float, m
     from dataclasses import replace
 
     small = replace(problem, T=2, x_min=None, x_max=None)
-    certify_module.certify(warm, {}, small, nlp=NLPOracle(config), best=True)
+    certify_module.certify(Spec(warm, {}), small, nlp=NLPOracle(config), best=True)
     certify_module.relaxation_bound = functools.partial(recording_relaxation)  # sees every MILP call
     nlp = RecordingNLP(config)
     t0 = time.perf_counter()
     best = mode == "best"
-    res = certify_module.certify(phi, regions, problem, nlp=nlp, best=best, bound=best,
+    res = certify_module.certify(Spec(phi, regions), problem, nlp=nlp, best=best, bound=best,
                                  relaxation=RelaxationConfig(time_limit_s=milp_time_limit))
     wall = time.perf_counter() - t0
 

@@ -18,7 +18,7 @@ class _Oracle:
 
         self.oracle, self.specs, self.next = NLPOracle(), specs, 0
         for s in warm:  # build the parametric NLPs first: their cache is warm in use
-            self.oracle.solve(s.formula, s.regions_dict)
+            self.oracle.solve(s)
         self.times: list[float] = []
 
     def start(self) -> int:
@@ -29,7 +29,7 @@ class _Oracle:
     def solve(self) -> None:
         s = self.specs[self.next % len(self.specs)]
         self.next += 1
-        self.times.append(self.oracle.solve(s.formula, s.regions_dict).solve_time_s)
+        self.times.append(self.oracle.solve(s).solve_time_s)
 
     def median_ms(self, since: int) -> float:
         return statistics.median(self.times[since:]) * 1e3
@@ -48,13 +48,13 @@ class _Certify(_Oracle):
         self.feasible = OracleStatus.FEASIBLE
         self.certify, self.oracle, self.specs, self.next = certify, nlp.oracle, nlp.specs, 0
         for s in self.specs:  # the relaxation's first solves too, before any is timed
-            self.certify(s.formula, s.regions_dict, nlp=self.oracle)
+            self.certify(s, nlp=self.oracle)
         self.times = []
 
     def solve(self) -> None:
         s = self.specs[self.next % len(self.specs)]
         self.next += 1
-        result = self.certify(s.formula, s.regions_dict, nlp=self.oracle)
+        result = self.certify(s, nlp=self.oracle)
         if result.status == self.feasible:
             self.times.append(result.solve_time_s)
 

@@ -23,6 +23,7 @@ from experiments import REPO  # noqa: E402
 from neural.checkpoint import load_checkpoint  # noqa: E402
 from neural.data import load_specs  # noqa: E402
 from neural.propose import propose  # noqa: E402
+from specs.spec import spec_list
 from stl.syntax import And, Or  # noqa: E402
 
 torch.set_num_threads(1)
@@ -33,7 +34,7 @@ for run in sys.argv[1:]:
     model.eval()
     for group in ("row06", "row09", "row11", "row14"):
         s = specs.take(np.flatnonzero(specs.frame.group.values == group))
-        p = propose(model, list(s.formulas), list(s.regions))
+        p = propose(model, spec_list(s.formulas, s.regions))
         counts: dict[tuple, int] = {}
         for i in np.flatnonzero(p.robustness <= 0):
             phi, regions = s.formulas[i], s.regions[i]

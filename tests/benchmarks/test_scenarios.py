@@ -24,6 +24,7 @@ import pytest
 import stl
 from control.files import load_problem
 from control.systems import LinearSystem, rollout
+from specs.spec import Spec
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "benchmarks" / "scenarios"
@@ -156,7 +157,7 @@ def test_the_exact_milps_witness_on_reach_avoid_resimulates() -> None:
     from oracle.result import OracleStatus
 
     phi, regions, problem = _reach_avoid()
-    relax = relaxation_bound(phi, regions, problem)
+    relax = relaxation_bound(Spec(phi, regions), problem)
     assert relax.status is OracleStatus.FEASIBLE and relax.has_witness, relax.reason
     assert (np.abs(relax.controls) <= 0.5).all()
     states = rollout(problem.system, relax.controls)
@@ -181,7 +182,7 @@ def test_the_oracle_answers_the_quicker_scenarios_at_their_default_horizon(name:
     problem = load_problem(SCENARIOS / files["problem"])
     phi = stl.parse((SCENARIOS / files["formula"]).read_text())
     regions = _regions(name)
-    res = certify(phi, regions, problem, best=True)
+    res = certify(Spec(phi, regions), problem, best=True)
     assert res.status is not OracleStatus.UNKNOWN, res.reason
     if res.certified:
         states = rollout(problem.system, res.controls)

@@ -22,6 +22,7 @@ from neural.model import ModelConfig, STLController
 from neural.propose import fast_applies, propose
 from neural.refine import RefineConfig, refine_controls
 from specs import sampler
+from specs.spec import Spec, spec_list
 
 SMALL = ModelConfig(encoder="seq", attention=True, encoder_hidden=16, embed_dim=8, decoder_hidden=8)
 SPECS = sampler.sample_batch(None, np.random.default_rng(4))[:5]
@@ -54,7 +55,7 @@ def test_the_rollout_is_the_systems_with_its_features(kind: str) -> None:
                                        control.systems.math_for("torch")), -1)
     torch.testing.assert_close(model.features(x), want, rtol=0, atol=0)
     assert fast_applies(model) == (kind == "unicycle")
-    prop = propose(model, [s.formula for s in SPECS], [s.regions_dict for s in SPECS])
+    prop = propose(model, spec_list([s.formula for s in SPECS], [s.regions_dict for s in SPECS]))
     np.testing.assert_allclose(prop.states, roll.states.double().numpy(), atol=1e-5)
 
 
@@ -121,9 +122,9 @@ def test_refinement_keeps_within_the_state_bounds() -> None:
     spec = stl.parse("F[10,16] in(A)")
     regions = {"A": (2.0, 3.0, 2.0, 3.0)}
     zeros = np.zeros((1, 16, 3))
-    free = refine_controls(ControlProblem(LINEAR.system, LINEAR.T), [spec], [regions], zeros, RefineConfig(steps=40))
+    free = refine_controls(ControlProblem(LINEAR.system, LINEAR.T), [Spec(spec, regions)], zeros, RefineConfig(steps=40))
     assert free.robustness[0] > 0 and not LINEAR.admits(free.states[0])  # unbounded, it speeds past 1
-    res = refine_controls(LINEAR, [spec], [regions], zeros, RefineConfig(steps=40))
+    res = refine_controls(LINEAR, [Spec(spec, regions)], zeros, RefineConfig(steps=40))
     assert LINEAR.admits(res.states[0]) and res.robustness[0] > 0
     assert res.robustness[0] == stl.robustness(spec, res.states[0], regions)
     np.testing.assert_allclose(rollout(LINEAR.system, res.controls[0]), res.states[0], atol=1e-12)
@@ -171,7 +172,7 @@ def test_propose_ranks_by_robustness_capped_by_the_bound_margin() -> None:
     torch.manual_seed(1)
     model = STLController(dataclasses.replace(SMALL, hypotheses=4), tight)
     fs, rs = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
-    prop = propose(model, fs, rs)
+    prop = propose(model, spec_list(fs, rs))
     with torch.no_grad():
         states = model(model.prepare(fs, rs)).states.double().numpy()
     margin = np.minimum(states[:, 1:, 2] + 0.3, 0.3 - states[:, 1:, 2]).min(1).reshape(len(fs), 4)
@@ -195,7 +196,7 @@ def test_the_networks_own_success_under_refinement_needs_the_state_bounds(starts
     specs = SpecSet(tuple(s.formula for s in chosen), tuple(s.regions_dict for s in chosen),
                     pd.DataFrame({"type": [s.type for s in chosen]}))
     frame = evaluate(model, specs, refine=RefineConfig(steps=2, starts=starts))
-    prop = propose(model, list(specs.formulas), list(specs.regions))  # the proposal refinement started from
+    prop = propose(model, spec_list(specs.formulas, specs.regions))  # the proposal refinement started from
     within = np.array([tight.admits(x) for x in prop.states])
     np.testing.assert_allclose(frame.network_robustness, prop.robustness, atol=1e-6)
     np.testing.assert_array_equal(frame.network_success, (prop.robustness > 0) & within)

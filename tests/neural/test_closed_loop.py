@@ -12,6 +12,7 @@ from neural.closed_loop import feedback, reselect
 from neural.model import ModelConfig, STLController
 from neural.propose import propose
 from specs import sampler
+from specs.spec import spec_list
 
 SPECS = sampler.sample_batch(None, np.random.default_rng(7))[:6]
 FS, RS = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
@@ -54,7 +55,7 @@ def test_feedback_is_the_models_pass_with_the_chosen_hypothesis_reading_the_nois
     # the choice at step 0 is propose's from x0 on the nominal model (here x0 = the system's)
     zero = np.zeros((6, 3))
     first = feedback(model, FS, RS, zero, noise)
-    np.testing.assert_array_equal(first.chosen[:, 0], propose(model, FS, RS, fast=False).chosen)
+    np.testing.assert_array_equal(first.chosen[:, 0], propose(model, spec_list(FS, RS), fast=False).chosen)
 
 
 def test_reselect_switches_hypotheses_and_one_hypothesis_is_feedback() -> None:

@@ -22,6 +22,7 @@ from neural.encoders.treelstm import relation_rows
 from neural.fast import FastRollout, fast_rollout
 from neural.model import PAPER_MODELS, ModelConfig, STLController
 from specs import sampler
+from specs.spec import spec_list
 
 SPECS = sampler.sample_batch(None, np.random.default_rng(3))[:6]
 # an until formula, so the Tree-LSTM's until-operand relations are exercised too
@@ -87,7 +88,7 @@ def test_fast_equals_forward_for_other_configs_and_systems(cfg: ModelConfig) -> 
         fast_rollout(di)
     with torch.no_grad():
         ref = di(di.prepare(FORMULAS, REGIONS))
-    got = propose(di, FORMULAS, REGIONS)
+    got = propose(di, spec_list(FORMULAS, REGIONS))
     k = cfg.hypotheses
     rows = np.arange(len(FORMULAS)) * k + got.chosen
     np.testing.assert_array_equal(got.states, ref.states.double().numpy()[rows])

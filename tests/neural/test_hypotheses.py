@@ -18,6 +18,7 @@ from neural.propose import propose, win_shares
 from neural.train import train
 from neural.train_config import TrainConfig
 from specs import sampler
+from specs.spec import spec_list
 
 SPECS = sampler.sample_batch(None, np.random.default_rng(5))[:10]
 SMALL = ModelConfig(encoder="tree", attention=True, encoder_hidden=32, embed_dim=16, hypotheses=3)
@@ -61,7 +62,7 @@ def test_rows_are_per_spec_hypotheses_and_match_a_loop_over_pick() -> None:
 def test_propose_keeps_the_best_hypothesis_by_exact_robustness() -> None:
     m = _model()
     fs, rs = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
-    prop = propose(m, fs, rs, fast=False)  # the torch pass, so states match the loop below exactly
+    prop = propose(m, spec_list(fs, rs), fast=False)  # the torch pass, so states match the loop below exactly
     with torch.no_grad():
         states = m(m.prepare(fs, rs)).states.double().numpy().reshape(len(fs), 3, 17, 3)
     naive = np.array([[stl.robustness(f, states[b, j], r) for j in range(3)] for b, (f, r) in enumerate(zip(fs, rs))])
@@ -70,7 +71,7 @@ def test_propose_keeps_the_best_hypothesis_by_exact_robustness() -> None:
     np.testing.assert_allclose(prop.robustness, naive.max(1), atol=1e-9)
     np.testing.assert_allclose(prop.states, states[np.arange(len(fs)), naive.argmax(1)])
     # fewer hypotheses at evaluation: hypothesis 0 alone
-    zero = propose(m, fs, rs, hypotheses=1, fast=False)
+    zero = propose(m, spec_list(fs, rs), hypotheses=1, fast=False)
     np.testing.assert_allclose(zero.robustness, naive[:, 0], atol=1e-5)  # float32, another batch shape
     assert (zero.chosen == 0).all()
     np.testing.assert_allclose(win_shares(prop.chosen, 3).sum(), 1.0)
@@ -154,7 +155,7 @@ def test_bad_hypotheses_are_refused(bad: object) -> None:
 def test_propose_fast_path_equals_the_models_own_pass() -> None:
     m = _model()
     fs, rs = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
-    a, b = propose(m, fs, rs, fast=True), propose(m, fs, rs, fast=False)
+    a, b = propose(m, spec_list(fs, rs), fast=True), propose(m, spec_list(fs, rs), fast=False)
     np.testing.assert_allclose(a.all_robustness, b.all_robustness, atol=1e-5)
     np.testing.assert_allclose(a.states, b.states, atol=1e-5)
 
@@ -164,12 +165,12 @@ def test_sampled_hypotheses_extend_the_learned_ones_and_never_lose() -> None:
 
     m = _model()
     fs, rs = [s.formula for s in SPECS], [s.regions_dict for s in SPECS]
-    base = propose(m, fs, rs)
+    base = propose(m, spec_list(fs, rs))
     wide = with_sampled_hypotheses(m, 5, seed=3)
     assert wide.cfg.hypotheses == 8 and m.cfg.hypotheses == 3 and m.hypothesis_embedding.shape == (3, 16)
     assert wide.cells[0].weight_ih is m.cells[0].weight_ih  # shared, not copied
     torch.testing.assert_close(wide.hypothesis_embedding[:3], m.hypothesis_embedding.detach())
-    more = propose(wide, fs, rs)
+    more = propose(wide, spec_list(fs, rs))
     # 30 rows against 80: on a host whose few-row products are its own kernels (neural.fast.kernels.
     # product_choice) the two batches take different products, equal to float32 rounding only
     np.testing.assert_allclose(more.all_robustness[:, :3], base.all_robustness, atol=1e-6)
@@ -203,8 +204,8 @@ def test_early_rolls_out_the_rest_only_where_the_first_hypotheses_fail() -> None
     corners = np.random.default_rng(0).uniform(-4, 4, size=(100, 2))
     fs = [stl.parse("F[0,16] in(D)")] * len(corners)
     rs = [{"D": (float(x), float(x + 1.5), float(y), float(y + 1.5))} for x, y in corners]
-    full = propose(m, fs, rs)
-    staged = propose(m, fs, rs, early=4)
+    full = propose(m, spec_list(fs, rs))
+    staged = propose(m, spec_list(fs, rs), early=4)
     first_ok = full.all_robustness[:, :4].max(1) > 0
     later_only = ~first_ok & (full.robustness > 0)
     assert first_ok.any() and later_only.any(), "the draw should have specs of both kinds"
@@ -217,8 +218,8 @@ def test_early_rolls_out_the_rest_only_where_the_first_hypotheses_fail() -> None
     np.testing.assert_allclose(staged.states[~first_ok], full.states[~first_ok], atol=1e-5)
     assert staged.states.shape == full.states.shape and staged.controls.shape == full.controls.shape
     # early >= k is all k; top may not exceed early
-    np.testing.assert_allclose(propose(m, fs, rs, early=12).all_robustness, full.all_robustness)
+    np.testing.assert_allclose(propose(m, spec_list(fs, rs), early=12).all_robustness, full.all_robustness)
     with pytest.raises(ValueError, match="top"):
-        propose(m, fs, rs, early=2, top=3)
+        propose(m, spec_list(fs, rs), early=2, top=3)
     with pytest.raises(ValueError, match="early"):
-        propose(m, fs, rs, early=0)
+        propose(m, spec_list(fs, rs), early=0)

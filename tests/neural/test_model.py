@@ -9,6 +9,7 @@ import torch
 from control.systems import Unicycle, rollout
 from neural.model import PAPER_MODELS, ModelConfig, STLController
 from specs import sampler
+from specs.spec import spec_list
 
 SPECS = sampler.sample_batch(None, np.random.default_rng(3))[:12]
 
@@ -148,7 +149,7 @@ def test_relative_attention_rolls_out_and_propose_falls_back_to_the_models_pass(
     with pytest.raises(ValueError, match="relative_attention"):
         FastRollout(m)
     fs, rs = [s.formula for s in SPECS[:4]], [s.regions_dict for s in SPECS[:4]]
-    prop = propose(m, fs, rs)
+    prop = propose(m, spec_list(fs, rs))
     with torch.no_grad():
         roll = m(m.prepare(fs, rs))
     rows = np.arange(4) * 3 + prop.chosen

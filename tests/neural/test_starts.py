@@ -25,6 +25,7 @@ from neural.propose import propose
 from neural.refine import RefineConfig, refine
 from neural.train import train
 from neural.train_config import TrainConfig
+from specs.spec import spec_list
 
 DEV = "data/dev.parquet"
 MODEL = ModelConfig(encoder="seq", attention=True, encoder_hidden=32, embed_dim=16)
@@ -81,7 +82,7 @@ def test_rollouts_start_from_each_specs_x0(tmp_path: Path, hypotheses: int) -> N
     specs = load_specs(path, state_dim=3)
     torch.manual_seed(0)
     model = STLController(dataclasses.replace(MODEL, hypotheses=hypotheses), BOX).eval()
-    prop = propose(model, specs.formulas, specs.regions, x0=x0)
+    prop = propose(model, spec_list(specs.formulas, specs.regions, x0))
     np.testing.assert_allclose(prop.states[:, 0], x0, atol=1e-6)
     with torch.no_grad():
         own = model(model.prepare(specs.formulas, specs.regions), x0=torch.tensor(x0, dtype=torch.float32))
@@ -90,12 +91,12 @@ def test_rollouts_start_from_each_specs_x0(tmp_path: Path, hypotheses: int) -> N
     np.testing.assert_allclose(prop.states, want, atol=1e-6)
     # the system's x0 given explicitly (the torch pass) is the default (the fast path) to float32 rounding
     centre = np.tile(BOX.system.x0, (len(x0), 1))
-    np.testing.assert_allclose(propose(model, specs.formulas, specs.regions, x0=centre).states,
-                               propose(model, specs.formulas, specs.regions).states, atol=1e-5)
+    np.testing.assert_allclose(propose(model, spec_list(specs.formulas, specs.regions, centre)).states,
+                               propose(model, spec_list(specs.formulas, specs.regions)).states, atol=1e-5)
     frame = evaluate(model, specs, with_states=True)
     first = np.array([json.loads(t)[0] for t in frame.neural_states])
     np.testing.assert_allclose(first, x0, atol=1e-4)
-    refined = refine(model, specs.formulas, specs.regions, RefineConfig(steps=3, check_every=1), x0=x0)
+    refined = refine(model, spec_list(specs.formulas, specs.regions, x0), RefineConfig(steps=3, check_every=1))
     np.testing.assert_allclose(refined.states[:, 0], x0, atol=1e-6)
 
 

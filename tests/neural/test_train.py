@@ -19,6 +19,7 @@ from neural.evaluation import evaluate
 from neural.model import ModelConfig, STLController
 from neural.train import train
 from neural.train_config import TrainConfig
+from specs.spec import Spec
 
 DEV = "data/dev.parquet"
 MODEL = ModelConfig(encoder="seq", attention=True, encoder_hidden=32, embed_dim=16)
@@ -171,7 +172,7 @@ def test_adaptation_reaches_target_on_an_easy_spec() -> None:
     phi = stl.parse("F[0,16] in(A)")
     regions = {"A": (2.0, 3.5, 0.5, 2.0)}
     enc_before = [p.detach().clone() for p in m.encoder.parameters()]
-    steps, rho = adapt(m, phi, regions, c=0.05, max_steps=300, lr=3e-3)
+    steps, rho = adapt(m, Spec(phi, regions), c=0.05, max_steps=300, lr=3e-3)
     assert rho >= 0.05 and 0 <= steps < 300
     for p, q in zip(m.encoder.parameters(), enc_before):
         assert torch.equal(p, q)  # only the decoder changes

@@ -10,6 +10,7 @@ from control.systems import Unicycle, rollout
 from oracle.certify import certify
 from oracle.nlp import NLPOracle
 from oracle.result import OracleStatus
+from specs.spec import Spec
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +20,7 @@ def nlp() -> NLPOracle:
 
 def test_feasible_has_witness_and_bound_above_it(nlp: NLPOracle) -> None:
     regions = {"A": (1.0, 2.5, 1.0, 2.5), "B": (3.0, 4.5, 0.0, 1.5)}
-    res = certify("F[0,8] in(A) & F[9,16] in(B)", regions, nlp=nlp)
+    res = certify(Spec("F[0,8] in(A) & F[9,16] in(B)", regions), nlp=nlp)
     assert res.status is OracleStatus.FEASIBLE
     rho = stl.robustness(stl.parse("F[0,8] in(A) & F[9,16] in(B)"), rollout(Unicycle(), res.controls), regions)
     assert rho == pytest.approx(res.robustness) and rho > 0
@@ -37,11 +38,11 @@ def test_feasible_has_witness_and_bound_above_it(nlp: NLPOracle) -> None:
     ],
 )
 def test_known_infeasible_are_proved(nlp: NLPOracle, text: str, regions: dict) -> None:
-    res = certify(text, regions, nlp=nlp)
+    res = certify(Spec(text, regions), nlp=nlp)
     assert res.status is OracleStatus.INFEASIBLE
     assert res.upper_bound is not None and res.upper_bound <= 0
 
 
 def test_unknown_region_is_a_usage_error(nlp: NLPOracle) -> None:
     with pytest.raises(ValueError, match="unknown region"):
-        certify("F[0,3] in(Z)", {"A": (0, 1, 0, 1)}, nlp=nlp)
+        certify(Spec("F[0,3] in(Z)", {"A": (0, 1, 0, 1)}), nlp=nlp)

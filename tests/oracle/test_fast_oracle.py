@@ -20,6 +20,7 @@ from oracle.nlp import NLPConfig, NLPOracle, skeleton  # noqa: E402
 from oracle.relaxation import relaxation_bound  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
 from specs import sampler, templates  # noqa: E402
+from specs.spec import Spec
 from stl.measures import region_names  # noqa: E402
 
 PROBLEM = ControlProblem()
@@ -79,8 +80,8 @@ def test_defaults_are_the_fast_paths() -> None:
 
 @pytest.mark.parametrize("text,regions", SPECS)
 def test_both_paths_agree_and_fast_witnesses_verify(fast, full, text, regions):
-    quick = certify(text, regions, nlp=fast, bound=False)
-    slow = certify(text, regions, nlp=full, bound=False, strategy=CertifyStrategy.RESTARTS_FIRST)
+    quick = certify(Spec(text, regions), nlp=fast, bound=False)
+    slow = certify(Spec(text, regions), nlp=full, bound=False, strategy=CertifyStrategy.RESTARTS_FIRST)
     assert quick.status == slow.status, (quick, slow)
     if quick.certified:
         assert_witness(quick, text, regions)
@@ -96,7 +97,7 @@ def test_both_paths_agree_and_fast_witnesses_verify(fast, full, text, regions):
 
 def test_stops_at_an_iterate(fast, full):
     text, regions = FEASIBLE[1]
-    quick, slow = fast.solve(text, regions), full.solve(text, regions)
+    quick, slow = fast.solve(Spec(text, regions)), full.solve(Spec(text, regions))
     assert_witness(quick, text, regions)
     assert quick.witness_from == "iterate" and quick.solver_status == "User_Requested_Stop"
     assert 0 < quick.iterations < slow.iterations
@@ -106,8 +107,8 @@ def test_stops_at_an_iterate(fast, full):
 def test_best_mode_is_unchanged(fast, full):
     # the callback is there but idle: IPOPT takes the same steps to the same solution
     for text, regions in FEASIBLE[1:3]:
-        a = fast.solve(text, regions, best=True, starts=1)
-        b = full.solve(text, regions, best=True, starts=1)
+        a = fast.solve(Spec(text, regions), best=True, starts=1)
+        b = full.solve(Spec(text, regions), best=True, starts=1)
         assert a.iterations == b.iterations and a.solver_status == b.solver_status
         np.testing.assert_array_equal(a.controls, b.controls)
 
@@ -117,7 +118,7 @@ def test_a_lying_screen_cannot_certify(monkeypatch):
     every solve at once, and the numpy check still refuses all of them."""
     monkeypatch.setattr(nlp, "_build_screen", lambda phi, problem, parametric: lambda u, p: 1.0)
     text, regions = INFEASIBLE[2]
-    r = NLPOracle(NLPConfig(restarts=1)).solve(text, regions)
+    r = NLPOracle(NLPConfig(restarts=1)).solve(Spec(text, regions))
     assert r.status is OracleStatus.UNKNOWN and r.robustness is not None and r.robustness <= 0
     assert r.solver_status == "User_Requested_Stop"
 
@@ -128,7 +129,7 @@ def test_a_raising_screen_only_loses_the_early_stop(monkeypatch):
 
     monkeypatch.setattr(nlp, "_build_screen", lambda phi, problem, parametric: broken)
     text, regions = FEASIBLE[1]
-    r = NLPOracle().solve(text, regions)
+    r = NLPOracle().solve(Spec(text, regions))
     assert_witness(r, text, regions)
     assert r.solver_status == "Solve_Succeeded" and r.witness_from == "solution"
 
@@ -159,14 +160,14 @@ def test_screen_equals_exact_robustness(text):
 
 def test_restarts_are_the_same_starts_when_no_proof(monkeypatch):
     """Without a proof the fast certify runs the starts the single call would have run, in order."""
-    def no_proof(phi, regions, problem, **kwargs):
-        return replace(relaxation_bound(phi, regions, problem, **kwargs), status=OracleStatus.UNKNOWN)
+    def no_proof(spec, problem, **kwargs):
+        return replace(relaxation_bound(spec, problem, **kwargs), status=OracleStatus.UNKNOWN)
 
     monkeypatch.setattr(certify_module, "relaxation_bound", no_proof)
     text, regions = INFEASIBLE[2]
     cfg = NLPConfig(restarts=2, seed=5)
-    split = certify(text, regions, nlp=NLPOracle(cfg), bound=False)
-    whole = certify(text, regions, nlp=NLPOracle(cfg), bound=False, strategy=CertifyStrategy.RESTARTS_FIRST)
+    split = certify(Spec(text, regions), nlp=NLPOracle(cfg), bound=False)
+    whole = certify(Spec(text, regions), nlp=NLPOracle(cfg), bound=False, strategy=CertifyStrategy.RESTARTS_FIRST)
     assert split.status is whole.status is OracleStatus.UNKNOWN
     assert split.starts == whole.starts == 3 and split.iterations == whole.iterations
     np.testing.assert_array_equal(split.controls, whole.controls)

@@ -19,6 +19,7 @@ from oracle.relaxation import RelaxationConfig, RelaxationResult, relaxation_bou
 
 TARGET_GAP = RelaxationConfig().target_gap
 from oracle.result import OracleResult, OracleStatus
+from specs.spec import Spec
 
 DI = ControlProblem(system=DoubleIntegrator(), T=12, workspace=(0.0, 10.0, 0.0, 10.0))
 #: a planar double integrator written out as a linear system, its speed bounded by 0.6 per axis
@@ -43,7 +44,7 @@ def _check_witness(problem: ControlProblem, phi: stl.Formula, res) -> None:
 
 @pytest.mark.parametrize("problem", [DI, BOUNDED], ids=["double_integrator", "linear_bounded"])
 def test_the_exact_milp_gives_the_optimum_and_a_witness(problem: ControlProblem) -> None:
-    relax = relaxation_bound(REACH, REGIONS, problem)
+    relax = relaxation_bound(Spec(REACH, REGIONS), problem)
     assert relax.exact and relax.status is OracleStatus.FEASIBLE and relax.has_witness, relax.reason
     _check_witness(problem, REACH, relax)
     # the optimum: the witness reaches the bound up to TARGET_GAP (the search stops at the first point
@@ -51,7 +52,7 @@ def test_the_exact_milp_gives_the_optimum_and_a_witness(problem: ControlProblem)
     # can be visited within 12 steps (slowly enough for the speed bound)
     assert relax.upper_bound - TARGET_GAP <= relax.robustness <= relax.upper_bound
     assert relax.robustness == pytest.approx(0.5, abs=TARGET_GAP) and relax.upper_bound == pytest.approx(0.5, abs=1e-4)
-    res = certify(REACH, REGIONS, problem)
+    res = certify(Spec(REACH, REGIONS), problem)
     assert res.status is OracleStatus.FEASIBLE and res.relaxation.exact
     _check_witness(problem, REACH, res)
     # the MILP's optimum replaces a weaker NLP witness (started from the NLP's point, HiGHS may end at
@@ -62,22 +63,22 @@ def test_the_exact_milp_gives_the_optimum_and_a_witness(problem: ControlProblem)
 
 def test_the_exact_milp_proves_infeasibility_and_state_bounds_count() -> None:
     far = stl.parse("F[0,4] in(A)")  # (3.5, 3.5) within 4 steps: the double integrator can (a = 1: 8 m)...
-    assert certify(far, REGIONS, DI).status is OracleStatus.FEASIBLE
-    res = certify(far, REGIONS, BOUNDED)  # ... but not at speed <= 0.6 (at most 0.3 + 0.6 * 3 = 2.1 m)
+    assert certify(Spec(far, REGIONS), DI).status is OracleStatus.FEASIBLE
+    res = certify(Spec(far, REGIONS), BOUNDED)  # ... but not at speed <= 0.6 (at most 0.3 + 0.6 * 3 = 2.1 m)
     assert res.status is OracleStatus.INFEASIBLE and res.upper_bound <= 0
     assert res.relaxation.status is OracleStatus.INFEASIBLE
     # the NLP alone respects the bounds too: no witness of another kind can slip through
-    nlp = NLPOracle(NLPConfig(restarts=1)).solve(far, REGIONS, BOUNDED)
+    nlp = NLPOracle(NLPConfig(restarts=1)).solve(Spec(far, REGIONS), BOUNDED)
     assert nlp.status is OracleStatus.UNKNOWN
-    assert relaxation_bound(stl.parse("G[0,2] in(A)"), REGIONS, DI).proved_infeasible
+    assert relaxation_bound(Spec(stl.parse("G[0,2] in(A)"), REGIONS), DI).proved_infeasible
 
 
 @pytest.mark.parametrize("best", [False, True])
 def test_the_nlp_witness_stays_within_the_state_bounds(best: bool) -> None:
-    res = NLPOracle().solve(REACH, REGIONS, BOUNDED, best=best)  # the bounds are NLP variable bounds
+    res = NLPOracle().solve(Spec(REACH, REGIONS), BOUNDED, best=best)  # the bounds are NLP variable bounds
     assert res.certified, res.reason
     _check_witness(BOUNDED, REACH, res)
-    free = NLPOracle().solve(REACH, REGIONS, ControlProblem(system=DoubleIntegrator(), T=12), best=best)
+    free = NLPOracle().solve(Spec(REACH, REGIONS), ControlProblem(system=DoubleIntegrator(), T=12), best=best)
     assert free.certified and np.abs(free.states[:, 2:]).max() > 0.6  # unbounded, it drives faster
 
 
@@ -121,20 +122,20 @@ class _CountingNLP(NLPOracle):
 
 def test_best_on_an_exact_program_skips_the_nlp_once_the_milp_settles_it() -> None:
     nlp = _CountingNLP()
-    res = certify(REACH, REGIONS, BOUNDED, nlp=nlp, best=True, bound=True)
+    res = certify(Spec(REACH, REGIONS), BOUNDED, nlp=nlp, best=True, bound=True)
     assert nlp.calls == 0 and res.nlp_skipped and res.witness_from == "milp"
     _check_witness(BOUNDED, REACH, res)
     assert res.upper_bound - 1e-3 <= res.robustness <= res.upper_bound  # the optimum, within the gap
     # the NLP-first path reaches no more than that (the optimum is 0.5)
-    old = certify(REACH, REGIONS, BOUNDED, nlp=_CountingNLP(), best=False, bound=True)
+    old = certify(Spec(REACH, REGIONS), BOUNDED, nlp=_CountingNLP(), best=False, bound=True)
     assert old.certified and old.robustness <= res.upper_bound
     # a proof needs no NLP either
-    proof = certify(stl.parse("F[0,4] in(A)"), REGIONS, BOUNDED, nlp=nlp, best=True, bound=True)
+    proof = certify(Spec(stl.parse("F[0,4] in(A)"), REGIONS), BOUNDED, nlp=nlp, best=True, bound=True)
     assert proof.status is OracleStatus.INFEASIBLE and nlp.calls == 0
     # without the bound, or on the unicycle (an inexact relaxation), the NLP runs first as before
-    certify(REACH, REGIONS, BOUNDED, nlp=nlp, best=True, bound=False)
+    certify(Spec(REACH, REGIONS), BOUNDED, nlp=nlp, best=True, bound=False)
     assert nlp.calls == 1
-    certify("F[0,10] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}, ControlProblem(), nlp=nlp, best=True, bound=True)
+    certify(Spec("F[0,10] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}), ControlProblem(), nlp=nlp, best=True, bound=True)
     assert nlp.calls == 2
 
 
@@ -175,12 +176,12 @@ def test_a_milp_stopped_at_its_limit_runs_once_more_from_the_nlp_point(monkeypat
 
     calls = _recording(monkeypatch)
     if nlp_witness:  # a real witness of the NLP's, so the MILP's second run could add nothing
-        controls = NLPOracle().solve(MULTI, MULTI_REGIONS, STLPY_DI).controls
+        controls = NLPOracle().solve(Spec(MULTI, MULTI_REGIONS), STLPY_DI).controls
     else:
         controls = np.zeros((STLPY_DI.T, 2))
     nlp = _FixedNLP(controls, MULTI, MULTI_REGIONS, STLPY_DI)
     assert (nlp.rho > 0) is nlp_witness
-    res = certify(MULTI, MULTI_REGIONS, STLPY_DI, nlp=nlp, best=True, bound=True, relaxation=RelaxationConfig(time_limit_s=LIMIT_S))
+    res = certify(Spec(MULTI, MULTI_REGIONS), STLPY_DI, nlp=nlp, best=True, bound=True, relaxation=RelaxationConfig(time_limit_s=LIMIT_S))
     assert nlp.calls >= 1 and not res.nlp_skipped
     first, first_start = calls[0]
     assert first_start is None and first.status is OracleStatus.UNKNOWN  # the MILP first, stopped at its limit
@@ -198,13 +199,13 @@ def test_a_milp_stopped_at_its_limit_runs_once_more_from_the_nlp_point(monkeypat
 def test_the_milp_after_the_nlp_starts_from_its_point(monkeypatch) -> None:
     calls = _recording(monkeypatch)
     controls = np.zeros((BOUNDED.T, 2))  # no witness: the MILP must find one from this start
-    res = certify(REACH, REGIONS, BOUNDED, nlp=_FixedNLP(controls, REACH, REGIONS, BOUNDED), bound=True)
+    res = certify(Spec(REACH, REGIONS), BOUNDED, nlp=_FixedNLP(controls, REACH, REGIONS, BOUNDED), bound=True)
     assert len(calls) == 1 and calls[0][1] is controls and res.milp_start == "nlp"
     assert res.certified and res.witness_from == "milp"
     _check_witness(BOUNDED, REACH, res)
     # the unicycle's relaxation takes no start
     calls.clear()
-    certify("F[0,10] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}, ControlProblem(), bound=True)
+    certify(Spec("F[0,10] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}), ControlProblem(), bound=True)
     assert calls and all(start is None for _, start in calls)
 
 
@@ -226,8 +227,8 @@ def test_a_start_gives_highs_the_programs_point_at_those_controls(monkeypatch) -
     states = rollout(BOUNDED.system, np.clip(controls, -1.0, 1.0))
     assert BOUNDED.admits(states)
     phi = stl.parse("F[0,12] in(A) | G[0,12] x[0] < 8")
-    with_start = relaxation_bound(phi, REGIONS, BOUNDED, start=controls)
-    without = relaxation_bound(phi, REGIONS, BOUNDED)
+    with_start = relaxation_bound(Spec(phi, REGIONS), BOUNDED, start=controls)
+    without = relaxation_bound(Spec(phi, REGIONS), BOUNDED)
     assert with_start.upper_bound == pytest.approx(without.upper_bound, abs=1e-6)  # the same optimum
     (root, start), = seen
     value = root.const + sum(c * start[k] for k, c in root.coeffs.items())
@@ -237,17 +238,17 @@ def test_a_start_gives_highs_the_programs_point_at_those_controls(monkeypatch) -
     fast = np.zeros((BOUNDED.T, 2))
     fast[0] = (1.0, 0.0)
     assert not BOUNDED.admits(rollout(BOUNDED.system, fast))
-    assert relaxation_bound(phi, REGIONS, BOUNDED, start=fast).upper_bound == pytest.approx(without.upper_bound, abs=1e-6)
+    assert relaxation_bound(Spec(phi, REGIONS), BOUNDED, start=fast).upper_bound == pytest.approx(without.upper_bound, abs=1e-6)
     assert not seen
 
 
 def test_a_start_with_the_wrong_shape_or_on_a_relaxation_is_a_usage_error() -> None:
     with pytest.raises(ValueError, match="start must be finite controls of shape"):
-        relaxation_bound(REACH, REGIONS, BOUNDED, start=np.zeros((BOUNDED.T - 1, 2)))
+        relaxation_bound(Spec(REACH, REGIONS), BOUNDED, start=np.zeros((BOUNDED.T - 1, 2)))
     with pytest.raises(ValueError, match="start must be finite controls of shape"):
-        relaxation_bound(REACH, REGIONS, BOUNDED, start=np.full((BOUNDED.T, 2), np.nan))
+        relaxation_bound(Spec(REACH, REGIONS), BOUNDED, start=np.full((BOUNDED.T, 2), np.nan))
     with pytest.raises(ValueError, match="a start needs an exact program"):
-        relaxation_bound(stl.parse("F[0,10] in(A)"), {"A": (2.0, 3.0, 2.0, 3.0)}, ControlProblem(),
+        relaxation_bound(Spec(stl.parse("F[0,10] in(A)"), {"A": (2.0, 3.0, 2.0, 3.0)}), ControlProblem(),
                          start=np.zeros((16, 2)))
 
 
@@ -268,11 +269,11 @@ def test_the_targeted_search_falls_back_to_the_whole_search_where_its_target_is_
         return out
 
     monkeypatch.setattr(relaxation, "targeted", spy)
-    res = relaxation_bound(phi, regions, DI)
+    res = relaxation_bound(Spec(phi, regions), DI)
     assert seen == [("", None)]  # the target was not reached
     assert res.status is OracleStatus.FEASIBLE and res.robustness == pytest.approx(0.2, abs=1e-6)
     monkeypatch.setattr(relaxation, "targeted", lambda *args, **kwargs: ("", None, 0.0))  # no target
-    plain = relaxation_bound(phi, regions, DI)
+    plain = relaxation_bound(Spec(phi, regions), DI)
     assert plain.robustness == pytest.approx(res.robustness, abs=1e-6)
     assert plain.upper_bound == pytest.approx(res.upper_bound, abs=1e-6)
 
@@ -286,7 +287,7 @@ def test_a_target_is_reached_only_by_points_at_least_as_good() -> None:
     phi = stl.parse("F[0,4] (in(A) & in(B))")
     regions = {"A": (3.7, 4.7, 1.4, 2.4), "B": (4.3, 5.7, 0.9, 2.1)}
     lo, hi = np.full((5, 3), -1.0), np.full((5, 3), 6.0)  # free states: the optimum is the overlap's 0.2
-    enc = encode(phi, check_formula(phi, regions), lo, hi, "monotone")
+    enc = encode(phi, check_formula(Spec(phi, regions)), lo, hi, "monotone")
 
     def value(sol: list) -> float:
         return enc.root.const + sum(c * sol[0][k] for k, c in enc.root.coeffs.items()) if sol else -np.inf
@@ -331,10 +332,10 @@ def test_the_coarse_grid_gives_the_optimum_of_the_whole_search(monkeypatch, text
     regions = REGIONS | {"C": (4.5, 5.5, 2.0, 6.5)}
     phi = stl.parse(text)
     monkeypatch.setattr(relaxation, "targeted", lambda *args, **kwargs: ("", None, 0.0))
-    plain = relaxation_bound(phi, regions, DI)
+    plain = relaxation_bound(Spec(phi, regions), DI)
     monkeypatch.undo()
     found = _spy_coarse(monkeypatch)
-    res = relaxation_bound(phi, regions, DI)
+    res = relaxation_bound(Spec(phi, regions), DI)
     assert found and found[-1] and not any(found[:-1])  # a coarse program answered, and the search stopped there
     assert res.status is plain.status is OracleStatus.FEASIBLE
     assert res.robustness == pytest.approx(plain.robustness, abs=TARGET_GAP + 1e-6)
@@ -350,10 +351,10 @@ def test_where_the_coarse_grid_misses_the_target_the_whole_program_is_searched(m
     regions = {"A": (-0.5, 0.5, -0.5, 0.5)}
     problem = ControlProblem(system=DoubleIntegrator(), T=3, workspace=(-5.0, 5.0, -5.0, 5.0))
     found = _spy_coarse(monkeypatch)
-    res = relaxation_bound(phi, regions, problem)
+    res = relaxation_bound(Spec(phi, regions), problem)
     assert found and not any(found)  # every coarse grid missed
     monkeypatch.undo()
     monkeypatch.setattr(relaxation, "targeted", lambda *args, **kwargs: ("", None, 0.0))
-    plain = relaxation_bound(phi, regions, problem)
+    plain = relaxation_bound(Spec(phi, regions), problem)
     assert res.status is plain.status is OracleStatus.FEASIBLE
     assert res.robustness == pytest.approx(plain.robustness, abs=TARGET_GAP + 1e-6)

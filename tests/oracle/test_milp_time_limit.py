@@ -15,6 +15,7 @@ from oracle.certify import certify
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.relaxation import LIMIT_STATUS, RelaxationConfig, relaxation_bound
 from oracle.result import OracleStatus
+from specs.spec import Spec
 
 #: stlpy's DoubleIntegrator(2) (p' = p + v, v' = v + u) with the bounds of its examples
 STLPY_DI = problem_from_dict({
@@ -40,7 +41,7 @@ def test_a_bad_milp_time_limit_is_a_usage_error(limit: object) -> None:
 
 def test_the_time_limit_reaches_highs_and_its_dual_bound_is_kept() -> None:
     nlp = NLPOracle(NLPConfig(restarts=0))
-    res = certify(MULTI, REGIONS, STLPY_DI, nlp=nlp, bound=True, relaxation=RelaxationConfig(time_limit_s=LIMIT_S))
+    res = certify(Spec(MULTI, REGIONS), STLPY_DI, nlp=nlp, bound=True, relaxation=RelaxationConfig(time_limit_s=LIMIT_S))
     # HiGHS stopped at the limit (per solve; the witness retry may add a second): the limit reached it
     assert res.relaxation.solver_status == LIMIT_STATUS, res.relaxation.reason
     assert res.relaxation.status is OracleStatus.UNKNOWN

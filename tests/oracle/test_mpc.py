@@ -11,6 +11,7 @@ from control.problem import ControlProblem
 from control.systems import rollout
 from oracle.certify import certify
 from oracle.mpc import MPCConfig, ShrinkingHorizonMPC
+from specs.spec import Spec
 
 PHI = stl.parse("F[4,9] in(A) & G[12,16] in(B)")
 REGIONS = {"A": (1.5, 3.0, 0.5, 2.0), "B": (3.0, 4.5, 3.0, 4.5)}
@@ -18,7 +19,7 @@ REGIONS = {"A": (1.5, 3.0, 0.5, 2.0), "B": (3.0, 4.5, 3.0, 4.5)}
 
 @pytest.fixture(scope="module")
 def plan() -> np.ndarray:
-    res = certify(PHI, REGIONS, ControlProblem(), bound=False)
+    res = certify(Spec(PHI, REGIONS), ControlProblem(), bound=False)
     assert res.certified
     return res.controls
 

@@ -16,6 +16,7 @@ from oracle import nlp, nlp_build  # noqa: E402
 from oracle.nlp import NLPConfig, NLPOracle, skeleton, structure_key  # noqa: E402
 from oracle.result import OracleResult, OracleStatus  # noqa: E402
 from specs import sampler, templates
+from specs.spec import Spec
 from stl import smooth_casadi  # noqa: E402
 
 PROBLEM = ControlProblem()
@@ -42,13 +43,13 @@ def assert_witness(r: OracleResult, phi, regions) -> None:
 
 def test_reachable_region_is_certified(oracle):
     regions = {"A": (2.0, 3.0, 2.0, 3.0)}
-    r = oracle.solve("F[0,16] in(A)", regions)
+    r = oracle.solve(Spec("F[0,16] in(A)", regions))
     assert_witness(r, "F[0,16] in(A)", regions)
     assert r.reason == "" and r.starts >= 1
     assert r.witness_from == "guess" and r.iterations == 0  # the default guess reaches A
     # the robustness of F in(A) cannot exceed half the side
     assert r.robustness <= 0.5 + 1e-9
-    full = NLPOracle(NLPConfig(stop_at_witness=False)).solve("F[0,16] in(A)", regions)
+    full = NLPOracle(NLPConfig(stop_at_witness=False)).solve(Spec("F[0,16] in(A)", regions))
     assert_witness(full, "F[0,16] in(A)", regions)
     assert full.iterations > 0 and full.solver_status == "Solve_Succeeded" and full.witness_from == "solution"
     assert r.robustness <= full.robustness <= 0.5 + 1e-9
@@ -60,7 +61,7 @@ def test_sampled_template_specs_mostly_certified(oracle):
     specs = [sampler.sample_spec(vs[int(rng.integers(len(vs)))], rng) for _ in range(20)]
     n_ok = 0
     for spec in specs:
-        r = oracle.solve(spec.formula, spec.regions_dict)
+        r = oracle.solve(spec)
         assert r.status is not OracleStatus.INFEASIBLE  # the NLP alone never claims a proof
         if r.certified:
             n_ok += 1
@@ -82,7 +83,7 @@ INFEASIBLE = [
 
 @pytest.mark.parametrize("text,regions", INFEASIBLE)
 def test_infeasible_specs_are_never_feasible(oracle, text, regions):
-    r = oracle.solve(text, regions)
+    r = oracle.solve(Spec(text, regions))
     assert r.status is OracleStatus.UNKNOWN
     assert r.reason
     assert r.robustness is not None and r.robustness <= 0
@@ -96,9 +97,9 @@ def test_parametric_reuse_matches_fresh_and_literal_builds():
     assert len({structure_key(s.formula) for s in specs}) == 1
     shared = NLPOracle()
     for s in specs:
-        reused = shared.solve(s.formula, s.regions_dict, best=True)
-        fresh = NLPOracle().solve(s.formula, s.regions_dict, best=True)
-        literal = NLPOracle(NLPConfig(parametric=False)).solve(s.formula, s.regions_dict, best=True)
+        reused = shared.solve(s, best=True)
+        fresh = NLPOracle().solve(s, best=True)
+        literal = NLPOracle(NLPConfig(parametric=False)).solve(s, best=True)
         assert reused.status == fresh.status == literal.status
         np.testing.assert_allclose(reused.controls, fresh.controls, atol=1e-12)
         np.testing.assert_allclose(reused.controls, literal.controls, atol=1e-5)
@@ -125,18 +126,18 @@ def test_symbolic_window_equals_int_window():
 
 def test_horizon_beyond_T_raises(oracle):
     with pytest.raises(ValueError, match="horizon"):
-        oracle.solve("F[0,17] in(A)", {"A": (0.0, 1.0, 0.0, 1.0)})
+        oracle.solve(Spec("F[0,17] in(A)", {"A": (0.0, 1.0, 0.0, 1.0)}))
     with pytest.raises(ValueError, match="unknown region"):
-        oracle.solve("F[0,5] in(B)", {"A": (0.0, 1.0, 0.0, 1.0)})
+        oracle.solve(Spec("F[0,5] in(B)", {"A": (0.0, 1.0, 0.0, 1.0)}))
 
 
 def test_zero_iterations_gives_unknown_not_a_crash():
     text, regions = INFEASIBLE[3]
-    r = NLPOracle(NLPConfig(max_iter=0, restarts=0, betas=(5.0,))).solve(text, regions)
+    r = NLPOracle(NLPConfig(max_iter=0, restarts=0, betas=(5.0,))).solve(Spec(text, regions))
     assert r.status is OracleStatus.UNKNOWN
     assert r.solver_status == "Maximum_Iterations_Exceeded" and "Maximum_Iterations_Exceeded" in r.reason
     # a witness is a witness whatever IPOPT says: the default guess already reaches A here
-    r = NLPOracle(NLPConfig(max_iter=0, restarts=0)).solve("F[0,16] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)})
+    r = NLPOracle(NLPConfig(max_iter=0, restarts=0)).solve(Spec("F[0,16] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}))
     if r.certified:
         assert_witness(r, "F[0,16] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)})
 
@@ -146,7 +147,7 @@ def test_solver_raising_gives_unknown_with_reason(monkeypatch):
         raise RuntimeError("IPOPT exploded")
 
     monkeypatch.setattr(nlp, "_build", broken)
-    r = NLPOracle().solve("F[0,16] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)})
+    r = NLPOracle().solve(Spec("F[0,16] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}))
     assert r.status is OracleStatus.UNKNOWN and "IPOPT exploded" in r.reason
     json.dumps(r.to_json())
 
@@ -173,18 +174,18 @@ def test_nan_solution_gives_unknown(monkeypatch, oracle):
                              built.n_g, built.build_time_s)
 
     monkeypatch.setattr(nlp, "_build", nan_solver)
-    r = NLPOracle(NLPConfig(restarts=1)).solve("F[0,16] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)})
+    r = NLPOracle(NLPConfig(restarts=1)).solve(Spec("F[0,16] in(A)", {"A": (2.0, 3.0, 2.0, 3.0)}))
     assert r.status is OracleStatus.UNKNOWN and "NaN" in r.reason and r.controls is None
 
 
 def test_warm_start_and_json(oracle):
     regions = {"A": (1.0, 2.5, 1.0, 2.5)}
-    first = oracle.solve("G[10,16] in(A)", regions)
+    first = oracle.solve(Spec("G[10,16] in(A)", regions))
     assert_witness(first, "G[10,16] in(A)", regions)
-    again = oracle.solve("G[10,16] in(A)", regions, init_controls=first.controls)
+    again = oracle.solve(Spec("G[10,16] in(A)", regions), init_controls=first.controls)
     assert_witness(again, "G[10,16] in(A)", regions)
     with pytest.raises(ValueError, match="init_controls"):
-        oracle.solve("G[10,16] in(A)", regions, init_controls=np.zeros((3, 2)))
+        oracle.solve(Spec("G[10,16] in(A)", regions), init_controls=np.zeros((3, 2)))
     obj = json.loads(json.dumps(first.to_json()))
     assert obj["status"] == "feasible" and obj["robustness"] == pytest.approx(first.robustness)
     assert np.array(obj["controls"]).shape == (16, 2) and np.array(obj["states"]).shape == (17, 3)
@@ -193,6 +194,6 @@ def test_warm_start_and_json(oracle):
 
 def test_restarts_are_seeded():
     text, regions = "G[0,16] in(A) & F[0,16] in(B)", {"A": (-1.0, 1.0, -1.0, 1.0), "B": (3.5, 5.0, 3.5, 5.0)}
-    r1 = NLPOracle(NLPConfig(restarts=2, seed=3)).solve(text, regions)
-    r2 = NLPOracle(NLPConfig(restarts=2, seed=3)).solve(text, regions)
+    r1 = NLPOracle(NLPConfig(restarts=2, seed=3)).solve(Spec(text, regions))
+    r2 = NLPOracle(NLPConfig(restarts=2, seed=3)).solve(Spec(text, regions))
     np.testing.assert_array_equal(r1.controls, r2.controls)

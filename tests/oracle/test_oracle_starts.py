@@ -17,6 +17,7 @@ from oracle.certify import certify
 from oracle.dataset import DatasetConfig, generate, run_attempt
 from oracle.nlp import NLPOracle
 from oracle.result import OracleStatus
+from specs.spec import Spec
 
 BOX = problem_from_dict({"system": {"kind": "unicycle"}, "x0": {"uniform": {"low": [0, 0, -0.5], "high": [1, 1, 0.5]}}})
 FAR = {"A": (4.0, 5.0, 4.0, 5.0)}
@@ -24,13 +25,13 @@ FAR = {"A": (4.0, 5.0, 4.0, 5.0)}
 
 def test_the_oracle_certifies_from_the_start_it_is_given_with_one_build() -> None:
     oracle = NLPOracle()
-    near = certify("F[0,2] in(A)", FAR, BOX.starting_at([3.2, 3.2, 0.7]), nlp=oracle)
-    far = certify("F[0,2] in(A)", FAR, BOX.starting_at([0.0, 0.0, 0.0]), nlp=oracle)
+    near = certify(Spec("F[0,2] in(A)", FAR), BOX.starting_at([3.2, 3.2, 0.7]), nlp=oracle)
+    far = certify(Spec("F[0,2] in(A)", FAR), BOX.starting_at([0.0, 0.0, 0.0]), nlp=oracle)
     assert near.status == OracleStatus.FEASIBLE and np.allclose(near.states[0], [3.2, 3.2, 0.7])
     assert far.status == OracleStatus.INFEASIBLE  # 2 steps of 1.5 cannot reach A from the origin: a proof
     assert oracle.builds == 1  # x_0 is a parameter: every start shares the structure's NLP
     # the same answer as a problem whose fixed start is that x0
-    fixed = certify("F[0,2] in(A)", FAR, ControlProblem(system=Unicycle(x0=(3.2, 3.2, 0.7))), nlp=NLPOracle())
+    fixed = certify(Spec("F[0,2] in(A)", FAR), ControlProblem(system=Unicycle(x0=(3.2, 3.2, 0.7))), nlp=NLPOracle())
     assert fixed.status == near.status and fixed.robustness == pytest.approx(near.robustness, abs=1e-9)
 
 

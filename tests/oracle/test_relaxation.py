@@ -16,6 +16,7 @@ from oracle.relaxation import (
 )
 from oracle.result import OracleStatus
 from specs.sampler import sample_spec
+from specs.spec import Spec
 from specs.templates import variants
 from stl.syntax import Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until
 
@@ -61,10 +62,10 @@ INFEASIBLE = [
 @pytest.mark.parametrize("text,regions", INFEASIBLE)
 def test_known_infeasible_specs_are_proved(text: str, regions: dict) -> None:
     phi = stl.parse(text)
-    res = relaxation_bound(phi, regions)
+    res = relaxation_bound(Spec(phi, regions))
     assert res.status == "infeasible", res
     assert res.upper_bound is not None and res.upper_bound <= 0
-    assert prove_infeasible(phi, regions)
+    assert prove_infeasible(Spec(phi, regions))
     # and no random unicycle trajectory contradicts the proof
     rob = stl.robustness(phi, random_rollouts(256, np.random.default_rng(0)), regions)
     assert rob.max() <= res.upper_bound + 1e-9
@@ -82,21 +83,21 @@ FEASIBLE = [
 
 @pytest.mark.parametrize("text,regions", FEASIBLE)
 def test_feasible_specs_are_not_proved_infeasible(text: str, regions: dict) -> None:
-    res = relaxation_bound(stl.parse(text), regions)
+    res = relaxation_bound(Spec(stl.parse(text), regions))
     assert res.status == "feasible", res
     assert res.upper_bound > 0
 
 
 def test_bound_is_tight_where_a_straight_line_is_optimal() -> None:
     # F[0,16] in(A): the relaxation can park at A's centre, robustness = half the side.
-    res = relaxation_bound(stl.parse("F[0,16] in(A)"), {"A": (3, 4, 3, 4)})
+    res = relaxation_bound(Spec(stl.parse("F[0,16] in(A)"), {"A": (3, 4, 3, 4)}))
     assert res.upper_bound == pytest.approx(0.5, abs=2 * BOUND_MARGIN)
     assert res.upper_bound >= 0.5
 
 
 def test_constant_formulas_need_no_solver() -> None:
-    assert relaxation_bound(stl.parse("false"), {}).status == "infeasible"
-    res = relaxation_bound(stl.parse("true | in(A)"), {"A": (0, 1, 0, 1)})
+    assert relaxation_bound(Spec(stl.parse("false"), {})).status == "infeasible"
+    res = relaxation_bound(Spec(stl.parse("true | in(A)"), {"A": (0, 1, 0, 1)}))
     assert res.status == "feasible" and res.upper_bound == math.inf
 
 
@@ -113,7 +114,7 @@ def test_bound_is_never_below_a_unicycle_witness() -> None:
     for _ in range(30):
         spec = sample_spec(vs[int(rng.integers(len(vs)))], rng)
         best = float(np.max(stl.robustness(spec.formula, states, spec.regions_dict)))
-        res = relaxation_bound(spec.formula, spec.regions_dict, config=RelaxationConfig(time_limit_s=20.0))
+        res = relaxation_bound(spec, config=RelaxationConfig(time_limit_s=20.0))
         assert res.status in ("feasible", "infeasible"), res
         assert res.upper_bound >= best, (spec.text, spec.regions, res, best)
         if best > 0:
@@ -126,8 +127,8 @@ def test_polygon_with_few_sides_is_still_an_outer_bound() -> None:
     # a square (4 sides) circumscribing the disk is coarse but still contains every step
     phi = stl.parse("F[0,3] in(A)")
     regions = {"A": (3, 4, 3, 4)}
-    coarse = relaxation_bound(phi, regions, config=RelaxationConfig(polygon_sides=4))
-    fine = relaxation_bound(phi, regions, config=RelaxationConfig(polygon_sides=64))
+    coarse = relaxation_bound(Spec(phi, regions), config=RelaxationConfig(polygon_sides=4))
+    fine = relaxation_bound(Spec(phi, regions), config=RelaxationConfig(polygon_sides=64))
     best = float(np.max(stl.robustness(phi, random_rollouts(512, np.random.default_rng(5)), regions)))
     assert coarse.upper_bound >= fine.upper_bound - 1e-9 >= best - 1e-9
     # straight along the diagonal for 3 steps reaches 4.5 / sqrt(2) = 3.18 per coordinate
@@ -186,7 +187,7 @@ def test_milp_encoding_matches_exact_robustness() -> None:
         n_not += Not in kinds
         n_inf += not math.isfinite(want)
         for encoding, sense in (("exact", "max"), ("exact", "min"), ("monotone", "max")):
-            got = milp_robustness(phi, states, regions, encoding=encoding, sense=sense)
+            got = milp_robustness(Spec(phi, regions), states, encoding=encoding, sense=sense)
             if math.isfinite(want):
                 assert got == pytest.approx(want, abs=1e-6), (str(phi), encoding, sense, got, want)
             else:
@@ -200,7 +201,7 @@ def test_milp_encoding_matches_on_an_until_with_negation_past_the_end() -> None:
     states = _random_trajectory(np.random.default_rng(3))
     want = stl.robustness(phi, states, regions)
     for encoding, sense in (("exact", "max"), ("exact", "min"), ("monotone", "max")):
-        assert milp_robustness(phi, states, regions, encoding=encoding, sense=sense) == pytest.approx(want, abs=1e-6)
+        assert milp_robustness(Spec(phi, regions), states, encoding=encoding, sense=sense) == pytest.approx(want, abs=1e-6)
 
 
 def test_monotone_and_exact_encodings_give_the_same_bound() -> None:
@@ -209,8 +210,8 @@ def test_monotone_and_exact_encodings_give_the_same_bound() -> None:
     vs = variants(("T1", "T2"))
     for _ in range(4):
         spec = sample_spec(vs[int(rng.integers(len(vs)))], rng)
-        a = relaxation_bound(spec.formula, spec.regions_dict, config=RelaxationConfig(encoding="monotone"))
-        b = relaxation_bound(spec.formula, spec.regions_dict, config=RelaxationConfig(encoding="exact"))
+        a = relaxation_bound(spec, config=RelaxationConfig(encoding="monotone"))
+        b = relaxation_bound(spec, config=RelaxationConfig(encoding="exact"))
         assert a.upper_bound == pytest.approx(b.upper_bound, abs=1e-5), spec.text
 
 
@@ -223,20 +224,20 @@ class _OtherCar(Unicycle):
 
 def test_usage_errors_raise_value_error() -> None:
     with pytest.raises(ValueError, match="unknown region"):
-        relaxation_bound(stl.parse("F[0,3] in(Z)"), {"A": (0, 1, 0, 1)})
+        relaxation_bound(Spec(stl.parse("F[0,3] in(Z)"), {"A": (0, 1, 0, 1)}))
     with pytest.raises(ValueError, match="horizon"):
-        relaxation_bound(stl.parse("F[0,17] in(A)"), {"A": (0, 1, 0, 1)})
+        relaxation_bound(Spec(stl.parse("F[0,17] in(A)"), {"A": (0, 1, 0, 1)}))
     with pytest.raises(ValueError, match="component 3"):
-        relaxation_bound(stl.parse("F[0,3] x[3] > 1"), {})
+        relaxation_bound(Spec(stl.parse("F[0,3] x[3] > 1"), {}))
     with pytest.raises(ValueError, match="no MILP relaxation for the system _OtherCar"):
-        relaxation_bound(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)}, ControlProblem(system=_OtherCar()))
+        relaxation_bound(Spec(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)}), ControlProblem(system=_OtherCar()))
     with pytest.raises(ValueError, match="polygon_sides"):
         RelaxationConfig(polygon_sides=2)
 
 
 def test_a_time_limit_without_a_bound_is_an_error_not_a_proof() -> None:
     spec = sample_spec(variants(("T3",))[0], np.random.default_rng(0))
-    res = relaxation_bound(spec.formula, spec.regions_dict, config=RelaxationConfig(time_limit_s=1e-4))
+    res = relaxation_bound(spec, config=RelaxationConfig(time_limit_s=1e-4))
     # the unicycle satisfies it (drive into C, park): a stopped solve must never claim a proof
     assert res.status in (OracleStatus.UNKNOWN, OracleStatus.FEASIBLE), res
     if res.status is OracleStatus.UNKNOWN:
@@ -244,7 +245,7 @@ def test_a_time_limit_without_a_bound_is_an_error_not_a_proof() -> None:
 
 
 def test_result_is_a_frozen_record() -> None:
-    res = relaxation_bound(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)})
+    res = relaxation_bound(Spec(stl.parse("F[0,3] in(A)"), {"A": (0, 1, 0, 1)}))
     assert isinstance(res, RelaxationResult)
     with pytest.raises(AttributeError):
         res.status = "infeasible"  # type: ignore[misc]

@@ -12,6 +12,7 @@ import pytest
 import stl
 from oracle.milp import solve
 from oracle.stl_milp import check_formula, coarsened, encode, pair_cap
+from specs.spec import Spec
 from stl.semantics import halfspaces
 from stl.syntax import And, Eventually, InRegion
 
@@ -21,7 +22,7 @@ REGIONS = {"A": (0.0, 1.0, 0.0, 3.0), "B": (2.0, 4.0, 2.0, 4.0)}  # half-widths 
 def _binaries(text: str, T: int) -> int:
     phi = stl.parse(text)
     lo, hi = np.full((T + 1, 3), -10.0), np.full((T + 1, 3), 10.0)  # one enclosure everywhere: nothing pruned
-    return sum(encode(phi, check_formula(phi, REGIONS), lo, hi, "monotone").model.binary)
+    return sum(encode(phi, check_formula(Spec(phi, REGIONS)), lo, hi, "monotone").model.binary)
 
 
 def test_pair_cap_is_a_boxs_half_width_and_bounds_its_robustness() -> None:
@@ -70,7 +71,7 @@ def test_the_cap_is_the_root_bound_before_any_branching() -> None:
     (every binary a real in [0, 1]) gives it, where without the cap it gives about the states' range."""
     phi = stl.parse("F[0,5] (in(A) | in(B))")
     lo, hi = np.full((6, 3), -10.0), np.full((6, 3), 10.0)
-    enc = encode(phi, check_formula(phi, REGIONS), lo, hi, "monotone")
+    enc = encode(phi, check_formula(Spec(phi, REGIONS)), lo, hi, "monotone")
     enc.model.binary[:] = [False] * len(enc.model.binary)  # the LP relaxation
     status, bound, _ = solve(enc.model, enc.root, 10.0)
     assert status == "optimal" and bound == pytest.approx(1.0, abs=1e-9)
@@ -96,8 +97,8 @@ def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_for
         if phi.horizon > problem.T or isinstance(phi, (stl.syntax.TrueF, stl.syntax.FalseF)):
             continue
         checked += 1
-        relax = relaxation_bound(phi, regions, problem, RelaxationConfig(time_limit_s=20.0))
-        found = nlp.solve(phi, regions, problem, best=True)  # near the optimum: a bound below it shows
+        relax = relaxation_bound(Spec(phi, regions), problem, RelaxationConfig(time_limit_s=20.0))
+        found = nlp.solve(Spec(phi, regions), problem, best=True)  # near the optimum: a bound below it shows
         if found.certified and relax.upper_bound is not None:
             assert relax.upper_bound >= found.robustness - 1e-6, (str(phi), relax.upper_bound, found.robustness)
         if relax.has_witness:
@@ -110,7 +111,7 @@ def test_the_exact_program_bounds_every_witness_and_its_own_is_one_on_random_for
 def _encoded(text: str, T: int):
     phi = stl.parse(text)
     lo, hi = np.full((T + 1, 3), -10.0), np.full((T + 1, 3), 10.0)
-    return encode(phi, check_formula(phi, REGIONS), lo, hi, "monotone")
+    return encode(phi, check_formula(Spec(phi, REGIONS)), lo, hi, "monotone")
 
 
 def test_a_window_keeps_only_the_operands_on_the_coarse_grid_and_its_last_step() -> None:

@@ -13,6 +13,7 @@ from oracle import relaxation, search
 from oracle.relaxation import RelaxationConfig, relaxation_bound
 from oracle.result import OracleStatus
 from oracle.stl_milp import check_formula
+from specs.spec import Spec
 
 #: stlpy's DoubleIntegrator(2) with p_x <= 2: the goal G reaches past it, so the best robustness,
 #: 0.5, is reached only on the bound p_x = 2 (with p_y = 1 on G's centre line), by hand
@@ -25,7 +26,7 @@ PHI = stl.parse("F[0,8] in(G)")
 
 
 def test_a_witness_on_a_state_bound_comes_back_within_it() -> None:
-    res = relaxation_bound(PHI, REGIONS, WALL)
+    res = relaxation_bound(Spec(PHI, REGIONS), WALL)
     assert res.status is OracleStatus.FEASIBLE and res.has_witness, res.reason
     states = rollout(WALL.system, res.controls)
     assert WALL.admits(states) and res.robustness == stl.robustness(PHI, states, REGIONS)
@@ -35,7 +36,7 @@ def test_a_witness_on_a_state_bound_comes_back_within_it() -> None:
 def test_the_polish_keeps_the_solutions_choices_and_steps_inside() -> None:
     """The LP with the solution's binaries fixed: states within the bounds moved inside, robustness
     within the move of the optimum (predicates are 1-Lipschitz in the position)."""
-    regs = check_formula(PHI, REGIONS, 4, "linear")
+    regs = check_formula(Spec(PHI, REGIONS), 4, "linear")
     dyn = relaxation.relaxation_for(WALL.system)
     lo, hi = dyn.bounds(WALL, 16)
     x_lo, x_hi = WALL.state_bounds()
@@ -63,7 +64,7 @@ RA_PHI = stl.parse("G[0,25] !in(O) & F[0,25] in(G)")
 def test_a_point_a_hair_past_a_bound_is_polished_by_an_lp_not_a_second_milp(monkeypatch) -> None:
     # the whole search's point (the targeted search's may sit inside the bounds: nothing to polish)
     monkeypatch.setattr(search, "targeted", lambda *args, **kwargs: ("", None, 0.0))
-    regs = check_formula(RA_PHI, RA_REGIONS, 4, "linear")
+    regs = check_formula(Spec(RA_PHI, RA_REGIONS), 4, "linear")
     dyn = relaxation.relaxation_for(REACH_AVOID.system)
     lo, hi = dyn.bounds(REACH_AVOID, 16)
     x_lo, x_hi = REACH_AVOID.state_bounds()
@@ -82,7 +83,7 @@ def test_a_point_a_hair_past_a_bound_is_polished_by_an_lp_not_a_second_milp(monk
         return real(*args, **kwargs)
 
     monkeypatch.setattr(search, "solve", spy)
-    res = relaxation_bound(RA_PHI, RA_REGIONS, REACH_AVOID)
+    res = relaxation_bound(Spec(RA_PHI, RA_REGIONS), REACH_AVOID)
     assert res.status is OracleStatus.FEASIBLE and res.has_witness, res.reason
     states = rollout(REACH_AVOID.system, res.controls)
     assert REACH_AVOID.admits(states) and res.robustness == stl.robustness(RA_PHI, states, RA_REGIONS)

@@ -19,6 +19,7 @@ from strategies import alt_text, naive_signal
 import stl
 from neural import encoding, sequences
 from specs import type_keys
+from specs.spec import Spec
 from stl import smooth_torch, syntax
 from stl.printer import to_text
 from stl.rtamt_syntax import to_rtamt
@@ -222,8 +223,8 @@ def test_the_oracle_raises_for_an_unhandled_class(dummy: str) -> None:
     with pytest.raises(TypeError, match=dummy):
         nlp.structure_key(phi)
     with pytest.raises(TypeError, match=dummy):
-        relaxation.relaxation_bound(phi, REGIONS)
+        relaxation.relaxation_bound(Spec(phi, REGIONS))
     with pytest.raises(TypeError, match=dummy):
-        relaxation.milp_robustness(phi, np.zeros((17, 3)), REGIONS)
-    res = nlp.NLPOracle().solve(phi, REGIONS)  # a crash is caught: unknown, with the reason
+        relaxation.milp_robustness(Spec(phi, REGIONS), np.zeros((17, 3)))
+    res = nlp.NLPOracle().solve(Spec(phi, REGIONS))  # a crash is caught: unknown, with the reason
     assert res.status is OracleStatus.UNKNOWN and dummy in res.reason

@@ -12,6 +12,7 @@ import pytest
 
 import stl
 from control.systems import Unicycle, rollout
+from specs.spec import Spec, spec_list
 
 STUDY = [sys.executable, "-m", "study.cli"]
 
@@ -309,7 +310,7 @@ def test_evaluate_and_control_use_every_hypothesis_or_the_first_k(tmp_path: Path
 
     pd.read_parquet("data/dev.parquet")[["formula", "regions", "type"]].head(12).to_csv(data, index=False)
     specs = load_specs(data)
-    expect = propose(model, list(specs.formulas), list(specs.regions))
+    expect = propose(model, spec_list(specs.formulas, specs.regions))
     out = run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json")
     assert out.returncode == 0, out.stderr
     got = json.loads(out.stdout)
@@ -330,7 +331,7 @@ def test_evaluate_and_control_use_every_hypothesis_or_the_first_k(tmp_path: Path
         res = run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--hypotheses", bad)
         assert res.returncode == 2 and res.stderr.count("\n") == 1 and "hypotheses" in res.stderr
     # --early E: the first E, all K only where they fail: the same successes as all K
-    staged = propose(model, list(specs.formulas), list(specs.regions), early=1)
+    staged = propose(model, spec_list(specs.formulas, specs.regions), early=1)
     ear = json.loads(run("evaluate", "--model", str(ckpt), "--dataset", str(data), "--json", "--early", "1").stdout)
     assert ear["early"] == 1 and ear["success_rate"] == pytest.approx(got["success_rate"])
     assert ear["mean_robustness"] == pytest.approx(float(staged.robustness.mean()), abs=1e-5)
@@ -352,7 +353,7 @@ def test_evaluate_and_control_use_every_hypothesis_or_the_first_k(tmp_path: Path
     # --refine-starts N: the N best proposals refined side by side, the best kept and its hypothesis reported
     from neural.refine import RefineConfig, refine
 
-    ref = refine(model, [specs.formulas[0]], [specs.regions[0]], RefineConfig(steps=10, starts=3))
+    ref = refine(model, [Spec(specs.formulas[0], specs.regions[0])], RefineConfig(steps=10, starts=3))
     ctl = json.loads(run("control", str(specs.formulas[0]), "--model", str(ckpt), "--regions", str(regions), "--json",
                          "--refine", "10", "--refine-starts", "3").stdout)
     assert ctl["robustness"] == pytest.approx(float(ref.robustness[0]), abs=1e-6)

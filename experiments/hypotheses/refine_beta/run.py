@@ -12,6 +12,7 @@ from neural.checkpoint import load_checkpoint
 from neural.data import load_specs
 from neural.propose import with_sampled_hypotheses
 from neural.refine import RefineConfig, refine
+from specs.spec import spec_list
 
 torch.set_num_threads(1)
 sets = []
@@ -27,7 +28,7 @@ for seed in (0, 1, 2):
     for beta in (10.0, 40.0, 80.0):
         cfg = RefineConfig(steps=20, check_every=10, starts=4, beta=beta)
         for tag, name, specs in sets:
-            res = refine(model, list(specs.formulas), list(specs.regions), cfg, batch_size=1024)
+            res = refine(model, spec_list(specs.formulas, specs.regions), cfg, batch_size=1024)
             rho = res.trace[-1]
             rows.append(dict(seed=seed, beta=beta, sets=tag, set=name, n=len(specs), success=float((rho > 0).mean()),
                              mean_robustness=float(rho.mean())))

@@ -11,6 +11,7 @@ import time
 
 import benchmarks.bench_scenarios as bs
 import oracle.relaxation as R
+from specs.spec import Spec
 
 CASES = [("ReachAvoid", 10), ("ReachAvoid", 25), ("ReachAvoid", 50), ("EitherOr", 20), ("EitherOr", 25),
          ("EitherOr", 50), ("EitherOr", 100), ("NarrowPassage", 25), ("NarrowPassage", 50), ("NarrowPassage", 100),
@@ -20,7 +21,7 @@ REPS = int(sys.argv[1]) if len(sys.argv) > 1 else 2
 GRIDS = {"before": (), "coarse": R.RelaxationConfig().coarse_grids}
 
 phi, regions, problem = bs._case_inputs("ReachAvoid", 10)
-R.relaxation_bound(phi, regions, problem)  # imports and first calls out of the way
+R.relaxation_bound(Spec(phi, regions), problem)  # imports and first calls out of the way
 DEFAULT = R.RelaxationConfig()
 print(f"coarse grids {DEFAULT.coarse_grids}, time share {DEFAULT.coarse_time_share}, cut pool {DEFAULT.coarse_cut_pool}; "
       f"HiGHS limit 60 s per solve\n")
@@ -32,7 +33,7 @@ for name, T in CASES:
     for _ in range(REPS):
         for k, grids in GRIDS.items():
             t0 = time.perf_counter()
-            r = R.relaxation_bound(phi, regions, problem, R.RelaxationConfig(time_limit_s=60.0, coarse_grids=grids))
+            r = R.relaxation_bound(Spec(phi, regions), problem, R.RelaxationConfig(time_limit_s=60.0, coarse_grids=grids))
             out[k].append((time.perf_counter() - t0, r))
     times = {k: "/".join(f"{t:.2f}" for t, _ in v) for k, v in out.items()}
     best = {k: min(t for t, _ in v) for k, v in out.items()}

@@ -19,6 +19,7 @@ import benchmarks.scenarios.stlpy_scenarios as S
 import oracle.relaxation as R
 import stl
 from control.files import problem_from_dict
+from specs.spec import Spec
 
 LIMIT_S = 20.0
 
@@ -55,7 +56,7 @@ def main() -> None:
     fresh = "--fresh" in args
     ladders = [tuple(int(x) for x in arg.split(",") if x) for arg in args if arg != "--fresh"] or [(), R.RelaxationConfig().coarse_grids]
     warm = S.reach_avoid()
-    R.relaxation_bound(stl.parse(warm.formula()), dict(warm.regions), problem_from_dict(warm.problem()))
+    R.relaxation_bound(Spec(stl.parse(warm.formula()), dict(warm.regions)), problem_from_dict(warm.problem()))
     names = [str(g) if g else "none" for g in ladders]
     print("| instance | T | " + " | ".join(f"{n} (s)" for n in names) + " | status, robustness |")
     print("|---|---|" + "---:|" * len(names) + "---|")
@@ -66,7 +67,7 @@ def main() -> None:
         row, results = [], []
         for grids in ladders:
             t0 = time.perf_counter()
-            r = R.relaxation_bound(phi, regs, problem, R.RelaxationConfig(time_limit_s=LIMIT_S, coarse_grids=grids))
+            r = R.relaxation_bound(Spec(phi, regs), problem, R.RelaxationConfig(time_limit_s=LIMIT_S, coarse_grids=grids))
             row.append(time.perf_counter() - t0)
             results.append(r)
         first = results[0]

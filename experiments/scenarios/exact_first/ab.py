@@ -19,6 +19,7 @@ import stl
 from benchmarks.bench_scenarios import _case_inputs
 from experiments import REPO
 from oracle.nlp import NLPOracle
+from specs.spec import Spec
 
 
 def load(name: str, path: str):
@@ -33,12 +34,12 @@ codes = {"old": load("certify_old", "/tmp/certify_old.py"), "new": load("certify
 cases = [(c.split(":")[0], int(c.split(":")[1])) for c in sys.argv[1:]]
 _, _, p = _case_inputs("ReachAvoid", 10)
 for mod in codes.values():  # warm-up: IPOPT, HiGHS and CasADi loaded outside the timed calls
-    mod.certify(stl.parse("F[0,2] x[0] > 1.5"), {}, replace(p, T=2, x_min=None, x_max=None), best=True)
+    mod.certify(Spec(stl.parse("F[0,2] x[0] > 1.5"), {}), replace(p, T=2, x_min=None, x_max=None), best=True)
 for name, T in cases:
     phi, regs, prob = _case_inputs(name, T)
     for label, mod in codes.items():
         t0 = time.perf_counter()
-        r = mod.certify(phi, regs, prob, nlp=NLPOracle(), best=True, bound=True)
+        r = mod.certify(Spec(phi, regs), prob, nlp=NLPOracle(), best=True, bound=True)
         wall = time.perf_counter() - t0
         print(json.dumps({"case": f"{name} T={T}", "code": label, "wall_s": round(wall, 2), "status": r.status.value,
                           "robustness": r.robustness, "upper_bound": r.upper_bound,

@@ -17,6 +17,7 @@ import time
 from benchmarks.bench_scenarios import _case_inputs
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.relaxation import RelaxationConfig, relaxation_bound
+from specs.spec import Spec
 
 
 def main() -> None:
@@ -28,13 +29,13 @@ def main() -> None:
     for T in args.horizons:
         phi, regions, problem = _case_inputs(args.scenario, T)
         t0 = time.perf_counter()
-        nlp = NLPOracle(NLPConfig(time_limit_s=300.0, call_time_limit_s=900.0)).solve(phi, regions, problem,
+        nlp = NLPOracle(NLPConfig(time_limit_s=300.0, call_time_limit_s=900.0)).solve(Spec(phi, regions), problem,
                                                                                      best=True, rng=0)
         row = {"scenario": args.scenario, "T": T, "nlp_status": nlp.status.value, "nlp_robustness": nlp.robustness,
                "nlp_s": round(time.perf_counter() - t0, 2), "limit_s": args.limit}
         for name, start in (("with_start", nlp.controls), ("no_start", None)):
             t0 = time.perf_counter()
-            res = relaxation_bound(phi, regions, problem, RelaxationConfig(time_limit_s=args.limit), start=start)
+            res = relaxation_bound(Spec(phi, regions), problem, RelaxationConfig(time_limit_s=args.limit), start=start)
             row[name] = {"status": res.status.value, "robustness": res.robustness, "bound": res.proven_bound,
                          "witness": res.has_witness, "s": round(time.perf_counter() - t0, 2)}
         print(json.dumps(row), flush=True)

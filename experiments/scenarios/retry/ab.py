@@ -13,6 +13,7 @@ import sys
 import time
 
 from benchmarks.bench_scenarios import _case_inputs
+from specs.spec import Spec
 
 
 def load(name, path):
@@ -25,7 +26,7 @@ from dataclasses import replace
 import stl
 
 for mod in (old, new):  # warm-up
-    _, _, p = _case_inputs("ReachAvoid", 10); mod.relaxation_bound(stl.parse("F[0,2] x[0] > 1.5"), {}, replace(p, T=2))
+    _, _, p = _case_inputs("ReachAvoid", 10); mod.relaxation_bound(Spec(stl.parse("F[0,2] x[0] > 1.5"), {}), replace(p, T=2))
 for name, T, lim in cases:
     phi, regs, prob = _case_inputs(name, T)
     for label, mod in (("old", old), ("new", new)):
@@ -34,7 +35,7 @@ for name, T, lim in cases:
         def counting(*a, **k):
             r = real(*a, **k); calls.append((round(r[2], 2), r[0], "lp" if k.get("fix_binaries") is not None or (len(a) > 5 and a[5] is not None) else "milp")); return r
         mod._solve = counting
-        t0 = time.perf_counter(); r = mod.relaxation_bound(phi, regs, prob, time_limit_s=lim); wall = time.perf_counter() - t0
+        t0 = time.perf_counter(); r = mod.relaxation_bound(Spec(phi, regs), prob, time_limit_s=lim); wall = time.perf_counter() - t0
         mod._solve = real
         print(json.dumps({"case": f"{name} T={T} limit={lim}", "code": label, "wall_s": round(wall, 2), "status": r.status.value,
                           "witness": r.has_witness, "robustness": r.robustness, "upper_bound": r.upper_bound, "solves": calls}), flush=True)

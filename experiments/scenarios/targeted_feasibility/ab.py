@@ -15,6 +15,7 @@ import oracle.milp as M
 import oracle.relaxation as R
 import oracle.search as search
 from oracle.milp import solve
+from specs.spec import Spec
 
 
 def targeted_feas(model, root, config, solution, pool):
@@ -63,7 +64,7 @@ for name, T in cases:
     for rep in range(2):
         for lab in ["now"] + [f"feas{p}" for p in pools]:
             search.targeted = orig if lab == "now" else (lambda m, r, c, s, p=int(lab[4:]): targeted_feas(m, r, c, s, p))
-            t0 = time.perf_counter(); r = R.relaxation_bound(phi, regions, problem, R.RelaxationConfig(time_limit_s=60)); dt = time.perf_counter() - t0
+            t0 = time.perf_counter(); r = R.relaxation_bound(Spec(phi, regions), problem, R.RelaxationConfig(time_limit_s=60)); dt = time.perf_counter() - t0
             res.setdefault(lab, []).append((dt, r.robustness, r.upper_bound, r.status.value))
     search.targeted = orig
     line = "  ".join(f"{k}: {min(d for d,_,_,_ in v):.2f}s rob {v[0][1]:.5f}" for k, v in res.items())
