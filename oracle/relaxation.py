@@ -138,8 +138,8 @@ class RelaxationResult:
 # ------------------------------------------------------------ API ----
 
 
-def relaxation_bound(spec: Spec, problem: ControlProblem = ControlProblem(),
-                     config: RelaxationConfig = RelaxationConfig(), start: np.ndarray | None = None) -> RelaxationResult:
+def relaxation_bound(spec: Spec, problem: ControlProblem = ControlProblem(), config: RelaxationConfig = RelaxationConfig(),
+                     start: np.ndarray | None = None) -> RelaxationResult:
     """Upper-bound the best robustness a controller of ``problem`` (from ``spec.x0`` where it has
     one) can reach on ``spec``.
 
