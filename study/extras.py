@@ -26,7 +26,7 @@ from neural.model import STLController
 from neural.propose import propose
 from neural.sequences import token_texts
 from oracle.nlp import NLPOracle
-from specs.spec import Spec, spec_list
+from specs.spec import Spec
 from study.plots import save_figure
 
 
@@ -34,7 +34,7 @@ def warm_start(model: STLController, specs: SpecSet, limit: int) -> pd.DataFrame
     """One row per spec and start: certified, exact robustness, solve time."""
     oracle = NLPOracle()
     n = min(limit, len(specs))
-    batch = spec_list(specs.formulas[:n], specs.regions[:n])  # from the system's x0, as the guesses
+    batch = specs.specs[:n]  # each from its own x0 where the set has them
     guesses = propose(model, batch).controls  # a multi-hypothesis controller: its best hypothesis
     for spec in batch:  # build every structure's NLP first: time solves, not builds
         oracle.solve(spec, model.problem, starts=1)

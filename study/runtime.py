@@ -79,9 +79,8 @@ def _measure(cfg: Any, ckpt: str, main_set: str, refined: pd.DataFrame | None,
 def _network_times(model: Any, specs: Any) -> tuple[float, float]:
     """(seconds for one spec, seconds per spec in one batch) of propose: forward + exact check."""
     from neural.propose import propose
-    from specs.spec import spec_list
 
-    batch = spec_list(specs.formulas, specs.regions)  # the paper's sets: no x0 column
+    batch = specs.specs  # each row from its own x0 where the set has them
     one = _timed(lambda: propose(model, batch[:1]), 30)
     many = _timed(lambda: propose(model, batch), 3) / len(batch)
     return one, many
@@ -92,12 +91,11 @@ def _refine_rows(cfg: Any, model: Any, full: Any, specs: Any, refined: pd.DataFr
     """Network + refinement: batch 1 timed here, batched from the refine stage, and refinement until
     robustness >= 0.05 one spec at a time on specs spread over the groups."""
     from neural.refine import refine
-    from specs.spec import spec_list
     from study.presets import refine_config
 
     rcfg = refine_config(cfg)
     n1 = min(5, len(specs))
-    some, every = spec_list(specs.formulas, specs.regions), spec_list(full.formulas, full.regions)
+    some, every = specs.specs, full.specs
     refine(model, some[:1], rcfg)  # warm up, as _timed() does
     t0 = time.perf_counter()
     for i in range(n1):

@@ -92,7 +92,6 @@ def refine_one(args: tuple) -> dict[str, Any]:
     from neural.checkpoint import load_checkpoint
     from neural.data import load_specs
     from neural.refine import refine, refine_controls
-    from specs.spec import spec_list
     from study.presets import refine_config
 
     torch.set_num_threads(1)
@@ -103,10 +102,10 @@ def refine_one(args: tuple) -> dict[str, Any]:
 
         problem = args[3] if len(args) > 3 else ControlProblem()
         zeros = np.zeros((len(specs), problem.T, problem.system.control_dim))
-        res = refine_controls(problem, spec_list(specs.formulas, specs.regions), zeros, rcfg)
+        res = refine_controls(problem, specs.specs, zeros, rcfg)
     else:
         model, _ = load_checkpoint(ckpt)
-        res = refine(model, spec_list(specs.formulas, specs.regions), rcfg)
+        res = refine(model, specs.specs, rcfg)
     return {"robustness": res.robustness, "initial": res.initial_robustness, "seconds": res.seconds,
             "curve": [{"step": k, "success": float((r > 0).mean()), "mean_robustness": float(r.mean())}
                       for k, r in zip(res.trace_steps, res.trace)]}

@@ -147,3 +147,26 @@ def test_stages_run_their_tasks_on_the_run_executor(tmp_path: Path) -> None:
     pool = Pool()
     ctx = Context(dataclasses.replace(PRESETS["tiny"], parallel=4), tmp_path, runs=[], pool=pool)
     assert ctx.map(abs, [-1, 2]) == [1, 2] and pool.tasks == [-1, 2]  # not 4 local processes
+
+
+def test_the_refine_stage_starts_each_row_from_its_own_x0(tmp_path: Path) -> None:
+    import json
+
+    import pandas as pd
+
+    import stl
+    from control.files import problem_from_dict
+    from control.systems import rollout
+    from study.stages import refine_one
+
+    box = problem_from_dict({"system": {"kind": "unicycle"},
+                             "x0": {"uniform": {"low": [0, 0, -0.5], "high": [2, 2, 0.5]}}})
+    frame = pd.read_parquet("data/dev.parquet").head(5)
+    x0 = box.start.sample(np.random.default_rng(1), len(frame))
+    path = tmp_path / "starts.parquet"
+    frame.assign(x0=[json.dumps(v.tolist()) for v in x0]).to_parquet(path, index=False)
+    got = refine_one((None, str(path), dataclasses.replace(PRESETS["tiny"], refine_steps=1), box))
+    zeros = np.zeros((box.T, box.system.control_dim))
+    want = [stl.robustness(stl.parse(f), rollout(box.system, zeros, x), json.loads(r))
+            for f, r, x in zip(frame.formula, frame.regions, x0)]
+    np.testing.assert_allclose(got["initial"], want, atol=1e-6)  # zero controls from each row's start
