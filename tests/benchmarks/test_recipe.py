@@ -53,3 +53,38 @@ def test_the_recipe_refuses_bad_arguments(tmp_path: Path) -> None:
     for args in ([], ["x", str(tmp_path)], ["0", str(tmp_path), "0"]):
         out = subprocess.run(["bash", "experiments/hypotheses/recipe.sh", *args], capture_output=True, text=True)
         assert out.returncode == 2 and len(out.stderr.strip().splitlines()) == 1, out.stderr
+
+
+WIDE = Path("results/hypotheses/wide_scratch")
+
+
+def _committed(name: str, seed: int) -> list[Path]:
+    """The committed run directories a named schedule's phases repeat, for ``seed``."""
+    if name == "recipe":
+        return [RUNS / run.replace("_s0", f"_s{seed}") for run in PHASES.values()]
+    return [WIDE / ("runs" if seed == 0 else f"seed{seed}") / phase for phase in PHASES]
+
+
+@pytest.mark.parametrize("name", ["recipe", "wide"])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_named_schedules_are_the_committed_runs_settings(name: str, seed: int) -> None:
+    """``study train --schedule recipe|wide`` (neural/schedules/) gives each phase the settings of the
+    committed run it repeats (the tenth round, and the 64-unit wide_scratch runs), seed offsets included."""
+    from neural.model import model_config_for
+    from neural.schedule import check_schedule, load_schedule
+
+    schedule = load_schedule(name)
+    base = TrainConfig(seed=seed, eval_set="data/test_main.parquet")
+    model = {**model_config_for("tree_attn").__dict__, **dict(schedule.model)}
+    for cfg, committed in zip(check_schedule(schedule, base), _committed(name, seed), strict=True):
+        want = json.loads((committed / "config.json").read_text())
+        assert model == want["model"], committed
+        got = cfg.__dict__
+        for field in set(want["train"]) | set(got):
+            if field in ("init_from", "demonstrations", "train_pool"):  # paths: the schedule's are absolute
+                w = want["train"].get(field)
+                assert (got[field] is None) == (w is None) or field == "init_from", (committed, field)
+                if w is not None and got[field] is not None:
+                    assert Path(got[field]).resolve() == Path(w).resolve(), (committed, field)
+            else:
+                assert got[field] == want["train"].get(field, getattr(TrainConfig, field)), (committed, field)
