@@ -14,14 +14,12 @@ from study.commands import (
     LONG_BUILD_T,  # noqa: F401  (importable from here, as before the commands moved)
     cmd_ablation,
     cmd_check,
-    cmd_control,
     cmd_dataset,
-    cmd_evaluate,
     cmd_plot_learning_curves,
     cmd_run,
     cmd_solve,
-    cmd_train,
 )
+from study.neural_commands import cmd_control, cmd_evaluate, cmd_train
 from study.options import UsageError
 
 
