@@ -108,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("dataset", help="generate a certified test set",
                        description="Sample specifications per group (the 19 types of T1-T4, or T'1-T'3), certify them with the oracle, and write Parquet plus a JSON manifest. Resumable: rerun the same command after an interruption.")
-    p.add_argument("--set", choices=sorted(DATASET_SETS), default="dev", help="main (19 types x 200), extra (T'1-T'3 x 200) or dev (all 22 groups x 5); default dev")
+    p.add_argument("--set", choices=sorted(DATASET_SETS), default="dev", help="main (19 types x 200), extra (T'1-T'3 x 200), dev (all 22 groups x 5) or telograf (the TeLoGraF form's four families x 200, circles and a start per pair; with --problem benchmarks/problems/telograf_linear.json or telograf_dubins.json); default dev")
     p.add_argument("--per-group", type=int, default=None, metavar="N", help="certified specifications per group (overrides the set's)")
     p.add_argument("--out", metavar="PATH", default=None, help="output path without suffix (default data/test_main, data/test_extra or data/dev)")
     p.add_argument("--workers", type=int, default=None, metavar="N", help="worker processes (default: all cores)")

@@ -90,6 +90,7 @@ DATASET_SETS = {
     "main": ("main", 200, "data/test_main"),
     "extra": ("extra", 200, "data/test_extra"),
     "dev": ("all", 5, "data/dev"),
+    "telograf": ("telograf", 200, "data/telograf"),  # with --problem benchmarks/problems/telograf_*.json
 }
 
 

@@ -21,7 +21,7 @@ def training_runs(cfg: Any) -> list[dict[str, Any]]:
         for m in cfg.multi_hypothesis:
             if cfg.multi_schedule:
                 name = cfg.multi_schedule
-                runs.append({"name": f"{m}_{name}_s{seed}", "model": f"{m}_{name}", "base": m, "schedule": name,
+                runs.append({"name": f"{m}_{name}_oracle_s{seed}", "model": f"{m}_{name}", "base": m, "schedule": name,
                              "objective": "oracle", "seed": seed})
                 continue
             k = cfg.hypotheses

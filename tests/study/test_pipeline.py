@@ -48,16 +48,16 @@ def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None
     assert mine.proposal_robustness.to_numpy() == pytest.approx(theirs.robustness.to_numpy(), abs=1e-3)
     t7 = pd.read_csv(out / "table_vii.csv")
     assert list(t7["row"]) == list(range(1, 20))
-    for run in ("seq_attn_paper_s0", "tree_paper_s0", "tree_attn_oracle_s0", "tree_small_s0"):
+    for run in ("seq_attn_paper_s0", "tree_paper_s0", "tree_attn_oracle_s0", "tree_small_oracle_s0"):
         assert (out / "runs" / run / "checkpoint.pt").exists()
     # the multi-hypothesis run: its own Table II row (no paper value), per-type column, chosen hypotheses
     t2 = pd.read_csv(out / "table_ii.csv").set_index(["model", "objective"])
     assert ("tree_small", "oracle") in t2.index and pd.isna(t2.loc[("tree_small", "oracle"), "paper_success"])
     assert "tree_small" in pd.read_csv(out / "table_vii_oracle.csv").columns
-    assert set(evals[evals.run == "tree_small_s0"].hypothesis) <= {0, 1, 2, 3}
+    assert set(evals[evals.run == "tree_small_oracle_s0"].hypothesis) <= {0, 1, 2, 3}
     assert "tree_small" in report and "4 hypotheses" in pd.read_csv(out / "runtime.csv").what.str.cat()
     assert "## The best controller" in report.split("## Table II")[0]  # the report leads with it
-    phases = sorted(p.name for p in (out / "runs" / "tree_small_s0" / "phases").iterdir() if p.is_dir())
+    phases = sorted(p.name for p in (out / "runs" / "tree_small_oracle_s0" / "phases").iterdir() if p.is_dir())
     assert phases == ["1_im", "2_b40", "3_pool"]  # trained by its schedule, phase after phase
 
 

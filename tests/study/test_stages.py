@@ -170,3 +170,14 @@ def test_the_refine_stage_starts_each_row_from_its_own_x0(tmp_path: Path) -> Non
     want = [stl.robustness(stl.parse(f), rollout(box.system, zeros, x), json.loads(r))
             for f, r, x in zip(frame.formula, frame.regions, x0)]
     np.testing.assert_allclose(got["initial"], want, atol=1e-6)  # zero controls from each row's start
+
+
+@pytest.mark.parametrize("preset", sorted(PRESETS))
+def test_every_runs_name_is_its_model_objective_and_seed(preset: str) -> None:
+    """The name the evaluate stage's best run is found by (``StageContext.best_run``), for every run."""
+    from study.training import training_runs
+
+    cfg = dataclasses.replace(PRESETS[preset], seeds=2)
+    runs = training_runs(cfg)
+    assert runs and all(r["name"] == f"{r['model']}_{r['objective']}_s{r['seed']}" for r in runs)
+    assert len({r["name"] for r in runs}) == len(runs)
