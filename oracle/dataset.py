@@ -59,7 +59,7 @@ from oracle.certify import CertifyStrategy, certify
 from oracle.dataset_journal import GroupState, Journal, Schedule, read_journal, run_pool, run_serial
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.result import OracleStatus
-from specs import paper_tables, sampler, templates, type_keys
+from specs import paper_tables, sampler, telograf, templates, type_keys
 from specs.sampler import sampler_for
 
 #: Bump when the meaning of an attempt changes, so old journals are not reused.
@@ -91,11 +91,18 @@ class Group:
     variant_ids: tuple[str, ...]
 
 
+#: A group's variant id for a TeLoGraF family: this prefix, then the family's name.
+TELOGRAF = "telograf:"
+
+
 @lru_cache(maxsize=None)
 def paper_groups(which: str) -> tuple[Group, ...]:
-    """``'main'``: the 19 types of T1-T4 (Table VII rows); ``'extra'``: T'1-T'3; ``'all'``: both."""
+    """``'main'``: the 19 types of T1-T4 (Table VII rows); ``'extra'``: T'1-T'3; ``'all'``: both;
+    ``'telograf'``: the TeLoGraF form's four families (:mod:`specs.telograf`)."""
+    if which == "telograf":
+        return tuple(Group(f, (f"{TELOGRAF}{f}",)) for f in telograf.FAMILIES)
     if which not in ("main", "extra", "all"):
-        raise ValueError(f"unknown group set {which!r}; choose main, extra or all")
+        raise ValueError(f"unknown group set {which!r}; choose main, extra, all or telograf")
     out: list[Group] = []
     if which in ("main", "all"):
         by_row: dict[int, list[str]] = {}
@@ -112,7 +119,7 @@ class DatasetConfig:
     """What to generate."""
 
     groups: str = "main"
-    """main (19 types of T1-T4), extra (T'1-T'3) or all"""
+    """main (19 types of T1-T4), extra (T'1-T'3), all, or telograf (the TeLoGraF form's four families)"""
     per_group: int = 200
     """certified specifications kept per group"""
     seed: int = 0
@@ -149,10 +156,17 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
     ss = np.random.SeedSequence(cfg.seed, spawn_key=(group_index, attempt))
     rng = np.random.default_rng(ss)
     variant = group.variant_ids[int(rng.integers(len(group.variant_ids)))]
-    spec = sampler.sample_spec(variant, rng, sampler_for(problem))
+    if variant.startswith(TELOGRAF):  # the family draws its circles and its own start (clear of them)
+        form = telograf.FormConfig(T=problem.T, workspace=problem.workspace)
+        spec = telograf.sample(variant.removeprefix(TELOGRAF), rng, form, problem.system.state_dim)
+        problem = problem.starting_at(spec.x0)
+    else:
+        spec = sampler.sample_spec(variant, rng, sampler_for(problem))
     record: dict[str, Any] = {"group": group.name, "group_index": group_index, "attempt": attempt,
                               **spec.to_record(), "seed": cfg.seed}
-    if problem.start is not None:  # the pair (x0, phi): x0 from its own stream, the spec's draws untouched
+    if spec.x0 is not None:
+        record["x0"] = json.dumps([float(v) for v in spec.x0])
+    elif problem.start is not None:  # the pair (x0, phi): x0 from its own stream, the spec's draws untouched
         x0 = problem.start.sample(np.random.default_rng(
             np.random.SeedSequence(cfg.seed, spawn_key=(group_index, attempt, START_STREAM))))
         problem = problem.starting_at(x0)
