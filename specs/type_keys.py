@@ -16,7 +16,7 @@ class _TypeKey(Visitor):
     def visit_InRegion(self, phi: Formula) -> str:
         return "in"
 
-    visit_InBox = visit_InRegion
+    visit_InBox = visit_InCircle = visit_InRegion
 
     def visit_TrueF(self, phi: TrueF) -> str:
         return "true"

@@ -10,11 +10,12 @@ from stl.parser import ParseError, parse
 from stl.printer import to_text
 from stl.regions import check_regions
 from stl.syntax import (
-    MAX_DEPTH, Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, check_box,
+    MAX_DEPTH, Always, And, Circle, Compare, Eventually, FalseF, Formula, InBox, InCircle, InRegion, Not, Or, TrueF,
+    Until, check_box,
 )
 
 __all__ = [
-    "Always", "And", "Compare", "Eventually", "FalseF", "Formula", "InBox", "InRegion", "MAX_DEPTH",
+    "Always", "And", "Circle", "Compare", "Eventually", "FalseF", "Formula", "InBox", "InCircle", "InRegion", "MAX_DEPTH",
     "Not", "Or", "ParseError", "TrueF", "Until", "check_box", "check_regions", "depth",
     "max_state_index", "parse", "region_names", "robustness", "robustness_batch",
     "robustness_signal", "to_text",

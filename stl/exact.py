@@ -31,6 +31,9 @@ class ExactNumpy:
     def min2(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.minimum(x, y)
 
+    def norm2(self, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+        return np.hypot(dx, dy)
+
     def window(self, x: np.ndarray, a: Any, b: Any, mode: str) -> np.ndarray:
         if mode not in ("max", "min"):
             raise ValueError(f"unknown window mode {mode!r}")

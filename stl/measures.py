@@ -3,7 +3,7 @@ it reads, the largest state component it reads."""
 
 from __future__ import annotations
 
-from stl.syntax import MAX_DEPTH, Compare, Formula, InBox, InRegion
+from stl.syntax import MAX_DEPTH, Compare, Formula, InBox, InCircle, InRegion
 
 
 def depth(phi: Formula) -> int:
@@ -36,7 +36,7 @@ def max_state_index(phi: Formula) -> int:
     """Largest state component the formula reads (positions are 0 and 1); -1 if none."""
     best = -1
     for node in phi.walk():
-        if isinstance(node, (InRegion, InBox)):
+        if isinstance(node, (InRegion, InBox, InCircle)):
             best = max(best, 1)
         elif isinstance(node, Compare):
             best = max(best, node.index)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 from stl.measures import depth
 from stl.syntax import (
-    MAX_DEPTH, Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until,
+    MAX_DEPTH, Always, And, Compare, Eventually, FalseF, Formula, InBox, InCircle, InRegion, Not, Or, TrueF, Until,
 )
 
 #: Interval bounds above this are refused (they exceed any horizon and int64 masks).
@@ -175,6 +175,9 @@ class _Parser:
             if tok.text == "in":
                 self.i += 1
                 return self.region()
+            if tok.text == "in_circle":
+                self.i += 1
+                return self.circle()
             if tok.text == "x":
                 self.i += 1
                 return self.comparison()
@@ -187,7 +190,7 @@ class _Parser:
             self.expect(")", "')'")
             self.brackets -= 1
             return phi
-        raise self.error("a formula ('!', 'F', 'G', '(', 'in', 'x', 'true' or 'false')")
+        raise self.error("a formula ('!', 'F', 'G', '(', 'in', 'in_circle', 'x', 'true' or 'false')")
 
     def interval(self) -> tuple[int, int]:
         start = self.expect("[", "'[' opening an interval")
@@ -238,6 +241,18 @@ class _Parser:
         if x0 > x1 or y0 > y1:
             raise ParseError(f"box {vals} is empty: need x0 <= x1 and y0 <= y1", tok.pos, self.text)
         return InBox(x0, x1, y0, y1)
+
+    def circle(self) -> Formula:
+        """``in_circle(cx, cy, r)``, after the word: three numbers, r > 0."""
+        start = self.expect("(", "'(' after 'in_circle'")
+        vals = [self.number()]
+        for _ in range(2):
+            self.expect(",", "',' between circle numbers (a circle has three: cx, cy, r)")
+            vals.append(self.number())
+        self.expect(")", "')' after a circle's three numbers")
+        if not vals[2] > 0:
+            raise ParseError(f"circle {vals} has radius {vals[2]}: need r > 0", start.pos, self.text)
+        return InCircle(*vals)
 
     def comparison(self) -> Formula:
         self.expect("[", "'[' after 'x'")

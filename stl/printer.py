@@ -7,7 +7,7 @@ atoms each have their own case.
 
 from __future__ import annotations
 
-from stl.syntax import PRINTER, Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, bare_operand, node_info
+from stl.syntax import PRINTER, Compare, FalseF, Formula, InBox, InCircle, InRegion, TrueF, Visitor, bare_operand, node_info
 
 
 def format_number(v: float) -> str:
@@ -27,6 +27,9 @@ class _AtomText(Visitor):
 
     def visit_InBox(self, phi: InBox) -> str:
         return "in(" + ", ".join(format_number(v) for v in phi.box) + ")"
+
+    def visit_InCircle(self, phi: InCircle) -> str:
+        return "in_circle(" + ", ".join(format_number(v) for v in phi.circle.params) + ")"
 
     def visit_Compare(self, phi: Compare) -> str:
         return f"x[{phi.index}] {phi.op} {format_number(phi.value)}"

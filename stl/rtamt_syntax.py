@@ -7,16 +7,20 @@ terms (``tests/stl/test_exact_vs_rtamt.py`` pins the rtamt behaviour they rely o
 * rtamt has no ``true``/``false`` expression: on an ``L``-sample trace
   ``always[L,L](x0 >= 0)`` is ``+inf`` and ``eventually[L,L](x0 >= 0)`` is ``-inf`` at
   every step (empty windows);
+* a circle's ``r - |q - c|`` is rtamt arithmetic, ``(r - sqrt(dx * dx + dy * dy)) >= 0.0``,
+  not the same floating-point operations as ours (``hypot``): values agree to rounding;
 * rtamt's ``p until[a,b] q`` needs ``p`` on ``[t, t1)`` only; ours also at ``t1``, so it
   is rtamt's ``p until[a,b] (p and q)``.
 """
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Any, Mapping
 
+from stl.shapes import Circle
 from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor, node_info,
+    Always, And, Compare, Eventually, FalseF, Formula, InBox, InCircle, InRegion, Not, Or, TrueF, Until, Visitor,
+    node_info,
 )
 
 #: rtamt's words for the operators whose cases are shared, by kind.
@@ -32,8 +36,14 @@ def _box(x0: float, x1: float, y0: float, y1: float) -> str:
             f"(x1 >= {_num(y0)}) and (x1 <= {_num(y1)}))")
 
 
+def _circle(circle: Circle) -> str:
+    """The signed distance ``r - |q - c|`` in rtamt's arithmetic (it has ``sqrt``), compared with 0."""
+    dx, dy = f"(x0 - {_num(circle.cx)})", f"(x1 - {_num(circle.cy)})"
+    return f"(({_num(circle.r)} - sqrt(({dx} * {dx}) + ({dy} * {dy}))) >= 0.0)"
+
+
 class _RtamtText(Visitor):
-    def __init__(self, regions: Mapping[str, Sequence[float]], length: int) -> None:
+    def __init__(self, regions: Mapping[str, Any], length: int) -> None:
         self.regions, self.length = regions, length
 
     def visit_TrueF(self, node: TrueF) -> str:
@@ -43,7 +53,11 @@ class _RtamtText(Visitor):
         return f"(eventually[{self.length},{self.length}](x0 >= 0.0))"
 
     def visit_InRegion(self, node: InRegion) -> str:
-        return _box(*self.regions[node.name])
+        region = self.regions[node.name]
+        return _circle(region) if isinstance(region, Circle) else _box(*region)
+
+    def visit_InCircle(self, node: InCircle) -> str:
+        return _circle(node.circle)
 
     def visit_InBox(self, node: InBox) -> str:
         return _box(*node.box)
@@ -70,6 +84,6 @@ class _RtamtText(Visitor):
         return f"({p} until[{node.a},{node.b}] ({p} and {q}))"
 
 
-def to_rtamt(phi: Formula, regions: Mapping[str, Sequence[float]], length: int) -> str:
+def to_rtamt(phi: Formula, regions: Mapping[str, Any], length: int) -> str:
     """rtamt specification text of ``phi`` for a trace of ``length`` samples."""
     return _RtamtText(regions, length).visit(phi)

@@ -27,7 +27,11 @@ from typing import Any, Mapping, Protocol, Sequence
 import numpy as np
 
 from stl.measures import check_depth
-from stl.syntax import MAX_DEPTH, Box, Compare, Formula, InBox, InRegion, Visitor, node_info
+from stl.predicates import (  # noqa: F401  (halfspaces, circle_of: importable from here too)
+    circle_of, halfspaces, predicate_signal, predicate_terms,
+)
+from stl.shapes import Circle, Region
+from stl.syntax import MAX_DEPTH, Formula, InRegion, node_info
 
 Signal = Any  # backend array, rows x L
 
@@ -42,6 +46,8 @@ class Ops(Protocol):
     def neg(self, x: Signal) -> Signal: ...
     def max2(self, x: Signal, y: Signal) -> Signal: ...
     def min2(self, x: Signal, y: Signal) -> Signal: ...
+    def norm2(self, dx: Signal, dy: Signal) -> Signal:
+        """``sqrt(dx^2 + dy^2)`` elementwise (a circle's distance; backends with gradients guard 0)."""
     def window(self, x: Signal, a: Any, b: Any, mode: str) -> Signal:
         """``y[t] = max|min of x[s]`` over :func:`window_steps`; empty -> neg_inf|pos_inf."""
     def keep_rows(self, x: Signal, keep: Any, fill: float) -> Signal:
@@ -53,7 +59,7 @@ class Ops(Protocol):
 # ------------------------------------------------------------ the rules ----
 
 #: Kinds of node, as the drivers name them.
-KINDS = ("true", "false", "box", "cmp", "not", "and", "or", "F", "G", "U")
+KINDS = ("true", "false", "box", "circle", "cmp", "not", "and", "or", "F", "G", "U")
 
 
 def kind_of(node: Formula) -> str:
@@ -64,46 +70,21 @@ def kind_of(node: Formula) -> str:
     return kind
 
 
+#: The kinds whose value is a predicate's (:func:`predicate_signal`).
+PREDICATE_KINDS = ("box", "circle", "cmp")
+
+
 def window_steps(t: int, a: int, b: int, last: int) -> range:
     """The window of ``F``/``G``/``U`` at step ``t``: ``s in [t + a, t + b]`` cut at ``last`` (= T)."""
     return range(t + a, min(t + b, last) + 1)
 
 
-class _Halfspaces(Visitor):
-    def visit_InRegion(self, node: InRegion, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
-        if node.name not in regions:
-            known = ", ".join(sorted(regions)) or "none given"
-            raise ValueError(f"unknown region {node.name!r} (regions: {known})")
-        return self._box(regions[node.name])
-
-    def visit_InBox(self, node: InBox, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
-        return self._box(node.box)
-
-    def visit_Compare(self, node: Compare, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
-        if node.op in (">", ">="):
-            return [(node.index, 1.0, -node.value)]
-        return [(node.index, -1.0, node.value)]
-
-    @staticmethod
-    def _box(box: Box) -> list[tuple[int, float, float]]:
-        x0, x1, y0, y1 = box
-        return [(0, 1.0, -x0), (0, -1.0, x1), (1, 1.0, -y0), (1, -1.0, y1)]
-
-
-_HALFSPACES = _Halfspaces()
-
-
-def halfspaces(node: Formula, regions: Mapping[str, Box]) -> list[tuple[int, float, float]]:
-    """A predicate as affine terms ``sign * x[index] + offset``; its value is their min."""
-    return _HALFSPACES.visit(node, regions)
-
-
-def predicate_signal(terms: Sequence[Signal], ops: Ops) -> Signal:
-    """A predicate's robustness: the min of its affine terms."""
-    out = terms[0]
-    for term in terms[1:]:
-        out = ops.min2(out, term)
-    return out
+def predicate_kind(node: Formula, regions: Mapping[str, Region]) -> str:
+    """:func:`kind_of`, with ``in(NAME)`` of a circle as ``"circle"`` (its rule depends on the region)."""
+    kind = kind_of(node)
+    if kind == "box" and isinstance(node, InRegion) and isinstance(regions.get(node.name), Circle):
+        return "circle"
+    return kind
 
 
 def apply_operator(kind: str, kids: Sequence[Signal], a: Any, b: Any, ops: Ops, length: int) -> Signal:
@@ -165,16 +146,17 @@ class TreeBackend(Ops, Protocol):
         """State component ``index`` over time, as a signal."""
 
 
-def evaluate_tree(phi: Formula, states: Any, ops: TreeBackend, regions: Mapping[str, Box]) -> Signal:
+def evaluate_tree(phi: Formula, states: Any, ops: TreeBackend, regions: Mapping[str, Region]) -> Signal:
     """Robustness signal of one formula at every time step."""
     check_depth(phi)
     length = ops.length(states)
 
     def rec(node: Formula) -> Signal:
         kind = kind_of(node)
-        if kind in ("box", "cmp"):
-            terms = [sign * ops.component(states, i) + off for i, sign, off in halfspaces(node, regions)]
-            return predicate_signal(terms, ops)
+        if kind in PREDICATE_KINDS:
+            halfs, radius = predicate_terms(node, regions)
+            terms = [sign * ops.component(states, i) + off for i, sign, off in halfs]
+            return predicate_signal(terms, ops, radius)
         if kind == "true":
             return ops.const(ops.component(states, 0), ops.pos_inf)
         if kind == "false":
@@ -201,6 +183,7 @@ class Group:
     hs_index: np.ndarray  # (R, K) int64, predicates only
     hs_sign: np.ndarray  # (R, K) float64
     hs_offset: np.ndarray  # (R, K) float64
+    radius: np.ndarray  # (R,) float64, circles only (else (0,)): the value is radius - |terms|
 
     @property
     def rows(self) -> int:
@@ -243,7 +226,7 @@ def _preorder(phi: Formula, base: int) -> tuple[list[Formula], list[list[int]], 
 
 
 def _group(kind: str, start: int, nodes: list[Formula], children: list[list[int]], formula: list[int],
-           region_list: Sequence[Mapping[str, Box]]) -> "Group":
+           region_list: Sequence[Mapping[str, Region]]) -> "Group":
     """The :class:`Group` of one (height, kind): its nodes, their children's global ids and formulas."""
     info = node_info(nodes[0])  # one kind, one arity
     arity, rows = info.arity, len(nodes)
@@ -253,24 +236,29 @@ def _group(kind: str, start: int, nodes: list[Formula], children: list[list[int]
     else:
         ab = np.zeros((rows, 2), dtype=np.int64)
     traj = np.array(formula, dtype=np.int64)
-    if kind in ("box", "cmp"):
-        hs = [halfspaces(n, region_list[f]) for n, f in zip(nodes, formula)]
+    radius = np.zeros(0, dtype=np.float64)
+    if kind in PREDICATE_KINDS:
+        both = [predicate_terms(n, region_list[f]) for n, f in zip(nodes, formula)]
+        hs = [h for h, _ in both]
+        if kind == "circle":
+            radius = np.array([r for _, r in both], dtype=np.float64)
         hs_index = np.array([[h[0] for h in row] for row in hs], dtype=np.int64)
         hs_sign = np.array([[h[1] for h in row] for row in hs], dtype=np.float64)
         hs_offset = np.array([[h[2] for h in row] for row in hs], dtype=np.float64)
     else:
         hs_index = np.zeros((rows, 0), dtype=np.int64)
         hs_sign = hs_offset = np.zeros((rows, 0), dtype=np.float64)
-    return Group(kind, start, kids, ab[:, 0], ab[:, 1], traj, hs_index, hs_sign, hs_offset)
+    return Group(kind, start, kids, ab[:, 0], ab[:, 1], traj, hs_index, hs_sign, hs_offset, radius)
 
 
-def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box]] | Mapping[str, Box] | None) -> Plan:
+def compile_plan(formulas: Sequence[Formula],
+                 regions: Sequence[Mapping[str, Region]] | Mapping[str, Region] | None) -> Plan:
     """Lay out the nodes of many formulas by (height, kind) for :func:`evaluate_plan`.
 
     ``regions`` is one map shared by all formulas, or one map per formula.
     """
     if isinstance(regions, Mapping) or regions is None:
-        region_list: Sequence[Mapping[str, Box]] = [regions or {}] * len(formulas)
+        region_list: Sequence[Mapping[str, Region]] = [regions or {}] * len(formulas)
     else:
         region_list = regions
         if len(region_list) != len(formulas):
@@ -291,6 +279,8 @@ def compile_plan(formulas: Sequence[Formula], regions: Sequence[Mapping[str, Box
             kind = kinds.get(type(node))
             if kind is None:
                 kind = kinds[type(node)] = kind_of(node)
+            if kind == "box":  # in(NAME) of a circle follows the circle's rule
+                kind = predicate_kind(node, region_list[f])
             buckets.setdefault((heights[my], kind), []).append(base + my)
         flat_nodes.extend(nodes)
         flat_formula.extend([f] * len(nodes))
@@ -331,12 +321,12 @@ def evaluate_plan(plan: Plan, states: Any, ops: PlanBackend) -> Signal:
     length = states.shape[1]
     table = None
     for g in plan.groups:
-        if g.kind in ("box", "cmp"):
+        if g.kind in PREDICATE_KINDS:
             comps = ops.gather_components(states, ops.index(g.traj, states), ops.index(g.hs_index, states))
             sign = ops.values(g.hs_sign, states)
             off = ops.values(g.hs_offset, states)
             terms = [sign[:, k, None] * comps[:, k, :] + off[:, k, None] for k in range(g.hs_index.shape[1])]
-            out = predicate_signal(terms, ops)
+            out = predicate_signal(terms, ops, ops.values(g.radius, states)[:, None] if g.kind == "circle" else None)
         elif g.kind in ("true", "false"):
             like = states[ops.index(g.traj, states), :, 0]
             out = ops.const(like, ops.pos_inf if g.kind == "true" else ops.neg_inf)
@@ -374,5 +364,5 @@ def repeat_plan(plan: Plan, k: int) -> Plan:
             else np.zeros((g.rows * k, g.children.shape[1]), dtype=np.int64)
         groups.append(Group(g.kind, g.start * k, children, rep(g.a), rep(g.b),
                             (g.traj[:, None] * k + r).reshape(-1), rep(g.hs_index), rep(g.hs_sign),
-                            rep(g.hs_offset)))
+                            rep(g.hs_offset), rep(g.radius)))
     return Plan(tuple(groups), new_id(plan.roots).reshape(-1), plan.max_index)

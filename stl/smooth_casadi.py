@@ -61,6 +61,13 @@ class SmoothCasadi:
     def min2(self, x: Any, y: Any) -> Any:
         return -self.max2(-x, -y)
 
+    def norm2(self, dx: Any, dy: Any) -> Any:
+        """``sqrt(dx^2 + dy^2)``, exact in value; at 0 its derivatives are 0, not NaN (the square root
+        reads 1 there and its branch is dropped: CasADi's if_else zeroes the branch not taken)."""
+        sq = dx * dx + dy * dy
+        positive = sq > 0
+        return ca.if_else(positive, ca.sqrt(ca.if_else(positive, sq, 1.0)), 0.0)
+
     def window(self, x: Any, a: Any, b: Any, mode: str) -> Any:
         if mode not in ("max", "min"):
             raise ValueError(f"unknown window mode {mode!r}")

@@ -54,6 +54,13 @@ class SmoothTorch:
     def min2(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         return -self.max2(-x, -y)
 
+    def norm2(self, dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
+        """``sqrt(dx^2 + dy^2)``, exact in value; at 0 its gradient is 0 (a subgradient), not NaN:
+        the square root reads 1 there and its result is masked out."""
+        sq = dx * dx + dy * dy
+        positive = sq > 0
+        return torch.where(positive, torch.sqrt(torch.where(positive, sq, torch.ones_like(sq))), torch.zeros_like(sq))
+
     def _offset(self, length: int, device: torch.device) -> torch.Tensor:
         key = (length, device)
         if key not in self._offsets:

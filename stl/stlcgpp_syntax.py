@@ -19,15 +19,17 @@ dependency only). What stlcg++ 0.0.2 does, read from ``stlcgpp/formula.py`` and 
 
 Our predicates are written with stlcg++'s ``GreaterThan`` (``x - c``) and ``LessThan``
 (``c - x``): the same floating-point operations as ours. stlcg++ has no Boolean constants,
-so ``true``/``false`` raise.
+so ``true``/``false`` raise. A circle is stlcg++'s ``GreaterThan`` of a ``Predicate`` whose
+function is the signed distance ``r - |q - c|`` (written with torch here: stlcg++ has no circle).
 """
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
+from stl.shapes import Circle
 from stl.syntax import (
-    Always, And, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
+    Always, And, Compare, Eventually, FalseF, Formula, InBox, InCircle, InRegion, Not, Or, TrueF, Until, Visitor,
 )
 
 
@@ -41,8 +43,18 @@ class _Component:
         return signal[..., self.index]
 
 
+class _SignedDistance:
+    """``r - |q - c|`` of a ``(L, n)`` signal's position: the function of a circle's stlcg++ ``Predicate``."""
+
+    def __init__(self, circle: Circle) -> None:
+        self.cx, self.cy, self.r = (float(v) for v in circle.params)
+
+    def __call__(self, signal: Any) -> Any:
+        return self.r - ((signal[..., 0] - self.cx) ** 2 + (signal[..., 1] - self.cy) ** 2).sqrt()
+
+
 class _StlcgppModules(Visitor):
-    def __init__(self, regions: Mapping[str, Sequence[float]], module: Any) -> None:
+    def __init__(self, regions: Mapping[str, Any], module: Any) -> None:
         self.regions, self.f = regions, module
         self.components: dict[int, Any] = {}
 
@@ -62,10 +74,17 @@ class _StlcgppModules(Visitor):
     def visit_FalseF(self, node: FalseF) -> Any:
         raise ValueError("stlcg++ has no Boolean constants: false cannot be translated")
 
+    def circle(self, circle: Circle) -> Any:
+        return self.f.GreaterThan(self.f.Predicate("circle", _SignedDistance(circle)), 0.0)
+
     def visit_InRegion(self, node: InRegion) -> Any:
         if node.name not in self.regions:
             raise ValueError(f"unknown region {node.name!r}")
-        return self.box(*self.regions[node.name])
+        region = self.regions[node.name]
+        return self.circle(region) if isinstance(region, Circle) else self.box(*region)
+
+    def visit_InCircle(self, node: InCircle) -> Any:
+        return self.circle(node.circle)
 
     def visit_InBox(self, node: InBox) -> Any:
         return self.box(*node.box)
@@ -93,7 +112,7 @@ class _StlcgppModules(Visitor):
         return self.f.Until(self.visit(node.left), self.visit(node.right), [node.a, node.b])
 
 
-def to_stlcgpp(phi: Formula, regions: Mapping[str, Sequence[float]] | None = None) -> Any:
+def to_stlcgpp(phi: Formula, regions: Mapping[str, Any] | None = None) -> Any:
     """stlcg++'s formula module for ``phi``; evaluate it on one ``(L, n)`` signal."""
     from stlcgpp import formula as module  # a test dependency: imported only here
 

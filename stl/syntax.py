@@ -13,16 +13,15 @@ therefore fails loudly in every place not yet taught about it.
 from __future__ import annotations
 
 import math
-import numbers
-from collections import abc
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Iterator, Sequence, Union
+from typing import Any, Callable, ClassVar, Iterator, Union
+
+from stl.shapes import Box, Circle, check_box, check_circle  # noqa: F401  (Box, check_box: importable from here too)
 
 #: Deepest nesting any entry point accepts; keeps every recursive walk far from
 #: Python's recursion limit (the parser reports deeper input as a ParseError).
 MAX_DEPTH = 100
 
-Box = tuple[float, float, float, float]
 #: the canonical printer, ``[stl.printer.to_text]``: registered by :mod:`stl.printer` (which the
 #: package imports), so that the syntax never imports the printer that reads it
 PRINTER: list[Callable[["Formula"], str]] = []
@@ -156,7 +155,7 @@ class FalseF(Formula):
 
 @dataclass(frozen=True, slots=True)
 class InRegion(Formula):
-    """``in(NAME)``: the position (state 0, 1) lies in the named box."""
+    """``in(NAME)``: the position (state 0, 1) lies in the named region (a box or a circle)."""
 
     info: ClassVar[NodeInfo] = NodeInfo("box", 0, binding=TIGHT)
 
@@ -190,6 +189,28 @@ class InBox(Formula):
         return 0
 
 
+@dataclass(frozen=True, slots=True)
+class InCircle(Formula):
+    """``in_circle(cx, cy, r)``: the position lies in this literal disk (signed distance ``r - |q - c|``)."""
+
+    info: ClassVar[NodeInfo] = NodeInfo("circle", 0, binding=TIGHT)
+
+    cx: float
+    cy: float
+    r: float
+
+    def __post_init__(self) -> None:
+        check_circle(self.circle.params, "circle")
+
+    @property
+    def circle(self) -> Circle:
+        return Circle(self.cx, self.cy, self.r)
+
+    @property
+    def horizon(self) -> int:
+        return 0
+
+
 COMPARISONS = (">", ">=", "<", "<=")
 
 
@@ -216,7 +237,7 @@ class Compare(Formula):
         return 0
 
 
-Predicate = Union[InRegion, InBox, Compare]
+Predicate = Union[InRegion, InBox, InCircle, Compare]
 
 # ------------------------------------------------------------ operators ----
 
@@ -352,46 +373,6 @@ class Until(Formula):
 
 
 #: Every node class, atoms first; each declares its :class:`NodeInfo`.
-NODE_CLASSES = (TrueF, FalseF, InRegion, InBox, Compare, Not, And, Or, Eventually, Always, Until)
+NODE_CLASSES = (TrueF, FalseF, InRegion, InBox, InCircle, Compare, Not, And, Or, Eventually, Always, Until)
 ATOMS = tuple(c for c in NODE_CLASSES if c.info.arity == 0)
 TEMPORAL = tuple(c for c in NODE_CLASSES if c.info.temporal)
-
-
-# ------------------------------------------------------------- helpers ----
-
-
-def _to_float(v: float) -> float:
-    """``float(v)``, with an int too large for a float (e.g. 10**400 from JSON) as infinity."""
-    try:
-        return float(v)
-    except OverflowError:
-        return math.inf if v > 0 else -math.inf
-
-
-def check_box(box: Sequence[float], what: str) -> Box:
-    """Validate a box ``(x0, x1, y0, y1)``: four finite numbers with x0 <= x1, y0 <= y1.
-
-    Text, booleans and mappings are refused rather than converted (``"1234"`` is not a box).
-    """
-    if type(box) is tuple and len(box) == 4 and all(type(v) is float for v in box):
-        # an already checked box (what this function returns): the same checks, no conversion
-        x0, x1, y0, y1 = box
-        if math.isfinite(x0 + x1 + y0 + y1) and x0 <= x1 and y0 <= y1:
-            return box  # type: ignore[return-value]
-    try:
-        items = None if isinstance(box, (str, bytes, abc.Mapping)) else list(box)
-    except TypeError:
-        items = None
-    if items is None or not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in items):
-        shown = repr(box)
-        shown = shown if len(shown) <= 80 else shown[:77] + "..."
-        raise ValueError(f"{what} must be four numbers [x0, x1, y0, y1], got {shown}")
-    if len(items) != 4:
-        raise ValueError(f"{what} must be four numbers [x0, x1, y0, y1], got {len(items)}")
-    vals = tuple(_to_float(v) for v in items)
-    if not all(math.isfinite(v) for v in vals):
-        raise ValueError(f"{what} has a non-finite bound: {list(vals)}")
-    x0, x1, y0, y1 = vals
-    if x0 > x1 or y0 > y1:
-        raise ValueError(f"{what} {list(vals)} is empty: need x0 <= x1 and y0 <= y1")
-    return vals  # type: ignore[return-value]
