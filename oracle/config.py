@@ -52,6 +52,9 @@ class RelaxationConfig:
 
     polygon_sides: int = 16
     """N of the N-gon that relaxes the unicycle's position step (>= 3; linear systems ignore it)"""
+    circle_sides: int = 16
+    """N of the N-gons that bound a circle's value ``r - |q - c|`` (>= 3; :mod:`oracle.stl_milp`, Circles):
+    more sides, a tighter bound and more binaries under a negation"""
     encoding: str = "monotone"
     """the STL encoding (:data:`ENCODINGS`): ``monotone`` writes only the side the objective pushes against"""
     time_limit_s: float = 60.0
@@ -82,6 +85,8 @@ class RelaxationConfig:
             raise ValueError(f"encoding must be one of {ENCODINGS}, got {self.encoding!r}")
         if isinstance(self.polygon_sides, bool) or not isinstance(self.polygon_sides, int) or self.polygon_sides < 3:
             raise ValueError(f"polygon_sides must be an integer >= 3, got {self.polygon_sides!r}")
+        if isinstance(self.circle_sides, bool) or not isinstance(self.circle_sides, int) or self.circle_sides < 3:
+            raise ValueError(f"circle_sides must be an integer >= 3, got {self.circle_sides!r}")
         if not _positive(self.time_limit_s):
             raise ValueError(f"time_limit_s must be a positive number of seconds, got {self.time_limit_s!r}")
         margins = (self.witness_margin, self.target_gap, *self.polish_margins)

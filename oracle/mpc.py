@@ -23,9 +23,10 @@ import stl
 from control.problem import ControlProblem
 from control.systems import NUMPY, rollout
 from oracle.nlp import NLPConfig
-from oracle.nlp_build import _build, _BuiltNLP, skeleton, structure_key
+from oracle.nlp_build import _build, _BuiltNLP, circle_names, region_parameters, skeleton, structure_key
 from stl.regions import regions_for
-from stl.syntax import Box, Formula
+from stl.shapes import Region
+from stl.syntax import Formula
 
 
 @dataclass(frozen=True)
@@ -65,12 +66,12 @@ class ShrinkingHorizonMPC:
         self.config = config
         self._nlp = NLPConfig(betas=(config.beta,), tol=config.tol, max_iter=config.max_iter,
                               time_limit_s=config.step_budget_s, stop_at_witness=False)
-        self._cache: dict[tuple[str, ControlProblem], _BuiltNLP] = {}
+        self._cache: dict[tuple[str, ControlProblem, frozenset[str]], _BuiltNLP] = {}
 
-    def _get(self, phi: Formula, problem: ControlProblem) -> _BuiltNLP:
-        key = (structure_key(phi), problem)
+    def _get(self, phi: Formula, problem: ControlProblem, circles: frozenset[str]) -> _BuiltNLP:
+        key = (structure_key(phi), problem, circles)
         if key not in self._cache:
-            self._cache[key] = _build(phi, problem, self._nlp, disturbed=True)
+            self._cache[key] = _build(phi, problem, self._nlp, disturbed=True, circles=circles)
         return self._cache[key]
 
     def episode(self, formula: Formula | str, regions: Mapping[str, Sequence[float]] | None,
@@ -79,12 +80,13 @@ class ShrinkingHorizonMPC:
         ``plan`` (T, m)."""
         phi = stl.parse(formula) if isinstance(formula, str) else formula
         problem.check_horizon(phi)
-        regs: dict[str, Box] = regions_for(phi, regions)
+        regs: dict[str, Region] = regions_for(phi, regions)
         system, T = problem.system, problem.T
         n, m = system.state_dim, system.control_dim
-        built = self._get(phi, problem)
+        built = self._get(phi, problem, circle_names(regs))
         _, bounds = skeleton(phi)
-        p_head = [self.config.beta, *(v for ab in bounds for v in ab), *(v for k in built.regions for v in regs[k])]
+        p_head = [self.config.beta, *(v for ab in bounds for v in ab),
+                  *(v for k in built.regions for v in region_parameters(regs[k]))]
         u_lo, u_hi = np.asarray(system.u_min, float), np.asarray(system.u_max, float)
         x0 = np.asarray(x0, np.float64)
         plan = np.clip(np.asarray(plan, np.float64), u_lo, u_hi)

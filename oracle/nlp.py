@@ -46,13 +46,16 @@ from oracle.nlp_build import (  # noqa: F401 (SLOT_MARK, STATE_MARGIN: re-export
     _build_key,
     _build_screen,
     _BuiltNLP,
+    circle_names,
+    region_parameters,
     skeleton,
     structure_key,
 )
 from oracle.result import NLPDiagnostics, OracleResult, OracleStatus
 from specs.spec import Spec
 from stl.measures import max_state_index, region_names
-from stl.syntax import Box, Formula
+from stl.shapes import Region, region_centre
+from stl.syntax import Formula
 
 # --------------------------------------------------------------- oracle ----
 
@@ -62,18 +65,18 @@ class NLPOracle:
 
     def __init__(self, config: NLPConfig = NLPConfig()) -> None:
         self.config = config
-        self._cache: OrderedDict[tuple[str, ControlProblem], _BuiltNLP] = OrderedDict()
+        self._cache: OrderedDict[tuple[str, ControlProblem, frozenset[str]], _BuiltNLP] = OrderedDict()
         self.builds = 0
         """NLPs built so far (cache misses)."""
 
     def clear_cache(self) -> None:
         self._cache.clear()
 
-    def _get(self, phi: Formula, problem: ControlProblem) -> _BuiltNLP:
-        key = (structure_key(phi) if self.config.parametric else str(phi), _build_key(problem))
+    def _get(self, phi: Formula, problem: ControlProblem, circles: frozenset[str] = frozenset()) -> _BuiltNLP:
+        key = (structure_key(phi) if self.config.parametric else str(phi), _build_key(problem), circles)
         built = self._cache.get(key)
         if built is None:
-            built = _build(phi, problem, self.config)
+            built = _build(phi, problem, self.config, circles=circles)
             self.builds += 1
             self._cache[key] = built
             while len(self._cache) > self.config.max_cached:
@@ -92,7 +95,7 @@ class NLPOracle:
             return np.broadcast_to((np.asarray(system.u_min, float) + np.asarray(system.u_max, float)) / 2,
                                    (T, system.control_dim)).copy()
         if names:
-            c = np.mean([[(r[0] + r[1]) / 2, (r[2] + r[3]) / 2] for r in (regions[k] for k in names)], axis=0)
+            c = np.mean([region_centre(regions[k]) for k in names], axis=0)
             d = c - np.asarray(system.x0[:2])
             heading = math.atan2(d[1], d[0]) - system.x0[2]
             u[0, 1] = float(np.clip(heading / system.dt, -system.omega_max, system.omega_max))
@@ -150,14 +153,14 @@ class NLPOracle:
             return OracleResult(OracleStatus.UNKNOWN, solve_time_s=time.perf_counter() - t0,
                                 reason=f"solver crashed: {type(exc).__name__}: {exc}")
 
-    def _solve(self, spec: Spec, regs: dict[str, Box], problem: ControlProblem,
+    def _solve(self, spec: Spec, regs: dict[str, Region], problem: ControlProblem,
                init: np.ndarray | None, best: bool, n_starts: int, gen: np.random.Generator,
                t0: float) -> OracleResult:
         cfg, phi = self.config, spec.formula
         system = problem.system
-        built = self._get(phi, problem)
+        built = self._get(phi, problem, circle_names(regs))
         _, bounds = skeleton(phi) if built.parametric else (None, [])
-        p_tail = [v for ab in bounds for v in ab] + [v for k in built.regions for v in regs[k]]
+        p_tail = [v for ab in bounds for v in ab] + [v for k in built.regions for v in region_parameters(regs[k])]
         if problem.start is not None:  # the start is a parameter of the built NLP
             p_tail += [float(v) for v in system.x0]
         u_lo, u_hi = np.asarray(system.u_min, dtype=float), np.asarray(system.u_max, dtype=float)
@@ -165,7 +168,7 @@ class NLPOracle:
         stop_early = cfg.stop_at_witness and not best and watch is not None
         if stop_early and watch.screen is None:  # type: ignore[union-attr]
             ts = time.perf_counter()
-            watch.screen = _build_screen(phi, problem, built.parametric)  # type: ignore[union-attr]
+            watch.screen = _build_screen(phi, problem, built.parametric, built.circles)  # type: ignore[union-attr]
             watch.screen_build_time_s = time.perf_counter() - ts  # type: ignore[union-attr]
         is_witness = _screen(watch, problem, np.array([cfg.betas[0], *p_tail]))  # beta is unused by the screen
 
@@ -194,7 +197,7 @@ class NLPOracle:
                 break
         return _answer(built, phi, problem, best_res, iterations, used, errors, time.perf_counter() - t0)
 
-    def _continuation(self, built: _BuiltNLP, phi: Formula, regs: dict[str, Box], problem: ControlProblem,
+    def _continuation(self, built: _BuiltNLP, phi: Formula, regs: dict[str, Region], problem: ControlProblem,
                       u0: np.ndarray, states0: np.ndarray, i: int, p_tail: list[float],
                       best_res: dict[str, Any] | None, best: bool, is_witness: Callable[[np.ndarray], bool] | None,
                       errors: list[str]) -> tuple[dict[str, Any] | None, int]:

@@ -7,7 +7,7 @@ from __future__ import annotations
 import re
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
 import casadi as ca
 import numpy as np
@@ -16,8 +16,9 @@ from control.problem import ControlProblem
 from control.systems import math_for
 from stl.measures import region_names
 from stl.semantics import evaluate_tree
+from stl.shapes import Circle, Region
 from stl.smooth_casadi import SmoothCasadi
-from stl.syntax import Always, And, Box, Eventually, Formula, Not, Or, Until, Visitor
+from stl.syntax import Always, And, Eventually, Formula, Not, Or, Until, Visitor
 
 if TYPE_CHECKING:
     from oracle.config import NLPConfig
@@ -57,7 +58,7 @@ class _Skeleton(Visitor):
     def visit_TrueF(self, node: Formula) -> Formula:
         return node
 
-    visit_FalseF = visit_InRegion = visit_InBox = visit_Compare = visit_TrueF
+    visit_FalseF = visit_InRegion = visit_InBox = visit_InCircle = visit_Compare = visit_TrueF
 
 
 def skeleton(phi: Formula) -> tuple[Formula, list[tuple[int, int]]]:
@@ -68,6 +69,28 @@ def skeleton(phi: Formula) -> tuple[Formula, list[tuple[int, int]]]:
     """
     rebuild = _Skeleton()
     return rebuild.visit(phi), rebuild.bounds
+
+
+def circle_names(regions: Mapping[str, Region]) -> frozenset[str]:
+    """The names of the circles of a regions map: a built NLP's structure (a circle's rule is not a box's)."""
+    return frozenset(k for k, v in regions.items() if isinstance(v, Circle))
+
+
+def region_parameters(region: Region) -> tuple[float, float, float, float]:
+    """A region's four parameters in the NLP's p: a box's bounds, a circle's ``(cx, cy, r, 0)``."""
+    if isinstance(region, Circle):
+        return (float(region.cx), float(region.cy), float(region.r), 0.0)
+    return tuple(float(v) for v in region)  # type: ignore[return-value]
+
+
+def _symbolic_regions(P: Any, off: int, names: Sequence[str], circles: frozenset[str]) -> dict[str, Any]:
+    """The regions as parameters: name i's four entries of ``P`` from ``off + 4 i``
+    (:func:`region_parameters`), a circle's first three as a :class:`Circle`."""
+    out: dict[str, Any] = {}
+    for i, name in enumerate(names):
+        p = tuple(P[off + 4 * i + k] for k in range(4))
+        out[name] = Circle(*p[:3]) if name in circles else p
+    return out
 
 
 def structure_key(phi: Formula) -> str:
@@ -152,11 +175,15 @@ class _BuiltNLP:
     build_time_s: float
     watch: _IterateWatch | None = None
     """The iteration callback (``stop_at_witness``), else None."""
+    circles: frozenset[str] = frozenset()
+    """the names in ``regions`` that are circles (built with the circle's rule)"""
 
 
-def _build(phi: Formula, problem: ControlProblem, config: NLPConfig, disturbed: bool = False) -> _BuiltNLP:
-    """The NLP of ``phi`` on ``problem``. ``disturbed`` (the MPC's, :mod:`oracle.mpc`): x_0 and a
-    disturbance W (T, n), x_{k+1} = f(x_k, u_k) + W_k, are parameters too, after the others."""
+def _build(phi: Formula, problem: ControlProblem, config: NLPConfig, disturbed: bool = False,
+           circles: frozenset[str] = frozenset()) -> _BuiltNLP:
+    """The NLP of ``phi`` on ``problem``, the regions named in ``circles`` circles, the others boxes.
+    ``disturbed`` (the MPC's, :mod:`oracle.mpc`): x_0 and a disturbance W (T, n),
+    x_{k+1} = f(x_k, u_k) + W_k, are parameters too, after the others."""
     t0 = time.perf_counter()
     system, T = problem.system, problem.T
     n, m = system.state_dim, system.control_dim
@@ -170,10 +197,7 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig, disturbed: 
     P = ca.SX.sym("p", n_p + (n if free_start else 0) + (T * n if disturbed else 0))
     beta = P[0]
     slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
-    off = 1 + 2 * len(bounds)
-    boxes: dict[str, Box] = {
-        name: tuple(P[off + 4 * i + k] for k in range(4)) for i, name in enumerate(names)  # type: ignore[misc]
-    }
+    boxes = _symbolic_regions(P, 1 + 2 * len(bounds), names, circles)
 
     # ---- decision variables: controls and states after x_0 (multiple shooting) ----
     U = ca.SX.sym("U", T, m)
@@ -223,10 +247,11 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig, disturbed: 
         opts["iteration_callback"] = watch
     solver = ca.nlpsol("stl_nlp", "ipopt", {"x": w, "p": P, "f": -rho, "g": g}, opts)
     return _BuiltNLP(solver, config.parametric, len(bounds), names, lbx, ubx, int(g.shape[0]),
-                     time.perf_counter() - t0, watch)
+                     time.perf_counter() - t0, watch, circles)
 
 
-def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool) -> ca.Function:
+def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool,
+                  circles: frozenset[str] = frozenset()) -> ca.Function:
     """(controls (T, m), p) -> exact robustness of the controls' single-shooting rollout, with the
     system's own step (CasADi math) and the NLP's parameter layout p: the iteration callback's
     screen. It only decides where a solve stops; a witness is still judged by the numpy rollout
@@ -238,10 +263,7 @@ def _build_screen(phi: Formula, problem: ControlProblem, parametric: bool) -> ca
     n, free_start = system.state_dim, problem.start is not None
     P = ca.SX.sym("p", 1 + 2 * len(bounds) + 4 * len(names) + (n if free_start else 0))
     slots = [(P[1 + 2 * j], P[2 + 2 * j]) for j in range(len(bounds))]
-    off = 1 + 2 * len(bounds)
-    boxes: dict[str, Box] = {
-        name: tuple(P[off + 4 * i + k] for k in range(4)) for i, name in enumerate(names)  # type: ignore[misc]
-    }
+    boxes = _symbolic_regions(P, 1 + 2 * len(bounds), names, circles)
     U = ca.SX.sym("U", T, m)
     cm = math_for("casadi")
     x = tuple(P[P.shape[0] - n + i] for i in range(n)) if free_start else tuple(ca.SX(v) for v in system.x0)

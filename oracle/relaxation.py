@@ -65,9 +65,10 @@ from oracle.milp import LIMIT_STATUS, solve
 from oracle.relaxations import LINEAR, RELAXATIONS, SystemRelaxation, relaxation_for
 from oracle.result import OracleStatus
 from oracle.search import Program, Witness, program, witness, witness_inside
-from oracle.stl_milp import check_formula, encode
+from oracle.stl_milp import check_formula, encode, reads_circles
 from specs.spec import Spec
-from stl.syntax import Box, Compare, Formula
+from stl.shapes import Region
+from stl.syntax import Compare, Formula
 
 __all__ = ["BOUND_MARGIN", "ENCODINGS", "LIMIT_STATUS", "LINEAR", "RELAXATIONS", "RelaxationConfig",
            "RelaxationResult", "SystemRelaxation", "Witness", "milp_robustness", "prove_infeasible",
@@ -98,7 +99,9 @@ class RelaxationResult:
     n_binaries: int = 0
     n_constraints: int = 0
     exact: bool = False
-    """the program encodes the system exactly (a linear system): its optimum is the best robustness"""
+    """the program encodes the system and the formula exactly (a linear system, no circle): its
+    optimum is the best robustness. A circle's value is bounded by polygons (:mod:`oracle.stl_milp`),
+    so with one the optimum is only an upper bound (a witness, re-simulated, is still one)"""
     witness: Witness | None = None
     """an exact program's optimal controls when, re-simulated, they are a witness (exact
     robustness > 0 within the state bounds); None otherwise"""
@@ -170,8 +173,8 @@ def relaxation_bound(spec: Spec, problem: ControlProblem = ControlProblem(), con
     dynamics = relaxation_for(system)
     if not isinstance(config, RelaxationConfig):
         raise ValueError(f"config must be a RelaxationConfig, got {type(config).__name__}")
-    exact = dynamics.exact
-    start = _checked_start(start, problem, exact)
+    start = _checked_start(start, problem, dynamics.exact)
+    exact = dynamics.exact and not reads_circles(formula, regs)  # the optimum is the best robustness
     lo, hi = dynamics.bounds(problem, config.polygon_sides)
     if problem.has_state_bounds:  # the hard bounds hold on every trajectory that counts
         x_lo, x_hi = problem.state_bounds()
@@ -201,11 +204,12 @@ def _checked_start(start: np.ndarray | None, problem: ControlProblem, exact: boo
     return start
 
 
-def _verdict(formula: Formula, regs: Mapping[str, Box], problem: ControlProblem, dynamics: SystemRelaxation,
+def _verdict(formula: Formula, regs: Mapping[str, Region], problem: ControlProblem, dynamics: SystemRelaxation,
              prog: Program, lo: np.ndarray, hi: np.ndarray, config: RelaxationConfig) -> RelaxationResult:
     """The solved program as a result: a proof, a bound, an exact program's witness (moved inside
     the state bounds where it sits on one, :func:`oracle.search.witness_inside`)."""
-    exact = dynamics.exact
+    controls = dynamics.exact  # the program has the controls: its point, re-simulated, may be a witness
+    exact = controls and not reads_circles(formula, regs)  # ... and its optimum is the best robustness
     n_bin, n_rows = prog.n_binaries, prog.n_constraints
     if isinstance(prog.root, float):
         status = OracleStatus.FEASIBLE if prog.root > 0 else OracleStatus.INFEASIBLE
@@ -219,8 +223,8 @@ def _verdict(formula: Formula, regs: Mapping[str, Box], problem: ControlProblem,
     if upper <= 0:  # an optimum, or HiGHS's dual bound after a time limit: both are proofs
         return RelaxationResult(OracleStatus.INFEASIBLE, upper, elapsed, status,
                                 f"no relaxation trajectory has robustness above {upper:.3g}", n_bin, n_rows, exact)
-    found = witness(formula, regs, problem, prog.controls) if exact else None
-    if exact and found is None and problem.has_state_bounds and prog.controls is not None:
+    found = witness(formula, regs, problem, prog.controls) if controls else None
+    if controls and found is None and problem.has_state_bounds and prog.controls is not None:
         found, more = witness_inside(formula, regs, problem, dynamics, prog, lo, hi, config)  # the optimum on a bound
         elapsed += more
     if status != "optimal":
@@ -231,8 +235,10 @@ def _verdict(formula: Formula, regs: Mapping[str, Box], problem: ControlProblem,
                 "the exact program reaches it, but its controls re-simulated give no witness (tolerances)")
         return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, status,
                                 f"best robustness {bound:.6g} > 0: {note}", n_bin, n_rows, exact, found)
+    why = "its circles bounded by polygons" if controls else "a relaxation"
     return RelaxationResult(OracleStatus.FEASIBLE, upper, elapsed, status,
-                            f"the relaxation reaches robustness {bound:.6g} > 0 (not a proof)", n_bin, n_rows)
+                            f"the program ({why}) reaches robustness {bound:.6g} > 0: an upper bound, not a proof",
+                            n_bin, n_rows, exact, found)
 
 
 def prove_infeasible(spec: Spec, problem: ControlProblem = ControlProblem(), **kwargs: Any) -> bool:
@@ -248,7 +254,8 @@ def milp_robustness(spec: Spec, states: Any, encoding: str = "exact", sense: str
     (windows past the end are cut, as in the exact semantics). ``sense='min'`` minimises the
     root instead (with ``encoding='exact'`` both must give the exact value). Variable bounds
     are the given states ``+- slack``, so big-M constants are exercised, not degenerate.
-    Raises RuntimeError when the solver gives no optimum.
+    Raises RuntimeError when the solver gives no optimum. A circle's value there is its polygon
+    bound (:mod:`oracle.stl_milp`, Circles), not the exact one.
     """
     regs = check_formula(spec)
     formula = spec.formula

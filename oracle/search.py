@@ -18,7 +18,8 @@ from control.systems import rollout
 from oracle.milp import Expr, Model, Value, solve
 from oracle.relaxations import SystemRelaxation
 from oracle.stl_milp import coarsened, encode
-from stl.syntax import Box, Formula
+from stl.shapes import Region
+from stl.syntax import Formula
 
 if TYPE_CHECKING:
     from oracle.config import RelaxationConfig
@@ -84,12 +85,12 @@ def polish(prog: Program, x_lo: np.ndarray, x_hi: np.ndarray, time_limit_s: floa
     return replace(prog, status=status, bound=bound, seconds=elapsed, controls=controls)
 
 
-def program(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dynamics: SystemRelaxation,
+def program(phi: Formula, regs: Mapping[str, Region], problem: ControlProblem, dynamics: SystemRelaxation,
             lo: np.ndarray, hi: np.ndarray, config: RelaxationConfig, start: np.ndarray | None = None) -> Program:
     """Encode the formula over states within ``lo``/``hi`` (T+1, n), add the steps and the initial
     state, solve (from ``start``'s controls (T, m) where the program is exact, see :func:`mip_start`)."""
     time_limit_s = config.time_limit_s
-    enc = encode(phi, regs, lo, hi, config.encoding)
+    enc = encode(phi, regs, lo, hi, config.encoding, config.circle_sides)
     model = enc.model
     n_bin, n_rows = sum(model.binary), len(model.rows)
     if isinstance(enc.root, float):
@@ -172,7 +173,7 @@ def mip_start(model: Model, root: Expr, uvars: np.ndarray, controls: np.ndarray,
     return (solution[0] if solution and status == "optimal" else None), seconds
 
 
-def witness(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, u: np.ndarray | None) -> Witness | None:
+def witness(phi: Formula, regs: Mapping[str, Region], problem: ControlProblem, u: np.ndarray | None) -> Witness | None:
     """An exact program's controls (T, m), clipped to their bounds and re-simulated: a Witness when
     exact robustness > 0 within the state bounds, else None."""
     system = problem.system
@@ -186,7 +187,7 @@ def witness(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, u: n
     return Witness(controls, states, rho)
 
 
-def witness_inside(phi: Formula, regs: Mapping[str, Box], problem: ControlProblem, dynamics: SystemRelaxation,
+def witness_inside(phi: Formula, regs: Mapping[str, Region], problem: ControlProblem, dynamics: SystemRelaxation,
                    prog: Program, lo: np.ndarray, hi: np.ndarray,
                    config: RelaxationConfig) -> tuple[Witness | None, float]:
     """An exact program's optimum on a state bound, whose re-simulation left it by a rounding error,

@@ -30,6 +30,21 @@ the solve are :mod:`oracle.relaxation`'s):
   so nothing feasible is lost, and it tightens every big-M above the predicate and the
   program's linear relaxation (the root's bound starts at most at the largest half-width).
 
+Circles. A circle's value ``r - |q - c|`` is not linear; it is written as the min of ``N`` affine
+terms (``circle_sides``), one per unit normal ``n_i`` of the regular N-gon (:func:`circle_normals`),
+which bounds it from the side its polarity needs (so the root stays an upper bound on every
+trajectory's robustness, a proof stays a proof, and the program is no longer exact):
+
+* even polarity (the objective pushes the value up; the value enters the root monotonically
+  increasing): ``|d| >= n_i . d`` for every unit ``n_i``, so ``r - |d| <= min_i (r - n_i . d)``, an
+  over-estimate: the N-gon circumscribing the disk, whose set of points at >= 0 holds the disk;
+* odd polarity (under a negation: the root decreases in it): ``|d| <= max_i n_i . d / cos(pi/N)``
+  (``d`` is within ``pi/N`` of some normal), so ``r - |d| >= min_i (r - n_i . d / cos(pi/N))``, an
+  under-estimate: the N-gon inscribed in the disk, whose negation over-estimates ``|d| - r``.
+
+Both are at most ``r`` (the normals sum to zero, so their max over ``d`` is >= 0): the value's cap.
+With ``encoding="exact"`` every variable is pinned to these bounds, not to the exact values.
+
 Big-M. Every expression carries an interval enclosure computed by interval arithmetic
 from the variable bounds (the states' bounds are the caller's: :mod:`oracle.relaxation`).
 A predicate term ``sign * x_i + c`` lies in ``[sign * lo_i + c, sign * hi_i + c]`` (sorted),
@@ -52,13 +67,16 @@ import numpy as np
 from oracle.milp import Expr, Model, Value, neg
 from specs.spec import Spec
 from stl.measures import check_depth
-from stl.semantics import halfspaces, window_steps
+from stl.semantics import circle_of, halfspaces, window_steps
+from stl.shapes import Circle, Region
 from stl.syntax import (
-    Always, And, Box, Compare, Eventually, FalseF, Formula, InBox, InRegion, Not, Or, TrueF, Until, Visitor,
+    Always, And, Compare, Eventually, FalseF, Formula, InBox, InCircle, InRegion, Not, Or, TrueF, Until, Visitor,
 )
 
 _Key = tuple[Formula, int, int]  # (node, step, polarity)
-_PREDICATES = (InRegion, InBox, Compare)
+_PREDICATES = (InRegion, InBox, InCircle, Compare)
+#: N of the N-gons that bound a circle's value (``RelaxationConfig.circle_sides`` passes its own)
+CIRCLE_SIDES = 16
 
 
 @dataclass(frozen=True)
@@ -71,8 +89,8 @@ class Encoded:
     """(T+1, n) variable ids"""
 
 
-def check_formula(spec: Spec, state_dim: int = 3, kind: str = "unicycle") -> dict[str, Box]:
-    """The spec's regions as boxes; ValueError for a bad spec, a formula nested too deep or a
+def check_formula(spec: Spec, state_dim: int = 3, kind: str = "unicycle") -> dict[str, Region]:
+    """The spec's regions; ValueError for a bad spec, a formula nested too deep or a
     predicate on a state component the system (``state_dim`` components, ``kind``) lacks."""
     if not isinstance(spec, Spec):
         raise ValueError(f"expected a specs.Spec, got {type(spec).__name__}")
@@ -98,6 +116,17 @@ def pair_cap(halfs: Sequence[tuple[int, float, float]]) -> float:
     return cap
 
 
+def reads_circles(phi: Formula, regs: Mapping[str, Region]) -> bool:
+    """Whether the formula reads a circle: then its program bounds the robustness, never pins it."""
+    return any(isinstance(n, _PREDICATES) and circle_of(n, regs) is not None for n in phi.walk())
+
+
+def circle_normals(sides: int) -> np.ndarray:
+    """(N, 2) the unit normals of the regular N-gon, N >= 3."""
+    angles = 2 * math.pi * np.arange(sides) / sides
+    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
 def _operands(node: Formula, t: int, last: int) -> tuple[str, list[tuple[Formula, int]]] | None:
     """``("max" | "min", [(operand, step)])`` for the n-ary max/min nodes, None for the others."""
     if isinstance(node, (Or, And)):
@@ -118,7 +147,7 @@ class _Reads(Visitor):
     def _none(self, node: Formula, t: int, pol: int) -> list[_Key]:
         return []
 
-    visit_TrueF = visit_FalseF = visit_InRegion = visit_InBox = visit_Compare = _none
+    visit_TrueF = visit_FalseF = visit_InRegion = visit_InBox = visit_InCircle = visit_Compare = _none
 
     def visit_Not(self, node: Not, t: int, pol: int) -> list[_Key]:
         return [(node.arg, t, -pol)]
@@ -147,12 +176,16 @@ class Encoder(Visitor):
     binaries for the same optimum. The windows are the semantics' (:func:`stl.semantics.window_steps`).
     """
 
-    def __init__(self, model: Model, regs: Mapping[str, Box], svars: np.ndarray) -> None:
+    def __init__(self, model: Model, regs: Mapping[str, Region], svars: np.ndarray,
+                 circle_sides: int = CIRCLE_SIDES) -> None:
         self.model, self.regs, self.svars = model, regs, svars
         self.last = svars.shape[0] - 1
         self.memo: dict[_Key, Value] = {}
         self.uses: Counter[_Key] = Counter()
-        self.terms: dict[Formula, tuple[list[tuple[int, float, float]], float]] = {}  # predicate: (halfspaces, cap)
+        # predicate: (halfspaces or its circle, cap)
+        self.terms: dict[Formula, tuple[list[tuple[int, float, float]] | Circle, float]] = {}
+        self.normals = circle_normals(circle_sides)
+        self.cos = math.cos(math.pi / circle_sides)
 
     def root(self, phi: Formula) -> Value:
         """The formula's value at step 0 (polarity +1: the objective maximises it)."""
@@ -197,17 +230,38 @@ class Encoder(Visitor):
 
     def _predicate(self, node: Formula, t: int, pol: int) -> Value:
         if node not in self.terms:  # the same at every step
-            halfs = halfspaces(node, self.regs)
-            self.terms[node] = (halfs, pair_cap(halfs))
-        halfs, cap = self.terms[node]
-        terms = []
-        for i, sign, off in halfs:
-            e = self.model.expr_of(int(self.svars[t, i]))
-            lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
-            terms.append(Expr({int(self.svars[t, i]): sign}, off, lo, hi))
+            circle = circle_of(node, self.regs)
+            if circle is not None:
+                self.terms[node] = (circle, float(circle.r))
+            else:
+                halfs = halfspaces(node, self.regs)
+                self.terms[node] = (halfs, pair_cap(halfs))
+        shape, cap = self.terms[node]
+        if isinstance(shape, Circle):
+            terms = self._circle_terms(shape, t, pol)
+        else:
+            terms = []
+            for i, sign, off in shape:
+                e = self.model.expr_of(int(self.svars[t, i]))
+                lo, hi = sorted((sign * e.lo + off, sign * e.hi + off))
+                terms.append(Expr({int(self.svars[t, i]): sign}, off, lo, hi))
         return self.model.capped(self.model.min_of(terms, pol, [t] * len(terms), (node, pol)), cap)
 
-    visit_InRegion = visit_InBox = visit_Compare = _predicate
+    visit_InRegion = visit_InBox = visit_InCircle = visit_Compare = _predicate
+
+    def _circle_terms(self, circle: Circle, t: int, pol: int) -> list[Expr]:
+        """``r - s n_i . (q_t - c)`` for the N normals, ``s`` 1 at even polarity (an over-estimate of
+        ``r - |q - c|``), ``1 / cos(pi/N)`` at odd (an under-estimate): the module docstring, Circles."""
+        s = 1.0 if pol > 0 else 1.0 / self.cos
+        (xi, ex), (yi, ey) = ((int(self.svars[t, i]), self.model.expr_of(int(self.svars[t, i]))) for i in (0, 1))
+        terms = []
+        for nx, ny in self.normals:
+            a, b = -s * float(nx), -s * float(ny)
+            const = float(circle.r) + s * (float(nx) * float(circle.cx) + float(ny) * float(circle.cy))
+            lo = const + min(a * ex.lo, a * ex.hi) + min(b * ey.lo, b * ey.hi)
+            hi = const + max(a * ex.lo, a * ex.hi) + max(b * ey.lo, b * ey.hi)
+            terms.append(Expr({xi: a, yi: b}, const, lo, hi))
+        return terms
 
     def visit_Not(self, node: Not, t: int, pol: int) -> Value:
         return neg(self.value(node.arg, t, -pol))
@@ -232,13 +286,14 @@ class Encoder(Visitor):
         return self.model.max_of(terms, pol, steps, (node, pol))
 
 
-def encode(phi: Formula, regs: Mapping[str, Box], state_lo: np.ndarray, state_hi: np.ndarray,
-           encoding: str) -> Encoded:
-    """Variables for the states (bounds given, shape (T+1, n)) and the formula's robustness."""
+def encode(phi: Formula, regs: Mapping[str, Region], state_lo: np.ndarray, state_hi: np.ndarray,
+           encoding: str, circle_sides: int = CIRCLE_SIDES) -> Encoded:
+    """Variables for the states (bounds given, shape (T+1, n)) and the formula's robustness (a
+    circle's bounded by ``circle_sides``-gons)."""
     model = Model(encoding)
     svars = np.array([[model.var(float(state_lo[t, i]), float(state_hi[t, i])) for i in range(state_lo.shape[1])]
                       for t in range(state_lo.shape[0])], dtype=np.int64)
-    return Encoded(model, Encoder(model, regs, svars).root(phi), svars)
+    return Encoded(model, Encoder(model, regs, svars, circle_sides).root(phi), svars)
 
 
 def coarsened(model: Model, every: int) -> Model | None:

@@ -155,8 +155,8 @@ def test_solver_raising_gives_unknown_with_reason(monkeypatch):
 def test_nan_solution_gives_unknown(monkeypatch, oracle):
     real = nlp._build
 
-    def nan_solver(phi, problem, config):
-        built = real(phi, problem, config)
+    def nan_solver(phi, problem, config, **kw):
+        built = real(phi, problem, config, **kw)
 
         def solver(**kw):
             out = built.solver(**kw)
