@@ -10,7 +10,10 @@ Scaling (:class:`EncodingConfig`): times are divided by T = 16 (``control.system
 and coordinates by the workspace size 5, so every entry lies in [0, 1] for the paper's
 specifications; use scales of 1.0 for the raw numbers of Table I. Predicates other than
 boxes (``x[i] > c``, ``true``, ``false``) are outside the paper's vocabulary and raise
-ValueError.
+ValueError. A circle (``in(NAME)`` of a circle region, ``in_circle(cx, cy, r)``) is encoded as its
+bounding box ``[cx - r, cx + r, cy - r, cy + r]`` in the same four columns: a checkpoint's feature
+width stays 14 and a box encodes exactly as before, but a circle and its bounding box look alike
+to a network (a limitation: telling them apart needs a new column, and new checkpoints).
 
 Three views, each batched into a frozen dataclass of numpy arrays:
 
@@ -41,7 +44,8 @@ from neural.batches import GraphBatch, TreeBatch
 from specs.spec import Spec
 from stl.parser import parse
 from stl.regions import check_regions
-from stl.syntax import Box, Compare, FalseF, Formula, InBox, InRegion, TrueF, Visitor, node_info
+from stl.shapes import Circle
+from stl.syntax import Box, Compare, FalseF, Formula, InBox, InCircle, InRegion, TrueF, Visitor, node_info
 
 VECTOR_DIM = 14
 COL_NOT, COL_AND, COL_OR, COL_F, COL_G, COL_U, COL_LPAREN, COL_RPAREN = range(8)
@@ -112,20 +116,23 @@ def _resolve(items: Item | Sequence[Item], regions: RegionsArg) -> list[tuple[Fo
 
 
 class _BoxOf(Visitor):
-    """A predicate's Table I box."""
+    """A predicate's Table I box (a circle's: its bounding box)."""
 
-    def visit_InRegion(self, phi: InRegion, regions: Mapping[str, Box]) -> Box:
+    def visit_InRegion(self, phi: InRegion, regions: Mapping[str, Box | Circle]) -> Box:
         box = regions.get(phi.name)
         if box is None:
             raise ValueError(f"region {phi.name!r} is not in the regions map (known: {sorted(regions)})")
-        return box
+        return box.bounding_box if isinstance(box, Circle) else box
 
-    def visit_InBox(self, phi: InBox, regions: Mapping[str, Box]) -> Box:
+    def visit_InBox(self, phi: InBox, regions: Mapping[str, Box | Circle]) -> Box:
         return phi.box
 
+    def visit_InCircle(self, phi: InCircle, regions: Mapping[str, Box | Circle]) -> Box:
+        return phi.circle.bounding_box
+
     def visit_Compare(self, phi: Compare | TrueF | FalseF, regions: Mapping[str, Box]) -> Box:
-        raise ValueError(f"predicate {phi} is outside the paper's vocabulary (Table I): only boxes "
-                         f"in(NAME) and in(x0, x1, y0, y1) can be encoded")
+        raise ValueError(f"predicate {phi} is outside the paper's vocabulary (Table I): only regions "
+                         f"in(NAME), in(x0, x1, y0, y1) and in_circle(cx, cy, r) can be encoded")
 
     visit_TrueF = visit_FalseF = visit_Compare
 

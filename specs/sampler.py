@@ -14,6 +14,7 @@ from specs.spec import Spec
 from specs.templates import LeafBound, Variant, check_fg_window, variant_by_id, variants
 from specs.type_keys import type_key, variant_key
 from stl.measures import region_names
+from stl.regions import regions_to_json
 from stl.syntax import Box, Formula
 
 if TYPE_CHECKING:
@@ -72,9 +73,7 @@ class Specification(Spec):
 
     def to_record(self) -> dict[str, str]:
         """Dataset columns: formula, regions (JSON text), template, variant, type."""
-        import json
-
-        return {"formula": self.text, "regions": json.dumps({k: list(v) for k, v in self.regions}),
+        return {"formula": self.text, "regions": regions_to_json(self.regions),
                 "template": self.template, "variant": self.variant, "type": self.type}
 
     def __str__(self) -> str:

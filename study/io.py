@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from stl.regions import regions_from_json
-from stl.syntax import Box
+from stl.shapes import Region
 
 
 def finite_json(obj: Any) -> Any:
@@ -38,8 +38,8 @@ def json_line(payload: Any) -> str:
     return json.dumps(finite_json(payload), allow_nan=False)
 
 
-def read_regions(path: str | Path) -> dict[str, Box]:
-    """A regions file: JSON object ``{"A": [x0, x1, y0, y1], ...}``."""
+def read_regions(path: str | Path) -> dict[str, Region]:
+    """A regions file: JSON object ``{"A": [x0, x1, y0, y1], "C": {"circle": [cx, cy, r]}, ...}``."""
     p = Path(path)
     try:
         text = p.read_text()

@@ -3,20 +3,28 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from infra.provenance import atomic_write
+from stl.shapes import Circle, check_region
 
 COLORS = ("tab:blue", "black", "tab:green", "tab:orange", "tab:purple")
 
 
-def draw_trajectory(ax, states: np.ndarray, regions: Mapping[str, Sequence[float]], title: str = "") -> None:  # noqa: ANN001
-    """Regions as shaded boxes, the path with each step's index. states (T+1, n)."""
+def draw_trajectory(ax, states: np.ndarray, regions: Mapping[str, Any], title: str = "") -> None:  # noqa: ANN001
+    """Regions as shaded boxes and disks (checked, JSON's ``{"circle": [cx, cy, r]}`` or a Circle),
+    the path with each step's index. states (T+1, n)."""
     import matplotlib.pyplot as plt
 
-    for (name, (x0, x1, y0, y1)), color in zip(regions.items(), COLORS * 4):
+    for (name, value), color in zip(regions.items(), COLORS * 4):
+        region = check_region(value, f"region {name!r}")
+        if isinstance(region, Circle):
+            ax.add_patch(plt.Circle((region.cx, region.cy), region.r, alpha=0.3, color=color))
+            ax.text(region.cx - 0.1, region.cy + region.r - 0.25, name)
+            continue
+        x0, x1, y0, y1 = region
         ax.add_patch(plt.Rectangle((x0, y0), x1 - x0, y1 - y0, alpha=0.3, color=color))
         ax.text(x0 + 0.05, y1 - 0.25, name)
     ax.plot(states[:, 0], states[:, 1], "o-", ms=3, color="tab:red")
@@ -54,7 +62,7 @@ def save_figure(fig, path: str | Path, title: str = "", dpi: int = 110) -> None:
     plt.close(fig)
 
 
-def plot_trajectory(states: np.ndarray, regions: Mapping[str, Sequence[float]], path: str | Path, title: str = "") -> None:
+def plot_trajectory(states: np.ndarray, regions: Mapping[str, Any], path: str | Path, title: str = "") -> None:
     """One trajectory as a figure file (PNG, PDF or SVG by its suffix)."""
     import matplotlib
 
