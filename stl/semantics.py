@@ -27,9 +27,7 @@ from typing import Any, Mapping, Protocol, Sequence
 import numpy as np
 
 from stl.measures import check_depth
-from stl.predicates import (  # noqa: F401  (halfspaces, circle_of: importable from here too)
-    circle_of, halfspaces, predicate_signal, predicate_terms,
-)
+from stl.predicates import circle_of, halfspaces, predicate_signal, predicate_terms  # noqa: F401  (re-exported)
 from stl.shapes import Circle, Region
 from stl.syntax import MAX_DEPTH, Formula, InRegion, node_info
 

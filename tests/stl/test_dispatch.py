@@ -87,7 +87,8 @@ def _all_subclasses(cls: type) -> set[type]:
 
 def _example(cls: type) -> Formula:
     """One instance of each node class, from the canonical text of a formula that holds it."""
-    texts = {"TrueF": "true", "FalseF": "false", "InRegion": "in(A)", "InBox": "in(0, 1, 2, 3)", "InCircle": "in_circle(0, 1, 2)",
+    texts = {"TrueF": "true", "FalseF": "false", "InRegion": "in(A)", "InBox": "in(0, 1, 2, 3)",
+             "InCircle": "in_circle(0, 1, 2)",
              "Compare": "x[2] <= 1.5", "Not": "!in(A)", "And": "in(A) & in(B)", "Or": "in(A) | in(B)",
              "Eventually": "F[1,3] in(A)", "Always": "G[1,3] in(A)", "Until": "in(A) U[1,3] in(B)"}
     phi = stl.parse(texts[cls.__name__])

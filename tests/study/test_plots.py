@@ -28,3 +28,20 @@ def test_the_step_axis_mentions_imitation_only_when_a_run_has_it(tmp_path: Path,
     plots.plot_training_curves({"tree_attn": [_log(phases)]}, tmp_path / "curves.png")
     assert (tmp_path / "curves.png").stat().st_size > 0
     assert [ax.get_xlabel() for ax in figures[0].axes] == [label, label]
+
+
+def test_circles_are_drawn_as_disks() -> None:
+    import matplotlib
+    import numpy as np
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from stl.shapes import Circle
+    from study.plots import draw_trajectory
+
+    fig, ax = plt.subplots()
+    draw_trajectory(ax, np.zeros((3, 3)), {"A": [0, 1, 0, 1], "C": {"circle": [2, 2, 0.5]}, "D": Circle(3.0, 1.0, 0.4)})
+    kinds = [type(p).__name__ for p in ax.patches]
+    plt.close(fig)
+    assert kinds == ["Rectangle", "Circle", "Circle"]
