@@ -116,7 +116,7 @@ def test_best_mode_is_unchanged(fast, full):
 def test_a_lying_screen_cannot_certify(monkeypatch):
     """The screen only decides where a solve stops: one that calls every iterate a witness stops
     every solve at once, and the numpy check still refuses all of them."""
-    monkeypatch.setattr(nlp, "_build_screen", lambda phi, problem, parametric: lambda u, p: 1.0)
+    monkeypatch.setattr(nlp, "_build_screen", lambda phi, problem, parametric, circles=frozenset(): lambda u, p: 1.0)
     text, regions = INFEASIBLE[2]
     r = NLPOracle(NLPConfig(restarts=1)).solve(Spec(text, regions))
     assert r.status is OracleStatus.UNKNOWN and r.robustness is not None and r.robustness <= 0
@@ -127,7 +127,7 @@ def test_a_raising_screen_only_loses_the_early_stop(monkeypatch):
     def broken(u, p):
         raise RuntimeError("screen exploded")
 
-    monkeypatch.setattr(nlp, "_build_screen", lambda phi, problem, parametric: broken)
+    monkeypatch.setattr(nlp, "_build_screen", lambda phi, problem, parametric, circles=frozenset(): broken)
     text, regions = FEASIBLE[1]
     r = NLPOracle().solve(Spec(text, regions))
     assert_witness(r, text, regions)
