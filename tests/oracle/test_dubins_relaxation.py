@@ -14,6 +14,7 @@ from control.systems import Dubins, rollout
 from oracle.certify import certify
 from oracle.relaxation import relaxation_bound
 from oracle.relaxations import relaxation_for
+from specs.spec import Spec
 
 SIDES = 16
 
@@ -55,7 +56,7 @@ INFEASIBLE = [
 def test_what_the_car_cannot_do_is_proved(text: str, regions: dict) -> None:
     problem = ControlProblem(system=Dubins(), T=12)
     phi = stl.parse(text)
-    res = relaxation_bound(phi, regions, problem)
+    res = relaxation_bound(Spec(phi, regions), problem)
     assert res.status == "infeasible", res
     rob = stl.robustness(phi, random_rollouts(problem.system, 256, problem.T, np.random.default_rng(1)), regions)
     assert rob.max() <= res.upper_bound
@@ -64,7 +65,7 @@ def test_what_the_car_cannot_do_is_proved(text: str, regions: dict) -> None:
 def test_a_reachable_goal_is_certified_with_a_witness_and_bounded_above_it() -> None:
     problem = ControlProblem(system=Dubins(x0=(0.0, 0.0, 0.5, 0.5)), T=20, workspace=(-5.0, 5.0, -5.0, 5.0))
     regions = {"A": (2.0, 3.0, 1.0, 2.0)}
-    res = certify("F[0,20] in(A)", regions, problem, rng=0)
+    res = certify(Spec("F[0,20] in(A)", regions), problem, rng=0)
     assert res.status == "feasible" and res.upper_bound >= res.robustness > 0
     states = rollout(problem.system, res.controls)
     assert float(stl.robustness(stl.parse("F[0,20] in(A)"), states, regions)) == pytest.approx(res.robustness)
