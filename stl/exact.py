@@ -8,7 +8,9 @@ import numpy as np
 
 from stl.measures import max_state_index
 from stl.regions import check_regions, regions_for
-from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree, until_recursion, window_steps
+from stl.semantics import (
+    Plan, compile_plan, evaluate_plan, evaluate_tree, until_recursion, window_recursion, window_steps,
+)
 from stl.syntax import Formula
 
 
@@ -51,11 +53,8 @@ class ExactNumpy:
                 y = reduce(y[..., :-p], y[..., p:])
                 p *= 2
             return reduce(y[..., :length], y[..., width - p:width - p + length])
-        steps = np.arange(length)
-        offset = steps[None, :] - steps[:, None]  # [t, s] -> s - t
-        mask = (offset[None] >= np.asarray(a)[:, None, None]) & (offset[None] <= np.asarray(b)[:, None, None])
-        vals = np.where(mask, x[..., None, :], fill)
-        return vals.max(axis=-1) if mode == "max" else vals.min(axis=-1)
+        # per-row bounds: the recursion over the offset, O(max b) reductions on (rows, L)
+        return window_recursion(x, np.asarray(a), np.asarray(b), mode, self, length)
 
     def keep_rows(self, x: np.ndarray, keep: Any, fill: float) -> np.ndarray:
         if np.ndim(keep) == 0:

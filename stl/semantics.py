@@ -3,7 +3,7 @@
 A backend is an :class:`Ops` instance: exact numpy (:mod:`stl.exact`), smooth
 torch (:mod:`stl.smooth_torch`) and smooth CasADi (:mod:`stl.smooth_casadi`).
 The operator rules below (:func:`apply_operator`, :func:`predicate_signal`,
-:func:`until_recursion`) are the only place that says what each STL operator means to a backend (the MILP
+:func:`window_recursion`, :func:`until_recursion`) are the only place that says what each STL operator means to a backend (the MILP
 relaxation in :mod:`oracle.relaxation` writes them as constraints, step by step, with
 the same :func:`window_steps`; it says there why); two drivers apply them:
 
@@ -43,7 +43,8 @@ class Ops(Protocol):
     def max2(self, x: Signal, y: Signal) -> Signal: ...
     def min2(self, x: Signal, y: Signal) -> Signal: ...
     def window(self, x: Signal, a: Any, b: Any, mode: str) -> Signal:
-        """``y[t] = max|min of x[s]`` over :func:`window_steps`; empty -> neg_inf|pos_inf."""
+        """``y[t] = max|min of x[s]`` over :func:`window_steps`; empty -> neg_inf|pos_inf:
+        :func:`window_recursion` on this backend, or a faster form of it. ``a == b``: the shift."""
     def keep_rows(self, x: Signal, keep: Any, fill: float) -> Signal:
         """Rows where ``keep`` is false become ``fill`` (``keep`` bool or per-row bools)."""
     def until(self, p: Signal, q: Signal, a: Any, b: Any, length: int) -> Signal:
@@ -129,6 +130,25 @@ def last_offset(b: Any, length: int) -> int:
     return min(int(b if isinstance(b, int) else b.max()), length - 1)
 
 
+def _kept(a: Any, b: Any, k: int) -> Any:
+    """Whether offset ``k`` is in ``[a, b]`` (a bool, or per-row bools); ``None`` for no row."""
+    keep = (a <= k) & (k <= b)
+    return None if keep is False or (isinstance(keep, np.bool_) and not keep) else keep
+
+
+def window_recursion(x: Signal, a: Any, b: Any, mode: str, ops: Ops, length: int) -> Signal:
+    """``F[a,b]`` (``mode`` "max") / ``G[a,b]`` ("min"): max|min over ``k in [a, b]`` of ``x(t + k)``,
+    a recursion over ``k`` as :func:`until_recursion` (max, min, log-sum-exp are associative);
+    an empty window gives the stand-in (``neg_inf`` | ``pos_inf``). Signals (rows, L)."""
+    fill, combine = (ops.neg_inf, ops.max2) if mode == "max" else (ops.pos_inf, ops.min2)
+    acc = ops.const(x, fill)
+    for k in range(last_offset(b, length) + 1):
+        keep = _kept(a, b, k)
+        if keep is not None:
+            acc = combine(acc, ops.keep_rows(ops.window(x, k, k, mode), keep, fill))
+    return acc
+
+
 def until_recursion(p: Signal, q: Signal, a: Any, b: Any, ops: Ops, length: int) -> Signal:
     """``p U[a,b] q``: max over ``t1 = t + k``, ``k in [a, b]``, of min(q(t1), min over [t, t1] of p).
 
@@ -142,8 +162,8 @@ def until_recursion(p: Signal, q: Signal, a: Any, b: Any, ops: Ops, length: int)
     for k in range(last_offset(b, length) + 1):
         if k:
             prefix = ops.min2(prefix, ops.window(p, k, k, "min"))
-        keep = (a <= k) & (k <= b)
-        if keep is False or (isinstance(keep, np.bool_) and not keep):
+        keep = _kept(a, b, k)
+        if keep is None:
             continue
         term = ops.min2(ops.window(q, k, k, "max"), prefix)
         acc = ops.max2(acc, ops.keep_rows(term, keep, ops.neg_inf))

@@ -20,6 +20,7 @@ from stl.regions import check_regions, regions_for
 from stl.semantics import Plan, compile_plan, evaluate_plan, evaluate_tree
 from stl.syntax import Formula
 from stl.until_torch import smooth_until
+from stl.window_torch import smooth_window
 
 #: Stand-in for infinity inside log-sum-exp and torch.where.
 BIG = 1e6
@@ -34,7 +35,6 @@ class SmoothTorch:
         self.beta = float(beta)
         self.neg_inf = -float(big)
         self.pos_inf = float(big)
-        self._offsets: dict[tuple[int, torch.device], torch.Tensor] = {}
 
     def _clip(self, value: float) -> float:
         return min(max(value, self.neg_inf), self.pos_inf)
@@ -54,29 +54,17 @@ class SmoothTorch:
     def min2(self, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         return -self.max2(-x, -y)
 
-    def _offset(self, length: int, device: torch.device) -> torch.Tensor:
-        key = (length, device)
-        if key not in self._offsets:
-            steps = torch.arange(length, device=device)
-            self._offsets[key] = steps[None, :] - steps[:, None]  # [t, s] -> s - t
-        return self._offsets[key]
-
     def window(self, x: torch.Tensor, a: Any, b: Any, mode: str) -> torch.Tensor:
+        """:func:`stl.semantics.window_recursion`, fused (:mod:`stl.window_torch`): (rows, L) or (L,)."""
         if mode not in ("max", "min"):
             raise ValueError(f"unknown window mode {mode!r}")
-        sign, fill = (1.0, self.neg_inf) if mode == "max" else (-1.0, self.pos_inf)
+        fill = self.neg_inf if mode == "max" else self.pos_inf
         if isinstance(a, int) and a == b:  # one step: x(t + a), past T (and beyond the stand-in) the stand-in
             shifted = torch.nn.functional.pad(x[..., a:], (0, min(a, x.shape[-1])), value=fill) if a else x
             return shifted.clamp_min(fill) if mode == "max" else shifted.clamp_max(fill)
-        offset = self._offset(x.shape[-1], x.device)
-        if isinstance(a, int):
-            mask = (offset >= a) & (offset <= b)  # (L, L)
-        else:
-            mask = (offset >= a[:, None, None]) & (offset <= b[:, None, None])  # (R, L, L)
-        vals = sign * torch.where(mask, x.unsqueeze(-2), fill)
-        out = sign * torch.logsumexp(self.beta * vals, dim=-1) / self.beta
-        # an empty window, or one holding only the stand-in, gives exactly the stand-in
-        return torch.where(vals.amax(dim=-1) <= -self.pos_inf, fill, out)
+        if x.ndim == 1:
+            return self.window(x[None], a, b, mode)[0]
+        return smooth_window(x, a, b, mode, self.beta, self.pos_inf)
 
     def until(self, p: torch.Tensor, q: torch.Tensor, a: Any, b: Any, length: int) -> torch.Tensor:
         """:func:`stl.semantics.until_recursion`, fused (:mod:`stl.until_torch`): (rows, L) or (L,)."""

@@ -24,7 +24,7 @@ from torch.autograd.function import once_differentiable
 from stl.semantics import last_offset
 
 
-def _offsets(a: Any, b: Any, length: int) -> tuple[int, int]:
+def offset_range(a: Any, b: Any, length: int) -> tuple[int, int]:
     """First and last offset ``k`` the recursion visits; per-row bounds (R,) cover all rows."""
     if isinstance(a, int):
         return a, min(b, length - 1)
@@ -41,7 +41,7 @@ class _Until(torch.autograd.Function):
     def forward(ctx: Any, p: torch.Tensor, q: torch.Tensor, a: Any, b: Any, beta: float,
                 big: float) -> torch.Tensor:
         length = p.shape[-1]
-        first, last = _offsets(a, b, length)
+        first, last = offset_range(a, b, length)
         neg_p, neg_q = (p * -beta).t().contiguous(), (q * -beta).t().contiguous()
         # -beta P_k = top_k + rest_k: top_k the plain max (exact), rest_k in [0, ln(k + 1)] (small,
         # so a chain of log-sum-exps does not round at the scale of beta |p|)
