@@ -68,8 +68,8 @@ def smooth_error_bound(phi: Formula, beta: float, length: int) -> float:
 
     max, min and log-sum-exp are 1-Lipschitz in the sup norm, and replacing +-inf by
     +-BIG commutes with them, so errors add up the tree: a log-sum-exp over k values
-    adds at most ln(k)/beta (chains of logaddexp are one log-sum-exp). Torch windows
-    sum over all ``length`` steps (masked ones at -+BIG), so a window adds ln(length)/beta.
+    adds at most ln(k)/beta (chains of logaddexp are one log-sum-exp). A window holds at
+    most ``length`` steps, so it adds at most ln(length)/beta.
     """
     return _SmoothErrorBound(beta, length).visit(phi)
 
