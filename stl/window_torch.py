@@ -70,7 +70,43 @@ class _Window(torch.autograd.Function):
         return grad_x.t(), None, None, None, None, None
 
 
+#: Signals of up to this many steps (T <= 32: the paper's T = 16 and every committed run) take the
+#: window table, (L, L) or (R, L, L) entries summed by one log-sum-exp per step, as every committed
+#: controller was trained with: its float rounding, and so those trainings, stay bit for bit. Longer
+#: ones take the recursion (the same values to rounding), whose cost is O(L) per row and step.
+TABLE_LENGTH = 33
+
+_OFFSETS: dict[tuple[int, torch.device], torch.Tensor] = {}
+
+
+def _offsets(length: int, device: torch.device) -> torch.Tensor:
+    """(L, L) ``[t, s] -> s - t``, cached per length and device."""
+    key = (length, device)
+    if key not in _OFFSETS:
+        steps = torch.arange(length, device=device)
+        _OFFSETS[key] = steps[None, :] - steps[:, None]
+    return _OFFSETS[key]
+
+
+def _window_table(x: torch.Tensor, a: Any, b: Any, sign: float, beta: float, big: float) -> torch.Tensor:
+    """The window as the table of its steps: (R, L) -> (R, L) (or (L,) -> (L,))."""
+    fill = -big if sign > 0 else big
+    offset = _offsets(x.shape[-1], x.device)
+    if isinstance(a, int):
+        mask = (offset >= a) & (offset <= b)  # (L, L)
+    else:
+        mask = (offset >= a[:, None, None]) & (offset <= b[:, None, None])  # (R, L, L)
+    vals = sign * torch.where(mask, x.unsqueeze(-2), fill)
+    out = sign * torch.logsumexp(beta * vals, dim=-1) / beta
+    # an empty window, or one holding only the stand-in, gives exactly the stand-in
+    return torch.where(vals.amax(dim=-1) <= -big, fill, out)
+
+
 def smooth_window(x: torch.Tensor, a: Any, b: Any, mode: str, beta: float, big: float) -> torch.Tensor:
     """Smooth ``F[a,b]`` (``mode`` "max") or ``G[a,b]`` ("min") at every step: ``x`` (R, L) -> (R, L);
-    ``a``, ``b`` ints or (R,) long tensors."""
-    return _Window.apply(x, a, b, 1.0 if mode == "max" else -1.0, beta, big)
+    ``a``, ``b`` ints or (R,) long tensors. Up to :data:`TABLE_LENGTH` steps by the table, beyond by
+    the recursion."""
+    sign = 1.0 if mode == "max" else -1.0
+    if x.shape[-1] <= TABLE_LENGTH:
+        return _window_table(x, a, b, sign, beta, big)
+    return _Window.apply(x, a, b, sign, beta, big)

@@ -18,6 +18,16 @@ from stl.semantics import evaluate_tree, window_recursion
 from stl.smooth_torch import BIG, SmoothTorch
 
 L = 17  # T = 16
+
+
+@pytest.fixture(autouse=True, params=["recursion", "table"])
+def window_path(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Every test on both smooth paths: the recursion (for long signals) and the window table (up to
+    ``stl.window_torch.TABLE_LENGTH`` steps, the committed runs' rounding)."""
+    from stl import window_torch
+
+    monkeypatch.setattr(window_torch, "TABLE_LENGTH", 0 if request.param == "recursion" else 10**6)
+    return request.param
 BETA = 10.0
 #: (a, b): a = 0 and a > 0, inside the trace, cut at T, b >= T, one step, and empty (a > T)
 WINDOWS = [(0, 1), (0, 3), (2, 5), (0, 20), (5, 16), (12, 30), (16, 16), (3, 3), (17, 20), (0, 200)]
