@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # One 16-hypothesis tree_attn controller of the tenth round, from nothing: the seven `study train`
-# phases that its committed run directories record, chained by --init-from
+# phases that its committed run directories record, chained by --init-from. The same phases as one
+# resumable run: `study train --schedule recipe` (neural/schedules/recipe.json; `wide` for the
+# 64-unit decoder); tests/benchmarks/test_recipe.py holds both to the committed runs' settings
 # (results/hypotheses/runs/tree_attn_h16_d300_im6000*_oracle_sSEED/config.json, seed 0, 1 or 2).
 #
 #   experiments/hypotheses/recipe.sh SEED OUT [SCALE [EXTRA...]]
