@@ -34,12 +34,19 @@ class NLPConfig:
     judged before IPOPT runs and every IPOPT iterate after (an iteration callback). Witnesses
     come sooner and with less robustness. False: every solve runs to IPOPT's convergence (the
     path before #14)."""
+    long_horizon: int = 32
+    """Horizons T above this are long: IPOPT approximates the Hessian (L-BFGS) instead of CasADi
+    building it (at T = 64 the exact Hessian of the parametric windows took most of a call), the
+    first guess is judged before the NLP is built, and the default guess steers a linear system towards the formula's regions (:mod:`oracle.guess`).
+    Horizons up to it (the paper's T = 16) keep the exact Hessian and the old guesses."""
 
     def __post_init__(self) -> None:
         if not self.betas or any(not b > 0 for b in self.betas):
             raise ValueError(f"betas must be positive, got {self.betas!r}")
         if self.restarts < 0 or self.max_iter < 0:
             raise ValueError("restarts and max_iter must be >= 0")
+        if self.long_horizon < 0:
+            raise ValueError(f"long_horizon must be >= 0, got {self.long_horizon}")
 
 
 #: The STL encodings of :mod:`oracle.stl_milp` (the choices of ``RelaxationConfig.encoding``).

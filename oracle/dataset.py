@@ -68,7 +68,7 @@ FORMAT_VERSION = 1
 DATASET_NLP = NLPConfig(stop_at_witness=False)
 #: NLPConfig fields added after the committed sets were made, with the value that reproduces
 #: them: left out of the recorded settings while they hold it (so those manifests stay current).
-LATER_NLP_FIELDS = {"stop_at_witness": False}
+LATER_NLP_FIELDS = {"stop_at_witness": False, "long_horizon": 32}  # every committed set has T = 16
 #: the last spawn-key word of an attempt's start draw (its specification's key has two words)
 START_STREAM = 1
 def problem_record(problem: ControlProblem) -> dict[str, Any]:

@@ -39,6 +39,7 @@ import stl
 from control.problem import ControlProblem
 from control.systems import Unicycle, rollout
 from oracle.config import NLPConfig
+from oracle.guess import steered_guess
 from oracle.nlp_build import (  # noqa: F401 (SLOT_MARK, STATE_MARGIN: re-exported)
     SLOT_MARK,
     STATE_MARGIN,
@@ -87,10 +88,14 @@ class NLPOracle:
 
     def default_guess(self, spec: Spec, problem: ControlProblem) -> np.ndarray:
         """A deterministic (T, m) guess: turn once towards the centroid of the named regions, then
-        drive at the speed that reaches it by T/2 (zero controls sit on a saddle: no gradient in omega)."""
+        drive at the speed that reaches it by T/2 (zero controls sit on a saddle: no gradient in omega).
+        A linear system on a horizon above ``config.long_horizon``: the steer of :mod:`oracle.guess`."""
         system, T = problem.system, problem.T
         u = np.zeros((T, system.control_dim))
         names, regions = region_names(spec.formula), spec.regions_dict
+        steered = steered_guess(spec.formula, regions, problem) if T > self.config.long_horizon else None
+        if steered is not None:  # a long horizon: towards the goals (oracle.guess)
+            return steered
         if not isinstance(system, Unicycle):  # no saddle at zero for these: the middle of the bounds
             return np.broadcast_to((np.asarray(system.u_min, float) + np.asarray(system.u_max, float)) / 2,
                                    (T, system.control_dim)).copy()
@@ -158,6 +163,10 @@ class NLPOracle:
                t0: float) -> OracleResult:
         cfg, phi = self.config, spec.formula
         system = problem.system
+        if cfg.stop_at_witness and not best and problem.T > cfg.long_horizon:  # the guess before any build
+            early = self._guess_witness(spec, problem, init, t0)
+            if early is not None:
+                return early
         built = self._get(phi, problem, circle_names(regs))
         _, bounds = skeleton(phi) if built.parametric else (None, [])
         p_tail = [v for ab in bounds for v in ab] + [v for k in built.regions for v in region_parameters(regs[k])]
@@ -196,6 +205,22 @@ class NLPOracle:
             if best_res is not None and best_res["robustness"] > 0 and best_res["admitted"] and not best:
                 break
         return _answer(built, phi, problem, best_res, iterations, used, errors, time.perf_counter() - t0)
+
+    def _guess_witness(self, spec: Spec, problem: ControlProblem, init: np.ndarray | None,
+                       t0: float) -> OracleResult | None:
+        """The first guess as the answer where it is already a witness (exact robustness > 0 within the
+        state bounds), before the NLP is built; None otherwise (the same guess is then start 0)."""
+        system = problem.system
+        u0 = self.default_guess(spec, problem) if init is None else \
+            np.clip(init, np.asarray(system.u_min, dtype=float), np.asarray(system.u_max, dtype=float))
+        states0 = rollout(system, u0)
+        rob0 = float(stl.robustness(spec.formula, states0, spec.regions_dict))
+        if not (rob0 > 0 and problem.admits(states0)):
+            return None
+        return OracleResult(OracleStatus.FEASIBLE, robustness=rob0, controls=u0, states=states0,
+                            solve_time_s=time.perf_counter() - t0, starts=1, solver_status="",
+                            nlp=NLPDiagnostics(0.0, structure_key(spec.formula)), best_start=0,
+                            witness_from="guess")
 
     def _continuation(self, built: _BuiltNLP, phi: Formula, regs: dict[str, Region], problem: ControlProblem,
                       u0: np.ndarray, states0: np.ndarray, i: int, p_tail: list[float],

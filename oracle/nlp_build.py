@@ -241,6 +241,8 @@ def _build(phi: Formula, problem: ControlProblem, config: NLPConfig, disturbed: 
         "ipopt.warm_start_init_point": "yes",
         "error_on_fail": False,
     }
+    if T > config.long_horizon:  # the exact Hessian's build dominates long horizons (config.long_horizon)
+        opts["ipopt.hessian_approximation"] = "limited-memory"
     watch = None
     if config.stop_at_witness:
         watch = _IterateWatch(int(w.shape[0]), int(g.shape[0]), int(P.shape[0]))
