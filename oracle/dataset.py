@@ -43,7 +43,6 @@ import sys
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor
 from dataclasses import dataclass
-from functools import lru_cache
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any, Callable, Iterable, Sequence
@@ -56,10 +55,11 @@ from control.problem import ControlProblem
 from infra.lock import output_lock
 from infra.provenance import atomic_write, git_revision, remove_stale_temps
 from oracle.certify import CertifyStrategy, certify
+from oracle.dataset_groups import TELOGRAF, Group, paper_groups
 from oracle.dataset_journal import GroupState, Journal, Schedule, read_journal, run_pool, run_serial
 from oracle.nlp import NLPConfig, NLPOracle
 from oracle.result import OracleStatus
-from specs import paper_tables, sampler, telograf, templates, type_keys
+from specs import sampler, telograf
 from specs.sampler import sampler_for
 
 #: Bump when the meaning of an attempt changes, so old journals are not reused.
@@ -81,37 +81,6 @@ def nlp_record(config: NLPConfig = DATASET_NLP) -> dict[str, Any]:
     """The manifest's record of the NLP settings (see :data:`LATER_NLP_FIELDS`)."""
     raw = dataclasses.asdict(config)
     return {k: v for k, v in raw.items() if not (k in LATER_NLP_FIELDS and v == LATER_NLP_FIELDS[k])}
-
-
-@dataclass(frozen=True)
-class Group:
-    """A stratum of the test set: a name and the structure variants it samples from."""
-
-    name: str
-    variant_ids: tuple[str, ...]
-
-
-#: A group's variant id for a TeLoGraF family: this prefix, then the family's name.
-TELOGRAF = "telograf:"
-
-
-@lru_cache(maxsize=None)
-def paper_groups(which: str) -> tuple[Group, ...]:
-    """``'main'``: the 19 types of T1-T4 (Table VII rows); ``'extra'``: T'1-T'3; ``'all'``: both;
-    ``'telograf'``: the TeLoGraF form's four families (:mod:`specs.telograf`)."""
-    if which == "telograf":
-        return tuple(Group(f, (f"{TELOGRAF}{f}",)) for f in telograf.FAMILIES)
-    if which not in ("main", "extra", "all"):
-        raise ValueError(f"unknown group set {which!r}; choose main, extra, all or telograf")
-    out: list[Group] = []
-    if which in ("main", "all"):
-        by_row: dict[int, list[str]] = {}
-        for v in templates.variants(templates.TRAIN_TEMPLATES):
-            by_row.setdefault(paper_tables.paper_type(type_keys.variant_key(v)).row, []).append(v.id)
-        out += [Group(f"row{row:02d}", tuple(ids)) for row, ids in sorted(by_row.items())]
-    if which in ("extra", "all"):
-        out += [Group(t, tuple(v.id for v in templates.variants((t,)))) for t in templates.EXTRA_TEMPLATES]
-    return tuple(out)
 
 
 @dataclass(frozen=True)
