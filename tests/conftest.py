@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import os
 import re
+import signal
 import sys
+import warnings
 from collections import Counter
 from pathlib import Path
 from typing import Any, Iterator
@@ -112,7 +114,10 @@ def fuzz_counter() -> Counter[tuple[str, str]]:
 
 
 #: the packages whose module-level settings are restored
-OURS = ("stl", "oracle", "neural", "study", "infra", "benchmarks")
+OURS = ("stl", "control", "specs", "oracle", "neural", "study", "infra", "benchmarks")
+#: the signals whose handlers are restored (a test that leaves SIGINT ignored breaks every later
+#: test of Ctrl-C; such a test is named in the warnings summary)
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def _settings() -> dict[tuple[str, str], Any]:
@@ -128,12 +133,18 @@ def _settings() -> dict[tuple[str, str], Any]:
 
 
 @pytest.fixture(autouse=True)
-def _restore_process_state() -> Iterator[None]:
+def _restore_process_state(request: pytest.FixtureRequest) -> Iterator[None]:
     import torch
 
     settings = _settings()
     threads, dtype, grad, errs = torch.get_num_threads(), torch.get_default_dtype(), torch.is_grad_enabled(), np.geterr()
+    handlers = {sig: signal.getsignal(sig) for sig in SIGNALS}
     yield
+    for sig, handler in handlers.items():
+        if signal.getsignal(sig) is not handler:
+            warnings.warn(f"{request.node.nodeid} left {signal.Signals(sig).name}'s handler as "
+                          f"{signal.getsignal(sig)!r}; restored", stacklevel=1)
+            signal.signal(sig, handler)
     for (name, attr), value in settings.items():
         mod = sys.modules.get(name)
         if mod is not None and vars(mod).get(attr, value) is not value:
