@@ -115,8 +115,8 @@ def fuzz_counter() -> Counter[tuple[str, str]]:
 
 #: the packages whose module-level settings are restored
 OURS = ("stl", "control", "specs", "oracle", "neural", "study", "infra", "benchmarks")
-#: the signals whose handlers are restored (a test that leaves SIGINT ignored breaks every later
-#: test of Ctrl-C; such a test is named in the warnings summary)
+#: the signals whose handlers are restored after each test (one left changed would break every
+#: later test of Ctrl-C; the test that left it is named in the warnings summary)
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 

@@ -3,10 +3,32 @@
 from __future__ import annotations
 
 import signal
+from typing import Iterator
 
 import pytest
 
 from infra.signals import Terminated, deferred_interrupts, terminate_as_interrupt
+
+
+@pytest.fixture(autouse=True)
+def default_handlers() -> Iterator[None]:
+    """Python's own handlers for the test, whatever the process inherited: a process started in the
+    background of a non-interactive shell (``cmd &`` in a script, nohup) begins with SIGINT ignored,
+    and an ignored signal is left ignored (deferred_interrupts respects it)."""
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    yield
+    for sig, handler in saved.items():
+        signal.signal(sig, handler)
+
+
+def test_an_ignored_signal_stays_ignored() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with deferred_interrupts() as interrupted:
+        signal.raise_signal(signal.SIGINT)
+        assert not interrupted()
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
 
 
 def test_sigterm_raises_terminated_inside_the_block_only() -> None:
