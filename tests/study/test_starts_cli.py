@@ -70,6 +70,12 @@ def test_control_starts_at_x0_and_checks_it(tmp_path: Path, capsys: pytest.Captu
     problem = load_problem(BOX_FILE)
     np.testing.assert_allclose(rollout(problem.system, np.array(res["controls"]), [0.2, 0.7, 0.1]),
                                res["states"], atol=1e-4)  # the reported controls from that start
+    code, out, err = _study(capsys, "control", "F[0,16] in(A)", "--model", box, "--regions", str(regions),
+                            "--x0", "[0.2, 0.7, 0.1]", "--refine", "3", "--json")  # refined from that start too
+    assert code == 0, err
+    refined = json.loads(out)
+    np.testing.assert_allclose(rollout(problem.system, np.array(refined["controls"]), [0.2, 0.7, 0.1]),
+                               refined["states"], atol=1e-4)
     paper = _checkpoint(tmp_path / "paper.pt", ControlProblem())
     for model, x0, needle in ((box, "[0.2, 0.7]", "--x0 must be a JSON list of 3 finite numbers"),
                               (box, "[0.2, NaN, 0]", "--x0 must be a JSON list of 3 finite numbers"),
