@@ -26,7 +26,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
@@ -35,6 +35,7 @@ import pandas as pd  # noqa: E402
 import torch  # noqa: E402
 
 import stl  # noqa: E402
+from benchmarks.bench_neural import timed  # noqa: E402
 from control.problem import ControlProblem  # noqa: E402
 from infra.provenance import git_revision  # noqa: E402
 from neural.losses import robustness_terms  # noqa: E402
@@ -48,17 +49,6 @@ from stl import smooth_torch  # noqa: E402
 from stl.semantics import compile_plan, repeat_plan  # noqa: E402
 
 UNTIL = "x[0] > 2 U[0,20] x[1] > 2"
-
-
-def _median(fn: Callable[[], Any], n: int, warm: bool = True) -> float:
-    if warm:
-        fn()
-    times = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
 
 
 def _row(T: int, oracle_specs: int) -> dict[str, Any]:
@@ -77,11 +67,11 @@ def _row(T: int, oracle_specs: int) -> dict[str, Any]:
         loss.backward()
         opt.step()
 
-    row: dict[str, Any] = {"T": T, "train_step_s": _median(step, 5)}
+    row: dict[str, Any] = {"T": T, "train_step_s": timed(step, 5)}
     model.eval()
     singles = [[s] for s in sampler.sample_batch(None, rng, sampler_for(problem))[:20]]
     propose(model, singles[0])
-    row["batch1_ms"] = 1e3 * float(np.median([_median(lambda s=s: propose(model, s), 3) for s in singles]))
+    row["batch1_ms"] = 1e3 * float(np.median([timed(lambda s=s: propose(model, s), 3) for s in singles]))
     times, certified = [], 0
     for s in sampler.sample_batch(None, rng, sampler_for(problem))[:oracle_specs]:
         t = time.perf_counter()
@@ -95,8 +85,8 @@ def _row(T: int, oracle_specs: int) -> dict[str, Any]:
     def fwd() -> torch.Tensor:
         return smooth_torch.robustness_batch(plan, states, beta=10.0)
 
-    row["until_fwd_s"] = _median(fwd, 3)
-    row["until_fwd_bwd_s"] = _median(lambda: fwd().sum().backward(), 3)
+    row["until_fwd_s"] = timed(fwd, 3)
+    row["until_fwd_bwd_s"] = timed(lambda: fwd().sum().backward(), 3)
     return row
 
 

@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
-from typing import Any, Callable
 
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from benchmarks.bench_neural import timed  # noqa: E402
 from control.problem import ControlProblem  # noqa: E402
 from control.systems import DoubleIntegrator, Dubins, LinearSystem, Unicycle  # noqa: E402
 from neural.model import PAPER_MODELS, STLController  # noqa: E402
@@ -32,16 +31,6 @@ from specs import sampler  # noqa: E402
 LINEAR = LinearSystem(A=((1.0, 0.0, 0.5), (0.0, 1.0, 0.0), (0.0, 0.0, 0.9)), B=((0.5, 0.0), (0.0, 0.5), (0.1, 0.2)),
                       u_min=(-1.0, -1.0), u_max=(1.0, 1.0), x0=(0.0, 0.0, 0.0))
 SYSTEMS = {"unicycle": Unicycle(), "double_integrator": DoubleIntegrator(), "dubins": Dubins(), "linear": LINEAR}
-
-
-def _median(fn: Callable[[], Any], n: int) -> float:
-    fn()
-    times = []
-    for _ in range(n):
-        t = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t)
-    return float(np.median(times))
 
 
 def main() -> None:
@@ -61,8 +50,8 @@ def main() -> None:
         one = {fast: [] for fast in (True, False)}
         for s in specs[:args.specs]:
             for fast in (True, False):  # both paths on the same spec, one after the other
-                one[fast].append(_median(lambda: propose(model, [s], fast=fast), 1))
-        many = {fast: _median(lambda: propose(model, specs[:args.batch], fast=fast), 5) / args.batch
+                one[fast].append(timed(lambda: propose(model, [s], fast=fast), 1))
+        many = {fast: timed(lambda: propose(model, specs[:args.batch], fast=fast), 5) / args.batch
                 for fast in (True, False)}
         f1, t1 = 1e3 * np.median(one[True]), 1e3 * np.median(one[False])
         fb, tb = 1e3 * many[True], 1e3 * many[False]
