@@ -33,6 +33,9 @@ FINDINGS = [
 ]
 
 
+FINDING_COLUMNS = ["finding", "comparison", "paper_expects", "success_difference", "ci95", "seeds", "verdict"]
+
+
 def _welch_ci(xa: pd.Series, xb: pd.Series) -> float:
     """Half-width of the Welch 95% interval of mean(xa) - mean(xb); NaN with one seed on a side."""
     va, vb = (xa.var(ddof=1) / len(xa), xb.var(ddof=1) / len(xb)) if min(len(xa), len(xb)) > 1 else (np.nan, np.nan)
@@ -69,7 +72,7 @@ def findings(per_run: pd.DataFrame) -> pd.DataFrame:
                 verdict = "contradicted (attention helps)" if lo > 0 else "supported"
             rows.append({"finding": finding, "comparison": f"{a} - {b}", "paper_expects": expect,
                          "success_difference": diff, "ci95": ci, "seeds": f"{len(xa)}/{len(xb)}", "verdict": verdict})
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows, columns=FINDING_COLUMNS)
 
 
 def best_of_seeds(main: pd.DataFrame) -> pd.DataFrame:

@@ -137,6 +137,7 @@ def test_run_survives_sigkill(tmp_path: Path) -> None:
     args = ["run", "--preset", "tiny"]
     ref = tmp_path / "ref"
     _run([*args, "--out", str(ref)])
+    _readable(ref)  # an uninterrupted run's outputs first: an empty table still has its header
     tables = ["table_ii.csv", "table_vii.csv", "table_vi.csv"]
     for i, name in enumerate(RNG.choice(STAGE_FILES, size=3, replace=False)):
         out = tmp_path / f"kill{i}"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import subprocess
 import sys
@@ -34,6 +35,8 @@ def test_tiny_run_writes_every_table_and_figure(tiny: tuple[Path, dict]) -> None
                  "refine_curves.csv", "refinement_curves.png", "table_vii_oracle.csv", "closed_loop.csv",
                  "closed_loop.png"):
         assert (out / name).stat().st_size > 0, name
+    for table in out.glob("*.csv"):  # each one parses, an empty table included (it keeps its header)
+        assert not pd.read_csv(table).columns.empty, table.name
     report = (out / "report.md").read_text()
     assert "tiny smoke run" in report and "Table II analog" in report and "Oracle gap" in report
     assert "test-time refinement" in report and "refinement steps: one spec" in report
@@ -105,6 +108,9 @@ def test_findings_verdicts_follow_the_intervals() -> None:
     assert row.success_difference == pytest.approx(0.2) and 0 < row.ci95 < 0.1
     one = findings(runs(tree=[0.8], seq=[0.6]))
     assert list(one.verdict) == ["one seed: no interval"]
+    none = findings(runs(tree=[0.8]))  # nothing to compare: an empty table that still has its header
+    assert none.empty and "verdict" in none.columns
+    assert not pd.read_csv(io.StringIO(none.to_csv(index=False))).columns.empty
 
 
 def test_best_of_seeds_keeps_each_specs_best_rollout() -> None:
