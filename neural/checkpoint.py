@@ -106,6 +106,17 @@ def check_problem(p: str | Path, stored: ControlProblem, expected: ControlProble
                      f"{describe(expected)}" + (" (they differ in their parameters)" if same_line else ""))
 
 
+def check_transferable(p: str | Path, stored: ControlProblem, expected: ControlProblem) -> None:
+    """ValueError unless weights trained on ``stored`` can start training on ``expected``: the same
+    kind of system (state and control dimensions) and horizon. Starts, disturbance, workspace and
+    the system's parameters may differ (fine-tuning a controller trained from x0 = 0 on a start
+    distribution, say)."""
+    a, b = stored.system, expected.system
+    if (type(a), a.state_dim, a.control_dim, stored.T) != (type(b), b.state_dim, b.control_dim, expected.T):
+        raise ValueError(f"checkpoint {p} was trained for the problem {describe(stored)}; its weights cannot "
+                         f"start training on {describe(expected)} (another system or horizon)")
+
+
 def _check_weights(p: Path, weights: Any, needed: dict[str, torch.Tensor]) -> None:
     """The checkpoint's weights have exactly the model's names and shapes, floating and finite."""
     if not isinstance(weights, dict):

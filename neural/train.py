@@ -48,7 +48,7 @@ from control.problem import ControlProblem
 from infra.lock import output_lock
 from infra.provenance import atomic_write, git_revision, remove_stale_temps
 from infra.signals import deferred_interrupts
-from neural.checkpoint import append_log_row, load_checkpoint, save_checkpoint, trim_log
+from neural.checkpoint import append_log_row, check_transferable, load_checkpoint, save_checkpoint, trim_log
 from neural.data import check_starts, load_demonstrations, load_specs, pool_by_variant
 from neural.evaluation import evaluate, summarize
 from neural.losses import EncodedBatch, PreparedBatch, encode_batch, finish_batch, imitation_loss, robustness_terms
@@ -176,11 +176,13 @@ class Trainer:
         return st["phase"], int(st["iteration"]), float(st["elapsed_s"]), st["optimizer"]
 
     def _start_from(self, path: str, model_cfg: ModelConfig, problem: ControlProblem) -> None:
-        """Load the weights of the checkpoint at ``path`` (a run directory or its checkpoint.pt)."""
+        """Load the weights of the checkpoint at ``path`` (a run directory or its checkpoint.pt), trained
+        on this problem or on one with the same system kind and horizon (:func:`check_transferable`)."""
         p = Path(path)
         if p.is_dir():
             p = p / "checkpoint.pt"
-        start, _ = load_checkpoint(p, self.cfg.device, problem)
+        start, _ = load_checkpoint(p, self.cfg.device, None)
+        check_transferable(p, start.problem, problem)
         if start.cfg != model_cfg:
             raise ValueError(f"init_from {p} has other model settings than this run's; train with its settings")
         self.model.load_state_dict(start.state_dict())

@@ -83,6 +83,28 @@ def test_init_from_starts_from_the_checkpoint_and_resumes_from_its_own(tmp_path:
         train(MODEL, _cfg(iterations=1, init_from=str(tmp_path / "nowhere")), tmp_path / "none", progress=False)
 
 
+def test_init_from_carries_weights_to_other_starts_but_not_to_another_system(tmp_path: Path) -> None:
+    from control.files import problem_from_dict
+    from control.problem import ControlProblem
+    from control.systems import DoubleIntegrator
+
+    first = train(MODEL, _cfg(iterations=2), tmp_path / "first", progress=False)
+    box = problem_from_dict({"system": {"kind": "unicycle", "v_max": 1.5, "omega_max": 1.5708, "dt": 1.0}, "T": 16,
+                             "x0": {"uniform": {"low": [0, 0, -0.5], "high": [1, 1, 0.5]}},
+                             "disturbance": {"kind": "gaussian", "std": [0.1, 0.1, 0]}})  # omega rounded: a unicycle
+    moved = train(MODEL, _cfg(iterations=0, init_from=first["checkpoint"]), tmp_path / "box", progress=False,
+                  problem=box)
+    got, _ = load_checkpoint(moved["checkpoint"], problem=box)
+    want = load_checkpoint(first["checkpoint"])[0].state_dict()
+    assert got.problem == box and all(torch.equal(got.state_dict()[k], want[k]) for k in want)
+    with pytest.raises(ValueError, match="another system or horizon"):
+        train(MODEL, _cfg(iterations=0, init_from=first["checkpoint"]), tmp_path / "di", progress=False,
+              problem=ControlProblem(system=DoubleIntegrator()))
+    with pytest.raises(ValueError, match="another system or horizon"):
+        train(MODEL, _cfg(iterations=0, init_from=first["checkpoint"]), tmp_path / "t20", progress=False,
+              problem=ControlProblem(T=20))
+
+
 def test_oracle_objective_needs_demonstrations_only_when_it_imitates(tmp_path: Path) -> None:
     for kw in ({}, {"imitation_iterations": 0, "imitation_weight": 0.5}):
         with pytest.raises(ValueError, match="needs demonstrations"):
