@@ -20,15 +20,19 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
 
 import stl
+from control.systems import math_for
+from neural.fast import FastRollout, fast_rollout
 from neural.model import STLController
 from stl.regions import check_regions
 from stl.semantics import compile_plan, repeat_plan
+
+_NUMPY = math_for("numpy")
 
 
 @dataclass(frozen=True)
@@ -80,16 +84,111 @@ def _take(value: object, rows: torch.Tensor) -> object:
     return value
 
 
-@torch.no_grad()
 def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], x0: np.ndarray,
-             noise: np.ndarray, hypotheses: int | None = None, every_step: bool = True) -> ClosedLoop:
+             noise: np.ndarray, hypotheses: int | None = None, every_step: bool = True,
+             fast: bool = True) -> ClosedLoop:
     """B episodes, spec b from x0[b] (B, n) under noise[b] (B, T, n). ``every_step`` False: the
-    hypothesis chosen at step 0 is kept to the end (:func:`feedback`)."""
-    T = model.problem.T
-    x, w = _tensors(model, x0, noise)
+    hypothesis chosen at step 0 is kept to the end (:func:`feedback`). ``fast``: the numpy decoder
+    of :mod:`neural.fast` where it serves the model (a CPU model of an architecture it knows; the
+    plant stepped in float64), else the model's own torch steps (the same controls to float32
+    rounding, so a near tie between two hypotheses may go the other way)."""
+    x, _ = _tensors(model, x0, noise)
     B = len(formulas)
     if len(regions) != B or x.shape[0] != B:
         raise ValueError(f"{B} formulas, {len(regions)} regions maps and {x.shape[0]} starts")
+    runner = _runner(model) if fast else None
+    if runner is not None:
+        return _reselect_numpy(model, runner, formulas, regions, x0, noise, hypotheses, every_step)
+    return _reselect_torch(model, formulas, regions, x0, noise, hypotheses, every_step)
+
+
+def _runner(model: STLController) -> FastRollout | None:
+    """The model's fast path where it can step a closed loop (on the CPU), else None."""
+    if model.u_min.device.type != "cpu":
+        return None
+    try:
+        return fast_rollout(model)
+    except ValueError:  # an architecture the fast path does not know
+        return None
+
+
+def _scorer(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
+            k: int) -> Callable[[np.ndarray], np.ndarray]:
+    """(B * k, T+1, n) trajectories, row b*k + j for formula b -> (B, k) exact robustness, capped by
+    the state-bound margin. One formula: its tree on the k rows (less than compiling a plan)."""
+    if len(formulas) == 1:
+        f, r = formulas[0], check_regions(regions[0])
+
+        def one(states: np.ndarray) -> np.ndarray:
+            rho = np.asarray(stl.robustness(f, states, r), np.float64)
+            if model.problem.has_state_bounds:
+                rho = np.minimum(rho, model.problem.bound_margins(states))
+            return rho.reshape(1, k)
+        return one
+    scoring = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
+    return lambda states: _score(model, scoring, states, k)
+
+
+def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequence[stl.Formula],
+                    regions: Sequence[dict], x0: np.ndarray, noise: np.ndarray, hypotheses: int | None,
+                    every_step: bool) -> ClosedLoop:
+    """:func:`reselect` on :class:`neural.fast.decode.RowDecoder`: each step restores the hypotheses'
+    carried states, steps them on the measured x_t, then forks them for the continuations."""
+    T, system = model.problem.T, model.problem.system
+    B = len(formulas)
+    dec = runner.row_decoder(runner.prepare(list(formulas), list(regions)), hypotheses)
+    k = dec.rows // B
+    score = _scorer(model, formulas, regions, k)
+
+    def plant(x: np.ndarray, u: np.ndarray) -> np.ndarray:  # (R, n), (R, m) -> (R, n), float64
+        nxt = system.step(tuple(x[:, i] for i in range(x.shape[1])),
+                          tuple(u[:, j].astype(np.float64) for j in range(u.shape[1])), _NUMPY)
+        return np.stack(nxt, -1)
+
+    x = np.array(x0, np.float64)
+    w = np.asarray(noise, np.float64)
+    rows = np.arange(B) * k
+    pick, forked, carried = rows, False, None
+    prefix, applied, chosen, step_s = [x], [], np.zeros((B, T), np.int64), np.zeros(T)
+    for t in range(T):
+        t0 = time.perf_counter()
+        if forked:  # the continuations moved the rows on: back to the hypotheses' own states
+            dec.load(carried)
+        xr = np.repeat(x, k, 0) if k > 1 else x
+        u_all = dec.step(t, xr)  # every hypothesis reads the measured x_t
+        forked = (t == 0 or every_step) and k > 1  # one hypothesis: nothing to choose
+        if forked:
+            carried = dec.state()
+            xs, xp = [], plant(xr, u_all)
+            xs.append(xp)
+            for s in range(t + 1, T):  # each hypothesis's nominal continuation from x_t
+                xp = plant(xp, dec.step(s, xp))
+                xs.append(xp)
+            past = np.repeat(np.stack(prefix, 1), k, 0)
+            best = np.argmax(score(np.concatenate([past, np.stack(xs, 1)], 1)), axis=1)  # ties: the lower index
+            chosen[:, t:] = best[:, None]
+            pick = rows + best
+        u = u_all[pick].astype(np.float64)
+        if forked and not every_step:  # feedback: the chosen hypothesis's rows alone from here on
+            dec = dec.take(pick)
+            dec.load(carried, pick)
+            pick, k, forked = np.arange(B), 1, False
+        x = plant(x, u) + w[:, t]
+        prefix.append(x)
+        applied.append(u)
+        step_s[t] = time.perf_counter() - t0
+    states = np.stack(prefix, 1)
+    rho = stl.robustness_batch(compile_plan(list(formulas), [check_regions(r) for r in regions]), states)
+    return ClosedLoop(np.stack(applied, 1), states, rho, chosen, step_s)
+
+
+@torch.no_grad()
+def _reselect_torch(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict],
+                    x0: np.ndarray, noise: np.ndarray, hypotheses: int | None, every_step: bool) -> ClosedLoop:
+    """:func:`reselect` on the model's own decoder steps (torch)."""
+    T = model.problem.T
+    x, w = _tensors(model, x0, noise)
+    B = len(formulas)
     batch = model.prepare(list(formulas), list(regions))
     spec, memory, mask, emb, boxes, k = model.decoder_inputs(batch, hypotheses)
     plan = model.decoder_plan(spec, memory, mask, emb, boxes)
@@ -130,7 +229,7 @@ def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Seq
 
 
 def feedback(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], x0: np.ndarray,
-             noise: np.ndarray, hypotheses: int | None = None) -> ClosedLoop:
+             noise: np.ndarray, hypotheses: int | None = None, fast: bool = True) -> ClosedLoop:
     """B episodes of the hypothesis chosen at step 0 (by its nominal rollout from x0), the
     decoder reading the measured state at every step."""
-    return reselect(model, formulas, regions, x0, noise, hypotheses, every_step=False)
+    return reselect(model, formulas, regions, x0, noise, hypotheses, every_step=False, fast=fast)

@@ -97,8 +97,11 @@ def _network(run: Callable[..., ClosedLoop], model: Any, specs: SpecSet, x0: np.
         res = run(model, fs[a:a + cfg.batch], rs[a:a + cfg.batch], x0s[a:a + cfg.batch], ws[a:a + cfg.batch],
                   cfg.hypotheses)
         rho[a:a + cfg.batch] = np.minimum(res.robustness, bounds(res.states))
-    timed = [run(model, [specs.formulas[i]], [specs.regions[i]], x0[i:i + 1], noise[i, :1], cfg.hypotheses).step_s
-             for i in range(min(cfg.timing_pairs, P))]
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=1, user_api="blas"):  # batch 1 on one core: a second BLAS thread only waits
+        timed = [run(model, [specs.formulas[i]], [specs.regions[i]], x0[i:i + 1], noise[i, :1], cfg.hypotheses).step_s
+                 for i in range(min(cfg.timing_pairs, P))]
     return rho.reshape(P, E), np.array(timed)
 
 

@@ -118,7 +118,7 @@ NO_SHIFT_BOUND = 60.0
 # the package's modules read the thresholds above through this module, so they come after them;
 # the private names stay importable from here (the tests and benchmarks/bench_inference.py use them)
 from neural.fast import jit  # noqa: E402
-from neural.fast.decode import SCALAR_MATH, _decode_numpy, _decode_torch  # noqa: E402, F401
+from neural.fast.decode import SCALAR_MATH, RowDecoder, _decode_numpy, _decode_torch  # noqa: E402, F401
 from neural.fast.encode import _ENCODERS, _encode_gnn, _encode_seq, _encode_tree, _torch_memory  # noqa: E402, F401
 from neural.fast.weights import _TorchWeights, _Weights  # noqa: E402
 
@@ -225,15 +225,7 @@ class FastRollout:
                              f"(FastRollout.prepare or model.prepare), got {type(batch).__name__}")
         system = self.problem.system
         if self._device.type == "cpu":
-            if isinstance(batch, kinds[0]) and batch.features.device.type != "cpu":
-                raise ValueError(f"batch is on {batch.features.device}, the model on the CPU")
-            if w.encoder == "seq" and batch.mask.shape[0] >= SEQ_TORCH_SPECS:
-                if isinstance(batch, SequenceBatch):
-                    batch = SequenceInput(*(torch.from_numpy(a) for a in (batch.features, batch.lengths, batch.mask)))
-                with torch.no_grad():
-                    enc = tuple(t.numpy() for t in _torch_memory(model.encoder(batch)))
-            else:
-                enc = _ENCODERS[w.encoder](w, batch)
+            enc = self._encode_cpu(model, batch)
             if enc[0].shape[0] * k <= NUMPY_ROWS:
                 return _from_numpy(*_decode_numpy(w, system, *enc, k), numpy)
             enc = tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in enc)
@@ -249,6 +241,29 @@ class FastRollout:
         if numpy:
             return FastResult(controls.cpu().numpy(), states.cpu().numpy())
         return FastResult(controls, states)
+
+
+    def _encode_cpu(self, model: STLController, batch: Any) -> tuple[np.ndarray, ...]:
+        """The encoders' (summary, nodes, index, mask) in numpy for a batch of this model's kind."""
+        w, kinds = self._w, _INPUTS[self._w.encoder]
+        if isinstance(batch, kinds[0]) and batch.features.device.type != "cpu":
+            raise ValueError(f"batch is on {batch.features.device}, the model on the CPU")
+        if w.encoder == "seq" and batch.mask.shape[0] >= SEQ_TORCH_SPECS:
+            if isinstance(batch, SequenceBatch):
+                batch = SequenceInput(*(torch.from_numpy(a) for a in (batch.features, batch.lengths, batch.mask)))
+            with torch.no_grad():
+                return tuple(t.numpy() for t in _torch_memory(model.encoder(batch)))
+        return _ENCODERS[w.encoder](w, batch)
+
+    def row_decoder(self, batch: Any, hypotheses: int | None = None) -> RowDecoder:
+        """The numpy decoder of ``batch``'s B specs on B*k rows, one step at a time
+        (:class:`neural.fast.decode.RowDecoder`), for a closed loop; a CPU model only."""
+        model = self._current()
+        k = self.rows_per_spec(hypotheses)
+        kinds = _INPUTS[self._w.encoder]
+        if not self._on_cpu or not isinstance(batch, kinds):
+            raise ValueError(f"row_decoder takes a CPU model and its batch ({' or '.join(c.__name__ for c in kinds)})")
+        return RowDecoder(self._w, self.problem.system, *self._encode_cpu(model, batch), k)
 
 
 def _from_numpy(controls: np.ndarray, states: np.ndarray, numpy: bool) -> FastResult:

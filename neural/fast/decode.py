@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -109,6 +109,61 @@ def _attention_views(w: _Weights, nodes: np.ndarray, index: np.ndarray, mask: np
     return keys, kb, sc, memaug, hq[:, None, m:], sc[:, None, :], nd[:, None, :]
 
 
+def _lstm_rows(layers: list[tuple], tmp: np.ndarray) -> None:
+    """One step of every decoder layer on many rows (the views of :func:`_layer_views`): each
+    layer's gates from its slice of Z, its cell state and its h, written back into Z."""
+    tanh, multiply = np.tanh, np.multiply
+    for zin, wmat, add, g, sig, o, ig, fg, gg, c, hs in layers:
+        np.dot(zin, wmat, out=g)
+        if add is not None:
+            g += add
+        tanh(g, out=g)
+        multiply(sig, _HALF, out=sig)
+        np.add(sig, _HALF, out=sig)
+        c *= fg
+        multiply(ig, gg, out=tmp)
+        c += tmp
+        tanh(c, out=hs)
+        hs *= o
+
+
+def _attend(w: _Weights, keys: np.ndarray, kb: np.ndarray, sc: np.ndarray, query: np.ndarray) -> None:
+    """The attention's unnormalised weights exp(w . tanh(keys + query)) into ``sc``."""
+    np.add(keys, query, out=kb)
+    np.tanh(kb, out=kb)
+    np.dot(kb, w.w_score, out=sc)
+    if w.shift:
+        sc -= sc.max(-1, keepdims=True)
+    np.exp(sc, out=sc)
+
+
+def _controls(w: _Weights, hq: np.ndarray, nd: np.ndarray, out: np.ndarray) -> None:
+    """The bounded controls (rows, m) into ``out`` from the top layer's output part of ``hq`` and,
+    with attention, the context's numerator and denominator ``nd``."""
+    m = w.m
+    if w.attention:
+        pre = nd[:, :m] / nd[:, m:]
+        pre += hq[:, :m]
+    else:
+        pre = hq[:, :m].copy()
+    np.tanh(pre, out=pre)
+    np.multiply(pre, w.u_scale, out=out)
+    out += w.u_mid
+
+
+def _features(w: _Weights, system: Any, states: np.ndarray, z: np.ndarray) -> None:
+    """phi of states (rows, n) into Z's feature columns (the unicycle's written out: q_x, q_y, sin,
+    cos; its scaling lives in the weights)."""
+    phi = w.phi
+    if w.unicycle:
+        z[:, phi:phi + 2] = states[:, :2]
+        np.sin(states[:, 2], out=z[:, phi + 2])
+        np.cos(states[:, 2], out=z[:, phi + 3])
+    else:  # the system's own feature map, on the float32 states the rows carry
+        for i, f in enumerate(system.features(tuple(states[:, i] for i in range(w.n)), w.workspace, _NUMPY_MATH)):
+            z[:, phi + i] = f
+
+
 # over 80 lines on purpose: the T steps in one frame, where a call per step costs more than some of its operations
 def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarray, index: np.ndarray,
                   mask: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -156,25 +211,9 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
                 tanh(c, out=hs)
                 hs *= o
         else:
-            for zin, wmat, add, g, sig, o, ig, fg, gg, c, hs in layers:
-                np.dot(zin, wmat, out=g)
-                if add is not None:
-                    g += add
-                tanh(g, out=g)
-                multiply(sig, _HALF, out=sig)
-                np.add(sig, _HALF, out=sig)
-                c *= fg
-                multiply(ig, gg, out=tmp)
-                c += tmp
-                tanh(c, out=hs)
-                hs *= o
+            _lstm_rows(layers, tmp)
         if att:  # with the query h~_{t-1}, still in hq
-            np.add(keys, query, out=kb)
-            tanh(kb, out=kb)
-            np.dot(kb, w.w_score, out=sc)
-            if w.shift:
-                sc -= sc.max(-1, keepdims=True)
-            np.exp(sc, out=sc)
+            _attend(w, keys, kb, sc, query)
             if one:
                 np.dot(sc, memaug, out=nd)
             else:
@@ -194,29 +233,84 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
                 s_list[r].append(x)
                 zphi[r] = (x[0], x[1], math.sin(x[2]), math.cos(x[2]))
         else:
-            if att:
-                pre = nd[:, :m] / nd[:, m:]
-                pre += hq[:, :m]
-            else:
-                pre = hq[:, :m].copy()
-            tanh(pre, out=pre)
             ut = controls[:, t]
-            multiply(pre, w.u_scale, out=ut)
-            ut += w.u_mid
+            _controls(w, hq, nd, ut)
             comps = system.step(comps, tuple(ut[:, j] for j in range(m)), _NUMPY_MATH)
             st = states[:, t + 1]
             for i in range(w.n):
                 st[:, i] = comps[i]
-            if w.unicycle:
-                z[:, phi:phi + 2] = st[:, :2]
-                np.sin(st[:, 2], out=z[:, phi + 2])
-                np.cos(st[:, 2], out=z[:, phi + 3])
-            else:  # the system's own feature map, on the float32 states the rows carry
-                for i, f in enumerate(system.features(tuple(st[:, i] for i in range(w.n)), w.workspace, _NUMPY_MATH)):
-                    z[:, phi + i] = f
+            _features(w, system, st, z)
     if scalar:
         return np.asarray(u_list, np.float32), np.asarray(s_list, np.float32)
     return controls, states
+
+
+class DecoderState(NamedTuple):
+    """The numpy decoder's state between steps, per row: Z (rows, width) (its h parts), the cell
+    states (rows, H) of each layer and hq (rows, nq) (the next attention query)."""
+
+    z: np.ndarray
+    cells: tuple[np.ndarray, ...]
+    hq: np.ndarray
+
+
+class RowDecoder:
+    """The numpy decoder of :func:`_decode_numpy` one step at a time, on B*k rows (row b*k + j
+    spec b's hypothesis j), from whatever state and measured x it is given: a closed loop carries
+    each hypothesis's state forward and forks it to predict continuations. The encoding's parts
+    (layer 0's spec rows, the attention keys and memory) are computed once, here."""
+
+    def __init__(self, w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarray, index: np.ndarray,
+                 mask: np.ndarray, k: int) -> None:
+        self.w, self.system, self._nodes = w, system, nodes
+        base, index, mask = _rows(w, summary, index, mask, k)
+        self._base, self._index, self._mask = base, index, mask
+        self._setup(nodes, base, index, mask)
+
+    def _setup(self, nodes: np.ndarray, base: np.ndarray, index: np.ndarray, mask: np.ndarray) -> None:
+        w = self.w
+        self.rows = base.shape[0]
+        self.z = _buffer(w, self.rows)
+        self.layers, self.tmp = _layer_views(w, self.z, base, one=False)
+        _, self.hq, self.nd, self.top_in = _top_views(w, self.z, one=False)
+        self.att = _attention_views(w, nodes, index, mask, self.hq, self.nd, one=False) if w.attention else None
+
+    def take(self, rows: np.ndarray) -> "RowDecoder":
+        """A decoder of these rows alone (their encodings; its state zeros: :meth:`load` one)."""
+        new = object.__new__(RowDecoder)
+        new.w, new.system, new._nodes = self.w, self.system, self._nodes
+        new._base, new._index, new._mask = self._base[rows], self._index[rows], self._mask[rows]
+        new._setup(self._nodes, new._base, new._index, new._mask)
+        return new
+
+    def state(self) -> DecoderState:
+        """A copy of the current state."""
+        return DecoderState(self.z.copy(), tuple(layer[9].copy() for layer in self.layers), self.hq.copy())
+
+    def load(self, state: DecoderState, rows: np.ndarray | None = None) -> None:
+        """Set the state to ``state`` (its rows ``rows``, None: all; as many as this decoder's)."""
+        pick = (lambda a: a) if rows is None else (lambda a: a[rows])
+        self.z[...] = pick(state.z)
+        for layer, c in zip(self.layers, state.cells):
+            layer[9][...] = pick(c)
+        self.hq[...] = pick(state.hq)
+
+    def step(self, t: int, x: np.ndarray) -> np.ndarray:
+        """The controls (rows, m) float32 of step ``t`` for the rows reading the states x (rows, n);
+        the state moves on to step t + 1."""
+        w = self.w
+        if w.time_col is not None:
+            self.z[:, w.time_col] = t / w.T
+        _features(w, self.system, np.asarray(x, np.float32), self.z)
+        _lstm_rows(self.layers, self.tmp)
+        if self.att is not None:
+            keys, kb, sc, memaug, query, sc3, nd3 = self.att
+            _attend(w, keys, kb, sc, query)
+            np.matmul(sc3, memaug, out=nd3)
+        np.dot(self.top_in, w.w_top, out=self.hq)
+        u = np.empty((self.rows, w.m), np.float32)
+        _controls(w, self.hq, self.nd, u)
+        return u
 
 
 # ------------------------------------------------------------- torch ----

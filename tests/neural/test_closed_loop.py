@@ -31,44 +31,71 @@ def _draws(scale: float) -> tuple[np.ndarray, np.ndarray]:
     return x0, noise
 
 
+@pytest.mark.parametrize("fast", [True, False])
 @pytest.mark.parametrize("run", [feedback, reselect])
-def test_the_realised_trajectory_is_the_plant_under_the_applied_controls(run) -> None:
+def test_the_realised_trajectory_is_the_plant_under_the_applied_controls(run, fast: bool) -> None:
     model = _model(3)
     x0, noise = _draws(0.2)
-    res = run(model, FS, RS, x0, noise)
+    res = run(model, FS, RS, x0, noise, fast=fast)
     again = rollout(model.problem.system, res.controls, x0, noise)  # numpy, float64
-    np.testing.assert_allclose(res.states, again, atol=2e-5)
+    np.testing.assert_allclose(res.states, again, atol=2e-5 if not fast else 1e-12)
     naive = [stl.robustness(f, s, r) for f, s, r in zip(FS, res.states, RS)]
     np.testing.assert_allclose(res.robustness, naive, atol=1e-12)
     assert res.step_s.shape == (16,) and (res.step_s > 0).all() and res.chosen.shape == (6, 16)
 
 
-def test_feedback_is_the_models_pass_with_the_chosen_hypothesis_reading_the_noisy_state() -> None:
+@pytest.mark.parametrize("fast", [True, False])
+def test_feedback_is_the_models_pass_with_the_chosen_hypothesis_reading_the_noisy_state(fast: bool) -> None:
     model = _model(3)
     x0, noise = _draws(0.2)
-    res = feedback(model, FS, RS, x0, noise)
+    res = feedback(model, FS, RS, x0, noise, fast=fast)
     assert (res.chosen == res.chosen[:, :1]).all()  # chosen once
     with torch.no_grad():
         own = model(model.prepare(FS, RS), pick=torch.as_tensor(res.chosen[:, 0]), x0=torch.as_tensor(x0).float(),
                     noise=torch.as_tensor(noise).float())
-    np.testing.assert_array_equal(res.states, own.states.double().numpy())
+    if fast:  # the numpy decoder, its plant in float64: the model's pass to float32 rounding
+        np.testing.assert_allclose(res.states, own.states.double().numpy(), atol=2e-5)
+    else:
+        np.testing.assert_array_equal(res.states, own.states.double().numpy())
     # the choice at step 0 is propose's from x0 on the nominal model (here x0 = the system's)
     zero = np.zeros((6, 3))
-    first = feedback(model, FS, RS, zero, noise)
+    first = feedback(model, FS, RS, zero, noise, fast=fast)
     np.testing.assert_array_equal(first.chosen[:, 0], propose(model, spec_list(FS, RS), fast=False).chosen)
 
 
-def test_reselect_switches_hypotheses_and_one_hypothesis_is_feedback() -> None:
+@pytest.mark.parametrize("fast", [True, False])
+def test_reselect_switches_hypotheses_and_one_hypothesis_is_feedback(fast: bool) -> None:
     x0, noise = _draws(0.3)
     model = _model(4)
-    res = reselect(model, FS, RS, x0, noise)
+    res = reselect(model, FS, RS, x0, noise, fast=fast)
     assert (res.chosen != res.chosen[:, :1]).any()  # it does re-choose under noise
     # without noise the prediction at step t is what happens: never worse than the step-0 choice
     quiet = np.zeros_like(noise)
-    fb, rs = feedback(model, FS, RS, x0, quiet), reselect(model, FS, RS, x0, quiet)
+    fb, rs = feedback(model, FS, RS, x0, quiet, fast=fast), reselect(model, FS, RS, x0, quiet, fast=fast)
     assert (rs.robustness >= fb.robustness - 1e-5).all()
     one = _model(1)
-    np.testing.assert_array_equal(reselect(one, FS, RS, x0, noise).states, feedback(one, FS, RS, x0, noise).states)
+    np.testing.assert_array_equal(reselect(one, FS, RS, x0, noise, fast=fast).states,
+                                  feedback(one, FS, RS, x0, noise, fast=fast).states)
+
+
+@pytest.mark.parametrize("k, attention", [(4, False), (4, True), (1, True)])
+def test_the_numpy_engine_makes_the_torch_engines_choices(k: int, attention: bool) -> None:
+    """The fast path's closed loop against the model's own torch steps: the same hypothesis at every
+    step and the same trajectory to float32 rounding, on more specs and both kinds of attention."""
+    specs = sampler.sample_batch(None, np.random.default_rng(11))[:12]
+    fs, rs = [s.formula for s in specs], [s.regions_dict for s in specs]
+    torch.manual_seed(5)
+    model = STLController(ModelConfig(encoder="tree", attention=attention, encoder_hidden=16, embed_dim=8,
+                                      hypotheses=k))
+    rng = np.random.default_rng(2)
+    x0 = np.c_[rng.uniform(0, 1, (12, 2)), rng.uniform(-0.7, 0.7, 12)]
+    noise = np.zeros((12, 16, 3))
+    noise[..., :2] = 0.2 * rng.standard_normal((12, 16, 2))
+    for run in (feedback, reselect):
+        a, b = run(model, fs, rs, x0, noise, fast=True), run(model, fs, rs, x0, noise, fast=False)
+        np.testing.assert_array_equal(a.chosen, b.chosen)
+        np.testing.assert_allclose(a.states, b.states, atol=5e-5)
+        np.testing.assert_allclose(a.robustness, b.robustness, atol=5e-5)
 
 
 def test_bad_shapes_are_refused() -> None:
