@@ -86,19 +86,23 @@ def _take(value: object, rows: torch.Tensor) -> object:
 
 def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], x0: np.ndarray,
              noise: np.ndarray, hypotheses: int | None = None, every_step: bool = True,
-             fast: bool = True) -> ClosedLoop:
+             fast: bool = True, keep: int | None = None) -> ClosedLoop:
     """B episodes, spec b from x0[b] (B, n) under noise[b] (B, T, n). ``every_step`` False: the
     hypothesis chosen at step 0 is kept to the end (:func:`feedback`). ``fast``: the numpy decoder
     of :mod:`neural.fast` where it serves the model (a CPU model of an architecture it knows; the
     plant stepped in float64), else the model's own torch steps (the same controls to float32
-    rounding, so a near tie between two hypotheses may go the other way)."""
+    rounding, so a near tie between two hypotheses may go the other way). ``keep``: after step 0
+    only the best ``keep`` hypotheses stay candidates (less compute per step; None: all; the
+    numpy engine only)."""
     x, _ = _tensors(model, x0, noise)
     B = len(formulas)
     if len(regions) != B or x.shape[0] != B:
         raise ValueError(f"{B} formulas, {len(regions)} regions maps and {x.shape[0]} starts")
     runner = _runner(model) if fast else None
     if runner is not None:
-        return _reselect_numpy(model, runner, formulas, regions, x0, noise, hypotheses, every_step)
+        return _reselect_numpy(model, runner, formulas, regions, x0, noise, hypotheses, every_step, keep)
+    if keep is not None:
+        raise ValueError("keep needs the fast engine (a CPU model the fast path knows)")
     return _reselect_torch(model, formulas, regions, x0, noise, hypotheses, every_step)
 
 
@@ -131,7 +135,7 @@ def _scorer(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
 
 def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequence[stl.Formula],
                     regions: Sequence[dict], x0: np.ndarray, noise: np.ndarray, hypotheses: int | None,
-                    every_step: bool) -> ClosedLoop:
+                    every_step: bool, keep: int | None) -> ClosedLoop:
     """:func:`reselect` on :class:`neural.fast.decode.RowDecoder`: each step restores the hypotheses'
     carried states, steps them on the measured x_t, then forks them for the continuations."""
     T, system = model.problem.T, model.problem.system
@@ -147,7 +151,10 @@ def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequenc
 
     x = np.array(x0, np.float64)
     w = np.asarray(noise, np.float64)
-    rows = np.arange(B) * k
+    keep = k if keep is None else keep
+    if not (isinstance(keep, int) and 1 <= keep):
+        raise ValueError(f"keep must be a positive number of hypotheses, got {keep!r}")
+    rows, ids = np.arange(B) * k, np.tile(np.arange(k), (B, 1))  # ids: row b*k + j is hypothesis ids[b, j]
     pick, forked, carried = rows, False, None
     prefix, applied, chosen, step_s = [x], [], np.zeros((B, T), np.int64), np.zeros(T)
     for t in range(T):
@@ -165,14 +172,24 @@ def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequenc
                 xp = plant(xp, dec.step(s, xp))
                 xs.append(xp)
             past = np.repeat(np.stack(prefix, 1), k, 0)
-            best = np.argmax(score(np.concatenate([past, np.stack(xs, 1)], 1)), axis=1)  # ties: the lower index
-            chosen[:, t:] = best[:, None]
+            rho = score(np.concatenate([past, np.stack(xs, 1)], 1))
+            best = np.argmax(rho, axis=1)  # ties: the lower index
+            chosen[:, t:] = ids[np.arange(B), best][:, None]
             pick = rows + best
         u = u_all[pick].astype(np.float64)
         if forked and not every_step:  # feedback: the chosen hypothesis's rows alone from here on
             dec = dec.take(pick)
             dec.load(carried, pick)
             pick, k, forked = np.arange(B), 1, False
+        elif t == 0 and keep < k:  # the best `keep` at step 0 stay candidates, the rest are dropped
+            top = np.argsort(-rho, axis=1, kind="stable")[:, :keep]
+            sel = (rows[:, None] + top).ravel()
+            dec = dec.take(sel)
+            dec.load(carried, sel)
+            ids, k, forked = top, keep, False
+            rows = np.arange(B) * k
+            pick = rows  # the best is each spec's first candidate now
+            score = _scorer(model, formulas, regions, k)
         x = plant(x, u) + w[:, t]
         prefix.append(x)
         applied.append(u)

@@ -17,6 +17,8 @@ problem has them). The network's compute per step is timed at batch 1 on the fir
 
 from __future__ import annotations
 
+import functools
+
 import dataclasses
 import json
 from dataclasses import dataclass, field
@@ -50,6 +52,8 @@ class ClosedLoopConfig:
     """which controllers run"""
     hypotheses: int | None = None
     """the network's hypotheses (default all)"""
+    keep: int | None = None
+    """reselect: the hypotheses that stay candidates after step 0 (None: all)"""
     timing_pairs: int = 20
     """pairs whose network episodes are also run (and timed) at batch 1"""
     batch: int = 256
@@ -61,6 +65,8 @@ class ClosedLoopConfig:
             raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
         if not (isinstance(self.scale, (int, float)) and 0 <= self.scale < float("inf")):
             raise ValueError(f"the disturbance scale must be a finite number >= 0, got {self.scale!r}")
+        if self.keep is not None and (isinstance(self.keep, bool) or not isinstance(self.keep, int) or self.keep < 1):
+            raise ValueError(f"keep must be a positive integer (hypotheses), got {self.keep!r}")
         unknown = sorted(set(self.controllers) - set(CONTROLLERS))
         if unknown or not self.controllers:
             raise ValueError(f"unknown controllers {unknown}; choose from {', '.join(CONTROLLERS)}")
@@ -145,7 +151,7 @@ def evaluate_closed_loop(model: Any, specs: SpecSet, problem: ControlProblem, cf
 
     say = progress or (lambda _: None)
     out: dict[str, dict[str, Any]] = {}
-    for name, run in (("feedback", feedback), ("reselect", reselect)):
+    for name, run in (("feedback", feedback), ("reselect", functools.partial(reselect, keep=cfg.keep))):
         if name in cfg.controllers:
             say(f"closed loop: {name}, {P} pairs x {cfg.episodes} episodes")
             rho, steps = _network(run, model, specs, x0, noise, cfg, bounds)

@@ -166,7 +166,8 @@ def _evaluate_closed_loop(args: argparse.Namespace) -> int:
         raise UsageError("study evaluate: --refine does not apply to --closed-loop")
     try:
         cfg = ClosedLoopConfig(episodes=args.episodes, scale=args.disturbance_scale, seed=args.closed_loop_seed,
-                               controllers=tuple(c.strip() for c in args.controllers.split(",") if c.strip()))
+                               controllers=tuple(c.strip() for c in args.controllers.split(",") if c.strip()),
+                               keep=args.reselect_keep)
     except ValueError as e:
         raise UsageError(f"study evaluate: {e}") from None
     model, _ = load_checkpoint(args.model)

@@ -192,6 +192,8 @@ def closed_loop_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--closed-loop-seed", type=int, default=0, metavar="SEED", help="seed of the disturbance draws (default 0)")
     g.add_argument("--controllers", default=",".join(("feedback", "reselect", "open_loop", "mpc")), metavar="LIST",
                    help="comma-separated subset of feedback,reselect,open_loop,mpc (default all)")
+    g.add_argument("--reselect-keep", type=int, default=None, metavar="K",
+                   help="reselect: only the best K hypotheses at step 0 stay candidates (less compute per step; default all)")
     g.add_argument("--workers", type=int, default=1, metavar="N", help="processes for the MPC's episodes (default 1)")
     g.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="where the MPC's episodes run: local processes (default) or Ray")

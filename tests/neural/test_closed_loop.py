@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -76,6 +78,25 @@ def test_reselect_switches_hypotheses_and_one_hypothesis_is_feedback(fast: bool)
     one = _model(1)
     np.testing.assert_array_equal(reselect(one, FS, RS, x0, noise, fast=fast).states,
                                   feedback(one, FS, RS, x0, noise, fast=fast).states)
+
+
+def test_reselect_keeps_the_best_candidates_of_step_zero() -> None:
+    x0, noise = _draws(0.3)
+    model = _model(4)
+    every = reselect(model, FS, RS, x0, noise)
+    np.testing.assert_array_equal(reselect(model, FS, RS, x0, noise, keep=4).states, every.states)
+    np.testing.assert_array_equal(reselect(model, FS, RS, x0, noise, keep=1).states,
+                                  feedback(model, FS, RS, x0, noise).states)  # one candidate: feedback
+    two = reselect(model, FS, RS, x0, noise, keep=2)
+    starts = [dataclasses.replace(sp, x0=tuple(x)) for sp, x in zip(spec_list(FS, RS), x0)]
+    first = propose(model, starts, fast=False, top=2)  # the step-0 ranking: nominal rollouts from each x0
+    np.testing.assert_array_equal(two.chosen[:, 0], first.chosen)
+    assert all(set(c) <= set(r) for c, r in zip(two.chosen, first.ranked))
+    assert (two.chosen != two.chosen[:, :1]).any()  # it still switches, between those two
+    with pytest.raises(ValueError, match="keep"):
+        reselect(model, FS, RS, x0, noise, keep=0)
+    with pytest.raises(ValueError, match="fast engine"):
+        reselect(model, FS, RS, x0, noise, keep=2, fast=False)
 
 
 @pytest.mark.parametrize("k, attention", [(4, False), (4, True), (1, True)])

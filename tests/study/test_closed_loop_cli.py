@@ -48,9 +48,9 @@ def test_every_controller_sees_the_same_draws(files, monkeypatch: pytest.MonkeyP
     for name in ("feedback", "reselect"):
         real = getattr(cl, name)
 
-        def spy(model, fs, rs, x0, noise, k, real=real, name=name):
+        def spy(model, fs, rs, x0, noise, k, real=real, name=name, **kw):
             seen.setdefault(name, []).append(np.array(noise))
-            return real(model, fs, rs, x0, noise, k)
+            return real(model, fs, rs, x0, noise, k, **kw)
         monkeypatch.setattr(cl, name, spy)
     real_mpc, real_rollout = cl._mpc_pair, cl.rollout
     monkeypatch.setattr(cl, "_mpc_pair", lambda task: seen.setdefault("mpc", []).append(task[5]) or real_mpc(task))
@@ -71,6 +71,7 @@ def test_every_controller_sees_the_same_draws(files, monkeypatch: pytest.MonkeyP
 @pytest.mark.parametrize("bad, match", [
     (["--episodes", "0"], "--episodes"), (["--disturbance-scale", "-1"], "--disturbance-scale"),
     (["--disturbance-scale", "nan"], "--disturbance-scale"), (["--controllers", "feedback,pid"], "unknown controllers"),
+    (["--reselect-keep", "0"], "keep must be a positive integer"),
     ([], "no disturbance"),  # the checkpoint's problem has none, and no --problem gives one
 ])
 def test_bad_input_is_one_line(files, bad: list[str], match: str, capsys) -> None:
