@@ -23,6 +23,7 @@ import torch
 from infra.provenance import git_revision, write_json
 from neural.checkpoint import load_checkpoint
 from neural.data import load_specs
+from neural.propose import with_sampled_hypotheses
 from study.closed_loop import ClosedLoopConfig, closed_loop_table, plans_of
 from study.io import read_problem
 from study.plots import plot_closed_loop
@@ -37,17 +38,24 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--episodes", type=int, default=3)
     ap.add_argument("--drops", type=float, nargs="+", default=[0.1, 0.3, 0.5])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--controllers", default="feedback,reselect,open_loop,mpc", help="comma-separated (default all four)")
+    ap.add_argument("--samples", type=int, default=0,
+                    help="network controllers: also S hypotheses drawn around the learned ones (neural.propose.with_sampled_hypotheses)")
+    ap.add_argument("--reselect-keep", type=int, default=None, help="reselect: candidates kept after step 0 (default all)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     revision = git_revision()  # before this run's outputs (tracked files) change the tree
     model, _ = load_checkpoint(args.model)
+    if args.samples:
+        model = with_sampled_hypotheses(model, args.samples)
     problem = read_problem(args.problem) if args.problem else model.problem
     specs = load_specs(args.dataset, state_dim=problem.system.state_dim)
     by = "type" if "type" in specs.frame else "group"
     keep = specs.frame.reset_index().groupby(by, sort=False).head(args.per_type).index
     specs = specs.take(keep)
-    cfg = ClosedLoopConfig(episodes=args.episodes, seed=args.seed)
+    cfg = ClosedLoopConfig(episodes=args.episodes, seed=args.seed, keep=args.reselect_keep,
+                           controllers=tuple(args.controllers.split(",")))
     t0 = time.perf_counter()
     table = closed_loop_table(model, specs, problem, cfg, args.drops, x0=specs.x0, plans=plans_of(specs.frame),
                               progress=print)

@@ -13,7 +13,10 @@ network never sees w, only the states it produces. Two controllers:
   per episode; each step is one batched pass over the hypotheses, shrinking with the horizon.
 
 Both run B episodes side by side and time every step of the batch (``step_s``); at batch 1 that
-is the compute per control step.
+is the compute per control step. Two engines give the same choices to float32 rounding: the numpy
+decoder of :mod:`neural.fast` (:class:`neural.fast.decode.RowDecoder`, the default on the CPU:
+about 4x fewer microseconds per step at batch 1) and the model's own torch steps (``fast=False``,
+any device and architecture).
 """
 
 from __future__ import annotations
