@@ -89,7 +89,7 @@ class NLPOracle:
     def default_guess(self, spec: Spec, problem: ControlProblem) -> np.ndarray:
         """A deterministic (T, m) guess: turn once towards the centroid of the named regions, then
         drive at the speed that reaches it by T/2 (zero controls sit on a saddle: no gradient in omega).
-        A linear system on a horizon above ``config.long_horizon``: the steer of :mod:`oracle.guess`."""
+        On a horizon above ``config.long_horizon``: the steer of :mod:`oracle.guess` (any system it can steer)."""
         system, T = problem.system, problem.T
         u = np.zeros((T, system.control_dim))
         names, regions = region_names(spec.formula), spec.regions_dict

@@ -118,6 +118,14 @@ def region_centre(region: Region) -> tuple[float, float]:
     return ((x0 + x1) / 2, (y0 + y1) / 2)
 
 
+def region_inradius(region: Region) -> float:
+    """The radius of the largest disk inside a box or circle (about its centre)."""
+    if isinstance(region, Circle):
+        return float(region.r)
+    x0, x1, y0, y1 = region
+    return float(min(x1 - x0, y1 - y0)) / 2
+
+
 def region_json(region: Region) -> Any:
     """A region in the regions-file form: ``[x0, x1, y0, y1]`` or ``{"circle": [cx, cy, r]}``."""
     return region.to_json() if isinstance(region, Circle) else [float(v) for v in region]

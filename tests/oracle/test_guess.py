@@ -35,3 +35,18 @@ def test_short_horizons_keep_the_middle_of_the_bounds() -> None:
     spec = Spec(stl.parse("F[0,15] in(G)"), tuple(REGIONS.items()))
     problem = ControlProblem(system=SYSTEM, T=16, workspace=(-5.0, 5.0, -5.0, 5.0))
     assert np.array_equal(NLPOracle(NLPConfig()).default_guess(spec, problem), np.zeros((16, 2)))
+
+
+def test_a_dubins_car_is_steered_to_stop_in_a_goal_and_through_goals_in_turn() -> None:
+    from control.systems import Dubins
+    from stl.shapes import Circle
+
+    problem = ControlProblem(system=Dubins(x0=(-4.0, -4.0, 0.0, 0.0)), T=64, workspace=(-5.0, 5.0, -5.0, 5.0))
+    regions = (("A", Circle(3.0, -3.0, 0.6)), ("B", Circle(3.0, 3.0, 0.6)), ("C", Circle(-3.0, 3.0, 0.6)))
+    hold = Spec(stl.parse("F[20,40] G[0,9] in(A)"), regions)  # arrive, then stay: the car must brake
+    chain = Spec(stl.parse("F[2,24] (in(A) & (F[1,20] (in(B) & (F[1,20] in(C)))))"), regions)
+    for spec in (hold, chain):
+        oracle = NLPOracle()
+        res = oracle.solve(spec, problem)
+        assert res.certified and res.witness_from == "guess" and oracle.builds == 0, spec.formula
+        assert float(stl.robustness(spec.formula, res.states, spec.regions_dict)) == res.robustness > 0
