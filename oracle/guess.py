@@ -69,15 +69,19 @@ def controller(system: Any) -> tuple[Controller, Stepper] | None:
 
 
 def goal_names(phi: Formula) -> list[str]:
-    """The region names that occur somewhere not directly negated (obstacles are only ever ``!in``)."""
-    total: dict[str, int] = {}
-    negated: dict[str, int] = {}
+    """The region names that occur somewhere not directly negated (obstacles are only ever ``!in``), in
+    the order of those occurrences (an until's key before the door it opens: ``!in(D) U in(K)``)."""
+    negated: dict[str, int] = {}  # a ``!in(name)`` just seen: its region comes next in the walk
+    out: list[str] = []
     for node in phi.walk():
-        if isinstance(node, InRegion):
-            total[node.name] = total.get(node.name, 0) + 1
-        elif isinstance(node, Not) and isinstance(node.arg, InRegion):
+        if isinstance(node, Not) and isinstance(node.arg, InRegion):
             negated[node.arg.name] = negated.get(node.arg.name, 0) + 1
-    return [k for k, c in total.items() if c > negated.get(k, 0)]
+        elif isinstance(node, InRegion):
+            if negated.get(node.name, 0) > 0:
+                negated[node.name] -= 1
+            elif node.name not in out:
+                out.append(node.name)
+    return out
 
 
 def steer(system: Any, T: int, waypoints: Sequence[tuple[np.ndarray, int]]) -> np.ndarray:

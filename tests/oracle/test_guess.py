@@ -50,3 +50,8 @@ def test_a_dubins_car_is_steered_to_stop_in_a_goal_and_through_goals_in_turn() -
         res = oracle.solve(spec, problem)
         assert res.certified and res.witness_from == "guess" and oracle.builds == 0, spec.formula
         assert float(stl.robustness(spec.formula, res.states, spec.regions_dict)) == res.robustness > 0
+
+
+def test_goals_come_in_the_order_they_are_reached_for() -> None:
+    phi = stl.parse("((!in(D1)) U[0,63] in(K1)) & ((!in(D2)) U[0,63] in(K2)) & (F[0,63] in(D1)) & (F[0,63] in(D2))")
+    assert goal_names(phi) == ["K1", "K2", "D1", "D2"]
