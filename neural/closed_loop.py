@@ -37,6 +37,9 @@ from stl.semantics import compile_plan, repeat_plan
 
 _NUMPY = math_for("numpy")
 
+#: ``fallback(b, t, states (t+1, n), applied (t, m), plan (T, m)) -> u_t (m,)``
+Fallback = Callable[[int, int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
 
 @dataclass(frozen=True)
 class ClosedLoop:
@@ -49,6 +52,8 @@ class ClosedLoop:
     robustness: np.ndarray
     chosen: np.ndarray
     step_s: np.ndarray
+    fell_back: np.ndarray | None = None
+    """(B, T) bool: the steps whose control came from the fallback (None: no fallback given)"""
 
 
 def _tensors(model: STLController, x0: np.ndarray, noise: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
@@ -89,23 +94,28 @@ def _take(value: object, rows: torch.Tensor) -> object:
 
 def reselect(model: STLController, formulas: Sequence[stl.Formula], regions: Sequence[dict], x0: np.ndarray,
              noise: np.ndarray, hypotheses: int | None = None, every_step: bool = True,
-             fast: bool = True, keep: int | None = None) -> ClosedLoop:
+             fast: bool = True, keep: int | None = None, fallback: Fallback | None = None,
+             margin: float = 0.0) -> ClosedLoop:
     """B episodes, spec b from x0[b] (B, n) under noise[b] (B, T, n). ``every_step`` False: the
     hypothesis chosen at step 0 is kept to the end (:func:`feedback`). ``fast``: the numpy decoder
     of :mod:`neural.fast` where it serves the model (a CPU model of an architecture it knows; the
     plant stepped in float64), else the model's own torch steps (the same controls to float32
     rounding, so a near tie between two hypotheses may go the other way). ``keep``: after step 0
     only the best ``keep`` hypotheses stay candidates (less compute per step; None: all; the
-    numpy engine only)."""
+    numpy engine only). ``fallback(b, t, states, applied, plan)``: where episode b's best predicted
+    robustness at step t is below ``margin``, the control u_t (m,) it returns is applied instead
+    (an online solver, say), given the measured states (t+1, n), the applied controls (t, m) and
+    the best hypothesis's plan (T, m): those controls, then its predicted continuation."""
     x, _ = _tensors(model, x0, noise)
     B = len(formulas)
     if len(regions) != B or x.shape[0] != B:
         raise ValueError(f"{B} formulas, {len(regions)} regions maps and {x.shape[0]} starts")
     runner = _runner(model) if fast else None
     if runner is not None:
-        return _reselect_numpy(model, runner, formulas, regions, x0, noise, hypotheses, every_step, keep)
-    if keep is not None:
-        raise ValueError("keep needs the fast engine (a CPU model the fast path knows)")
+        return _reselect_numpy(model, runner, formulas, regions, x0, noise, hypotheses, every_step, keep,
+                               fallback, margin)
+    if keep is not None or fallback is not None:
+        raise ValueError("keep and fallback need the fast engine (a CPU model the fast path knows)")
     return _reselect_torch(model, formulas, regions, x0, noise, hypotheses, every_step)
 
 
@@ -138,7 +148,8 @@ def _scorer(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
 
 def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequence[stl.Formula],
                     regions: Sequence[dict], x0: np.ndarray, noise: np.ndarray, hypotheses: int | None,
-                    every_step: bool, keep: int | None) -> ClosedLoop:
+                    every_step: bool, keep: int | None, fallback: Fallback | None = None,
+                    margin: float = 0.0) -> ClosedLoop:
     """:func:`reselect` on :class:`neural.fast.decode.RowDecoder`: each step restores the hypotheses'
     carried states, steps them on the measured x_t, then forks them for the continuations."""
     T, system = model.problem.T, model.problem.system
@@ -160,19 +171,21 @@ def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequenc
     rows, ids = np.arange(B) * k, np.tile(np.arange(k), (B, 1))  # ids: row b*k + j is hypothesis ids[b, j]
     pick, forked, carried = rows, False, None
     prefix, applied, chosen, step_s = [x], [], np.zeros((B, T), np.int64), np.zeros(T)
+    fell = np.zeros((B, T), bool)
     for t in range(T):
         t0 = time.perf_counter()
         if forked:  # the continuations moved the rows on: back to the hypotheses' own states
             dec.load(carried)
         xr = np.repeat(x, k, 0) if k > 1 else x
         u_all = dec.step(t, xr)  # every hypothesis reads the measured x_t
-        forked = (t == 0 or every_step) and k > 1  # one hypothesis: nothing to choose
+        forked = (t == 0 or every_step) and (k > 1 or fallback is not None)  # one hypothesis: nothing to choose
         if forked:
             carried = dec.state()
-            xs, xp = [], plant(xr, u_all)
+            xs, us, xp = [], [u_all], plant(xr, u_all)
             xs.append(xp)
             for s in range(t + 1, T):  # each hypothesis's nominal continuation from x_t
-                xp = plant(xp, dec.step(s, xp))
+                us.append(dec.step(s, xp))
+                xp = plant(xp, us[-1])
                 xs.append(xp)
             past = np.repeat(np.stack(prefix, 1), k, 0)
             rho = score(np.concatenate([past, np.stack(xs, 1)], 1))
@@ -180,6 +193,12 @@ def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequenc
             chosen[:, t:] = ids[np.arange(B), best][:, None]
             pick = rows + best
         u = u_all[pick].astype(np.float64)
+        if fallback is not None and every_step:
+            for b in np.flatnonzero(rho[np.arange(B), best] < margin):
+                done = np.stack(applied, 1)[b] if applied else np.zeros((0, u.shape[1]))
+                plan = np.concatenate([done, np.stack(us, 1)[pick[b]].astype(np.float64)])
+                u[b] = fallback(int(b), t, np.stack(prefix, 1)[b], done, plan)
+                fell[b, t] = True
         if forked and not every_step:  # feedback: the chosen hypothesis's rows alone from here on
             dec = dec.take(pick)
             dec.load(carried, pick)
@@ -199,7 +218,7 @@ def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequenc
         step_s[t] = time.perf_counter() - t0
     states = np.stack(prefix, 1)
     rho = stl.robustness_batch(compile_plan(list(formulas), [check_regions(r) for r in regions]), states)
-    return ClosedLoop(np.stack(applied, 1), states, rho, chosen, step_s)
+    return ClosedLoop(np.stack(applied, 1), states, rho, chosen, step_s, fell if fallback is not None else None)
 
 
 @torch.no_grad()

@@ -74,54 +74,85 @@ class ShrinkingHorizonMPC:
             self._cache[key] = _build(phi, problem, self._nlp, disturbed=True, circles=circles)
         return self._cache[key]
 
+    def replanner(self, formula: Formula | str, regions: Mapping[str, Sequence[float]] | None,
+                  problem: ControlProblem, x0: np.ndarray, plan: np.ndarray) -> "Replanner":
+        """One episode's re-plans from ``x0`` (n,), starting from ``plan`` (T, m)."""
+        return Replanner(self, formula, regions, problem, x0, plan)
+
     def episode(self, formula: Formula | str, regions: Mapping[str, Sequence[float]] | None,
                 problem: ControlProblem, x0: np.ndarray, noise: np.ndarray, plan: np.ndarray) -> MPCEpisode:
         """Run one episode from ``x0`` (n,) under ``noise`` (T, n) (w_t after step t), starting from
         ``plan`` (T, m)."""
-        phi = stl.parse(formula) if isinstance(formula, str) else formula
-        problem.check_horizon(phi)
-        regs: dict[str, Region] = regions_for(phi, regions)
+        rp = self.replanner(formula, regions, problem, x0, plan)
         system, T = problem.system, problem.T
-        n, m = system.state_dim, system.control_dim
-        built = self._get(phi, problem, circle_names(regs))
-        _, bounds = skeleton(phi)
-        p_head = [self.config.beta, *(v for ab in bounds for v in ab),
-                  *(v for k in built.regions for v in region_parameters(regs[k]))]
-        u_lo, u_hi = np.asarray(system.u_min, float), np.asarray(system.u_max, float)
-        x0 = np.asarray(x0, np.float64)
-        plan = np.clip(np.asarray(plan, np.float64), u_lo, u_hi)
-        states, applied = [x0], []
-        w_real = np.zeros((T, n))
-        lam_x, lam_g = np.zeros(built.lbx.shape), np.zeros(built.n_g)
-        zeros_g = np.zeros(built.n_g)
-        step_s, failed = np.zeros(T), 0
+        states, applied, step_s = [rp.x0], [], np.zeros(T)
         for t in range(T):
             t0 = time.perf_counter()
-            # ---- the past fixed: applied controls by equal bounds, realised disturbances as parameters ----
-            lbx, ubx = built.lbx.copy(), built.ubx.copy()
-            for j in range(m):  # vec(U) is column-major: control j's T entries in a row
-                lbx[j * T:j * T + t] = ubx[j * T:j * T + t] = plan[:t, j]
-            p = np.concatenate([p_head, x0, w_real.ravel()])
-            guess = rollout(system, plan, x0, w_real)
-            w0 = np.concatenate([plan.T.ravel(), guess[1:].T.ravel()])
-            try:
-                sol = built.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=zeros_g, ubg=zeros_g, lam_x0=lam_x, lam_g0=lam_g)
-                w = np.asarray(sol["x"], dtype=float).ravel()
-                ok = bool(np.isfinite(w).all())
-            except Exception:  # a failed re-plan keeps the previous plan
-                ok = False
-            if ok:
-                plan = np.concatenate([plan[:t], np.clip(w[:T * m].reshape(m, T).T, u_lo, u_hi)[t:]])
-                lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
-                lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
-            else:
-                failed += 1
+            u = rp.replan(np.stack(states), applied)[t]
             step_s[t] = time.perf_counter() - t0
             # ---- apply u_t; the plant adds w_t ----
-            u = plan[t]
             applied.append(u)
             x = np.array(system.step(tuple(states[-1]), tuple(u), NUMPY), dtype=np.float64)
             states.append(x + noise[t])
-            w_real[t] = states[-1] - x
         traj = np.stack(states)
-        return MPCEpisode(np.stack(applied), traj, float(stl.robustness(phi, traj, regs)), step_s, failed)
+        return MPCEpisode(np.stack(applied), traj, float(stl.robustness(rp.phi, traj, rp.regions)), step_s, rp.failed)
+
+
+class Replanner:
+    """The re-plans of one episode, one step at a time (:meth:`ShrinkingHorizonMPC.replanner`): each
+    fixes the applied controls, takes the realised disturbances from the measured states, and
+    re-solves the rest warm-started from the last plan (or a given one) and its multipliers."""
+
+    def __init__(self, mpc: ShrinkingHorizonMPC, formula: Formula | str, regions: Mapping[str, Sequence[float]] | None,
+                 problem: ControlProblem, x0: np.ndarray, plan: np.ndarray) -> None:
+        self.phi = stl.parse(formula) if isinstance(formula, str) else formula
+        problem.check_horizon(self.phi)
+        self.regions: dict[str, Region] = regions_for(self.phi, regions)
+        self.problem = problem
+        system = problem.system
+        self.built = built = mpc._get(self.phi, problem, circle_names(self.regions))
+        _, bounds = skeleton(self.phi)
+        self.p_head = [mpc.config.beta, *(v for ab in bounds for v in ab),
+                       *(v for k in built.regions for v in region_parameters(self.regions[k]))]
+        self.u_lo, self.u_hi = np.asarray(system.u_min, float), np.asarray(system.u_max, float)
+        self.x0 = np.asarray(x0, np.float64)
+        self.plan = np.clip(np.asarray(plan, np.float64), self.u_lo, self.u_hi)
+        self.lam_x, self.lam_g = np.zeros(built.lbx.shape), np.zeros(built.n_g)
+        self.failed = 0
+
+    def replan(self, states: np.ndarray, applied: Sequence[np.ndarray], guess: np.ndarray | None = None) -> np.ndarray:
+        """The plan (T, m) from step t = len(applied) on, given the measured states (t+1, n) and the
+        applied controls (t of (m,)); ``guess`` (T, m): warm-start the remaining controls from it
+        instead of the last plan. A failed solve keeps the last plan (counted in ``failed``)."""
+        built, system, T = self.built, self.problem.system, self.problem.T
+        m, n, t = system.control_dim, system.state_dim, len(applied)
+        states = np.asarray(states, np.float64)
+        if t:
+            self.plan[:t] = np.asarray(applied, np.float64)
+        if guess is not None:
+            self.plan[t:] = np.clip(np.asarray(guess, np.float64)[t:], self.u_lo, self.u_hi)
+        w_real = np.zeros((T, n))
+        for k in range(t):  # the realised disturbances: measured minus the nominal step
+            w_real[k] = states[k + 1] - np.array(system.step(tuple(states[k]), tuple(self.plan[k]), NUMPY), np.float64)
+        # ---- the past fixed: applied controls by equal bounds, realised disturbances as parameters ----
+        lbx, ubx = built.lbx.copy(), built.ubx.copy()
+        for j in range(m):  # vec(U) is column-major: control j's T entries in a row
+            lbx[j * T:j * T + t] = ubx[j * T:j * T + t] = self.plan[:t, j]
+        p = np.concatenate([self.p_head, self.x0, w_real.ravel()])
+        traj = rollout(system, self.plan, self.x0, w_real)
+        w0 = np.concatenate([self.plan.T.ravel(), traj[1:].T.ravel()])
+        zeros_g = np.zeros(built.n_g)
+        try:
+            sol = built.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=zeros_g, ubg=zeros_g, lam_x0=self.lam_x,
+                               lam_g0=self.lam_g)
+            w = np.asarray(sol["x"], dtype=float).ravel()
+            ok = bool(np.isfinite(w).all())
+        except Exception:  # a failed re-plan keeps the previous plan
+            ok = False
+        if ok:
+            self.plan = np.concatenate([self.plan[:t], np.clip(w[:T * m].reshape(m, T).T, self.u_lo, self.u_hi)[t:]])
+            self.lam_x = np.asarray(sol["lam_x"], dtype=float).ravel()
+            self.lam_g = np.asarray(sol["lam_g"], dtype=float).ravel()
+        else:
+            self.failed += 1
+        return self.plan.copy()

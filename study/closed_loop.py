@@ -1,4 +1,4 @@
-"""Closed-loop evaluation: four controllers on the same disturbance draws.
+"""Closed-loop evaluation: four controllers (and an optional fifth) on the same disturbance draws.
 
 Every pair (x0, phi) of a dataset runs ``episodes`` episodes on the plant
 x_{t+1} = f(x_t, u_t) + w_t. Episode e of pair i draws its w (T, n) from a Generator seeded by
@@ -8,7 +8,11 @@ x_{t+1} = f(x_t, u_t) + w_t. Episode e of pair i draws its w (T, n) from a Gener
 * ``reselect``: the network re-choosing its hypothesis at every step (:mod:`neural.closed_loop`);
 * ``open_loop``: the oracle's certified plan (the dataset's ``controls``), replayed blindly;
 * ``mpc``: the oracle re-planning from the measured state at every step (:mod:`oracle.mpc`),
-  on the study's executor.
+  on the study's executor;
+* ``hybrid`` (only when asked for): ``reselect``, except that where its best continuation's
+  predicted robustness is below ``hybrid_margin`` the MPC re-plans that step from the measured
+  state, warm-started from that continuation (in this process); its summary adds
+  ``fallback_share``, the share of steps the MPC took.
 
 Success: exact robustness > 0 of the realised trajectory (within the state bounds, where the
 problem has them). The network's compute per step is timed at batch 1 on the first
@@ -17,10 +21,10 @@ problem has them). The network's compute per step is timed at batch 1 on the fir
 
 from __future__ import annotations
 
-import functools
-
 import dataclasses
+import functools
 import json
+import math
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
@@ -36,6 +40,8 @@ from neural.data import SpecSet
 from oracle.mpc import MPCConfig, ShrinkingHorizonMPC
 
 CONTROLLERS = ("feedback", "reselect", "open_loop", "mpc")
+#: every controller a config may name (the default runs :data:`CONTROLLERS`)
+KNOWN = (*CONTROLLERS, "hybrid")
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,8 @@ class ClosedLoopConfig:
     """the network's hypotheses (default all)"""
     keep: int | None = None
     """reselect: the hypotheses that stay candidates after step 0 (None: all)"""
+    hybrid_margin: float = 0.1
+    """hybrid: the MPC re-plans a step where the best predicted robustness is below this"""
     timing_pairs: int = 20
     """pairs whose network episodes are also run (and timed) at batch 1"""
     batch: int = 256
@@ -65,11 +73,13 @@ class ClosedLoopConfig:
             raise ValueError(f"episodes must be a positive integer, got {self.episodes!r}")
         if not (isinstance(self.scale, (int, float)) and 0 <= self.scale < float("inf")):
             raise ValueError(f"the disturbance scale must be a finite number >= 0, got {self.scale!r}")
+        if not (isinstance(self.hybrid_margin, (int, float)) and not math.isnan(self.hybrid_margin)):
+            raise ValueError(f"the hybrid margin must be a number, got {self.hybrid_margin!r}")
         if self.keep is not None and (isinstance(self.keep, bool) or not isinstance(self.keep, int) or self.keep < 1):
             raise ValueError(f"keep must be a positive integer (hypotheses), got {self.keep!r}")
-        unknown = sorted(set(self.controllers) - set(CONTROLLERS))
+        unknown = sorted(set(self.controllers) - set(KNOWN))
         if unknown or not self.controllers:
-            raise ValueError(f"unknown controllers {unknown}; choose from {', '.join(CONTROLLERS)}")
+            raise ValueError(f"unknown controllers {unknown}; choose from {', '.join(KNOWN)}")
 
 
 def draws(disturbance: Disturbance | None, n_pairs: int, T: int, n: int, cfg: ClosedLoopConfig) -> np.ndarray:
@@ -88,6 +98,7 @@ def _summary(rho: np.ndarray, step_s: np.ndarray) -> dict[str, Any]:
     return {"success_rate": float(np.mean(rho > 0)), "mean_robustness": float(np.mean(rho)),
             "step_ms_median": float(np.median(steps) * 1e3) if steps.size else 0.0,
             "step_ms_p99": float(np.percentile(steps, 99) * 1e3) if steps.size else 0.0,
+            "step_ms_mean": float(np.mean(steps) * 1e3) if steps.size else 0.0,
             "episodes": int(rho.size)}
 
 
@@ -109,6 +120,24 @@ def _network(run: Callable[..., ClosedLoop], model: Any, specs: SpecSet, x0: np.
         timed = [run(model, [specs.formulas[i]], [specs.regions[i]], x0[i:i + 1], noise[i, :1], cfg.hypotheses).step_s
                  for i in range(min(cfg.timing_pairs, P))]
     return rho.reshape(P, E), np.array(timed)
+
+
+def _hybrid(model: Any, formulas: Sequence[Any], regions: Sequence[dict], x0: np.ndarray, noise: np.ndarray,
+            hypotheses: int | None, *, mpc: ShrinkingHorizonMPC, problem: ControlProblem, cfg: ClosedLoopConfig,
+            shares: list[float]) -> ClosedLoop:
+    """Re-selection with the MPC as its fallback (one re-planner per episode, made at its first
+    fallback from the network's plan); appends each call's share of MPC steps to ``shares``."""
+    replanners: dict[int, Any] = {}
+
+    def fallback(b: int, t: int, states: np.ndarray, applied: np.ndarray, plan: np.ndarray) -> np.ndarray:
+        if b not in replanners:
+            replanners[b] = mpc.replanner(formulas[b], regions[b], problem, x0[b], plan)
+        return replanners[b].replan(states, list(applied), guess=plan)[t]
+
+    res = reselect(model, formulas, regions, x0, noise, hypotheses, keep=cfg.keep, fallback=fallback,
+                   margin=cfg.hybrid_margin)
+    shares.extend(res.fell_back.mean(axis=1).tolist())
+    return res
 
 
 _MPC: ShrinkingHorizonMPC | None = None
@@ -151,11 +180,17 @@ def evaluate_closed_loop(model: Any, specs: SpecSet, problem: ControlProblem, cf
 
     say = progress or (lambda _: None)
     out: dict[str, dict[str, Any]] = {}
-    for name, run in (("feedback", feedback), ("reselect", functools.partial(reselect, keep=cfg.keep))):
+    hybrid = functools.partial(_hybrid, mpc=ShrinkingHorizonMPC(cfg.mpc), problem=problem, cfg=cfg)
+    for name, run in (("feedback", feedback), ("reselect", functools.partial(reselect, keep=cfg.keep)),
+                      ("hybrid", hybrid)):
         if name in cfg.controllers:
             say(f"closed loop: {name}, {P} pairs x {cfg.episodes} episodes")
-            rho, steps = _network(run, model, specs, x0, noise, cfg, bounds)
+            shares: list[float] = []
+            rho, steps = _network(run if name != "hybrid" else functools.partial(run, shares=shares),
+                                  model, specs, x0, noise, cfg, bounds)
             out[name] = _summary(rho, steps)
+            if name == "hybrid":
+                out[name]["fallback_share"] = float(np.mean(shares[:len(shares) - min(cfg.timing_pairs, P)]))
     oracle = [c for c in ("open_loop", "mpc") if c in cfg.controllers]
     if oracle:
         if plans is None or any(p is None for p in plans):

@@ -167,7 +167,7 @@ def _evaluate_closed_loop(args: argparse.Namespace) -> int:
     try:
         cfg = ClosedLoopConfig(episodes=args.episodes, scale=args.disturbance_scale, seed=args.closed_loop_seed,
                                controllers=tuple(c.strip() for c in args.controllers.split(",") if c.strip()),
-                               keep=args.reselect_keep)
+                               keep=args.reselect_keep, hybrid_margin=args.hybrid_margin)
     except ValueError as e:
         raise UsageError(f"study evaluate: {e}") from None
     model, _ = load_checkpoint(args.model)

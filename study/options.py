@@ -191,7 +191,11 @@ def closed_loop_options(p: argparse.ArgumentParser) -> None:
                    help="w = S times the problem's disturbance (default 1; 0: the nominal model)")
     g.add_argument("--closed-loop-seed", type=int, default=0, metavar="SEED", help="seed of the disturbance draws (default 0)")
     g.add_argument("--controllers", default=",".join(("feedback", "reselect", "open_loop", "mpc")), metavar="LIST",
-                   help="comma-separated subset of feedback,reselect,open_loop,mpc (default all)")
+                   help="comma-separated subset of feedback,reselect,open_loop,mpc (default all four), "
+                        "and hybrid (reselect with the MPC as its fallback)")
+    g.add_argument("--hybrid-margin", type=float, default=0.1, metavar="R",
+                   help="hybrid (name it in --controllers): the MPC re-plans a step where reselect's best predicted "
+                        "robustness is below R (default 0.1)")
     g.add_argument("--reselect-keep", type=int, default=None, metavar="K",
                    help="reselect: only the best K hypotheses at step 0 stay candidates (less compute per step; default all)")
     g.add_argument("--workers", type=int, default=1, metavar="N", help="processes for the MPC's episodes (default 1)")

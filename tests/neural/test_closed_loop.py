@@ -99,6 +99,37 @@ def test_reselect_keeps_the_best_candidates_of_step_zero() -> None:
         reselect(model, FS, RS, x0, noise, keep=2, fast=False)
 
 
+def test_the_fallback_takes_the_steps_whose_prediction_falls_short() -> None:
+    x0, noise = _draws(0.3)
+    model = _model(4)
+    plain = reselect(model, FS, RS, x0, noise)
+    never = reselect(model, FS, RS, x0, noise, fallback=lambda *a: pytest.fail("called"), margin=-np.inf)
+    assert not never.fell_back.any()
+    np.testing.assert_array_equal(never.states, plain.states)
+    always = reselect(model, FS, RS, x0, noise, fallback=lambda *a: np.zeros(2), margin=np.inf)
+    assert always.fell_back.all() and (always.controls == 0).all()
+    # step 0's prediction is the best nominal rollout from x0: a margin inside their range splits the specs
+    starts = [dataclasses.replace(sp, x0=tuple(x)) for sp, x in zip(spec_list(FS, RS), x0)]
+    predicted = propose(model, starts, fast=False).robustness
+    margin = float(np.median(predicted))
+    calls = []
+
+    def zeros(b, t, states, applied, plan):
+        calls.append((b, t, states.copy(), applied.copy(), plan.copy()))
+        return np.zeros(2)
+
+    some = reselect(model, FS, RS, x0, noise, fallback=zeros, margin=margin)
+    np.testing.assert_array_equal(some.fell_back[:, 0], predicted < margin)
+    np.testing.assert_array_equal(some.controls[some.fell_back], 0.0)
+    np.testing.assert_allclose(some.states, rollout(model.problem.system, some.controls, x0, noise), atol=1e-12)
+    assert sorted((b, t) for b, t, *_ in calls) == sorted(map(tuple, np.argwhere(some.fell_back)))
+    for b, t, states, applied, plan in calls:  # the measured prefix, the applied controls, then the plan
+        np.testing.assert_array_equal(states, some.states[b, :t + 1])
+        np.testing.assert_array_equal(applied, some.controls[b, :t])
+        assert plan.shape == (16, 2)
+        np.testing.assert_array_equal(plan[:t], applied)
+
+
 @pytest.mark.parametrize("k, attention", [(4, False), (4, True), (1, True)])
 def test_the_numpy_engine_makes_the_torch_engines_choices(k: int, attention: bool) -> None:
     """The fast path's closed loop against the model's own torch steps: the same hypothesis at every

@@ -68,10 +68,25 @@ def test_every_controller_sees_the_same_draws(files, monkeypatch: pytest.MonkeyP
     assert np.abs(batched).max() > 0
 
 
+def test_the_hybrid_falls_back_to_the_mpc_on_the_steps_it_names(files, capsys) -> None:
+    ckpt, data, noisy = files
+    base = ["evaluate", "--model", str(ckpt), "--dataset", str(data), "--problem", str(noisy), "--closed-loop",
+            "--episodes", "1", "--json", "--controllers"]
+    assert main([*base, "reselect,hybrid,mpc", "--hybrid-margin=-1e9"]) == 0
+    never = json.loads(capsys.readouterr().out)
+    assert never["hybrid"]["fallback_share"] == 0.0
+    assert never["hybrid"]["success_rate"] == never["reselect"]["success_rate"]  # no fallback: reselect itself
+    assert main([*base, "hybrid,mpc", "--hybrid-margin", "1e9"]) == 0
+    always = json.loads(capsys.readouterr().out)
+    assert always["hybrid"]["fallback_share"] == 1.0
+    assert set(always["hybrid"]) >= {"success_rate", "mean_robustness", "step_ms_median", "step_ms_p99", "step_ms_mean"}
+
+
 @pytest.mark.parametrize("bad, match", [
     (["--episodes", "0"], "--episodes"), (["--disturbance-scale", "-1"], "--disturbance-scale"),
     (["--disturbance-scale", "nan"], "--disturbance-scale"), (["--controllers", "feedback,pid"], "unknown controllers"),
     (["--reselect-keep", "0"], "keep must be a positive integer"),
+    (["--hybrid-margin", "nan"], "hybrid margin"),
     ([], "no disturbance"),  # the checkpoint's problem has none, and no --problem gives one
 ])
 def test_bad_input_is_one_line(files, bad: list[str], match: str, capsys) -> None:
