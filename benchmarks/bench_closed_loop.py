@@ -43,6 +43,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="network controllers: also S hypotheses drawn around the learned ones (neural.propose.with_sampled_hypotheses)")
     ap.add_argument("--hybrid-margin", type=float, default=0.1,
                     help="hybrid: the MPC re-plans a step whose best predicted robustness is below this (default 0.1)")
+    ap.add_argument("--timing-pairs", type=int, default=20,
+                    help="network controllers: pairs also run (and timed) one episode at batch 1 (default 20)")
     ap.add_argument("--reselect-keep", type=int, default=None, help="reselect: candidates kept after step 0 (default all)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
@@ -57,6 +59,7 @@ def main(argv: list[str] | None = None) -> None:
     keep = specs.frame.reset_index().groupby(by, sort=False).head(args.per_type).index
     specs = specs.take(keep)
     cfg = ClosedLoopConfig(episodes=args.episodes, seed=args.seed, keep=args.reselect_keep, hybrid_margin=args.hybrid_margin,
+                           timing_pairs=args.timing_pairs,
                            controllers=tuple(args.controllers.split(",")))
     t0 = time.perf_counter()
     table = closed_loop_table(model, specs, problem, cfg, args.drops, x0=specs.x0, plans=plans_of(specs.frame),
