@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import os
 import time
 from pathlib import Path
 
@@ -12,8 +13,12 @@ HEADER = "phase,iteration,wall_s,loss\n"
 
 
 def _log(path: Path, rows: list[tuple[str, int]], tail: str = "") -> None:
+    """Write a log whole and rename it into place, as training writes its logs (``append_log_row``,
+    ``trim_log``): the progress thread never reads a file truncated for rewriting."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(HEADER + "".join(f"{p},{i},0.1,1.0\n" for p, i in rows) + tail)
+    tmp = path.with_name(".log.csv.tmp")
+    tmp.write_text(HEADER + "".join(f"{p},{i},0.1,1.0\n" for p, i in rows) + tail)
+    os.replace(tmp, path)
 
 
 def test_iterations_are_each_phases_last_logged_one_summed_over_a_schedules_phases(tmp_path: Path) -> None:
