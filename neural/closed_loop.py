@@ -65,14 +65,6 @@ def _tensors(model: STLController, x0: np.ndarray, noise: np.ndarray) -> tuple[t
     return torch.as_tensor(x0, dtype=torch.float32, device=dev), torch.as_tensor(noise, dtype=torch.float32, device=dev)
 
 
-def _score(model: STLController, plan: object, states: np.ndarray, k: int) -> np.ndarray:
-    """(B, k) exact robustness of (B * k, T+1, n) trajectories, capped by the state-bound margin."""
-    rho = stl.robustness_batch(plan, states)
-    if model.problem.has_state_bounds:
-        rho = np.minimum(rho, model.problem.bound_margins(states))
-    return rho.reshape(-1, k)
-
-
 def _plant(model: STLController, x: torch.Tensor, u: torch.Tensor, w: torch.Tensor | None) -> torch.Tensor:
     """x_{t+1} = f(x_t, u_t) (+ w_t): (R, n), (R, m), (R, n) -> (R, n)."""
     system = model.problem.system
@@ -135,15 +127,17 @@ def _scorer(model: STLController, formulas: Sequence[stl.Formula], regions: Sequ
     the state-bound margin. One formula: its tree on the k rows (less than compiling a plan)."""
     if len(formulas) == 1:
         f, r = formulas[0], check_regions(regions[0])
+        exact = lambda states: np.asarray(stl.robustness(f, states, r), np.float64)  # noqa: E731
+    else:
+        plan = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
+        exact = lambda states: stl.robustness_batch(plan, states)  # noqa: E731
 
-        def one(states: np.ndarray) -> np.ndarray:
-            rho = np.asarray(stl.robustness(f, states, r), np.float64)
-            if model.problem.has_state_bounds:
-                rho = np.minimum(rho, model.problem.bound_margins(states))
-            return rho.reshape(1, k)
-        return one
-    scoring = repeat_plan(compile_plan(list(formulas), [check_regions(r) for r in regions]), k)
-    return lambda states: _score(model, scoring, states, k)
+    def score(states: np.ndarray) -> np.ndarray:
+        rho = exact(states)
+        if model.problem.has_state_bounds:
+            rho = np.minimum(rho, model.problem.bound_margins(states))
+        return rho.reshape(-1, k)
+    return score
 
 
 def _reselect_numpy(model: STLController, runner: FastRollout, formulas: Sequence[stl.Formula],
@@ -233,7 +227,7 @@ def _reselect_torch(model: STLController, formulas: Sequence[stl.Formula], regio
     plan = model.decoder_plan(spec, memory, mask, emb, boxes)
     carry = model.decoder_carry(plan)
     plan_1 = compile_plan(list(formulas), [check_regions(r) for r in regions])  # the formulas, once
-    scoring = repeat_plan(plan_1, k)
+    score = _scorer(model, formulas, regions, k)
     prefix, applied, chosen = [x], [], np.zeros((B, T), np.int64)
     rows = torch.arange(B, device=x.device) * k
     step_s = np.zeros(T)
@@ -251,7 +245,7 @@ def _reselect_torch(model: STLController, formulas: Sequence[stl.Formula], regio
                 xs.append(xp)
             past = torch.stack(prefix, 1).repeat_interleave(k, 0)
             traj = torch.cat([past, torch.stack(xs, 1)], 1).double().cpu().numpy()
-            best = np.argmax(_score(model, scoring, traj, k), axis=1)  # ties: the lower index
+            best = np.argmax(score(traj), axis=1)  # ties: the lower index
             chosen[:, t:] = best[:, None]
             pick = rows + torch.as_tensor(best, device=x.device)
         u = u_all[pick]

@@ -174,7 +174,7 @@ def hypotheses_option(p: argparse.ArgumentParser) -> None:
                         "of them succeeds; neural.propose.propose's early; not with --refine)")
 
 
-def executor_options(p: argparse.ArgumentParser, what: str) -> None:
+def executor_options(p: argparse.ArgumentParser | argparse._ArgumentGroup, what: str) -> None:
     p.add_argument("--executor", choices=["local", "ray"], default="local",
                    help=f"where {what} run: local processes (default) or Ray")
     p.add_argument("--address", metavar="ADDR", default=None,
@@ -199,10 +199,7 @@ def closed_loop_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--reselect-keep", type=int, default=None, metavar="K",
                    help="reselect: only the best K hypotheses at step 0 stay candidates (less compute per step; default all)")
     g.add_argument("--workers", type=int, default=1, metavar="N", help="processes for the MPC's episodes (default 1)")
-    g.add_argument("--executor", choices=["local", "ray"], default="local",
-                   help="where the MPC's episodes run: local processes (default) or Ray")
-    g.add_argument("--address", metavar="ADDR", default=None,
-                   help="with --executor ray: a running Ray cluster (HOST:PORT or auto); default: start one here")
+    executor_options(g, "the MPC's episodes")
 
 
 def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:
