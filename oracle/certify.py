@@ -12,6 +12,13 @@ and one that stopped at its time limit with neither a witness nor a proof, while
 witness either, runs once more from the NLP's best point. The unicycle's relaxation never gives
 witnesses, so its path is the one below without those steps.
 
+Asked for a bound with a witness in hand, the relaxation is skipped where the witness is within
+:data:`OPTIMALITY_GAP` of the regions' ceiling (:func:`stl.ceiling.robustness_ceiling`: no
+trajectory does better than the goals' sizes allow), which is then the bound (``bound_from =
+"ceiling"``). The relaxation could prove no lower bound than the witness, so it could tighten
+the bound by at most that gap; at T = 64 it took 40-60 s on a Dubins car where the ceiling takes
+under a millisecond.
+
 Two strategies order the NLP's starts and the relaxation (:class:`CertifyStrategy`):
 ``PROVE_FIRST`` (the default) runs the relaxation after the first start and before the random
 restarts; ``RESTARTS_FIRST`` runs every start first, then the relaxation: the path the committed
@@ -31,6 +38,7 @@ from oracle.nlp import NLPOracle
 from oracle.relaxation import LIMIT_STATUS, RelaxationConfig, RelaxationResult, relaxation_bound, relaxation_for
 from oracle.result import OracleResult, OracleStatus, RelaxationSummary
 from specs.spec import Spec
+from stl.ceiling import robustness_ceiling
 
 #: an exact program's witness this close to its proven bound is the optimum for ``best``:
 #: the NLP, which could improve on it by at most this much, is skipped
@@ -118,6 +126,15 @@ class _Call:
             self.started.append(start)
         return relaxation_bound(self.spec, self.problem, config=self.config, start=start)
 
+    def at_ceiling(self, result: OracleResult) -> OracleResult | None:
+        """``result`` with the ceiling as its bound, where its witness is within the gap of it."""
+        if not result.certified or result.robustness is None:
+            return None
+        ceiling = robustness_ceiling(self.spec.formula, self.spec.regions_dict, self.problem.T)
+        if result.robustness < ceiling - OPTIMALITY_GAP:
+            return None
+        return replace(result, upper_bound=ceiling, bound_from="ceiling")
+
     def restarts_first(self, best: bool, bound: bool, relax: RelaxationResult | None) -> OracleResult:
         """:attr:`CertifyStrategy.RESTARTS_FIRST`: every start, then the relaxation (no MIP start)."""
         result = self.nlp(best=best, starts=1 if best else None)
@@ -128,6 +145,8 @@ class _Call:
                              iterations=first.iterations + result.iterations, starts=first.starts + result.starts)
         if result.certified and not bound:
             return result
+        if relax is None and (capped := self.at_ceiling(result)) is not None:
+            return capped
         return _combine(result, relax if relax is not None else self.program())
 
     def prove_first(self, best: bool, bound: bool, relax: RelaxationResult | None) -> OracleResult:
@@ -144,6 +163,8 @@ class _Call:
                                                     init_controls=oracle.random_guess(self.problem, self.gen)))
         if result.certified and not bound:
             return result
+        if relax is None and (capped := self.at_ceiling(result)) is not None:
+            return capped
         relax = relax if relax is not None else self.program(result)
         if (self.exact and not result.certified and result.controls is not None
                 and not any(result.controls is c for c in self.started) and _stopped(relax)):

@@ -158,6 +158,7 @@ def run_attempt(cfg: DatasetConfig, group_index: int, attempt: int,
         solve_time_s=res.solve_time_s, iterations=res.iterations, starts=res.starts,
         solver_status=res.solver_status,
         relaxation_status=res.relaxation.status.value if res.relaxation is not None else "",
+        bound_from=res.bound_from or ("relaxation" if res.relaxation is not None else ""),
         reason=res.reason,
     )
     return record
@@ -275,7 +276,7 @@ SET_COLUMNS = ["formula", "regions", "template", "variant", "type", "group", "st
                "smooth_robustness", "upper_bound", "controls", "states", "solve_time_s", "iterations",
                "starts", "seed", "attempt"]
 ATTEMPT_COLUMNS = ["group", "attempt", "formula", "regions", "template", "variant", "type", "status",
-                   "robustness", "upper_bound", "relaxation_status", "solve_time_s", "reason", "seed"]
+                   "robustness", "upper_bound", "relaxation_status", "bound_from", "solve_time_s", "reason", "seed"]
 
 
 def _frame(records: Iterable[dict[str, Any]], columns: Sequence[str]) -> pd.DataFrame:

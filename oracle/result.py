@@ -75,7 +75,11 @@ class OracleResult:
     reason: str = ""
     """Why the status is ``unknown`` (a crash, NaN, time-out, no witness); '' otherwise."""
     upper_bound: float | None = None
-    """A proven upper bound on the best robustness (the MILP relaxation), if any."""
+    """A proven upper bound on the best robustness (the MILP relaxation, or the ceiling), if any."""
+    bound_from: str | None = None
+    """``ceiling``: ``upper_bound`` is the regions' ceiling (:func:`stl.ceiling.robustness_ceiling`),
+    which the witness is within :data:`oracle.certify.OPTIMALITY_GAP` of, so the relaxation was
+    not run; None otherwise."""
     nlp: NLPDiagnostics | None = None
     """How the NLP ran; None where it did not (or crashed)."""
     best_start: int | None = None
@@ -119,7 +123,7 @@ class OracleResult:
         """The diagnostics fields as the JSON object's extra keys (``nlp_skipped``, ``build_time_s``,
         ``structure``, ``screen_build_time_s``, ``beta``, ``best_start``, ``witness_from``,
         ``relaxation_status``, ``relaxation_time_s``, ``relaxation_reason``, ``relaxation_solver_status``,
-        ``relaxation_exact``, ``milp_start``), each only where it applies."""
+        ``relaxation_exact``, ``milp_start``, ``bound_from``), each only where it applies."""
         out: dict[str, Any] = {}
         if self.nlp_skipped:
             out["nlp_skipped"] = True
@@ -139,4 +143,6 @@ class OracleResult:
                 out["relaxation_exact"] = True
         if self.milp_start is not None:
             out["milp_start"] = self.milp_start
+        if self.bound_from is not None:
+            out["bound_from"] = self.bound_from
         return out

@@ -22,12 +22,12 @@ the same :func:`window_steps`; it says there why); two drivers apply them:
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Mapping, Protocol, Sequence
+from typing import Any, Callable, Mapping, Protocol, Sequence
 
 import numpy as np
 
 from stl.measures import check_depth
-from stl.predicates import circle_of, halfspaces, predicate_signal, predicate_terms  # noqa: F401  (re-exported)
+from stl.predicates import Halfspace, circle_of, halfspaces, predicate_signal, predicate_terms  # noqa: F401  (re-exported)
 from stl.shapes import Circle, Region
 from stl.syntax import MAX_DEPTH, Formula, InRegion, node_info
 
@@ -164,8 +164,11 @@ class TreeBackend(Ops, Protocol):
         """State component ``index`` over time, as a signal."""
 
 
-def evaluate_tree(phi: Formula, states: Any, ops: TreeBackend, regions: Mapping[str, Region]) -> Signal:
-    """Robustness signal of one formula at every time step."""
+def evaluate_tree(phi: Formula, states: Any, ops: TreeBackend, regions: Mapping[str, Region],
+                  predicate: Callable[[list[Halfspace], Any], Signal] | None = None) -> Signal:
+    """Robustness signal of one formula at every time step. ``predicate``: a predicate's signal
+    from its affine terms and radius (:func:`predicate_terms`), where a backend reads no states
+    (:mod:`stl.ceiling`); by default :func:`predicate_signal` of the terms on ``states``."""
     check_depth(phi)
     length = ops.length(states)
 
@@ -173,6 +176,8 @@ def evaluate_tree(phi: Formula, states: Any, ops: TreeBackend, regions: Mapping[
         kind = kind_of(node)
         if kind in PREDICATE_KINDS:
             halfs, radius = predicate_terms(node, regions)
+            if predicate is not None:
+                return predicate(halfs, radius)
             terms = [sign * ops.component(states, i) + off for i, sign, off in halfs]
             return predicate_signal(terms, ops, radius)
         if kind == "true":

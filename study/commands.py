@@ -75,7 +75,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     rho = payload["robustness"]
     lines = [f"status: {payload['status']}",
              f"robustness: {rho:.6g}" if rho is not None else "robustness: none",
-             f"upper bound (relaxation): {result.upper_bound:.6g}" if result.upper_bound is not None else "upper bound: none",
+             f"upper bound ({result.bound_from or 'relaxation'}): {result.upper_bound:.6g}"
+             if result.upper_bound is not None else "upper bound: none",
              f"solve time: {result.solve_time_s:.3f} s"]
     if result.reason:
         lines.append(f"reason: {result.reason}")

@@ -46,3 +46,23 @@ def test_known_infeasible_are_proved(nlp: NLPOracle, text: str, regions: dict) -
 def test_unknown_region_is_a_usage_error(nlp: NLPOracle) -> None:
     with pytest.raises(ValueError, match="unknown region"):
         certify(Spec("F[0,3] in(Z)", {"A": (0, 1, 0, 1)}), nlp=nlp)
+
+
+def test_a_witness_at_the_ceiling_needs_no_relaxation(nlp: NLPOracle) -> None:
+    """Near-optimal robustness at the goal's inradius is proved by the ceiling: no MILP runs."""
+    regions = {"A": (1.0, 2.5, 1.0, 2.5)}
+    res = certify(Spec("F[0,16] in(A)", regions), nlp=nlp, best=True)
+    assert res.status is OracleStatus.FEASIBLE
+    assert res.bound_from == "ceiling" and res.relaxation is None
+    assert res.upper_bound == pytest.approx(0.75) and res.robustness <= res.upper_bound
+    assert res.robustness >= res.upper_bound - 1e-3
+    assert res.extras["bound_from"] == "ceiling"
+
+
+def test_a_witness_below_the_ceiling_gets_the_relaxations_bound(nlp: NLPOracle) -> None:
+    """Far from its ceiling (the goal barely reachable in time) the bound is the relaxation's."""
+    regions = {"A": (4.2, 5.7, 0.0, 1.5)}  # its centre 5 from the start: about 0.3 in 3 steps
+    res = certify(Spec("F[0,3] in(A)", regions), nlp=nlp, best=True)
+    assert res.status is OracleStatus.FEASIBLE and res.robustness < 0.75 - 1e-3
+    assert res.bound_from is None and res.relaxation is not None
+    assert res.upper_bound is not None and res.robustness <= res.upper_bound
