@@ -8,6 +8,7 @@ for a problem with a start distribution adds ``x0``, each row's start (a JSON li
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass
 from functools import cached_property
@@ -167,7 +168,10 @@ def pool_by_variant(path: str | Path, variants: "Sequence[templates.Variant]") -
     pool: dict[str, list[sampler.Specification]] = {}
     for i in np.flatnonzero(np.asarray(feasible)):
         v = str(frame["variant"].iloc[i])
-        pool.setdefault(v, []).append(sampler.specification(specs.formulas[i], specs.regions[i], variant=v))
+        spec = sampler.specification(specs.formulas[i], specs.regions[i], variant=v)
+        if specs.x0 is not None:  # the pair's start (read only by a run whose specs carry their own)
+            spec = dataclasses.replace(spec, x0=tuple(float(c) for c in specs.x0[i]))
+        pool.setdefault(v, []).append(spec)
     missing = [v.id for v in variants if v.id not in pool]
     if missing:
         raise ValueError(f"training pool {path} has no feasible spec of {len(missing)} variant(s), "

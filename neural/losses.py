@@ -43,6 +43,8 @@ class EncodedBatch:
     """``model.encode(specs)``"""
     plan: Plan
     """numpy plan, each formula repeated for the model's K hypotheses"""
+    starts: np.ndarray | None = None
+    """(B, n) each spec's own start (``Specification.x0``) where every spec has one, else None"""
 
 
 @dataclass(frozen=True)
@@ -58,19 +60,24 @@ class PreparedBatch:
     """numpy plan, each formula repeated for the model's K hypotheses"""
     torch_plan: Plan | None = None
     """the same on the model's device (:func:`stl.smooth_torch.plan_to_torch`), for a compiled objective"""
+    starts: np.ndarray | None = None
+    """(B, n) each spec's own start where every spec has one (:class:`EncodedBatch`), else None"""
 
 
 def encode_batch(model: STLController, specs: "list[sampler.Specification]") -> EncodedBatch:
     """The numpy half of :func:`prepare_batch`: encode the formulas and compile their plan."""
     plan = repeat_plan(compile_plan([s.formula for s in specs], [check_regions(s.regions_dict) for s in specs]),
                        model.cfg.hypotheses)
-    return EncodedBatch(len(specs), model.encode(specs), plan)
+    starts = (np.array([s.x0 for s in specs], dtype=np.float64)
+              if specs and all(s.x0 is not None for s in specs) else None)
+    return EncodedBatch(len(specs), model.encode(specs), plan, starts)
 
 
 def finish_batch(model: STLController, batch: EncodedBatch, on_device: bool = False) -> PreparedBatch:
     """The tensor half of :func:`prepare_batch`."""
     return PreparedBatch(batch.size, model.to_input(batch.encoded), batch.plan,
-                         smooth_torch.plan_to_torch(batch.plan, model.u_min.device) if on_device else None)
+                         smooth_torch.plan_to_torch(batch.plan, model.u_min.device) if on_device else None,
+                         batch.starts)
 
 
 def prepare_batch(model: STLController, specs: "list[sampler.Specification]", on_device: bool = False) -> PreparedBatch:

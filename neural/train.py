@@ -58,7 +58,7 @@ from neural.train_config import (
     HARD_DECAY, HARD_FLOOR, TrainConfig, beta_at, lr_at, same_training, train_config_from_json,
 )
 from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
-from specs import sampler, templates
+from specs import sampler, telograf, templates
 from specs.sampler import sampler_for
 
 #: a hypothesis counts as live when it wins at least this share of the held-out specs
@@ -128,7 +128,9 @@ class Trainer:
                           if problem.start is not None else None)  # a resumed run restores its state
         self.noise_rng = (np.random.default_rng(np.random.SeedSequence(cfg.seed, spawn_key=(NOISE_STREAM,)))
                           if cfg.train_disturbance > 0 else None)
-        self.variants = templates.variants(templates.TRAIN_TEMPLATES)
+        self.variants: list[Any] = (templates.variants(templates.TRAIN_TEMPLATES) if cfg.specs == "templates"
+                                    else [telograf.Family(f) for f in telograf.FAMILIES])
+        self.form = telograf.FormConfig(T=problem.T, workspace=problem.workspace) if cfg.specs == "telograf" else None
         self.hard = HardVariants(len(self.variants)) if cfg.hard_specs else None  # a resumed run restores its rates
         self.phase, self.it, self.elapsed, opt_state = self._resume(model_cfg, problem)
         if cfg.init_from and opt_state is None:
@@ -215,9 +217,16 @@ class Trainer:
         return out
 
     def _starts(self, batch: list[sampler.Specification] | PreparedBatch) -> torch.Tensor:
-        """(B, n) one start per spec of the batch, drawn from the problem's start distribution."""
-        size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
-        x0 = self.model.problem.start.sample(self.start_rng, size)  # type: ignore[union-attr]
+        """(B, n) one start per spec of the batch: drawn from the problem's start distribution, or
+        with ``specs = telograf`` each spec's own (drawn with it, clear of its circles)."""
+        if self.form is not None:
+            x0 = batch.starts if isinstance(batch, PreparedBatch) else np.array([s.x0 for s in batch], dtype=np.float64)
+            size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
+            if x0 is None or np.shape(x0) != (size, self.model.problem.system.state_dim):
+                raise ValueError("specs = telograf: every spec of a batch needs its own start (x0)")
+        else:
+            size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
+            x0 = self.model.problem.start.sample(self.start_rng, size)  # type: ignore[union-attr]
         return torch.as_tensor(x0, dtype=self.model.x0.dtype, device=self.model.x0.device)
 
     def _noise(self, batch: list[sampler.Specification] | PreparedBatch) -> torch.Tensor | None:
@@ -229,10 +238,12 @@ class Trainer:
         w = problem.disturbance.sample(self.noise_rng, (size, problem.T), self.cfg.train_disturbance)  # type: ignore[union-attr]
         return torch.as_tensor(w, dtype=self.model.x0.dtype, device=self.model.x0.device)
 
-    def _draw(self, v: templates.Variant, rng: np.random.Generator | None = None) -> sampler.Specification:
-        """One training spec of variant ``v``: sampled afresh, or drawn from the certified pool."""
+    def _draw(self, v: templates.Variant | telograf.Family, rng: np.random.Generator | None = None) -> sampler.Specification:
+        """One training spec of variant (or family) ``v``: sampled afresh, or drawn from the certified pool."""
         rng = self.rng if rng is None else rng
         if self.pool is None:
+            if isinstance(v, telograf.Family):
+                return telograf.sample(v.id, rng, self.form, self.model.problem.system.state_dim)  # type: ignore[arg-type]
             return sampler.sample_spec(v, rng, self.sampler)
         rows = self.pool[v.id]
         return rows[int(rng.integers(len(rows)))]

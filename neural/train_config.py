@@ -15,6 +15,8 @@ from specs import templates
 #: memory) and the floor added to every variant's rate, so that every variant can be drawn.
 HARD_DECAY = 0.95
 HARD_FLOOR = 0.01
+#: ``TrainConfig.specs``: where the robustness phase draws its specs
+SPEC_SOURCES = ("templates", "telograf")
 
 
 @dataclass(frozen=True)
@@ -94,6 +96,11 @@ class TrainConfig:
     """if set, a fresh run starts from this checkpoint's weights instead of a random draw (its model
     settings and problem must be the run's; the optimiser and schedules start afresh), e.g. to go on
     training a finished run with a second robustness phase"""
+    specs: str = "templates"
+    """robustness phase: what each step's specs are drawn from: templates (the paper's T1-T4
+    training templates, one batch per variant) or telograf (the TeLoGraF form's four families,
+    :mod:`specs.telograf`, at the problem's horizon and workspace, each spec from its own start
+    drawn clear of its circles; a train_pool's rows from their x0)"""
 
     @property
     def needs_demonstrations(self) -> bool:
@@ -111,6 +118,8 @@ class TrainConfig:
             if getattr(self, name) < (0 if name in ("iterations", "imitation_iterations") else 1):
                 raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
         templates.check_fg_window(self.fg_window)
+        if self.specs not in SPEC_SOURCES:
+            raise ValueError(f"specs must be one of {', '.join(SPEC_SOURCES)}, got {self.specs!r}")
         if self.imitation_mode not in ("teacher", "free"):
             raise ValueError(f"imitation_mode must be one of teacher, free, got {self.imitation_mode!r}")
         if not (isinstance(self.wta_epsilon, (int, float)) and 0 <= self.wta_epsilon < 1):

@@ -183,6 +183,18 @@ def _formula(d: _Draw, family: str) -> str:
     return _until(d)
 
 
+@dataclass(frozen=True)
+class Family:
+    """A family as a training variant: the trainer batches specs per variant ``id``, and a certified
+    set's ``variant`` column names a pair's family (:func:`sample`)."""
+
+    id: str
+
+    def __post_init__(self) -> None:
+        if self.id not in FAMILIES:
+            raise ValueError(f"unknown family {self.id!r}; choose from {', '.join(FAMILIES)}")
+
+
 def sample(family: str, rng: np.random.Generator, cfg: FormConfig = FormConfig(), state_dim: int = 2) -> Specification:
     """One specification of ``family`` (:data:`FAMILIES`) with its circles, obstacles and a start."""
     if family not in FAMILIES:

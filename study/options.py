@@ -212,7 +212,8 @@ def problem_option(p: argparse.ArgumentParser, note: str = "") -> None:
 TRAIN_FIELDS = ("neural.train_config", "TrainConfig")
 MODEL_FIELDS = ("neural.model_config", "ModelConfig")
 MODEL_FROM_NAME = ("encoder", "attention")
-TRAIN_CHOICES = {"objective": ("paper", "oracle"), "imitation_mode": ("teacher", "free"), "device": ("cpu", "cuda")}
+TRAIN_CHOICES = {"objective": ("paper", "oracle"), "imitation_mode": ("teacher", "free"), "device": ("cpu", "cuda"),
+                 "specs": ("templates", "telograf")}
 TRAIN_NOTES = {"demonstrations": "default: generate data/train_demos_N, N = --demo-per-type"}
 
 
