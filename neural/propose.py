@@ -69,8 +69,7 @@ def propose(model: STLController, specs: Sequence[Spec], hypotheses: int | None 
     ``early``, not of all k. ``all_robustness`` is NaN for the hypotheses not rolled out; ``top``
     must then be at most ``early``. None (or ``early >= k``): all k for every spec.
     Each spec's ``x0`` is its start (a set's ``x0`` column; every spec has one or none); None: the
-    system's x0. Given, the rollouts take the model's own torch pass (:mod:`neural.fast` is built for
-    the system's x0).
+    system's x0. Given, the fast path runs its numpy (or torch) decoder from them, not the compiled one.
     """
     if not specs:
         raise ValueError("nothing to propose for: no specifications")
@@ -114,13 +113,13 @@ def _scored(model: STLController, specs: Sequence[Spec], k: int, batch: object |
     robustness (B, k) and their score (B, k): the robustness capped by the bound margin where the
     problem has state bounds (< 0 outside them)."""
     runner = None
-    if fast and x0 is None:
+    if fast:
         try:
             runner = fast_rollout(model)
         except ValueError:  # an architecture the fast path does not know (a new encoder): the model's own pass
             runner = None
     if runner is not None:
-        roll = runner(runner.prepare(specs) if batch is None else batch, hypotheses=k, numpy=True)
+        roll = runner(runner.prepare(specs) if batch is None else batch, hypotheses=k, numpy=True, x0=x0)
         states, controls = roll.states.astype(np.float64), roll.controls.astype(np.float64)
     else:
         start = None if x0 is None else torch.as_tensor(x0, dtype=model.x0.dtype, device=model.x0.device)

@@ -213,10 +213,17 @@ class FastRollout:
             raise ValueError(f"hypotheses must be an integer in 1..{K} for this model, got {k!r}")
         return k
 
-    def __call__(self, batch: Any, hypotheses: int | None = None, numpy: bool = False) -> FastResult:
+    def __call__(self, batch: Any, hypotheses: int | None = None, numpy: bool = False,
+                 x0: np.ndarray | None = None) -> FastResult:
+        """Roll out ``batch``'s B specs on B*k rows, from ``x0`` (B, n), each spec's start (None:
+        the problem's x0; given, the numpy or torch decoder runs, not the compiled one)."""
         model = self._current()
         k = self.rows_per_spec(hypotheses)
-        if self._jit is not None and isinstance(batch, TreeBatch) and len(batch.root) * k <= JIT_ROWS:
+        if x0 is not None:
+            x0 = np.asarray(x0, np.float64)
+            if x0.ndim != 2 or x0.shape[1] != self.problem.system.state_dim or not np.all(np.isfinite(x0)):
+                raise ValueError(f"x0 must be (B, {self.problem.system.state_dim}) finite starts, got shape {x0.shape}")
+        elif self._jit is not None and isinstance(batch, TreeBatch) and len(batch.root) * k <= JIT_ROWS:
             return _from_numpy(*jit.rollout_tree(self._jit, batch, k, small_products()), numpy)  # fewest checks
         w = self._w
         kinds = _INPUTS[w.encoder]
@@ -226,18 +233,20 @@ class FastRollout:
         system = self.problem.system
         if self._device.type == "cpu":
             enc = self._encode_cpu(model, batch)
+            _check_rows(x0, enc[0].shape[0])
             if enc[0].shape[0] * k <= NUMPY_ROWS:
-                return _from_numpy(*_decode_numpy(w, system, *enc, k), numpy)
+                return _from_numpy(*_decode_numpy(w, system, *enc, k, x0), numpy)
             enc = tuple(torch.from_numpy(np.ascontiguousarray(a)) for a in enc)
         else:
             if not isinstance(batch, kinds[0]):
                 raise ValueError(f"a model on {self._device} takes model.prepare's {kinds[0].__name__}")
             with torch.no_grad():
                 enc = _torch_memory(model.encoder(batch))
+            _check_rows(x0, enc[0].shape[0])
         if self._tw is None:
             self._tw = _TorchWeights(w, self._device)
         with torch.no_grad():
-            controls, states = _decode_torch(w, self._tw, system, self._torch_math, *enc, k)
+            controls, states = _decode_torch(w, self._tw, system, self._torch_math, *enc, k, x0)
         if numpy:
             return FastResult(controls.cpu().numpy(), states.cpu().numpy())
         return FastResult(controls, states)
@@ -264,6 +273,11 @@ class FastRollout:
         if not self._on_cpu or not isinstance(batch, kinds):
             raise ValueError(f"row_decoder takes a CPU model and its batch ({' or '.join(c.__name__ for c in kinds)})")
         return RowDecoder(self._w, self.problem.system, *self._encode_cpu(model, batch), k)
+
+
+def _check_rows(x0: np.ndarray | None, specs: int) -> None:
+    if x0 is not None and x0.shape[0] != specs:
+        raise ValueError(f"x0 has {x0.shape[0]} starts for {specs} specs")
 
 
 def _from_numpy(controls: np.ndarray, states: np.ndarray, numpy: bool) -> FastResult:

@@ -151,6 +151,17 @@ def _controls(w: _Weights, hq: np.ndarray, nd: np.ndarray, out: np.ndarray) -> N
     out += w.u_mid
 
 
+def _starts(w: _Weights, system: Any, x0: np.ndarray | None, k: int, z: np.ndarray) -> np.ndarray:
+    """(rows, n) float32 each row's start (spec b's on rows b*k .. b*k + k - 1), its features written
+    into Z where the specs have their own (the problem's x0 is already there: :func:`_buffer`)."""
+    rows = z.shape[0]
+    if x0 is None:
+        return np.broadcast_to(np.asarray(w.x0, np.float32), (rows, w.n))
+    start = np.repeat(np.asarray(x0, np.float32), k, 0)
+    _features(w, system, start, z)
+    return start
+
+
 def _features(w: _Weights, system: Any, states: np.ndarray, z: np.ndarray) -> None:
     """phi of states (rows, n) into Z's feature columns (the unicycle's written out: q_x, q_y, sin,
     cos; its scaling lives in the weights)."""
@@ -166,8 +177,9 @@ def _features(w: _Weights, system: Any, states: np.ndarray, z: np.ndarray) -> No
 
 # over 80 lines on purpose: the T steps in one frame, where a call per step costs more than some of its operations
 def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarray, index: np.ndarray,
-                  mask: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
-    """The decoder rollout on B*k rows: controls (B*k, T, m), states (B*k, T+1, n) float32.
+                  mask: np.ndarray, k: int, x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The decoder rollout on B*k rows: controls (B*k, T, m), states (B*k, T+1, n) float32, from
+    ``x0`` (B, n), each spec's start (None: the problem's x0 for all).
 
     One function for the T steps: a call per step would cost more than some of its operations."""
     T, m, F, phi = w.T, w.m, w.F, w.phi
@@ -177,7 +189,7 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
     # np.dot throughout: a third of np.matmul's overhead
     tanh, multiply = np.tanh, np.multiply
     z = _buffer(w, rows)
-    x0 = w.x0
+    start = _starts(w, system, x0, k, z)
     layers, tmp = _layer_views(w, z, base, one)
     att = w.attention
     nq = w.w_top.shape[1]
@@ -186,7 +198,7 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
         keys, kb, sc, memaug, query, sc3, nd3 = _attention_views(w, nodes, index, mask, hq, nd, one)
     scalar = rows <= nf.SCALAR_ROWS and w.unicycle  # Python floats: the unicycle's step and features written out
     if scalar:
-        x_rows = [tuple(float(v) for v in x0) for _ in range(rows)]
+        x_rows = [tuple(float(v) for v in start[r]) for r in range(rows)]
         u_list: list[list[tuple[float, ...]]] = [[] for _ in range(rows)]
         s_list = [[x] for x in x_rows]
         scale, mid = w.u_scale.tolist(), w.u_mid.tolist()
@@ -195,7 +207,7 @@ def _decode_numpy(w: _Weights, system: Any, summary: np.ndarray, nodes: np.ndarr
     else:
         controls = np.empty((rows, T, m), np.float32)
         states = np.empty((rows, T + 1, w.n), np.float32)
-        states[:, 0] = x0
+        states[:, 0] = start
         comps = tuple(states[:, 0, i] for i in range(w.n))
     for t in range(T):
         if w.time_col is not None:
@@ -329,7 +341,7 @@ def _tanh_(x: torch.Tensor) -> torch.Tensor:
 
 def _decode_torch(w: _Weights, tw: _TorchWeights, system: Any, math_ns: Any, summary: torch.Tensor,
                   nodes: torch.Tensor, index: torch.Tensor, mask: torch.Tensor,
-                  k: int) -> tuple[torch.Tensor, torch.Tensor]:
+                  k: int, x0: np.ndarray | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """:func:`_decode_numpy` in torch (many rows, other devices); call under no_grad."""
     H, T, m, F, phi = w.H, w.T, w.m, w.F, w.phi
     base = torch.addmm(tw.b0, summary, tw.w_spec)
@@ -355,6 +367,9 @@ def _decode_torch(w: _Weights, tw: _TorchWeights, system: Any, math_ns: Any, sum
     controls = base.new_empty(rows, T, m)
     states = base.new_empty(rows, T + 1, w.n)
     states[:, 0] = tw.x0
+    if x0 is not None:  # each spec's own start, and its features
+        states[:, 0] = torch.as_tensor(np.asarray(x0), dtype=states.dtype, device=states.device).repeat_interleave(k, 0)
+        _features_torch(w, system, math_ns, states[:, 0], z)
     comps = tuple(states[:, 0, i] for i in range(w.n))
     for t in range(T):
         if w.time_col is not None:
@@ -378,11 +393,17 @@ def _decode_torch(w: _Weights, tw: _TorchWeights, system: Any, math_ns: Any, sum
         st = states[:, t + 1]
         for i in range(w.n):
             st[:, i] = comps[i]
-        if w.unicycle:
-            z[:, phi:phi + 2] = st[:, :2]
-            z[:, phi + 2] = torch.sin(st[:, 2])
-            z[:, phi + 3] = torch.cos(st[:, 2])
-        else:
-            for i, f in enumerate(system.features(tuple(st[:, i] for i in range(w.n)), w.workspace, math_ns)):
-                z[:, phi + i] = f
+        _features_torch(w, system, math_ns, st, z)
     return controls, states
+
+
+def _features_torch(w: _Weights, system: Any, math_ns: Any, st: torch.Tensor, z: torch.Tensor) -> None:
+    """:func:`_features` in torch: phi of states (rows, n) into Z's feature columns."""
+    phi = w.phi
+    if w.unicycle:
+        z[:, phi:phi + 2] = st[:, :2]
+        z[:, phi + 2] = torch.sin(st[:, 2])
+        z[:, phi + 3] = torch.cos(st[:, 2])
+    else:
+        for i, f in enumerate(system.features(tuple(st[:, i] for i in range(w.n)), w.workspace, math_ns)):
+            z[:, phi + i] = f

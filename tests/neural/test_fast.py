@@ -100,6 +100,34 @@ def test_fast_equals_forward_on_every_system_kind(monkeypatch: pytest.MonkeyPatc
     _check(model, 7)
 
 
+@pytest.mark.parametrize("system", [None, DoubleIntegrator(), LINEAR], ids=["unicycle", "double_integrator", "linear"])
+@pytest.mark.parametrize("rows", ["few", "many"])
+def test_each_specs_own_start_equals_forward_from_it(monkeypatch: pytest.MonkeyPatch, system: object, rows: str) -> None:
+    """x0 (B, n): the numpy decoder (scalar rows, one row and many) and the torch one start each
+    spec's rows from its own start, as model.forward(x0=...) does; the compiled rollout is not used."""
+    problem = ControlProblem() if system is None else ControlProblem(system=system, T=12, workspace=(0.0, 4.0, -1.0, 3.0))
+    model = _model(dataclasses.replace(PAPER_MODELS["tree_attn"], hypotheses=2), problem=problem)
+    n = problem.system.state_dim
+    if rows == "many":
+        monkeypatch.setattr(nf, "NUMPY_ROWS", 0)
+    for lo, hi in ((0, 1), (0, 7)):
+        fs, rs = FORMULAS[lo:hi], REGIONS[lo:hi]
+        x0 = np.random.default_rng(hi).uniform(-1.0, 2.0, (hi - lo, n))
+        for k in (1, None):
+            with torch.no_grad():
+                ref = model(model.prepare(fs, rs), hypotheses=k, x0=torch.as_tensor(x0, dtype=torch.float32))
+            fast = fast_rollout(model)
+            fast._tw = None
+            got = fast(fast.prepare(fs, rs), hypotheses=k, x0=x0)
+            torch.testing.assert_close(got.controls, ref.controls, **TOL)
+            torch.testing.assert_close(got.states, ref.states, **TOL)
+            assert not torch.allclose(got.states[:, 0], torch.as_tensor(problem.system.x0, dtype=torch.float32))
+    with pytest.raises(ValueError, match="x0 has 2 starts for 1 specs"):
+        fast_rollout(model)(fast_rollout(model).prepare(FORMULAS[:1], REGIONS[:1]), x0=np.zeros((2, n)))
+    with pytest.raises(ValueError, match="finite starts"):
+        fast_rollout(model)(fast_rollout(model).prepare(FORMULAS[:1], REGIONS[:1]), x0=np.full((1, n), np.nan))
+
+
 @pytest.mark.parametrize("name", ["tree_attn", "gnn_attn", "seq"])
 def test_the_large_batch_paths_equal_forward(monkeypatch: pytest.MonkeyPatch, name: str) -> None:
     # thresholds down: the torch decoder, torch products and index_add_, the sparse GNN, nn.LSTM
