@@ -118,7 +118,8 @@ NO_SHIFT_BOUND = 60.0
 # the package's modules read the thresholds above through this module, so they come after them;
 # the private names stay importable from here (the tests and benchmarks/bench_inference.py use them)
 from neural.fast import jit  # noqa: E402
-from neural.fast.decode import SCALAR_MATH, RowDecoder, _decode_numpy, _decode_torch  # noqa: E402, F401
+from neural.fast.decode import SCALAR_MATH, RowDecoder, _decode_numpy  # noqa: E402, F401
+from neural.fast.decode_torch import _decode_torch  # noqa: E402, F401
 from neural.fast.encode import _ENCODERS, _encode_gnn, _encode_seq, _encode_tree, _torch_memory  # noqa: E402, F401
 from neural.fast.weights import _TorchWeights, _Weights  # noqa: E402
 
