@@ -114,6 +114,8 @@ def test_the_committed_checkpoints_load_unchanged() -> None:
             expected = load_problem(root / "benchmarks/problems/double_integrator.json")
         elif path.startswith("results/closed_loop/runs/x0box"):
             expected = load_problem(root / "benchmarks/problems/unicycle_x0box.json")
+        elif path.startswith("results/telograf_form/runs/linear"):
+            expected = load_problem(root / "benchmarks/problems/telograf_linear.json")
         assert model.problem == expected, path
 
 
