@@ -16,6 +16,7 @@ import torch
 from neural.data import Demonstrations
 from neural.model import STLController
 from specs import sampler
+from specs.spec import starts_of
 from stl import smooth_torch
 from stl.regions import check_regions
 from stl.semantics import Plan, compile_plan, repeat_plan
@@ -44,7 +45,7 @@ class EncodedBatch:
     plan: Plan
     """numpy plan, each formula repeated for the model's K hypotheses"""
     starts: np.ndarray | None = None
-    """(B, n) each spec's own start (``Specification.x0``) where every spec has one, else None"""
+    """(B, n) each spec's own start (``Specification.x0``, :func:`specs.spec.starts_of`), or None where none has one"""
 
 
 @dataclass(frozen=True)
@@ -68,9 +69,8 @@ def encode_batch(model: STLController, specs: "list[sampler.Specification]") -> 
     """The numpy half of :func:`prepare_batch`: encode the formulas and compile their plan."""
     plan = repeat_plan(compile_plan([s.formula for s in specs], [check_regions(s.regions_dict) for s in specs]),
                        model.cfg.hypotheses)
-    starts = (np.array([s.x0 for s in specs], dtype=np.float64)
-              if specs and all(s.x0 is not None for s in specs) else None)
-    return EncodedBatch(len(specs), model.encode(specs), plan, starts)
+    starts = starts_of(specs)
+    return EncodedBatch(len(specs), model.encode(specs), plan, None if starts is None else np.array(starts, np.float64))
 
 
 def finish_batch(model: STLController, batch: EncodedBatch, on_device: bool = False) -> PreparedBatch:

@@ -60,6 +60,7 @@ from neural.train_config import (
 from neural.train_fast import Prefetcher, adam, compile_for_training, flush_denormals
 from specs import sampler, telograf, templates
 from specs.sampler import sampler_for
+from specs.spec import starts_of
 
 #: a hypothesis counts as live when it wins at least this share of the held-out specs
 LIVE_SHARE = 0.05
@@ -219,14 +220,13 @@ class Trainer:
     def _starts(self, batch: list[sampler.Specification] | PreparedBatch) -> torch.Tensor:
         """(B, n) one start per spec of the batch: drawn from the problem's start distribution, or
         with ``specs = telograf`` each spec's own (drawn with it, clear of its circles)."""
-        if self.form is not None:
-            x0 = batch.starts if isinstance(batch, PreparedBatch) else np.array([s.x0 for s in batch], dtype=np.float64)
-            size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
+        size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
+        if self.form is None:
+            x0 = self.model.problem.start.sample(self.start_rng, size)  # type: ignore[union-attr]
+        else:
+            x0 = batch.starts if isinstance(batch, PreparedBatch) else starts_of(batch)
             if x0 is None or np.shape(x0) != (size, self.model.problem.system.state_dim):
                 raise ValueError("specs = telograf: every spec of a batch needs its own start (x0)")
-        else:
-            size = batch.size if isinstance(batch, PreparedBatch) else len(batch)
-            x0 = self.model.problem.start.sample(self.start_rng, size)  # type: ignore[union-attr]
         return torch.as_tensor(x0, dtype=self.model.x0.dtype, device=self.model.x0.device)
 
     def _noise(self, batch: list[sampler.Specification] | PreparedBatch) -> torch.Tensor | None:
